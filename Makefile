@@ -1,0 +1,29 @@
+# Two commands do all the set-up on a fresh machine (README):
+#   make demo   creates .venv if missing, installs the package, runs the main job
+#   make test   the same venv, the whole test suite
+PYTHON ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test venv clean
+
+$(VPY):
+	$(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install --upgrade pip
+
+# Reinstall when the project's metadata changes.
+$(STAMP): $(VPY) pyproject.toml
+	$(VPY) -m pip install -e '.[test]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(VPY) -m handover demo --out out
+
+test: $(STAMP)
+	$(VPY) -m pytest -q tests
+
+clean:
+	rm -rf out .pytest_cache

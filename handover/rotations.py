@@ -1,0 +1,203 @@
+"""Rotations and unit quaternions, batched over leading axes, with derivatives.
+
+Conventions (DESIGN.md): Hamilton quaternions stored w first, `q = [w, x, y, z]`;
+`quat_to_rotation(q_WB)` is `R_WB`, mapping vectors in B to W. Every function
+takes arrays of shape (..., k) and broadcasts over the leading axes, so the
+NMPC evaluates a whole horizon in one call. No Drake system lives here.
+"""
+
+import numpy as np
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """S(v) with S(v) @ u = v × u; (..., 3) -> (..., 3, 3). The paper's S(·)."""
+    v = np.asarray(v, dtype=float)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S
+
+
+def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product p ⊗ q, w first; (..., 4) x (..., 4) -> (..., 4)."""
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    pw, pv = p[..., :1], p[..., 1:]
+    qw, qv = q[..., :1], q[..., 1:]
+    w = pw * qw - np.sum(pv * qv, axis=-1, keepdims=True)
+    v = pw * qv + qw * pv + np.cross(pv, qv)
+    return np.concatenate([w, v], axis=-1)
+
+
+def quat_left_matrix(p: np.ndarray) -> np.ndarray:
+    """L(p) with p ⊗ q = L(p) @ q; (..., 4) -> (..., 4, 4)."""
+    p = np.asarray(p, dtype=float)
+    L = np.empty(p.shape[:-1] + (4, 4))
+    L[..., 0, 0] = p[..., 0]
+    L[..., 0, 1:] = -p[..., 1:]
+    L[..., 1:, 0] = p[..., 1:]
+    L[..., 1:, 1:] = p[..., 0, None, None] * np.eye(3) + skew(p[..., 1:])
+    return L
+
+
+def quat_right_matrix(q: np.ndarray) -> np.ndarray:
+    """Rm(q) with p ⊗ q = Rm(q) @ p; (..., 4) -> (..., 4, 4)."""
+    q = np.asarray(q, dtype=float)
+    M = np.empty(q.shape[:-1] + (4, 4))
+    M[..., 0, 0] = q[..., 0]
+    M[..., 0, 1:] = -q[..., 1:]
+    M[..., 1:, 0] = q[..., 1:]
+    M[..., 1:, 1:] = q[..., 0, None, None] * np.eye(3) - skew(q[..., 1:])
+    return M
+
+
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
+    """q* = [w, -x, -y, -z]: the inverse rotation of a unit quaternion."""
+    q = np.array(q, dtype=float)
+    q[..., 1:] *= -1.0
+    return q
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """q / |q|, with w ≥ 0 chosen (q and -q are the same rotation)."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def quat_to_rotation(q: np.ndarray) -> np.ndarray:
+    """R(q) for unit q; (..., 4) -> (..., 3, 3).
+
+    The polynomial form below equals the rotation matrix only for |q| = 1;
+    its derivatives (see `quat_rotate_jacobian`) are those of this polynomial.
+    """
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def rotation_to_quat(R: np.ndarray) -> np.ndarray:
+    """The unit quaternion (w ≥ 0) of a rotation matrix; (..., 3, 3) -> (..., 4).
+
+    Shepperd's method: pick the largest of w², x², y², z² to divide by, so the
+    result is accurate for every rotation.
+    """
+    R = np.asarray(R, dtype=float)
+    shape = R.shape[:-2]
+    R = R.reshape(-1, 3, 3)
+    tr = np.trace(R, axis1=-2, axis2=-1)
+    diag = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=-1)
+    k = np.argmax(diag, axis=-1)
+    q = np.empty((R.shape[0], 4))
+    for i in range(R.shape[0]):
+        r = R[i]
+        if k[i] == 0:
+            s = 2.0 * np.sqrt(1.0 + tr[i])
+            q[i] = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s,
+                    (r[1, 0] - r[0, 1]) / s]
+        elif k[i] == 1:
+            s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+            q[i] = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s,
+                    (r[0, 2] + r[2, 0]) / s]
+        elif k[i] == 2:
+            s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+            q[i] = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s,
+                    (r[1, 2] + r[2, 1]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+            q[i] = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s,
+                    (r[1, 2] + r[2, 1]) / s, 0.25 * s]
+    return quat_normalize(q).reshape(shape + (4,))
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q) @ v, batched; (..., 4), (..., 3) -> (..., 3)."""
+    return np.einsum("...ij,...j->...i", quat_to_rotation(q), v)
+
+
+def quat_rotate_jacobian(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """∂(R(q) v)/∂q of the polynomial R(q); (..., 4), (..., 3) -> (..., 3, 4).
+
+    With q = [w, u]: R v = (1 - 2|u|²) v + 2w (u × v) + 2 u (u·v), so
+    ∂/∂w = 2 u × v and ∂/∂u = -4 v uᵀ - 2w S(v) + 2 (u·v) I + 2 u vᵀ.
+    """
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(v, dtype=float)
+    batch = np.broadcast_shapes(q.shape[:-1], v.shape[:-1])
+    q = np.broadcast_to(q, batch + (4,))
+    v = np.broadcast_to(v, batch + (3,))
+    w, u = q[..., 0], q[..., 1:]
+    J = np.empty(batch + (3, 4))
+    J[..., :, 0] = 2.0 * np.cross(u, v)
+    uv = np.sum(u * v, axis=-1)
+    J[..., :, 1:] = (-4.0 * v[..., :, None] * u[..., None, :]
+                     - 2.0 * w[..., None, None] * skew(v)
+                     + 2.0 * uv[..., None, None] * np.eye(3)
+                     + 2.0 * u[..., :, None] * v[..., None, :])
+    return J
+
+
+def quat_rotate_transpose_jacobian(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """∂(R(q)ᵀ v)/∂q of the polynomial R(q); (..., 4), (..., 3) -> (..., 3, 4)."""
+    J = quat_rotate_jacobian(quat_conjugate(q), v)
+    J[..., :, 1:] *= -1.0
+    return J
+
+
+def quat_derivative(q: np.ndarray, w_B: np.ndarray) -> np.ndarray:
+    """q̇ = ½ q ⊗ [0, w_B], eq. (3b), with w_B the body rates in B."""
+    w_B = np.asarray(w_B, dtype=float)
+    zero = np.zeros(w_B.shape[:-1] + (1,))
+    return 0.5 * quat_multiply(q, np.concatenate([zero, w_B], axis=-1))
+
+
+def yaw_rotation(psi: np.ndarray) -> np.ndarray:
+    """R_z(ψ), the rotation by ψ about z; (...) -> (..., 3, 3)."""
+    psi = np.asarray(psi, dtype=float)
+    c, s = np.cos(psi), np.sin(psi)
+    R = np.zeros(psi.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1] = c, -s
+    R[..., 1, 0], R[..., 1, 1] = s, c
+    R[..., 2, 2] = 1.0
+    return R
+
+
+def yaw_rotation_derivative(psi: np.ndarray) -> np.ndarray:
+    """dR_z(ψ)/dψ = S(z) R_z(ψ); (...) -> (..., 3, 3)."""
+    psi = np.asarray(psi, dtype=float)
+    c, s = np.cos(psi), np.sin(psi)
+    D = np.zeros(psi.shape + (3, 3))
+    D[..., 0, 0], D[..., 0, 1] = -s, -c
+    D[..., 1, 0], D[..., 1, 1] = c, -s
+    return D
+
+
+def quat_from_yaw(psi: np.ndarray) -> np.ndarray:
+    """The quaternion of R_z(ψ); (...) -> (..., 4)."""
+    psi = np.asarray(psi, dtype=float)
+    q = np.zeros(psi.shape + (4,))
+    q[..., 0] = np.cos(0.5 * psi)
+    q[..., 3] = np.sin(0.5 * psi)
+    return q
+
+
+def yaw_of_rotation(R: np.ndarray) -> np.ndarray:
+    """ψ of the roll-pitch-yaw (z-y-x) angles of R; (..., 3, 3) -> (...)."""
+    R = np.asarray(R, dtype=float)
+    return np.arctan2(R[..., 1, 0], R[..., 0, 0])
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """a wrapped to [-π, π)."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
