@@ -1,0 +1,167 @@
+"""The handover's phase machine (III-C, IV; TRANSFER and RETREAT go past the paper).
+
+Pure logic with no Drake system, so each transition is tested alone; the
+`PhaseSupervisor` system feeds it observations and keeps it in abstract state.
+
+    APPROACH ──in front, settled──> REACH ──object in the workspace──> WAIT
+        ▲  ▲                          │ person walks away / timeout     │ waited
+        │  └──────────────────────────┴─────────────────────────────────┤
+        │                                                              ▼
+     SEARCH <──person unseen > lost_timeout (any phase but RETREAT)   TRANSFER
+        │ seen again ──> APPROACH                     grasped + hold    │
+        └──────────────────────────────────────────── RETREAT <────────┘
+
+Every transition waits for its condition to hold for `dwell_time` without a
+break (hysteresis in time), and the conditions to leave a phase are looser
+than those to enter it (hysteresis in space), so a state on a boundary does
+not chatter.
+"""
+
+import dataclasses
+import logging
+
+from handover.config import require
+from handover.phases import Phase
+
+logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class SupervisorConfig:
+    """Thresholds and timeouts of the phase machine. SI units."""
+
+    # Enter REACH within this distance of the approach point [m] ...
+    reach_enter_distance: float = 0.25
+    # ... and leave REACH/WAIT for APPROACH beyond this one [m] (> enter).
+    reach_exit_distance: float = 0.8
+    # Relative speed of the robot below which it counts as settled [m/s].
+    settle_speed: float = 0.25
+    # How long a transition's condition must hold without a break [s].
+    dwell_time: float = 0.5
+    # REACH that does not bring the object into the workspace in this time
+    # goes back to APPROACH, which replans [s].
+    reach_timeout: float = 25.0
+    # How long the robot waits, still, before the person reaches [s].
+    wait_before_transfer: float = 1.0
+    # TRANSFER that does not end in a grasp in this time goes to RETREAT [s].
+    transfer_timeout: float = 8.0
+    # After the grasp the robot holds still this long before retreating [s].
+    release_hold: float = 0.5
+    # A person faster than this is walking away (REACH, WAIT, TRANSFER) [m/s].
+    walk_away_speed: float = 0.3
+    # No valid camera measurement of the person for this long -> SEARCH [s].
+    lost_timeout: float = 1.5
+
+    def validate(self):
+        for name in ("reach_enter_distance", "settle_speed", "dwell_time",
+                     "reach_timeout", "transfer_timeout", "walk_away_speed",
+                     "lost_timeout"):
+            value = getattr(self, name)
+            require(value > 0, name, value, "> 0")
+        for name in ("wait_before_transfer", "release_hold"):
+            value = getattr(self, name)
+            require(value >= 0, name, value, ">= 0")
+        require(self.reach_exit_distance > self.reach_enter_distance,
+                "reach_exit_distance", self.reach_exit_distance,
+                f"> reach_enter_distance = {self.reach_enter_distance} m (hysteresis)")
+
+
+@dataclasses.dataclass
+class Observation:
+    """What the supervisor knows at one instant, from the robot's estimates."""
+
+    t: float  # [s]
+    # Distance of the robot from the approach point, in F_Ht [m].
+    distance_to_approach_point: float
+    # Speed of the robot relative to the person, in F_Ht [m/s].
+    relative_speed: float
+    # Speed of the person [m/s].
+    human_speed: float
+    # Time since the last valid measurement of the person [s].
+    time_since_seen: float
+    # The object is inside the receiving arm's front workspace (and near its plane).
+    object_in_workspace: bool
+    # The person's hand holds the object.
+    grasped: bool
+    # The retreat path has been flown to its end.
+    retreat_done: bool = False
+
+
+@dataclasses.dataclass
+class PhaseState:
+    """The machine's memory: the phase, since when, and the pending condition."""
+
+    phase: Phase = Phase.APPROACH
+    entered_at: float = 0.0
+    # The candidate next phase and since when its condition has held.
+    pending: Phase | None = None
+    pending_since: float = 0.0
+    # Transitions taken, (t, from, to), for the logs and tests.
+    history: list = dataclasses.field(default_factory=list)
+    done: bool = False
+
+
+class PhaseLogic:
+    """Steps a `PhaseState` with `Observation`s. See the module docstring."""
+
+    def __init__(self, config: SupervisorConfig):
+        config.validate()
+        self.config = config
+
+    def candidate(self, s: PhaseState, o: Observation) -> Phase | None:
+        """The phase the observation asks for now (before dwell), or None."""
+        c = self.config
+        in_phase = o.t - s.entered_at
+        if s.phase != Phase.RETREAT and o.time_since_seen > c.lost_timeout:
+            return Phase.SEARCH if s.phase != Phase.SEARCH else None
+        if s.phase == Phase.SEARCH:
+            return Phase.APPROACH if o.time_since_seen < c.dwell_time else None
+        walked_away = (o.human_speed > c.walk_away_speed
+                       or o.distance_to_approach_point > c.reach_exit_distance)
+        if s.phase == Phase.APPROACH:
+            settled = (o.distance_to_approach_point < c.reach_enter_distance
+                       and o.relative_speed < c.settle_speed
+                       and o.human_speed < c.walk_away_speed)
+            return Phase.REACH if settled else None
+        if s.phase == Phase.REACH:
+            if walked_away or in_phase > c.reach_timeout:
+                return Phase.APPROACH
+            return Phase.WAIT if o.object_in_workspace else None
+        if s.phase == Phase.WAIT:
+            if walked_away:
+                return Phase.APPROACH
+            if not o.object_in_workspace:
+                return Phase.REACH
+            return Phase.TRANSFER if in_phase > c.wait_before_transfer else None
+        if s.phase == Phase.TRANSFER:
+            if o.grasped:
+                return Phase.RETREAT
+            if in_phase > c.transfer_timeout:
+                return Phase.RETREAT
+            return Phase.APPROACH if o.human_speed > c.walk_away_speed else None
+        return None  # RETREAT ends the run
+
+    def step(self, s: PhaseState, o: Observation) -> PhaseState:
+        """Advances the machine in place and returns it."""
+        c = self.config
+        if s.phase == Phase.RETREAT and o.retreat_done:
+            s.done = True
+        want = self.candidate(s, o)
+        if want is None:
+            s.pending = None
+            return s
+        if s.pending != want:
+            s.pending, s.pending_since = want, o.t
+        # Losing the person acts at once; after a grasp the robot holds still
+        # for `release_hold`; every other transition dwells.
+        if want == Phase.SEARCH:
+            hold = 0.0
+        elif s.phase == Phase.TRANSFER and o.grasped:
+            hold = c.release_hold
+        else:
+            hold = c.dwell_time
+        if o.t - s.pending_since >= hold:
+            logger.info("t = %.2f s: phase %s -> %s", o.t, s.phase.name, want.name)
+            s.history.append((o.t, s.phase, want))
+            s.phase, s.entered_at, s.pending = want, o.t, None
+        return s
