@@ -356,3 +356,131 @@ def object_in_shoulder(x: np.ndarray, p_BO: np.ndarray, p_HtHs: np.ndarray,
     J[..., :, L.Q_WB] = A @ quat_rotate_jacobian(q_B, p_BO)
     J[..., :, L.psi] = _mv(R_HsHt @ _mT(dRz), d)
     return p_HsO, J
+
+
+# --------------------------------------------------------------------------
+# The combined model (10) and its RK4 discretization (23c).
+# --------------------------------------------------------------------------
+
+def combined_dynamics(x: np.ndarray, u: np.ndarray, u_h: np.ndarray,
+                      params) -> np.ndarray:
+    """ẋ of x = [x_r, x_h], eq. (10): the GTMR (2), (3) and the person (5).
+
+    The robot part is `gtmr_model.gtmr_dynamics` (the object's weight acting);
+    the human part is ẋ_h = u_h, a parameter of each solve (from the human
+    filter), so the person's future poses are predicted over the horizon.
+
+    Args:
+        x: (..., 17 + n); u: u_r (..., n); u_h: (..., 4); params: GtmrParams.
+    """
+    from handover.gtmr_model import gtmr_dynamics
+    x = np.asarray(x, dtype=float)
+    L = _layout(x)
+    xr_dot = gtmr_dynamics(x[..., L.x_r], u, params)
+    batch = np.broadcast_shapes(xr_dot.shape[:-1], np.shape(u_h)[:-1])
+    return np.concatenate([np.broadcast_to(xr_dot, batch + (L.nx_r,)),
+                           np.broadcast_to(u_h, batch + (4,))], axis=-1)
+
+
+def combined_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
+                               params) -> tuple[np.ndarray, np.ndarray]:
+    """A = ∂ẋ/∂x (..., nx, nx) and B = ∂ẋ/∂u (..., nx, n) of `combined_dynamics`.
+
+    The human block is zero: ẋ_h = u_h does not depend on x or u_r.
+    """
+    from handover.gtmr_model import gtmr_dynamics_jacobian
+    x = np.asarray(x, dtype=float)
+    L = _layout(x)
+    A_r, B_r = gtmr_dynamics_jacobian(x[..., L.x_r], u, params)
+    batch = A_r.shape[:-2]
+    A = np.zeros(batch + (L.nx, L.nx))
+    A[..., :L.nx_r, :L.nx_r] = A_r
+    B = np.zeros(batch + (L.nx, L.n))
+    B[..., :L.nx_r, :] = B_r
+    return A, B
+
+
+def normalize_quaternion_block(x: np.ndarray, J: np.ndarray | None = None) -> tuple[
+        np.ndarray, np.ndarray | None]:
+    """x with q_WB/|q_WB|, and J premultiplied by that map's Jacobian.
+
+    ∂(q/|q|)/∂q = (I − q̂ q̂ᵀ)/|q|. Used after each RK4 step (see `rk4_step`).
+    """
+    L = _layout(x)
+    q = x[..., L.Q_WB]
+    r = np.linalg.norm(q, axis=-1, keepdims=True)
+    qh = q / r
+    out = np.array(x)
+    out[..., L.Q_WB] = qh
+    if J is None:
+        return out, None
+    P = (np.eye(4) - qh[..., :, None] * qh[..., None, :]) / r[..., None]
+    J = np.array(J)
+    J[..., L.Q_WB, :] = P @ J[..., L.Q_WB, :]
+    return out, J
+
+
+def rk4_step(x: np.ndarray, u: np.ndarray, u_h: np.ndarray, h: float, params,
+             normalize: bool = True, jacobian: bool = True):
+    """One explicit 4th-order Runge–Kutta step of (10), the map f of (23c).
+
+    u_r and u_h are held over the step. The Jacobians are propagated through
+    the four stages analytically (∂k_i/∂x = A(x_i) ∂x_i/∂x, ...), not by
+    differencing.
+
+    Quaternion drift: with `normalize` (the default in the OCP) q_WB is
+    renormalized at the end of each step and the Jacobian includes that
+    projection, so f is the exact discrete map and every predicted node
+    has a unit quaternion (in the multiple-shooting IPOPT problem this holds
+    at every feasible point, too). RK4 drifts |q| by O((h|ω|)⁵) per step
+    (~1e-5 at h = 0.05 s, |ω| = 1 rad/s), so the projection is a small
+    correction; its role is to stop the drift accumulating.
+
+    Args:
+        x: (..., nx); u: (..., n); u_h: (..., 4); h: the step [s].
+
+    Returns:
+        x_next (..., nx), and if `jacobian`: A_d = ∂x_next/∂x (..., nx, nx),
+        B_d = ∂x_next/∂u (..., nx, n).
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if not jacobian:
+        k1 = combined_dynamics(x, u, u_h, params)
+        k2 = combined_dynamics(x + 0.5 * h * k1, u, u_h, params)
+        k3 = combined_dynamics(x + 0.5 * h * k2, u, u_h, params)
+        k4 = combined_dynamics(x + h * k3, u, u_h, params)
+        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return normalize_quaternion_block(x_next)[0] if normalize else x_next
+    nx = x.shape[-1]
+    eye = np.eye(nx)
+    xi = x
+    dxi_dx = None  # identity for the first stage
+    dxi_du = None  # zero for the first stage
+    k_sum = 0.0
+    dk_dx_sum = 0.0
+    dk_du_sum = 0.0
+    for c_in, c_out in ((0.5, 1.0), (0.5, 2.0), (1.0, 2.0), (None, 1.0)):
+        k = combined_dynamics(xi, u, u_h, params)
+        A, B = combined_dynamics_jacobian(xi, u, params)
+        if dxi_dx is None:
+            dk_dx, dk_du = A, B
+        else:
+            dk_dx = A @ dxi_dx
+            dk_du = A @ dxi_du + B
+        k_sum = k_sum + c_out * k
+        dk_dx_sum = dk_dx_sum + c_out * dk_dx
+        dk_du_sum = dk_du_sum + c_out * dk_du
+        if c_in is not None:
+            xi = x + c_in * h * k
+            dxi_dx = eye + c_in * h * dk_dx
+            dxi_du = c_in * h * dk_du
+    x_next = x + (h / 6.0) * k_sum
+    A_d = eye + (h / 6.0) * dk_dx_sum
+    B_d = (h / 6.0) * dk_du_sum
+    if normalize:
+        nxt = x_next.shape[-1]
+        J = np.concatenate([A_d, B_d], axis=-1)
+        x_next, J = normalize_quaternion_block(x_next, J)
+        A_d, B_d = J[..., :nxt], J[..., nxt:]
+    return x_next, A_d, B_d

@@ -2,6 +2,7 @@ import unittest
 
 import numpy as np
 
+from handover import gtmr_model as gm
 from handover import ocp_terms as ot
 from handover import rotations as rot
 
@@ -18,6 +19,19 @@ def random_states(rng, m, n=N_ROTORS):
     x[:, L.gamma] = rng.uniform(2.0, 6.0, size=(m, n))
     x[:, L.psi] = rng.uniform(-np.pi, np.pi, size=m)
     return x
+
+
+def quadrotor_params(object_mass=0.25):
+    """A hand-built X quadrotor (thrust along z_B, arms at ±45°, ±135°)."""
+    angles = np.deg2rad([45.0, 135.0, -135.0, -45.0])
+    p_BR = 0.25 * np.stack([np.cos(angles), np.sin(angles), np.zeros(4)], axis=-1)
+    G_f, G_tau = gm.allocation_matrices(p_BR, np.tile([0.0, 0.0, 1.0], (4, 1)),
+                                        [1.0, -1.0, 1.0, -1.0], 0.016)
+    return gm.GtmrParams(
+        mass=1.2, inertia=np.diag([0.0096, 0.011, 0.0183]), G_f=G_f, G_tau=G_tau,
+        gamma_min=np.zeros(4), gamma_max=np.full(4, 8.0),
+        gamma_dot_min=np.full(4, -60.0), gamma_dot_max=np.full(4, 60.0),
+        p_BO=np.array([0.35, 0.0, -0.06]), object_mass=object_mass)
 
 
 def fd_jacobian(f, x, eps=1e-6):
@@ -192,6 +206,71 @@ class TestSafetyAndVisibility(unittest.TestCase):
             np.testing.assert_allclose(
                 J[i], fd_jacobian(lambda x: ot.object_in_shoulder(
                     x, p_BO, p_HtHs, R_HtHs)[0], x), atol=1e-7)
+
+
+class TestModel(unittest.TestCase):
+    def setUp(self):
+        self.rng = np.random.default_rng(3)
+        self.params = quadrotor_params()
+        self.x = random_states(self.rng, 4)
+        self.x[:, 7:13] *= 0.5
+        self.u = self.rng.normal(size=(4, 4)) * 10.0
+        self.u_h = self.rng.normal(size=(4, 4)) * 0.5
+
+    def test_combined_dynamics(self):
+        L = ot.StateLayout(4)
+        xdot = ot.combined_dynamics(self.x, self.u, self.u_h, self.params)
+        np.testing.assert_allclose(xdot[:, L.x_r], gm.gtmr_dynamics(
+            self.x[:, L.x_r], self.u, self.params))
+        np.testing.assert_allclose(xdot[:, L.x_h], self.u_h)
+        A, B = ot.combined_dynamics_jacobian(self.x, self.u, self.params)
+        for i in range(4):
+            np.testing.assert_allclose(A[i], fd_jacobian(
+                lambda x: ot.combined_dynamics(x, self.u[i], self.u_h[i], self.params),
+                self.x[i]), atol=1e-6)
+            np.testing.assert_allclose(B[i], fd_jacobian(
+                lambda u: ot.combined_dynamics(self.x[i], u, self.u_h[i], self.params),
+                self.u[i]), atol=1e-6)
+
+    def test_rk4_jacobians_match_finite_differences(self):
+        h = 0.05
+        for normalize in (False, True):
+            xn, A, B = ot.rk4_step(self.x, self.u, self.u_h, h, self.params, normalize)
+            np.testing.assert_allclose(xn, ot.rk4_step(
+                self.x, self.u, self.u_h, h, self.params, normalize, jacobian=False))
+            for i in range(4):
+                f_x = lambda x: ot.rk4_step(x, self.u[i], self.u_h[i], h, self.params,
+                                            normalize, jacobian=False)
+                f_u = lambda u: ot.rk4_step(self.x[i], u, self.u_h[i], h, self.params,
+                                            normalize, jacobian=False)
+                np.testing.assert_allclose(A[i], fd_jacobian(f_x, self.x[i]), atol=1e-6)
+                np.testing.assert_allclose(B[i], fd_jacobian(f_u, self.u[i]), atol=1e-6)
+
+    def test_rk4_is_fourth_order_and_human_is_exact(self):
+        L = ot.StateLayout(4)
+        x0, u, u_h = self.x[0], self.u[0], self.u_h[0]
+
+        def integrate(h, steps):
+            x = x0
+            for _ in range(steps):
+                x = ot.rk4_step(x, u, u_h, h, self.params, False, jacobian=False)
+            return x
+
+        fine = integrate(0.2 / 256, 256)
+        e1 = np.linalg.norm(integrate(0.1, 2) - fine)
+        e2 = np.linalg.norm(integrate(0.05, 4) - fine)
+        self.assertGreater(e1 / e2, 12.0)  # 16 for a 4th-order method
+        np.testing.assert_allclose(integrate(0.05, 4)[L.x_h], x0[L.x_h] + 0.2 * u_h,
+                                   atol=1e-12)
+
+    def test_rk4_normalization_keeps_unit_quaternion(self):
+        L = ot.StateLayout(4)
+        xn, _, _ = ot.rk4_step(self.x, self.u, self.u_h, 0.05, self.params)
+        np.testing.assert_allclose(np.linalg.norm(xn[:, L.Q_WB], axis=-1), 1.0,
+                                   atol=1e-14)
+        raw = ot.rk4_step(self.x, self.u, self.u_h, 0.05, self.params, False,
+                          jacobian=False)
+        np.testing.assert_allclose(xn, raw, atol=1e-4)  # |ω| ~ 1 rad/s here
 
 
 if __name__ == "__main__":
