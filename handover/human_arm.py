@@ -1,0 +1,665 @@
+"""The human arm of the paper (Sec. II-C.2 and III-C): a 2-link planar arm per side.
+
+Pure numpy, no Drake system. Every function broadcasts over leading axes, so the
+NMPC evaluates a whole horizon in one call, and returns exact (analytic)
+derivatives next to the values.
+
+Frames (DESIGN.md). Trunk `Ht`: the middle of the shoulder line, x forward,
+z = z_W (so y_Ht points to the person's left). Shoulder `Hs`, one per arm, at
+± half the shoulder width along y_Ht (+ left, − right): x_Hs = x_Ht,
+y_Hs = z_Ht (up), z_Hs = −y_Ht. The arm moves in the x_Hs–y_Hs plane; "the
+arm plane" coordinates below are (x_Hs, y_Hs).
+
+Joint convention (Siciliano et al., Robotics, Sec. 2.9.1): q1 is the angle of
+the upper arm from x_Hs, q2 the elbow angle (forearm relative to upper arm),
+both counter-clockwise about z_Hs. So
+
+    p = [a1 cos q1 + a2 cos(q1 + q2),  a1 sin q1 + a2 sin(q1 + q2)],
+
+the arm hangs at rest at q = (−π/2, 0), p = (0, −(a1 + a2)), and a human elbow
+flexes with q2 ≥ 0 — the "elbow-down" branch of the inverse kinematics (for a
+hand in front, the elbow lies below the shoulder–hand line).
+"""
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from handover.config import ConfigError, require
+
+GRAVITY_ACCELERATION = 9.81  # m/s^2, as in DESIGN.md (gravity −9.81 z_W)
+
+# Winter, D. A., "Biomechanics and Motor Control of Human Movement", 4th ed.,
+# Wiley 2009. Segment lengths as a fraction of the body height H: Figure 4.1
+# (after Drillis & Contini). Segment masses as a fraction of the body mass M and
+# centre-of-mass positions as a fraction of the segment length from the
+# proximal end: Table 4.1 (after Dempster).
+WINTER_UPPER_ARM_LENGTH = 0.186  # ×H, shoulder (glenohumeral) to elbow axis
+WINTER_FOREARM_LENGTH = 0.146  # ×H, elbow axis to wrist (ulnar styloid)
+WINTER_HAND_LENGTH = 0.108  # ×H, wrist to finger tip
+WINTER_SHOULDER_WIDTH = 0.259  # ×H, Figure 4.1
+WINTER_SHOULDER_HEIGHT = 0.818  # ×H, Figure 4.1
+WINTER_UPPER_ARM_MASS = 0.028  # ×M, Table 4.1 "upper arm"
+WINTER_UPPER_ARM_COM = 0.436  # ×segment length from the shoulder, Table 4.1
+WINTER_FOREARM_HAND_MASS = 0.022  # ×M, Table 4.1 "forearm and hand"
+WINTER_FOREARM_HAND_COM = 0.682  # ×(elbow–ulnar styloid length) from the elbow, Table 4.1
+
+SIDES = ("right", "left")
+
+
+def _check_side(side: str) -> None:
+    if side not in SIDES:
+        raise ConfigError("side", side, "'right' or 'left'")
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """A 2-link planar arm. Link 1 the upper arm, link 2 forearm + hand.
+
+    Validated on construction (ConfigError names the field and the value).
+
+    Attributes:
+        a1: upper-arm length, shoulder to elbow, m.
+        a2: elbow to the grasp point (the hand that receives the object), m.
+        m1: upper-arm mass, kg.
+        m2: forearm + hand mass, kg.
+        c1: upper-arm centre of mass from the shoulder, along the link, m.
+        c2: forearm + hand centre of mass from the elbow, along the link, m.
+        gravity: gravity acceleration, m/s^2.
+    """
+
+    a1: float
+    a2: float
+    m1: float
+    m2: float
+    c1: float
+    c2: float
+    gravity: float = GRAVITY_ACCELERATION
+
+    def __post_init__(self):
+        for name in ("a1", "a2", "m1", "m2", "gravity"):
+            value = getattr(self, name)
+            require(np.isfinite(value) and value > 0, f"arm.{name}", value,
+                    "a finite number > 0")
+        require(abs(self.a1 - self.a2) > 1e-3 * (self.a1 + self.a2), "arm.a2", self.a2,
+                f"a length different from a1 = {self.a1} (a1 = a2 leaves no inner "
+                "circle and the IK is singular at the shoulder)")
+        require(np.isfinite(self.c1) and 0.0 <= self.c1 <= self.a1, "arm.c1", self.c1,
+                f"a centre of mass on the upper arm, 0 <= c1 <= a1 = {self.a1}")
+        require(np.isfinite(self.c2) and 0.0 <= self.c2 <= self.a2, "arm.c2", self.c2,
+                f"a centre of mass on the forearm, 0 <= c2 <= a2 = {self.a2}")
+
+    @property
+    def reach(self) -> float:
+        """r = a1 + a2, the outer radius of the workspace, m."""
+        return self.a1 + self.a2
+
+    @property
+    def inner_radius(self) -> float:
+        """|a1 − a2|, the inner radius of the workspace, m."""
+        return abs(self.a1 - self.a2)
+
+
+def arm_params_from_anthropometry(height_m: float, mass_kg: float,
+                                  grasp_point_fraction: float = 0.5,
+                                  gravity: float = GRAVITY_ACCELERATION) -> ArmParams:
+    """The arm of a person of this height and mass, from Winter's tables.
+
+    Winter, Biomechanics and Motor Control of Human Movement, 4th ed.: lengths
+    from Figure 4.1 (× height), masses and centres of mass from Table 4.1
+    ("upper arm"; "forearm and hand", CoM 0.682 of the elbow–wrist length from
+    the elbow). The grasp point is `grasp_point_fraction` of the hand length
+    past the wrist (0.5: the middle of the palm/fingers, where a tool handle sits).
+
+    Raises:
+        ConfigError: height, mass or the fraction out of range.
+    """
+    require(np.isfinite(height_m) and 0.5 <= height_m <= 2.5, "height_m", height_m,
+            "a body height in [0.5, 2.5] m")
+    require(np.isfinite(mass_kg) and 10.0 <= mass_kg <= 300.0, "mass_kg", mass_kg,
+            "a body mass in [10, 300] kg")
+    require(np.isfinite(grasp_point_fraction) and 0.0 <= grasp_point_fraction <= 1.0,
+            "grasp_point_fraction", grasp_point_fraction, "a fraction in [0, 1]")
+    upper_arm = WINTER_UPPER_ARM_LENGTH * height_m
+    forearm = WINTER_FOREARM_LENGTH * height_m
+    hand = WINTER_HAND_LENGTH * height_m
+    return ArmParams(
+        a1=upper_arm,
+        a2=forearm + grasp_point_fraction * hand,
+        m1=WINTER_UPPER_ARM_MASS * mass_kg,
+        m2=WINTER_FOREARM_HAND_MASS * mass_kg,
+        c1=WINTER_UPPER_ARM_COM * upper_arm,
+        c2=WINTER_FOREARM_HAND_COM * forearm,
+        gravity=gravity)
+
+
+@dataclass
+class HumanBodyConfig:
+    """The coworker's anthropometry (YAML-loadable; `validate()` via load_config).
+
+    Attributes:
+        height_m: body height, m.
+        mass_kg: body mass, kg.
+        shoulder_width: distance between the two shoulder joints, m; 0 derives it
+            from the height (Winter Fig. 4.1: 0.259 × height).
+        receiving_arm: "right", "left", or "auto" (the arm on the side the robot
+            comes from, see `receiving_side`).
+        grasp_point_fraction: where the object sits in the hand, as a fraction of
+            the hand length past the wrist (sets a2).
+    """
+
+    height_m: float = 1.75
+    mass_kg: float = 75.0
+    shoulder_width: float = 0.0
+    receiving_arm: str = "right"
+    grasp_point_fraction: float = 0.5
+
+    def validate(self) -> None:
+        require(np.isfinite(self.height_m) and 0.5 <= self.height_m <= 2.5,
+                "height_m", self.height_m, "a body height in [0.5, 2.5] m")
+        require(np.isfinite(self.mass_kg) and 10.0 <= self.mass_kg <= 300.0,
+                "mass_kg", self.mass_kg, "a body mass in [10, 300] kg")
+        require(np.isfinite(self.shoulder_width) and 0.0 <= self.shoulder_width <= 1.0,
+                "shoulder_width", self.shoulder_width,
+                "0 (derived from the height) or a width in (0, 1] m")
+        require(self.receiving_arm in ("right", "left", "auto"), "receiving_arm",
+                self.receiving_arm, "'right', 'left' or 'auto'")
+        require(np.isfinite(self.grasp_point_fraction)
+                and 0.0 <= self.grasp_point_fraction <= 1.0,
+                "grasp_point_fraction", self.grasp_point_fraction, "a fraction in [0, 1]")
+
+    def shoulder_width_m(self) -> float:
+        """The configured shoulder width, or Winter's 0.259 × height, m."""
+        if self.shoulder_width > 0.0:
+            return self.shoulder_width
+        return WINTER_SHOULDER_WIDTH * self.height_m
+
+    def shoulder_height_m(self) -> float:
+        """Height of the shoulder line (the trunk frame) above the floor, m (Winter Fig. 4.1)."""
+        return WINTER_SHOULDER_HEIGHT * self.height_m
+
+    def arm(self) -> ArmParams:
+        """Both arms are the same: Winter's arm for this height and mass."""
+        self.validate()
+        return arm_params_from_anthropometry(self.height_m, self.mass_kg,
+                                             self.grasp_point_fraction)
+
+
+@dataclass
+class ErgonomicsConfig:
+    """Parameters of the ergonomic outputs y_e (eqs. (15)–(18)). YAML-loadable.
+
+    Attributes:
+        b: scaling of the handover-distance barrier y_ho (18), m (y_ho is unitless).
+        d_ref: desired handover distance d_ref of (18), m; must satisfy
+            d_g < d_ref < r (`validate_handover_distances`).
+        elbow_margin: the projection keeps the elbow angle in
+            [elbow_margin, π − elbow_margin], rad: a straight or fully folded elbow
+            is an IK singularity (dq/dp unbounded), so the outer circle used is
+            the one the hand reaches with the elbow bent by this margin.
+        projection_smoothing: width w of the smooth radial saturation onto the
+            outer circle, m (0: the exact radial projection, with a kink at the
+            circle). See `project_to_workspace`.
+        barrier_min_gap: y_ho is b/(d_ho − d_ref) for d_ho − d_ref ≥ this gap, m,
+            and its tangent line below it, so it stays finite everywhere.
+    """
+
+    b: float = 0.01
+    d_ref: float = 0.4
+    elbow_margin: float = 0.05
+    projection_smoothing: float = 0.0
+    barrier_min_gap: float = 0.01
+
+    def validate(self) -> None:
+        require(np.isfinite(self.b) and self.b > 0, "b", self.b, "a number > 0 (m)")
+        require(np.isfinite(self.d_ref) and self.d_ref > 0, "d_ref", self.d_ref,
+                "a distance > 0 (m)")
+        require(np.isfinite(self.elbow_margin) and 0.0 <= self.elbow_margin < 0.5,
+                "elbow_margin", self.elbow_margin, "an angle in [0, 0.5) rad")
+        require(np.isfinite(self.projection_smoothing)
+                and 0.0 <= self.projection_smoothing <= 0.2,
+                "projection_smoothing", self.projection_smoothing, "a width in [0, 0.2] m")
+        require(np.isfinite(self.barrier_min_gap) and self.barrier_min_gap > 0,
+                "barrier_min_gap", self.barrier_min_gap, "a distance > 0 (m)")
+
+
+def validate_handover_distances(d_g: float, d_ref: float, arm: ArmParams) -> None:
+    """The paper's requirement below (18): d_g < d_ref < r, r = a1 + a2.
+
+    Raises:
+        ConfigError: naming d_ref (or d_g) and the valid range.
+    """
+    require(np.isfinite(d_g) and d_g > 0, "d_g", d_g, "a guard distance > 0 (m)")
+    require(np.isfinite(d_ref) and d_g < d_ref < arm.reach, "d_ref", d_ref,
+            f"d_g = {d_g} < d_ref < r = a1 + a2 = {arm.reach:.4f} m")
+
+
+def receiving_side(body: HumanBodyConfig, p_HtB: np.ndarray | None = None) -> str:
+    """Which arm receives: the configured one, or for "auto" the side the robot is on.
+
+    Args:
+        body: the configuration.
+        p_HtB: the robot position in the trunk frame (needed for "auto"); y > 0 is
+            the person's left.
+    """
+    if body.receiving_arm != "auto":
+        return body.receiving_arm
+    if p_HtB is None:
+        return "right"
+    return "left" if float(np.asarray(p_HtB)[1]) > 0.0 else "right"
+
+
+# --- the shoulder frame --------------------------------------------------------
+
+# R_HtHs: columns are x_Hs = x_Ht, y_Hs = z_Ht, z_Hs = −y_Ht (DESIGN.md), both sides.
+R_HtHs = np.array([[1.0, 0.0, 0.0],
+                   [0.0, 0.0, -1.0],
+                   [0.0, 1.0, 0.0]])
+
+
+def p_HtHs(side: str, body: HumanBodyConfig) -> np.ndarray:
+    """The shoulder joint in the trunk frame: (0, ±w/2, 0), + for the left arm, m."""
+    _check_side(side)
+    half = 0.5 * body.shoulder_width_m()
+    return np.array([0.0, half if side == "left" else -half, 0.0])
+
+
+def rotation_HtHs(side: str) -> np.ndarray:
+    """R_HtHs (the same for both sides; `side` checked for symmetry of the API)."""
+    _check_side(side)
+    return R_HtHs.copy()
+
+
+def shoulder_from_trunk(p_HtO: np.ndarray, side: str,
+                        body: HumanBodyConfig) -> tuple[np.ndarray, np.ndarray]:
+    """p_HsO = R_HtHsᵀ (p_HtO − p_HtHs); (..., 3) -> (..., 3), and ∂p_HsO/∂p_HtO (3, 3)."""
+    p_HtO = np.asarray(p_HtO, dtype=float)
+    p_HsO = (p_HtO - p_HtHs(side, body)) @ R_HtHs  # row-vector form of R^T v
+    return p_HsO, R_HtHs.T.copy()
+
+
+# --- kinematics ---------------------------------------------------------------
+
+def forward_kinematics(q: np.ndarray, arm: ArmParams) -> np.ndarray:
+    """The grasp point in the arm plane (x_Hs, y_Hs); q (..., 2) -> p (..., 2), m."""
+    q = np.asarray(q, dtype=float)
+    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
+    return np.stack([arm.a1 * np.cos(q1) + arm.a2 * np.cos(q12),
+                     arm.a1 * np.sin(q1) + arm.a2 * np.sin(q12)], axis=-1)
+
+
+def elbow_position(q: np.ndarray, arm: ArmParams) -> np.ndarray:
+    """The elbow in the arm plane; q (..., 2) -> (..., 2), m."""
+    q = np.asarray(q, dtype=float)
+    return arm.a1 * np.stack([np.cos(q[..., 0]), np.sin(q[..., 0])], axis=-1)
+
+
+def arm_jacobian(q: np.ndarray, arm: ArmParams) -> np.ndarray:
+    """J_h = ∂p/∂q of the grasp point; q (..., 2) -> (..., 2, 2)."""
+    q = np.asarray(q, dtype=float)
+    s1, c1 = np.sin(q[..., 0]), np.cos(q[..., 0])
+    s12, c12 = np.sin(q[..., 0] + q[..., 1]), np.cos(q[..., 0] + q[..., 1])
+    J = np.empty(q.shape[:-1] + (2, 2))
+    J[..., 0, 0] = -arm.a1 * s1 - arm.a2 * s12
+    J[..., 0, 1] = -arm.a2 * s12
+    J[..., 1, 0] = arm.a1 * c1 + arm.a2 * c12
+    J[..., 1, 1] = arm.a2 * c12
+    return J
+
+
+class IkResult(NamedTuple):
+    q: np.ndarray  # (..., 2) joint angles, rad
+    dq_dp: np.ndarray  # (..., 2, 2)
+
+
+def inverse_kinematics(p: np.ndarray, arm: ArmParams, elbow_min: float = 0.0,
+                       elbow_max: float = np.pi) -> IkResult:
+    """Closed-form elbow-down IK of the 2-link arm, eq. (14): q_h = Φ_IK(p).
+
+    Elbow-down is q2 ∈ [0, π] (the human elbow flexes one way; for a hand in
+    front, the elbow lies below the shoulder–hand line). Siciliano et al.,
+    Sec. 2.12.1: c2 = (|p|² − a1² − a2²)/(2 a1 a2), q2 = acos(c2),
+    q1 = atan2(y, x) − atan2(a2 sin q2, a1 + a2 cos q2).
+
+    Never fails: q2 is clipped to [elbow_min, elbow_max] (points the arm cannot
+    reach get the nearest elbow angle and the right direction; FK(q) then lies
+    on the circle of that elbow angle, on the ray of p). A point at the shoulder
+    (|p| = 0) has the direction "down" (x = 0, y < 0).
+
+    Returns:
+        q (..., 2), and dq/dp (..., 2, 2): J_h(q)⁻¹ where the elbow angle is
+        free; where it is clipped (or sin q2 ≈ 0), q2 is constant and only
+        q1 = atan2(y, x) − const varies.
+    """
+    p = np.asarray(p, dtype=float)
+    x, y = p[..., 0], p[..., 1]
+    rho2 = x * x + y * y
+    at_origin = rho2 < 1e-24
+    x = np.where(at_origin, 0.0, x)
+    y = np.where(at_origin, -1e-12, y)
+    rho2 = np.where(at_origin, 1e-24, rho2)
+    c2_raw = (rho2 - arm.a1 ** 2 - arm.a2 ** 2) / (2.0 * arm.a1 * arm.a2)
+    c2_lo, c2_hi = np.cos(elbow_max), np.cos(elbow_min)
+    c2 = np.clip(c2_raw, c2_lo, c2_hi)
+    q2 = np.arccos(c2)
+    s2 = np.sin(q2)
+    q1 = np.arctan2(y, x) - np.arctan2(arm.a2 * s2, arm.a1 + arm.a2 * c2)
+    q = np.stack([q1, q2], axis=-1)
+
+    det = arm.a1 * arm.a2 * s2  # det J_h
+    free = (c2_raw > c2_lo) & (c2_raw < c2_hi) & (np.abs(det) > 1e-12) & ~at_origin
+    safe_det = np.where(free, det, 1.0)
+    s1, c1 = np.sin(q1), np.cos(q1)
+    s12, c12 = np.sin(q1 + q2), np.cos(q1 + q2)
+    dq = np.empty(p.shape[:-1] + (2, 2))
+    # J⁻¹ = adj(J)/det where the elbow is free.
+    dq[..., 0, 0] = arm.a2 * c12 / safe_det
+    dq[..., 0, 1] = arm.a2 * s12 / safe_det
+    dq[..., 1, 0] = -(arm.a1 * c1 + arm.a2 * c12) / safe_det
+    dq[..., 1, 1] = -(arm.a1 * s1 + arm.a2 * s12) / safe_det
+    # Clipped elbow: dq1/dp = ∂atan2(y, x)/∂p, dq2/dp = 0.
+    datan = np.stack([-y / rho2, x / rho2], axis=-1)
+    datan = np.where(at_origin[..., None], 0.0, datan)
+    clipped = np.zeros_like(dq)
+    clipped[..., 0, :] = datan
+    dq = np.where(free[..., None, None], dq, clipped)
+    return IkResult(q, dq)
+
+
+# --- statics ------------------------------------------------------------------
+
+def potential_energy(q: np.ndarray, arm: ArmParams) -> np.ndarray:
+    """U(q) of the two links in gravity (−y_Hs), J; q (..., 2) -> (...)."""
+    q = np.asarray(q, dtype=float)
+    y1 = arm.c1 * np.sin(q[..., 0])
+    y2 = arm.a1 * np.sin(q[..., 0]) + arm.c2 * np.sin(q[..., 0] + q[..., 1])
+    return arm.gravity * (arm.m1 * y1 + arm.m2 * y2)
+
+
+class VectorWithJacobian(NamedTuple):
+    value: np.ndarray  # (..., n)
+    jacobian: np.ndarray  # (..., n, m)
+
+
+def gravity_torques(q: np.ndarray, arm: ArmParams) -> VectorWithJacobian:
+    """G_h(q) = ∂U/∂q of eq. (6), N m, and dG_h/dq; q (..., 2) -> (..., 2), (..., 2, 2).
+
+    Gravity acts along −y_Hs (y_Hs = z_Ht = z_W), so with k1 = m1 c1 + m2 a1 and
+    k2 = m2 c2: G1 = g (k1 cos q1 + k2 cos(q1+q2)), G2 = g k2 cos(q1+q2).
+    """
+    q = np.asarray(q, dtype=float)
+    g = arm.gravity
+    k1 = arm.m1 * arm.c1 + arm.m2 * arm.a1
+    k2 = arm.m2 * arm.c2
+    s1, c1 = np.sin(q[..., 0]), np.cos(q[..., 0])
+    s12, c12 = np.sin(q[..., 0] + q[..., 1]), np.cos(q[..., 0] + q[..., 1])
+    G = np.stack([g * (k1 * c1 + k2 * c12), g * k2 * c12], axis=-1)
+    dG = np.empty(q.shape[:-1] + (2, 2))
+    dG[..., 0, 0] = -g * (k1 * s1 + k2 * s12)
+    dG[..., 0, 1] = -g * k2 * s12
+    dG[..., 1, 0] = -g * k2 * s12
+    dG[..., 1, 1] = -g * k2 * s12
+    return VectorWithJacobian(G, dG)
+
+
+def object_weight(object_mass: float, arm: ArmParams) -> np.ndarray:
+    """f_o, the object's weight in the arm plane: (0, −m_o g), N."""
+    return np.array([0.0, -float(object_mass) * arm.gravity])
+
+
+def joint_torques(q: np.ndarray, object_mass: float, arm: ArmParams) -> VectorWithJacobian:
+    """The quasi-static joint torques τ_h = G_h(q) − J_h(q)ᵀ f_o, eq. (13), and dτ_h/dq.
+
+    (6) with q̈ = q̇ = 0 (12); f_o the object's weight (0, −m_o g) at the hand.
+    q (..., 2) -> τ_h (..., 2) N m, dτ_h/dq (..., 2, 2).
+    """
+    q = np.asarray(q, dtype=float)
+    G, dG = gravity_torques(q, arm)
+    f_o = object_weight(object_mass, arm)
+    J = arm_jacobian(q, arm)
+    tau = G - np.einsum("...ji,j->...i", J, f_o)
+    # ∂(Jᵀ f_o)/∂q: with f_o = (0, f_y), (Jᵀ f_o)_i = J[1, i] f_y, and
+    # ∂J[1, 0]/∂q = J[0, :], ∂J[1, 1]/∂q = (J[0, 1], J[0, 1]).
+    f_y = f_o[1]
+    dJtf = np.empty(q.shape[:-1] + (2, 2))
+    dJtf[..., 0, :] = f_y * J[..., 0, :]
+    dJtf[..., 1, 0] = f_y * J[..., 0, 1]
+    dJtf[..., 1, 1] = f_y * J[..., 0, 1]
+    return VectorWithJacobian(tau, dG - dJtf)
+
+
+# --- the workspace ------------------------------------------------------------
+
+def workspace_radii(arm: ArmParams, elbow_margin: float = 0.0) -> tuple[float, float]:
+    """(inner, outer) radii of the annulus the hand reaches with q2 in [m, π − m], m."""
+    def radius(q2):
+        return float(np.sqrt(arm.a1 ** 2 + arm.a2 ** 2 + 2 * arm.a1 * arm.a2 * np.cos(q2)))
+    return radius(np.pi - elbow_margin), radius(elbow_margin)
+
+
+def project_to_workspace(p: np.ndarray, arm: ArmParams, elbow_margin: float = 0.0,
+                         smoothing: float = 0.0) -> VectorWithJacobian:
+    """The closest reachable point of the FRONT half-annulus (Sec. III-C.1), and its Jacobian.
+
+    Steps, each with its exact derivative:
+    1. Behind the shoulder (x < 0): x is clamped to 0, keeping the height y. The
+       paper keeps only the front half of the annulus; clamping x is the nearest
+       point of the front half-plane, is continuous across x = 0, and keeps the
+       height, so the torques still see (and can reduce) how high the object is.
+       (Mirroring to the front would reward a point behind the back as much as
+       the same point in front.)
+    2. Radially (along the ray from the shoulder) onto the annulus
+       [r_in, r_out] = `workspace_radii(arm, elbow_margin)`: a point outside
+       lands on the outer circle, a point inside the inner circle on the inner
+       circle (the inner circle is kept out by constraint (17); this clamp only
+       keeps the IK defined during infeasible solver iterates). A point exactly
+       at the shoulder goes "down", (0, −r_in).
+    3. Smoothing (smoothing = w > 0, optional): the outer clamp is replaced by a
+       C² saturation of the radius, ρ' = ρ for ρ ≤ r_out − w and
+       ρ' = r_s + w u/√(1+u²), u = (ρ − r_s)/w, r_s = r_out − w, beyond: ρ' < r_out
+       tends to r_out far away, and its slope (1+u²)^(−3/2) stays > 0, so the
+       torques keep a (small) radial gradient outside the workspace, where the
+       exact projection has none.
+
+    Args:
+        p: points in the arm plane (x_Hs, y_Hs), (..., 2), m.
+        arm: the arm.
+        elbow_margin: rad, sets the radii (see ErgonomicsConfig.elbow_margin).
+        smoothing: w, m (0 = exact projection).
+
+    Returns:
+        p_proj (..., 2) and dp_proj/dp (..., 2, 2).
+    """
+    p = np.asarray(p, dtype=float)
+    r_in, r_out = workspace_radii(arm, elbow_margin)
+    if not (0.0 <= smoothing < r_out - r_in):
+        raise ConfigError("smoothing", smoothing, f"a width in [0, {r_out - r_in:.4f}) m")
+    behind = p[..., 0] < 0.0
+    u = np.stack([np.where(behind, 0.0, p[..., 0]), p[..., 1]], axis=-1)
+    du = np.zeros(p.shape[:-1] + (2, 2))
+    du[..., 0, 0] = np.where(behind, 0.0, 1.0)
+    du[..., 1, 1] = 1.0
+
+    rho = np.linalg.norm(u, axis=-1)
+    at_origin = rho < 1e-12
+    safe_rho = np.where(at_origin, 1.0, rho)
+    n = np.where(at_origin[..., None], np.array([0.0, -1.0]), u / safe_rho[..., None])
+
+    # The radius map ρ -> ρ' and its slope.
+    r_s = r_out - smoothing
+    if smoothing > 0.0:
+        s = (rho - r_s) / smoothing
+        sat = r_s + smoothing * s / np.sqrt(1.0 + s * s)
+        dsat = (1.0 + s * s) ** -1.5
+    else:
+        sat, dsat = np.full_like(rho, r_out), np.zeros_like(rho)
+    beyond = rho > r_s
+    rho_p = np.where(beyond, sat, rho)
+    drho_p = np.where(beyond, dsat, 1.0)
+    inner = rho < r_in
+    rho_p = np.where(inner, r_in, rho_p)
+    drho_p = np.where(inner, 0.0, drho_p)
+
+    p_proj = rho_p[..., None] * n
+    # d(ρ' n)/du = ρ'(ρ) n nᵀ + (ρ'/ρ)(I − n nᵀ)
+    nnT = n[..., :, None] * n[..., None, :]
+    scale = np.where(at_origin, 0.0, rho_p / safe_rho)
+    dproj_du = drho_p[..., None, None] * nnT + scale[..., None, None] * (np.eye(2) - nnT)
+    dproj_du = np.where(at_origin[..., None, None], 0.0, dproj_du)
+    return VectorWithJacobian(p_proj, dproj_du @ du)
+
+
+def in_front_workspace(p: np.ndarray, arm: ArmParams, elbow_margin: float = 0.0) -> np.ndarray:
+    """True where p (..., 2) lies in the front half-annulus (x ≥ 0, r_in ≤ |p| ≤ r_out)."""
+    p = np.asarray(p, dtype=float)
+    r_in, r_out = workspace_radii(arm, elbow_margin)
+    rho = np.linalg.norm(p, axis=-1)
+    return (p[..., 0] >= 0.0) & (rho >= r_in) & (rho <= r_out)
+
+
+# --- the ergonomic outputs y_e ------------------------------------------------
+
+def torques_at_object(p_HsO: np.ndarray, object_mass: float, arm: ArmParams,
+                      erg: ErgonomicsConfig) -> VectorWithJacobian:
+    """τ_h for the hand at the object, eq. (15): τ_h(Φ_IK(proj(p_HsO))), and ∂τ_h/∂p_HsO.
+
+    The object (..., 3) in F_Hs is projected onto the arm plane (drop z), onto
+    the front half-annulus (`project_to_workspace`), then through the IK (14) to
+    the torques (13). Returns (..., 2) and (..., 2, 3).
+    """
+    p_HsO = np.asarray(p_HsO, dtype=float)
+    p_proj, dproj = project_to_workspace(p_HsO[..., :2], arm, erg.elbow_margin,
+                                         erg.projection_smoothing)
+    q, dq_dp = inverse_kinematics(p_proj, arm)
+    tau, dtau_dq = joint_torques(q, object_mass, arm)
+    dtau = np.zeros(p_HsO.shape[:-1] + (2, 3))
+    dtau[..., :, :2] = dtau_dq @ dq_dp @ dproj
+    return VectorWithJacobian(tau, dtau)
+
+
+def y_z(p_HsO: np.ndarray) -> VectorWithJacobian:
+    """y_z = z of p_HsO, the object's distance to the arm plane, eq. (16); (...,), (..., 3)."""
+    p_HsO = np.asarray(p_HsO, dtype=float)
+    grad = np.zeros(p_HsO.shape)
+    grad[..., 2] = 1.0
+    return VectorWithJacobian(p_HsO[..., 2].copy(), grad)
+
+
+def handover_distance(p_HsO: np.ndarray) -> VectorWithJacobian:
+    """d_ho, the horizontal distance from the object to the y_Hs axis (the vertical
+    line through the shoulder): √(x² + z²) in F_Hs, m, and its gradient (..., 3).
+
+    On the axis itself the gradient is set to 0 (the distance has no gradient there).
+    """
+    p_HsO = np.asarray(p_HsO, dtype=float)
+    d = np.hypot(p_HsO[..., 0], p_HsO[..., 2])
+    safe = np.where(d > 1e-12, d, 1.0)
+    grad = np.stack([p_HsO[..., 0] / safe, np.zeros_like(d), p_HsO[..., 2] / safe], axis=-1)
+    grad = np.where((d > 1e-12)[..., None], grad, 0.0)
+    return VectorWithJacobian(d, grad)
+
+
+def y_ho(p_HsO: np.ndarray, erg: ErgonomicsConfig) -> VectorWithJacobian:
+    """The handover-distance barrier y_ho = b / (d_ho − d_ref), eq. (18); (...,), (..., 3).
+
+    Minimizing y_ho² keeps d_ho > d_ref (it grows without bound as d_ho → d_ref
+    from above) while the torques pull the object in. Domain: d_ho > d_ref.
+    Because the NMPC evaluates it along whole trajectories, it stays finite
+    everywhere: for a gap e = d_ho − d_ref below δ = erg.barrier_min_gap it is
+    the tangent line at δ, y_ho = b/δ − b/δ² (e − δ) (C¹, still decreasing in e,
+    so its square keeps pushing the object out; at e = 0 it is 2b/δ).
+    """
+    d, dd = handover_distance(p_HsO)
+    e = d - erg.d_ref
+    delta = erg.barrier_min_gap
+    inside = e >= delta
+    safe_e = np.where(inside, e, delta)
+    value = np.where(inside, erg.b / safe_e, erg.b / delta - erg.b / delta ** 2 * (e - delta))
+    slope = np.where(inside, -erg.b / safe_e ** 2, -erg.b / delta ** 2)
+    return VectorWithJacobian(value, slope[..., None] * dd)
+
+
+def ergonomic_outputs(p_HsO: np.ndarray, object_mass: float, arm: ArmParams,
+                      erg: ErgonomicsConfig) -> VectorWithJacobian:
+    """y_e = [τ_h (2), y_z, y_ho] of eq. (22d), from eqs. (15), (16), (18), and ∂y_e/∂p_HsO.
+
+    Args:
+        p_HsO: the object in the receiving arm's shoulder frame, (..., 3), m.
+        object_mass: m_o, kg.
+        arm: the arm.
+        erg: the ergonomics parameters.
+
+    Returns:
+        y_e (..., 4) and ∂y_e/∂p_HsO (..., 4, 3). Finite for every finite input.
+    """
+    p_HsO = np.asarray(p_HsO, dtype=float)
+    tau, dtau = torques_at_object(p_HsO, object_mass, arm, erg)
+    z, dz = y_z(p_HsO)
+    ho, dho = y_ho(p_HsO, erg)
+    value = np.concatenate([tau, z[..., None], ho[..., None]], axis=-1)
+    jac = np.concatenate([dtau, dz[..., None, :], dho[..., None, :]], axis=-2)
+    return VectorWithJacobian(value, jac)
+
+
+def c_ho(p_HsO: np.ndarray) -> VectorWithJacobian:
+    """c_ho = x² + y² of p_HsO (the squared norm in the arm plane), eq. (17).
+
+    The constraint is c_ho ≥ (a1 − a2)² (`c_ho_lower_bound`). Returns (...,), (..., 3).
+    """
+    p_HsO = np.asarray(p_HsO, dtype=float)
+    value = p_HsO[..., 0] ** 2 + p_HsO[..., 1] ** 2
+    grad = np.stack([2 * p_HsO[..., 0], 2 * p_HsO[..., 1], np.zeros(value.shape)], axis=-1)
+    return VectorWithJacobian(value, grad)
+
+
+def c_ho_lower_bound(arm: ArmParams) -> float:
+    """(a1 − a2)², the lower bound of constraint (17), m²."""
+    return (arm.a1 - arm.a2) ** 2
+
+
+# --- the torque map of Fig. 6 -------------------------------------------------
+
+@dataclass(frozen=True)
+class TorqueMap:
+    """Σ|τ_h| over a grid of the arm plane (Fig. 6's colour map).
+
+    Attributes:
+        x: (nx,) grid abscissae along x_Hs, m.
+        y: (ny,) grid ordinates along y_Hs, m.
+        total: (ny, nx) Σ|τ_h| at the projected point, N m (rows are y).
+        reachable: (ny, nx) True where the point itself is in the front half-annulus.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    total: np.ndarray
+    reachable: np.ndarray
+
+
+def torque_map(arm: ArmParams, object_mass: float, x_range=(0.0, None), y_range=(None, None),
+               resolution: float = 0.01) -> TorqueMap:
+    """Σ|τ_h| (|τ1| + |τ2|, eq. (13) at the elbow-down IK) over a grid of the arm plane.
+
+    Args:
+        arm: the arm.
+        object_mass: m_o, kg.
+        x_range, y_range: (min, max) in m; None entries default to ±(a1 + a2)
+            (x from 0: the front half).
+        resolution: grid step, m.
+    """
+    r = arm.reach
+    x0 = 0.0 if x_range[0] is None else x_range[0]
+    x1 = r if x_range[1] is None else x_range[1]
+    y0 = -r if y_range[0] is None else y_range[0]
+    y1 = r if y_range[1] is None else y_range[1]
+    if not (resolution > 0):
+        raise ConfigError("resolution", resolution, "a grid step > 0 (m)")
+    x = np.arange(x0, x1 + 0.5 * resolution, resolution)
+    y = np.arange(y0, y1 + 0.5 * resolution, resolution)
+    P = np.stack(np.meshgrid(x, y), axis=-1)
+    p_proj, _ = project_to_workspace(P, arm)
+    q, _ = inverse_kinematics(p_proj, arm)
+    tau, _ = joint_torques(q, object_mass, arm)
+    return TorqueMap(x, y, np.abs(tau).sum(axis=-1), in_front_workspace(P, arm))
+
