@@ -1,0 +1,179 @@
+import unittest
+
+import numpy as np
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+
+from handover.config import ConfigError
+from handover.gtmr_model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, allocation_matrices,
+                                 gamma_slice, gtmr_dynamics, hover_state, state_size)
+from handover.robot_estimator import (AddRobotStateEstimation, RobotEstimator,
+                                      RobotEstimatorConfig, quat_log_B, select_estimate)
+from handover.robot_sensors import RobotSensorsConfig
+from handover.rotations import quat_conjugate, quat_multiply
+
+
+def quad_params() -> GtmrParams:
+    """A 1.5 kg collinear quadrotor in X layout, built by hand for these tests."""
+    d = 0.2 / np.sqrt(2.0)
+    p_BR = np.array([[d, -d, 0], [d, d, 0], [-d, d, 0], [-d, -d, 0]])
+    G_f, G_tau = allocation_matrices(p_BR, np.tile([0.0, 0.0, 1.0], (4, 1)),
+                                     spin=[1, -1, 1, -1], drag_to_thrust=0.016)
+    return GtmrParams(mass=1.5, inertia=np.diag([0.02, 0.02, 0.04]), G_f=G_f,
+                      G_tau=G_tau, gamma_min=np.zeros(4), gamma_max=np.full(4, 15.0),
+                      gamma_dot_min=np.full(4, -200.0),
+                      gamma_dot_max=np.full(4, 200.0))
+
+
+class ModelPlant(LeafSystem):
+    """Stand-in for GtmrPlant (not yet in the tree): ẋ = gtmr_dynamics(x, u)."""
+
+    def __init__(self, params, x0):
+        super().__init__()
+        self._params = params
+        index = self.DeclareContinuousState(BasicVector(x0))
+        self.DeclareVectorInputPort("u_r", params.n)
+        self.DeclareStateOutputPort("state", index)
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        x = context.get_continuous_state_vector().CopyToVector()
+        u = self.get_input_port().Eval(context)
+        derivatives.get_mutable_vector().SetFromVector(gtmr_dynamics(x, u, self._params))
+
+
+def doublet(t, t0, T):
+    """A torque doublet over [t0, t0 + 2T]: sin, then -sin; and its derivative.
+
+    Its angular rate returns to 0 after T and the angle after 2T.
+    """
+    s = (t - t0) / T
+    if 0.0 <= s < 1.0:
+        return np.sin(2 * np.pi * s), 2 * np.pi / T * np.cos(2 * np.pi * s)
+    if 1.0 <= s < 2.0:
+        return -np.sin(2 * np.pi * s), -2 * np.pi / T * np.cos(2 * np.pi * s)
+    return 0.0, 0.0
+
+
+class Manoeuvre(LeafSystem):
+    """u_r = γ̇ of an open-loop manoeuvre from hover: 1 s hover, a yaw swing
+    (±0.5 rad), roll and pitch doublets out and back (±0.3 rad, each pair
+    returning the speed to ~0), under a climb-and-stop.
+
+    γ(t) = γ_hover + A⁺ Δw(t) with Δw the body-wrench change [f (3), τ (3)],
+    so u = A⁺ Δẇ(t).
+    """
+
+    T = 0.75  # s, half a doublet
+
+    def __init__(self, params):
+        super().__init__()
+        self._pinv = np.linalg.pinv(params.allocation)
+        J = np.diag(params.inertia)
+        # Torque amplitude of a doublet turning by `angle`: angle = A T²/(2π J).
+        self._amp = 2 * np.pi * J / self.T**2
+        self.DeclareVectorOutputPort("u_r", params.n, self._calc)
+
+    def wrench_rate(self, t):
+        T, dw = self.T, np.zeros(6)
+        for t0, axis, angle in ((1.0, 2, 0.5), (3.0, 0, 0.3), (3.0 + 2 * T, 0, -0.3),
+                                (3.0 + 4 * T, 1, 0.3), (3.0 + 6 * T, 1, -0.3)):
+            _, d = doublet(t, t0, T)
+            dw[3 + axis] += angle * self._amp[axis] * d
+        _, d = doublet(t, 1.0, 4.0)
+        dw[2] += 0.75 * d   # N: up 0.5 m/s², then as much down
+        return dw
+
+    def _calc(self, context, output):
+        output.SetFromVector(self._pinv @ self.wrench_rate(context.get_time()))
+
+
+def run_estimation(seed, source="estimated", t_final=10.0):
+    params = quad_params()
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(ModelPlant(params, hover_state(params, (0, 0, 1.0))))
+    manoeuvre = builder.AddSystem(Manoeuvre(params))
+    builder.Connect(manoeuvre.get_output_port(), plant.get_input_port())
+    parts = AddRobotStateEstimation(builder, plant.get_output_port(), params,
+                                    sensors_config=RobotSensorsConfig(random_seed=seed),
+                                    source=source)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    # The truth's accuracy does not matter here (the sensors sample whatever
+    # the plant integrates); a fixed 1 ms RK2 keeps the test fast.
+    ResetIntegratorFromFlags(simulator, "runge_kutta2", 1e-3)
+    context = simulator.get_mutable_context()
+    truth, estimate = [], []
+    for k in range(1, int(t_final * 100) + 1):   # compare at 100 Hz
+        simulator.AdvanceTo(k / 100.0)
+        truth.append(plant.get_output_port().Eval(plant.GetMyContextFromRoot(context)))
+        estimate.append(parts["x_r"].Eval(
+            parts["x_r"].get_system().GetMyContextFromRoot(context)))
+    return np.array(truth), np.array(estimate), parts
+
+
+def attitude_errors(q_true, q_est):
+    return np.array([np.linalg.norm(quat_log_B(quat_multiply(quat_conjugate(a), b)))
+                     for a, b in zip(q_true, q_est)])
+
+
+class TestRobotEstimator(unittest.TestCase):
+    def test_hover_and_manoeuvre_rmse(self):
+        truth, est, parts = run_estimation(seed=5)
+        # The manoeuvre is not trivial: tilts of ~0.3 rad, speeds of m/s.
+        tilt = np.degrees(attitude_errors(np.tile([1.0, 0, 0, 0], (len(truth), 1)),
+                                          truth[:, Q_WB]))
+        self.assertGreater(tilt.max(), 15.0)
+        self.assertGreater(np.abs(truth[:, V_WB]).max(), 0.5)
+        e_p = np.linalg.norm(est[:, P_WB] - truth[:, P_WB], axis=1)
+        e_th = attitude_errors(truth[:, Q_WB], est[:, Q_WB])
+        rmse_p = np.sqrt(np.mean(e_p**2))
+        rmse_th = np.degrees(np.sqrt(np.mean(e_th**2)))
+        print(f"robot estimator: position RMSE {1000 * rmse_p:.2f} mm, "
+              f"attitude RMSE {rmse_th:.3f} deg, max {1000 * e_p.max():.1f} mm, "
+              f"{np.degrees(e_th.max()):.2f} deg")
+        self.assertLessEqual(rmse_p, 0.01)
+        self.assertLessEqual(rmse_th, 1.0)
+        # The filter beats raw mocap (σ 0.03 rad ≈ 2.98° RMS over 3 axes).
+        self.assertLess(rmse_th, 1.0)
+        e_v = np.linalg.norm(est[:, V_WB] - truth[:, V_WB], axis=1)
+        self.assertLess(np.sqrt(np.mean(e_v**2)), 0.05)
+        np.testing.assert_allclose(est[:, W_BB], truth[:, W_BB], atol=5 * 0.02 + 0.02)
+        # γ is the rotor measurement held over its 10 ms period (+ one 2 ms
+        # filter tick): off by at most what γ changes in 12 ms.
+        gamma = truth[:, gamma_slice(4)]
+        change_10ms = np.abs(np.diff(gamma, axis=0)).max()  # truth logged at 100 Hz
+        np.testing.assert_array_less(np.abs(est[:, gamma_slice(4)] - gamma),
+                                     1.2 * change_10ms + 1e-9)
+        np.testing.assert_allclose(np.linalg.norm(est[:, Q_WB], axis=1), 1.0, atol=1e-9)
+
+    def test_ground_truth_switch(self):
+        truth, est, parts = run_estimation(seed=5, source="ground_truth", t_final=0.5)
+        np.testing.assert_array_equal(truth, est)
+        self.assertEqual(parts["x_r"].get_name(), "state")
+        with self.assertRaises(ConfigError) as cm:
+            select_estimate("truth", ground_truth=parts["x_r"],
+                            estimated=parts["estimator"].get_state_output_port())
+        self.assertEqual(cm.exception.field, "estimate_source")
+
+    def test_repeatable(self):
+        _, a, _ = run_estimation(seed=1, t_final=0.3)
+        _, b, _ = run_estimation(seed=1, t_final=0.3)
+        _, c, _ = run_estimation(seed=2, t_final=0.3)
+        np.testing.assert_array_equal(a, b)
+        self.assertFalse(np.allclose(a, c))
+
+    def test_quat_log(self):
+        theta = np.array([0.3, -1.2, 2.0])
+        angle = np.linalg.norm(theta)
+        q = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * theta / angle])
+        np.testing.assert_allclose(quat_log_B(q), theta, atol=1e-12)
+        np.testing.assert_allclose(quat_log_B(-q), theta, atol=1e-12)
+
+    def test_config_error(self):
+        with self.assertRaises(ConfigError) as cm:
+            RobotEstimator(quad_params(), RobotEstimatorConfig(gyro_sigma=0.0))
+        self.assertEqual(cm.exception.field, "gyro_sigma")
+
+
+if __name__ == "__main__":
+    unittest.main()
