@@ -1,0 +1,484 @@
+"""The walking coworker, eqs. (4)–(5), and where their input u_h comes from.
+
+- `HumanWalker`: continuous state x_h = [p_WHt (3), ψ_Ht] (4), dynamics
+  x_h' = u_h = [v_WHt (3), Ω_ψ] (5), roll and pitch zero.
+- `HumanScript` + `ScriptedHumanInput`: a scenario's scripted u_h(t), from
+  segments of constant velocity and yaw rate and/or waypoints with a speed.
+- `LiveHumanInput`: a person drives the coworker from the Meshcat page, with a
+  gamepad (`Meshcat.GetGamepad`) or on-page sliders, as the paper's human is
+  driven by a joystick.
+"""
+
+import logging
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from pydrake.common.containers import namedview
+from pydrake.common.value import Value
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from handover.config import require
+from handover.rotations import wrap_angle
+
+logger = logging.getLogger(__name__)
+
+HumanState = namedview("HumanState", ["x", "y", "z", "psi"])  # p_WHt (m), ψ_Ht (rad)
+HumanInput = namedview("HumanInput", ["vx", "vy", "vz", "yaw_rate"])  # v_WHt (m/s), Ω_ψ (rad/s)
+STATE_SIZE = 4
+P_WHT = slice(0, 3)
+PSI = 3
+
+
+class HumanWalker(LeafSystem):
+    """The human trunk's constant-velocity model, eqs. (4)–(5): x_h' = u_h.
+
+    .. pydrake_system::
+
+        name: HumanWalker
+        input_ports:
+        - u_h
+        output_ports:
+        - state
+        - velocity
+        - pose
+
+    `state` is x_h = [p_WHt, ψ_Ht]; `velocity` is the true u_h at that time (the
+    input, passed through); `pose` is X_WHt (a RigidTransform, roll = pitch = 0).
+
+    Args:
+        initial_state: x_h at the default context, (4,): [x, y, z (m), ψ (rad)].
+    """
+
+    def __init__(self, initial_state=(0.0, 0.0, 1.43, 0.0)):
+        super().__init__()
+        x0 = np.asarray(initial_state, dtype=float)
+        require(x0.shape == (STATE_SIZE,) and np.all(np.isfinite(x0)), "initial_state",
+                initial_state, "4 finite numbers [x, y, z (m), psi (rad)]")
+        self._state_index = self.DeclareContinuousState(BasicVector(x0))
+        self._u_port = self.DeclareVectorInputPort("u_h", STATE_SIZE)
+        self._state_port = self.DeclareStateOutputPort("state", self._state_index)
+        self._velocity_port = self.DeclareVectorOutputPort(
+            "velocity", STATE_SIZE, self._calc_velocity,
+            prerequisites_of_calc={self.input_port_ticket(self._u_port.get_index())})
+        self._pose_port = self.DeclareAbstractOutputPort(
+            "pose", lambda: Value(RigidTransform()), self._calc_pose,
+            prerequisites_of_calc={self.all_state_ticket()})
+
+    def get_u_input_port(self):
+        return self._u_port
+
+    def get_state_output_port(self):
+        return self._state_port
+
+    def get_velocity_output_port(self):
+        return self._velocity_port
+
+    def get_pose_output_port(self):
+        return self._pose_port
+
+    def set_state(self, context, x_h) -> None:
+        """Sets x_h = [p_WHt, ψ_Ht] in `context`."""
+        context.SetContinuousState(np.asarray(x_h, dtype=float))
+
+    def _u(self, context) -> np.ndarray:
+        if not self._u_port.HasValue(context):
+            return np.zeros(STATE_SIZE)
+        return self._u_port.Eval(context)
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        # (5): the derivative of x_h is the input, nothing else.
+        derivatives.get_mutable_vector().SetFromVector(self._u(context))
+
+    def _calc_velocity(self, context, output):
+        output.SetFromVector(self._u(context))
+
+    def _calc_pose(self, context, output):
+        x = HumanState(context.get_continuous_state_vector().CopyToVector())
+        output.set_value(RigidTransform(RotationMatrix.MakeZRotation(x.psi),
+                                        [x.x, x.y, x.z]))
+
+
+# --- scripted motion ----------------------------------------------------------
+
+@dataclass
+class HumanMotionSegment:
+    """A stretch of constant input.
+
+    Attributes:
+        duration: s.
+        velocity: v_Ht, m/s, 3 numbers. In "world": (x_W, y_W, z_W). In "trunk":
+            (forward, left, up) along the trunk's current axes, which turn with
+            the yaw rate during the segment (walking on an arc).
+        frame: "world" or "trunk".
+        yaw_rate: Ω_ψ, rad/s.
+    """
+
+    duration: float = 1.0
+    velocity: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    frame: str = "world"
+    yaw_rate: float = 0.0
+
+    def validate(self) -> None:
+        require(np.isfinite(self.duration) and self.duration >= 0, "duration",
+                self.duration, "a duration >= 0 s")
+        require(len(self.velocity) == 3 and all(np.isfinite(self.velocity)), "velocity",
+                self.velocity, "3 finite numbers (m/s)")
+        require(float(np.linalg.norm(self.velocity)) <= 3.0, "velocity", self.velocity,
+                "a walking speed <= 3 m/s")
+        require(self.frame in ("world", "trunk"), "frame", self.frame, "'world' or 'trunk'")
+        require(np.isfinite(self.yaw_rate) and abs(self.yaw_rate) <= 5.0, "yaw_rate",
+                self.yaw_rate, "a yaw rate in [-5, 5] rad/s")
+
+
+@dataclass
+class HumanWaypoint:
+    """Walk in a straight line to a point, at a speed.
+
+    Attributes:
+        position: [x, y] in W, m.
+        speed: walking speed, m/s.
+        wait: standing still before leaving for this waypoint, s.
+        face_direction: first turn in place (at the script's turn_rate) to face
+            the walking direction, as people walk forward; False: walk sideways
+            or backwards with the current yaw, as (5) allows.
+        final_yaw: after arriving, turn in place to this yaw (rad); null keeps it.
+    """
+
+    position: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    speed: float = 1.0
+    wait: float = 0.0
+    face_direction: bool = True
+    final_yaw: float | None = None
+
+    def validate(self) -> None:
+        require(len(self.position) == 2 and all(np.isfinite(self.position)), "position",
+                self.position, "[x, y] finite (m)")
+        require(np.isfinite(self.speed) and 0.0 < self.speed <= 3.0, "speed", self.speed,
+                "a walking speed in (0, 3] m/s")
+        require(np.isfinite(self.wait) and self.wait >= 0, "wait", self.wait, "a time >= 0 s")
+        require(self.final_yaw is None or np.isfinite(self.final_yaw), "final_yaw",
+                self.final_yaw, "a finite angle (rad) or null")
+
+
+@dataclass
+class HumanScript:
+    """The scripted motion of the coworker (YAML-loadable, validated).
+
+    The segments run first, then the waypoints; after the last the person
+    stands still. Everything is open loop in time, from the initial pose here
+    (the walker must start there: `initial_state(z)`).
+
+    Attributes:
+        initial_position: [x, y] of the trunk in W at t = 0, m.
+        initial_yaw: ψ_Ht at t = 0, rad.
+        turn_rate: rate of the in-place turns of the waypoints, rad/s.
+        segments: constant-input stretches.
+        waypoints: points to walk to, in order.
+    """
+
+    initial_position: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    initial_yaw: float = 0.0
+    turn_rate: float = 1.0
+    segments: list[HumanMotionSegment] = field(default_factory=list)
+    waypoints: list[HumanWaypoint] = field(default_factory=list)
+
+    def validate(self) -> None:
+        require(len(self.initial_position) == 2 and all(np.isfinite(self.initial_position)),
+                "initial_position", self.initial_position, "[x, y] finite (m)")
+        require(np.isfinite(self.initial_yaw), "initial_yaw", self.initial_yaw,
+                "a finite angle (rad)")
+        require(np.isfinite(self.turn_rate) and 0.0 < self.turn_rate <= 5.0, "turn_rate",
+                self.turn_rate, "a rate in (0, 5] rad/s")
+
+    def initial_state(self, z: float) -> np.ndarray:
+        """x_h(0) = [x, y, z, ψ] with the trunk at height z (the shoulder height), m."""
+        return np.array([*self.initial_position, z, self.initial_yaw], dtype=float)
+
+
+class _Piece(NamedTuple):
+    t0: float
+    t1: float
+    x0: np.ndarray  # x_h at t0
+    velocity: np.ndarray  # (3,) in `frame`
+    trunk_frame: bool
+    yaw_rate: float
+
+
+class HumanProfile:
+    """A compiled `HumanScript`: u_h(t) and x_h(t) in closed form.
+
+    Pieces of constant input; a trunk-frame velocity with a yaw rate integrates
+    to an arc, exactly.
+    """
+
+    def __init__(self, script: HumanScript, z0: float):
+        script.validate()
+        for s in script.segments:
+            s.validate()
+        for w in script.waypoints:
+            w.validate()
+        self.waypoint_arrivals: list[tuple[float, np.ndarray]] = []
+        self._pieces: list[_Piece] = []
+        self._t = 0.0
+        self._x = script.initial_state(z0)
+        for s in script.segments:
+            self._add(s.duration, s.velocity, s.frame == "trunk", s.yaw_rate)
+        for w in script.waypoints:
+            if w.wait > 0:
+                self._add(w.wait, [0, 0, 0], False, 0.0)
+            delta = np.asarray(w.position, dtype=float) - self._x[:2]
+            dist = float(np.linalg.norm(delta))
+            if dist > 1e-9:
+                if w.face_direction:
+                    self._turn_to(np.arctan2(delta[1], delta[0]), script.turn_rate)
+                    delta = np.asarray(w.position, dtype=float) - self._x[:2]
+                v = np.array([*(delta / dist * w.speed), 0.0])
+                self._add(dist / w.speed, v, False, 0.0)
+                self._x[:2] = w.position  # remove round-off from the closed form
+            self.waypoint_arrivals.append((self._t, self._x.copy()))
+            if w.final_yaw is not None:
+                self._turn_to(w.final_yaw, script.turn_rate)
+        self.end_time = self._t
+        self.final_state = self._x.copy()
+
+    def _turn_to(self, yaw: float, rate: float) -> None:
+        dpsi = float(wrap_angle(yaw - self._x[PSI]))
+        if abs(dpsi) > 1e-12:
+            self._add(abs(dpsi) / rate, [0, 0, 0], False, np.sign(dpsi) * rate)
+
+    def _add(self, duration, velocity, trunk_frame, yaw_rate) -> None:
+        if duration <= 0:
+            return
+        piece = _Piece(self._t, self._t + duration, self._x.copy(),
+                       np.asarray(velocity, dtype=float), bool(trunk_frame), float(yaw_rate))
+        self._pieces.append(piece)
+        self._x = self._state_in(piece, duration)
+        self._t = piece.t1
+
+    @staticmethod
+    def _state_in(piece: _Piece, tau: float) -> np.ndarray:
+        x0, v, w = piece.x0, piece.velocity, piece.yaw_rate
+        x = x0.copy()
+        psi0 = x0[PSI]
+        x[PSI] = psi0 + w * tau
+        if not piece.trunk_frame:
+            x[P_WHT] += v * tau
+            return x
+        # ∫ R_z(ψ0 + w s) ds over [0, τ] applied to the trunk-frame velocity.
+        if abs(w) < 1e-9:
+            Ic, Is = tau * np.cos(psi0), tau * np.sin(psi0)
+        else:
+            Ic = (np.sin(psi0 + w * tau) - np.sin(psi0)) / w
+            Is = -(np.cos(psi0 + w * tau) - np.cos(psi0)) / w
+        x[0] += v[0] * Ic - v[1] * Is
+        x[1] += v[0] * Is + v[1] * Ic
+        x[2] += v[2] * tau
+        return x
+
+    def _piece_at(self, t: float) -> _Piece | None:
+        for p in self._pieces:
+            if p.t0 <= t < p.t1:
+                return p
+        return None
+
+    def u_h(self, t: float) -> np.ndarray:
+        """u_h(t) = [v_WHt, Ω_ψ] (world frame); zero before 0 and after the end."""
+        p = self._piece_at(t)
+        if p is None:
+            return np.zeros(STATE_SIZE)
+        v = p.velocity
+        if p.trunk_frame:
+            psi = p.x0[PSI] + p.yaw_rate * (t - p.t0)
+            c, s = np.cos(psi), np.sin(psi)
+            v = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+        return np.array([*v, p.yaw_rate])
+
+    def x_h(self, t: float) -> np.ndarray:
+        """x_h(t) of the script, in closed form."""
+        if not self._pieces or t < 0:
+            return self._pieces[0].x0.copy() if self._pieces else self.final_state.copy()
+        p = self._piece_at(t)
+        if p is None:
+            return self.final_state.copy()
+        return self._state_in(p, t - p.t0)
+
+    @property
+    def breakpoints(self) -> list[float]:
+        """The times where u_h jumps, s (for simulations that want to step on them)."""
+        return [p.t0 for p in self._pieces] + [self.end_time]
+
+
+class ScriptedHumanInput(LeafSystem):
+    """u_h(t) from a `HumanScript` (open loop in time).
+
+    .. pydrake_system::
+
+        name: ScriptedHumanInput
+        output_ports:
+        - u_h
+        - scripted_state
+
+    `scripted_state` is the script's own x_h(t) (closed form), for checks and plots.
+
+    Args:
+        script: the script.
+        z0: the trunk height, m (the body's shoulder height).
+    """
+
+    def __init__(self, script: HumanScript, z0: float):
+        super().__init__()
+        self.profile = HumanProfile(script, z0)
+        self._u_port = self.DeclareVectorOutputPort(
+            "u_h", STATE_SIZE, lambda c, o: o.SetFromVector(self.profile.u_h(c.get_time())),
+            prerequisites_of_calc={self.time_ticket()})
+        self._x_port = self.DeclareVectorOutputPort(
+            "scripted_state", STATE_SIZE,
+            lambda c, o: o.SetFromVector(self.profile.x_h(c.get_time())),
+            prerequisites_of_calc={self.time_ticket()})
+
+    def get_u_output_port(self):
+        return self._u_port
+
+    def get_scripted_state_output_port(self):
+        return self._x_port
+
+    def initial_state(self) -> np.ndarray:
+        return self.profile.x_h(0.0)
+
+
+# --- live input from the Meshcat page ------------------------------------------
+
+@dataclass
+class LiveInputConfig:
+    """Live driving of the coworker (YAML-loadable).
+
+    Attributes:
+        max_speed: speed at full stick / slider, m/s.
+        max_yaw_rate: yaw rate at full stick / slider, rad/s.
+        deadzone: stick values below this magnitude read as 0.
+        period: how often the page is read, s.
+        sliders: add on-page sliders (forward, left, yaw rate) and a stop button.
+    """
+
+    max_speed: float = 1.2
+    max_yaw_rate: float = 1.0
+    deadzone: float = 0.1
+    period: float = 0.02
+    sliders: bool = True
+
+    def validate(self) -> None:
+        require(np.isfinite(self.max_speed) and 0 < self.max_speed <= 3, "max_speed",
+                self.max_speed, "a speed in (0, 3] m/s")
+        require(np.isfinite(self.max_yaw_rate) and 0 < self.max_yaw_rate <= 5,
+                "max_yaw_rate", self.max_yaw_rate, "a rate in (0, 5] rad/s")
+        require(0 <= self.deadzone < 1, "deadzone", self.deadzone, "a value in [0, 1)")
+        require(np.isfinite(self.period) and 0 < self.period <= 0.5, "period", self.period,
+                "a period in (0, 0.5] s")
+
+
+class LiveHumanInput(LeafSystem):
+    """u_h from a gamepad on the Meshcat page, or from on-page sliders.
+
+    Gamepad (standard mapping): left stick up/down = forward/backward, left
+    stick left/right = sideways, right stick left/right = turn. Velocities are
+    in the trunk frame and rotated to the world with the walker's yaw. With no
+    gamepad connected, the sliders (if any) are read; with neither, u_h = 0.
+
+    .. pydrake_system::
+
+        name: LiveHumanInput
+        input_ports:
+        - state
+        output_ports:
+        - u_h
+
+    Args:
+        meshcat: the Meshcat instance whose page drives the person.
+        config: speeds, deadzone, period.
+    """
+
+    SLIDERS = ("human forward (m/s)", "human left (m/s)", "human yaw rate (rad/s)")
+    STOP_BUTTON = "Stop the human"
+
+    def __init__(self, meshcat, config: LiveInputConfig | None = None):
+        super().__init__()
+        self._meshcat = meshcat
+        self._config = config or LiveInputConfig()
+        self._config.validate()
+        c = self._config
+        if c.sliders:
+            for name, top in zip(self.SLIDERS, (c.max_speed, c.max_speed, c.max_yaw_rate)):
+                meshcat.AddSlider(name, -top, top, top / 50.0, 0.0)
+            meshcat.AddButton(self.STOP_BUTTON)
+        self._stop_clicks = 0
+        # The command in the trunk frame: forward, left (m/s), yaw rate (rad/s).
+        self._command_index = self.DeclareDiscreteState(3)
+        self.DeclarePeriodicDiscreteUpdateEvent(c.period, 0.0, self._read_page)
+        self._state_port = self.DeclareVectorInputPort("state", STATE_SIZE)
+        self._u_port = self.DeclareVectorOutputPort("u_h", STATE_SIZE, self._calc_u)
+
+    def get_state_input_port(self):
+        return self._state_port
+
+    def get_u_output_port(self):
+        return self._u_port
+
+    def _stick(self, value: float) -> float:
+        value = float(np.clip(value, -1.0, 1.0))
+        dz = self._config.deadzone
+        if abs(value) <= dz:
+            return 0.0
+        return np.sign(value) * (abs(value) - dz) / (1.0 - dz)
+
+    def command_from_page(self) -> np.ndarray:
+        """[forward, left, yaw rate] from the gamepad, else the sliders, else zeros."""
+        c = self._config
+        try:
+            pad = self._meshcat.GetGamepad()
+            if pad.index is not None and len(pad.axes) >= 3:
+                axes = list(pad.axes)
+                return np.array([-self._stick(axes[1]) * c.max_speed,
+                                 -self._stick(axes[0]) * c.max_speed,
+                                 -self._stick(axes[2]) * c.max_yaw_rate])
+            if c.sliders:
+                clicks = self._meshcat.GetButtonClicks(self.STOP_BUTTON)
+                if clicks != self._stop_clicks:
+                    self._stop_clicks = clicks
+                    for name in self.SLIDERS:
+                        self._meshcat.SetSliderValue(name, 0.0)
+                return np.array([self._meshcat.GetSliderValue(n) for n in self.SLIDERS])
+        except RuntimeError as e:  # a slider deleted by someone else: stand still
+            logger.warning("live human input unreadable (%s); standing still", e)
+        return np.zeros(3)
+
+    def _read_page(self, context, discrete_state):
+        command = self.command_from_page()
+        if not np.all(np.isfinite(command)):
+            command = np.zeros(3)
+        discrete_state.set_value(self._command_index, command)
+
+    def _calc_u(self, context, output):
+        forward, left, yaw_rate = context.get_discrete_state(self._command_index).value()
+        psi = self._state_port.Eval(context)[PSI] if self._state_port.HasValue(context) else 0.0
+        c, s = np.cos(psi), np.sin(psi)
+        output.SetFromVector([c * forward - s * left, s * forward + c * left, 0.0, yaw_rate])
+
+
+def fig4_script(start=(0.0, 0.0), first=(1.5, 0.5), second=(0.5, 1.5), *,
+                speed: float = 0.6, first_wait: float = 4.0,
+                second_wait: float = 4.0) -> HumanScript:
+    """The two displacements of the paper's Fig. 4 (IV-C), as a script.
+
+    The person stands at `start`, walks to `first` (the red star), waits, walks
+    to `second` (the red triangle), each time turning to face the way they walk
+    and then back to face where they started facing. Distances in m; the paper
+    gives no numbers, so these are of the figure's scale.
+    """
+    return HumanScript(
+        initial_position=list(start), initial_yaw=0.0, turn_rate=1.0,
+        waypoints=[HumanWaypoint(position=list(first), speed=speed, wait=first_wait,
+                                 final_yaw=0.0),
+                   HumanWaypoint(position=list(second), speed=speed, wait=second_wait,
+                                 final_yaw=0.0)])
