@@ -11,13 +11,20 @@ import dataclasses
 import logging
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import MatrixGain
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from handover import human_arm
 from handover.config import require
 from handover.gtmr_model import P_WB, Q_WB, GtmrParams, object_weight_O, state_size
 from handover.phases import Phase
 from handover.rotations import quat_to_rotation, rotation_to_quat, yaw_rotation
+from handover.utils import ConfigureParser
+
+TOOL_MODEL_URL = "package://handover/objects/tool.sdf"
 
 logger = logging.getLogger(__name__)
 
@@ -193,3 +200,32 @@ class ObjectTransfer(LeafSystem):
 
     def _calc_grasped(self, context, output: BasicVector):
         output.SetAtIndex(0, float(self._state(context)[_ATTACHED] > 0.5))
+
+
+def AddObjectVisual(builder: DiagramBuilder, scene_graph, object_pose_port,
+                    model_url: str = TOOL_MODEL_URL) -> MultibodyPlant:
+    """Shows the carried object where `object_pose_port` ([p_WO, q_WO]) says.
+
+    A MultibodyPlant named "object_geometry" holds the tool's geometry only
+    (never simulated), like the robot's and the person's geometry plants.
+
+    Returns:
+        the geometry plant.
+    """
+    plant = MultibodyPlant(0.0)
+    plant.set_name("object_geometry")
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    ConfigureParser(Parser(plant)).AddModels(url=model_url)
+    plant.Finalize()
+    # The free body's positions are [q_WO (4), p_WO (3)]: permute [p, q].
+    permutation = np.zeros((7, 7))
+    permutation[0:4, 3:7] = np.eye(4)
+    permutation[4:7, 0:3] = np.eye(3)
+    reorder = builder.AddNamedSystem("object_positions", MatrixGain(permutation))
+    to_pose = builder.AddNamedSystem("object_to_pose",
+                                     MultibodyPositionToGeometryPose(plant))
+    builder.Connect(object_pose_port, reorder.get_input_port())
+    builder.Connect(reorder.get_output_port(), to_pose.get_input_port())
+    builder.Connect(to_pose.get_output_port(),
+                    scene_graph.get_source_pose_port(plant.get_source_id()))
+    return plant

@@ -81,3 +81,25 @@ class TestObjectTransfer(unittest.TestCase):
         p = step_toward(np.zeros(2), np.array([3.0, 4.0]), 1.0)
         np.testing.assert_allclose(p, [0.6, 0.8])
         np.testing.assert_allclose(step_toward(p, np.array([0.6, 0.9]), 1.0), [0.6, 0.9])
+
+
+class TestObjectVisual(unittest.TestCase):
+    def test_object_geometry_follows_the_pose(self):
+        from pydrake.geometry import SceneGraph
+        from pydrake.math import RigidTransform
+        from handover.transfer import AddObjectVisual
+        builder = DiagramBuilder()
+        scene_graph = builder.AddSystem(SceneGraph())
+        pose = np.array([0.3, -0.2, 1.1, *quat_from_yaw(0.7)])
+        src = builder.AddSystem(ConstantVectorSource(pose))
+        plant = AddObjectVisual(builder, scene_graph, src.get_output_port())
+        diagram = builder.Build()
+        context = diagram.CreateDefaultContext()
+        query = scene_graph.get_query_output_port().Eval(
+            scene_graph.GetMyContextFromRoot(context))
+        inspector = query.inspector()
+        frame = plant.GetBodyFrameIdOrThrow(plant.GetBodyByName("tool").index())
+        X_WO = query.GetPoseInWorld(frame)
+        np.testing.assert_allclose(X_WO.translation(), pose[:3], atol=1e-12)
+        np.testing.assert_allclose(X_WO.rotation().matrix(), yaw_rotation(0.7), atol=1e-12)
+        self.assertEqual(len(inspector.GetGeometries(frame)), 2)
