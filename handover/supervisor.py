@@ -8,11 +8,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from handover import human_arm, ocp_terms
-from handover.gtmr_model import P_WB, Q_WB, GtmrParams, state_size
+from handover.gtmr_model import GtmrParams, state_size
 from handover.human_filter import HumanFilterStatus
 from handover.motion_plan import PlannerConfig
 from handover.phase_logic import Observation, PhaseLogic, PhaseState, SupervisorConfig
-from handover.rotations import quat_rotate, yaw_rotation
 
 logger = logging.getLogger(__name__)
 
@@ -97,9 +96,9 @@ class PhaseSupervisor(LeafSystem):
         v_HtB, _, _, _ = ocp_terms.trunk_relative_velocity(x, u_h)
         status = HumanFilterStatus(self._status_port.Eval(context))
         seen = min(float(status.time_since_measurement), t)
-        p_WO = x_r[P_WB] + quat_rotate(x_r[Q_WB], self._robot.p_BO)
-        p_HtO = yaw_rotation(x_h[3]).T @ (p_WO - x_h[:3])
-        p_HsO, _ = human_arm.shoulder_from_trunk(p_HtO, self._side, self._body)
+        p_HsO, _ = ocp_terms.object_in_shoulder(
+            x, self._robot.p_BO, human_arm.p_HtHs(self._side, self._body),
+            human_arm.R_HtHs)
         in_ws = bool(human_arm.in_front_workspace(p_HsO[:2], self._arm)
                      and abs(p_HsO[2]) < self._plane_tolerance)
         return Observation(

@@ -17,7 +17,7 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import MatrixGain
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from handover import human_arm
+from handover import human_arm, ocp_terms
 from handover.config import require
 from handover.gtmr_model import P_WB, Q_WB, GtmrParams, object_weight_O, state_size
 from handover.phases import Phase
@@ -147,9 +147,10 @@ class ObjectTransfer(LeafSystem):
 
     def object_in_shoulder(self, x_r: np.ndarray, x_h: np.ndarray) -> np.ndarray:
         """p_HsO of the object on the robot, in the receiving shoulder frame."""
-        p_WO, _ = self.object_in_world(x_r)
-        p_HtO = yaw_rotation(x_h[3]).T @ (p_WO - x_h[:3])
-        return human_arm.shoulder_from_trunk(p_HtO, self._side, self._body)[0]
+        p_HsO, _ = ocp_terms.object_in_shoulder(np.concatenate([x_r, x_h]),
+                                                self._robot.p_BO, self._p_HtHs,
+                                                human_arm.R_HtHs)
+        return p_HsO
 
     def _update(self, context, discrete_state):
         s = context.get_discrete_state(self._state_index).get_value().copy()
