@@ -368,11 +368,25 @@ def joint_name(side: str, joint: str) -> str:
     return f"{side}_{joint}"
 
 
+def _rod_inertial(mass: float, com: float, length: float, radius: float) -> str:
+    """The arm link's Winter mass at its Winter centre of mass (x along the link),
+    with a uniform rod's inertia: the masses make the plant's gravity forces
+    those of `human_arm` (tested), the inertia is only plausible."""
+    i_axial = 0.5 * mass * radius ** 2
+    i_cross = mass * (3 * radius ** 2 + length ** 2) / 12.0
+    return (f"      <inertial><pose>{_pose((com, 0.0, 0.0))}</pose><mass>{mass:.12g}</mass>"
+            f"<inertia><ixx>{i_axial:.12g}</ixx><iyy>{i_cross:.12g}</iyy>"
+            f"<izz>{i_cross:.12g}</izz><ixy>0</ixy><ixz>0</ixz><iyz>0</iyz></inertia>"
+            "</inertial>\n")
+
+
 def human_sdf(config: HumanModelConfig) -> str:
     """The SDF of the body: a floating trunk (frame Ht) and per side a revolute
     shoulder and elbow whose angles are q_h of `human_arm` (q = 0: arm forward
-    along x_Hs; axes z_Hs). Visual geometry only (no collision, no inertia needed
-    beyond what the parser requires): the plant holding it is a geometry holder.
+    along x_Hs; axes z_Hs). Visual geometry only (no collision): the plant holding
+    it is a geometry holder. The arm links carry Winter's masses at Winter's
+    centres of mass, so the plant's gravity forces can check `human_arm`; the
+    trunk's 1 kg is a placeholder (it is never simulated).
     """
     config.validate()
     d = body_dimensions(config.body)
@@ -435,7 +449,7 @@ def human_sdf(config: HumanModelConfig) -> str:
         p = human_arm.p_HtHs(side, config.body)
         out.append(f'    <link name="{upper}">\n'
                    f'      <pose relative_to="trunk">{_pose(p, rpy_Hs)}</pose>\n'
-                   "      <inertial><mass>1.0</mass></inertial>\n")
+                   + _rod_inertial(arm.m1, arm.c1, arm.a1, d.upper_arm_radius))
         out.append(_visual("upper_arm", _pose((0.5 * arm.a1, 0, 0), (0, np.pi / 2, 0)),
                            _cylinder(d.upper_arm_radius, arm.a1), _SHIRT))
         out.append(_visual("elbow", _pose((arm.a1, 0, 0)),
@@ -447,7 +461,7 @@ def human_sdf(config: HumanModelConfig) -> str:
                    "      <axis><xyz>0 0 1</xyz></axis>\n    </joint>\n")
         out.append(f'    <link name="{fore}">\n'
                    f'      <pose relative_to="{upper}">{_pose((arm.a1, 0, 0))}</pose>\n'
-                   "      <inertial><mass>1.0</mass></inertial>\n")
+                   + _rod_inertial(arm.m2, arm.c2, arm.a2, d.forearm_radius))
         out.append(_visual("forearm", _pose((0.5 * d.forearm_length, 0, 0), (0, np.pi / 2, 0)),
                            _cylinder(d.forearm_radius, d.forearm_length), _SKIN))
         out.append(_visual("hand", _pose((d.forearm_length + 0.45 * d.hand_length, 0, 0)),

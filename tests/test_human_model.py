@@ -152,6 +152,32 @@ class TestModelFiles(unittest.TestCase):
                                        atol=1e-9)
             np.testing.assert_allclose(p_Hs[2], 0.0, atol=1e-9)
 
+    def test_plant_gravity_matches_human_arm(self):
+        # Drake's MultibodyPlant, from the SDF's Winter masses: its generalized
+        # gravity forces on the shoulder and elbow are −G_h(q) of eq. (6).
+        config = hm.HumanModelConfig()
+        plant = MultibodyPlant(0.0)
+        scene_graph = SceneGraph()
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+        hm.AddHumanModel(plant, config)
+        plant.Finalize()
+        ctx = plant.CreateDefaultContext()
+        plant.SetFreeBodyPose(ctx, plant.GetBodyByName("trunk"),
+                              RigidTransform(RotationMatrix.MakeZRotation(-1.1), [0, 0, 1.4]))
+        arm = config.body.arm()
+        rng = np.random.default_rng(5)
+        for _ in range(10):
+            for side in human_arm.SIDES:
+                q = rng.uniform(-np.pi, np.pi, 2)
+                shoulder = plant.GetJointByName(f"{side}_shoulder")
+                elbow = plant.GetJointByName(f"{side}_elbow")
+                shoulder.set_angle(ctx, q[0])
+                elbow.set_angle(ctx, q[1])
+                tau_g = plant.CalcGravityGeneralizedForces(ctx)
+                np.testing.assert_allclose(
+                    [tau_g[shoulder.velocity_start()], tau_g[elbow.velocity_start()]],
+                    -human_arm.gravity_torques(q, arm).value, atol=1e-9)
+
 
 class TestRenderedMarkers(unittest.TestCase):
     """A real RenderEngineVtk frame of the body; the real cv2.aruco detector."""
