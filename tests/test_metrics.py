@@ -1,0 +1,94 @@
+import unittest
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from handover import human_arm
+from handover.gtmr_model import hover_state
+from handover.metrics import (RunContext, attitude_error, bound_violations,
+                              compute_metrics, derived_series)
+from handover.recorder import Recorder
+from handover.robots import load_robot
+from handover.rotations import quat_from_yaw
+
+
+class TestRecorder(unittest.TestCase):
+    def test_samples_at_rate_and_nan_when_unconnected(self):
+        builder = DiagramBuilder()
+        dut = builder.AddSystem(Recorder({"a": 2, "b": 1}, period=0.1))
+        src = builder.AddSystem(ConstantVectorSource(np.array([1.0, 2.0])))
+        builder.Connect(src.get_output_port(), dut.GetInputPort("a"))
+        simulator = Simulator(builder.Build())
+        simulator.AdvanceTo(1.0)
+        log = dut.arrays()
+        np.testing.assert_allclose(log["t"], np.arange(11) * 0.1, atol=1e-12)
+        np.testing.assert_allclose(log["a"], np.tile([1.0, 2.0], (11, 1)))
+        self.assertTrue(np.all(np.isnan(log["b"])))
+
+
+class TestMetrics(unittest.TestCase):
+    def setUp(self):
+        self.params = load_robot("quadrotor").params()
+        self.body = human_arm.HumanBodyConfig()
+        self.ctx = RunContext(params=self.params, alpha_h=np.radians(77.0),
+                              alpha_v=np.radians(60.0), body=self.body, side="right",
+                              guard_distance=0.6, ergonomics=human_arm.ErgonomicsConfig())
+
+    def synthetic_log(self):
+        """The person still at the origin; the robot flies in from 3 m to 1 m in
+        front of them, facing them, at their shoulder height."""
+        t = np.linspace(0.0, 2.0, 201)
+        n = self.params.n
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        d = 3.0 - t
+        x_r = np.stack([hover_state(self.params, p_WB=(di, 0.0, 1.4), yaw=np.pi) for di in d])
+        x_r_est = x_r.copy()
+        x_r_est[:, 0] += 0.01  # 1 cm bias
+        x_h_est = np.tile(x_h, (len(t), 1))
+        x_h_est[:, 3] = np.radians(2.0)  # 2 deg bias
+        grasped = (t > 1.5).astype(float)[:, None]
+        return {
+            "t": t, "x_r_true": x_r, "x_r_est": x_r_est,
+            "x_h_true": np.tile(x_h, (len(t), 1)), "x_h_est": x_h_est,
+            "u_r": np.zeros((len(t), n)), "grasped": grasped,
+            "object_pose": np.zeros((len(t), 7)),
+            "saturation": np.zeros((len(t), 3)),
+        }
+
+    def test_derived_series_against_hand_values(self):
+        log = derived_series(self.synthetic_log(), self.ctx)
+        # Straight in front, at the camera's height offset only: d_hr = distance.
+        np.testing.assert_allclose(log["d_hr"], 3.0 - log["t"], atol=1e-12)
+        # The camera looks straight at the trunk but for its mount offset: cβ
+        # from the offset p_BS by hand.
+        d = 3.0 - log["t"]
+        p_BS = self.params.p_BS
+        # Trunk in B: (d, 0, 0) (B faces -x_W, so x_B points at the trunk).
+        rel = np.stack([d - p_BS[0], -p_BS[1] + 0 * d, -p_BS[2] + 0 * d], axis=1)
+        np.testing.assert_allclose(log["c_beta"], rel[:, 0] / np.linalg.norm(rel, axis=1),
+                                   atol=1e-12)
+        self.assertTrue(np.all(log["in_fov"] == 1.0))
+
+    def test_metrics(self):
+        log = derived_series(self.synthetic_log(), self.ctx)
+        m = compute_metrics(log, self.ctx, wall_time=4.0)
+        self.assertTrue(m["success"])
+        self.assertAlmostEqual(m["handover_time_s"], 1.51, places=9)
+        self.assertAlmostEqual(m["min_planar_distance_m"], 1.0, places=9)
+        self.assertEqual(m["guard_violations"], 0)
+        self.assertAlmostEqual(m["rmse_robot_position_m"], 0.01, places=9)
+        self.assertAlmostEqual(m["rmse_human_yaw_deg"], 2.0, places=9)
+        self.assertAlmostEqual(m["rmse_human_position_m"], 0.0, places=12)
+        self.assertAlmostEqual(m["real_time_factor"], 0.5, places=12)
+        self.assertEqual(m["fov_fraction"], 1.0)
+        self.assertEqual(m["rotor_force_violations"], 0)
+
+    def test_bound_violations_and_attitude_error(self):
+        v = np.array([[0.0, 1.0], [2.5, 0.0], [0.0, -1.2]])
+        count, worst = bound_violations(v, np.array([-1.0, -1.0]), np.array([2.0, 2.0]), 1e-9)
+        self.assertEqual(count, 2)
+        self.assertAlmostEqual(worst, 0.5)
+        self.assertAlmostEqual(float(attitude_error(quat_from_yaw(0.2), quat_from_yaw(-0.3))),
+                               0.5, places=12)
