@@ -199,8 +199,11 @@ class ErgonomicsConfig:
             is an IK singularity (dq/dp unbounded), so the outer circle used is
             the one the hand reaches with the elbow bent by this margin.
         projection_smoothing: width w of the smooth radial saturation onto the
-            outer circle, m (0: the exact radial projection, with a kink at the
-            circle). See `project_to_workspace`.
+            outer circle, m (0: the paper's exact radial projection). See
+            `project_to_workspace`. With 0, ∂τ_h/∂p jumps at the outer circle from
+            its largest value (the IK is near-singular with the elbow almost
+            straight) to zero radially outside; w of a few cm makes it C¹ and
+            keeps a small inward pull outside the workspace.
         barrier_min_gap: y_ho is b/(d_ho − d_ref) for d_ho − d_ref ≥ this gap, m,
             and its tangent line below it, so it stays finite everywhere.
     """

@@ -24,8 +24,6 @@ documented fractions of H, for the look only: nothing but the arm lengths and
 the shoulder positions enters the controller.
 """
 
-import dataclasses
-import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -475,11 +473,6 @@ def human_sdf(config: HumanModelConfig) -> str:
                    "      <axis><xyz>0 0 1</xyz></axis>\n    </joint>\n")
     out.append("  </model>\n</sdf>\n")
     return "".join(out)
-
-
-def config_digest(config: HumanModelConfig) -> str:
-    """A short hash of the configuration (names generated files)."""
-    return hashlib.sha1(repr(dataclasses.asdict(config)).encode()).hexdigest()[:10]
 
 
 def AddHumanModel(plant, config: HumanModelConfig):

@@ -179,6 +179,48 @@ class TestModelFiles(unittest.TestCase):
                     -human_arm.gravity_torques(q, arm).value, atol=1e-9)
 
 
+class TestWalkerDrivesBody(unittest.TestCase):
+    def test_scene_graph_poses_follow_the_walker(self):
+        from pydrake.systems.analysis import Simulator
+
+        from handover.human_walker import HumanWalker, ScriptedHumanInput, fig4_script
+
+        config = hm.HumanModelConfig()
+        builder = DiagramBuilder()
+        scene_graph = builder.AddSystem(SceneGraph())
+        visual = AddHumanVisual(builder, scene_graph, config)
+        script = ScriptedHumanInput(fig4_script(), config.body.shoulder_height_m())
+        builder.AddSystem(script)
+        walker = builder.AddSystem(HumanWalker(script.initial_state()))
+        builder.Connect(script.get_u_output_port(), walker.get_u_input_port())
+        builder.Connect(walker.get_state_output_port(), visual.state_input)
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        t_arrive = script.profile.waypoint_arrivals[0][0]
+        simulator.AdvanceTo(t_arrive - 1.0)  # walking
+        context = simulator.get_context()
+        x_h = walker.get_state_output_port().Eval(walker.GetMyContextFromRoot(context))
+        query = scene_graph.get_query_output_port().Eval(
+            scene_graph.GetMyContextFromRoot(context))
+        plant = visual.plant
+        for body, X_expected in [
+                ("trunk", RigidTransform(RotationMatrix.MakeZRotation(x_h[3]), x_h[:3]))]:
+            frame_id = plant.GetBodyFrameIdOrThrow(plant.GetBodyByName(body).index())
+            X = query.GetPoseInWorld(frame_id)
+            np.testing.assert_allclose(X.GetAsMatrix4(), X_expected.GetAsMatrix4(), atol=1e-12)
+        # Hanging arms: each grasp point straight below its shoulder, a1 + a2 down.
+        arm = config.body.arm()
+        for side in human_arm.SIDES:
+            body = plant.GetBodyByName(f"{side}_forearm")
+            X_WF = query.GetPoseInWorld(plant.GetBodyFrameIdOrThrow(body.index()))
+            p_W = X_WF @ np.array([arm.a2, 0.0, 0.0])
+            p_shoulder = x_h[:3] + RotationMatrix.MakeZRotation(x_h[3]) @ human_arm.p_HtHs(
+                side, config.body)
+            np.testing.assert_allclose(p_W, p_shoulder - [0, 0, arm.reach], atol=1e-12)
+        self.assertEqual(scene_graph.model_inspector().GetName(plant.get_source_id()),
+                         "human_geometry")
+
+
 class TestRenderedMarkers(unittest.TestCase):
     """A real RenderEngineVtk frame of the body; the real cv2.aruco detector."""
 
