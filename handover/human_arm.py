@@ -82,9 +82,6 @@ class ArmParams:
             value = getattr(self, name)
             require(np.isfinite(value) and value > 0, f"arm.{name}", value,
                     "a finite number > 0")
-        require(abs(self.a1 - self.a2) > 1e-3 * (self.a1 + self.a2), "arm.a2", self.a2,
-                f"a length different from a1 = {self.a1} (a1 = a2 leaves no inner "
-                "circle and the IK is singular at the shoulder)")
         require(np.isfinite(self.c1) and 0.0 <= self.c1 <= self.a1, "arm.c1", self.c1,
                 f"a centre of mass on the upper arm, 0 <= c1 <= a1 = {self.a1}")
         require(np.isfinite(self.c2) and 0.0 <= self.c2 <= self.a2, "arm.c2", self.c2,

@@ -53,8 +53,10 @@ class TestArmParams(unittest.TestCase):
                 ha.ArmParams(**{**good, field: value})
             self.assertIn(f"arm.{field}", str(cm.exception))
             self.assertIn(repr(value), str(cm.exception))
-        with self.assertRaisesRegex(ConfigError, "arm.a2"):
-            ha.ArmParams(**{**good, "a2": 0.3})
+        # a1 = a2 is a valid arm (no inner circle); the shoulder point stays finite.
+        equal = ha.ArmParams(**{**good, "a2": 0.3})
+        q, dq = ha.inverse_kinematics(np.zeros(2), equal)
+        self.assertTrue(np.all(np.isfinite(q)) and np.all(np.isfinite(dq)))
         with self.assertRaisesRegex(ConfigError, "height_m"):
             ha.arm_params_from_anthropometry(17.5, 75.0)
 

@@ -258,28 +258,43 @@ class TestRenderedMarkers(unittest.TestCase):
     def test_markers_detected_at_every_yaw_with_the_table_pose(self):
         K = self.info.intrinsic_matrix()
         table = {row.id: row for row in hm.marker_table(self.config)}
-        for psi in np.radians(np.arange(0.0, 360.0, 30.0)):
+        for psi in np.radians(np.arange(0.0, 360.0, 15.0)):
             rgb = self.render(psi)
             found = detect(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
-            self.assertGreaterEqual(len(found), 1, f"no marker at yaw {np.degrees(psi):.0f}°")
             X_WHt = RigidTransform(RotationMatrix.MakeZRotation(psi), [0, 0, self.h])
+            checked = 0
             for marker_id, corners in found.items():
                 self.assertIn(marker_id, table)
                 row = table[marker_id]
+                X_SM_true = self.X_WS.inverse() @ X_WHt @ row.X_HtM
+                p_true = X_SM_true.translation()
+                # Obliquity: the angle between the marker's normal and its line of sight.
+                z_M_in_S = X_SM_true.rotation().matrix()[:, 2]
+                obliquity = np.degrees(np.arccos(-z_M_in_S @ p_true / np.linalg.norm(p_true)))
+                if obliquity > 50.0:
+                    continue  # seen edge-on: detected, but its pose is not checked
+                checked += 1
                 ok, rvec, tvec = cv2.solvePnP(hm.marker_corners_M(row.size), corners, K, None,
                                               flags=cv2.SOLVEPNP_IPPE_SQUARE)
                 self.assertTrue(ok)
-                X_SM_true = self.X_WS.inverse() @ X_WHt @ row.X_HtM
-                # Across the image to 1 cm; in depth to 5 % (measured 2-3 %: the
-                # corners of a ~30 px marker sit ~0.3 px inside the black square,
-                # worse at 30° obliquity; the render's own scale is exact, checked
-                # on a 1280 px frame: 155 px plate, 155.2 expected).
-                p_true = X_SM_true.translation()
-                np.testing.assert_allclose(tvec.ravel()[:2], p_true[:2], atol=0.01)
-                np.testing.assert_allclose(tvec.ravel()[2], p_true[2], rtol=0.05)
+                # The detector's corners of a ~20-30 px marker sit ~0.3 px inside the
+                # black square, so the marker looks small and far: measured 2 % deep
+                # face-on, up to 6 % at 45° (the render's own scale is exact, checked
+                # on a 1280 px frame: 155 px plate, 155.2 expected). Face-on: across
+                # the image to 1 cm, in depth to 5 %; oblique: 7 % of the distance.
+                msg = f"marker {marker_id} at yaw {np.degrees(psi):.0f}°"
+                if obliquity <= 20.0:
+                    np.testing.assert_allclose(tvec.ravel()[:2], p_true[:2], atol=0.01,
+                                               err_msg=msg)
+                    np.testing.assert_allclose(tvec.ravel()[2], p_true[2], rtol=0.05,
+                                               err_msg=msg)
+                self.assertLess(np.linalg.norm(tvec.ravel() - p_true),
+                                0.07 * np.linalg.norm(p_true), msg)
                 R_err = RotationMatrix(cv2.Rodrigues(rvec)[0]).inverse() @ X_SM_true.rotation()
                 angle = np.degrees(np.arccos(np.clip((np.trace(R_err.matrix()) - 1) / 2, -1, 1)))
-                self.assertLess(angle, 10.0, f"marker {marker_id} at yaw {np.degrees(psi):.0f}°")
+                self.assertLess(angle, 10.0, msg)
+            # At every yaw some marker faces the camera within 50° and is detected.
+            self.assertGreaterEqual(checked, 1, f"no marker at yaw {np.degrees(psi):.0f}°")
 
     def test_reaching_arm_moves_in_the_image(self):
         hanging = self.render(0.0)
