@@ -12,6 +12,7 @@ from handover.gtmr_model import GtmrParams, state_size
 from handover.human_filter import HumanFilterStatus
 from handover.motion_plan import PlannerConfig
 from handover.phase_logic import Observation, PhaseLogic, PhaseState, SupervisorConfig
+from handover.phases import Phase
 
 logger = logging.getLogger(__name__)
 
@@ -24,8 +25,9 @@ class PhaseSupervisor(LeafSystem):
     - the distance to the approach point (`approach_distance` in front of the
       trunk at `approach_height`) and the relative speed, in F_Ht;
     - the person's speed, from the human filter's u_h;
-    - the time since the camera last saw the person (filter status; before the
-      first measurement, the time since the start);
+    - the time since the camera last saw the person (filter status; infinite
+      before the first measurement, so a run starts in SEARCH and goes to
+      APPROACH once the person is seen: the plan is made from a real estimate);
     - whether the object is in the receiving arm's front workspace and within
       `workspace_plane_tolerance` of its plane;
     - `grasped`: whether the person holds the object. A real robot would sense
@@ -78,7 +80,8 @@ class PhaseSupervisor(LeafSystem):
         self._status_port = self.DeclareVectorInputPort(
             "human_filter_status", len(HumanFilterStatus._fields))
         self._grasped_port = self.DeclareVectorInputPort("grasped", 1)
-        self._state_index = self.DeclareAbstractState(AbstractValue.Make(PhaseState()))
+        self._state_index = self.DeclareAbstractState(
+            AbstractValue.Make(PhaseState(phase=Phase.SEARCH)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
         self.DeclareVectorOutputPort("phase", 1, self._calc_phase,
                                      prerequisites_of_calc={self.all_state_ticket()})
@@ -95,7 +98,8 @@ class PhaseSupervisor(LeafSystem):
         p_HtB, _, _, _ = ocp_terms.trunk_relative_pose(x)
         v_HtB, _, _, _ = ocp_terms.trunk_relative_velocity(x, u_h)
         status = HumanFilterStatus(self._status_port.Eval(context))
-        seen = min(float(status.time_since_measurement), t)
+        seen = (float(status.time_since_measurement) if status.initialized > 0.5
+                else float("inf"))
         p_HsO, _ = ocp_terms.object_in_shoulder(
             x, self._robot.p_BO, human_arm.p_HtHs(self._side, self._body),
             human_arm.R_HtHs)

@@ -23,12 +23,12 @@ class TestPhaseSupervisor(unittest.TestCase):
         self.planner = PlannerConfig()
         self.x_h = np.array([0.5, 1.0, self.body.shoulder_height_m(), -0.7])
 
-    def make(self, p_HtB, u_h=np.zeros(4), seen_ago=0.0):
+    def make(self, p_HtB, u_h=np.zeros(4), seen_ago=0.0, initialized=1.0):
         yaw = self.x_h[3] + np.pi
         x_r = hover_state(self.params, p_WB=self.x_h[:3] + yaw_rotation(self.x_h[3]) @ p_HtB,
                           yaw=yaw)
         status = np.zeros(len(HumanFilterStatus._fields))
-        status[0], status[1] = 1.0, seen_ago
+        status[0], status[1] = initialized, seen_ago
         builder = DiagramBuilder()
         dut = builder.AddSystem(PhaseSupervisor(SupervisorConfig(), self.planner,
                                                 self.params, self.body, "right"))
@@ -47,7 +47,7 @@ class TestPhaseSupervisor(unittest.TestCase):
 
     def test_in_front_goes_to_reach(self):
         p_app = np.array([self.planner.approach_distance, 0.0, self.planner.approach_height])
-        phase, dut, context = self.phase_after(1.0, p_HtB=p_app)
+        phase, dut, context = self.phase_after(2.0, p_HtB=p_app)
         self.assertEqual(phase, Phase.REACH)
         obs = dut.observe(context)
         self.assertAlmostEqual(obs.distance_to_approach_point, 0.0, places=9)
@@ -60,6 +60,15 @@ class TestPhaseSupervisor(unittest.TestCase):
     def test_lost_person_searches(self):
         phase, _, _ = self.phase_after(2.0, p_HtB=np.array([-3.0, 0.0, 0.0]), seen_ago=5.0)
         self.assertEqual(phase, Phase.SEARCH)
+
+    def test_starts_searching_until_the_person_is_seen(self):
+        phase, _, _ = self.phase_after(0.1, p_HtB=np.array([-3.0, 0.0, 0.0]),
+                                       seen_ago=np.inf, initialized=0.0)
+        self.assertEqual(phase, Phase.SEARCH)
+        phase, dut, context = self.phase_after(1.0, p_HtB=np.array([-3.0, 0.0, 0.0]))
+        self.assertEqual(phase, Phase.APPROACH)
+        self.assertEqual([h[1:] for h in dut.phase_state(context).history],
+                         [(Phase.SEARCH, Phase.APPROACH)])
 
     def test_object_in_workspace_observed(self):
         # The robot placed so its object is 0.45 m in front of the right shoulder.
