@@ -26,7 +26,7 @@ import functools
 import numpy as np
 
 from handover.rotations import (quat_conjugate, quat_derivative, quat_left_matrix,
-                                quat_right_matrix, quat_rotate, quat_rotate_jacobian,
+                                quat_right_matrix, quat_rotate_jacobian,
                                 quat_rotate_transpose_jacobian, quat_to_rotation, skew)
 
 # Named slices of the state (1).
@@ -42,6 +42,15 @@ Z_W = np.array([0.0, 0.0, 1.0])
 #: Names of the 13 rigid-body entries of the state (1); γ names follow.
 STATE_NAMES = (["p_WB_x", "p_WB_y", "p_WB_z", "q_WB_w", "q_WB_x", "q_WB_y", "q_WB_z",
                 "v_WB_x", "v_WB_y", "v_WB_z", "w_BB_x", "w_BB_y", "w_BB_z"])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis, broadcast; np.cross costs ~100 µs a call, this ~5 µs."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
 
 def gamma_slice(n: int) -> slice:
@@ -178,15 +187,13 @@ def allocation_matrices(p_BR: np.ndarray, axes_B: np.ndarray, spin: np.ndarray,
     spin = np.broadcast_to(np.asarray(spin, dtype=float), (n,))
     c = np.broadcast_to(np.asarray(drag_to_thrust, dtype=float), (n,))
     G_f = axes.T.copy()
-    G_tau = (np.cross(p_BR, axes) + (spin * c)[:, None] * axes).T
+    G_tau = (_cross(p_BR, axes) + (spin * c)[:, None] * axes).T
     return G_f, G_tau
 
 
 def object_weight_O(q_WB: np.ndarray, params: GtmrParams) -> np.ndarray:
     """^O f_O = R_WOᵀ (-m_o g z_W), R_WO = R_WB R_BO: the object's weight in O."""
-    weight_W = -params.object_mass * params.gravity * Z_W
-    batch = np.shape(q_WB)[:-1]
-    weight_B = quat_rotate(quat_conjugate(q_WB), np.broadcast_to(weight_W, batch + (3,)))
+    weight_B = _rotate_transpose(quat_to_rotation(q_WB), _weight_W(params))
     return weight_B @ params.R_BO  # R_BOᵀ v for row vectors
 
 
@@ -208,16 +215,34 @@ def object_wrench_B(q_WB: np.ndarray, params: GtmrParams, f_O_O: np.ndarray | No
     Returns:
         (f_W (..., 3), tau_B (..., 3)).
     """
-    q_WB = np.asarray(q_WB, dtype=float)
-    batch = q_WB.shape[:-1]
+    return _object_wrench(quat_to_rotation(q_WB), params, f_O_O, tau_O_O)
+
+
+def _weight_W(params: GtmrParams) -> np.ndarray:
+    return np.array([0.0, 0.0, -params.object_mass * params.gravity])
+
+
+def _rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R v for stacks: (..., 3, 3), (..., 3) -> (..., 3)."""
+    return np.einsum("...ij,...j->...i", R, v)
+
+
+def _rotate_transpose(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rᵀ v for stacks: (..., 3, 3), (..., 3) -> (..., 3)."""
+    return np.einsum("...ji,...j->...i", R, v)
+
+
+def _object_wrench(R_WB, params, f_O_O, tau_O_O):
+    """`object_wrench_B` with R_WB = R(q) already computed (the one implementation)."""
+    batch = R_WB.shape[:-2]
     if f_O_O is None:
-        weight_W = np.broadcast_to(-params.object_mass * params.gravity * Z_W, batch + (3,))
-        f_W = np.array(weight_W)
-        f_B = quat_rotate(quat_conjugate(q_WB), weight_W)
+        weight_W = _weight_W(params)
+        f_W = np.broadcast_to(weight_W, batch + (3,))
+        f_B = _rotate_transpose(R_WB, weight_W)
     else:
         f_B = np.asarray(f_O_O, dtype=float) @ params.R_BO.T  # R_BO f, row vectors
-        f_W = quat_rotate(q_WB, f_B)
-    tau_B = np.cross(params.p_BO, f_B)
+        f_W = _rotate(R_WB, f_B)
+    tau_B = _cross(params.p_BO, f_B)
     if tau_O_O is not None:
         tau_B = tau_B + np.asarray(tau_O_O, dtype=float) @ params.R_BO.T
     batch = np.broadcast_shapes(batch, f_W.shape[:-1], tau_B.shape[:-1])
@@ -251,10 +276,11 @@ def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
     batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
     x = np.broadcast_to(x, batch + (state_size(n),))
     q, v, w, gamma = x[..., Q_WB], x[..., V_WB], x[..., W_BB], x[..., gamma_slice(n)]
-    f_obj_W, tau_obj_B = object_wrench_B(q, params, f_O_O, tau_O_O)
-    thrust_W = quat_rotate(q, gamma @ params.G_f.T)
+    R_WB = quat_to_rotation(q)
+    f_obj_W, tau_obj_B = _object_wrench(R_WB, params, f_O_O, tau_O_O)
+    thrust_W = _rotate(R_WB, gamma @ params.G_f.T)
     Jw = w @ params.inertia.T
-    torque_B = -np.cross(w, Jw) + gamma @ params.G_tau.T + tau_obj_B
+    torque_B = -_cross(w, Jw) + gamma @ params.G_tau.T + tau_obj_B
     xdot = np.empty(batch + (state_size(n),))
     xdot[..., P_WB] = v
     xdot[..., Q_WB] = quat_derivative(q, w)
@@ -298,8 +324,8 @@ def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
     A[..., V_WB, G] = quat_to_rotation(q) @ params.G_f / params.mass
     Jw = w @ J.T
     A[..., W_BB, W_BB] = J_inv @ (skew(Jw) - skew(w) @ J)
-    weight_W = -params.object_mass * params.gravity * Z_W
-    dweight_B_dq = quat_rotate_transpose_jacobian(q, np.broadcast_to(weight_W, batch + (3,)))
+    dweight_B_dq = quat_rotate_transpose_jacobian(q, np.broadcast_to(_weight_W(params),
+                                                                      batch + (3,)))
     A[..., W_BB, Q_WB] = J_inv @ skew(params.p_BO) @ dweight_B_dq
     A[..., W_BB, G] = J_inv @ params.G_tau
     B = np.zeros(batch + (nx, n))
@@ -319,7 +345,7 @@ def hover_gamma(params: GtmrParams) -> np.ndarray:
     """
     g = params.gravity
     force_B = (params.mass + params.object_mass) * g * Z_W
-    torque_B = -np.cross(params.p_BO, -params.object_mass * g * Z_W)
+    torque_B = -_cross(params.p_BO, -params.object_mass * g * Z_W)
     wrench = np.concatenate([force_B, torque_B])
     gamma, *_ = np.linalg.lstsq(params.allocation, wrench, rcond=None)
     residual = np.linalg.norm(params.allocation @ gamma - wrench)
