@@ -68,8 +68,8 @@ class CameraConfig:
     #: Image height (pixels).
     height: int = 480
     #: Vertical field of view (degrees), used when fx..cy are not all given.
-    #: 60° x 77° at 640x480: a typical small onboard camera's wide lens.
-    fov_y_deg: float = 60.0
+    #: 45° x 58° at 640x480 (see the note below on marker accuracy).
+    fov_y_deg: float = 45.0
     #: Focal lengths and principal point (pixels), OpenCV convention (centre
     #: of pixel (0, 0) at (0, 0)). None: derived from fov_y_deg.
     fx: Optional[float] = None

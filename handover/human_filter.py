@@ -28,10 +28,12 @@ from handover.rotations import wrap_angle
 logger = logging.getLogger(__name__)
 
 #: The measurement vector the filter reads (the ArUco estimator's output).
-#: p_WHt (m), psi (rad), valid (1 or 0), n_markers (count), time (s, capture).
+#: p_WHt (m), psi (rad), valid (1 or 0), n_markers (count), time (s, capture),
+#: and the measurement's own standard deviations (m, rad; 0 = unknown: the
+#: filter's configured values apply, and they are a floor in any case).
 HumanMeasurement = namedview(
     "HumanMeasurement", ["p_WHt_x", "p_WHt_y", "p_WHt_z", "psi", "valid",
-                         "n_markers", "time"])
+                         "n_markers", "time", "sigma_position", "sigma_yaw"])
 MEASUREMENT_SIZE = len(HumanMeasurement._fields)
 
 #: The `status` output: initialized (0/1); time since the last accepted
@@ -72,8 +74,10 @@ class HumanFilterConfig:
     yaw_accel_psd: float = 0.3
     #: Measurement standard deviation of each p_WHt coordinate (m); the ArUco
     #: estimate's error at 1–4 m (tests/test_aruco_estimator.py: ≤ 3–6 cm).
+    #: A floor: a measurement reporting a larger sigma_position uses that.
     sigma_position: float = 0.02
-    #: Measurement standard deviation of ψ (rad), ≈ 1.7°.
+    #: Measurement standard deviation of ψ (rad), ≈ 1.7°; a floor, as above
+    #: (a frontal far marker reports a large σ_ψ).
     sigma_yaw: float = 0.03
     #: Gate: a measurement whose normalized innovation squared νᵀS⁻¹ν exceeds
     #: this is rejected. 18.47 is the chi-square 99.9% quantile with 4 DOF.
@@ -127,9 +131,13 @@ def cv_process_noise(dt: float, config: HumanFilterConfig) -> np.ndarray:
     return Q
 
 
-def measurement_covariance(config: HumanFilterConfig) -> np.ndarray:
-    """R of the [p_WHt, ψ] measurement (4x4)."""
-    return np.diag([config.sigma_position**2] * 3 + [config.sigma_yaw**2])
+def measurement_covariance(config: HumanFilterConfig, sigma_position: float = 0.0,
+                           sigma_yaw: float = 0.0) -> np.ndarray:
+    """R of the [p_WHt, ψ] measurement (4x4): the configured standard
+    deviations, or the measurement's own where larger."""
+    s_p = max(config.sigma_position, sigma_position if np.isfinite(sigma_position) else 0.0)
+    s_y = max(config.sigma_yaw, sigma_yaw if np.isfinite(sigma_yaw) else 0.0)
+    return np.diag([s_p**2] * 3 + [s_y**2])
 
 
 def kf_predict(x: np.ndarray, P: np.ndarray, dt: float,
@@ -201,7 +209,8 @@ class HumanFilter(LeafSystem):
         - covariance
         - status
 
-    - measurement (7): a `HumanMeasurement` [p_WHt (3), ψ, valid, n_markers, time].
+    - measurement (9): a `HumanMeasurement` [p_WHt (3), ψ, valid, n_markers,
+      time, sigma_position, sigma_yaw].
     - x_h (4): [p_WHt (m), ψ (rad, unwrapped)].
     - u_h (4): [v_WHt (m/s), Ω (rad/s)].
     - covariance (64): the 8x8 covariance of [x_h, u_h], row-major.
@@ -215,7 +224,6 @@ class HumanFilter(LeafSystem):
         super().__init__()
         self._config = config if config is not None else HumanFilterConfig()
         self._config.validate()
-        self._R = measurement_covariance(self._config)
         self._period = 1.0 / self._config.rate_hz
         self._measurement_port = self.DeclareVectorInputPort(
             "measurement", MEASUREMENT_SIZE)
@@ -300,7 +308,8 @@ class HumanFilter(LeafSystem):
                 book.last_nis = 0.0
             else:
                 x, P = kf_predict(x, P, t_meas - book.t_state, cfg)
-                nu, S = kf_innovation(x, P, z, self._R)
+                R = measurement_covariance(cfg, m.sigma_position, m.sigma_yaw)
+                nu, S = kf_innovation(x, P, z, R)
                 nis = float(nu @ np.linalg.solve(S, nu))
                 book.last_nis = nis
                 if nis <= cfg.gate_chi2:

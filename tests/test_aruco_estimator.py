@@ -1,0 +1,239 @@
+"""The ArUco human estimator on frames of the REAL renderer, with the REAL detector."""
+
+import logging
+import unittest
+
+from matplotlib.path import Path
+
+import numpy as np
+from pydrake.geometry import SceneGraph
+from pydrake.math import RotationMatrix
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.sensors import ImageRgba8U
+
+from handover.aruco_estimator import (ArucoEstimatorConfig, ArucoHumanEstimator,
+                                      refine_corners_edges, rgba_to_gray)
+from handover.camera import AddRobotCamera, CameraConfig
+from handover.config import ConfigError
+from handover.gtmr_model import hover_state
+from handover.human_filter import MEASUREMENT_SIZE, HumanMeasurement
+from handover.human_model import HumanModelConfig
+from handover.human_visual import AddHumanVisual
+from handover.robots import AddGtmrVisual, load_robot
+from handover.rotations import wrap_angle
+
+
+class Scene:
+    """Robot (hovering, its camera) and person in one SceneGraph; both posed by inputs."""
+
+    def __init__(self, camera: CameraConfig, config: ArucoEstimatorConfig | None = None):
+        self.robot = load_robot("quadrotor")
+        self.params = self.robot.params()
+        self.human = HumanModelConfig()
+        builder = DiagramBuilder()
+        scene_graph = builder.AddSystem(SceneGraph())
+        robot_pose = AddGtmrVisual(builder, scene_graph, self.robot)
+        visual = AddHumanVisual(builder, scene_graph, self.human)
+        self.camera = AddRobotCamera(builder, scene_graph, self.params, camera)
+        self.dut = builder.AddSystem(ArucoHumanEstimator(self.params, camera, self.human,
+                                                         config))
+        builder.Connect(self.camera.color_image, self.dut.get_color_image_input_port())
+        builder.ExportInput(robot_pose.get_input_port(), "robot_pose")
+        builder.ExportInput(visual.state_input, "human_state")
+        builder.ExportInput(visual.hand_target_input, "hand_target")
+        builder.ExportInput(self.dut.get_robot_state_input_port(), "robot_state_estimate")
+        self.diagram = builder.Build()
+        self.context = self.diagram.CreateDefaultContext()
+        self.dut_context = self.dut.GetMyContextFromRoot(self.context)
+        self.diagram.GetInputPort("hand_target").FixValue(self.context, [0.0, 0.0, 0.0, 0.0])
+
+    def pose(self, x_r, x_h, x_r_estimate=None):
+        """Poses the robot (true x_r) and the person (x_h); the estimator reads
+        x_r_estimate (default: the truth)."""
+        x_r = np.asarray(x_r)
+        self.diagram.GetInputPort("robot_pose").FixValue(
+            self.context, np.concatenate([x_r[3:7], x_r[0:3]]))
+        self.diagram.GetInputPort("human_state").FixValue(self.context, x_h)
+        self.diagram.GetInputPort("robot_state_estimate").FixValue(
+            self.context, x_r if x_r_estimate is None else x_r_estimate)
+
+    def measure(self):
+        """Runs the estimator's camera-tick update once; returns the measurement."""
+        values = self.dut.EvalUniquePeriodicDiscreteUpdate(self.dut_context)
+        return HumanMeasurement(values.get_vector(0).CopyToVector())
+
+    def image(self):
+        return self.camera.color_image.Eval(
+            self.camera.sensor.GetMyContextFromRoot(self.context))
+
+
+def human_in_front(x_r, params, distance, relative_yaw, lateral=0.0):
+    """x_h of a person `distance` m in front of the camera (along x_B), turned
+    by `relative_yaw` from facing it, shoulders 0.2 m above the camera (which
+    is then level with the chest marker, where a handover happens)."""
+    yaw_B = 2.0 * np.arctan2(x_r[6], x_r[3])
+    R_WB = RotationMatrix.MakeZRotation(yaw_B)
+    p_WS = x_r[0:3] + R_WB.matrix() @ params.p_BS
+    p = p_WS + R_WB.matrix() @ [distance, lateral, 0.0]
+    p[2] = p_WS[2] + 0.2
+    return np.array([*p, wrap_angle(yaw_B + np.pi + relative_yaw)])
+
+
+class TestArucoEstimator(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.camera = CameraConfig()  # the configured default: 640x480
+        cls.scene = Scene(cls.camera)
+
+    def render_grid(self, distances, yaws_deg):
+        """Measures the person at each (distance, relative yaw); returns rows of
+        (distance, yaw_deg, position error, yaw error (deg), n_markers, σ_p, σ_ψ (deg))."""
+        scene = self.scene
+        x_r = hover_state(scene.params, p_WB=(0.5, -1.0, 1.6), yaw=0.3)
+        rows = []
+        for distance in distances:
+            for yaw_deg in yaws_deg:
+                x_h = human_in_front(x_r, scene.params, distance, np.radians(yaw_deg),
+                                     lateral=0.1 * np.sign(yaw_deg))
+                scene.pose(x_r, x_h)
+                m = scene.measure()
+                self.assertEqual(m.valid, 1.0, f"no measurement at {distance} m, {yaw_deg}°")
+                e_p = np.linalg.norm(np.array(m[0:3]) - x_h[0:3])
+                e_psi = np.degrees(abs(wrap_angle(m.psi - x_h[3])))
+                rows.append((distance, yaw_deg, e_p, e_psi, m.n_markers,
+                             m.sigma_position, np.degrees(m.sigma_yaw)))
+                print(f"aruco {distance:.0f} m {yaw_deg:+3d}°: position error "
+                      f"{100 * e_p:.1f} cm (σ {100 * m.sigma_position:.1f}), yaw error "
+                      f"{e_psi:.2f}° (σ {np.degrees(m.sigma_yaw):.2f}), "
+                      f"{m.n_markers:.0f} marker(s)")
+        return rows
+
+    def test_rendered_poses(self):
+        """Distance 1-4 m, relative yaw -60..60 deg: trunk position ≤ 3 cm within
+        3 m and ≤ 6 cm at 4 m, yaw ≤ 3° (issue 4). Near-frontal poses at ≥ 2 m
+        are the exception tested below."""
+        rows = self.render_grid((1.0, 2.0, 3.0, 4.0), (-60, -45, -30, 0, 30, 45, 60))
+        rows += self.render_grid((1.0, 1.5), (-15, 15))
+        for distance, yaw_deg, e_p, e_psi, n, s_p, s_psi in rows:
+            bound = 0.03 if distance <= 3.0 else 0.06
+            self.assertLessEqual(e_p, bound, f"{distance} m, {yaw_deg}°")
+            self.assertLessEqual(e_psi, 3.0, f"{distance} m, {yaw_deg}°")
+
+    def test_near_frontal_far_yaw_is_weak(self):
+        """KNOWN LIMITATION (issue 4's yaw ≤ 3° is NOT met here): turned by 15°
+        at 2-4 m, only the chest marker is seen, ~15-29 px wide; its image
+        changes with cos ψ, and the perspective cue (≤ 0.5 px) is at the
+        render's aliasing level, so the fit may take the mirror pose. What
+        holds: position within 5 cm and yaw within 30°; where the estimator
+        knows it is ambiguous (3-4 m) it says so (σ_ψ ≥ half the error)."""
+        rows = self.render_grid((2.0, 3.0, 4.0), (-15, 15))
+        for distance, yaw_deg, e_p, e_psi, n, s_p, s_psi in rows:
+            self.assertLessEqual(e_p, 0.05, f"{distance} m, {yaw_deg}°")
+            self.assertLessEqual(e_psi, 30.0, f"{distance} m, {yaw_deg}°")
+            if distance >= 3.0:
+                self.assertGreaterEqual(s_psi, 0.5 * e_psi, f"{distance} m, {yaw_deg}°")
+
+    def test_uses_the_estimated_robot_pose(self):
+        # The estimate is 5 cm off along y_W: so is the measurement (camera ->
+        # world goes through the ESTIMATED pose).
+        scene = self.scene
+        x_r = hover_state(scene.params, p_WB=(0.0, 0.0, 1.6), yaw=0.0)
+        x_h = human_in_front(x_r, scene.params, 2.0, np.radians(45.0))
+        x_r_estimate = x_r.copy()
+        x_r_estimate[1] += 0.05
+        scene.pose(x_r, x_h)
+        truth_based = scene.measure()
+        scene.pose(x_r, x_h, x_r_estimate)
+        m = scene.measure()
+        np.testing.assert_allclose(np.array(m[0:3]) - truth_based[0:3], [0.0, 0.05, 0.0],
+                                   atol=1e-9)
+
+    def test_no_marker_frames(self):
+        """Back turned at 4 m with the marker out of view, black, noise: no
+        measurement and no exception."""
+        scene = self.scene
+        pipeline = scene.dut.pipeline
+        x_r = hover_state(scene.params, p_WB=(0.0, 0.0, 1.6), yaw=0.0)
+        X_WS = scene.dut.X_WS(x_r)
+        # The person far to the side: out of the camera's view.
+        scene.pose(x_r, human_in_front(x_r, scene.params, 2.0, 0.0, lateral=3.0))
+        m = scene.measure()
+        self.assertEqual(m.valid, 0.0)
+        self.assertTrue(np.all(np.isfinite(m[:])))
+        h, w = self.camera.height, self.camera.width
+        rng = np.random.default_rng(0)
+        frames = {"black": np.zeros((h, w), np.uint8),
+                  "white": np.full((h, w), 255, np.uint8),
+                  "noise": rng.integers(0, 256, (h, w), dtype=np.uint8),
+                  "tiny": np.zeros((2, 2), np.uint8)}
+        for name, gray in frames.items():
+            self.assertIsNone(pipeline.estimate(gray, X_WS), name)
+        # Through the system with a black image on its input.
+        dut = scene.dut
+        context = dut.CreateDefaultContext()
+        dut.get_color_image_input_port().FixValue(context, ImageRgba8U(w, h))
+        dut.get_robot_state_input_port().FixValue(context, x_r)
+        m = HumanMeasurement(dut.EvalUniquePeriodicDiscreteUpdate(context)
+                             .get_vector(0).CopyToVector())
+        self.assertEqual(m.valid, 0.0)
+        # A NaN robot state: no measurement, no exception.
+        dut.get_robot_state_input_port().FixValue(context, np.full(x_r.size, np.nan))
+        with self.assertLogs("handover.aruco_estimator", logging.WARNING):
+            m = HumanMeasurement(dut.EvalUniquePeriodicDiscreteUpdate(context)
+                                 .get_vector(0).CopyToVector())
+        self.assertEqual(m.valid, 0.0)
+        self.assertEqual(MEASUREMENT_SIZE, 9)
+
+    def test_edge_refinement_recovers_synthetic_square(self):
+        # A blurred synthetic square with known sub-pixel corners.
+        bits = 6
+        truth = np.array([[300.3, 200.6], [340.8, 201.2], [340.1, 241.9], [299.7, 241.3]])
+        img = np.full((480, 640), 255.0)
+        yy, xx = np.mgrid[0:480, 0:640]
+        # Area coverage of the black square (8x8 supersampling): an
+        # anti-aliased edge, the case the 50 % crossing is exact for.
+        path = Path(truth)
+        sub = (np.arange(8) + 0.5) / 8 - 0.5
+        cover = np.zeros((480, 640))
+        for dy in sub:
+            for dx in sub:
+                pts = np.column_stack([(xx + dx).ravel(), (yy + dy).ravel()])
+                cover += path.contains_points(pts).reshape(480, 640)
+        img -= 255.0 * cover / 64.0
+        gray = img.astype(np.uint8)
+        start = truth + np.array([[0.6, -0.4], [-0.5, 0.5], [0.4, -0.6], [-0.3, 0.4]])
+        refined = refine_corners_edges(gray, start, bits)
+        # The 50 % crossing of a bilinearly interpolated, area-sampled slanted
+        # edge is off by up to ~0.15 px (the edge's sub-pixel phase); the
+        # start was 0.5-0.7 px off.
+        np.testing.assert_allclose(refined, truth, atol=0.2)
+
+    def test_config_errors(self):
+        with self.assertRaises(ConfigError) as cm:
+            ArucoEstimatorConfig(corner_refinement="magic").validate()
+        self.assertEqual(cm.exception.field, "corner_refinement")
+
+
+class TestDebugImage(unittest.TestCase):
+    def test_debug_image_draws_markers(self):
+        camera = CameraConfig(width=320, height=240)
+        scene = Scene(camera, ArucoEstimatorConfig(debug_image=True))
+        x_r = hover_state(scene.params, p_WB=(0.0, 0.0, 1.6), yaw=0.0)
+        scene.pose(x_r, human_in_front(x_r, scene.params, 1.2, 0.0))
+        # The camera tick at t = 0 runs when the simulator passes it.
+        Simulator(scene.diagram, scene.context).AdvanceTo(1e-3)
+        debug = scene.dut.get_debug_image_output_port().Eval(scene.dut_context)
+        raw = np.asarray(scene.image().data)[:, :, :3]
+        drawn = np.asarray(debug.data)[:, :, :3]
+        m = HumanMeasurement(scene.dut_context.get_discrete_state(0).get_value())
+        self.assertEqual(m.valid, 1.0)
+        # drawDetectedMarkers paints green borders: pixels changed, green ones.
+        changed = np.any(drawn != raw, axis=-1)
+        self.assertGreater(changed.sum(), 50)
+        self.assertGreater(np.sum(drawn[changed][:, 1] > 200), 20)
+        self.assertEqual(rgba_to_gray(debug).shape, (240, 320))
+
+
+if __name__ == "__main__":
+    unittest.main()
