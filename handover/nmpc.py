@@ -1,0 +1,987 @@
+"""The NMPC of Sec. III: the OCP (21)–(23) on Drake's MathematicalProgram.
+
+Three layers:
+
+- `OcpEvaluator`: the OCP's functions over a whole horizon at once (numpy,
+  analytic Jacobians from `ocp_terms` and `human_arm`): the least-squares
+  residuals of (23a), the state constraints (23g)–(23i) plus the barrier
+  domains, and the RK4 shooting map (23c).
+- Two solvers, both through `MathematicalProgram`:
+  `RtiSolver`, the default in the closed loop: one Gauss–Newton SQP step per
+  control sample (real-time iteration), as a *condensed* QP over the N·n
+  inputs only, built once and updated each step, solved by Drake's Clarabel
+  or OSQP; and `IpoptOcpSolver`, the full nonlinear multiple-shooting problem
+  solved by `IpoptSolver` (cold starts and reference solutions).
+- `Nmpc`, the LeafSystem that runs one of them periodically.
+
+The OCP (what both solvers solve)
+---------------------------------
+State x = [x_r, x_h] (10), nx = 17 + n; input u = u_r = γ̇ (2); parameters
+per solve: u_h (5) from the human filter, the motion reference y_m^r at
+every node ((N+1) x 13, F_Ht, layout of `motion_plan.YM_*`), the phase
+(which selects the weight set). Nodes k = 0..N, step h = T/N, RK4.
+
+    min  Σ_k Σ_j ‖y_j,k − y_j,k^r‖²_Wj + Σ_k ‖u_k‖²_Wu                 (23a)
+    s.t. x_0 = x(t)                                                    (23b)
+         x_k+1 = RK4(x_k, u_k; u_h)  (q renormalized, see rk4_step)    (23c)
+         γ_min ≤ γ_k ≤ γ_max,        k = 1..N                          (23e)
+         γ̇_min ≤ u_k ≤ γ̇_max,        k = 0..N−1                        (23f)
+         c_ho,k ≥ (a1 − a2)²,        k = 1..N                          (23g)
+         FoV in product form ≥ 0,    k = 1..N                          (23h)-(23i)
+         d_hr,k² ≥ (d_g + m_g)²,     k = 1..N        (addition: domain of (11))
+         d_ho,k² ≥ (d_ref + m_ref)², k = 1..N, when the phase weighs y_ho
+                                                      (addition: domain of (18))
+
+Node 0 is the measured state: its constraints cannot be changed by any
+input, so they are not imposed (imposing them would make the problem
+infeasible whenever the measurement is slightly outside).
+
+Outputs y = [y_m (13), y_s, y_e (4), y_v] (21), 19 per node: y_m (22a) by
+eqs. (7)–(9) with the reference quaternion's sign chosen closest to the
+prediction (q and −q are the same attitude); y_s (11); y_e (22d) =
+human_arm.ergonomic_outputs of the object in the receiving shoulder frame;
+y_v = 1 − cβ (22c). References of y_s, y_e, y_v are 0 (III-E).
+
+Additions to the paper, documented here: the barrier domain constraints
+above (the paper's cost alone cannot keep a solver's iterates inside
+d_hr > d_g), and the FoV written as four linear inequalities in S_p_Ht
+(`ocp_terms.fov_constraints`).
+"""
+
+import dataclasses
+import logging
+import time
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import (ClarabelSolver, IpoptSolver, MathematicalProgram,
+                             OsqpSolver, SolverOptions)
+
+from handover import human_arm
+from handover import ocp_terms as ot
+from handover.config import require
+from handover.gtmr_model import GtmrParams, hover_gamma
+from handover.motion_plan import YM_Q, YM_SIZE
+from handover.phases import Phase
+
+logger = logging.getLogger(__name__)
+
+NY = 19  # outputs per node: y_m 13, y_s 1, y_e 4, y_v 1 (21)
+Y_M = slice(0, 13)
+Y_S = 13
+Y_E = slice(14, 18)
+Y_V = 18
+NC = 7  # state constraints per node: FoV 4, c_ho, d_hr², d_ho²
+C_FOV = slice(0, 4)
+C_HO, C_HR, C_DHO = 4, 5, 6
+TASKS = ("motion", "safety", "ergonomics", "visibility", "u_r")
+
+
+@dataclasses.dataclass
+class TaskWeights:
+    """Diagonal weights W_j of (23a) for one phase (dimensionless multipliers
+    of the squared outputs; 0 switches a term off).
+
+    Attributes:
+        motion: 13 weights of y_m (22a): Ht_p_B [1/m²] (3), Ht_q_B (4),
+            Ht_v_B [s²/m²] (3), Ht_ω_B [s²/rad²] (3).
+        safety: weight of y_s (11).
+        ergonomics: 4 weights of y_e (22d): τ_h [1/(N m)²] (2), y_z [1/m²], y_ho.
+        visibility: weight of y_v = 1 − cβ (22c).
+        u_r: weight of each γ̇ [s²/N²] (the input regularization of (23a)).
+    """
+
+    motion: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 13)
+    safety: float = 0.0
+    ergonomics: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 4)
+    visibility: float = 0.0
+    u_r: float = 1e-3
+
+    def validate(self):
+        require(len(self.motion) == 13 and all(np.isfinite(self.motion))
+                and min(self.motion) >= 0, "motion", self.motion, "13 weights ≥ 0")
+        require(len(self.ergonomics) == 4 and all(np.isfinite(self.ergonomics))
+                and min(self.ergonomics) >= 0, "ergonomics", self.ergonomics,
+                "4 weights ≥ 0")
+        for name in ("safety", "visibility"):
+            v = getattr(self, name)
+            require(np.isfinite(v) and v >= 0, name, v, "a weight ≥ 0")
+        require(np.isfinite(self.u_r) and self.u_r > 0, "u_r", self.u_r,
+                "a weight > 0 (it makes the QP strictly convex)")
+
+    def output_weights(self) -> np.ndarray:
+        """The 19 diagonal weights of y (21) in the layout Y_M, Y_S, Y_E, Y_V."""
+        return np.concatenate([self.motion, [self.safety], self.ergonomics,
+                               [self.visibility]]).astype(float)
+
+
+def _approach_weights() -> TaskWeights:
+    return TaskWeights(motion=[30.0, 30.0, 30.0, 2.0, 2.0, 2.0, 2.0,
+                               3.0, 3.0, 3.0, 0.3, 0.3, 0.3],
+                       safety=1.0, visibility=3.0, u_r=2e-4)
+
+
+def _reach_weights() -> TaskWeights:
+    # The motion task is off (III-C, IV-D) for pose; small weights on the
+    # relative velocities only damp the robot while the ergonomic terms choose
+    # where it goes (set them to 0 for the paper's exact cost).
+    return TaskWeights(motion=[0.0] * 7 + [1.0, 1.0, 1.0, 0.1, 0.1, 0.1],
+                       safety=1.0, ergonomics=[0.05, 0.05, 20.0, 1.0],
+                       visibility=3.0, u_r=2e-4)
+
+
+def default_phase_weights() -> dict[str, TaskWeights]:
+    """One weight set per `Phase` name (III-C): APPROACH motion, safety,
+    visibility; REACH/WAIT/TRANSFER ergonomics, safety, visibility, motion
+    pose off; RETREAT and SEARCH as APPROACH (the planner's reference moves
+    the robot back / holds it and turns)."""
+    return {"APPROACH": _approach_weights(), "REACH": _reach_weights(),
+            "WAIT": _reach_weights(), "TRANSFER": _reach_weights(),
+            "RETREAT": _approach_weights(), "SEARCH": _approach_weights()}
+
+
+@dataclasses.dataclass
+class NmpcConfig:
+    """The NMPC of Sec. III (YAML-loadable; `validate()` via load_config).
+
+    Attributes:
+        horizon_steps: N, shooting intervals.
+        horizon_time: T, the horizon [s]; the RK4 step is T/N.
+        control_period: the update period of the `Nmpc` system [s] (100 Hz).
+        solver: "rti" (one Gauss–Newton SQP step per sample, the default) or
+            "ipopt" (a full nonlinear solve per sample).
+        qp_solver: "clarabel" or "osqp", the QP solver of the RTI.
+        qp_tolerance: QP solver tolerance (OSQP eps_abs/eps_rel; Clarabel
+            tol_gap_abs/rel and tol_feas).
+        guard_distance: d_g of (11) [m].
+        epsilon_m: ε_m of (11) [m].
+        safety_min_gap: below this gap d_hr − d_g, y_s is continued by its
+            tangent (ocp_terms.safety_output) [m].
+        guard_margin: m_g, the hard constraint keeps d_hr ≥ d_g + m_g [m].
+        handover_margin: m_ref, the hard constraint d_ho ≥ d_ref + m_ref when
+            y_ho is weighed [m].
+        phase_weights: `TaskWeights` per `Phase` name; every phase must be present.
+        body: the person's anthropometry (arm of (15)–(17)).
+        ergonomics: the parameters of (15)–(18).
+        ipopt_formulation: "single_shooting" (`IpoptSingleShootingSolver`,
+            preconditioned; converges) or "multiple_shooting" (`IpoptOcpSolver`).
+        ipopt_tol, ipopt_max_iter, ipopt_max_cpu_time [s]: IPOPT's options.
+        max_failures: consecutive failed solves after which the system commands
+            a safe hover.
+        hover_gain: the safe hover's γ̇ = gain (γ_hover − γ), clipped to the
+            γ̇ bounds [1/s].
+    """
+
+    horizon_steps: int = 20
+    horizon_time: float = 1.0
+    control_period: float = 0.01
+    solver: str = "rti"
+    qp_solver: str = "clarabel"
+    qp_tolerance: float = 1e-6
+    # d_g < d_ref < r (below (18)) with Winter's arm for 1.75 m (r = 0.68 m).
+    guard_distance: float = 0.45
+    epsilon_m: float = 0.05
+    safety_min_gap: float = 0.02
+    guard_margin: float = 0.03
+    handover_margin: float = 0.02
+    phase_weights: dict[str, TaskWeights] = dataclasses.field(
+        default_factory=default_phase_weights)
+    body: human_arm.HumanBodyConfig = dataclasses.field(
+        default_factory=human_arm.HumanBodyConfig)
+    ergonomics: human_arm.ErgonomicsConfig = dataclasses.field(
+        default_factory=lambda: human_arm.ErgonomicsConfig(d_ref=0.5))
+    ipopt_formulation: str = "single_shooting"
+    ipopt_tol: float = 1e-6
+    ipopt_max_iter: int = 300
+    ipopt_max_cpu_time: float = 30.0
+    max_failures: int = 5
+    hover_gain: float = 5.0
+
+    def validate(self):
+        require(isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200,
+                "horizon_steps", self.horizon_steps, "an integer in [2, 200]")
+        require(np.isfinite(self.horizon_time) and self.horizon_time > 0,
+                "horizon_time", self.horizon_time, "> 0 s")
+        require(np.isfinite(self.control_period) and 0 < self.control_period
+                <= self.horizon_time / self.horizon_steps, "control_period",
+                self.control_period, f"in (0, T/N = "
+                f"{self.horizon_time / self.horizon_steps}] s")
+        require(self.solver in ("rti", "ipopt"), "solver", self.solver,
+                "'rti' or 'ipopt'")
+        require(self.qp_solver in ("clarabel", "osqp"), "qp_solver", self.qp_solver,
+                "'clarabel' or 'osqp'")
+        require(0 < self.qp_tolerance < 1e-1, "qp_tolerance", self.qp_tolerance,
+                "in (0, 0.1)")
+        for name in ("guard_distance", "epsilon_m", "safety_min_gap", "guard_margin",
+                     "handover_margin", "ipopt_tol", "ipopt_max_cpu_time",
+                     "hover_gain"):
+            v = getattr(self, name)
+            require(np.isfinite(v) and v > 0, name, v, "> 0")
+        require(self.ipopt_formulation in ("single_shooting", "multiple_shooting"),
+                "ipopt_formulation", self.ipopt_formulation,
+                "'single_shooting' or 'multiple_shooting'")
+        require(isinstance(self.ipopt_max_iter, int) and self.ipopt_max_iter > 0,
+                "ipopt_max_iter", self.ipopt_max_iter, "an integer > 0")
+        require(isinstance(self.max_failures, int) and self.max_failures >= 1,
+                "max_failures", self.max_failures, "an integer ≥ 1")
+        missing = [p.name for p in Phase if p.name not in self.phase_weights]
+        require(not missing, "phase_weights", sorted(self.phase_weights),
+                f"a weight set for every phase (missing {missing})")
+        for name, w in self.phase_weights.items():
+            require(name in Phase.__members__, "phase_weights", name,
+                    f"one of {list(Phase.__members__)}")
+            w.validate()
+        self.body.validate()
+        self.ergonomics.validate()
+        human_arm.validate_handover_distances(self.guard_distance,
+                                              self.ergonomics.d_ref, self.body.arm())
+
+    @property
+    def step(self) -> float:
+        """h = T/N, the shooting interval [s]."""
+        return self.horizon_time / self.horizon_steps
+
+
+@dataclasses.dataclass
+class OcpParameters:
+    """What changes between solves (the parameters p of (23c)).
+
+    Attributes:
+        x0: the measured controller state x(t) (nx,) (23b).
+        u_h: the human input (4,) of (5) [m/s, rad/s].
+        reference: y_m^r at nodes 0..N, (N+1, 13).
+        phase: selects the weight set.
+    """
+
+    x0: np.ndarray
+    u_h: np.ndarray
+    reference: np.ndarray
+    phase: Phase
+
+
+class OcpEvaluator:
+    """The OCP's functions over a whole horizon, with analytic Jacobians.
+
+    Args:
+        params: the robot (GtmrParams); its p_BS, R_BS place the camera, its
+            p_BO and object_mass the object.
+        config: the NMPC configuration.
+        alpha_h, alpha_v: the camera's horizontal and vertical FoV angles [rad]
+            (take them from `camera.fov_angles`, one source).
+    """
+
+    def __init__(self, params: GtmrParams, config: NmpcConfig, alpha_h: float,
+                 alpha_v: float):
+        config.validate()
+        require(np.isfinite(alpha_h) and 0 < alpha_h < np.pi, "alpha_h", alpha_h,
+                "in (0, π) rad")
+        require(np.isfinite(alpha_v) and 0 < alpha_v < np.pi, "alpha_v", alpha_v,
+                "in (0, π) rad")
+        self.params = params
+        self.config = config
+        self.alpha_h = float(alpha_h)
+        self.alpha_v = float(alpha_v)
+        self.layout = ot.StateLayout(params.n)
+        self.N = config.horizon_steps
+        self.h = config.step
+        self.nx = self.layout.nx
+        self.nu = params.n
+        self.arm = config.body.arm()
+        self.c_ho_min = human_arm.c_ho_lower_bound(self.arm)
+        self.gamma_hover = hover_gamma(params)
+        self.normalize = True
+
+    # ---- weights and sides ---------------------------------------------------
+
+    def weights(self, phase: Phase) -> TaskWeights:
+        return self.config.phase_weights[Phase(phase).name]
+
+    def receiving_frame(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(p_HtHs, R_HtHs) of the receiving arm, chosen from the robot's
+        position at x0 when the configuration says "auto" (fixed per solve)."""
+        p_HtB = ot.trunk_relative_pose(x0)[0]
+        side = human_arm.receiving_side(self.config.body, p_HtB)
+        return (human_arm.p_HtHs(side, self.config.body),
+                human_arm.rotation_HtHs(side))
+
+    # ---- model ---------------------------------------------------------------
+
+    def shoot(self, X: np.ndarray, U: np.ndarray, u_h: np.ndarray, jacobian=True):
+        """F(x_k, u_k) for k = 0..N−1 at once (the RK4 map (23c)).
+
+        Returns:
+            F (N, nx), and with `jacobian` A (N, nx, nx), B (N, nx, n).
+        """
+        return ot.rk4_step(X[:-1], U, u_h, self.h, self.params, self.normalize, jacobian)
+
+    def condense(self, x0: np.ndarray, X_bar: np.ndarray, U_bar: np.ndarray,
+                 u_h: np.ndarray):
+        """The linearized shooting map around (X̄, Ū), states eliminated.
+
+        All N RK4 steps and Jacobians in one batched call; with
+        d_k = F(x̄_k, ū_k) − x̄_k+1 and Δx_0 = 0 (X̄_0 := x0),
+        Δx_k = g_k + G_k Δu, g_k+1 = A_k g_k + d_k, G_k+1 = A_k G_k + [.. B_k ..].
+
+        Returns:
+            X̄ (N+1, nx) with X̄_0 = x0, g (N+1, nx), G (N+1, nx, N·n).
+        """
+        N, n, nx = self.N, self.nu, self.nx
+        X_bar = np.array(X_bar, dtype=float)
+        X_bar[0] = x0
+        F, A, B = self.shoot(X_bar, U_bar, u_h)
+        d = F - X_bar[1:]
+        g = np.zeros((N + 1, nx))
+        G = np.zeros((N + 1, nx, N * n))
+        for k in range(N):
+            g[k + 1] = A[k] @ g[k] + d[k]
+            if k:
+                G[k + 1, :, :k * n] = A[k] @ G[k, :, :k * n]
+            G[k + 1, :, k * n:(k + 1) * n] = B[k]
+        return X_bar, g, G
+
+    def simulate(self, x0: np.ndarray, U: np.ndarray, u_h: np.ndarray) -> np.ndarray:
+        """The states (N+1, nx) from x0 under U (single shooting)."""
+        X = np.empty((U.shape[0] + 1, self.nx))
+        X[0] = x0
+        for k in range(U.shape[0]):
+            X[k + 1] = ot.rk4_step(X[k], U[k], u_h, self.h, self.params, True, False)
+        return X
+
+    # ---- cost ----------------------------------------------------------------
+
+    def outputs(self, X: np.ndarray, u_h: np.ndarray, frame, jacobian=True):
+        """y (21) at every node: (K, 19) and ∂y/∂x (K, 19, nx)."""
+        cfg = self.config
+        K = X.shape[0]
+        y = np.empty((K, NY))
+        J = np.empty((K, NY, self.nx)) if jacobian else None
+        y_m, J_m = ot.motion_output(X, u_h)
+        y[:, Y_M] = y_m
+        y_s, J_s = ot.safety_output(X, cfg.guard_distance, cfg.epsilon_m,
+                                    cfg.safety_min_gap)
+        y[:, Y_S] = y_s
+        p_HsO, J_O = ot.object_in_shoulder(X, self.params.p_BO, *frame)
+        y_e, dy_e = human_arm.ergonomic_outputs(p_HsO, self.params.object_mass,
+                                                self.arm, cfg.ergonomics)
+        y[:, Y_E] = y_e
+        y_v, J_v, _ = ot.visibility_output(X, self.params.p_BS, self.params.R_BS)
+        y[:, Y_V] = y_v
+        if jacobian:
+            J[:, Y_M] = J_m
+            J[:, Y_S] = J_s
+            J[:, Y_E] = dy_e @ J_O
+            J[:, Y_V] = J_v
+        return y, J
+
+    def output_references(self, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """y^r (K, 19): the motion reference (quaternion sign aligned with the
+        prediction) and 0 for y_s, y_e, y_v (III-E)."""
+        ref = np.zeros_like(y)
+        ref[:, Y_M] = reference
+        ref[:, YM_Q] = ot.align_quaternion_reference(reference[:, YM_Q], y[:, YM_Q])
+        return ref
+
+    def residuals(self, X, U, p: OcpParameters, frame, jacobian=True):
+        """The least-squares residuals of (23a): cost = ‖r_y‖² + ‖r_u‖².
+
+        Returns:
+            r_y (N+1, 19) = √W (y − y^r), J_y (N+1, 19, nx), r_u (N, n) = √w_u u,
+            √w_u (scalar).
+        """
+        w = self.weights(p.phase)
+        sw = np.sqrt(w.output_weights())
+        y, J = self.outputs(X, p.u_h, frame, jacobian)
+        r_y = sw * (y - self.output_references(y, p.reference))
+        J_y = sw[None, :, None] * J if jacobian else None
+        su = np.sqrt(w.u_r)
+        return r_y, J_y, su * U, su
+
+    def cost(self, X, U, p: OcpParameters, frame=None) -> tuple[float, dict]:
+        """(23a) and its value per task (dict TASKS -> float)."""
+        frame = self.receiving_frame(p.x0) if frame is None else frame
+        r_y, _, r_u, _ = self.residuals(X, U, p, frame, jacobian=False)
+        per = {"motion": float(np.sum(r_y[:, Y_M] ** 2)),
+               "safety": float(np.sum(r_y[:, Y_S] ** 2)),
+               "ergonomics": float(np.sum(r_y[:, Y_E] ** 2)),
+               "visibility": float(np.sum(r_y[:, Y_V] ** 2)),
+               "u_r": float(np.sum(r_u ** 2))}
+        return sum(per.values()), per
+
+    # ---- constraints -----------------------------------------------------------
+
+    def constraint_lower_bounds(self, phase: Phase) -> np.ndarray:
+        """lb (7,) of `state_constraints` c ≥ lb; the d_ho row is −∞ unless the
+        phase weighs y_ho."""
+        cfg = self.config
+        lb = np.zeros(NC)
+        lb[C_HO] = self.c_ho_min
+        lb[C_HR] = (cfg.guard_distance + cfg.guard_margin) ** 2
+        uses_ho = self.weights(phase).ergonomics[3] > 0.0
+        lb[C_DHO] = (cfg.ergonomics.d_ref + cfg.handover_margin) ** 2 if uses_ho \
+            else -np.inf
+        return lb
+
+    def state_constraints(self, X: np.ndarray, frame, jacobian=True):
+        """c(x) (K, 7) ≥ lb at every node, and ∂c/∂x (K, 7, nx).
+
+        Rows: FoV (23h)-(23i) in product form (4), c_ho (23g), d_hr² (domain
+        of (11)), d_ho² (domain of (18)). All smooth everywhere.
+        """
+        K = X.shape[0]
+        c = np.empty((K, NC))
+        J = np.empty((K, NC, self.nx)) if jacobian else None
+        p_SHt, J_S = ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS)
+        g, G = ot.fov_constraints(p_SHt, self.alpha_h, self.alpha_v)
+        c[:, C_FOV] = g
+        p_HsO, J_O = ot.object_in_shoulder(X, self.params.p_BO, *frame)
+        v, dv = human_arm.c_ho(p_HsO)
+        c[:, C_HO] = v
+        d2, J_d2 = ot.planar_distance_squared(X)
+        c[:, C_HR] = d2
+        d, dd = human_arm.handover_distance(p_HsO)
+        c[:, C_DHO] = d * d
+        if jacobian:
+            J[:, C_FOV] = G @ J_S
+            J[:, C_HO] = np.einsum("ki,kij->kj", dv, J_O)
+            J[:, C_HR] = J_d2
+            J[:, C_DHO] = np.einsum("ki,kij->kj", 2.0 * d[:, None] * dd, J_O)
+        return c, J
+
+    def violations(self, X: np.ndarray, U: np.ndarray, p: OcpParameters) -> dict:
+        """The largest violation (≥ 0) of each constraint group over nodes 1..N."""
+        frame = self.receiving_frame(p.x0)
+        c, _ = self.state_constraints(X[1:], frame, jacobian=False)
+        lb = self.constraint_lower_bounds(p.phase)
+        G = X[1:, self.layout.gamma]
+        prm = self.params
+        viol = np.maximum(lb - c, 0.0)
+        return {"fov": float(viol[:, C_FOV].max()), "c_ho": float(viol[:, C_HO].max()),
+                "guard": float(viol[:, C_HR].max()), "d_ho": float(viol[:, C_DHO].max()),
+                "gamma": float(max(np.max(prm.gamma_min - G), np.max(G - prm.gamma_max),
+                                   0.0)),
+                "gamma_dot": float(max(np.max(prm.gamma_dot_min - U),
+                                       np.max(U - prm.gamma_dot_max), 0.0))}
+
+    def hover_guess(self, x0: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray,
+                                                                   np.ndarray]:
+        """An initial guess: γ̇ driving γ toward hover (within bounds), simulated."""
+        U = np.zeros((self.N, self.nu))
+        X = self.simulate(x0, U, u_h)
+        return X, U
+
+
+@dataclasses.dataclass
+class SolveResult:
+    """One solve of the OCP.
+
+    Attributes:
+        success: the solver converged (RTI: the QP was solved, possibly with
+            relaxed state constraints, see `relaxed`).
+        status: a short solver status string.
+        iterations: solver iterations (QP iterations for RTI).
+        X: (N+1, nx) predicted states; U: (N, n) inputs.
+        cost: (23a) at (X, U); cost_terms: per task.
+        solve_time: wall time of the whole step [s].
+        relaxed: RTI only: the QP was infeasible and was re-solved with the
+            state constraints relaxed to what the linearization point allows.
+    """
+
+    success: bool
+    status: str
+    iterations: int
+    X: np.ndarray
+    U: np.ndarray
+    cost: float
+    cost_terms: dict
+    solve_time: float
+    relaxed: bool = False
+
+
+def shift_plan(X: np.ndarray, U: np.ndarray, evaluator: OcpEvaluator,
+               u_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plan shifted by one node: drop node 0, repeat the last input, and
+    extend the states by one RK4 step with it."""
+    U2 = np.concatenate([U[1:], U[-1:]], axis=0)
+    x_last = ot.rk4_step(X[-1], U2[-1], u_h, evaluator.h, evaluator.params, True, False)
+    X2 = np.concatenate([X[1:], x_last[None]], axis=0)
+    return X2, U2
+
+
+class RtiSolver:
+    """Real-time iteration: one Gauss–Newton SQP step per call, as a condensed QP.
+
+    Linearization (multiple-shooting RTI, as in the paper's MATMPC/acados
+    scheme): around a guess (X̄, Ū) (the previous plan shifted by one node,
+    with X̄_0 replaced by the measurement), all N RK4 steps and their
+    Jacobians are evaluated in ONE batched call, giving
+        Δx_k+1 = A_k Δx_k + B_k Δu_k + d_k,   d_k = F(x̄_k, ū_k) − x̄_k+1,
+    Δx_0 = 0. Condensing eliminates the states: Δx_k = g_k + G_k Δu with
+    G_k (nx, N·n) built by a short recursion, so the QP is over the N·n
+    inputs only (80 for N = 20 and a quadrotor): one dense quadratic cost
+    (Gauss–Newton Hessian 2(MᵀM + w_u I), M = ∂r/∂u through G; the cost is
+    least squares, so no second derivatives), one dense linear constraint
+    (γ bounds and the 7 state constraints per node, linearized), and the
+    γ̇ box. Measured: far cheaper per step in Python than 40 small bindings
+    of a sparse multiple-shooting QP (see bench_nmpc).
+
+    The program is built once; each step updates the cost with
+    `UpdateCoefficients`, the linear constraint with `UpdateCoefficients`
+    (A, lb, ub), and gives the shifted previous inputs as the initial guess
+    (OSQP warm-starts from it; Clarabel, an interior-point method, ignores it).
+
+    Infeasible QP (a linearized state constraint cannot be met, e.g. the
+    measurement is already outside the FoV): the QP is solved again with each
+    state-constraint row relaxed to its value at Δu = 0, which is then
+    feasible by construction; the result says `relaxed`.
+
+    The returned X is the QP's (linear) prediction X̄ + g + G Δu, on which
+    the linearized constraints hold; the next step relinearizes around it.
+
+    Args:
+        evaluator: the OCP's functions.
+    """
+
+    def __init__(self, evaluator: OcpEvaluator):
+        self.ev = evaluator
+        cfg = evaluator.config
+        N, n = evaluator.N, evaluator.nu
+        self.nz = N * n
+        self.n_rows = N * (NC + n)
+        self.prog = MathematicalProgram()
+        self.u_vars = self.prog.NewContinuousVariables(self.nz, "u")
+        self.cost = self.prog.AddQuadraticCost(np.eye(self.nz), np.zeros(self.nz),
+                                               self.u_vars, is_convex=True)
+        self.constraint = self.prog.AddLinearConstraint(
+            np.zeros((self.n_rows, self.nz)), np.full(self.n_rows, -np.inf),
+            np.full(self.n_rows, np.inf), self.u_vars)
+        prm = evaluator.params
+        self.u_lb = np.tile(prm.gamma_dot_min, N)
+        self.u_ub = np.tile(prm.gamma_dot_max, N)
+        self.box = self.prog.AddBoundingBoxConstraint(self.u_lb, self.u_ub, self.u_vars)
+        self.options = SolverOptions()
+        tol = cfg.qp_tolerance
+        if cfg.qp_solver == "osqp":
+            self.solver = OsqpSolver()
+            sid = self.solver.solver_id()
+            for k, v in (("eps_abs", tol), ("eps_rel", tol), ("max_iter", 4000),
+                         ("verbose", 0), ("adaptive_rho_interval", 25)):
+                self.options.SetOption(sid, k, v)
+        else:
+            self.solver = ClarabelSolver()
+            sid = self.solver.solver_id()
+            for k, v in (("tol_gap_abs", tol), ("tol_gap_rel", tol), ("tol_feas", tol),
+                         ("max_iter", 100), ("verbose", False)):
+                self.options.SetOption(sid, k, v)
+
+    def linearize(self, p: OcpParameters, X_bar: np.ndarray, U_bar: np.ndarray):
+        """The condensed dynamics at (X̄, Ū); see `OcpEvaluator.condense`."""
+        return self.ev.condense(p.x0, X_bar, U_bar, p.u_h)
+
+    def solve(self, p: OcpParameters, X_guess: np.ndarray, U_guess: np.ndarray
+              ) -> SolveResult:
+        """One RTI step from the guess (X̄, Ū); returns the new plan."""
+        t0 = time.perf_counter()
+        ev = self.ev
+        N, n = ev.N, ev.nu
+        frame = ev.receiving_frame(p.x0)
+        U_bar = np.clip(U_guess, ev.params.gamma_dot_min, ev.params.gamma_dot_max)
+        X_bar, g, G = self.linearize(p, X_guess, U_bar)
+        u_bar = U_bar.reshape(-1)
+
+        # Cost: r(ΔU) = r0 + M ΔU over all nodes, in U = Ū + ΔU.
+        r_y, J_y, _, su = ev.residuals(X_bar, U_bar, p, frame)
+        M = np.einsum("kij,kjz->kiz", J_y, G).reshape(-1, self.nz)
+        r0 = (r_y + np.einsum("kij,kj->ki", J_y, g)).reshape(-1)
+        c0 = r0 - M @ u_bar
+        Q = 2.0 * (M.T @ M + su * su * np.eye(self.nz))
+        b = 2.0 * (M.T @ c0)
+        self.cost.evaluator().UpdateCoefficients(Q, b, float(c0 @ c0), is_convex=True)
+
+        # Constraints at nodes 1..N: [c (7), γ (n)] linearized.
+        c, J_c = ev.state_constraints(X_bar[1:], frame)
+        gam = ev.layout.gamma
+        lb_c = ev.constraint_lower_bounds(p.phase)
+        Gk = G[1:]
+        A_c = np.einsum("kij,kjz->kiz", J_c, Gk)
+        v_c = c + np.einsum("kij,kj->ki", J_c, g[1:])  # value at ΔU = 0
+        A_g = Gk[:, gam, :]
+        v_g = X_bar[1:, gam] + g[1:, gam]
+        A_all = np.concatenate([A_c, A_g], axis=1).reshape(self.n_rows, self.nz)
+        v0 = np.concatenate([v_c, v_g], axis=1).reshape(-1)
+        lb = np.concatenate([np.broadcast_to(lb_c, (N, NC)),
+                             np.broadcast_to(ev.params.gamma_min, (N, n))],
+                            axis=1).reshape(-1)
+        ub = np.concatenate([np.full((N, NC), np.inf),
+                             np.broadcast_to(ev.params.gamma_max, (N, n))],
+                            axis=1).reshape(-1)
+        offset = v0 - A_all @ u_bar  # row value = offset + A_all U
+        result = self._solve_qp(A_all, lb - offset, ub - offset, u_bar)
+        relaxed = result is None
+        if relaxed:
+            # Relax each row to what Δu = 0 achieves, which is then feasible.
+            result = self._solve_qp(A_all, np.minimum(lb, v0) - offset,
+                                    np.maximum(ub, v0) - offset, u_bar)
+        if result is None:
+            return SolveResult(False, "qp_failed", 0, X_bar, U_bar, np.nan, {},
+                               time.perf_counter() - t0, relaxed)
+        u_new, status, iters = result
+        du = u_new - u_bar
+        X = X_bar + g + np.einsum("kiz,z->ki", G, du)
+        U = u_new.reshape(N, n)
+        # Cost per task from the Gauss-Newton model of the residuals at the new plan.
+        r_new = (r0 + M @ du).reshape(N + 1, NY)
+        per = {"motion": float(np.sum(r_new[:, Y_M] ** 2)),
+               "safety": float(np.sum(r_new[:, Y_S] ** 2)),
+               "ergonomics": float(np.sum(r_new[:, Y_E] ** 2)),
+               "visibility": float(np.sum(r_new[:, Y_V] ** 2)),
+               "u_r": float(su * su * np.sum(u_new ** 2))}
+        ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(U)))
+        return SolveResult(ok, status if ok else "non_finite", iters, X, U,
+                           sum(per.values()), per, time.perf_counter() - t0, relaxed)
+
+    def _solve_qp(self, A, lb, ub, u_guess):
+        """Solves the QP with the given constraint rows; (u, status, iters) or None."""
+        self.constraint.evaluator().UpdateCoefficients(A, lb, ub)
+        result = self.solver.Solve(self.prog, u_guess, self.options)
+        details = result.get_solver_details()
+        if isinstance(self.solver, OsqpSolver):
+            iters, status = int(details.iter), f"osqp:{details.status_val}"
+        else:
+            iters, status = int(details.iterations), f"clarabel:{details.status}"
+        if not result.is_success():
+            logger.debug("RTI QP failed: %s", status)
+            return None
+        u = result.GetSolution(self.u_vars)
+        if not np.all(np.isfinite(u)):
+            return None
+        return u, status, iters
+
+
+def _autodiff_output(z, value: np.ndarray, J: np.ndarray, eye_cache: dict):
+    """value (m,) with gradient J (m, nz) w.r.t. the binding's variables, as
+    Drake wants from a Python cost/constraint called with AutoDiffXd.
+
+    Drake seeds the binding's variables with the identity gradient, so
+    J @ ExtractGradient(z) is J; the product (with a 500-column identity
+    ~10 ms) is only done when the seed is something else.
+    """
+    dz = ExtractGradient(z)
+    nz = dz.shape[0]
+    eye = eye_cache.get(nz)
+    if eye is None:
+        eye = eye_cache[nz] = np.eye(nz)
+    if not (dz.shape == eye.shape and np.array_equal(dz, eye)):
+        J = J @ dz
+    if not np.all(np.isfinite(J)):
+        # A non-finite Jacobian entry crashes IPOPT's linear solver; a
+        # non-finite value alone makes IPOPT back off its step.
+        logger.debug("non-finite Jacobian entries replaced by 0")
+        J = np.nan_to_num(J, nan=0.0, posinf=0.0, neginf=0.0)
+    return InitializeAutoDiff(np.atleast_1d(value), np.atleast_2d(J))
+
+
+class IpoptOcpSolver:
+    """The full nonlinear OCP (23) by `IpoptSolver`, multiple shooting.
+
+    Decision variables z = [x_0..x_N, u_0..u_N−1]. One Python cost over all
+    of z evaluates (23a) for the whole horizon with numpy and returns its
+    analytic gradient; the dynamics (23c) are ONE vector constraint over all
+    of z with its analytic Jacobian (declared sparse: each block row touches
+    x_k, u_k, x_k+1 only); the state constraints (23g)-(23i) and the barrier
+    domains are one more vector constraint; (23b), (23e), (23f) are bounding
+    boxes updated with `set_bounds`. Drake gives IPOPT no Hessian, so it runs
+    limited-memory quasi-Newton: tol, max_iter and max_cpu_time come from the
+    configuration, and every solve gets an initial guess.
+
+    Args:
+        evaluator: the OCP's functions.
+    """
+
+    def __init__(self, evaluator: OcpEvaluator):
+        self.ev = ev = evaluator
+        cfg = ev.config
+        N, n, nx = ev.N, ev.nu, ev.nx
+        self.prog = prog = MathematicalProgram()
+        # Vectors reshaped (not NewContinuousVariables(rows, cols), which orders
+        # a matrix column-major in the program), so z's order is the program's.
+        self.X_vars = prog.NewContinuousVariables((N + 1) * nx, "x").reshape(N + 1, nx)
+        self.U_vars = prog.NewContinuousVariables(N * n, "u").reshape(N, n)
+        self.z_vars = np.concatenate([self.X_vars.reshape(-1), self.U_vars.reshape(-1)])
+        self.nz = self.z_vars.size
+        self._eye = {}
+        self._p = None  # the parameters of the current solve
+        self._frame = None
+        self.evaluations = 0
+        self.x0_box = prog.AddBoundingBoxConstraint(np.zeros(nx), np.zeros(nx),
+                                                    self.X_vars[0])
+        gam = ev.layout.gamma
+        prm = ev.params
+        prog.AddBoundingBoxConstraint(np.tile(prm.gamma_min, N), np.tile(prm.gamma_max, N),
+                                      self.X_vars[1:, gam].reshape(-1))
+        prog.AddBoundingBoxConstraint(np.tile(prm.gamma_dot_min, N),
+                                      np.tile(prm.gamma_dot_max, N),
+                                      self.U_vars.reshape(-1))
+        self.cost = prog.AddCost(self._cost, self.z_vars, description="ocp_cost")
+        self.dynamics = prog.AddConstraint(self._dynamics, np.zeros(N * nx),
+                                           np.zeros(N * nx), self.z_vars,
+                                           description="rk4_dynamics")
+        self.dynamics.evaluator().SetGradientSparsityPattern(self._dynamics_pattern())
+        self.state = prog.AddConstraint(self._state_constraints, np.zeros(N * NC),
+                                        np.full(N * NC, np.inf), self.z_vars,
+                                        description="state_constraints")
+        self.state.evaluator().SetGradientSparsityPattern(self._state_pattern())
+        self.solver = IpoptSolver()
+        self.options = _ipopt_options(self.solver, cfg)
+
+    # ---- index helpers --------------------------------------------------------
+
+    def _x_index(self, k: int, i: int) -> int:
+        return k * self.ev.nx + i
+
+    def _u_index(self, k: int, j: int) -> int:
+        return (self.ev.N + 1) * self.ev.nx + k * self.ev.nu + j
+
+    def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ev = self.ev
+        nX = (ev.N + 1) * ev.nx
+        return z[:nX].reshape(ev.N + 1, ev.nx), z[nX:].reshape(ev.N, ev.nu)
+
+    def _dynamics_pattern(self):
+        ev = self.ev
+        pattern = []
+        for k in range(ev.N):
+            for i in range(ev.nx):
+                row = k * ev.nx + i
+                pattern += [(row, self._x_index(k, j)) for j in range(ev.nx)]
+                pattern.append((row, self._x_index(k + 1, i)))
+                pattern += [(row, self._u_index(k, j)) for j in range(ev.nu)]
+        return pattern
+
+    def _state_pattern(self):
+        ev = self.ev
+        return [(k * NC + r, self._x_index(k + 1, j)) for k in range(ev.N)
+                for r in range(NC) for j in range(ev.nx)]
+
+    # ---- the functions IPOPT calls ------------------------------------------
+
+    def _cost(self, z):
+        autodiff = z.dtype == object
+        zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
+        X, U = self.unpack(zv)
+        r_y, J_y, r_u, su = self.ev.residuals(X, U, self._p, self._frame, autodiff)
+        value = np.sum(r_y ** 2) + np.sum(r_u ** 2)
+        if not autodiff:
+            return value
+        self.evaluations += 1
+        grad = np.concatenate([2.0 * np.einsum("ki,kij->kj", r_y, J_y).reshape(-1),
+                               2.0 * su * r_u.reshape(-1)])
+        return _autodiff_output(z, np.array([value]), grad[None, :], self._eye).reshape(-1)[0]
+
+    def _dynamics(self, z):
+        autodiff = z.dtype == object
+        zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
+        X, U = self.unpack(zv)
+        ev = self.ev
+        N, nx, n = ev.N, ev.nx, ev.nu
+        if not autodiff:
+            F = ev.shoot(X, U, self._p.u_h, jacobian=False)
+            return (X[1:] - F).reshape(-1)
+        F, A, B = ev.shoot(X, U, self._p.u_h)
+        value = (X[1:] - F).reshape(-1)
+        J = np.zeros((N, nx, self.nz))
+        nX = (N + 1) * nx
+        for k in range(N):
+            J[k, :, k * nx:(k + 1) * nx] = -A[k]
+            J[k, :, (k + 1) * nx:(k + 2) * nx] = np.eye(nx)
+            J[k, :, nX + k * n:nX + (k + 1) * n] = -B[k]
+        return _autodiff_output(z, value, J.reshape(N * nx, self.nz), self._eye)
+
+    def _state_constraints(self, z):
+        autodiff = z.dtype == object
+        zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
+        X, _ = self.unpack(zv)
+        ev = self.ev
+        N, nx = ev.N, ev.nx
+        c, Jc = ev.state_constraints(X[1:], self._frame, autodiff)
+        if not autodiff:
+            return c.reshape(-1)
+        J = np.zeros((N, NC, self.nz))
+        for k in range(N):
+            J[k, :, (k + 1) * nx:(k + 2) * nx] = Jc[k]
+        return _autodiff_output(z, c.reshape(-1), J.reshape(N * NC, self.nz), self._eye)
+
+    # ---- solve ---------------------------------------------------------------
+
+    def solve(self, p: OcpParameters, X_guess: np.ndarray, U_guess: np.ndarray
+              ) -> SolveResult:
+        """A full IPOPT solve from the guess (X, U)."""
+        t0 = time.perf_counter()
+        ev = self.ev
+        self._p = p
+        self._frame = ev.receiving_frame(p.x0)
+        self.evaluations = 0
+        self.x0_box.evaluator().set_bounds(p.x0, p.x0)
+        lb = np.tile(ev.constraint_lower_bounds(p.phase), ev.N)
+        self.state.evaluator().UpdateLowerBound(lb)
+        X_guess = np.array(X_guess, dtype=float)
+        X_guess[0] = p.x0
+        U_guess = np.clip(U_guess, ev.params.gamma_dot_min, ev.params.gamma_dot_max)
+        guess = np.concatenate([X_guess.reshape(-1), U_guess.reshape(-1)])
+        try:
+            result = self.solver.Solve(self.prog, guess, self.options)
+        except RuntimeError as e:  # an evaluation raised: report, never crash
+            logger.warning("IPOPT raised: %s", e)
+            return SolveResult(False, f"ipopt_error: {e}", self.evaluations, X_guess,
+                               U_guess, np.nan, {}, time.perf_counter() - t0)
+        z = result.GetSolution(self.z_vars)
+        X, U = self.unpack(z)
+        status = result.get_solver_details().ConvertStatusToString()
+        ok = bool(result.is_success() and np.all(np.isfinite(z)))
+        cost, per = ev.cost(X, U, p, self._frame) if np.all(np.isfinite(z)) else (np.nan, {})
+        return SolveResult(ok, f"ipopt:{status}", self.evaluations, X, U, cost, per,
+                           time.perf_counter() - t0)
+
+
+class IpoptSingleShootingSolver:
+    """The full nonlinear OCP (23) by `IpoptSolver`, preconditioned single shooting.
+
+    Decision variables: the N·n inputs only; the states are the RK4
+    simulation from x(t) (so (23b), (23c) hold exactly at every iterate). One
+    cost (23a) and one vector constraint ([the 7 state constraints, γ] at
+    nodes 1..N) with analytic gradients through the sensitivities G of
+    `OcpEvaluator.condense`, evaluated once per iterate and cached (IPOPT
+    asks for the cost and the constraints at the same point).
+
+    Preconditioning: Drake's IPOPT has no Hessian, and limited-memory
+    quasi-Newton is hopeless on this problem's raw conditioning (the first
+    inputs move the whole trajectory, the last ones almost nothing; the
+    Gauss–Newton Hessian spans ~8 decades). So IPOPT works on w = Lᵀ u, with
+    L Lᵀ the Gauss–Newton Hessian 2(MᵀM + w_u I) at the initial guess; in w
+    the Hessian starts as the identity. The γ̇ box (23f) becomes the linear
+    constraint γ̇_min ≤ L⁻ᵀ w ≤ γ̇_max. The OCP is unchanged.
+
+    Why it exists beside `IpoptOcpSolver`: the multiple-shooting problem
+    (521 variables, 420 equality constraints for N = 20) gets its cost within
+    0.02 % of the optimum after ~150 quasi-Newton iterations, then wanders
+    until max_iter / max_cpu_time without meeting IPOPT's tolerance.
+    `NmpcConfig.ipopt_formulation` picks one; both solve the same OCP.
+    """
+
+    def __init__(self, evaluator: OcpEvaluator):
+        self.ev = ev = evaluator
+        cfg = ev.config
+        N, n = ev.N, ev.nu
+        self.nz = N * n
+        self.prog = prog = MathematicalProgram()
+        self.w_vars = prog.NewContinuousVariables(self.nz, "w")
+        prm = ev.params
+        self.box = prog.AddLinearConstraint(np.eye(self.nz), np.tile(prm.gamma_dot_min, N),
+                                            np.tile(prm.gamma_dot_max, N), self.w_vars)
+        self.rows = N * (NC + n)
+        self.cost = prog.AddCost(self._cost, self.w_vars, description="ocp_cost")
+        self.constraint = prog.AddConstraint(
+            self._constraints, np.zeros(self.rows), np.full(self.rows, np.inf),
+            self.w_vars, description="state_constraints")
+        self._eye = {}
+        self._cache_key = None
+        self._cache = None
+        self._p = None
+        self._frame = None
+        self._T = np.eye(self.nz)  # u = T w, T = L⁻ᵀ
+        self.evaluations = 0
+        self.solver = IpoptSolver()
+        self.options = _ipopt_options(self.solver, cfg)
+
+    def _evaluate(self, w: np.ndarray):
+        key = w.tobytes()
+        if key == self._cache_key:
+            return self._cache
+        ev, p = self.ev, self._p
+        N, n = ev.N, ev.nu
+        u = self._T @ w
+        U = u.reshape(N, n)
+        X = ev.simulate(p.x0, U, p.u_h)
+        _, _, G = ev.condense(p.x0, X, U, p.u_h)
+        r_y, J_y, r_u, su = ev.residuals(X, U, p, self._frame)
+        value = float(np.sum(r_y ** 2) + np.sum(r_u ** 2))
+        M = np.einsum("kij,kjz->kiz", J_y, G).reshape(-1, self.nz)
+        grad_u = 2.0 * (M.T @ r_y.reshape(-1)) + 2.0 * su * r_u.reshape(-1)
+        c, J_c = ev.state_constraints(X[1:], self._frame)
+        gam = ev.layout.gamma
+        Gk = G[1:]
+        A_c = np.einsum("kij,kjz->kiz", J_c, Gk)
+        cons = np.concatenate([c, X[1:, gam]], axis=1).reshape(-1)
+        J_cons = np.concatenate([A_c, Gk[:, gam, :]], axis=1).reshape(self.rows, -1)
+        self._cache_key = key
+        self._cache = (X, U, value, grad_u @ self._T, cons, J_cons @ self._T, M, su)
+        return self._cache
+
+    def _cost(self, w):
+        if w.dtype != object:
+            return self._evaluate(np.asarray(w, dtype=float))[2]
+        self.evaluations += 1
+        _, _, value, grad, *_ = self._evaluate(ExtractValue(w).reshape(-1))
+        return _autodiff_output(w, np.array([value]), grad[None, :],
+                                self._eye).reshape(-1)[0]
+
+    def _constraints(self, w):
+        if w.dtype != object:
+            return self._evaluate(np.asarray(w, dtype=float))[4]
+        cache = self._evaluate(ExtractValue(w).reshape(-1))
+        return _autodiff_output(w, cache[4], cache[5], self._eye)
+
+    def solve(self, p: OcpParameters, X_guess: np.ndarray, U_guess: np.ndarray
+              ) -> SolveResult:
+        """A full IPOPT solve from the guess U (X_guess is not needed)."""
+        t0 = time.perf_counter()
+        ev = self.ev
+        N, n = ev.N, ev.nu
+        self._p = p
+        self._frame = ev.receiving_frame(p.x0)
+        self.evaluations = 0
+        lb = np.concatenate([np.broadcast_to(ev.constraint_lower_bounds(p.phase), (N, NC)),
+                             np.broadcast_to(ev.params.gamma_min, (N, n))], axis=1)
+        ub = np.concatenate([np.full((N, NC), np.inf),
+                             np.broadcast_to(ev.params.gamma_max, (N, n))], axis=1)
+        self.constraint.evaluator().UpdateLowerBound(lb.reshape(-1))
+        self.constraint.evaluator().UpdateUpperBound(ub.reshape(-1))
+        u0 = np.clip(U_guess, ev.params.gamma_dot_min, ev.params.gamma_dot_max).reshape(-1)
+        # The preconditioner at the guess: u = T w, T = L⁻ᵀ, L Lᵀ = GN Hessian.
+        self._T = np.eye(self.nz)
+        self._cache_key = None
+        *_, M, su = self._evaluate(u0)
+        H = 2.0 * (M.T @ M + su * su * np.eye(self.nz))
+        L = np.linalg.cholesky(H)
+        self._T = np.linalg.solve(L.T, np.eye(self.nz))
+        self._cache_key = None
+        self.box.evaluator().UpdateCoefficients(
+            self._T, np.tile(ev.params.gamma_dot_min, N), np.tile(ev.params.gamma_dot_max, N))
+        w0 = L.T @ u0
+        try:
+            result = self.solver.Solve(self.prog, w0, self.options)
+        except RuntimeError as e:  # an evaluation raised: report, never crash
+            logger.warning("IPOPT raised: %s", e)
+            U = u0.reshape(N, n)
+            return SolveResult(False, f"ipopt_error: {e}", self.evaluations,
+                               ev.simulate(p.x0, U, p.u_h), U, np.nan, {},
+                               time.perf_counter() - t0)
+        w = result.GetSolution(self.w_vars)
+        finite = bool(np.all(np.isfinite(w)))
+        ok = bool(result.is_success() and finite)
+        U = (self._T @ w).reshape(N, n) if finite else u0.reshape(N, n)
+        X = ev.simulate(p.x0, U, p.u_h)
+        cost, per = ev.cost(X, U, p, self._frame)
+        status = result.get_solver_details().ConvertStatusToString()
+        return SolveResult(ok, f"ipopt:{status}", self.evaluations, X, U, cost, per,
+                           time.perf_counter() - t0)
+
+
+def _ipopt_options(solver: IpoptSolver, cfg: NmpcConfig) -> SolverOptions:
+    options = SolverOptions()
+    sid = solver.solver_id()
+    options.SetOption(sid, "tol", cfg.ipopt_tol)
+    options.SetOption(sid, "max_iter", cfg.ipopt_max_iter)
+    options.SetOption(sid, "max_cpu_time", cfg.ipopt_max_cpu_time)
+    options.SetOption(sid, "print_level", 0)
+    options.SetOption(sid, "mu_strategy", "adaptive")
+    return options
