@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera,
                               MakeRenderEngineVtk, RenderCameraCore, RenderEngineVtkParams,
                               Role, SceneGraph)
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
@@ -203,3 +203,31 @@ class TestGeometry(unittest.TestCase):
         self.assertGreater(hit.mean(), 0.04)
         self.assertLess(hit.mean(), 0.3)
         np.testing.assert_allclose(depth[hit].min(), 1.5 - 0.065, atol=0.005)
+
+    def test_onboard_camera_does_not_see_its_own_robot(self):
+        # A 640x480 camera with a 50° vertical field of view at S (the project's camera
+        # has 45°), looking along x_B: no propeller, stick or tool in its image.
+        for name in ("quadrotor", "hexarotor"):
+            robot = load_robot(name)
+            params = robot.params()
+            builder = DiagramBuilder()
+            scene_graph = builder.AddSystem(SceneGraph())
+            scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
+            to_pose = AddGtmrVisual(builder, scene_graph, robot)
+            pose = builder.AddSystem(ConstantVectorSource([1.0, 0, 0, 0, 0, 0, 1.0]))
+            builder.Connect(pose.get_output_port(), to_pose.get_input_port())
+            inspector = scene_graph.model_inspector()
+            body = [f for f in inspector.GetAllFrameIds()
+                    if inspector.GetName(f) == f"{name}::body"]
+            self.assertEqual(len(body), 1)
+            core = RenderCameraCore("vtk", CameraInfo(640, 480, np.deg2rad(50.0)),
+                                    ClippingRange(0.01, 10), RigidTransform())
+            X_BS = RigidTransform(RotationMatrix(params.R_BS), params.p_BS)
+            sensor = builder.AddSystem(RgbdSensor(
+                body[0], X_BS, ColorRenderCamera(core), DepthRenderCamera(core, DepthRange(0.01, 10))))
+            builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+            diagram = builder.Build()
+            context = diagram.CreateDefaultContext()
+            depth = sensor.depth_image_32F_output_port().Eval(
+                sensor.GetMyContextFromRoot(context)).data[..., 0]
+            self.assertEqual(np.isfinite(depth).sum(), 0, name)
