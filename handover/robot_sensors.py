@@ -78,8 +78,11 @@ class RobotSensorsConfig:
     gyro_sigma: float = 0.02
     #: Accelerometer noise, per axis (m/s²), paper: 0.1 m/s².
     accel_sigma: float = 0.1
-    #: How the accelerometer finds a_WB: "model" or "finite_difference".
-    accel_source: str = "model"
+    #: How the accelerometer finds a_WB: "finite_difference" (default: it
+    #: sees every force the plant applies, the person's pull on the object,
+    #: the thrust clipped at its bounds) or "model" (gtmr_dynamics with the
+    #: object's weight only).
+    accel_source: str = "finite_difference"
     #: Rotor-thrust measurement rate (Hz), paper: 100 Hz.
     rotor_rate_hz: float = 100.0
     #: Rotor-thrust noise, per rotor (N). The paper gives no figure for the

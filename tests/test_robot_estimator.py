@@ -1,44 +1,18 @@
+import dataclasses
 import unittest
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from handover.config import ConfigError
-from handover.gtmr_model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, allocation_matrices,
-                                 gamma_slice, gtmr_dynamics, hover_state, state_size)
+from handover.gtmr_model import P_WB, Q_WB, V_WB, W_BB, gamma_slice, hover_state
+from handover.gtmr_plant import GtmrPlant
 from handover.robot_estimator import (AddRobotStateEstimation, RobotEstimator,
                                       RobotEstimatorConfig, quat_log_B, select_estimate)
 from handover.robot_sensors import RobotSensorsConfig
+from handover.robots import load_robot
 from handover.rotations import quat_conjugate, quat_multiply
-
-
-def quad_params() -> GtmrParams:
-    """A 1.5 kg collinear quadrotor in X layout, built by hand for these tests."""
-    d = 0.2 / np.sqrt(2.0)
-    p_BR = np.array([[d, -d, 0], [d, d, 0], [-d, d, 0], [-d, -d, 0]])
-    G_f, G_tau = allocation_matrices(p_BR, np.tile([0.0, 0.0, 1.0], (4, 1)),
-                                     spin=[1, -1, 1, -1], drag_to_thrust=0.016)
-    return GtmrParams(mass=1.5, inertia=np.diag([0.02, 0.02, 0.04]), G_f=G_f,
-                      G_tau=G_tau, gamma_min=np.zeros(4), gamma_max=np.full(4, 15.0),
-                      gamma_dot_min=np.full(4, -200.0),
-                      gamma_dot_max=np.full(4, 200.0))
-
-
-class ModelPlant(LeafSystem):
-    """Stand-in for GtmrPlant (not yet in the tree): ẋ = gtmr_dynamics(x, u)."""
-
-    def __init__(self, params, x0):
-        super().__init__()
-        self._params = params
-        index = self.DeclareContinuousState(BasicVector(x0))
-        self.DeclareVectorInputPort("u_r", params.n)
-        self.DeclareStateOutputPort("state", index)
-
-    def DoCalcTimeDerivatives(self, context, derivatives):
-        x = context.get_continuous_state_vector().CopyToVector()
-        u = self.get_input_port().Eval(context)
-        derivatives.get_mutable_vector().SetFromVector(gtmr_dynamics(x, u, self._params))
 
 
 def doublet(t, t0, T):
@@ -87,17 +61,26 @@ class Manoeuvre(LeafSystem):
         output.SetFromVector(self._pinv @ self.wrench_rate(context.get_time()))
 
 
-def run_estimation(seed, source="estimated", t_final=10.0):
-    params = quad_params()
+def run_estimation(seed, source="estimated", t_final=10.0, accel_source="finite_difference"):
+    """The real GtmrPlant (the paper's quadrotor) flown open loop through
+    `Manoeuvre`, sensed and estimated; truth and estimate sampled at 100 Hz.
+
+    Without the tool: its weight hangs 6 cm below and 35 cm ahead of B, and
+    open loop that tips the robot over within seconds of the first tilt.
+    """
+    params = dataclasses.replace(load_robot("quadrotor").params(), object_mass=0.0)
     builder = DiagramBuilder()
-    plant = builder.AddSystem(ModelPlant(params, hover_state(params, (0, 0, 1.0))))
+    plant = builder.AddSystem(GtmrPlant(params))
     manoeuvre = builder.AddSystem(Manoeuvre(params))
-    builder.Connect(manoeuvre.get_output_port(), plant.get_input_port())
-    parts = AddRobotStateEstimation(builder, plant.get_output_port(), params,
-                                    sensors_config=RobotSensorsConfig(random_seed=seed),
-                                    source=source)
+    builder.Connect(manoeuvre.get_output_port(), plant.get_u_r_input_port())
+    parts = AddRobotStateEstimation(
+        builder, plant.get_state_output_port(), params,
+        sensors_config=RobotSensorsConfig(random_seed=seed, accel_source=accel_source),
+        source=source)
     diagram = builder.Build()
     simulator = Simulator(diagram)
+    plant.set_state(plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()),
+                    hover_state(params, (0.0, 0.0, 1.0)))
     # The truth's accuracy does not matter here (the sensors sample whatever
     # the plant integrates); a fixed 1 ms RK2 keeps the test fast.
     ResetIntegratorFromFlags(simulator, "runge_kutta2", 1e-3)
@@ -105,10 +88,12 @@ def run_estimation(seed, source="estimated", t_final=10.0):
     truth, estimate = [], []
     for k in range(1, int(t_final * 100) + 1):   # compare at 100 Hz
         simulator.AdvanceTo(k / 100.0)
-        truth.append(plant.get_output_port().Eval(plant.GetMyContextFromRoot(context)))
+        truth.append(plant.get_state_output_port().Eval(plant.GetMyContextFromRoot(context)))
         estimate.append(parts["x_r"].Eval(
             parts["x_r"].get_system().GetMyContextFromRoot(context)))
-    return np.array(truth), np.array(estimate), parts
+    saturation = plant.get_rotor_saturation_output_port().Eval(
+        plant.GetMyContextFromRoot(context))
+    return np.array(truth), np.array(estimate), dict(parts, saturation=saturation)
 
 
 def attitude_errors(q_true, q_est):
@@ -119,11 +104,14 @@ def attitude_errors(q_true, q_est):
 class TestRobotEstimator(unittest.TestCase):
     def test_hover_and_manoeuvre_rmse(self):
         truth, est, parts = run_estimation(seed=5)
-        # The manoeuvre is not trivial: tilts of ~0.3 rad, speeds of m/s.
-        tilt = np.degrees(attitude_errors(np.tile([1.0, 0, 0, 0], (len(truth), 1)),
-                                          truth[:, Q_WB]))
-        self.assertGreater(tilt.max(), 15.0)
-        self.assertGreater(np.abs(truth[:, V_WB]).max(), 0.5)
+        # The plant never saturated: the manoeuvre is what was commanded.
+        np.testing.assert_array_equal(parts["saturation"][:2], 0.0)
+        # The manoeuvre is not trivial: tilts of ~14°, a 23° yaw swing, 2 m/s.
+        q = truth[:, Q_WB]
+        z_B_z = 1.0 - 2.0 * (q[:, 1]**2 + q[:, 2]**2)  # (R_WB)_zz
+        self.assertGreater(np.degrees(np.arccos(np.clip(z_B_z, -1, 1))).max(), 12.0)
+        self.assertGreater(np.degrees(2 * np.arcsin(np.abs(q[:, 3]))).max(), 20.0)
+        self.assertGreater(np.abs(truth[:, V_WB]).max(), 1.5)
         e_p = np.linalg.norm(est[:, P_WB] - truth[:, P_WB], axis=1)
         e_th = attitude_errors(truth[:, Q_WB], est[:, Q_WB])
         rmse_p = np.sqrt(np.mean(e_p**2))
@@ -155,6 +143,14 @@ class TestRobotEstimator(unittest.TestCase):
                             estimated=parts["estimator"].get_state_output_port())
         self.assertEqual(cm.exception.field, "estimate_source")
 
+    def test_model_accelerometer_too(self):
+        # The "model" accelerometer (v̇ of gtmr_dynamics) gives the same quality.
+        truth, est, _ = run_estimation(seed=6, t_final=5.0, accel_source="model")
+        e_p = np.linalg.norm(est[:, P_WB] - truth[:, P_WB], axis=1)
+        e_th = attitude_errors(truth[:, Q_WB], est[:, Q_WB])
+        self.assertLessEqual(np.sqrt(np.mean(e_p**2)), 0.01)
+        self.assertLessEqual(np.degrees(np.sqrt(np.mean(e_th**2))), 1.0)
+
     def test_repeatable(self):
         _, a, _ = run_estimation(seed=1, t_final=0.3)
         _, b, _ = run_estimation(seed=1, t_final=0.3)
@@ -171,7 +167,8 @@ class TestRobotEstimator(unittest.TestCase):
 
     def test_config_error(self):
         with self.assertRaises(ConfigError) as cm:
-            RobotEstimator(quad_params(), RobotEstimatorConfig(gyro_sigma=0.0))
+            RobotEstimator(load_robot("quadrotor").params(),
+                           RobotEstimatorConfig(gyro_sigma=0.0))
         self.assertEqual(cm.exception.field, "gyro_sigma")
 
 
