@@ -45,7 +45,8 @@ STATE_NAMES = (["p_WB_x", "p_WB_y", "p_WB_z", "q_WB_w", "q_WB_x", "q_WB_y", "q_W
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b over the last axis, broadcast; np.cross costs ~100 µs a call, this ~5 µs."""
+    """a × b over the last axis, broadcast (np.cross has a large per-call overhead on
+    the small arrays of one state, and the plant calls this at every derivative)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
