@@ -36,6 +36,22 @@ the saved page alike, so no separate legend is drawn.
 `static_html_commands` and `recorded_tracks` read a saved page back (the
 commands are base64 msgpack inlined by `Meshcat.StaticHtml`), for tests of a
 replay.
+
+Wiring (in the Diagram builder, beside the MeshcatVisualizer)::
+
+    overlays = AddReplayOverlays(builder, meshcat, params, camera_config,
+                                 nmpc_config.horizon_steps,
+                                 nmpc_config.guard_distance)
+    builder.Connect(planner.GetOutputPort("reference"),
+                    overlays.get_reference_input_port())
+    builder.Connect(nmpc.GetOutputPort("predicted_trajectory"),
+                    overlays.get_predicted_trajectory_input_port())
+    builder.Connect(gtmr.get_state_output_port(), overlays.get_x_r_input_port())
+    builder.Connect(human.get_state_output_port(), overlays.get_x_h_input_port())
+
+then, as for the geometry: `visualizer.StartRecording()` (or
+`meshcat.StartRecording()`) before the run, `PublishRecording()` after it,
+and save `meshcat.StaticHtml()`.
 """
 
 import base64
@@ -294,10 +310,12 @@ class ReplayOverlays(LeafSystem):
     - `x_h`: the person's state [p_WHt (3), ψ] (4).
 
     Every input is optional: the overlays that need a missing input are not
-    drawn (reference: `reference` and `x_h` or a finite prediction;
+    drawn (reference: `reference` and `x_h` or a valid prediction;
     prediction: `predicted_trajectory`; FoV: `x_r`; guard: `x_h`). A
-    non-finite input (or a q_WB far from unit) hides its overlays from that
-    frame on until it is finite again, logged once per overlay.
+    non-finite input, or a q_WB that is not near unit (in x_r, or at any node
+    of the prediction, e.g. all zeros before the NMPC's first solve), hides
+    its overlays from that frame on until it is valid again, logged once per
+    overlay.
 
     The system has no state and no outputs; it publishes at
     `config.publish_period`, on forced publishes and at initialization (which
@@ -351,6 +369,12 @@ class ReplayOverlays(LeafSystem):
         # MeshcatVisualizer: which objects exist, and which warnings were given.
         self._created: set[str] = set()
         self._warned: set[str] = set()
+        self._node_paths = {o: [self.node_path(o, k) for k in range(self._K)]
+                            for o in (REFERENCE, PREDICTION)}
+        self._segment_paths = {o: [self.segment_path(o, k) for k in range(self._K - 1)]
+                               for o in (REFERENCE, PREDICTION)}
+        self._unit_paths = {o: [p + "/unit" for p in self._segment_paths[o]]
+                            for o in (REFERENCE, PREDICTION)}
 
     # Ports.
     def get_reference_input_port(self):
@@ -434,7 +458,19 @@ class ReplayOverlays(LeafSystem):
         if not self._predicted_port.HasValue(context):
             return None
         X = predicted_nodes(self._predicted_port.Eval(context), self._n)
-        return X if self._finite(overlay, X, "predicted_trajectory", log) else None
+        if not self._finite(overlay, X, "predicted_trajectory", log):
+            return None
+        # A real prediction has unit q_WB at every node (the RK4 renormalizes);
+        # anything else (e.g. zeros before the first solve) is no prediction.
+        norms = np.linalg.norm(X[:, self._layout.Q_WB], axis=1)
+        if not np.all((norms > 0.5) & (norms < 2.0)):
+            if log and overlay not in self._warned:
+                self._warned.add(overlay)
+                logger.warning("%s: predicted_trajectory has no unit q_WB (|q| from %.3g "
+                               "to %.3g); hiding the overlay while so (logged once)",
+                               overlay, norms.min(), norms.max())
+            return None
+        return X
 
     def _x_h(self, context, overlay: str) -> np.ndarray | None:
         if not self._x_h_port.HasValue(context):
@@ -485,17 +521,17 @@ class ReplayOverlays(LeafSystem):
     def _draw_path(self, overlay: str, p: np.ndarray, t: float) -> None:
         mc = self._meshcat
         style = self._style(overlay)
-        for k in range(self._K):
-            if style.node_radius > 0:
-                # A sphere needs no attitude: the position property alone is
-                # half the recording of a full transform.
-                mc.SetProperty(self.node_path(overlay, k), "position", p[k].tolist(), t)
-            if style.segment_radius > 0 and k < self._K - 1:
+        if style.node_radius > 0:
+            # A sphere needs no attitude: the position property alone is half
+            # the recording of a full transform.
+            for path, p_k in zip(self._node_paths[overlay], p.tolist()):
+                mc.SetProperty(path, "position", p_k, t)
+        if style.segment_radius > 0:
+            for k, (path, unit) in enumerate(zip(self._segment_paths[overlay],
+                                                 self._unit_paths[overlay])):
                 X, length = segment_transform(p[k], p[k + 1])
-                path = self.segment_path(overlay, k)
                 mc.SetTransform(path, X, t)
-                mc.SetProperty(path + "/unit", "scale",
-                               [1.0, 1.0, max(length, _MIN_SEGMENT_LENGTH)], t)
+                mc.SetProperty(unit, "scale", [1.0, 1.0, max(length, _MIN_SEGMENT_LENGTH)], t)
 
     def _draw(self, overlay: str, value, t: float) -> None:
         """Poses an overlay (value: path nodes or a pose), or hides it (None)."""

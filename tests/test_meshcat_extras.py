@@ -393,6 +393,36 @@ class TestReplayOverlays(unittest.TestCase):
             self.assertTrue(np.all(np.isfinite(value)), frame)
 
 
+    def test_zero_prediction_is_hidden_and_the_reference_uses_x_h(self):
+        builder = DiagramBuilder()
+        dut = me.AddReplayOverlays(builder, self.meshcat, self.params, CameraConfig(), N, D_G)
+        simulator = Simulator(builder.Build())
+        context = dut.GetMyContextFromRoot(simulator.get_mutable_context())
+        reference = np.zeros((K, YM_SIZE))
+        reference[:, 0] = np.linspace(2.0, 1.3, K)
+        x_h = np.array([1.0, 2.0, 1.43, 0.5 * np.pi])
+        dut.get_reference_input_port().FixValue(context, reference.ravel())
+        dut.get_x_h_input_port().FixValue(context, x_h)
+        dut.get_predicted_trajectory_input_port().FixValue(context,
+                                                           np.zeros(K * (17 + self.n)))
+        self.meshcat.StartRecording(FPS)
+        with self.assertLogs(me.logger, "WARNING") as logs:
+            simulator.AdvanceTo(0.5)
+        self.assertEqual(len(logs.records), 1)
+        self.assertIn(me.PREDICTION, logs.output[0])
+        self.meshcat.StopRecording()
+        self.meshcat.PublishRecording()
+        html = self.meshcat.StaticHtml()
+        objects = {c["path"] for c in me.static_html_commands(html) if c["type"] == "set_object"}
+        self.assertFalse(any(p.startswith(dut.path(me.PREDICTION)) for p in objects))
+        rec = me.recorded_tracks(html)
+        # ψ = 90°: x_Ht is y_W, so node k is (1, 2 + x_k, 1.43).
+        for k in (0, N):
+            np.testing.assert_allclose(
+                rec.value_at(dut.node_path(me.REFERENCE, k), "position", 0.3),
+                [1.0, 2.0 + reference[k, 0], 1.43], atol=1e-12)
+
+
 class TestMsgpack(unittest.TestCase):
     def test_decodes_the_types_meshcat_writes(self):
         # Hand-packed: {"a": [1, -3, 300, 1.5, true, null, "xy"], "b": bin(2), "c": ext}
