@@ -25,7 +25,7 @@ import functools
 
 import numpy as np
 
-from handover.rotations import (quat_conjugate, quat_derivative, quat_left_matrix,
+from handover.rotations import (quat_derivative, quat_left_matrix,
                                 quat_right_matrix, quat_rotate_jacobian,
                                 quat_rotate_transpose_jacobian, quat_to_rotation, skew)
 
