@@ -50,7 +50,8 @@ from handover.gtmr_model import P_WB, Q_WB, GtmrParams, state_size
 from handover.human_filter import MEASUREMENT_SIZE, HumanMeasurement
 from handover.human_model import (HumanModelConfig, MarkerPose, aruco_dictionary,
                                   marker_corners_M, marker_table)
-from handover.rotations import wrap_angle, yaw_of_rotation, yaw_rotation
+from handover.rotations import (wrap_angle, yaw_of_rotation, yaw_rotation,
+                                yaw_rotation_derivative)
 
 logger = logging.getLogger(__name__)
 
@@ -202,26 +203,51 @@ def refine_corners_edges(gray: np.ndarray, corners: np.ndarray, bits: int) -> np
     return refined
 
 
-def _project(K: np.ndarray, p_S: np.ndarray) -> np.ndarray:
-    """Pinhole projection of points in S, (N, 3) -> (N, 2) pixels."""
-    uvw = p_S @ K.T
-    return uvw[:, :2] / uvw[:, 2:3]
+def trunk_reprojection(theta: np.ndarray, K: np.ndarray, X_SW: RigidTransform,
+                       points_Ht: np.ndarray, uv: np.ndarray, jacobian: bool = False):
+    """Reprojection residuals of an upright trunk θ = [p_WHt (3), ψ] and their Jacobian.
 
+    p_S = R_SW (p_WHt + R_z(ψ) p_Ht) + p_SW, uv' = (K p_S)[:2] / z_S;
+    r = uv' - uv, flattened (2N,). ∂uv'/∂p_S = [[fx/z, 0, -fx x/z²],
+    [0, fy/z, -fy y/z²]] (K upper triangular with zero skew), ∂p_S/∂p_WHt =
+    R_SW, ∂p_S/∂ψ = R_SW R_z'(ψ) p_Ht.
 
-def _trunk_points_S(theta: np.ndarray, points_Ht: np.ndarray, X_SW: RigidTransform):
-    """Points given in Ht, in S, for trunk coordinates θ = [p_WHt (3), ψ]."""
-    p_W = theta[:3] + points_Ht @ yaw_rotation(theta[3]).T
-    return p_W @ X_SW.rotation().matrix().T + X_SW.translation()
+    Returns:
+        (r, J (2N, 4) or None); r is None when a point is not in front of
+        the camera (z_S ≤ 1 mm).
+    """
+    R_SW = X_SW.rotation().matrix()
+    R_z = yaw_rotation(theta[3])
+    p_S = (theta[:3] + points_Ht @ R_z.T) @ R_SW.T + X_SW.translation()
+    z = p_S[:, 2]
+    if np.any(z <= 1e-3):
+        return None, None
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    u = fx * p_S[:, 0] / z + cx
+    v = fy * p_S[:, 1] / z + cy
+    r = (np.column_stack([u, v]) - uv).ravel()
+    if not jacobian:
+        return r, None
+    D = np.zeros((len(z), 2, 3))
+    D[:, 0, 0] = fx / z
+    D[:, 0, 2] = -fx * p_S[:, 0] / z**2
+    D[:, 1, 1] = fy / z
+    D[:, 1, 2] = -fy * p_S[:, 1] / z**2
+    dpS_dpsi = (points_Ht @ yaw_rotation_derivative(theta[3]).T) @ R_SW.T
+    J = np.empty((len(z), 2, 4))
+    J[:, :, :3] = D @ R_SW
+    J[:, :, 3] = np.einsum("nij,nj->ni", D, dpS_dpsi)
+    return r, J.reshape(-1, 4)
 
 
 def fit_trunk(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarray,
               uv: np.ndarray, theta0: np.ndarray, iterations: int = 10):
-    """Gauss-Newton on the reprojection error of an upright trunk, θ = [p_WHt, ψ].
+    """Levenberg-Marquardt on the reprojection error of an upright trunk.
 
     Args:
         K: camera matrix; X_WS: the camera pose in W.
         points_Ht: marker corners in Ht, (N, 3); uv: their detections, (N, 2).
-        theta0: the initial guess (4,).
+        theta0: the initial guess θ = [p_WHt, ψ] (4,).
         iterations: the maximum number of steps.
 
     Returns:
@@ -232,41 +258,18 @@ def fit_trunk(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarray,
     """
     X_SW = X_WS.inverse()
     theta = np.array(theta0, dtype=float)
-
-    def residual(th):
-        p_S = _trunk_points_S(th, points_Ht, X_SW)
-        if np.any(p_S[:, 2] <= 1e-3):
-            return None
-        return (_project(K, p_S) - uv).ravel()
-
     failed = (theta, np.inf, np.full((4, 4), np.inf))
-    r = residual(theta)
+    r, J = trunk_reprojection(theta, K, X_SW, points_Ht, uv, jacobian=True)
     if r is None:
         return failed
-    steps = np.array([1e-5, 1e-5, 1e-5, 1e-6])
-
-    def jacobian(th):
-        J = np.empty((r.size, 4))
-        for i in range(4):
-            dth = np.zeros(4)
-            dth[i] = steps[i]
-            rp, rm = residual(th + dth), residual(th - dth)
-            if rp is None or rm is None:
-                return None
-            J[:, i] = (rp - rm) / (2 * steps[i])
-        return J
-
     lam = 1e-3
     for _ in range(iterations):
-        J = jacobian(theta)
-        if J is None:
-            return failed
         JtJ, Jtr = J.T @ J, J.T @ r
         # Levenberg-Marquardt damping keeps far, ill-conditioned fits stable.
         step = -np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-9), Jtr)
-        r_new = residual(theta + step)
+        r_new, J_new = trunk_reprojection(theta + step, K, X_SW, points_Ht, uv, True)
         if r_new is not None and r_new @ r_new < r @ r:
-            theta, r = theta + step, r_new
+            theta, r, J = theta + step, r_new, J_new
             lam = max(lam * 0.3, 1e-7)
             if np.linalg.norm(step[:3]) < 1e-6 and abs(step[3]) < 1e-7:
                 break
@@ -275,9 +278,6 @@ def fit_trunk(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarray,
             if lam > 1e6:
                 break
     rms = float(np.sqrt(np.sum(r**2) / (r.size / 2)))
-    J = jacobian(theta)
-    if J is None:
-        return failed
     sigma = max(rms, PIXEL_NOISE_FLOOR_PX)
     try:
         cov = sigma**2 * np.linalg.inv(J.T @ J)
@@ -362,7 +362,11 @@ class MarkerTrunkEstimator:
         Every marker's IPPE candidates start a joint fit (plus their
         area-weighted mean); the fit with the least reprojection error wins.
         """
-        found = self.detect(gray)
+        return self.estimate_from_detections(self.detect(gray), X_WS)
+
+    def estimate_from_detections(self, found: dict, X_WS: RigidTransform
+                                 ) -> TrunkEstimate | None:
+        """`estimate` after `detect`: markers (id -> corners) to the trunk, or None."""
         if not found:
             return None
         starts, points_Ht, uv, used, weights, best = [], [], [], [], [], []
@@ -386,6 +390,13 @@ class MarkerTrunkEstimator:
                               sum(wi * math.cos(c[1]) for wi, c in zip(w, best)))
             starts.append(np.concatenate([p0, [psi0]]))
         points_Ht, uv = np.vstack(points_Ht), np.vstack(uv)
+        # Starts that are the same pose (several markers agreeing) fit once.
+        distinct = []
+        for start in starts:
+            if all(np.linalg.norm(start[:3] - d[:3]) > 0.01
+                   or abs(wrap_angle(start[3] - d[3])) > math.radians(1.0) for d in distinct):
+                distinct.append(start)
+        starts = distinct
         fits = [fit_trunk(self.K, X_WS, points_Ht, uv, start, self.config.fit_iterations)
                 for start in starts]
         theta, rms, cov = self._resolve_ambiguity(fits, len(uv))

@@ -7,18 +7,18 @@ from matplotlib.path import Path
 
 import numpy as np
 from pydrake.geometry import SceneGraph
-from pydrake.math import RotationMatrix
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import ImageRgba8U
 
-from handover.aruco_estimator import (ArucoEstimatorConfig, ArucoHumanEstimator,
-                                      refine_corners_edges, rgba_to_gray)
-from handover.camera import AddRobotCamera, CameraConfig
+from handover.aruco_estimator import (ArucoEstimatorConfig, ArucoHumanEstimator, fit_trunk,
+                                      refine_corners_edges, rgba_to_gray, trunk_reprojection)
+from handover.camera import AddRobotCamera, CameraConfig, camera_matrix
 from handover.config import ConfigError
 from handover.gtmr_model import hover_state
 from handover.human_filter import MEASUREMENT_SIZE, HumanMeasurement
-from handover.human_model import HumanModelConfig
+from handover.human_model import HumanModelConfig, marker_corners_M, marker_table
 from handover.human_visual import AddHumanVisual
 from handover.robots import AddGtmrVisual, load_robot
 from handover.rotations import wrap_angle
@@ -208,6 +208,32 @@ class TestArucoEstimator(unittest.TestCase):
         # edge is off by up to ~0.15 px (the edge's sub-pixel phase); the
         # start was 0.5-0.7 px off.
         np.testing.assert_allclose(refined, truth, atol=0.2)
+
+    def test_reprojection_jacobian_and_fit(self):
+        # Analytic Jacobian vs central differences; the fit recovers θ from
+        # exact projections of two markers' corners.
+        K = camera_matrix(self.camera)
+        X_WS = RigidTransform(RotationMatrix(np.column_stack([[0, -1, 0], [0, 0, -1], [1, 0, 0]]))
+                              @ RotationMatrix.MakeXRotation(0.1), [0.0, 0.0, 1.6])
+        table = marker_table(HumanModelConfig())
+        points_Ht = np.vstack([row.X_HtM.multiply(marker_corners_M(row.size).T).T
+                               for row in table[:1] + table[3:]])
+        theta = np.array([2.5, 0.2, 1.75, np.pi + 0.5])
+        X_SW = X_WS.inverse()
+        zero = np.zeros((len(points_Ht), 2))
+        r, J = trunk_reprojection(theta, K, X_SW, points_Ht, zero, jacobian=True)
+        J_fd = np.empty_like(J)
+        for i in range(4):
+            d = np.zeros(4)
+            d[i] = 1e-6
+            J_fd[:, i] = (trunk_reprojection(theta + d, K, X_SW, points_Ht, zero)[0]
+                          - trunk_reprojection(theta - d, K, X_SW, points_Ht, zero)[0]) / 2e-6
+        np.testing.assert_allclose(J, J_fd, rtol=1e-5, atol=1e-4)
+        uv = r.reshape(-1, 2)
+        fit, rms, cov = fit_trunk(K, X_WS, points_Ht, uv, theta + [0.1, -0.05, 0.03, 0.2])
+        np.testing.assert_allclose(fit, theta, atol=1e-7)
+        self.assertLess(rms, 1e-6)
+        self.assertTrue(np.all(np.linalg.eigvalsh(cov) > 0))
 
     def test_config_errors(self):
         with self.assertRaises(ConfigError) as cm:
