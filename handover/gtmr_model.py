@@ -25,7 +25,7 @@ import functools
 
 import numpy as np
 
-from handover.rotations import (quat_derivative, quat_left_matrix,
+from handover.rotations import (cross, quat_derivative, quat_left_matrix,
                                 quat_right_matrix, quat_rotate_jacobian,
                                 quat_rotate_transpose_jacobian, quat_to_rotation, skew)
 
@@ -42,16 +42,6 @@ Z_W = np.array([0.0, 0.0, 1.0])
 #: Names of the 13 rigid-body entries of the state (1); γ names follow.
 STATE_NAMES = (["p_WB_x", "p_WB_y", "p_WB_z", "q_WB_w", "q_WB_x", "q_WB_y", "q_WB_z",
                 "v_WB_x", "v_WB_y", "v_WB_z", "w_BB_x", "w_BB_y", "w_BB_z"])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b over the last axis, broadcast (np.cross has a large per-call overhead on
-    the small arrays of one state, and the plant calls this at every derivative)."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
 
 def gamma_slice(n: int) -> slice:
@@ -188,7 +178,7 @@ def allocation_matrices(p_BR: np.ndarray, axes_B: np.ndarray, spin: np.ndarray,
     spin = np.broadcast_to(np.asarray(spin, dtype=float), (n,))
     c = np.broadcast_to(np.asarray(drag_to_thrust, dtype=float), (n,))
     G_f = axes.T.copy()
-    G_tau = (_cross(p_BR, axes) + (spin * c)[:, None] * axes).T
+    G_tau = (cross(p_BR, axes) + (spin * c)[:, None] * axes).T
     return G_f, G_tau
 
 
@@ -243,7 +233,7 @@ def _object_wrench(R_WB, params, f_O_O, tau_O_O):
     else:
         f_B = np.asarray(f_O_O, dtype=float) @ params.R_BO.T  # R_BO f, row vectors
         f_W = _rotate(R_WB, f_B)
-    tau_B = _cross(params.p_BO, f_B)
+    tau_B = cross(params.p_BO, f_B)
     if tau_O_O is not None:
         tau_B = tau_B + np.asarray(tau_O_O, dtype=float) @ params.R_BO.T
     batch = np.broadcast_shapes(batch, f_W.shape[:-1], tau_B.shape[:-1])
@@ -281,7 +271,7 @@ def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
     f_obj_W, tau_obj_B = _object_wrench(R_WB, params, f_O_O, tau_O_O)
     thrust_W = _rotate(R_WB, gamma @ params.G_f.T)
     Jw = w @ params.inertia.T
-    torque_B = -_cross(w, Jw) + gamma @ params.G_tau.T + tau_obj_B
+    torque_B = -cross(w, Jw) + gamma @ params.G_tau.T + tau_obj_B
     xdot = np.empty(batch + (state_size(n),))
     xdot[..., P_WB] = v
     xdot[..., Q_WB] = quat_derivative(q, w)
@@ -346,7 +336,7 @@ def hover_gamma(params: GtmrParams) -> np.ndarray:
     """
     g = params.gravity
     force_B = (params.mass + params.object_mass) * g * Z_W
-    torque_B = -_cross(params.p_BO, -params.object_mass * g * Z_W)
+    torque_B = -cross(params.p_BO, -params.object_mass * g * Z_W)
     wrench = np.concatenate([force_B, torque_B])
     gamma, *_ = np.linalg.lstsq(params.allocation, wrench, rcond=None)
     residual = np.linalg.norm(params.allocation @ gamma - wrench)

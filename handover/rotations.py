@@ -19,15 +19,30 @@ def skew(v: np.ndarray) -> np.ndarray:
     return S
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis, broadcast; (..., 3) x (..., 3) -> (..., 3).
+
+    Written out because np.cross costs tens of microseconds per call on the
+    small arrays of a single state, and the plant and filters call it at
+    every derivative evaluation.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product p ⊗ q, w first; (..., 4) x (..., 4) -> (..., 4)."""
     p = np.asarray(p, dtype=float)
     q = np.asarray(q, dtype=float)
-    pw, pv = p[..., :1], p[..., 1:]
-    qw, qv = q[..., :1], q[..., 1:]
-    w = pw * qw - np.sum(pv * qv, axis=-1, keepdims=True)
-    v = pw * qv + qw * pv + np.cross(pv, qv)
-    return np.concatenate([w, v], axis=-1)
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([pw * qw - px * qx - py * qy - pz * qz,
+                     pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx,
+                     pw * qz + px * qy - py * qx + pz * qw], axis=-1)
 
 
 def quat_left_matrix(p: np.ndarray) -> np.ndarray:
@@ -139,7 +154,7 @@ def quat_rotate_jacobian(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.broadcast_to(v, batch + (3,))
     w, u = q[..., 0], q[..., 1:]
     J = np.empty(batch + (3, 4))
-    J[..., :, 0] = 2.0 * np.cross(u, v)
+    J[..., :, 0] = 2.0 * cross(u, v)
     uv = np.sum(u * v, axis=-1)
     J[..., :, 1:] = (-4.0 * v[..., :, None] * u[..., None, :]
                      - 2.0 * w[..., None, None] * skew(v)

@@ -73,3 +73,8 @@ class TestRotations(unittest.TestCase):
         np.testing.assert_allclose(rot.yaw_rotation_derivative(psi), fd, atol=1e-8)
         np.testing.assert_allclose(rot.wrap_angle(np.array([3 * np.pi, -3.5])),
                                    [-np.pi, -3.5 + 2 * np.pi], atol=1e-14)
+
+    def test_cross(self):
+        a, b = self.rng.normal(size=(2, 5, 3))
+        np.testing.assert_allclose(rot.cross(a, b), np.cross(a, b), atol=1e-14)
+        np.testing.assert_allclose(rot.cross(a[0], b), np.cross(a[0], b), atol=1e-14)
