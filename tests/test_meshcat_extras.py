@@ -1,5 +1,12 @@
+import html as html_lib
+import json
 import math
+import re
+import shutil
+import subprocess
+import tempfile
 import unittest
+from pathlib import Path
 
 import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
@@ -173,8 +180,8 @@ def _linear(v0, v1, duration):
         [0.0, duration], np.column_stack([v0, v1])))
 
 
-class TestReplayOverlays(unittest.TestCase):
-    """Short runs recorded in one shared Meshcat, read back from StaticHtml."""
+class _RunHarness:
+    """Short runs recorded in one shared Meshcat (a mixin of the TestCases below)."""
 
     @classmethod
     def setUpClass(cls):
@@ -231,6 +238,11 @@ class TestReplayOverlays(unittest.TestCase):
     def _at(values, t, duration):
         v0, v1 = values
         return v0 + (t / duration) * (v1 - v0)
+
+
+
+class TestReplayOverlays(_RunHarness, unittest.TestCase):
+    """Recordings read back from StaticHtml."""
 
     def test_recording_holds_every_overlay_at_the_inputs_mapped_to_the_world(self):
         duration = 3.0
@@ -421,6 +433,109 @@ class TestReplayOverlays(unittest.TestCase):
             np.testing.assert_allclose(
                 rec.value_at(dut.node_path(me.REFERENCE, k), "position", 0.3),
                 [1.0, 2.0 + reference[k, 0], 1.43], atol=1e-12)
+
+
+# Seeks the saved page's animation and reports poses relative to /drake (Drake's
+# world: the viewer's root turns z-up into three.js's y-up above /drake).
+_PROBE = """
+<script>
+function probe() {
+  const T = MeshCat.THREE;
+  const find = (p) => viewer.scene_tree.find(p.split('/').filter(s => s)).object;
+  if (typeof viewer === 'undefined' || !viewer.animator.duration) {
+    setTimeout(probe, 100);
+    return;
+  }
+  const out = {duration: viewer.animator.duration};
+  try {
+    viewer.animator.pause();
+    viewer.animator.seek(%(time)r);
+    const drake = find('/drake');
+    drake.updateMatrixWorld(true);
+    const inv = new T.Matrix4().copy(drake.matrixWorld).invert();
+    for (const path of %(paths)s) {
+      const o = find(path);
+      const m = new T.Matrix4().multiplyMatrices(inv, o.matrixWorld);
+      const p = new T.Vector3(), q = new T.Quaternion(), s = new T.Vector3();
+      m.decompose(p, q, s);
+      let visible = true;
+      for (let a = o; a; a = a.parent) visible = visible && a.visible;
+      out[path] = {position: p.toArray(), scale: s.toArray(), visible: visible};
+    }
+  } catch (e) {
+    out.error = String(e);
+  }
+  document.body.setAttribute('data-probe', JSON.stringify(out));
+}
+setTimeout(probe, 100);
+</script>
+"""
+
+
+@unittest.skipUnless(shutil.which("chromium"), "needs a headless chromium to play the page")
+class TestReplayInBrowser(_RunHarness, unittest.TestCase):
+    """The saved page played by Meshcat's own viewer (three.js) in headless chromium."""
+
+    def test_the_page_plays_the_overlays_at_the_recorded_poses(self):
+        duration = 1.0
+        simulator, dut, _, inputs = self._build(
+            ("reference", "predicted_trajectory", "x_h"), duration)
+        # x_r fixed: good until 0.5 s, then NaN (the FoV hides, with a warning).
+        context = dut.GetMyContextFromRoot(simulator.get_mutable_context())
+        x_r = inputs["x_r"][0].copy()
+        dut.get_x_r_input_port().FixValue(context, x_r)
+        self.meshcat.StartRecording(FPS)
+        simulator.AdvanceTo(0.5)
+        x_r[:] = np.nan
+        dut.get_x_r_input_port().FixValue(context, x_r)
+        with self.assertLogs(me.logger, "WARNING"):
+            simulator.AdvanceTo(duration)
+        self.meshcat.StopRecording()
+        self.meshcat.PublishRecording()
+        html = self.meshcat.StaticHtml()
+
+        t = 0.7  # published at 0.7 s, keyed at frame floor(0.7 * 64) = 44
+        frame_time = math.floor(t * FPS) / FPS
+        node = dut.node_path(me.PREDICTION, 3)
+        unit = dut.segment_path(me.PREDICTION, 3) + "/unit"
+        reference = dut.node_path(me.REFERENCE, 5)
+        guard = dut.path(me.GUARD, "cylinder")
+        fov = dut.path(me.FOV, "faces")
+        paths = [node, unit, reference, guard, fov]
+        page = html.replace("</body>", _PROBE % dict(time=frame_time, paths=json.dumps(paths))
+                            + "</body>")
+        with tempfile.TemporaryDirectory() as tmp:
+            file = Path(tmp) / "replay.html"
+            file.write_text(page)
+            result = subprocess.run(
+                ["chromium", "--headless=new", "--no-sandbox", "--disable-gpu",
+                 "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+                 f"--user-data-dir={tmp}/profile", "--virtual-time-budget=20000",
+                 "--dump-dom", file.as_uri()],
+                capture_output=True, text=True, timeout=90)
+        found = re.search(r'data-probe="([^"]*)"', result.stdout)
+        self.assertIsNotNone(found, result.stderr[-2000:])
+        out = json.loads(html_lib.unescape(found.group(1)))
+        self.assertNotIn("error", out)
+        self.assertAlmostEqual(out["duration"], duration, delta=2 / FPS)
+
+        X = self._at(inputs["predicted_trajectory"], t, duration).reshape(K, -1)
+        y = self._at(inputs["reference"], t, duration).reshape(K, YM_SIZE)
+        x_h = self._at(inputs["x_h"], t, duration)
+        # three.js works in float32.
+        np.testing.assert_allclose(out[node]["position"], X[3, 0:3], atol=1e-5)
+        np.testing.assert_allclose(out[unit]["position"], 0.5 * (X[3, 0:3] + X[4, 0:3]),
+                                   atol=1e-5)
+        np.testing.assert_allclose(out[unit]["scale"],
+                                   [1, 1, np.linalg.norm(X[4, 0:3] - X[3, 0:3])], atol=1e-5)
+        x_h5 = X[5, 13 + self.n:]
+        np.testing.assert_allclose(out[reference]["position"],
+                                   x_h5[:3] + _yaw(x_h5[3]) @ y[5, YM_P], atol=1e-5)
+        np.testing.assert_allclose(out[guard]["position"],
+                                   x_h[:3] + [0.0, 0.0, 0.5 * (0.35 - 1.43)], atol=1e-5)
+        for path in (node, unit, reference, guard):
+            self.assertTrue(out[path]["visible"], path)
+        self.assertFalse(out[fov]["visible"])
 
 
 class TestMsgpack(unittest.TestCase):
