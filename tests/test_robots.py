@@ -174,8 +174,9 @@ class TestGeometry(unittest.TestCase):
         ids = inspector.GetAllGeometryIds()
         illustration = [g for g in ids if inspector.GetIllustrationProperties(g) is not None]
         perception = [g for g in ids if inspector.GetPerceptionProperties(g) is not None]
-        # Quadrotor: hull, 4 arms, 4 motors, 4 propellers, camera (3), stick (2), tool (2).
-        self.assertEqual(inspector.NumGeometriesWithRole(Role.kIllustration), 20 + 26)
+        # Quadrotor: hull, 4 arms, 4 motors, 4 propellers, camera (3), stick (2); the tool
+        # is its own model (objects/tool.sdf), not the robot's.
+        self.assertEqual(inspector.NumGeometriesWithRole(Role.kIllustration), 18 + 24)
         self.assertEqual(len(illustration), len(perception))
 
     def test_camera_sees_the_robot(self):
