@@ -445,13 +445,17 @@ class ReplayOverlays(LeafSystem):
         return self._publish_all(context)
 
     # Inputs.
+    def _warn_once(self, overlay: str, problem: str) -> None:
+        if overlay not in self._warned:
+            self._warned.add(overlay)
+            logger.warning("%s: %s; hiding the overlay while so (logged once)", overlay,
+                           problem)
+
     def _finite(self, overlay: str, value: np.ndarray, what: str, log: bool = True) -> bool:
         if np.all(np.isfinite(value)):
             return True
-        if log and overlay not in self._warned:
-            self._warned.add(overlay)
-            logger.warning("%s: input %s is not finite; hiding the overlay while it is "
-                           "(logged once)", overlay, what)
+        if log:
+            self._warn_once(overlay, f"input {what} is not finite")
         return False
 
     def _prediction(self, context, overlay: str, log: bool = True) -> np.ndarray | None:
@@ -464,11 +468,9 @@ class ReplayOverlays(LeafSystem):
         # anything else (e.g. zeros before the first solve) is no prediction.
         norms = np.linalg.norm(X[:, self._layout.Q_WB], axis=1)
         if not np.all((norms > 0.5) & (norms < 2.0)):
-            if log and overlay not in self._warned:
-                self._warned.add(overlay)
-                logger.warning("%s: predicted_trajectory has no unit q_WB (|q| from %.3g "
-                               "to %.3g); hiding the overlay while so (logged once)",
-                               overlay, norms.min(), norms.max())
+            if log:
+                self._warn_once(overlay, "input predicted_trajectory has no unit q_WB "
+                                f"(|q| from {norms.min():.3g} to {norms.max():.3g})")
             return None
         return X
 
@@ -507,7 +509,7 @@ class ReplayOverlays(LeafSystem):
         try:
             return camera_pose(x_r, self._p_BS, self._R_BS)
         except ValueError as e:
-            self._finite(FOV, np.array([np.nan]), f"x_r ({e})")
+            self._warn_once(FOV, f"input {e}")
             return None
 
     def _guard(self, context) -> RigidTransform | None:
