@@ -317,9 +317,12 @@ class ReplayOverlays(LeafSystem):
     its overlays from that frame on until it is valid again, logged once per
     overlay.
 
-    The system has no state and no outputs; it publishes at
-    `config.publish_period`, on forced publishes and at initialization (which
-    deletes `config.prefix` and makes the objects again).
+    The system has no state and no outputs; it publishes the FoV and the
+    guard every `config.publish_period`, the two paths every
+    `config.path_period`, everything on forced publishes and at
+    initialization (which deletes `config.prefix` and makes the objects
+    again). Times in the recording are the context's time, as for
+    MeshcatVisualizer.
 
     Args:
         meshcat: the Meshcat to draw in (the one the MeshcatVisualizer uses,
