@@ -56,6 +56,7 @@ import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import (ClarabelSolver, IpoptSolver, MathematicalProgram,
                              OsqpSolver, SolverOptions)
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from handover import human_arm
 from handover import ocp_terms as ot
@@ -160,6 +161,10 @@ class NmpcConfig:
         guard_margin: m_g, the hard constraint keeps d_hr ≥ d_g + m_g [m].
         handover_margin: m_ref, the hard constraint d_ho ≥ d_ref + m_ref when
             y_ho is weighed [m].
+        fov_margin: the OCP's FoV half-angles are α/2 − fov_margin [rad]: a
+            tightening (an addition to (23h)-(23i)) that absorbs the RTI's
+            linearization error and the motion between nodes, so the true
+            trunk stays inside the camera's real FoV.
         phase_weights: `TaskWeights` per `Phase` name; every phase must be present.
         body: the person's anthropometry (arm of (15)–(17)).
         ergonomics: the parameters of (15)–(18).
@@ -170,20 +175,25 @@ class NmpcConfig:
             a safe hover.
         hover_gain: the safe hover's γ̇ = gain (γ_hover − γ), clipped to the
             γ̇ bounds [1/s].
+        cold_start: how the `Nmpc` system makes its first plan (and a new one
+            after a safe hover): "rti" (`cold_start_iterations` RTI steps from
+            the hover guess) or "ipopt" (a full IPOPT solve; seconds of wall time).
+        cold_start_iterations: RTI steps of an "rti" cold start.
     """
 
     horizon_steps: int = 20
     horizon_time: float = 1.0
     control_period: float = 0.01
     solver: str = "rti"
-    qp_solver: str = "clarabel"
-    qp_tolerance: float = 1e-6
+    qp_solver: str = "osqp"
+    qp_tolerance: float = 1e-4
     # d_g < d_ref < r (below (18)) with Winter's arm for 1.75 m (r = 0.68 m).
     guard_distance: float = 0.45
     epsilon_m: float = 0.05
     safety_min_gap: float = 0.02
     guard_margin: float = 0.03
     handover_margin: float = 0.02
+    fov_margin: float = 0.03
     phase_weights: dict[str, TaskWeights] = dataclasses.field(
         default_factory=default_phase_weights)
     body: human_arm.HumanBodyConfig = dataclasses.field(
@@ -196,6 +206,8 @@ class NmpcConfig:
     ipopt_max_cpu_time: float = 30.0
     max_failures: int = 5
     hover_gain: float = 5.0
+    cold_start: str = "rti"
+    cold_start_iterations: int = 5
 
     def validate(self):
         require(isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200,
@@ -212,6 +224,8 @@ class NmpcConfig:
                 "'clarabel' or 'osqp'")
         require(0 < self.qp_tolerance < 1e-1, "qp_tolerance", self.qp_tolerance,
                 "in (0, 0.1)")
+        require(np.isfinite(self.fov_margin) and 0 <= self.fov_margin < 0.3,
+                "fov_margin", self.fov_margin, "in [0, 0.3) rad")
         for name in ("guard_distance", "epsilon_m", "safety_min_gap", "guard_margin",
                      "handover_margin", "ipopt_tol", "ipopt_max_cpu_time",
                      "hover_gain"):
@@ -222,6 +236,11 @@ class NmpcConfig:
                 "'single_shooting' or 'multiple_shooting'")
         require(isinstance(self.ipopt_max_iter, int) and self.ipopt_max_iter > 0,
                 "ipopt_max_iter", self.ipopt_max_iter, "an integer > 0")
+        require(self.cold_start in ("rti", "ipopt"), "cold_start", self.cold_start,
+                "'rti' or 'ipopt'")
+        require(isinstance(self.cold_start_iterations, int)
+                and self.cold_start_iterations >= 1, "cold_start_iterations",
+                self.cold_start_iterations, "an integer ≥ 1")
         require(isinstance(self.max_failures, int) and self.max_failures >= 1,
                 "max_failures", self.max_failures, "an integer ≥ 1")
         missing = [p.name for p in Phase if p.name not in self.phase_weights]
@@ -268,15 +287,22 @@ class OcpEvaluator:
         config: the NMPC configuration.
         alpha_h, alpha_v: the camera's horizontal and vertical FoV angles [rad]
             (take them from `camera.fov_angles`, one source).
+        side: the receiving arm, "right" or "left"; None: from the
+            configuration's `body.receiving_arm` (for "auto", per solve from the
+            robot's side at x(t)).
     """
 
     def __init__(self, params: GtmrParams, config: NmpcConfig, alpha_h: float,
-                 alpha_v: float):
+                 alpha_v: float, side: str | None = None):
         config.validate()
-        require(np.isfinite(alpha_h) and 0 < alpha_h < np.pi, "alpha_h", alpha_h,
-                "in (0, π) rad")
-        require(np.isfinite(alpha_v) and 0 < alpha_v < np.pi, "alpha_v", alpha_v,
-                "in (0, π) rad")
+        if side is not None:
+            require(side in human_arm.SIDES, "side", side, f"one of {human_arm.SIDES}")
+        self.side = side
+        lo = 2 * config.fov_margin
+        require(np.isfinite(alpha_h) and lo < alpha_h < np.pi, "alpha_h", alpha_h,
+                f"in (2 fov_margin = {lo}, π) rad")
+        require(np.isfinite(alpha_v) and lo < alpha_v < np.pi, "alpha_v", alpha_v,
+                f"in (2 fov_margin = {lo}, π) rad")
         self.params = params
         self.config = config
         self.alpha_h = float(alpha_h)
@@ -299,8 +325,10 @@ class OcpEvaluator:
     def receiving_frame(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(p_HtHs, R_HtHs) of the receiving arm, chosen from the robot's
         position at x0 when the configuration says "auto" (fixed per solve)."""
-        p_HtB = ot.trunk_relative_pose(x0)[0]
-        side = human_arm.receiving_side(self.config.body, p_HtB)
+        side = self.side
+        if side is None:
+            p_HtB = ot.trunk_relative_pose(x0)[0]
+            side = human_arm.receiving_side(self.config.body, p_HtB)
         return (human_arm.p_HtHs(side, self.config.body),
                 human_arm.rotation_HtHs(side))
 
@@ -349,8 +377,13 @@ class OcpEvaluator:
 
     # ---- cost ----------------------------------------------------------------
 
-    def outputs(self, X: np.ndarray, u_h: np.ndarray, frame, jacobian=True):
-        """y (21) at every node: (K, 19) and ∂y/∂x (K, 19, nx)."""
+    def outputs(self, X: np.ndarray, u_h: np.ndarray, frame, jacobian=True,
+                ergonomics=True):
+        """y (21) at every node: (K, 19) and ∂y/∂x (K, 19, nx).
+
+        With `ergonomics` False, y_e (whose weights are then all zero) is left
+        at 0 and not evaluated: the inverse kinematics is the costliest term.
+        """
         cfg = self.config
         K = X.shape[0]
         y = np.empty((K, NY))
@@ -360,16 +393,19 @@ class OcpEvaluator:
         y_s, J_s = ot.safety_output(X, cfg.guard_distance, cfg.epsilon_m,
                                     cfg.safety_min_gap)
         y[:, Y_S] = y_s
-        p_HsO, J_O = ot.object_in_shoulder(X, self.params.p_BO, *frame)
-        y_e, dy_e = human_arm.ergonomic_outputs(p_HsO, self.params.object_mass,
-                                                self.arm, cfg.ergonomics)
-        y[:, Y_E] = y_e
+        if ergonomics:
+            p_HsO, J_O = ot.object_in_shoulder(X, self.params.p_BO, *frame)
+            y_e, dy_e = human_arm.ergonomic_outputs(p_HsO, self.params.object_mass,
+                                                    self.arm, cfg.ergonomics)
+            y[:, Y_E] = y_e
+        else:
+            y[:, Y_E] = 0.0
         y_v, J_v, _ = ot.visibility_output(X, self.params.p_BS, self.params.R_BS)
         y[:, Y_V] = y_v
         if jacobian:
             J[:, Y_M] = J_m
             J[:, Y_S] = J_s
-            J[:, Y_E] = dy_e @ J_O
+            J[:, Y_E] = dy_e @ J_O if ergonomics else 0.0
             J[:, Y_V] = J_v
         return y, J
 
@@ -390,7 +426,8 @@ class OcpEvaluator:
         """
         w = self.weights(p.phase)
         sw = np.sqrt(w.output_weights())
-        y, J = self.outputs(X, p.u_h, frame, jacobian)
+        y, J = self.outputs(X, p.u_h, frame, jacobian,
+                            ergonomics=bool(np.any(sw[Y_E] > 0)))
         r_y = sw * (y - self.output_references(y, p.reference))
         J_y = sw[None, :, None] * J if jacobian else None
         su = np.sqrt(w.u_r)
@@ -431,7 +468,8 @@ class OcpEvaluator:
         c = np.empty((K, NC))
         J = np.empty((K, NC, self.nx)) if jacobian else None
         p_SHt, J_S = ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS)
-        g, G = ot.fov_constraints(p_SHt, self.alpha_h, self.alpha_v)
+        g, G = ot.fov_constraints(p_SHt, self.alpha_h - 2 * self.config.fov_margin,
+                                  self.alpha_v - 2 * self.config.fov_margin)
         c[:, C_FOV] = g
         p_HsO, J_O = ot.object_in_shoulder(X, self.params.p_BO, *frame)
         v, dv = human_arm.c_ho(p_HsO)
@@ -563,15 +601,17 @@ class RtiSolver:
         if cfg.qp_solver == "osqp":
             self.solver = OsqpSolver()
             sid = self.solver.solver_id()
-            for k, v in (("eps_abs", tol), ("eps_rel", tol), ("max_iter", 4000),
+            for k, v in (("eps_abs", tol), ("eps_rel", tol), ("max_iter", 4000), ("polishing", 0),
                          ("verbose", 0), ("adaptive_rho_interval", 25)):
                 self.options.SetOption(sid, k, v)
-        else:
-            self.solver = ClarabelSolver()
-            sid = self.solver.solver_id()
-            for k, v in (("tol_gap_abs", tol), ("tol_gap_rel", tol), ("tol_feas", tol),
-                         ("max_iter", 100), ("verbose", False)):
-                self.options.SetOption(sid, k, v)
+        self.fallback_solver = ClarabelSolver()
+        self.fallback_options = SolverOptions()
+        sid = self.fallback_solver.solver_id()
+        for k, v in (("tol_gap_abs", tol), ("tol_gap_rel", tol), ("tol_feas", tol),
+                     ("max_iter", 100), ("verbose", False)):
+            self.fallback_options.SetOption(sid, k, v)
+        if cfg.qp_solver == "clarabel":
+            self.solver, self.options = self.fallback_solver, self.fallback_options
 
     def linearize(self, p: OcpParameters, X_bar: np.ndarray, U_bar: np.ndarray):
         """The condensed dynamics at (X̄, Ū); see `OcpEvaluator.condense`."""
@@ -618,9 +658,12 @@ class RtiSolver:
         result = self._solve_qp(A_all, lb - offset, ub - offset, u_bar)
         relaxed = result is None
         if relaxed:
-            # Relax each row to what Δu = 0 achieves, which is then feasible.
+            # Relax each row to what Δu = 0 achieves, which is then feasible,
+            # and solve with the interior-point Clarabel (robust where OSQP's
+            # ADMM converges slowly, e.g. on nearly active relaxed rows).
             result = self._solve_qp(A_all, np.minimum(lb, v0) - offset,
-                                    np.maximum(ub, v0) - offset, u_bar)
+                                    np.maximum(ub, v0) - offset, u_bar,
+                                    fallback=True)
         if result is None:
             return SolveResult(False, "qp_failed", 0, X_bar, U_bar, np.nan, {},
                                time.perf_counter() - t0, relaxed)
@@ -639,12 +682,14 @@ class RtiSolver:
         return SolveResult(ok, status if ok else "non_finite", iters, X, U,
                            sum(per.values()), per, time.perf_counter() - t0, relaxed)
 
-    def _solve_qp(self, A, lb, ub, u_guess):
+    def _solve_qp(self, A, lb, ub, u_guess, fallback=False):
         """Solves the QP with the given constraint rows; (u, status, iters) or None."""
         self.constraint.evaluator().UpdateCoefficients(A, lb, ub)
-        result = self.solver.Solve(self.prog, u_guess, self.options)
+        solver, options = ((self.fallback_solver, self.fallback_options) if fallback
+                           else (self.solver, self.options))
+        result = solver.Solve(self.prog, u_guess, options)
         details = result.get_solver_details()
-        if isinstance(self.solver, OsqpSolver):
+        if isinstance(solver, OsqpSolver):
             iters, status = int(details.iter), f"osqp:{details.status_val}"
         else:
             iters, status = int(details.iterations), f"clarabel:{details.status}"
@@ -985,3 +1030,260 @@ def _ipopt_options(solver: IpoptSolver, cfg: NmpcConfig) -> SolverOptions:
     options.SetOption(sid, "print_level", 0)
     options.SetOption(sid, "mu_strategy", "adaptive")
     return options
+
+
+def shift_plan_by(X: np.ndarray, U: np.ndarray, fraction: float, evaluator: OcpEvaluator,
+                  u_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plan advanced by `fraction` of a shooting interval (the control
+    period over h), for warm starts when the control rate is faster than the
+    node spacing: linear interpolation between nodes (fraction = 1 is exactly
+    the one-node `shift_plan`). Quaternions interpolated linearly: this is
+    only a linearization point, and the RK4 map renormalizes."""
+    s = float(np.clip(fraction, 0.0, 1.0))
+    if s == 0.0:
+        return np.array(X), np.array(U)
+    X1, U1 = shift_plan(X, U, evaluator, u_h)
+    return (1.0 - s) * X + s * X1, (1.0 - s) * U + s * U1
+
+
+#: Layout of the `solve_stats` output port of `Nmpc`.
+SOLVE_STATS = (
+    "solve_time",  # wall time of the last update's solve [s]
+    "success",  # 1: the plan applied is this update's solution; 0: a fallback
+    "status",  # 0 solved, 1 solved with relaxed state constraints (RTI),
+               # 2 failed: previous plan shifted, 3 safe hover
+    "iterations",  # solver iterations (RTI: QP iterations; IPOPT: gradient evaluations)
+    "cost",  # (23a) of the plan (RTI: its Gauss-Newton model)
+    "cost_motion", "cost_safety", "cost_ergonomics", "cost_visibility", "cost_u_r",
+    "failures",  # consecutive failed updates
+    "phase",  # the phase whose weights were used
+    "min_constraint_margin",  # smallest c − lb over nodes 1..N of the plan (FoV
+                              # rows scaled per metre of depth; < 0: violated)
+)
+STATUS_SOLVED, STATUS_RELAXED, STATUS_SHIFTED, STATUS_HOVER = 0, 1, 2, 3
+
+
+class Nmpc(LeafSystem):
+    """The NMPC of Sec. III: solves the OCP (21)-(23) periodically, holds u_r.
+
+    .. pydrake_system::
+
+        name: Nmpc
+        input_ports:
+        - x_r
+        - x_h
+        - u_h
+        - reference
+        - phase
+        output_ports:
+        - u_r
+        - predicted_trajectory
+        - predicted_inputs
+        - solve_stats
+
+    - `x_r` (13 + n): the robot state (1) (estimate or truth).
+    - `x_h` (4): the person [p_WHt, ψ] (4); `u_h` (4): their velocity (5).
+    - `reference` ((N+1)·13): y_m^r (22a) at the N + 1 nodes, node-major
+      (`motion_plan.YM_*` per node).
+    - `phase` (1): a `Phase` value; selects the weight set.
+    - `u_r` (n): γ̇ [N/s], held between updates (discrete state).
+    - `predicted_trajectory` ((N+1)·nx): the plan's states x = [x_r, x_h],
+      node-major, to draw.
+    - `predicted_inputs` (N·n): the plan's inputs u_0..u_N−1, node-major.
+    - `solve_stats` (len(SOLVE_STATS)): see `SOLVE_STATS`.
+
+    Every `control_period` it solves with `config.solver` ("rti": one
+    Gauss–Newton step, warm-started from its previous plan advanced by one
+    control period; "ipopt": a full solve from the same guess). Failure (no
+    solution, non-finite numbers, or non-finite inputs) applies the previous
+    plan shifted instead, and after `max_failures` in a row a safe hover:
+    γ̇ = clip(gain (γ_hover − γ), γ̇ bounds), logged and reported in
+    `solve_stats`; the next successful solve (from a fresh cold start)
+    resumes. u_r is never NaN.
+
+    The solver objects (the QP or NLP, built once) are workspace held by the
+    system; everything a step depends on (u_r, the plan, the failure count)
+    lives in the discrete state, so a Context holds the whole controller.
+
+    Args:
+        params: the robot (`robots.RobotConfig.params()`).
+        config: the NMPC configuration.
+        alpha_h, alpha_v: the camera's FoV angles [rad] (`camera.fov_angles`).
+        side: the receiving arm (see `OcpEvaluator`).
+    """
+
+    def __init__(self, params: GtmrParams, config: NmpcConfig, *, alpha_h: float,
+                 alpha_v: float, side: str | None = None):
+        super().__init__()
+        self.ev = OcpEvaluator(params, config, alpha_h, alpha_v, side)
+        self.config = config
+        ev = self.ev
+        N, n, nx = ev.N, ev.nu, ev.nx
+        self._rti = RtiSolver(ev)
+        self._ipopt = None  # built on first use (a second NLP costs memory)
+        self._x_r_port = self.DeclareVectorInputPort("x_r", 13 + n)
+        self._x_h_port = self.DeclareVectorInputPort("x_h", 4)
+        self._u_h_port = self.DeclareVectorInputPort("u_h", 4)
+        self._reference_port = self.DeclareVectorInputPort("reference", (N + 1) * YM_SIZE)
+        self._phase_port = self.DeclareVectorInputPort("phase", 1)
+        self._u_index = self.DeclareDiscreteState(n)
+        self._X_index = self.DeclareDiscreteState((N + 1) * nx)
+        self._U_index = self.DeclareDiscreteState(N * n)
+        # [initialized (0/1), consecutive failures]
+        self._mode_index = self.DeclareDiscreteState(2)
+        self._stats_index = self.DeclareDiscreteState(len(SOLVE_STATS))
+        self._u_r_port = self.DeclareStateOutputPort("u_r", self._u_index)
+        self._trajectory_port = self.DeclareStateOutputPort("predicted_trajectory",
+                                                            self._X_index)
+        self._inputs_port = self.DeclareStateOutputPort("predicted_inputs", self._U_index)
+        self._stats_port = self.DeclareStateOutputPort("solve_stats", self._stats_index)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=config.control_period,
+                                                offset_sec=0.0, update=self._update)
+
+    # Port accessors.
+    def get_x_r_input_port(self):
+        return self._x_r_port
+
+    def get_x_h_input_port(self):
+        return self._x_h_port
+
+    def get_u_h_input_port(self):
+        return self._u_h_port
+
+    def get_reference_input_port(self):
+        return self._reference_port
+
+    def get_phase_input_port(self):
+        return self._phase_port
+
+    def get_u_r_output_port(self):
+        return self._u_r_port
+
+    def get_predicted_trajectory_output_port(self):
+        return self._trajectory_port
+
+    def get_predicted_inputs_output_port(self):
+        return self._inputs_port
+
+    def get_solve_stats_output_port(self):
+        return self._stats_port
+
+    @property
+    def evaluator(self) -> OcpEvaluator:
+        return self.ev
+
+    def _solver(self, kind: str):
+        if kind == "rti":
+            return self._rti
+        if self._ipopt is None:
+            self._ipopt = (IpoptSingleShootingSolver(self.ev)
+                           if self.config.ipopt_formulation == "single_shooting"
+                           else IpoptOcpSolver(self.ev))
+        return self._ipopt
+
+    def _cold_start(self, p: OcpParameters) -> SolveResult:
+        X, U = self.ev.hover_guess(p.x0, p.u_h)
+        if self.config.cold_start == "ipopt":
+            return self._solver("ipopt").solve(p, X, U)
+        t0 = time.perf_counter()
+        result = None
+        for _ in range(self.config.cold_start_iterations):
+            result = self._rti.solve(p, X, U)
+            if not result.success:
+                break
+            X, U = result.X, result.U
+        result.solve_time = time.perf_counter() - t0
+        return result
+
+    def _update(self, context, discrete_state):
+        ev, cfg = self.ev, self.config
+        N, n, nx = ev.N, ev.nu, ev.nx
+        x_r = self._x_r_port.Eval(context)
+        x_h = self._x_h_port.Eval(context)
+        u_h = self._u_h_port.Eval(context)
+        reference = self._reference_port.Eval(context).reshape(N + 1, YM_SIZE)
+        initialized, failures = context.get_discrete_state(self._mode_index).value()
+        X_prev = context.get_discrete_state(self._X_index).value().reshape(N + 1, nx)
+        U_prev = context.get_discrete_state(self._U_index).value().reshape(N, n)
+        try:
+            phase = Phase.from_value(self._phase_port.Eval(context)[0])
+        except ValueError as e:
+            logger.warning("%s; using APPROACH weights", e)
+            phase = Phase.APPROACH
+        x0 = np.concatenate([x_r, x_h])
+        inputs_ok = bool(np.all(np.isfinite(x0)) and np.all(np.isfinite(u_h))
+                         and np.all(np.isfinite(reference)))
+        result = None
+        if inputs_ok:
+            p = OcpParameters(x0, u_h, reference, phase)
+            try:
+                if initialized < 0.5:
+                    result = self._cold_start(p)
+                else:
+                    fraction = cfg.control_period / ev.h
+                    X_g, U_g = shift_plan_by(X_prev, U_prev, fraction, ev, u_h)
+                    result = self._solver(cfg.solver).solve(p, X_g, U_g)
+            except (RuntimeError, ValueError, np.linalg.LinAlgError) as e:
+                logger.warning("t = %.3f s: NMPC solve raised %s", context.get_time(), e)
+                result = None
+        else:
+            logger.warning("t = %.3f s: non-finite NMPC inputs; not solving",
+                           context.get_time())
+        ok = (result is not None and result.success and np.all(np.isfinite(result.U))
+              and np.all(np.isfinite(result.X)))
+        stats = np.zeros(len(SOLVE_STATS))
+        if ok:
+            failures = 0
+            X, U = result.X, result.U
+            u_r = U[0]
+            status = STATUS_RELAXED if result.relaxed else STATUS_SOLVED
+            initialized = 1.0
+        else:
+            failures += 1
+            if failures >= cfg.max_failures or initialized < 0.5:
+                gamma = x_r[ev.layout.gamma] if np.all(np.isfinite(x_r)) else ev.gamma_hover
+                u_r = np.clip(cfg.hover_gain * (ev.gamma_hover - gamma),
+                              ev.params.gamma_dot_min, ev.params.gamma_dot_max)
+                if failures == cfg.max_failures or initialized < 0.5:
+                    logger.warning("t = %.3f s: %d failed NMPC solves: safe hover",
+                                   context.get_time(), int(failures))
+                status = STATUS_HOVER
+                initialized = 0.0  # the next solve is a cold start
+                X, U = X_prev, np.zeros((N, n))
+            else:
+                X, U = shift_plan(X_prev, U_prev, ev, u_h)
+                u_r = U[0]
+                status = STATUS_SHIFTED
+                logger.info("t = %.3f s: NMPC solve failed (%s): previous plan shifted",
+                            context.get_time(), None if result is None else result.status)
+        if not np.all(np.isfinite(u_r)):  # never output NaN
+            u_r = np.zeros(n)
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+            X, U = np.zeros((N + 1, nx)), np.zeros((N, n))
+            initialized = 0.0
+        stats[SOLVE_STATS.index("solve_time")] = 0.0 if result is None else result.solve_time
+        stats[SOLVE_STATS.index("success")] = float(ok)
+        stats[SOLVE_STATS.index("status")] = status
+        stats[SOLVE_STATS.index("failures")] = failures
+        stats[SOLVE_STATS.index("phase")] = int(phase)
+        if result is not None:
+            stats[SOLVE_STATS.index("iterations")] = result.iterations
+            if ok:
+                stats[SOLVE_STATS.index("cost")] = result.cost
+                for task in TASKS:
+                    stats[SOLVE_STATS.index(f"cost_{task}")] = result.cost_terms.get(task, 0.0)
+                stats[SOLVE_STATS.index("min_constraint_margin")] = self._margin(
+                    result.X, phase, x0)
+        stats = np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300)
+        discrete_state.get_mutable_vector(self._u_index).SetFromVector(u_r)
+        discrete_state.get_mutable_vector(self._X_index).SetFromVector(X.reshape(-1))
+        discrete_state.get_mutable_vector(self._U_index).SetFromVector(U.reshape(-1))
+        discrete_state.get_mutable_vector(self._mode_index).SetFromVector(
+            [initialized, failures])
+        discrete_state.get_mutable_vector(self._stats_index).SetFromVector(stats)
+        return EventStatus.Succeeded()
+
+    def _margin(self, X, phase, x0) -> float:
+        c, _ = self.ev.state_constraints(X[1:], self.ev.receiving_frame(x0), False)
+        m = c - self.ev.constraint_lower_bounds(phase)
+        return float(np.min(m[np.isfinite(m)]))

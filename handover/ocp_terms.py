@@ -454,27 +454,31 @@ def rk4_step(x: np.ndarray, u: np.ndarray, u_h: np.ndarray, h: float, params,
         return normalize_quaternion_block(x_next)[0] if normalize else x_next
     nx = x.shape[-1]
     eye = np.eye(nx)
-    xi = x
-    dxi_dx = None  # identity for the first stage
-    dxi_du = None  # zero for the first stage
-    k_sum = 0.0
-    dk_dx_sum = 0.0
-    dk_du_sum = 0.0
-    for c_in, c_out in ((0.5, 1.0), (0.5, 2.0), (1.0, 2.0), (None, 1.0)):
-        k = combined_dynamics(xi, u, u_h, params)
-        A, B = combined_dynamics_jacobian(xi, u, params)
-        if dxi_dx is None:
-            dk_dx, dk_du = A, B
-        else:
-            dk_dx = A @ dxi_dx
-            dk_du = A @ dxi_du + B
-        k_sum = k_sum + c_out * k
+    # The four stages first (each needs the previous one), then the four
+    # Jacobians in ONE batched call at the stacked stage points: the cost of
+    # these numpy functions is per call, not per row.
+    k1 = combined_dynamics(x, u, u_h, params)
+    x2 = x + 0.5 * h * k1
+    k2 = combined_dynamics(x2, u, u_h, params)
+    x3 = x + 0.5 * h * k2
+    k3 = combined_dynamics(x3, u, u_h, params)
+    x4 = x + h * k3
+    k4 = combined_dynamics(x4, u, u_h, params)
+    k_sum = k1 + 2.0 * k2 + 2.0 * k3 + k4
+    stages = np.stack(np.broadcast_arrays(x, x2, x3, x4))
+    A_s, B_s = combined_dynamics_jacobian(stages, np.broadcast_to(u, stages.shape[:-1]
+                                                                  + u.shape[-1:]), params)
+    dk_dx = A_s[0]
+    dk_du = B_s[0]
+    dk_dx_sum = dk_dx
+    dk_du_sum = dk_du
+    for i, (c_in, c_out) in enumerate(((0.5, 2.0), (0.5, 2.0), (1.0, 1.0)), start=1):
+        dxi_dx = eye + c_in * h * dk_dx
+        dxi_du = c_in * h * dk_du
+        dk_dx = A_s[i] @ dxi_dx
+        dk_du = A_s[i] @ dxi_du + B_s[i]
         dk_dx_sum = dk_dx_sum + c_out * dk_dx
         dk_du_sum = dk_du_sum + c_out * dk_du
-        if c_in is not None:
-            xi = x + c_in * h * k
-            dxi_dx = eye + c_in * h * dk_dx
-            dxi_du = c_in * h * dk_du
     x_next = x + (h / 6.0) * k_sum
     A_d = eye + (h / 6.0) * dk_dx_sum
     B_d = (h / 6.0) * dk_du_sum

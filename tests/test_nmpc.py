@@ -1,0 +1,345 @@
+import dataclasses
+import unittest
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+
+from handover import nmpc as nm
+from handover import ocp_terms as ot
+from handover.config import ConfigError
+from handover.gtmr_model import hover_state
+from handover.gtmr_plant import GtmrPlant
+from handover.human_walker import HumanWalker
+from handover.motion_plan import motion_reference
+from handover.phases import Phase
+from handover.robots import load_robot
+from handover.rotations import quat_to_rotation, yaw_of_rotation
+
+ALPHA_H = np.radians(80.0)
+ALPHA_V = np.radians(60.0)
+SHOULDER_HEIGHT = 1.43  # m, the trunk frame's height in these tests
+TARGET = np.array([1.3, 0.0, -0.3])  # Ht_p_B of the hover reference [m]
+
+
+def fd_jacobian(f, x, eps=1e-6):
+    y0 = np.atleast_1d(f(x))
+    J = np.zeros((y0.size, x.size))
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = eps
+        J[:, i] = (np.atleast_1d(f(x + e)) - np.atleast_1d(f(x - e))).reshape(-1) / (2 * eps)
+    return J
+
+
+def hover_reference(N, p_HtB=TARGET):
+    p = np.tile(p_HtB, (N + 1, 1))
+    return motion_reference(p, np.zeros_like(p))
+
+
+def initial_state(params, p_HtB, yaw_offset=0.0, x_h=(0.0, 0.0, SHOULDER_HEIGHT, 0.0)):
+    """x = [x_r, x_h] with the robot hovering at p_HtB (trunk frame) facing the
+    person, its yaw perturbed by yaw_offset."""
+    x_h = np.asarray(x_h, dtype=float)
+    R = np.array([[np.cos(x_h[3]), -np.sin(x_h[3]), 0], [np.sin(x_h[3]), np.cos(x_h[3]), 0],
+                  [0, 0, 1]])
+    p_WB = x_h[:3] + R @ np.asarray(p_HtB)
+    yaw = x_h[3] + np.arctan2(-p_HtB[1], -p_HtB[0]) + yaw_offset
+    return np.concatenate([hover_state(params, p_WB=p_WB, yaw=yaw), x_h])
+
+
+class TestConfig(unittest.TestCase):
+    def test_defaults_validate(self):
+        nm.NmpcConfig().validate()
+
+    def test_bad_values_name_the_field(self):
+        for field, value in [("horizon_steps", 1), ("solver", "snopt"),
+                             ("qp_solver", "gurobi"), ("control_period", 0.2),
+                             ("guard_distance", -1.0)]:
+            with self.assertRaises(ConfigError) as cm:
+                dataclasses.replace(nm.NmpcConfig(), **{field: value}).validate()
+            self.assertIn(field, str(cm.exception))
+        weights = nm.default_phase_weights()
+        del weights["REACH"]
+        with self.assertRaises(ConfigError) as cm:
+            nm.NmpcConfig(phase_weights=weights).validate()
+        self.assertIn("REACH", str(cm.exception))
+        bad = nm.default_phase_weights()
+        bad["APPROACH"].motion = [1.0] * 12
+        with self.assertRaises(ConfigError) as cm:
+            nm.NmpcConfig(phase_weights=bad).validate()
+        self.assertIn("motion", str(cm.exception))
+
+
+class TestEvaluator(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.params = load_robot("quadrotor").params()
+        cls.cfg = nm.NmpcConfig(horizon_steps=6, horizon_time=0.3)
+        cls.dut = nm.OcpEvaluator(cls.params, cls.cfg, ALPHA_H, ALPHA_V, side="right")
+
+    def setUp(self):
+        rng = np.random.default_rng(4)
+        self.x0 = initial_state(self.params, [0.9, -0.2, -0.35], 0.2)
+        self.x0[7:13] += rng.normal(scale=0.2, size=6)
+        self.u_h = np.array([0.3, -0.1, 0.0, 0.2])
+        self.U = rng.normal(scale=5.0, size=(6, 4))
+        self.X = self.dut.simulate(self.x0, self.U, self.u_h)
+        self.ref = hover_reference(6, [1.0, 0.1, -0.3])
+
+    def test_residual_jacobian_all_tasks(self):
+        dut = self.dut
+        frame = dut.receiving_frame(self.x0)
+        for phase in (Phase.APPROACH, Phase.REACH):
+            p = nm.OcpParameters(self.x0, self.u_h, self.ref, phase)
+            _, J, _, _ = dut.residuals(self.X, self.U, p, frame)
+            for k in (0, 3, 6):
+                f = lambda x: dut.residuals(np.vstack([x[None]] * 7), self.U, p, frame,
+                                            False)[0][k]
+                np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
+        # REACH weighs every ergonomic output: their rows are not zero.
+        p = nm.OcpParameters(self.x0, self.u_h, self.ref, Phase.REACH)
+        _, J, _, _ = dut.residuals(self.X, self.U, p, frame)
+        self.assertTrue(np.all(np.abs(J[:, nm.Y_E]).sum(axis=-1) > 0))
+
+    def test_state_constraint_jacobian(self):
+        dut = self.dut
+        frame = dut.receiving_frame(self.x0)
+        c, J = dut.state_constraints(self.X, frame)
+        for k in (1, 4):
+            f = lambda x: dut.state_constraints(x[None], frame, False)[0][0]
+            np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
+
+    def test_condensed_sensitivities_match_simulation(self):
+        dut = self.dut
+        X_bar, g, G = dut.condense(self.x0, self.X, self.U, self.u_h)
+        np.testing.assert_allclose(g, 0.0, atol=1e-12)  # on a simulated trajectory
+        J_fd = fd_jacobian(lambda u: dut.simulate(self.x0, u.reshape(6, 4), self.u_h)
+                           .reshape(-1), self.U.reshape(-1), eps=1e-5)
+        np.testing.assert_allclose(G.reshape(-1, 24), J_fd, atol=1e-6)
+        # Off the trajectory, the defects enter g.
+        X_off = self.X + 0.01
+        _, g2, _ = dut.condense(self.x0, X_off, self.U, self.u_h)
+        self.assertGreater(np.abs(g2).max(), 1e-3)
+
+    def test_cost_per_task_sums(self):
+        p = nm.OcpParameters(self.x0, self.u_h, self.ref, Phase.APPROACH)
+        total, per = self.dut.cost(self.X, self.U, p)
+        self.assertEqual(set(per), set(nm.TASKS))
+        np.testing.assert_allclose(total, sum(per.values()))
+        self.assertEqual(per["ergonomics"], 0.0)  # off in APPROACH
+        self.assertGreater(per["motion"], 0.0)
+
+
+class TestSolversAgree(unittest.TestCase):
+    """On a fixed state, RTI iterated to convergence and IPOPT agree."""
+
+    def test_rti_converged_equals_ipopt(self):
+        params = load_robot("quadrotor").params()
+        cfg = nm.NmpcConfig(qp_tolerance=1e-8, ipopt_tol=1e-8)
+        ev = nm.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
+        u_h = np.array([0.3, 0.0, 0.0, 0.0])
+        p = nm.OcpParameters(x0, u_h, hover_reference(cfg.horizon_steps), Phase.APPROACH)
+        X, U = ev.hover_guess(x0, u_h)
+        rti = nm.RtiSolver(ev)
+        for _ in range(25):
+            r = rti.solve(p, X, U)
+            self.assertTrue(r.success)
+            self.assertFalse(r.relaxed)
+            step = np.abs(r.U - U).max()
+            X, U = r.X, r.U
+        self.assertLess(step, 1e-3)  # converged
+        # The plan is (near) dynamically consistent at convergence.
+        np.testing.assert_allclose(ev.simulate(x0, U, u_h), X, atol=1e-4)
+        rti_cost = ev.cost(X, U, p)[0]
+        ip = nm.IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+        self.assertTrue(ip.success, ip.status)
+        np.testing.assert_allclose(ip.cost, rti_cost, rtol=0.01)
+        for name, v in ev.violations(ip.X, ip.U, p).items():
+            self.assertLess(v, 1e-5, name)
+        for name, v in ev.violations(X, U, p).items():
+            self.assertLess(v, 1e-5, name)
+
+
+class ClosedLoop:
+    """GtmrPlant + HumanWalker + Nmpc with a constant trunk-frame reference."""
+
+    def __init__(self, x0, u_h, reference, phase=Phase.APPROACH, config=None):
+        self.params = params = load_robot("quadrotor").params()
+        self.cfg = cfg = config or nm.NmpcConfig()
+        N = cfg.horizon_steps
+        b = DiagramBuilder()
+        self.plant = b.AddNamedSystem("gtmr", GtmrPlant(params))
+        human = b.AddNamedSystem("human", HumanWalker(x0[-4:]))
+        b.Connect(b.AddSystem(ConstantVectorSource(u_h)).get_output_port(),
+                  human.GetInputPort("u_h"))
+        self.dut = b.AddNamedSystem("nmpc", nm.Nmpc(params, cfg, alpha_h=ALPHA_H,
+                                                     alpha_v=ALPHA_V, side="right"))
+        b.Connect(b.AddSystem(ConstantVectorSource(reference.reshape(-1))).get_output_port(),
+                  self.dut.GetInputPort("reference"))
+        b.Connect(b.AddSystem(ConstantVectorSource([float(phase)])).get_output_port(),
+                  self.dut.GetInputPort("phase"))
+        b.Connect(self.plant.GetOutputPort("state"), self.dut.GetInputPort("x_r"))
+        b.Connect(human.GetOutputPort("state"), self.dut.GetInputPort("x_h"))
+        b.Connect(human.GetOutputPort("velocity"), self.dut.GetInputPort("u_h"))
+        b.Connect(self.dut.GetOutputPort("u_r"), self.plant.GetInputPort("u_r"))
+        dt = cfg.control_period
+        self.logs = {}
+        for name, port in [("x_r", self.plant.GetOutputPort("state")),
+                           ("x_h", human.GetOutputPort("state")),
+                           ("u_r", self.dut.GetOutputPort("u_r")),
+                           ("X", self.dut.GetOutputPort("predicted_trajectory")),
+                           ("U", self.dut.GetOutputPort("predicted_inputs")),
+                           ("stats", self.dut.GetOutputPort("solve_stats")),
+                           ("saturation", self.plant.GetOutputPort("rotor_saturation"))]:
+            sink = b.AddSystem(VectorLogSink(port.size(), publish_period=dt))
+            b.Connect(port, sink.get_input_port())
+            self.logs[name] = sink
+        self.diagram = b.Build()
+        self.simulator = Simulator(self.diagram)
+        ctx = self.simulator.get_mutable_context()
+        self.plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(x0[:-4])
+        self.x0 = x0
+
+    def run(self, duration):
+        self.simulator.AdvanceTo(duration)
+        ctx = self.simulator.get_context()
+        out = {k: v.FindLog(ctx).data().T for k, v in self.logs.items()}
+        out["t"] = self.logs["x_r"].FindLog(ctx).sample_times()
+        out["x"] = np.concatenate([out["x_r"], out["x_h"]], axis=1)
+        return out
+
+    def check_bounds(self, test, log, tol=2e-3):
+        """γ, γ̇, FoV, (23g) on the true closed loop and on every node of every plan."""
+        ev = self.dut.evaluator
+        prm = self.params
+        N, nx, n = ev.N, ev.nx, ev.nu
+        stats = log["stats"]
+        status = stats[:, nm.SOLVE_STATS.index("status")]
+        test.assertTrue(np.all(status == nm.STATUS_SOLVED), np.unique(status))
+        test.assertTrue(np.all(np.isfinite(log["u_r"])))
+        # The applied γ̇ and the true γ.
+        test.assertTrue(np.all(log["u_r"] >= prm.gamma_dot_min - tol))
+        test.assertTrue(np.all(log["u_r"] <= prm.gamma_dot_max + tol))
+        gamma = log["x_r"][:, 13:]
+        test.assertTrue(np.all(gamma >= prm.gamma_min - tol) and
+                        np.all(gamma <= prm.gamma_max + tol))
+        np.testing.assert_array_equal(log["saturation"][:, :2], 0.0)  # never clamped
+        frame = ev.receiving_frame(self.x0)
+        lb = ev.constraint_lower_bounds(Phase.APPROACH)
+        c, _ = ev.state_constraints(log["x"], frame, False)
+        # The true trunk in the camera's real FoV (the OCP uses a tightened one).
+        p_SHt, _ = ot.trunk_in_camera(log["x"], prm.p_BS, prm.R_BS)
+        g, _ = ot.fov_constraints(p_SHt, ALPHA_H, ALPHA_V)
+        test.assertGreater(np.min(g), 0.0)
+        test.assertGreater(np.min(c[:, nm.C_HO] - lb[nm.C_HO]), -tol)
+        # Every node of every plan: γ, γ̇, (23g) as the OCP states them; the FoV
+        # (19) with the camera's real angles (the OCP's tightening by
+        # fov_margin absorbs the RTI's second-order linearization error).
+        for X, U in zip(log["X"][1:], log["U"][1:]):
+            X = X.reshape(N + 1, nx)
+            U = U.reshape(N, n)
+            p = nm.OcpParameters(X[0], np.zeros(4), np.zeros((N + 1, 13)), Phase.APPROACH)
+            v = ev.violations(X, U, p)
+            for name in ("gamma", "gamma_dot", "c_ho"):
+                test.assertLess(v[name], tol, name)
+            p_SHt, _ = ot.trunk_in_camera(X[1:], prm.p_BS, prm.R_BS)
+            test.assertGreater(np.min(ot.fov_constraints(p_SHt, ALPHA_H, ALPHA_V)[0]), 0.0)
+
+
+class TestClosedLoop(unittest.TestCase):
+    def test_settles_from_perturbed_hover(self):
+        params = load_robot("quadrotor").params()
+        # 0.5 m off the reference point and 20° off its yaw.
+        offset = np.array([0.3, 0.3, 0.0])
+        offset *= 0.5 / np.linalg.norm(offset)
+        x0 = initial_state(params, TARGET + offset)
+        x0[3:7] = hover_state(params, yaw=np.pi + np.radians(20.0))[3:7]
+        loop = ClosedLoop(x0, np.zeros(4), hover_reference(20))
+        log = loop.run(3.0)
+        p_HtB = ot.trunk_relative_pose(log["x"])[0]
+        err = np.linalg.norm(p_HtB - TARGET, axis=1)
+        yaw = np.degrees(yaw_of_rotation(quat_to_rotation(log["x_r"][:, 3:7])))
+        self.assertAlmostEqual(err[0], 0.5, delta=1e-6)
+        settled = log["t"] >= 2.5
+        self.assertLess(err[settled].max(), 0.03)
+        np.testing.assert_allclose(np.abs(yaw[settled]), 180.0, atol=2.0)
+        loop.check_bounds(self, log)
+
+    def test_barrier_holds_against_reference_and_walking_person(self):
+        params = load_robot("quadrotor").params()
+        x0 = initial_state(params, [1.3, 0.0, -0.3])
+        # The reference asks for a point well inside the guard distance and the
+        # person walks straight at the robot (along x_Ht) at 0.8 m/s.
+        loop = ClosedLoop(x0, np.array([0.8, 0.0, 0.0, 0.0]),
+                          hover_reference(20, [0.2, 0.0, -0.3]))
+        log = loop.run(2.5)
+        d = np.linalg.norm(log["x_r"][:, :2] - log["x_h"][:, :2], axis=1)
+        d_g = loop.cfg.guard_distance
+        self.assertGreater(d.min(), d_g)
+        # It was pressed against the barrier (not trivially far away).
+        self.assertLess(d[log["t"] > 1.0].min(), d_g + 0.1)
+        loop.check_bounds(self, log)
+
+
+class TestFallbacks(unittest.TestCase):
+    def test_failed_solves_shift_then_hover_never_nan(self):
+        params = load_robot("quadrotor").params()
+        cfg = nm.NmpcConfig(max_failures=3)
+        dut = nm.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
+        x0 = initial_state(params, TARGET)
+        ctx = dut.CreateDefaultContext()
+        dut.GetInputPort("x_r").FixValue(ctx, x0[:-4])
+        dut.GetInputPort("x_h").FixValue(ctx, x0[-4:])
+        dut.GetInputPort("u_h").FixValue(ctx, np.zeros(4))
+        dut.GetInputPort("reference").FixValue(ctx, hover_reference(20).reshape(-1))
+        dut.GetInputPort("phase").FixValue(ctx, [float(Phase.APPROACH)])
+        sim = Simulator(dut, ctx)
+        sim.AdvanceTo(0.045)  # updates at 0, 0.01, .., 0.04 done
+        col = nm.SOLVE_STATS.index
+        stats = dut.GetOutputPort("solve_stats").Eval(ctx)
+        self.assertEqual(stats[col("status")], nm.STATUS_SOLVED)
+        plan_U = dut.GetOutputPort("predicted_inputs").Eval(ctx).reshape(20, 4)
+        # The person estimate becomes NaN: no solve is possible.
+        bad = x0[-4:].copy()
+        bad[0] = np.nan
+        dut.GetInputPort("x_h").FixValue(ctx, bad)
+        statuses, u = [], []
+        for i in range(5):
+            sim.AdvanceTo(0.045 + 0.01 * (i + 1))  # the update at 0.05 + 0.01 i
+            stats = dut.GetOutputPort("solve_stats").Eval(ctx)
+            statuses.append(stats[col("status")])
+            u.append(dut.GetOutputPort("u_r").Eval(ctx).copy())
+            self.assertEqual(stats[col("success")], 0.0)
+        self.assertEqual(statuses, [nm.STATUS_SHIFTED] * 2 + [nm.STATUS_HOVER] * 3)
+        self.assertTrue(np.all(np.isfinite(u)))
+        # The first fallback applies the previous plan shifted by one node.
+        np.testing.assert_allclose(u[0], plan_U[1])
+        # The hover command drives γ toward hover thrust within the γ̇ bounds.
+        ev = dut.evaluator
+        expected = np.clip(cfg.hover_gain * (ev.gamma_hover - x0[13:17]),
+                           params.gamma_dot_min, params.gamma_dot_max)
+        np.testing.assert_allclose(u[-1], expected)
+        # Good inputs again: it recovers with a fresh cold start.
+        dut.GetInputPort("x_h").FixValue(ctx, x0[-4:])
+        sim.AdvanceTo(0.12)
+        stats = dut.GetOutputPort("solve_stats").Eval(ctx)
+        self.assertEqual(stats[col("status")], nm.STATUS_SOLVED)
+
+    def test_infeasible_linearization_is_relaxed_not_failed(self):
+        params = load_robot("quadrotor").params()
+        cfg = nm.NmpcConfig()
+        ev = nm.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        # Facing away from the person: the FoV cannot be met within one step.
+        x0 = initial_state(params, TARGET, yaw_offset=np.pi)
+        p = nm.OcpParameters(x0, np.zeros(4), hover_reference(20), Phase.APPROACH)
+        r = nm.RtiSolver(ev).solve(p, *ev.hover_guess(x0, np.zeros(4)))
+        self.assertTrue(r.success)
+        self.assertTrue(r.relaxed)
+        self.assertTrue(np.all(np.isfinite(r.U)))
+
+
+if __name__ == "__main__":
+    unittest.main()
