@@ -12,6 +12,7 @@ import sys
 # name -> (module, one-line help)
 SUBCOMMANDS = {
     "demo": ("handover.gtmr_demo", "the main job of `make demo`"),
+    "run": ("handover.run", "one handover from a scenario file: replay, log, metrics, figures"),
 }
 
 

@@ -1,0 +1,212 @@
+"""`handover run`: one handover from a scenario file, with replay, log, metrics, figures.
+
+    handover run --scenario_file diagrams/paper.yaml [--scenario_name paper]
+                 [--seed N] [--duration S] --out DIR
+
+writes DIR/replay.html (the Meshcat recording, offline), DIR/log.npz (the
+time series, README), DIR/metrics.json and DIR/figures/.
+"""
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from handover import figures
+from handover.handover_diagram import HandoverDiagram, MakeHandoverDiagram, SetInitialStates
+from handover.metrics import compute_metrics, derived_series
+from handover.phases import Phase
+from handover.scenarios import LoadScenario, Scenario
+
+logger = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser):
+    parser.add_argument("--scenario_file", default="diagrams/paper.yaml",
+                        help="YAML file of scenarios (default: %(default)s)")
+    parser.add_argument("--scenario_name", default=None,
+                        help="the scenario in the file (default: the file's first)")
+    parser.add_argument("--scenario_text", default=None,
+                        help="YAML overriding fields of the scenario, e.g. "
+                             "'{duration: 10}'")
+    parser.add_argument("--seed", type=int, default=None, help="the random seed")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--out", default=None,
+                        help="output folder (default: out/<scenario_name>)")
+    parser.add_argument("--no_meshcat", action="store_true",
+                        help="no replay.html (faster)")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def load_from_args(args) -> tuple[Scenario, str]:
+    """The scenario the command line names, and its name."""
+    from handover.scenarios import scenario_names
+    name = args.scenario_name or scenario_names(args.scenario_file)[0]
+    scenario = LoadScenario(filename=args.scenario_file, scenario_name=name)
+    if args.scenario_text:
+        scenario = LoadScenario(data=args.scenario_text, defaults=scenario)
+    if args.seed is not None:
+        scenario = dataclasses.replace(scenario, random_seed=args.seed)
+    if args.duration is not None:
+        scenario = dataclasses.replace(scenario, duration=args.duration)
+    return scenario, name
+
+
+class _Progress:
+    """Prints sim time, real-time factor and phase about once a second."""
+
+    def __init__(self, handover: HandoverDiagram, enabled: bool):
+        self._handover = handover
+        self._supervisor = handover.system("supervisor")
+        self._enabled = enabled
+        self._stop = handover.scenario.stop_when_done
+        name = handover.scenario.stop_at_phase
+        self._stop_phase = Phase[name] if name is not None else None
+        self._t0 = time.perf_counter()
+        self._last = -1.0
+        self.frame = None  # the camera frame kept for Fig. 3
+        self._frame_markers = -1
+
+    def __call__(self, root_context):
+        now = time.perf_counter()
+        t = root_context.get_time()
+        sup_context = self._supervisor.GetMyContextFromRoot(root_context)
+        state = self._supervisor.phase_state(sup_context)
+        self._keep_frame(root_context)
+        if self._enabled and (now - self._last > 1.0):
+            self._last = now
+            rtf = t / max(now - self._t0, 1e-9)
+            sys.stderr.write(f"\r  t = {t:6.2f} s   real-time factor {rtf:4.2f}   "
+                             f"phase {state.phase.name:<8}")
+            sys.stderr.flush()
+        if self._stop and state.done:
+            return EventStatus.ReachedTermination(self._supervisor, "retreat done")
+        if state.phase == self._stop_phase:
+            return EventStatus.ReachedTermination(self._supervisor,
+                                                  f"{state.phase.name} began")
+        return EventStatus.DidNothing()
+
+    def _keep_frame(self, root_context):
+        """Keeps the first frame that sees the most markers (at least two) in APPROACH."""
+        aruco = self._handover.system("aruco_estimator")
+        m = aruco.get_measurement_output_port().Eval(aruco.GetMyContextFromRoot(root_context))
+        n_markers = int(m[5]) if m[4] > 0.5 else 0
+        phase = Phase.from_value(self._handover.system("supervisor").GetOutputPort(
+            "phase").Eval(self._supervisor.GetMyContextFromRoot(root_context))[0])
+        if n_markers > self._frame_markers and (phase == Phase.APPROACH or self.frame is None):
+            camera = self._handover.system("camera")
+            image = camera.color_image_output_port().Eval(
+                camera.GetMyContextFromRoot(root_context))
+            self.frame = np.array(image.data[:, :, :3], copy=True)
+            self._frame_markers = n_markers
+
+    def finish(self):
+        if self._enabled:
+            sys.stderr.write("\n")
+
+
+def draw_markers(handover: HandoverDiagram, rgb: np.ndarray) -> np.ndarray:
+    """The frame with the markers OpenCV detects in it drawn (Fig. 3)."""
+    pipeline = handover.system("aruco_estimator").pipeline
+    corners = pipeline.detect(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+    out = np.ascontiguousarray(rgb.copy())
+    if corners:
+        ids = np.array(sorted(corners), dtype=np.int32).reshape(-1, 1)
+        cv2.aruco.drawDetectedMarkers(
+            out, [corners[i].reshape(1, 4, 2).astype(np.float32) for i in ids[:, 0]], ids)
+    return out
+
+
+def nmpc_timing(log: dict) -> dict:
+    """Median, p95 and max NMPC time per step [ms] and the failure count."""
+    from handover.nmpc import SOLVE_STATS
+    stats = log["nmpc_stats"]
+    t_col = SOLVE_STATS.index("solve_time")
+    ok_col = SOLVE_STATS.index("success")
+    times = stats[:, t_col]
+    times = times[np.isfinite(times) & (times > 0)] * 1e3
+    return {
+        "nmpc_ms_median": float(np.median(times)) if len(times) else None,
+        "nmpc_ms_p95": float(np.percentile(times, 95)) if len(times) else None,
+        "nmpc_ms_max": float(np.max(times)) if len(times) else None,
+        "nmpc_failures": int(np.sum(stats[:, ok_col] < 0.5)),
+    }
+
+
+def run(*, scenario: Scenario, out_dir: str | Path, meshcat: bool | None = None,
+        progress: bool = True) -> dict:
+    """Runs one handover and writes its outputs to `out_dir`. Returns the metrics.
+
+    Args:
+        scenario: the run.
+        out_dir: where replay.html, log.npz, metrics.json and figures/ go.
+        meshcat: record the replay (default: the scenario's `visualization.meshcat`).
+        progress: print a progress line on stderr.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    use_meshcat = scenario.visualization.meshcat if meshcat is None else meshcat
+    viewer = Meshcat() if use_meshcat else None
+    handover = MakeHandoverDiagram(scenario, meshcat=viewer)
+    simulator = Simulator(handover.diagram)
+    context = simulator.get_mutable_context()
+    SetInitialStates(handover, context)
+    monitor = _Progress(handover, progress)
+    simulator.set_monitor(monitor)
+    if handover.meshcat_visualizer is not None:
+        handover.meshcat_visualizer.StartRecording(set_transforms_while_recording=False)
+    wall0 = time.perf_counter()
+    simulator.Initialize()
+    try:
+        simulator.AdvanceTo(scenario.duration)
+    finally:
+        wall = time.perf_counter() - wall0
+        monitor.finish()
+    if handover.meshcat_visualizer is not None:
+        handover.meshcat_visualizer.StopRecording()
+        handover.meshcat_visualizer.PublishRecording()
+        (out_dir / "replay.html").write_text(viewer.StaticHtml())
+
+    log = derived_series(handover.recorder.arrays(), handover.run_context)
+    np.savez_compressed(out_dir / "log.npz", **log)
+    metrics = compute_metrics(log, handover.run_context, wall_time=wall)
+    metrics.update(nmpc_timing(log))
+    metrics["scenario_seed"] = scenario.random_seed
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+
+    fig_dir = out_dir / "figures"
+    figures.fig2_diagram(handover.diagram, fig_dir)
+    if monitor.frame is not None:
+        figures.fig3_camera(draw_markers(handover, monitor.frame), fig_dir / "fig3_camera.png",
+                            f"onboard camera, {max(monitor._frame_markers, 0)} markers")
+    figures.fig4_topview([(log, "")], fig_dir / "fig4_topview.png")
+    figures.fig5_human_estimate(log, fig_dir / "fig5_human_estimate.png")
+    figures.fig6_torque_map(log, scenario.human.body, handover.params.object_mass,
+                            fig_dir / "fig6_torque_map.png")
+    figures.fig7_visibility(log, fig_dir / "fig7_visibility.png")
+    return metrics
+
+
+def main(args) -> int:
+    logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    scenario, name = load_from_args(args)
+    out = args.out or f"out/{name}"
+    metrics = run(scenario=scenario, out_dir=out, meshcat=not args.no_meshcat,
+                  progress=not args.quiet)
+    keys = ("success", "handover_time_s", "min_planar_distance_m", "guard_distance_m",
+            "rotor_force_violations", "rotor_rate_violations", "fov_fraction",
+            "real_time_factor", "nmpc_ms_median")
+    print(json.dumps({k: metrics.get(k) for k in keys}))
+    print(f"wrote {out}/replay.html, log.npz, metrics.json, figures/")
+    return 0

@@ -1,0 +1,128 @@
+"""The whole handover: scenarios, the Diagram, and a short run's outputs."""
+
+import json
+import tempfile
+import unittest
+from pathlib import Path
+
+import numpy as np
+
+from handover.config import ConfigError
+from handover.handover_diagram import SUBSYSTEM_NAMES, MakeHandoverDiagram
+from handover.scenarios import LoadScenario, scenario_names
+from handover.utils import models_dir
+
+DIAGRAMS = models_dir().parent / "diagrams"
+PAPER = DIAGRAMS / "paper.yaml"
+
+
+class TestScenarios(unittest.TestCase):
+    def test_every_scenario_loads(self):
+        names = scenario_names(PAPER)
+        self.assertTrue({"paper", "paper_no_prediction", "hexarotor", "approach_only",
+                         "reach_only"} <= set(names))
+        for name in names:
+            with self.subTest(name=name):
+                scenario = LoadScenario(filename=PAPER, scenario_name=name)
+                self.assertGreater(scenario.duration, 0)
+        self.assertFalse(LoadScenario(filename=PAPER, scenario_name="paper_no_prediction")
+                         .predict_human_motion)
+        self.assertEqual(LoadScenario(filename=PAPER, scenario_name="hexarotor").robot.name,
+                         "hexarotor")
+
+    def test_start_is_behind_the_person_and_repeatable(self):
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        p = scenario.start_p_HtB()
+        np.testing.assert_array_equal(p, scenario.start_p_HtB())
+        self.assertLess(p[0], 0.0)  # behind: x_Ht < 0
+        self.assertTrue(3.0 <= np.hypot(p[0], p[1]) <= 6.0)
+
+    def test_bad_scenario_names_the_field(self):
+        with self.assertRaisesRegex(ConfigError, "planner.approach_distance"):
+            LoadScenario(data="planner: {approach_distance: 0.3, navigation_radius: 2.0}\n")
+        with self.assertRaisesRegex(ConfigError, "stop_at_phase"):
+            LoadScenario(data="stop_at_phase: LANDING\n")
+        with self.assertRaisesRegex(ConfigError, "robot"):
+            LoadScenario(data="estimation: {robot: perfect}\n")
+
+
+class TestDiagram(unittest.TestCase):
+    def test_builds_with_the_named_subsystems(self):
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        handover = MakeHandoverDiagram(scenario)
+        for name in SUBSYSTEM_NAMES:
+            self.assertTrue(handover.diagram.HasSubsystemNamed(name), name)
+        n = handover.params.n
+        self.assertEqual(handover.system("gtmr").GetInputPort("u_r").size(), n)
+        self.assertEqual(handover.system("nmpc").GetOutputPort("u_r").size(), n)
+        # The NMPC drives the plant; the ArUco estimator reads the camera.
+        connections = {
+            (out_sys.get_name(), out_sys.get_output_port(out_i).get_name(),
+             in_sys.get_name(), in_sys.get_input_port(in_i).get_name())
+            for (in_sys, in_i), (out_sys, out_i) in handover.diagram.connection_map().items()}
+        self.assertIn(("nmpc", "u_r", "gtmr", "u_r"), connections)
+        self.assertIn(("camera", "color_image", "aruco_estimator", "color_image"), connections)
+        self.assertIn(("aruco_estimator", "measurement", "human_filter", "measurement"),
+                      connections)
+
+
+class TestShortRun(unittest.TestCase):
+    """A short run of the paper's scenario writes every output."""
+
+    @classmethod
+    def setUpClass(cls):
+        from handover.run import run
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.out = Path(cls.tmp.name)
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper",
+                                defaults=None)
+        scenario.duration = 1.0
+        cls.metrics = run(scenario=scenario, out_dir=cls.out, meshcat=True, progress=False)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def test_outputs_exist(self):
+        for name in ("replay.html", "log.npz", "metrics.json", "figures/fig4_topview.png",
+                     "figures/fig5_human_estimate.png", "figures/fig6_torque_map.png",
+                     "figures/fig7_visibility.png", "figures/fig2_diagram.dot"):
+            self.assertTrue((self.out / name).is_file(), name)
+
+    def test_metrics_fields(self):
+        m = json.loads((self.out / "metrics.json").read_text())
+        for key in ("success", "handover_time_s", "min_planar_distance_m", "guard_distance_m",
+                    "rotor_force_violations", "rotor_rate_violations", "fov_fraction",
+                    "mean_c_beta", "rmse_human_position_m", "rmse_robot_position_m",
+                    "nmpc_ms_median", "nmpc_ms_p95", "nmpc_ms_max", "nmpc_failures",
+                    "sim_time_s", "wall_time_s", "real_time_factor"):
+            self.assertIn(key, m)
+        self.assertAlmostEqual(m["sim_time_s"], 1.0, places=6)
+
+    def test_log_fields_and_a_metric_recomputed(self):
+        log = np.load(self.out / "log.npz")
+        t = log["t"]
+        self.assertGreaterEqual(len(t), 100)  # >= 100 Hz over 1 s
+        np.testing.assert_allclose(np.diff(t), 0.01, atol=1e-9)
+        for key in ("x_r_true", "x_r_est", "x_h_true", "x_h_est", "u_h_est", "gamma", "u_r",
+                    "p_WO", "phase", "c_beta", "d_hr", "tau_h", "nmpc_stats"):
+            self.assertEqual(len(log[key]), len(t), key)
+        # The smallest planar distance, by hand from the true positions.
+        d = np.hypot(*(log["x_r_true"][:, 0:2] - log["x_h_true"][:, 0:2]).T)
+        m = json.loads((self.out / "metrics.json").read_text())
+        self.assertAlmostEqual(m["min_planar_distance_m"], float(d.min()), places=9)
+        self.assertTrue(np.all(np.isfinite(log["u_r"])))
+
+    def test_replay_has_the_recording(self):
+        from handover.meshcat_extras import recorded_tracks
+        tracks = recorded_tracks((self.out / "replay.html").read_text())
+        log = np.load(self.out / "log.npz")
+        # The robot body moves in the recording as it moved in the run.
+        body = [p for p in tracks.tracks if p.endswith("quadrotor/body")]
+        self.assertEqual(len(body), 1, sorted(tracks.tracks))
+        keys = tracks.keys(body[0], "position")
+        self.assertGreater(len(keys), 20)  # ~30 frames a second
+        for frame, value in keys[5::10]:
+            k = int(round(frame / tracks.fps / 0.01))
+            np.testing.assert_allclose(value, log["x_r_true"][k, 0:3], atol=0.02)
+        self.assertTrue(any("nmpc_prediction" in p for p in tracks.tracks))
