@@ -55,10 +55,14 @@ from handover.rotations import (wrap_angle, yaw_of_rotation, yaw_rotation,
 
 logger = logging.getLogger(__name__)
 
-# Corner noise floor (pixels) for the fit's covariance: the render is aliased
-# (hard texture edges quantized to pixels), so a fit's own residual can be
-# smaller than its real error.
+# Corner noise scale (pixels) of the χ² comparisons between fits (ambiguity,
+# alternative): the refined corners' typical error.
 PIXEL_NOISE_FLOOR_PX = 0.3
+# Corner noise floor (pixels) of the fit's covariance: the render is aliased
+# (texture edges quantized to pixels, errors correlated along an edge), so a
+# fit's own residual understates its error; with 0.6 px the reported σ_ψ
+# covers the near-frontal errors seen in tests/test_aruco_estimator.py.
+COVARIANCE_PIXEL_SIGMA = 0.6
 
 # IPPE poses whose marker y axis is more than this from the world's up are
 # dropped: the markers are upright on an upright person (deg).
@@ -100,6 +104,12 @@ class ArucoEstimatorConfig:
     #: differ by < 0.1 at 2–4 m; those of a 30°-turned one at 4 m by 0.75–2,
     #: and the lower one is right. Hence 0.5.
     ambiguity_chi2: float = 0.5
+    #: A distinct fit (ψ ≥ 5° from the chosen one) whose squared error
+    #: exceeds the best's by less than this many (noise floor)² is output as
+    #: the measurement's alternative: the filter takes whichever agrees with
+    #: its prediction (the mirror pose of a single small marker often fits
+    #: the aliased image about as well as the true one).
+    alternative_chi2: float = 25.0
     #: Also output `debug_image`: the frame with the markers drawn (Fig. 3).
     debug_image: bool = False
     #: Rate limit of "no measurement" log messages (s).
@@ -109,7 +119,7 @@ class ArucoEstimatorConfig:
         require(self.corner_refinement in CORNER_REFINEMENTS, "corner_refinement",
                 self.corner_refinement, f"one of {CORNER_REFINEMENTS}")
         for name in ("min_marker_side_px", "max_reprojection_rms_px", "max_distance_m",
-                     "log_period_s", "ambiguity_chi2"):
+                     "log_period_s", "ambiguity_chi2", "alternative_chi2"):
             value = getattr(self, name)
             require(math.isfinite(value) and value > 0, name, value, "a finite number > 0")
         require(isinstance(self.fit_iterations, int) and 1 <= self.fit_iterations <= 100,
@@ -127,6 +137,7 @@ class TrunkEstimate:
     sigma_yaw: float        # rad, standard deviation of ψ (the fit's)
     ids: list               # the marker ids used
     corners: list           # their refined corners, (4, 2) each, pixels
+    alternative: np.ndarray | None = None  # [p_WHt, ψ] of the runner-up fit, or None
 
 
 def refine_corners_edges(gray: np.ndarray, corners: np.ndarray, bits: int) -> np.ndarray:
@@ -253,7 +264,7 @@ def fit_trunk(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarray,
     Returns:
         (θ, RMS reprojection error in pixels, covariance of θ (4x4)): the
         covariance is σ² (JᵀJ)⁻¹ with σ the RMS error, floored at
-        `PIXEL_NOISE_FLOOR_PX` (aliasing of the render); RMS is inf (and the
+        `COVARIANCE_PIXEL_SIGMA` (aliasing of the render); RMS is inf (and the
         covariance inf) if a point falls behind the camera.
     """
     X_SW = X_WS.inverse()
@@ -278,7 +289,7 @@ def fit_trunk(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarray,
             if lam > 1e6:
                 break
     rms = float(np.sqrt(np.sum(r**2) / (r.size / 2)))
-    sigma = max(rms, PIXEL_NOISE_FLOOR_PX)
+    sigma = max(rms, COVARIANCE_PIXEL_SIGMA)
     try:
         cov = sigma**2 * np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
@@ -400,6 +411,7 @@ class MarkerTrunkEstimator:
         fits = [fit_trunk(self.K, X_WS, points_Ht, uv, start, self.config.fit_iterations)
                 for start in starts]
         theta, rms, cov = self._resolve_ambiguity(fits, len(uv))
+        alternative = self._alternative(fits, theta, rms, len(uv))
         distance = np.linalg.norm(theta[:3] - X_WS.translation())
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(cov))
                 and rms <= self.config.max_reprojection_rms_px
@@ -411,7 +423,21 @@ class MarkerTrunkEstimator:
             p_WHt=theta[:3].copy(), psi=float(wrap_angle(theta[3])), n_markers=len(used),
             rms_px=rms, sigma_position=float(np.sqrt(np.max(np.diag(cov)[:3]))),
             sigma_yaw=float(np.sqrt(cov[3, 3])), ids=used,
-            corners=list(uv.reshape(-1, 4, 2)))
+            corners=list(uv.reshape(-1, 4, 2)), alternative=alternative)
+
+    def _alternative(self, fits: list, theta: np.ndarray, rms: float, n_points: int):
+        """The best fit whose ψ differs from θ's by ≥ 5° and that is within
+        `alternative_chi2` of the best; [p_WHt, ψ] or None."""
+        floor2 = PIXEL_NOISE_FLOOR_PX**2
+        best_rms = min((f[1] for f in fits if np.isfinite(f[1])), default=np.inf)
+        others = [f for f in fits if np.isfinite(f[1])
+                  and abs(wrap_angle(f[0][3] - theta[3])) >= math.radians(5.0)
+                  and n_points * (f[1]**2 - best_rms**2) / floor2 < self.config.alternative_chi2
+                  and f[1] <= self.config.max_reprojection_rms_px]
+        if not others:
+            return None
+        f = min(others, key=lambda f: f[1])
+        return np.concatenate([f[0][:3], [wrap_angle(f[0][3])]])
 
 
     def _resolve_ambiguity(self, fits: list, n_points: int):
@@ -495,9 +521,10 @@ class ArucoHumanEstimator(LeafSystem):
     - color_image: ImageRgba8U, the onboard camera's (`camera.AddRobotCamera`).
     - robot_state (13 + n): the robot's ESTIMATED state (`RobotEstimator`),
       only p_WB and q_WB are read.
-    - measurement (9): `human_filter.HumanMeasurement` [p_WHt, ψ, valid,
-      n_markers, time, sigma_position, sigma_yaw]; valid = 0 when no marker
-      gave a measurement; the sigmas are the fit's own standard deviations.
+    - measurement (14): `human_filter.HumanMeasurement` [p_WHt, ψ, valid,
+      n_markers, time, sigma_position, sigma_yaw, alt_valid, alt p_WHt, alt ψ];
+      valid = 0 when no marker gave a measurement; the sigmas are the fit's
+      own standard deviations; the alternative is the runner-up (mirror) fit.
     - debug_image (only with config.debug_image): the last frame with the
       detected markers and their ids drawn (cv2.aruco.drawDetectedMarkers).
 
@@ -591,6 +618,9 @@ class ArucoHumanEstimator(LeafSystem):
             m.n_markers = estimate.n_markers
             m.sigma_position = estimate.sigma_position
             m.sigma_yaw = estimate.sigma_yaw
+            if estimate.alternative is not None:
+                m.alt_valid = 1.0
+                m[-4:] = estimate.alternative
         return m[:], gray, estimate
 
     def _discrete_update(self, context, discrete_state):
@@ -616,3 +646,55 @@ class ArucoHumanEstimator(LeafSystem):
                       "(%s)", e)
         state.get_mutable_abstract_state(self._debug_index).set_value(image)
         return EventStatus.Succeeded()
+
+
+def AddHumanPerception(builder, scene_graph, params: GtmrParams, robot_state,
+                       *, camera: CameraConfig | None = None,
+                       human: HumanModelConfig | None = None,
+                       aruco_config: ArucoEstimatorConfig | None = None,
+                       filter_config=None, source: str = "estimated",
+                       true_x_h=None, true_u_h=None,
+                       geometry_source_name: str = "robot_geometry") -> dict:
+    """Adds the onboard camera, the `ArucoHumanEstimator` and the `HumanFilter`.
+
+    The camera goes on the robot body registered by `robots.AddGtmrVisual`
+    (source `geometry_source_name`); the estimator reads its image and
+    `robot_state` (the robot's ESTIMATED state, e.g. `AddRobotStateEstimation`'s
+    "x_r" in "estimated" mode); the filter reads the measurements.
+
+    Args:
+        builder, scene_graph: the diagram under construction.
+        params: the robot (camera mount, n).
+        robot_state: the output port of the robot state the estimator uses.
+        camera, human, aruco_config: defaults when None.
+        filter_config: a `HumanFilterConfig`, or None for the default.
+        source: "estimated" (x_h, u_h from the filter) or "ground_truth"
+            (from `true_x_h`, `true_u_h`: the walker's `state`, `velocity`).
+
+    Returns:
+        dict with "camera" (`camera.OnboardCamera`), "estimator", "filter",
+        and the ports "x_h", "u_h" a controller should read.
+    """
+    from handover.camera import AddRobotCamera
+    from handover.human_filter import HumanFilter
+    from handover.robot_estimator import select_estimate
+
+    camera = camera if camera is not None else CameraConfig()
+    human = human if human is not None else HumanModelConfig()
+    onboard = AddRobotCamera(builder, scene_graph, params, camera,
+                             geometry_source_name=geometry_source_name)
+    estimator = builder.AddNamedSystem(
+        "aruco_human_estimator", ArucoHumanEstimator(params, camera, human, aruco_config))
+    human_filter = builder.AddNamedSystem("human_filter", HumanFilter(filter_config))
+    builder.Connect(onboard.color_image, estimator.get_color_image_input_port())
+    builder.Connect(robot_state, estimator.get_robot_state_input_port())
+    builder.Connect(estimator.get_measurement_output_port(),
+                    human_filter.get_measurement_input_port())
+    if source == "ground_truth" and (true_x_h is None or true_u_h is None):
+        raise ValueError("AddHumanPerception: source='ground_truth' needs true_x_h and "
+                         "true_u_h (the walker's state and velocity ports)")
+    x_h = select_estimate(source, ground_truth=true_x_h or human_filter.get_x_h_output_port(),
+                          estimated=human_filter.get_x_h_output_port())
+    u_h = select_estimate(source, ground_truth=true_u_h or human_filter.get_u_h_output_port(),
+                          estimated=human_filter.get_u_h_output_port())
+    return dict(camera=onboard, estimator=estimator, filter=human_filter, x_h=x_h, u_h=u_h)

@@ -29,11 +29,15 @@ logger = logging.getLogger(__name__)
 
 #: The measurement vector the filter reads (the ArUco estimator's output).
 #: p_WHt (m), psi (rad), valid (1 or 0), n_markers (count), time (s, capture),
-#: and the measurement's own standard deviations (m, rad; 0 = unknown: the
-#: filter's configured values apply, and they are a floor in any case).
+#: the measurement's own standard deviations (m, rad; 0 = unknown: the
+#: filter's configured values apply, and they are a floor in any case), and
+#: an alternative [p_WHt, ψ] explaining the image about as well (alt_valid =
+#: 1): the filter uses whichever of the two agrees with its prediction.
 HumanMeasurement = namedview(
     "HumanMeasurement", ["p_WHt_x", "p_WHt_y", "p_WHt_z", "psi", "valid",
-                         "n_markers", "time", "sigma_position", "sigma_yaw"])
+                         "n_markers", "time", "sigma_position", "sigma_yaw",
+                         "alt_valid", "alt_p_WHt_x", "alt_p_WHt_y", "alt_p_WHt_z",
+                         "alt_psi"])
 MEASUREMENT_SIZE = len(HumanMeasurement._fields)
 
 #: The `status` output: initialized (0/1); time since the last accepted
@@ -70,8 +74,9 @@ class HumanFilterConfig:
     #: Vertical acceleration PSD (m²/s³); the trunk height barely changes.
     accel_psd_z: float = 0.05
     #: Yaw angular-acceleration PSD (rad²/s³); with 0.03 rad yaw noise, 1.0
-    #: gives a yaw rate noisy by ~0.2 rad/s, 0.3 by ~0.1 rad/s.
-    yaw_accel_psd: float = 0.3
+    #: gives a yaw rate noisy by ~0.2 rad/s, 0.1 by ~0.08 rad/s (the rate
+    #: feeds the NMPC's prediction of ψ over its horizon: smooth matters).
+    yaw_accel_psd: float = 0.1
     #: Measurement standard deviation of each p_WHt coordinate (m); the ArUco
     #: estimate's error at 1–4 m (tests/test_aruco_estimator.py: ≤ 3–6 cm).
     #: A floor: a measurement reporting a larger sigma_position uses that.
@@ -209,8 +214,8 @@ class HumanFilter(LeafSystem):
         - covariance
         - status
 
-    - measurement (9): a `HumanMeasurement` [p_WHt (3), ψ, valid, n_markers,
-      time, sigma_position, sigma_yaw].
+    - measurement (14): a `HumanMeasurement` [p_WHt (3), ψ, valid, n_markers,
+      time, sigma_position, sigma_yaw, alt_valid, alt p_WHt (3), alt ψ].
     - x_h (4): [p_WHt (m), ψ (rad, unwrapped)].
     - u_h (4): [v_WHt (m/s), Ω (rad/s)].
     - covariance (64): the 8x8 covariance of [x_h, u_h], row-major.
@@ -311,6 +316,14 @@ class HumanFilter(LeafSystem):
                 R = measurement_covariance(cfg, m.sigma_position, m.sigma_yaw)
                 nu, S = kf_innovation(x, P, z, R)
                 nis = float(nu @ np.linalg.solve(S, nu))
+                alt = np.array(m[-4:], dtype=float)
+                if m.alt_valid > 0.5 and np.all(np.isfinite(alt)):
+                    # The runner-up hypothesis: take it if it fits the
+                    # prediction better (nearest-neighbour association).
+                    nu_alt, S_alt = kf_innovation(x, P, alt, R)
+                    nis_alt = float(nu_alt @ np.linalg.solve(S_alt, nu_alt))
+                    if nis_alt < nis:
+                        nu, S, nis = nu_alt, S_alt, nis_alt
                 book.last_nis = nis
                 if nis <= cfg.gate_chi2:
                     x, P = kf_update(x, P, nu, S)

@@ -10,9 +10,11 @@ from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import ImageRgba8U
 
-from handover.aruco_estimator import (ArucoEstimatorConfig, ArucoHumanEstimator, fit_trunk,
+from handover.aruco_estimator import (AddHumanPerception, ArucoEstimatorConfig,
+                                      ArucoHumanEstimator, fit_trunk,
                                       refine_corners_edges, rgba_to_gray, trunk_reprojection)
 from handover.camera import AddRobotCamera, CameraConfig, camera_matrix
 from handover.config import ConfigError
@@ -20,6 +22,7 @@ from handover.gtmr_model import hover_state
 from handover.human_filter import MEASUREMENT_SIZE, HumanMeasurement
 from handover.human_model import HumanModelConfig, marker_corners_M, marker_table
 from handover.human_visual import AddHumanVisual
+from handover.human_walker import HumanWalker
 from handover.robots import AddGtmrVisual, load_robot
 from handover.rotations import wrap_angle
 
@@ -183,7 +186,7 @@ class TestArucoEstimator(unittest.TestCase):
             m = HumanMeasurement(dut.EvalUniquePeriodicDiscreteUpdate(context)
                                  .get_vector(0).CopyToVector())
         self.assertEqual(m.valid, 0.0)
-        self.assertEqual(MEASUREMENT_SIZE, 9)
+        self.assertEqual(MEASUREMENT_SIZE, 14)
 
     def test_edge_refinement_recovers_synthetic_square(self):
         # A blurred synthetic square with known sub-pixel corners.
@@ -259,6 +262,66 @@ class TestDebugImage(unittest.TestCase):
         self.assertGreater(changed.sum(), 50)
         self.assertGreater(np.sum(drawn[changed][:, 1] > 200), 20)
         self.assertEqual(rgba_to_gray(debug).shape, (240, 320))
+
+
+class TestPerceptionChain(unittest.TestCase):
+    def test_walking_person_tracked_in_a_diagram(self):
+        """Walker -> body geometry -> onboard camera -> ArUco -> filter, simulated.
+
+        The person, 2.5 m in front of a hovering robot and turned 30° from it,
+        walks sideways at 0.3 m/s while turning at -0.15 rad/s, so that it
+        passes through the near-frontal views whose single-frame yaw is weak
+        and the 20-30° views where a lone chest marker's mirror pose competes
+        (the filter picks the hypothesis that agrees with its prediction).
+        After 1 s the filter's x_h is within 5 cm and 6° (measured: 1.4 cm,
+        5.1° while near-frontal), its v within 0.15 m/s, its Ω within
+        0.25 rad/s and 0.05 rad/s on average (3 s, 180 rendered frames)."""
+        robot = load_robot("quadrotor")
+        params = robot.params()
+        human = HumanModelConfig()
+        builder = DiagramBuilder()
+        scene_graph = builder.AddSystem(SceneGraph())
+        robot_pose = AddGtmrVisual(builder, scene_graph, robot)
+        x_r = hover_state(params, p_WB=(0.0, 0.0, 1.6), yaw=0.0)
+        p_WS = x_r[0:3] + params.p_BS
+        x_h0 = np.array([p_WS[0] + 2.5, p_WS[1], p_WS[2] + 0.2, np.pi + np.radians(30.0)])
+        u_h = np.array([0.0, 0.3, 0.0, -0.15])
+        walker = builder.AddSystem(HumanWalker(x_h0))
+        builder.Connect(builder.AddSystem(ConstantVectorSource(u_h)).get_output_port(),
+                        walker.get_u_input_port())
+        visual = AddHumanVisual(builder, scene_graph, human)
+        builder.Connect(walker.get_state_output_port(), visual.state_input)
+        builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(4))).get_output_port(),
+                        visual.hand_target_input)
+        builder.Connect(builder.AddSystem(ConstantVectorSource(
+            np.concatenate([x_r[3:7], x_r[0:3]]))).get_output_port(), robot_pose.get_input_port())
+        state = builder.AddSystem(ConstantVectorSource(x_r))  # perfect robot estimate
+        dut = AddHumanPerception(builder, scene_graph, params, state.get_output_port(),
+                                 human=human)
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        context = simulator.get_mutable_context()
+        rows = []
+        for k in range(1, 31):
+            simulator.AdvanceTo(0.1 * k)
+            x_true = walker.get_state_output_port().Eval(walker.GetMyContextFromRoot(context))
+            rows.append((0.1 * k, x_true.copy(),
+                         dut["x_h"].Eval(dut["filter"].GetMyContextFromRoot(context)).copy(),
+                         dut["u_h"].Eval(dut["filter"].GetMyContextFromRoot(context)).copy()))
+        omega = np.array([u[3] for t, _, _, u in rows if t >= 1.0])
+        print("chain: yaw rate estimate", np.round(omega, 3))
+        for t, x_true, x_est, u_est in rows:
+            if t < 1.0:
+                continue
+            np.testing.assert_array_less(np.linalg.norm(x_est[:3] - x_true[:3]), 0.05, f"t={t}")
+            self.assertLess(np.degrees(abs(wrap_angle(x_est[3] - x_true[3]))), 6.0, f"t={t}")
+            np.testing.assert_allclose(u_est[:3], u_h[:3], atol=0.15, err_msg=f"t={t}")
+            # Ω: the yaw biases of near-frontal frames show up as rate errors.
+            np.testing.assert_allclose(u_est[3], u_h[3], atol=0.25, err_msg=f"t={t}")
+        np.testing.assert_allclose(omega.mean(), u_h[3], atol=0.05)
+        status = dut["filter"].get_status_output_port().Eval(
+            dut["filter"].GetMyContextFromRoot(context))
+        self.assertEqual(status[0], 1.0)
 
 
 if __name__ == "__main__":

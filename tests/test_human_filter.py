@@ -203,6 +203,34 @@ class TestHumanFilter(unittest.TestCase):
         status = HumanFilterStatus(dut.get_status_output_port().Eval(context))
         self.assertEqual(status.total_rejections, 0.0)
 
+    def test_alternative_hypothesis_and_sigmas(self):
+        # A still person at ψ = 0.3. Frames 20..40 report the mirror pose
+        # (ψ = -0.3) first and the truth as the alternative: the filter takes
+        # the alternative. Frames 50..70 report ψ = 1.0 with σ_ψ = 10 rad:
+        # the filter barely moves.
+        dut = HumanFilter()
+        context = dut.CreateDefaultContext()
+        simulator = Simulator(dut, context)
+        m = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
+        truth = np.array([1.0, 2.0, 1.4, 0.3])
+        for k in range(80):
+            m[:] = 0.0
+            m.time, m.valid = k / RATE_HZ, 1.0
+            m[:4] = truth
+            if 20 <= k < 40:
+                m.psi = -0.3
+                m.alt_valid = 1.0
+                m[-4:] = truth
+            if 50 <= k < 70:
+                m.psi, m.sigma_yaw = 1.0, 10.0
+            dut.get_measurement_input_port().FixValue(context, m[:])
+            simulator.AdvanceTo((k + 0.5) / RATE_HZ)
+            if k in (39, 69):
+                psi = dut.get_x_h_output_port().Eval(context)[3]
+                self.assertAlmostEqual(psi, 0.3, delta=0.01 if k == 39 else 0.02, msg=f"k={k}")
+        status = HumanFilterStatus(dut.get_status_output_port().Eval(context))
+        self.assertEqual(status.total_rejections, 0.0)
+
     def test_restart_after_long_loss(self):
         # The person "teleports" 5 m while unseen for 4 s: the filter restarts.
         dut = HumanFilter(HumanFilterConfig(reset_after_s=3.0))
