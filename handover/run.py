@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from pydrake.geometry import Meshcat
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import EventStatus
 
 from handover import figures
@@ -159,6 +159,8 @@ def run(*, scenario: Scenario, out_dir: str | Path, meshcat: bool | None = None,
     viewer = Meshcat() if use_meshcat else None
     handover = MakeHandoverDiagram(scenario, meshcat=viewer)
     simulator = Simulator(handover.diagram)
+    ResetIntegratorFromFlags(simulator, scenario.simulation.integrator,
+                             scenario.simulation.max_step)
     context = simulator.get_mutable_context()
     SetInitialStates(handover, context)
     monitor = _Progress(handover, progress)

@@ -113,6 +113,29 @@ class VisualizationConfig:
 
 
 @dataclasses.dataclass
+class SimulationConfig:
+    """How the continuous states are integrated.
+
+    Attributes:
+        integrator: a Drake scheme (`GetIntegrationSchemes()`); the default
+            fixed-step second-order Runge-Kutta is accurate to well under a
+            millimetre for this plant at 2 ms and costs two derivative
+            evaluations a step (error-controlled RK3 costs about four).
+        max_step: the (largest) step [s]; 2 ms is the IMU's period, so the
+            500 Hz events fall on step boundaries.
+    """
+
+    integrator: str = "runge_kutta2"
+    max_step: float = 0.002
+
+    def validate(self):
+        from pydrake.systems.analysis import GetIntegrationSchemes
+        require(self.integrator in GetIntegrationSchemes(), "integrator", self.integrator,
+                f"one of {GetIntegrationSchemes()}")
+        require(0 < self.max_step <= 0.01, "max_step", self.max_step, "in (0, 0.01] s")
+
+
+@dataclasses.dataclass
 class Scenario:
     """One run of the handover. Every field has a default: the paper's setting.
 
@@ -139,6 +162,7 @@ class Scenario:
             when the Diagram is built: the person has one body.
         predict_human_motion: false gives the NMPC u_h = 0 (Fig. 4, orange).
         visualization: the replay.
+        simulation: the integrator.
     """
 
     random_seed: int = 0
@@ -159,6 +183,7 @@ class Scenario:
     predict_human_motion: bool = True
     visualization: VisualizationConfig = dataclasses.field(
         default_factory=VisualizationConfig)
+    simulation: SimulationConfig = dataclasses.field(default_factory=SimulationConfig)
 
     def validate(self):
         require(self.duration > 0, "duration", self.duration, "> 0 s")
