@@ -316,6 +316,8 @@ class OcpEvaluator:
         self.c_ho_min = human_arm.c_ho_lower_bound(self.arm)
         self.gamma_hover = hover_gamma(params)
         self.normalize = True
+        self._geometry_key = None
+        self._geometry_value = None
 
     # ---- weights and sides ---------------------------------------------------
 
@@ -377,6 +379,17 @@ class OcpEvaluator:
 
     # ---- cost ----------------------------------------------------------------
 
+    def _geometry(self, X: np.ndarray, frame):
+        """(S_p_Ht, ∂/∂x) and (Hs_p_O, ∂/∂x) at the nodes X, shared by the
+        outputs and the constraints (memoized on the last X and frame)."""
+        key = (X.shape, X.tobytes(), frame[0].tobytes())
+        if self._geometry_key != key:
+            self._geometry_value = (
+                ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS),
+                ot.object_in_shoulder(X, self.params.p_BO, *frame))
+            self._geometry_key = key
+        return self._geometry_value
+
     def outputs(self, X: np.ndarray, u_h: np.ndarray, frame, jacobian=True,
                 ergonomics=True):
         """y (21) at every node: (K, 19) and ∂y/∂x (K, 19, nx).
@@ -388,19 +401,19 @@ class OcpEvaluator:
         K = X.shape[0]
         y = np.empty((K, NY))
         J = np.empty((K, NY, self.nx)) if jacobian else None
+        camera, (p_HsO, J_O) = self._geometry(X, frame)
         y_m, J_m = ot.motion_output(X, u_h)
         y[:, Y_M] = y_m
         y_s, J_s = ot.safety_output(X, cfg.guard_distance, cfg.epsilon_m,
                                     cfg.safety_min_gap)
         y[:, Y_S] = y_s
         if ergonomics:
-            p_HsO, J_O = ot.object_in_shoulder(X, self.params.p_BO, *frame)
             y_e, dy_e = human_arm.ergonomic_outputs(p_HsO, self.params.object_mass,
                                                     self.arm, cfg.ergonomics)
             y[:, Y_E] = y_e
         else:
             y[:, Y_E] = 0.0
-        y_v, J_v, _ = ot.visibility_output(X, self.params.p_BS, self.params.R_BS)
+        y_v, J_v, _ = ot.visibility_output(X, self.params.p_BS, self.params.R_BS, camera)
         y[:, Y_V] = y_v
         if jacobian:
             J[:, Y_M] = J_m
@@ -467,11 +480,10 @@ class OcpEvaluator:
         K = X.shape[0]
         c = np.empty((K, NC))
         J = np.empty((K, NC, self.nx)) if jacobian else None
-        p_SHt, J_S = ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS)
+        (p_SHt, J_S), (p_HsO, J_O) = self._geometry(X, frame)
         g, G = ot.fov_constraints(p_SHt, self.alpha_h - 2 * self.config.fov_margin,
                                   self.alpha_v - 2 * self.config.fov_margin)
         c[:, C_FOV] = g
-        p_HsO, J_O = ot.object_in_shoulder(X, self.params.p_BO, *frame)
         v, dv = human_arm.c_ho(p_HsO)
         c[:, C_HO] = v
         d2, J_d2 = ot.planar_distance_squared(X)
@@ -522,6 +534,8 @@ class SolveResult:
         solve_time: wall time of the whole step [s].
         relaxed: RTI only: the QP was infeasible and was re-solved with the
             state constraints relaxed to what the linearization point allows.
+        min_margin: the smallest c − lb of the state constraints over nodes
+            1..N (RTI: of the linearized rows at the solution); < 0: violated.
     """
 
     success: bool
@@ -533,16 +547,21 @@ class SolveResult:
     cost_terms: dict
     solve_time: float
     relaxed: bool = False
+    min_margin: float = np.nan
 
 
 def shift_plan(X: np.ndarray, U: np.ndarray, evaluator: OcpEvaluator,
                u_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The plan shifted by one node: drop node 0, repeat the last input, and
-    extend the states by one RK4 step with it."""
+    extend the states by linear extrapolation of the last interval.
+
+    The new last node is only a linearization point (the RTI's defect term
+    accounts for the model's value there), so an RK4 step (1.5 ms of the
+    per-step budget) is not spent on it.
+    """
     U2 = np.concatenate([U[1:], U[-1:]], axis=0)
-    x_last = ot.rk4_step(X[-1], U2[-1], u_h, evaluator.h, evaluator.params, True, False)
-    X2 = np.concatenate([X[1:], x_last[None]], axis=0)
-    return X2, U2
+    x_last = 2.0 * X[-1] - X[-2]
+    return np.concatenate([X[1:], x_last[None]], axis=0), U2
 
 
 class RtiSolver:
@@ -638,7 +657,8 @@ class RtiSolver:
         self.cost.evaluator().UpdateCoefficients(Q, b, float(c0 @ c0), is_convex=True)
 
         # Constraints at nodes 1..N: [c (7), γ (n)] linearized.
-        c, J_c = ev.state_constraints(X_bar[1:], frame)
+        c, J_c = ev.state_constraints(X_bar, frame)  # shares the outputs' geometry
+        c, J_c = c[1:], J_c[1:]
         gam = ev.layout.gamma
         lb_c = ev.constraint_lower_bounds(p.phase)
         Gk = G[1:]
@@ -679,8 +699,11 @@ class RtiSolver:
                "visibility": float(np.sum(r_new[:, Y_V] ** 2)),
                "u_r": float(su * su * np.sum(u_new ** 2))}
         ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(U)))
+        rows = (offset + A_all @ u_new - lb).reshape(N, NC + n)[:, :NC]
+        margin = float(np.min(rows[np.isfinite(rows)]))
         return SolveResult(ok, status if ok else "non_finite", iters, X, U,
-                           sum(per.values()), per, time.perf_counter() - t0, relaxed)
+                           sum(per.values()), per, time.perf_counter() - t0, relaxed,
+                           margin)
 
     def _solve_qp(self, A, lb, ub, u_guess, fallback=False):
         """Solves the QP with the given constraint rows; (u, status, iters) or None."""
@@ -937,6 +960,18 @@ class IpoptSingleShootingSolver:
         self.solver = IpoptSolver()
         self.options = _ipopt_options(self.solver, cfg)
 
+    def _value(self, w: np.ndarray):
+        """(cost, constraints) without derivatives: IPOPT's line-search trials."""
+        if w.tobytes() == self._cache_key:
+            return self._cache[2], self._cache[4]
+        ev, p = self.ev, self._p
+        U = (self._T @ w).reshape(ev.N, ev.nu)
+        X = ev.simulate(p.x0, U, p.u_h)
+        r_y, _, r_u, _ = ev.residuals(X, U, p, self._frame, jacobian=False)
+        c, _ = ev.state_constraints(X[1:], self._frame, jacobian=False)
+        cons = np.concatenate([c, X[1:, ev.layout.gamma]], axis=1).reshape(-1)
+        return float(np.sum(r_y ** 2) + np.sum(r_u ** 2)), cons
+
     def _evaluate(self, w: np.ndarray):
         key = w.tobytes()
         if key == self._cache_key:
@@ -963,7 +998,7 @@ class IpoptSingleShootingSolver:
 
     def _cost(self, w):
         if w.dtype != object:
-            return self._evaluate(np.asarray(w, dtype=float))[2]
+            return self._value(np.asarray(w, dtype=float))[0]
         self.evaluations += 1
         _, _, value, grad, *_ = self._evaluate(ExtractValue(w).reshape(-1))
         return _autodiff_output(w, np.array([value]), grad[None, :],
@@ -971,7 +1006,7 @@ class IpoptSingleShootingSolver:
 
     def _constraints(self, w):
         if w.dtype != object:
-            return self._evaluate(np.asarray(w, dtype=float))[4]
+            return self._value(np.asarray(w, dtype=float))[1]
         cache = self._evaluate(ExtractValue(w).reshape(-1))
         return _autodiff_output(w, cache[4], cache[5], self._eye)
 
@@ -1059,6 +1094,8 @@ SOLVE_STATS = (
     "phase",  # the phase whose weights were used
     "min_constraint_margin",  # smallest c − lb over nodes 1..N of the plan (FoV
                               # rows scaled per metre of depth; < 0: violated)
+    "cpu_time",  # process CPU time of the last update's solve [s] (all threads);
+                 # on a loaded machine the honest measure of the work done
 )
 STATUS_SOLVED, STATUS_RELAXED, STATUS_SHIFTED, STATUS_HOVER = 0, 1, 2, 3
 
@@ -1214,6 +1251,7 @@ class Nmpc(LeafSystem):
         inputs_ok = bool(np.all(np.isfinite(x0)) and np.all(np.isfinite(u_h))
                          and np.all(np.isfinite(reference)))
         result = None
+        cpu0 = time.process_time()
         if inputs_ok:
             p = OcpParameters(x0, u_h, reference, phase)
             try:
@@ -1262,6 +1300,7 @@ class Nmpc(LeafSystem):
             X, U = np.zeros((N + 1, nx)), np.zeros((N, n))
             initialized = 0.0
         stats[SOLVE_STATS.index("solve_time")] = 0.0 if result is None else result.solve_time
+        stats[SOLVE_STATS.index("cpu_time")] = time.process_time() - cpu0
         stats[SOLVE_STATS.index("success")] = float(ok)
         stats[SOLVE_STATS.index("status")] = status
         stats[SOLVE_STATS.index("failures")] = failures
@@ -1272,8 +1311,10 @@ class Nmpc(LeafSystem):
                 stats[SOLVE_STATS.index("cost")] = result.cost
                 for task in TASKS:
                     stats[SOLVE_STATS.index(f"cost_{task}")] = result.cost_terms.get(task, 0.0)
-                stats[SOLVE_STATS.index("min_constraint_margin")] = self._margin(
-                    result.X, phase, x0)
+                margin = result.min_margin
+                if not np.isfinite(margin):
+                    margin = self._margin(result.X, phase, x0)
+                stats[SOLVE_STATS.index("min_constraint_margin")] = margin
         stats = np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300)
         discrete_state.get_mutable_vector(self._u_index).SetFromVector(u_r)
         discrete_state.get_mutable_vector(self._X_index).SetFromVector(X.reshape(-1))

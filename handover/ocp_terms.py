@@ -292,14 +292,17 @@ def visibility_cosine(p_SHt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c, dc
 
 
-def visibility_output(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray]:
+def visibility_output(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
+                      camera=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """y_v = 1 − cβ, eq. (22c), with its Jacobian w.r.t. x.
+
+    Args:
+        camera: `trunk_in_camera(x, p_BS, R_BS)` if already computed.
 
     Returns:
         y_v (...), J (..., nx), c_beta (...).
     """
-    p, Jp = trunk_in_camera(x, p_BS, R_BS)
+    p, Jp = trunk_in_camera(x, p_BS, R_BS) if camera is None else camera
     c, dc = visibility_cosine(p)
     return 1.0 - c, -np.einsum("...i,...ij->...j", dc, Jp), c
 
