@@ -40,6 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fov_y_deg", type=float, default=CameraConfig.fov_y_deg)
     parser.add_argument("--robot", default="quadrotor")
     parser.add_argument("--corner_refinement", default=ArucoEstimatorConfig.corner_refinement)
+    parser.add_argument("--supersample", type=int, default=CameraConfig.supersample)
 
 
 def run(*, frames: int, camera: CameraConfig, robot_name: str = "quadrotor",
@@ -58,7 +59,7 @@ def run(*, frames: int, camera: CameraConfig, robot_name: str = "quadrotor",
     builder.ExportInput(visual.hand_target_input, "hand_target")
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
-    sensor_context = onboard.sensor.GetMyContextFromRoot(context)
+    sensor_context = onboard.color_image.get_system().GetMyContextFromRoot(context)
     pipeline = MarkerTrunkEstimator(human, camera, config)
 
     # Level hover, yaw 0: X_WB is a pure translation.
@@ -97,13 +98,16 @@ def run(*, frames: int, camera: CameraConfig, robot_name: str = "quadrotor",
 
 
 def main(args) -> int:
-    camera = CameraConfig(width=args.width, height=args.height, fov_y_deg=args.fov_y_deg)
+    camera = CameraConfig(width=args.width, height=args.height, fov_y_deg=args.fov_y_deg,
+                          supersample=args.supersample)
     config = ArucoEstimatorConfig(corner_refinement=args.corner_refinement)
     result = run(frames=args.frames, camera=camera, robot_name=args.robot, config=config)
     summary = {"resolution": [args.width, args.height], "fov_y_deg": args.fov_y_deg,
+               "supersample": args.supersample,
                "frames": args.frames, "corner_refinement": args.corner_refinement}
     print(f"perception benchmark: {args.frames} frames at {args.width}x{args.height}, "
-          f"fov_y {args.fov_y_deg}°, person at 1-4 m, yaw ±60°")
+          f"fov_y {args.fov_y_deg}°, supersample {args.supersample}, person at 1-4 m, "
+          "yaw ±60°")
     for name, values in result["times"].items():
         ms = 1000.0 * np.array(values)
         median, p95 = float(np.median(ms)), float(np.percentile(ms, 95))

@@ -22,6 +22,15 @@ with CameraInfo cx = 159.5 lights pixels 154..164 (centred on 159), not
 `camera_matrix` (tests/test_camera.py checks the edges of a rendered plate
 to ±0.2 px).
 
+Anti-aliasing: RenderEngineVtk point-samples each pixel, so straight edges
+come out as staircases and sub-pixel cues (a marker's perspective) vanish.
+`supersample: k` renders at k times the resolution and block-averages
+(`ImageDownsampler`), like a real sensor integrating over its pixels; the
+principal point maps as c_render = k c + (k-1)/2. Measured
+(tests/test_aruco_estimator.py): k = 2 fixes the near-frontal yaw at 2-3 m
+(0.5°, 2.6° instead of 25°, 14°) at ~3.5x the render time, but single far
+markers (4 m) get worse depth (6-8 cm); the default is 1.
+
 Sampling: the sensor renders when its image port is evaluated. The
 `ArucoHumanEstimator` evaluates it in its periodic update at `rate_hz`, so
 the camera is sampled at 60 Hz with the robot's estimate of the same
@@ -34,13 +43,14 @@ import dataclasses
 import math
 from typing import Optional
 
+import cv2
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange,
                               DepthRenderCamera, FrameId, MakeRenderEngineVtk,
                               RenderCameraCore, RenderEngineVtkParams, SceneGraph)
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
@@ -81,6 +91,11 @@ class CameraConfig:
     clip_far: float = 30.0
     #: Frame rate (Hz), paper Sec. IV-B: 60 Hz.
     rate_hz: float = 60.0
+    #: Render at this many times the resolution and average each k x k block
+    #: (a real sensor integrates light over each pixel; VTK point-samples,
+    #: so edges are aliased and sub-pixel cues vanish). 1: plain rendering;
+    #: 2 costs ~3-4x the render time (bench_perception).
+    supersample: int = 1
 
     def validate(self):
         for name in ("width", "height"):
@@ -108,6 +123,8 @@ class CameraConfig:
                 "clip_far", self.clip_far, f"a distance > clip_near = {self.clip_near} m")
         require(math.isfinite(self.rate_hz) and self.rate_hz > 0, "rate_hz",
                 self.rate_hz, "a rate > 0 Hz")
+        require(isinstance(self.supersample, int) and 1 <= self.supersample <= 4,
+                "supersample", self.supersample, "an integer in [1, 4]")
 
 
 def intrinsics(config: CameraConfig) -> tuple[float, float, float, float]:
@@ -125,14 +142,49 @@ def camera_matrix(config: CameraConfig) -> np.ndarray:
 
 
 def camera_info(config: CameraConfig) -> CameraInfo:
-    """The CameraInfo whose RenderEngineVtk image has the intrinsics `camera_matrix`.
+    """The CameraInfo of the RENDER: its image, once block-averaged by
+    `supersample` (k), has the intrinsics `camera_matrix`.
 
-    The principal point is shifted by `DRAKE_RENDER_PIXEL_OFFSET` (see the
-    module docstring); focal lengths are unchanged.
+    Low-resolution pixel i covers render pixels k i … k i + k - 1, centred at
+    k i + (k - 1)/2: so f_render = k f and c_render = k c + (k - 1)/2; then
+    the principal point is shifted by `DRAKE_RENDER_PIXEL_OFFSET` (see the
+    module docstring).
     """
+    k = config.supersample
     fx, fy, cx, cy = intrinsics(config)
-    return CameraInfo(config.width, config.height, fx, fy,
-                      cx + DRAKE_RENDER_PIXEL_OFFSET, cy + DRAKE_RENDER_PIXEL_OFFSET)
+    return CameraInfo(k * config.width, k * config.height, k * fx, k * fy,
+                      k * cx + 0.5 * (k - 1) + DRAKE_RENDER_PIXEL_OFFSET,
+                      k * cy + 0.5 * (k - 1) + DRAKE_RENDER_PIXEL_OFFSET)
+
+
+class ImageDownsampler(LeafSystem):
+    """Averages each k x k block of an RGBA image (cv2.INTER_AREA, exact for integer k).
+
+    .. pydrake_system::
+
+        name: ImageDownsampler
+        input_ports:
+        - image_in
+        output_ports:
+        - image_out
+
+    Args:
+        factor: k (≥ 1).
+        width, height: the OUTPUT size (pixels).
+    """
+
+    def __init__(self, factor: int, width: int, height: int):
+        super().__init__()
+        self._k, self._w, self._h = factor, width, height
+        self._in = self.DeclareAbstractInputPort(
+            "image_in", Value(ImageRgba8U(factor * width, factor * height)))
+        self.DeclareAbstractOutputPort(
+            "image_out", lambda: Value(ImageRgba8U(width, height)), self._calc)
+
+    def _calc(self, context, output):
+        data = np.asarray(self._in.Eval(context).data)
+        small = cv2.resize(data, (self._w, self._h), interpolation=cv2.INTER_AREA)
+        output.get_mutable_value().mutable_data[:] = small.reshape(self._h, self._w, 4)
 
 
 def fov_angles(config: CameraConfig) -> tuple[float, float]:
@@ -185,8 +237,10 @@ class OnboardCamera:
     """What `AddOnboardCamera` added.
 
     Attributes:
-        sensor: the RgbdSensor (its `color_image` port renders on demand).
-        color_image: the port the ArUco estimator reads (the sensor's).
+        sensor: the RgbdSensor (its `color_image` port renders on demand, at
+            supersample x the configured resolution).
+        color_image: the port the ArUco estimator reads: the sensor's, or the
+            downsampler's when supersample > 1 (the configured resolution).
         sampled_image: the ZeroOrderHold's image port at rate_hz, or None.
         config: the camera configuration.
         X_BS: the camera's pose in its parent frame (the robot body B).
@@ -231,14 +285,20 @@ def AddOnboardCamera(builder: DiagramBuilder, scene_graph: SceneGraph,
                                                config.clip_far * 0.99))
     sensor = builder.AddNamedSystem(name, RgbdSensor(parent_frame_id, X_BS, color, depth))
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    color_image = sensor.color_image_output_port()
+    if config.supersample > 1:
+        downsampler = builder.AddNamedSystem(f"{name}_downsampler", ImageDownsampler(
+            config.supersample, config.width, config.height))
+        builder.Connect(color_image, downsampler.get_input_port())
+        color_image = downsampler.get_output_port()
     sampled = None
     if add_sampler:
         zoh = builder.AddNamedSystem(f"{name}_sampler", ZeroOrderHold(
             period_sec=1.0 / config.rate_hz,
             abstract_model_value=Value(ImageRgba8U(config.width, config.height))))
-        builder.Connect(sensor.color_image_output_port(), zoh.get_input_port())
+        builder.Connect(color_image, zoh.get_input_port())
         sampled = zoh.get_output_port()
-    return OnboardCamera(sensor=sensor, color_image=sensor.color_image_output_port(),
+    return OnboardCamera(sensor=sensor, color_image=color_image,
                          sampled_image=sampled, config=config, X_BS=X_BS)
 
 

@@ -68,7 +68,7 @@ class Scene:
 
     def image(self):
         return self.camera.color_image.Eval(
-            self.camera.sensor.GetMyContextFromRoot(self.context))
+            self.camera.color_image.get_system().GetMyContextFromRoot(self.context))
 
 
 def human_in_front(x_r, params, distance, relative_yaw, lateral=0.0):
@@ -136,6 +136,25 @@ class TestArucoEstimator(unittest.TestCase):
             self.assertLessEqual(e_psi, 30.0, f"{distance} m, {yaw_deg}°")
             if distance >= 3.0:
                 self.assertGreaterEqual(s_psi, 0.5 * e_psi, f"{distance} m, {yaw_deg}°")
+
+    def test_supersampled_camera_resolves_near_frontal_yaw(self):
+        """With camera.supersample = 2 (an anti-aliased image) the 15° poses
+        that fail above are within the issue's bounds at 2 and 3 m."""
+        scene = Scene(CameraConfig(supersample=2))
+        x_r = hover_state(scene.params, p_WB=(0.5, -1.0, 1.6), yaw=0.3)
+        for distance in (2.0, 3.0):
+            for yaw_deg in (-15, 15):
+                x_h = human_in_front(x_r, scene.params, distance, np.radians(yaw_deg),
+                                     lateral=0.1 * np.sign(yaw_deg))
+                scene.pose(x_r, x_h)
+                m = scene.measure()
+                self.assertEqual(m.valid, 1.0)
+                e_p = np.linalg.norm(np.array(m[0:3]) - x_h[0:3])
+                e_psi = np.degrees(abs(wrap_angle(m.psi - x_h[3])))
+                print(f"aruco supersample 2, {distance:.0f} m {yaw_deg:+3d}°: "
+                      f"{100 * e_p:.1f} cm, {e_psi:.2f}°")
+                self.assertLessEqual(e_p, 0.03)
+                self.assertLessEqual(e_psi, 3.0)
 
     def test_uses_the_estimated_robot_pose(self):
         # The estimate is 5 cm off along y_W: so is the measurement (camera ->

@@ -57,6 +57,11 @@ class TestCameraConfig(unittest.TestCase):
 
 class TestOnboardCamera(unittest.TestCase):
     def test_render_projects_like_opencv(self):
+        for supersample in (1, 2):
+            with self.subTest(supersample=supersample):
+                self.check_render_projects_like_opencv(supersample)
+
+    def check_render_projects_like_opencv(self, supersample):
         """Plates seen by the real renderer land where `camera_matrix` projects them.
 
         A fronto-parallel plate's image is the rectangle between the
@@ -74,7 +79,7 @@ class TestOnboardCamera(unittest.TestCase):
         yaw, p_WB = 0.4, np.array([1.0, 2.0, 1.5])
         pose = builder.AddSystem(ConstantVectorSource(np.concatenate([quat_from_yaw(yaw), p_WB])))
         builder.Connect(pose.get_output_port(), to_pose.get_input_port())
-        config = CameraConfig(width=320, height=240, fov_y_deg=60.0)
+        config = CameraConfig(width=320, height=240, fov_y_deg=60.0, supersample=supersample)
         dut = AddRobotCamera(builder, scene_graph, params, config, add_sampler=True)
         X_WS = RigidTransform(RotationMatrix.MakeZRotation(yaw), p_WB) @ dut.X_BS
         rng = np.random.default_rng(4)
@@ -87,12 +92,18 @@ class TestOnboardCamera(unittest.TestCase):
         self.assertTrue(scene_graph.HasRenderer(RENDERER_NAME))
         diagram = builder.Build()
         context = diagram.CreateDefaultContext()
-        image = dut.color_image.Eval(dut.sensor.GetMyContextFromRoot(context))
+        image = dut.color_image.Eval(dut.color_image.get_system().GetMyContextFromRoot(context))
         rgba = np.array(image.data, copy=True).reshape(240, 320, 4)
         # Green: the robot's own tool (red) is in view, bottom centre.
         green = (rgba[..., 1] > 150) & (rgba[..., 0] < 80) & (rgba[..., 2] < 80)
+        # Coverage from the red channel: background (light blue) 204, plate
+        # (lit green) its interior's value.
+        r_plate = np.median(rgba[..., 0][green])
+        coverage = np.clip((204.0 - rgba[..., 0]) / (204.0 - r_plate), 0.0, 1.0) * (
+            rgba[..., 1] > 150)
         K = camera_matrix(config)
         delta_lo, delta_hi = np.full(2, -np.inf), np.full(2, np.inf)
+        centroid_errors = []
         for p_SP in plates:
             lo = K @ (p_SP - [0.05, 0.05, 0.0])
             hi = K @ (p_SP + [0.05, 0.05, 0.0])
@@ -102,14 +113,31 @@ class TestOnboardCamera(unittest.TestCase):
             u1, v1 = np.ceil(hi).astype(int) + 2
             v, u = np.nonzero(green[v0:v1 + 1, u0:u1 + 1])
             self.assertGreater(len(u), 50)
+            if supersample > 1:
+                # Block-averaged: edge pixels are blends, so check the coverage
+                # centroid and area. 2x2 samples per pixel put each edge on a
+                # half-pixel grid: a centroid is good to 1/4 px, their mean
+                # over the plates' random phases much better; the area to a
+                # quarter pixel along the perimeter (~10 %).
+                c = coverage[v0:v1 + 1, u0:u1 + 1]
+                vv, uu = np.mgrid[v0:v1 + 1, u0:u1 + 1]
+                centroid = np.array([np.sum(c * uu), np.sum(c * vv)]) / c.sum()
+                centre = K @ p_SP
+                np.testing.assert_allclose(centroid, centre[:2] / centre[2], atol=0.25)
+                centroid_errors.append(centroid - centre[:2] / centre[2])
+                np.testing.assert_allclose(c.sum(), np.prod(hi - lo), rtol=0.12)
+                continue
             first = np.array([u.min() + u0, v.min() + v0])
             last = np.array([u.max() + u0, v.max() + v0])
             # Lit iff lo + δ ≤ centre ≤ hi + δ.
             delta_lo = np.maximum(delta_lo, np.maximum(first - 1 - lo, last - hi))
             delta_hi = np.minimum(delta_hi, np.minimum(first - lo, last + 1 - hi))
-        np.testing.assert_array_less(delta_lo, 0.05)
-        np.testing.assert_array_less(-0.05, delta_hi)
-        np.testing.assert_array_less(delta_hi - delta_lo, 0.45)
+        if supersample > 1:
+            np.testing.assert_allclose(np.mean(centroid_errors, axis=0), 0.0, atol=0.08)
+        else:
+            np.testing.assert_array_less(delta_lo, 0.05)
+            np.testing.assert_array_less(-0.05, delta_hi)
+            np.testing.assert_array_less(delta_hi - delta_lo, 0.45)
         # +x_S right, +y_S down: the plate at (+0.5, +0.25) m is right of and
         # below the centre, around pixel (211.5, 145.5).
         self.assertTrue(green[142:150, 208:216].all())
@@ -117,6 +145,7 @@ class TestOnboardCamera(unittest.TestCase):
         sampled = dut.sampled_image.Eval(diagram.GetSubsystemContext(
             dut.sampled_image.get_system(), context))
         self.assertEqual((sampled.width(), sampled.height()), (320, 240))
+        self.assertEqual((image.width(), image.height()), (320, 240))
 
 
 if __name__ == "__main__":
