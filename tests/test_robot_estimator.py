@@ -82,8 +82,8 @@ def run_estimation(seed, source="estimated", t_final=10.0, accel_source="finite_
     plant.set_state(plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()),
                     hover_state(params, (0.0, 0.0, 1.0)))
     # The truth's accuracy does not matter here (the sensors sample whatever
-    # the plant integrates); a fixed 1 ms RK2 keeps the test fast.
-    ResetIntegratorFromFlags(simulator, "runge_kutta2", 1e-3)
+    # the plant integrates); a fixed 2 ms RK2 (the IMU period) keeps it fast.
+    ResetIntegratorFromFlags(simulator, "runge_kutta2", 2e-3)
     context = simulator.get_mutable_context()
     truth, estimate = [], []
     for k in range(1, int(t_final * 100) + 1):   # compare at 100 Hz
