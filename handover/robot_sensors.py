@@ -18,8 +18,9 @@ found:
   the paper's model (3c) with the object's weight; v̇ does not depend on u_r);
 - "finite_difference": (v(t_k) - v(t_{k-1})) / Δt from the last two samples,
   i.e. the mean acceleration over the IMU period (what a real IMU's
-  delta-velocity reports), which also sees forces outside the model (a person
-  pulling on the object), at the price of half a period of lag.
+  delta-velocity reports), rotated into B at the mid-period attitude; it also
+  sees forces outside the model (a person pulling on the object, thrust
+  clipped at its bounds), at the price of half a period of lag.
 """
 
 import dataclasses
@@ -164,7 +165,8 @@ class RobotSensors(LeafSystem):
         self._mocap_index = self.DeclareDiscreteState(MOCAP_SIZE)
         # IMU discrete state: the measurement, then the last true velocity
         # and its time (for the finite-difference accelerometer).
-        imu_initial = np.zeros(IMU_SIZE + 4)
+        # [measurement (7), previous v_WB (3), its time, previous q_WB (4)].
+        imu_initial = np.zeros(IMU_SIZE + 8)
         imu_initial[IMU_SIZE - 1] = imu_initial[IMU_SIZE + 3] = -np.inf  # no sample yet
         self._imu_index = self.DeclareDiscreteState(imu_initial)
         self._rotors_index = self.DeclareDiscreteState(n)
@@ -221,20 +223,27 @@ class RobotSensors(LeafSystem):
         x = self._state_port.Eval(context)
         old = context.get_discrete_state(self._imu_index).get_value()
         v_prev, t_prev = old[IMU_SIZE:IMU_SIZE + 3], old[IMU_SIZE + 3]
+        q = x[Q_WB] / np.linalg.norm(x[Q_WB])
         if cfg.accel_source == "model" or not t > t_prev > -np.inf:
             # v̇ does not depend on u_r in (3c): evaluate with u = 0. Also the
             # finite difference's first sample (no previous velocity).
             a_WB = gtmr_dynamics(x, np.zeros(self._n), self._params)[V_WB]
+            q_f = q
         else:
+            # The mean acceleration over the period, expressed in the body's
+            # mid-period attitude (else a spinning body's f_B lags by ω Δt).
             a_WB = (x[V_WB] - v_prev) / (t - t_prev)
+            q_old = old[IMU_SIZE + 4:IMU_SIZE + 8]
+            q_f = q + (q_old if q_old @ q >= 0.0 else -q_old)
         rng = noise_generator(cfg.random_seed, _IMU, self._index(t, cfg.imu_rate_hz))
-        new = np.zeros(IMU_SIZE + 4)
+        new = np.zeros(IMU_SIZE + 8)
         new[0:3] = x[W_BB] + cfg.gyro_sigma * rng.standard_normal(3)
-        new[3:6] = (specific_force_B(x[Q_WB], a_WB, self._params.gravity)
+        new[3:6] = (specific_force_B(q_f, a_WB, self._params.gravity)
                     + cfg.accel_sigma * rng.standard_normal(3))
         new[IMU_SIZE - 1] = t
         new[IMU_SIZE:IMU_SIZE + 3] = x[V_WB]
         new[IMU_SIZE + 3] = t
+        new[IMU_SIZE + 4:IMU_SIZE + 8] = q
         discrete_state.get_mutable_vector(self._imu_index).set_value(new)
         return EventStatus.Succeeded()
 

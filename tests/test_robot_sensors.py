@@ -8,6 +8,8 @@ from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 from handover.config import ConfigError
 from handover.gtmr_model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, allocation_matrices,
                                  gamma_slice, hover_state)
+from handover.gtmr_plant import GtmrPlant
+from handover.robots import load_robot
 from handover.robot_sensors import (IMU_SIZE, ImuMeasurement, MocapMeasurement,
                                     RobotSensors, RobotSensorsConfig)
 from handover.rotations import (quat_conjugate, quat_from_yaw, quat_multiply,
@@ -116,6 +118,38 @@ class TestRobotSensors(unittest.TestCase):
         mocap = MocapMeasurement(dut.get_mocap_output_port().Eval(context))
         np.testing.assert_allclose(mocap[0:7], x[0:7], atol=1e-12)
         self.assertEqual(IMU_SIZE, 7)
+
+    def test_finite_difference_accelerometer_matches_model(self):
+        # The real plant with unbalanced thrust ramps (it tilts, spins and
+        # accelerates): the finite-difference accelerometer (mean over the
+        # last IMU period, at the mid-period attitude) and the model's
+        # instantaneous v̇ differ by about ḟ_B Δt / 2, far below the 0.1 m/s²
+        # noise while |ω| ≤ 5 rad/s (the first 0.4 s; 9.7 rad/s at 0.5 s).
+        params = load_robot("quadrotor").params()
+        builder = DiagramBuilder()
+        plant = builder.AddSystem(GtmrPlant(params))
+        u = builder.AddSystem(ConstantVectorSource([4.0, -3.0, 2.0, -1.0]))
+        builder.Connect(u.get_output_port(), plant.get_u_r_input_port())
+        quiet = dict(mocap_sigma_position=0.0, mocap_sigma_attitude=0.0, gyro_sigma=0.0,
+                     accel_sigma=0.0)
+        logs = []
+        for source in ("model", "finite_difference"):
+            dut = builder.AddSystem(RobotSensors(params, RobotSensorsConfig(
+                accel_source=source, **quiet)))
+            builder.Connect(plant.get_state_output_port(), dut.get_state_input_port())
+            log = builder.AddSystem(VectorLogSink(IMU_SIZE, publish_period=2e-3))
+            builder.Connect(dut.get_imu_output_port(), log.get_input_port())
+            logs.append(log)
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        simulator.AdvanceTo(0.5)
+        root = simulator.get_mutable_context()
+        model, fd = (log.FindLog(root).data().T for log in logs)
+        self.assertGreater(np.abs(model[:, 3:5]).max(), 0.5)  # it does tilt
+        early = model[:, -1] <= 0.4
+        self.assertGreater(np.abs(model[early, 0:3]).max(), 3.0)  # it spins
+        np.testing.assert_allclose(fd[early][5:, 3:6], model[early][5:, 3:6], atol=0.02)
+        np.testing.assert_allclose(fd[:, 0:3], model[:, 0:3], atol=1e-12)
 
     def test_config_errors(self):
         with self.assertRaises(ConfigError) as cm:
