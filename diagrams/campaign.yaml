@@ -1,0 +1,37 @@
+# The randomization of `handover campaign` (handover/campaign.py, CampaignConfig).
+# Every episode seed draws, from these ranges, the robot's start, the person's body
+# and walk, the object's mass and (randomize_noise_seed) the sensor noise seed;
+# the families' parameters shape the robustness episodes (--family NAME).
+#   handover campaign --scenario_file diagrams/paper.yaml --campaign_file diagrams/campaign.yaml
+campaign:
+  robot_start:
+    # anywhere behind the person (IV-B): 3 to 6 m, bearing 135-225 deg in F_Ht,
+    # height of O_B from the shoulder line
+    distance: [3.0, 6.0]
+    bearing_deg: [135.0, 225.0]
+    height: [-0.4, 0.4]
+  human_motion:
+    initial_yaw_deg: [-180.0, 180.0]
+    waypoints: [0, 3]          # walks, each: wait, turn to face, walk, turn back
+    step_distance: [0.5, 2.0]  # m
+    area_radius: 2.5           # m around the start
+    speed: [0.3, 1.2]          # m/s, human walking speeds
+    wait: [1.0, 6.0]           # s
+    turn_rate: [0.5, 1.5]      # rad/s
+    final_yaw_deg: [-60.0, 60.0]  # relative to the initial yaw
+  human_height_m: [1.60, 1.90]
+  human_mass_kg: [55.0, 95.0]
+  object_mass_kg: [0.15, 0.35]
+  randomize_noise_seed: true
+  families:
+    noise_scale: 3.0
+    walk_into_delay: [0.5, 4.0]
+    walk_into_speed: [0.8, 1.4]
+    walk_into_overshoot: 1.0
+    turn_away_time: [2.0, 8.0]
+    turn_away_angle_deg: [90.0, 180.0]
+    turn_away_rate: [0.8, 1.5]
+    walk_off_delay: [2.0, 10.0]
+    walk_off_distance: [6.0, 10.0]
+    walk_off_speed: [1.0, 1.5]
+    walk_off_spread_deg: 60.0

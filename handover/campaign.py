@@ -1,0 +1,896 @@
+"""`handover campaign`: many randomized handovers in parallel, and their statistics.
+
+    handover campaign --scenario_file diagrams/paper.yaml [--scenario_name paper]
+                      --episodes 100 [--workers N] [--backend local|ray] [--address A]
+                      [--family NAME ...] [--ablation prediction|ergonomics|perception ...]
+                      [--out DIR]
+
+For each seed s (`--first_seed` … + `--episodes` − 1) and each arm (a family,
+and the variant of an ablation), the episode's scenario is a pure function of
+(base scenario, `CampaignConfig`, family, variant, s) (`episode_scenario`); it
+is written, field by field, to DIR/<family>/<variant>/episode_<s>/scenario.yaml
+and run there with `handover.run.run` (no replay by default). Then DIR gets
+campaign.csv (a row per episode: seed, the randomized parameters, every metric
+of metrics.json, status, error, the replay command) and report.html
+(campaign_report.py).
+
+- Parallel: a local process pool ('spawn' context: Drake's threads and a fork
+  do not mix) or Ray tasks (`--backend ray`, an optional dependency, imported
+  only then). The episode function (`run_episode`) is the same for both.
+- Resumable: an episode whose result.json exists and whose scenario.yaml is the
+  one it would run again is skipped (failures too, unless `--retry_failed`).
+- Failures never stop the campaign: an exception is recorded with its message
+  and traceback; a worker process that dies (a segfault) breaks the pool, the
+  episodes that were in flight are re-run one by one, alone, and the one whose
+  process dies again is recorded as crashed.
+
+Test hook (documented, used by tests/test_campaign.py): `--inject_failure S`
+writes seed S's scenario with an invalid field (duration = -1), so loading it
+in the worker raises the ConfigError the user would see; `--inject_failure S:exit`
+makes the worker process exit abruptly (os._exit) before the run, as a crash
+in native code would.
+"""
+
+import argparse
+import concurrent.futures as cf
+import copy
+import dataclasses
+import json
+import logging
+import math
+import multiprocessing
+import os
+import shlex
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from handover.config import ConfigError, load_config, require
+from handover.human_walker import HumanMotionSegment, HumanScript, HumanWaypoint
+from handover.robots import RobotConfig
+from handover.scenarios import LoadScenario, RobotStartConfig, Scenario
+
+logger = logging.getLogger(__name__)
+
+# A constant first word of the campaign's seed sequence, so its draws are not
+# the sensors' (robot_sensors.noise_generator seeds (seed, sensor, k)).
+CAMPAIGN_STREAM = 0x4A0D0E5
+
+RESULT_FILE = "result.json"
+SCENARIO_FILE = "scenario.yaml"
+TABLE_FILE = "campaign.csv"
+INFO_FILE = "campaign.json"
+
+
+def _require_range(value, name: str, low: float = -math.inf, high: float = math.inf,
+                   unit: str = ""):
+    require(len(value) == 2 and all(map(math.isfinite, value)) and value[0] <= value[1]
+            and low <= value[0] and value[1] <= high, name, value,
+            f"[min, max] with {low} <= min <= max <= {high} {unit}".strip())
+
+
+def _uniform(rng: np.random.Generator, bounds) -> float:
+    return float(rng.uniform(bounds[0], bounds[1]))
+
+
+# --- the randomization ---------------------------------------------------------
+
+@dataclasses.dataclass
+class HumanMotionRanges:
+    """The person's random walk: waypoints one after the other, each reached by
+    turning to face it and walking, then turning to a random yaw and standing.
+
+    Attributes:
+        initial_yaw_deg: [min, max] of ψ_Ht at t = 0 [deg].
+        waypoints: [min, max] number of waypoints (integers).
+        step_distance: [min, max] length of each walk [m].
+        area_radius: the waypoints stay within this distance of the start [m].
+        speed: [min, max] walking speed [m/s] (human walking: up to ~1.5).
+        wait: [min, max] standing time before each walk [s].
+        turn_rate: [min, max] rate of the in-place turns [rad/s].
+        final_yaw_deg: [min, max] yaw after each walk, relative to the initial
+            yaw [deg] (the person turns back towards where they faced).
+    """
+
+    initial_yaw_deg: list[float] = dataclasses.field(default_factory=lambda: [-180.0, 180.0])
+    waypoints: list[int] = dataclasses.field(default_factory=lambda: [0, 3])
+    step_distance: list[float] = dataclasses.field(default_factory=lambda: [0.5, 2.0])
+    area_radius: float = 2.5
+    speed: list[float] = dataclasses.field(default_factory=lambda: [0.3, 1.2])
+    wait: list[float] = dataclasses.field(default_factory=lambda: [1.0, 6.0])
+    turn_rate: list[float] = dataclasses.field(default_factory=lambda: [0.5, 1.5])
+    final_yaw_deg: list[float] = dataclasses.field(default_factory=lambda: [-60.0, 60.0])
+
+    def validate(self):
+        _require_range(self.initial_yaw_deg, "initial_yaw_deg", -360.0, 360.0, "deg")
+        _require_range(self.waypoints, "waypoints", 0, 20)
+        require(all(float(n).is_integer() for n in self.waypoints), "waypoints",
+                self.waypoints, "integer counts")
+        _require_range(self.step_distance, "step_distance", 0.0, 20.0, "m")
+        require(math.isfinite(self.area_radius) and self.area_radius > 0, "area_radius",
+                self.area_radius, "a radius > 0 m")
+        # HumanWaypoint accepts up to 3 m/s; a walking person, up to ~2 m/s.
+        _require_range(self.speed, "speed", 0.05, 2.0, "m/s")
+        require(self.speed[0] > 0, "speed", self.speed, "speeds > 0 m/s")
+        _require_range(self.wait, "wait", 0.0, 600.0, "s")
+        _require_range(self.turn_rate, "turn_rate", 0.05, 5.0, "rad/s")
+        _require_range(self.final_yaw_deg, "final_yaw_deg", -180.0, 180.0, "deg")
+
+    def sample(self, rng: np.random.Generator, initial_position) -> HumanScript:
+        """A random `HumanScript` from the person's start."""
+        p0 = np.asarray(initial_position, dtype=float)
+        yaw0 = math.radians(_uniform(rng, self.initial_yaw_deg))
+        n = int(rng.integers(int(self.waypoints[0]), int(self.waypoints[1]) + 1))
+        turn_rate = _uniform(rng, self.turn_rate)
+        waypoints = []
+        p = p0.copy()
+        for _ in range(n):
+            step = _uniform(rng, self.step_distance)
+            heading = rng.uniform(-math.pi, math.pi)
+            d = step * np.array([math.cos(heading), math.sin(heading)])
+            if np.linalg.norm(p + d - p0) > self.area_radius:
+                d = -d  # walk the other way, back into the area
+            q = p + d
+            r = np.linalg.norm(q - p0)
+            if r > self.area_radius:
+                q = p0 + (q - p0) * (self.area_radius / r)
+            p = q
+            waypoints.append(HumanWaypoint(
+                position=[float(q[0]), float(q[1])], speed=_uniform(rng, self.speed),
+                wait=_uniform(rng, self.wait), face_direction=True,
+                final_yaw=yaw0 + math.radians(_uniform(rng, self.final_yaw_deg))))
+        return HumanScript(initial_position=[float(p0[0]), float(p0[1])], initial_yaw=yaw0,
+                           turn_rate=turn_rate, segments=[], waypoints=waypoints)
+
+
+@dataclasses.dataclass
+class FamiliesConfig:
+    """The parameters of the robustness families (`FAMILIES`).
+
+    Attributes:
+        noise_scale: "noise_x3" multiplies every robot-sensor sigma by this.
+        walk_into_delay: [min, max] standing time before the person walks at
+            the robot's start ("walk_into") [s].
+        walk_into_speed: [min, max] its speed [m/s].
+        walk_into_overshoot: how far past the robot's start the walk goes [m].
+        turn_away_time: [min, max] time at which the person turns ("turn_away") [s].
+        turn_away_angle_deg: [min, max] how far they turn (either way) [deg].
+        turn_away_rate: [min, max] the turn's yaw rate [rad/s].
+        walk_off_delay: [min, max] standing time before walking off ("walk_off") [s].
+        walk_off_distance: [min, max] how far they walk off [m].
+        walk_off_speed: [min, max] their speed [m/s].
+        walk_off_spread_deg: the walk-off direction is away from the robot's
+            start, ± this [deg].
+    """
+
+    noise_scale: float = 3.0
+    walk_into_delay: list[float] = dataclasses.field(default_factory=lambda: [0.5, 4.0])
+    walk_into_speed: list[float] = dataclasses.field(default_factory=lambda: [0.8, 1.4])
+    walk_into_overshoot: float = 1.0
+    turn_away_time: list[float] = dataclasses.field(default_factory=lambda: [2.0, 8.0])
+    turn_away_angle_deg: list[float] = dataclasses.field(default_factory=lambda: [90.0, 180.0])
+    turn_away_rate: list[float] = dataclasses.field(default_factory=lambda: [0.8, 1.5])
+    walk_off_delay: list[float] = dataclasses.field(default_factory=lambda: [2.0, 10.0])
+    walk_off_distance: list[float] = dataclasses.field(default_factory=lambda: [6.0, 10.0])
+    walk_off_speed: list[float] = dataclasses.field(default_factory=lambda: [1.0, 1.5])
+    walk_off_spread_deg: float = 60.0
+
+    def validate(self):
+        require(math.isfinite(self.noise_scale) and self.noise_scale > 0, "noise_scale",
+                self.noise_scale, "a factor > 0")
+        for name in ("walk_into_delay", "turn_away_time", "walk_off_delay"):
+            _require_range(getattr(self, name), name, 0.0, 600.0, "s")
+        for name in ("walk_into_speed", "walk_off_speed"):
+            _require_range(getattr(self, name), name, 0.05, 2.0, "m/s")
+        require(math.isfinite(self.walk_into_overshoot) and self.walk_into_overshoot >= 0,
+                "walk_into_overshoot", self.walk_into_overshoot, "a distance >= 0 m")
+        _require_range(self.turn_away_angle_deg, "turn_away_angle_deg", 0.0, 360.0, "deg")
+        _require_range(self.turn_away_rate, "turn_away_rate", 0.05, 5.0, "rad/s")
+        _require_range(self.walk_off_distance, "walk_off_distance", 0.0, 100.0, "m")
+        require(math.isfinite(self.walk_off_spread_deg)
+                and 0 <= self.walk_off_spread_deg <= 180, "walk_off_spread_deg",
+                self.walk_off_spread_deg, "an angle in [0, 180] deg")
+
+
+@dataclasses.dataclass
+class CampaignConfig:
+    """What a campaign randomizes per episode seed (the `campaign:` of a YAML file).
+
+    Attributes:
+        robot_start: ranges of the robot's start behind the person (distance
+            [m], bearing in F_Ht [deg], height from the shoulder line [m]);
+            drawn here and written into the episode's `robot_start.p_HtB`.
+            Its own `p_HtB` must be null.
+        human_motion: the person's random walk.
+        human_height_m: [min, max] body height [m] (scales the arm, Winter).
+        human_mass_kg: [min, max] body mass [kg].
+        object_mass_kg: [min, max] the carried object's mass [kg] (the quadrotor
+            lifts ~3.2 kg in all; the tool is 0.25 kg in the paper).
+        randomize_noise_seed: the episode's `random_seed` (every sensor noise
+            draw) is the episode seed; false keeps the base scenario's.
+        families: parameters of the robustness families.
+    """
+
+    robot_start: RobotStartConfig = dataclasses.field(default_factory=RobotStartConfig)
+    human_motion: HumanMotionRanges = dataclasses.field(default_factory=HumanMotionRanges)
+    human_height_m: list[float] = dataclasses.field(default_factory=lambda: [1.60, 1.90])
+    human_mass_kg: list[float] = dataclasses.field(default_factory=lambda: [55.0, 95.0])
+    object_mass_kg: list[float] = dataclasses.field(default_factory=lambda: [0.15, 0.35])
+    randomize_noise_seed: bool = True
+    families: FamiliesConfig = dataclasses.field(default_factory=FamiliesConfig)
+
+    def validate(self):
+        require(self.robot_start.p_HtB is None, "robot_start.p_HtB", self.robot_start.p_HtB,
+                "null (the campaign draws the start from the ranges)")
+        _require_range(self.human_height_m, "human_height_m", 0.5, 2.5, "m")
+        _require_range(self.human_mass_kg, "human_mass_kg", 10.0, 300.0, "kg")
+        _require_range(self.object_mass_kg, "object_mass_kg", 0.0, 3.0, "kg")
+
+
+def LoadCampaignConfig(*, filename: str | Path | None = None, data: str | None = None,
+                       name: str | None = "campaign") -> CampaignConfig:
+    """Loads and validates a `CampaignConfig` (the `name` key of the YAML)."""
+    return load_config(CampaignConfig, filename=filename, data=data, name=name,
+                       defaults=CampaignConfig())
+
+
+# --- families and ablations ------------------------------------------------------
+
+def _robot_start_in_world(scenario: Scenario) -> np.ndarray:
+    """The robot's start p_WB (x, y) from the script's initial pose and p_HtB."""
+    script = scenario.human_motion
+    p_HtB = scenario.start_p_HtB()
+    c, s = math.cos(script.initial_yaw), math.sin(script.initial_yaw)
+    return np.asarray(script.initial_position, dtype=float) + np.array(
+        [c * p_HtB[0] - s * p_HtB[1], s * p_HtB[0] + c * p_HtB[1]])
+
+
+def _family_noise_x3(scenario, cfg: FamiliesConfig, rng):
+    sensors = scenario.estimation.robot_sensors
+    k = cfg.noise_scale
+    sensors = dataclasses.replace(
+        sensors, mocap_sigma_position=k * sensors.mocap_sigma_position,
+        mocap_sigma_attitude=k * sensors.mocap_sigma_attitude,
+        gyro_sigma=k * sensors.gyro_sigma, accel_sigma=k * sensors.accel_sigma,
+        rotor_sigma=k * sensors.rotor_sigma)
+    return dataclasses.replace(scenario, estimation=dataclasses.replace(
+        scenario.estimation, robot_sensors=sensors))
+
+
+def _family_walk_into(scenario, cfg: FamiliesConfig, rng):
+    script = scenario.human_motion
+    p0 = np.asarray(script.initial_position, dtype=float)
+    p_robot = _robot_start_in_world(scenario)
+    u = (p_robot - p0) / np.linalg.norm(p_robot - p0)
+    goal = p_robot + cfg.walk_into_overshoot * u
+    return dataclasses.replace(scenario, human_motion=dataclasses.replace(
+        script, segments=[], waypoints=[HumanWaypoint(
+            position=[float(goal[0]), float(goal[1])], speed=_uniform(rng, cfg.walk_into_speed),
+            wait=_uniform(rng, cfg.walk_into_delay), face_direction=True, final_yaw=None)]))
+
+
+def _family_turn_away(scenario, cfg: FamiliesConfig, rng):
+    script = scenario.human_motion
+    t_turn = _uniform(rng, cfg.turn_away_time)
+    angle = math.radians(_uniform(rng, cfg.turn_away_angle_deg))
+    rate = _uniform(rng, cfg.turn_away_rate) * (1.0 if rng.random() < 0.5 else -1.0)
+    return dataclasses.replace(scenario, human_motion=dataclasses.replace(
+        script, waypoints=[], segments=[
+            HumanMotionSegment(duration=t_turn, velocity=[0.0, 0.0, 0.0], frame="world",
+                               yaw_rate=0.0),
+            HumanMotionSegment(duration=angle / abs(rate), velocity=[0.0, 0.0, 0.0],
+                               frame="world", yaw_rate=rate)]))
+
+
+def _family_walk_off(scenario, cfg: FamiliesConfig, rng):
+    script = scenario.human_motion
+    p0 = np.asarray(script.initial_position, dtype=float)
+    away = p0 - _robot_start_in_world(scenario)
+    heading = math.atan2(away[1], away[0]) + math.radians(
+        rng.uniform(-cfg.walk_off_spread_deg, cfg.walk_off_spread_deg))
+    goal = p0 + _uniform(rng, cfg.walk_off_distance) * np.array(
+        [math.cos(heading), math.sin(heading)])
+    return dataclasses.replace(scenario, human_motion=dataclasses.replace(
+        script, segments=[], waypoints=[HumanWaypoint(
+            position=[float(goal[0]), float(goal[1])], speed=_uniform(rng, cfg.walk_off_speed),
+            wait=_uniform(rng, cfg.walk_off_delay), face_direction=True, final_yaw=None)]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+    """A named kind of episode: a transform of the randomized scenario, or the
+    hook another module must provide first (`transform` None)."""
+
+    description: str
+    transform: object = None
+    needs: str = ""
+
+
+FAMILIES = {
+    "default": Family("the default randomization", lambda s, cfg, rng: s),
+    "noise_x3": Family("every robot-sensor sigma x noise_scale (3)", _family_noise_x3),
+    "walk_into": Family("the person walks at the robot's start and past it",
+                        _family_walk_into),
+    "turn_away": Family("the person turns away (90-180 deg) mid-approach", _family_turn_away),
+    "walk_off": Family("the person walks off, away from the robot", _family_walk_off),
+    "marker_dropouts": Family(
+        "markers and camera frames lost in bursts", None,
+        "a frame-dropout model in camera.py/aruco_estimator.py (e.g. CameraConfig."
+        "dropout: {burst_rate_hz, burst_duration_s, frame_loss_prob, marker_loss_prob, "
+        "random_seed}) that blanks frames / drops markers from the measurement"),
+    "solver_failures": Family(
+        "injected NMPC solver failures", None,
+        "a failure-injection field in NmpcConfig (e.g. inject_failures: {rate_hz, "
+        "burst_steps, random_seed}) that makes Nmpc treat chosen solves as failed"),
+}
+
+# ablation name -> (variant folder, transform)
+def _no_prediction(s: Scenario) -> Scenario:
+    return dataclasses.replace(s, predict_human_motion=False)
+
+
+def _no_ergonomics(s: Scenario) -> Scenario:
+    # Only the arm-torque weights τ_h of y_e (15)-(17): y_z and y_ho still bring
+    # the object to the hand, so the variant measures what the torque terms add.
+    weights = {name: dataclasses.replace(w, ergonomics=[0.0, 0.0, *w.ergonomics[2:]])
+               for name, w in s.nmpc.phase_weights.items()}
+    return dataclasses.replace(s, nmpc=dataclasses.replace(s.nmpc, phase_weights=weights))
+
+
+def _ground_truth(s: Scenario) -> Scenario:
+    return dataclasses.replace(s, estimation=dataclasses.replace(
+        s.estimation, robot="ground_truth", human="ground_truth"))
+
+
+ABLATIONS = {
+    "prediction": ("no_prediction", _no_prediction),
+    "ergonomics": ("no_ergonomics", _no_ergonomics),
+    "perception": ("ground_truth", _ground_truth),
+}
+BASELINE = "baseline"
+
+
+def episode_scenario(base: Scenario, config: CampaignConfig, seed: int, *,
+                     family: str = "default", variant: str = BASELINE) -> Scenario:
+    """The scenario of one episode: a pure function of its arguments.
+
+    The draws come from `numpy.random.default_rng((CAMPAIGN_STREAM, seed))` in
+    a fixed order (start, body, object, walk, then the family's), so every
+    family and variant of a seed shares the start, the person and the object.
+
+    Raises:
+        ConfigError: an unknown family or variant, or a family that needs a hook.
+    """
+    require(family in FAMILIES, "family", family, f"one of {sorted(FAMILIES)}")
+    fam = FAMILIES[family]
+    require(fam.transform is not None, "family", family,
+            f"a family the configuration can express ({family!r} needs {fam.needs})")
+    variants = {BASELINE: None, **{v: t for v, t in ABLATIONS.values()}}
+    require(variant in variants, "variant", variant, f"one of {sorted(variants)}")
+    require(isinstance(seed, (int, np.integer)) and seed >= 0, "seed", seed,
+            "an integer >= 0")
+    rng = np.random.default_rng((CAMPAIGN_STREAM, int(seed)))
+    p_HtB = config.robot_start.sample(rng)
+    body = dataclasses.replace(base.human.body, height_m=_uniform(rng, config.human_height_m),
+                               mass_kg=_uniform(rng, config.human_mass_kg))
+    object_mass = _uniform(rng, config.object_mass_kg)
+    script = config.human_motion.sample(rng, base.human_motion.initial_position)
+    scenario = dataclasses.replace(
+        copy.deepcopy(base),
+        random_seed=int(seed) if config.randomize_noise_seed else base.random_seed,
+        robot=dataclasses.replace(base.robot, object_mass=object_mass),
+        robot_start=dataclasses.replace(base.robot_start,
+                                        p_HtB=[float(v) for v in p_HtB]),
+        human=dataclasses.replace(base.human, body=body),
+        human_motion=script)
+    scenario = fam.transform(scenario, config.families, rng)
+    if variants[variant] is not None:
+        scenario = variants[variant](scenario)
+    return scenario
+
+
+def episode_parameters(scenario: Scenario) -> dict:
+    """The randomized quantities of an episode, read back from its scenario."""
+    from handover.human_walker import HumanProfile
+    p = scenario.start_p_HtB()
+    script = scenario.human_motion
+    profile = HumanProfile(script, 0.0)
+    speeds = [w.speed for w in script.waypoints] + [
+        float(np.linalg.norm(s.velocity)) for s in script.segments]
+    path = 0.0
+    prev = np.asarray(script.initial_position, dtype=float)
+    for w in script.waypoints:
+        path += float(np.linalg.norm(np.asarray(w.position) - prev))
+        prev = np.asarray(w.position, dtype=float)
+    sensors = scenario.estimation.robot_sensors
+    return {
+        "start_x_m": float(p[0]), "start_y_m": float(p[1]), "start_z_m": float(p[2]),
+        "start_distance_m": float(math.hypot(p[0], p[1])),
+        "start_bearing_deg": float(math.degrees(math.atan2(p[1], p[0])) % 360.0),
+        "human_height_m": scenario.human.body.height_m,
+        "human_mass_kg": scenario.human.body.mass_kg,
+        "object_mass_kg": scenario.robot.resolved().object_mass,
+        "human_initial_yaw_deg": math.degrees(script.initial_yaw),
+        "human_waypoints": len(script.waypoints),
+        "human_segments": len(script.segments),
+        "human_path_m": path,
+        "human_max_speed_mps": max(speeds, default=0.0),
+        "human_motion_end_s": profile.end_time,
+        "noise_seed": scenario.random_seed,
+        "mocap_sigma_position_m": sensors.mocap_sigma_position,
+        "predict_human_motion": scenario.predict_human_motion,
+        "estimation": f"{scenario.estimation.robot}/{scenario.estimation.human}",
+        "duration_s": scenario.duration,
+    }
+
+
+# --- the scenario file of an episode ----------------------------------------------
+
+def dump_scenario(scenario: Scenario, name: str) -> str:
+    """The scenario as YAML, every field written (Drake's yaml_dump_typed), under
+    the key `name`, so `LoadScenario(data=..., scenario_name=name)` reads it back."""
+    from pydrake.common.yaml import yaml_dump_typed
+    header = ("# Written by `handover campaign`: every field of the episode's scenario.\n"
+              f"# Replay: handover run --scenario_file <this file> --scenario_name {name}\n")
+    return header + yaml_dump_typed(scenario, schema=Scenario, child_name=name)
+
+
+@dataclasses.dataclass(frozen=True)
+class Episode:
+    """One episode of a campaign (what the parent knows before running it)."""
+
+    family: str
+    variant: str
+    seed: int
+    out_dir: Path
+    scenario_name: str
+    scenario_yaml: str
+    params: dict
+
+    @property
+    def arm(self) -> str:
+        return f"{self.family}/{self.variant}"
+
+    def task(self, meshcat: bool, inject: str | None) -> dict:
+        """What the worker needs (plain data: picklable, Ray-serializable)."""
+        return {"family": self.family, "variant": self.variant, "seed": self.seed,
+                "out_dir": str(self.out_dir), "scenario_name": self.scenario_name,
+                "scenario_yaml": self.scenario_yaml, "meshcat": meshcat, "inject": inject}
+
+
+def replay_command(scenario_file: Path, scenario_name: str, seed: int,
+                   out: Path | None = None) -> str:
+    """The `handover run` command line that replays an episode."""
+    cmd = ["handover", "run", "--scenario_file", str(scenario_file),
+           "--scenario_name", scenario_name, "--seed", str(seed)]
+    if out is not None:
+        cmd += ["--out", str(out)]
+    return shlex.join(cmd)
+
+
+# --- running one episode (in a worker) ---------------------------------------------
+
+def _worker_init():
+    # One thread per worker: the workers are the parallelism.
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    logging.basicConfig(level=logging.WARNING,
+                        format="%(levelname)s %(name)s [episode worker]: %(message)s")
+
+
+def _end_state(log_file: Path) -> dict:
+    """How the run ended, from its log.npz: final phase and planar distance."""
+    from handover.phases import Phase
+    with np.load(log_file) as log:
+        if len(log["t"]) == 0:
+            return {}
+        return {"final_phase": Phase.from_value(log["phase"][-1, 0]).name,
+                "final_planar_distance_m": float(log["d_hr"][-1])}
+
+
+def run_episode(task: dict) -> dict:
+    """Runs one episode (the function the pool and Ray both run). Never raises
+    for a failing episode: the result says `status` "ok" or "failed" with the
+    error and its traceback."""
+    if task.get("inject") == "exit":
+        os._exit(70)  # the test hook: a worker dying as a native crash would
+    from handover.run import run
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    result = {"family": task["family"], "variant": task["variant"], "seed": task["seed"],
+              "pid": os.getpid(), "host": os.uname().nodename, "status": "ok",
+              "error": "", "traceback": ""}
+    try:
+        scenario = LoadScenario(data=task["scenario_yaml"],
+                                scenario_name=task["scenario_name"])
+        out = Path(task["out_dir"])
+        run(scenario=scenario, out_dir=out, meshcat=task["meshcat"], progress=False)
+        result.update(_end_state(out / "log.npz"))
+    except Exception as e:  # every failure is recorded; the campaign goes on
+        result.update(status="failed", error=f"{type(e).__name__}: {e}",
+                      traceback=traceback.format_exc())
+        logger.warning("episode %s/%s seed %d failed: %s", task["family"], task["variant"],
+                       task["seed"], result["error"])
+    result.update(wall_s=time.perf_counter() - wall0, cpu_s=time.process_time() - cpu0,
+                  finished=time.time())
+    return result
+
+
+def _crashed(task: dict, why: str) -> dict:
+    return {"family": task["family"], "variant": task["variant"], "seed": task["seed"],
+            "pid": None, "host": None, "status": "crashed", "error": why,
+            "traceback": "", "wall_s": None, "cpu_s": None, "finished": time.time()}
+
+
+# --- backends -----------------------------------------------------------------
+
+def _pool_pass(tasks: list[dict], workers: int, on_result) -> tuple[list, list]:
+    """Runs tasks in one process pool until done or until the pool breaks.
+
+    Returns (suspects, unsubmitted): the tasks in flight when a worker died,
+    and those not started yet.
+    """
+    context = multiprocessing.get_context("spawn")
+    queue = list(tasks)
+    inflight = {}
+    suspects = []
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                initializer=_worker_init) as pool:
+        while queue or inflight:
+            while queue and len(inflight) < workers and not suspects:
+                task = queue.pop(0)
+                inflight[pool.submit(run_episode, task)] = task
+            if not inflight:
+                break
+            done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                task = inflight.pop(future)
+                try:
+                    on_result(future.result())
+                except cf.process.BrokenProcessPool:
+                    suspects.append(task)
+            if suspects:  # the pool is broken: collect the rest of the flight
+                for future, task in inflight.items():
+                    try:
+                        on_result(future.result())
+                    except cf.process.BrokenProcessPool:
+                        suspects.append(task)
+                inflight.clear()
+                break
+    return suspects, queue
+
+
+def run_local(tasks: list[dict], workers: int, on_result) -> None:
+    """Runs the tasks in a local 'spawn' process pool of `workers` processes.
+
+    A worker that dies takes the pool down; the episodes then in flight are
+    re-run alone, each in a fresh one-process pool, and the one that dies
+    again is recorded as crashed; the others go on in a fresh pool.
+    """
+    queue = list(tasks)
+    while queue:
+        suspects, queue = _pool_pass(queue, workers, on_result)
+        for task in suspects:
+            again, _ = _pool_pass([task], 1, on_result)
+            for t in again:
+                logger.error("episode %s/%s seed %d: its worker process died",
+                             t["family"], t["variant"], t["seed"])
+                on_result(_crashed(t, "the worker process died (a crash in native code "
+                                      "or os._exit); rerun it alone to see why"))
+
+
+def import_ray():
+    """Ray, or an error that says how to get it (it is an optional extra)."""
+    try:
+        import ray
+    except ImportError as e:
+        raise RuntimeError("--backend ray needs Ray, an optional dependency: "
+                           "pip install 'ray>=2.9' (or the project's [ray] extra)") from e
+    return ray
+
+
+def run_ray(tasks: list[dict], workers: int, on_result, address: str | None = None) -> None:
+    """Runs the tasks as Ray tasks (`ray.init(address=address)`; None starts a
+    local instance with `workers` CPUs). On a cluster, every node needs this
+    package installed and `--out` on a file system all nodes share."""
+    ray = import_ray()
+    started = not ray.is_initialized()
+    if started:
+        kwargs = dict(address=address, include_dashboard=False, log_to_driver=False,
+                      runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
+        if address is None:
+            kwargs["num_cpus"] = workers
+        ray.init(**kwargs)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_episode)
+        refs = {remote.remote(task): task for task in tasks}
+        while refs:
+            done, _ = ray.wait(list(refs), num_returns=1)
+            for ref in done:
+                task = refs.pop(ref)
+                try:
+                    on_result(ray.get(ref))
+                except ray.exceptions.RayError as e:
+                    on_result(_crashed(task, f"{type(e).__name__}: {e}"))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_episode(task: dict) -> dict:
+    _worker_init()
+    return run_episode(task)
+
+
+# --- the campaign ----------------------------------------------------------------
+
+def plan_episodes(base: Scenario, config: CampaignConfig, out_dir: Path, seeds,
+                  families=("default",), ablations=(), inject: dict | None = None
+                  ) -> list[Episode]:
+    """Every episode of a campaign: seeds × families × (baseline + ablations)."""
+    for name in ablations:
+        require(name in ABLATIONS, "ablation", name, f"one of {sorted(ABLATIONS)}")
+    inject = inject or {}
+    variants = [BASELINE] + [ABLATIONS[a][0] for a in ablations]
+    episodes = []
+    for family in families:
+        for variant in variants:
+            for seed in seeds:
+                scenario = episode_scenario(base, config, seed, family=family,
+                                            variant=variant)
+                params = episode_parameters(scenario)
+                name = f"episode_{seed:04d}"
+                if inject.get(seed) == "raise":
+                    scenario = dataclasses.replace(scenario, duration=-1.0)
+                episodes.append(Episode(
+                    family=family, variant=variant, seed=int(seed),
+                    out_dir=Path(out_dir) / family / variant / name, scenario_name=name,
+                    scenario_yaml=dump_scenario(scenario, name), params=params))
+    return episodes
+
+
+def _is_done(ep: Episode, retry_failed: bool) -> bool:
+    result_file = ep.out_dir / RESULT_FILE
+    scenario_file = ep.out_dir / SCENARIO_FILE
+    if not (result_file.is_file() and scenario_file.is_file()):
+        return False
+    if scenario_file.read_text() != ep.scenario_yaml:
+        logger.warning("%s: its scenario changed since it ran; running it again", ep.out_dir)
+        return False
+    try:
+        result = json.loads(result_file.read_text())
+    except json.JSONDecodeError:
+        return False
+    if result.get("status") == "ok":
+        return (ep.out_dir / "metrics.json").is_file()
+    return not retry_failed
+
+
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)  # atomic: a result file is whole or absent
+
+
+def _flatten(prefix: str, value, out: dict) -> None:
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _flatten(f"{prefix}_{i}", v, out)
+    else:
+        out[prefix] = value
+
+
+def table_rows(episodes: list[Episode]) -> list[dict]:
+    """A row per episode: identity, parameters, every metric, status, error, replay."""
+    rows = []
+    for ep in episodes:
+        row = {"family": ep.family, "variant": ep.variant, "seed": ep.seed}
+        row.update(ep.params)
+        result_file = ep.out_dir / RESULT_FILE
+        result = json.loads(result_file.read_text()) if result_file.is_file() else {
+            "status": "not_run", "error": ""}
+        row["status"] = result.get("status")
+        row["error"] = result.get("error", "")
+        for key in ("final_phase", "final_planar_distance_m", "wall_s", "cpu_s", "pid"):
+            row[key] = result.get(key)
+        metrics_file = ep.out_dir / "metrics.json"
+        if result.get("status") == "ok" and metrics_file.is_file():
+            for key, value in json.loads(metrics_file.read_text()).items():
+                _flatten(key, value, row)
+        row["out_dir"] = str(ep.out_dir)
+        row["replay"] = replay_command(ep.out_dir / SCENARIO_FILE, ep.scenario_name, ep.seed,
+                                       ep.out_dir / "replay")
+        rows.append(row)
+    return rows
+
+
+def write_table(rows: list[dict], path: Path) -> None:
+    """campaign.csv: the union of the rows' columns, in first-seen order."""
+    import csv
+    columns = []
+    for row in rows:
+        columns += [k for k in row if k not in columns]
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, restval="")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+
+
+def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
+                 episodes: int, first_seed: int = 0, families=("default",), ablations=(),
+                 workers: int | None = None, backend: str = "local",
+                 address: str | None = None, meshcat: bool = False,
+                 retry_failed: bool = False, inject_failure: dict | None = None,
+                 base_description: dict | None = None) -> dict:
+    """Runs (or resumes) a campaign into `out_dir`; writes campaign.csv,
+    campaign.json and report.html. Returns the report's summary (targets).
+
+    Args:
+        base: the scenario every episode randomizes.
+        config: the randomization.
+        out_dir: the campaign folder.
+        episodes: how many seeds, from `first_seed`.
+        families: names in `FAMILIES`.
+        ablations: names in `ABLATIONS`; each seed also runs each variant.
+        workers: parallel episodes (default: the machine's CPU count).
+        backend: "local" (process pool) or "ray".
+        address: the Ray cluster (None: a local instance).
+        meshcat: record replay.html in each episode folder.
+        retry_failed: re-run the episodes recorded as failed.
+        inject_failure: test hook, {seed: "raise" | "exit"} (module docstring).
+        base_description: how the base was given (file, name), for the report.
+    """
+    from handover import campaign_report
+    require(episodes >= 1, "episodes", episodes, "an integer >= 1")
+    require(backend in ("local", "ray"), "backend", backend, "'local' or 'ray'")
+    workers = workers or os.cpu_count() or 1
+    require(workers >= 1, "workers", workers, "an integer >= 1")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    inject_failure = inject_failure or {}
+    seeds = list(range(first_seed, first_seed + episodes))
+    plan = plan_episodes(base, config, out_dir, seeds, families, ablations, inject_failure)
+    todo = [ep for ep in plan if not _is_done(ep, retry_failed)]
+    logger.info("campaign %s: %d episodes, %d to run, %d already done", out_dir, len(plan),
+                len(todo), len(plan) - len(todo))
+    by_key = {(ep.family, ep.variant, ep.seed): ep for ep in todo}
+    tasks = []
+    for ep in todo:
+        ep.out_dir.mkdir(parents=True, exist_ok=True)
+        (ep.out_dir / RESULT_FILE).unlink(missing_ok=True)
+        (ep.out_dir / SCENARIO_FILE).write_text(ep.scenario_yaml)
+        tasks.append(ep.task(meshcat, "exit" if inject_failure.get(ep.seed) == "exit"
+                             else None))
+    count = {"done": 0}
+
+    def on_result(result: dict):
+        ep = by_key[(result["family"], result["variant"], result["seed"])]
+        _write_json(ep.out_dir / RESULT_FILE, result)
+        count["done"] += 1
+        logger.info("[%d/%d] %s seed %d: %s %s", count["done"], len(tasks), ep.arm, ep.seed,
+                    result["status"], result.get("error", "")[:200])
+
+    wall0 = time.perf_counter()
+    started = time.time()
+    if tasks:
+        if backend == "ray":
+            run_ray(tasks, workers, on_result, address)
+        else:
+            run_local(tasks, workers, on_result)
+    wall = time.perf_counter() - wall0
+    results = [json.loads((by_key[(t["family"], t["variant"], t["seed"])].out_dir
+                           / RESULT_FILE).read_text()) for t in tasks]
+    info_file = out_dir / INFO_FILE
+    info = json.loads(info_file.read_text()) if info_file.is_file() else {"invocations": []}
+    info.update(base=base_description or {}, config=dataclasses.asdict(config),
+                families=list(families), ablations=list(ablations), seeds=seeds)
+    info["invocations"].append({
+        "started": started, "wall_s": wall, "backend": backend, "workers": workers,
+        "cpu_count": os.cpu_count(), "episodes_run": len(tasks),
+        "episode_wall_s": sum(r["wall_s"] or 0.0 for r in results),
+        "episode_cpu_s": sum(r["cpu_s"] or 0.0 for r in results),
+        "worker_pids": sorted({r["pid"] for r in results if r.get("pid") is not None}),
+    })
+    _write_json(info_file, info)
+    rows = table_rows(plan)
+    write_table(rows, out_dir / TABLE_FILE)
+    return campaign_report.write_report(out_dir, rows=rows, info=info)
+
+
+# --- the command -------------------------------------------------------------------
+
+def _parse_inject(values) -> dict:
+    inject = {}
+    for v in values or []:
+        seed, _, kind = v.partition(":")
+        kind = kind or "raise"
+        if not seed.isdigit() or kind not in ("raise", "exit"):
+            raise ConfigError("--inject_failure", v, "SEED or SEED:raise or SEED:exit")
+        inject[int(seed)] = kind
+    return inject
+
+
+def add_arguments(parser: argparse.ArgumentParser):
+    parser.add_argument("--scenario_file", default="diagrams/paper.yaml",
+                        help="YAML file of scenarios (default: %(default)s)")
+    parser.add_argument("--scenario_name", default=None,
+                        help="the base scenario (default: the file's first)")
+    parser.add_argument("--scenario_text", default=None,
+                        help="YAML overriding fields of the base scenario")
+    parser.add_argument("--campaign_file", default="diagrams/campaign.yaml",
+                        help="YAML with the randomization ranges (default: %(default)s)")
+    parser.add_argument("--campaign_name", default="campaign",
+                        help="its key (default: %(default)s)")
+    parser.add_argument("--episodes", type=int, default=100, help="seeds (default: 100)")
+    parser.add_argument("--first_seed", type=int, default=0, help="the first seed")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="parallel episodes (default: the CPU count)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local")
+    parser.add_argument("--address", default=None,
+                        help="Ray cluster address (default: a local Ray instance)")
+    parser.add_argument("--family", action="append", default=None,
+                        help=f"episode family, repeatable: {', '.join(FAMILIES)} "
+                             "(default: default)")
+    parser.add_argument("--ablation", action="append", default=None, choices=sorted(ABLATIONS),
+                        help="also run every seed with this variant, repeatable")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="simulated seconds per episode (default: the scenario's)")
+    parser.add_argument("--out", default=None,
+                        help="campaign folder (default: out/campaign_<scenario_name>)")
+    parser.add_argument("--meshcat", action="store_true",
+                        help="record replay.html in every episode (large)")
+    parser.add_argument("--retry_failed", action="store_true",
+                        help="re-run episodes recorded as failed")
+    parser.add_argument("--report_only", action="store_true",
+                        help="only rewrite campaign.csv and report.html from DIR")
+    parser.add_argument("--inject_failure", action="append", default=None,
+                        metavar="SEED[:raise|exit]",
+                        help="test hook: make this seed's episode fail (see the module doc)")
+    parser.add_argument("--quiet", action="store_true", help="warnings only")
+
+
+def main(args) -> int:
+    from handover.scenarios import scenario_names
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    name = args.scenario_name or scenario_names(args.scenario_file)[0]
+    base = LoadScenario(filename=args.scenario_file, scenario_name=name)
+    if args.scenario_text:
+        base = LoadScenario(data=args.scenario_text, defaults=base)
+    if args.duration is not None:
+        base = dataclasses.replace(base, duration=args.duration)
+    config = LoadCampaignConfig(filename=args.campaign_file, name=args.campaign_name)
+    out = Path(args.out or f"out/campaign_{name}")
+    families = args.family or ["default"]
+    for family in families:
+        require(family in FAMILIES, "--family", family, f"one of {list(FAMILIES)}")
+        require(FAMILIES[family].transform is not None, "--family", family,
+                f"an available family; {family!r} needs {FAMILIES[family].needs}")
+    kwargs = dict(base=base, config=config, out_dir=out, episodes=args.episodes,
+                  first_seed=args.first_seed, families=families,
+                  ablations=args.ablation or [], workers=args.workers,
+                  backend=args.backend, address=args.address, meshcat=args.meshcat,
+                  retry_failed=args.retry_failed,
+                  inject_failure=_parse_inject(args.inject_failure),
+                  base_description={"scenario_file": args.scenario_file,
+                                    "scenario_name": name,
+                                    "scenario_text": args.scenario_text,
+                                    "duration": base.duration})
+    if args.report_only:
+        from handover import campaign_report
+        seeds = range(args.first_seed, args.first_seed + args.episodes)
+        plan = plan_episodes(base, config, out, seeds, families, args.ablation or [],
+                             kwargs["inject_failure"])
+        rows = table_rows(plan)
+        write_table(rows, out / TABLE_FILE)
+        info_file = out / INFO_FILE
+        info = json.loads(info_file.read_text()) if info_file.is_file() else {}
+        summary = campaign_report.write_report(out, rows=rows, info=info)
+    else:
+        summary = run_campaign(**kwargs)
+    print(json.dumps(summary["targets"], indent=2))
+    print(f"wrote {out}/{TABLE_FILE}, {out}/report.html")
+    return 0

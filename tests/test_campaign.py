@@ -1,0 +1,322 @@
+"""Campaigns: the randomization, the episode scenario files, the statistics, and
+short real campaigns (a 2-process pool; Ray if it is installed).
+
+The simulation is far slower than real time, so the real episodes here last
+0.2 s of simulated time; they still run the whole `handover.run.run`.
+"""
+
+import argparse
+import dataclasses
+import importlib.util
+import json
+import math
+import shlex
+import tempfile
+import unittest
+from pathlib import Path
+
+import numpy as np
+
+from handover import campaign, campaign_report
+from handover.campaign import (ABLATIONS, CampaignConfig, LoadCampaignConfig, dump_scenario,
+                               episode_parameters, episode_scenario)
+from handover.config import ConfigError
+from handover.human_walker import HumanProfile
+from handover.scenarios import LoadScenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "diagrams" / "paper.yaml"
+CAMPAIGN = ROOT / "diagrams" / "campaign.yaml"
+SHORT = 0.2  # s of simulated time per real episode
+
+
+def _base():
+    return LoadScenario(filename=PAPER, scenario_name="paper")
+
+
+class TestCampaignConfig(unittest.TestCase):
+    def test_file_loads_and_validates(self):
+        dut = LoadCampaignConfig(filename=CAMPAIGN)
+        self.assertIsInstance(dut, CampaignConfig)
+        self.assertEqual(dut.robot_start.distance, [3.0, 6.0])
+
+    def test_bad_ranges_name_the_field(self):
+        with self.assertRaisesRegex(ConfigError, "human_height_m"):
+            LoadCampaignConfig(data="campaign: {human_height_m: [1.9, 1.6]}")
+        with self.assertRaisesRegex(ConfigError, "human_motion.speed"):
+            LoadCampaignConfig(data="campaign: {human_motion: {speed: [0.5, 4.0]}}")
+        with self.assertRaisesRegex(ConfigError, "robot_start.p_HtB"):
+            LoadCampaignConfig(data="campaign: {robot_start: {p_HtB: [1, 0, 0]}}")
+        with self.assertRaisesRegex(ConfigError, "families.noise_scale"):
+            LoadCampaignConfig(data="campaign: {families: {noise_scale: -3}}")
+
+
+class TestEpisodeScenario(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.base = _base()
+        cls.config = CampaignConfig()
+
+    def test_pure_function_of_base_config_seed(self):
+        base_before = dataclasses.replace(self.base)
+        a = episode_scenario(self.base, self.config, 11)
+        b = episode_scenario(_base(), CampaignConfig(), 11)
+        self.assertEqual(a, b)
+        self.assertEqual(self.base, base_before)  # the base is not changed
+        self.assertNotEqual(a, episode_scenario(self.base, self.config, 12))
+        self.assertEqual(a.random_seed, 11)
+
+    def test_draws_within_the_ranges(self):
+        cfg = self.config
+        hm = cfg.human_motion
+        for seed in range(40):
+            s = episode_scenario(self.base, cfg, seed)
+            p = np.array(s.robot_start.p_HtB)
+            d = math.hypot(p[0], p[1])
+            bearing = math.degrees(math.atan2(p[1], p[0])) % 360.0
+            self.assertTrue(3.0 <= d <= 6.0, d)
+            self.assertTrue(135.0 <= bearing <= 225.0, bearing)  # behind the person
+            self.assertTrue(-0.4 <= p[2] <= 0.4)
+            self.assertTrue(1.6 <= s.human.body.height_m <= 1.9)
+            self.assertTrue(55.0 <= s.human.body.mass_kg <= 95.0)
+            self.assertTrue(0.15 <= s.robot.object_mass <= 0.35)
+            w = s.human_motion.waypoints
+            self.assertTrue(0 <= len(w) <= 3)
+            for wp in w:
+                self.assertLessEqual(np.linalg.norm(wp.position), hm.area_radius + 1e-9)
+                self.assertTrue(hm.speed[0] <= wp.speed <= hm.speed[1])
+            # The script the walker compiles is valid; the robot starts where
+            # the scenario says (start_p_HtB is the campaign's draw).
+            HumanProfile(s.human_motion, 1.4)
+            np.testing.assert_allclose(s.start_p_HtB(), p)
+
+    def test_variants_share_the_draws_and_switch_one_thing(self):
+        base = episode_scenario(self.base, self.config, 5)
+        expect = {
+            "no_prediction": lambda s: s.predict_human_motion is False,
+            "no_ergonomics": lambda s: all(w.ergonomics[:2] == [0.0, 0.0]
+                                           for w in s.nmpc.phase_weights.values()),
+            "ground_truth": lambda s: (s.estimation.robot, s.estimation.human)
+            == ("ground_truth", "ground_truth"),
+        }
+        self.assertEqual(set(expect), {v for v, _ in ABLATIONS.values()})
+        for variant, check in expect.items():
+            dut = episode_scenario(self.base, self.config, 5, variant=variant)
+            self.assertTrue(check(dut), variant)
+            self.assertFalse(check(base), variant)
+            self.assertEqual(dut.robot_start, base.robot_start)
+            self.assertEqual(dut.human, base.human)
+            self.assertEqual(dut.human_motion, base.human_motion)
+        reach = episode_scenario(self.base, self.config, 5, variant="no_ergonomics")
+        # y_z and y_ho stay: only the torque terms are off.
+        self.assertEqual(reach.nmpc.phase_weights["REACH"].ergonomics[2:],
+                         base.nmpc.phase_weights["REACH"].ergonomics[2:])
+
+    def test_families(self):
+        cfg = self.config.families
+        base = episode_scenario(self.base, self.config, 3)
+        noisy = episode_scenario(self.base, self.config, 3, family="noise_x3")
+        a, b = base.estimation.robot_sensors, noisy.estimation.robot_sensors
+        for name in ("mocap_sigma_position", "mocap_sigma_attitude", "gyro_sigma",
+                     "accel_sigma"):
+            np.testing.assert_allclose(getattr(b, name), 3.0 * getattr(a, name))
+        self.assertEqual(noisy.robot_start, base.robot_start)
+
+        # The robot's start in W, by hand from ψ0 and p_HtB.
+        psi = base.human_motion.initial_yaw
+        p = base.start_p_HtB()
+        p_WB = np.array([math.cos(psi) * p[0] - math.sin(psi) * p[1],
+                         math.sin(psi) * p[0] + math.cos(psi) * p[1]])
+        into = episode_scenario(self.base, self.config, 3, family="walk_into")
+        (goal,) = into.human_motion.waypoints
+        goal = np.array(goal.position)
+        np.testing.assert_allclose(goal, p_WB * (1 + cfg.walk_into_overshoot
+                                                 / np.linalg.norm(p_WB)), atol=1e-12)
+
+        away = episode_scenario(self.base, self.config, 3, family="walk_off")
+        (goal,) = away.human_motion.waypoints
+        cos = np.dot(goal.position, -p_WB) / (np.linalg.norm(goal.position)
+                                              * np.linalg.norm(p_WB))
+        self.assertGreaterEqual(cos, math.cos(math.radians(cfg.walk_off_spread_deg)) - 1e-12)
+        self.assertTrue(cfg.walk_off_distance[0] <= np.linalg.norm(goal.position)
+                        <= cfg.walk_off_distance[1])
+
+        turn = episode_scenario(self.base, self.config, 3, family="turn_away")
+        profile = HumanProfile(turn.human_motion, 1.4)
+        turned = abs(profile.final_state[3] - turn.human_motion.initial_yaw)
+        self.assertTrue(math.radians(90) - 1e-9 <= turned <= math.pi + 1e-9, turned)
+        stand, rotate = turn.human_motion.segments
+        self.assertTrue(cfg.turn_away_time[0] <= stand.duration <= cfg.turn_away_time[1])
+
+        for name in ("marker_dropouts", "solver_failures"):
+            with self.assertRaisesRegex(ConfigError, "needs"):
+                episode_scenario(self.base, self.config, 3, family=name)
+        with self.assertRaisesRegex(ConfigError, "family"):
+            episode_scenario(self.base, self.config, 3, family="nope")
+
+    def test_scenario_file_round_trip(self):
+        for family in ("default", "walk_into", "turn_away", "walk_off", "noise_x3"):
+            for variant in ("baseline", "no_prediction", "no_ergonomics", "ground_truth"):
+                dut = episode_scenario(self.base, self.config, 9, family=family,
+                                       variant=variant)
+                text = dump_scenario(dut, "episode_0009")
+                self.assertEqual(LoadScenario(data=text, scenario_name="episode_0009"), dut)
+
+    def test_replay_command_loads_the_same_scenario(self):
+        from handover import run as run_module
+        dut = episode_scenario(self.base, self.config, 4, family="walk_into")
+        with tempfile.TemporaryDirectory() as tmp:
+            f = Path(tmp) / "scenario.yaml"
+            f.write_text(dump_scenario(dut, "episode_0004"))
+            cmd = shlex.split(campaign.replay_command(f, "episode_0004", 4, Path(tmp) / "r"))
+            self.assertEqual(cmd[:2], ["handover", "run"])
+            parser = argparse.ArgumentParser()
+            run_module.add_arguments(parser)
+            scenario, name = run_module.load_from_args(parser.parse_args(cmd[2:]))
+            self.assertEqual(name, "episode_0004")
+            self.assertEqual(scenario, dut)
+
+    def test_parameters_read_back(self):
+        s = episode_scenario(self.base, self.config, 8)
+        dut = episode_parameters(s)
+        p = s.robot_start.p_HtB
+        np.testing.assert_allclose(dut["start_distance_m"], math.hypot(p[0], p[1]))
+        np.testing.assert_allclose(dut["human_height_m"], s.human.body.height_m)
+        self.assertEqual(dut["noise_seed"], 8)
+
+
+class TestWilson(unittest.TestCase):
+    def test_bounds_solve_the_score_equation(self):
+        z = 1.959964
+        for k, n in [(0, 10), (5, 10), (10, 10), (19, 20), (95, 100), (1, 3)]:
+            lo, hi = campaign_report.wilson_interval(k, n)
+            # The Wilson bounds are the roots p of (p̂ − p)² = z² p (1 − p) / n.
+            ph = k / n
+            roots = np.sort(np.roots([1 + z * z / n, -(2 * ph + z * z / n), ph * ph]).real)
+            np.testing.assert_allclose([lo, hi], roots, atol=1e-12)
+            self.assertTrue(lo <= ph <= hi)
+        # k = 0: the upper bound is (z²/n) / (1 + z²/n).
+        np.testing.assert_allclose(campaign_report.wilson_interval(0, 10)[1],
+                                   (z * z / 10) / (1 + z * z / 10))
+        self.assertEqual(campaign_report.wilson_interval(0, 0), (0.0, 1.0))
+
+
+def _row(seed, variant="baseline", status="ok", success=True, d=1.0, g=0.45, viol=0,
+         phase="RETREAT", family="default"):
+    return {"family": family, "variant": variant, "seed": seed, "status": status,
+            "error": "" if status == "ok" else "boom", "success": success if status == "ok"
+            else None, "min_planar_distance_m": d if status == "ok" else None,
+            "guard_distance_m": g if status == "ok" else None,
+            "guard_violations": viol if status == "ok" else None,
+            "final_phase": phase if status == "ok" else None,
+            "final_planar_distance_m": d + 0.5 if status == "ok" else None,
+            "handover_time_s": 20.0 + seed if success else None,
+            "fov_fraction": 0.9, "real_time_factor": 0.05, "nmpc_ms_median": 30.0 + seed,
+            "replay": f"handover run --scenario_file x/episode_{seed:04d}/scenario.yaml"}
+
+
+class TestReport(unittest.TestCase):
+    def test_summary_targets_worst_and_html(self):
+        rows = [_row(s) for s in range(18)]
+        rows += [_row(18, success=False, d=0.40, viol=3, phase="TRANSFER"),
+                 _row(19, status="crashed")]
+        rows += [_row(s, variant="no_prediction", d=0.8) for s in range(20)]
+        info = {"invocations": [{"episodes_run": 40, "wall_s": 100.0, "workers": 2,
+                                 "cpu_count": 2, "episode_cpu_s": 190.0,
+                                 "worker_pids": [11, 12]}]}
+        with tempfile.TemporaryDirectory() as tmp:
+            campaign.write_table(rows, Path(tmp) / "campaign.csv")
+            dut = campaign_report.write_report(tmp, info=info)
+            arm = dut["arms"]["default/baseline"]
+            self.assertEqual((arm["episodes"], arm["successes"], arm["crashed"]), (20, 18, 1))
+            np.testing.assert_allclose(arm["success_ci95"],
+                                       campaign_report.wilson_interval(18, 20))
+            self.assertEqual(arm["guard_violation_samples"], 3)
+            self.assertEqual(arm["failed_handovers_not_ended_safe"], 1)
+            t = dut["targets"]
+            self.assertFalse(t["success_default"]["pass"])  # 18/20 = 90 % < 95 %
+            self.assertFalse(t["guard_violations"]["pass"])
+            self.assertTrue(t["uses_cores"]["pass"])  # 1.9 CPU-s/s on 2 cores
+            self.assertEqual([w["seed"] for w in dut["worst"][:2]], [19, 18])
+            (ab,) = dut["ablations"]
+            # Seeds 0-18 completed in both arms (19 crashed in the baseline).
+            self.assertEqual((ab["paired_seeds"], ab["successes_baseline"],
+                              ab["successes_variant"]), (19, 18, 19))
+            np.testing.assert_allclose(ab["mean_diff_min_planar_distance_m"],
+                                       (18 * (0.8 - 1.0) + (0.8 - 0.40)) / 19)
+            page = (Path(tmp) / "report.html").read_text()
+            self.assertIn("episode_0019/scenario.yaml", page)
+            for src in dut["images"]:
+                self.assertIn(src, page)
+                self.assertEqual((Path(tmp) / src).read_bytes()[:4], b"\x89PNG")
+            self.assertIn("plots/min_planar_distance_m.png", dut["images"])
+
+
+class TestRealCampaign(unittest.TestCase):
+    """A real campaign through the command: 2 workers, 2 episodes of the real
+    run(), one scenario made invalid and one worker that dies; then a resume."""
+
+    def test_pool_failures_and_resume(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "c"
+            parser = argparse.ArgumentParser()
+            campaign.add_arguments(parser)
+            args = parser.parse_args([
+                "--scenario_file", str(PAPER), "--scenario_name", "paper",
+                "--campaign_file", str(CAMPAIGN), "--episodes", "4", "--workers", "2",
+                "--duration", str(SHORT), "--out", str(out), "--quiet",
+                "--inject_failure", "2", "--inject_failure", "3:exit"])
+            self.assertEqual(campaign.main(args), 0)
+            rows = {r["seed"]: r for r in campaign_report.load_table(out / "campaign.csv")}
+            self.assertEqual([rows[s]["status"] for s in range(4)],
+                             ["ok", "ok", "failed", "crashed"])
+            self.assertIn("duration", rows[2]["error"])
+            result2 = json.loads((out / "default/baseline/episode_0002/result.json")
+                                 .read_text())
+            self.assertIn("ConfigError", result2["traceback"])
+            # 2 worker processes ran the 2 episodes (whether they overlap in
+            # time depends on the machine's load, so it is not asserted).
+            r0, r1 = (json.loads((out / f"default/baseline/episode_000{s}/result.json")
+                                 .read_text()) for s in (0, 1))
+            self.assertNotEqual(r0["pid"], r1["pid"])
+            # The table holds every metric of metrics.json for a completed episode.
+            metrics = json.loads((out / "default/baseline/episode_0000/metrics.json")
+                                 .read_text())
+            np.testing.assert_allclose(rows[0]["min_planar_distance_m"],
+                                       metrics["min_planar_distance_m"])
+            for key in metrics:
+                self.assertTrue(key in rows[0] or f"{key}_0" in rows[0], key)
+            np.testing.assert_allclose(rows[0]["sim_time_s"], SHORT, atol=0.02)
+            # The saved scenario is the one that ran, and the replay command loads it.
+            saved = LoadScenario(filename=out / "default/baseline/episode_0001/scenario.yaml",
+                                 scenario_name="episode_0001")
+            self.assertEqual(saved, episode_scenario(
+                dataclasses.replace(_base(), duration=SHORT), CampaignConfig(), 1))
+            self.assertIn("--seed 1", rows[1]["replay"])
+            self.assertTrue((out / "report.html").is_file())
+            self.assertIn("episode_0003", (out / "report.html").read_text())
+
+            # Resume: nothing runs again.
+            stamp = (out / "default/baseline/episode_0000/result.json").stat().st_mtime_ns
+            self.assertEqual(campaign.main(args), 0)
+            info = json.loads((out / "campaign.json").read_text())
+            self.assertEqual([i["episodes_run"] for i in info["invocations"]], [4, 0])
+            self.assertEqual(
+                (out / "default/baseline/episode_0000/result.json").stat().st_mtime_ns, stamp)
+
+
+@unittest.skipUnless(importlib.util.find_spec("ray"), "ray is not installed (optional)")
+class TestRayBackend(unittest.TestCase):
+    def test_local_ray_instance_runs_the_episode(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            summary = campaign.run_campaign(
+                base=dataclasses.replace(_base(), duration=SHORT), config=CampaignConfig(),
+                out_dir=tmp, episodes=1, first_seed=5, workers=1, backend="ray")
+            rows = campaign_report.load_table(Path(tmp) / "campaign.csv")
+            self.assertEqual([(r["seed"], r["status"]) for r in rows], [(5, "ok")])
+            np.testing.assert_allclose(rows[0]["sim_time_s"], SHORT, atol=0.02)
+            self.assertEqual(summary["targets"]["no_crash"]["value"], 0)
+
+
+if __name__ == "__main__":
+    unittest.main()
