@@ -377,14 +377,34 @@ class MarkerTrunkEstimator:
 
     def estimate_from_detections(self, found: dict, X_WS: RigidTransform
                                  ) -> TrunkEstimate | None:
-        """`estimate` after `detect`: markers (id -> corners) to the trunk, or None."""
-        if not found:
-            return None
-        starts, points_Ht, uv, used, weights, best = [], [], [], [], [], []
+        """`estimate` after `detect`: markers (id -> corners) to the trunk, or None.
+
+        If the joint fit misses the reprojection gate, the marker that fits
+        worst (occluded, or badly refined) is dropped and the rest refitted.
+        """
+        markers = {}
         for marker_id, corners in found.items():
             candidates = self.marker_candidates(marker_id, corners, X_WS)
-            if not candidates:
-                continue
+            if candidates:
+                markers[marker_id] = (corners, candidates)
+        while markers:
+            estimate, per_marker_rms = self._fit_markers(markers, X_WS)
+            if estimate is not None or len(markers) == 1 or per_marker_rms is None:
+                return estimate
+            worst = max(per_marker_rms, key=per_marker_rms.get)
+            logger.debug("ArucoHumanEstimator: dropping marker %d (RMS %.2f px)", worst,
+                         per_marker_rms[worst])
+            del markers[worst]
+        return None
+
+    def _fit_markers(self, markers: dict, X_WS: RigidTransform):
+        """The joint fit on `markers` (id -> (corners, IPPE candidates)).
+
+        Returns:
+            (TrunkEstimate or None, {id: RMS px at the fit} or None).
+        """
+        starts, points_Ht, uv, used, weights, best = [], [], [], [], [], []
+        for marker_id, (corners, candidates) in markers.items():
             row = self.table[marker_id]
             used.append(marker_id)
             points_Ht.append(row.X_HtM.multiply(marker_corners_M(row.size).T).T)
@@ -392,8 +412,6 @@ class MarkerTrunkEstimator:
             starts += [np.concatenate([c[0], [c[1]]]) for c in candidates]
             best.append(candidates[0])
             weights.append(abs(cv2.contourArea(corners.astype(np.float32))))
-        if not used:
-            return None
         if len(best) > 1:
             w = np.array(weights) / np.sum(weights)
             p0 = np.sum([wi * c[0] for wi, c in zip(w, best)], axis=0)
@@ -407,23 +425,27 @@ class MarkerTrunkEstimator:
             if all(np.linalg.norm(start[:3] - d[:3]) > 0.01
                    or abs(wrap_angle(start[3] - d[3])) > math.radians(1.0) for d in distinct):
                 distinct.append(start)
-        starts = distinct
         fits = [fit_trunk(self.K, X_WS, points_Ht, uv, start, self.config.fit_iterations)
-                for start in starts]
+                for start in distinct]
         theta, rms, cov = self._resolve_ambiguity(fits, len(uv))
+        if not np.all(np.isfinite(theta)):
+            return None, None
+        r, _ = trunk_reprojection(theta, self.K, X_WS.inverse(), points_Ht, uv)
+        per_marker_rms = None if r is None else {
+            marker_id: float(np.sqrt(np.mean(r.reshape(-1, 8)[i] ** 2) * 2))
+            for i, marker_id in enumerate(used)}
         alternative = self._alternative(fits, theta, rms, len(uv))
         distance = np.linalg.norm(theta[:3] - X_WS.translation())
-        if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(cov))
-                and rms <= self.config.max_reprojection_rms_px
+        if not (np.all(np.isfinite(cov)) and rms <= self.config.max_reprojection_rms_px
                 and distance <= self.config.max_distance_m):
-            return None
+            return None, per_marker_rms
         # A frontal, far marker leaves ψ nearly unobservable (its image
         # changes with cos ψ): the fit's σ_ψ says so, and the filter uses it.
         return TrunkEstimate(
             p_WHt=theta[:3].copy(), psi=float(wrap_angle(theta[3])), n_markers=len(used),
             rms_px=rms, sigma_position=float(np.sqrt(np.max(np.diag(cov)[:3]))),
             sigma_yaw=float(np.sqrt(cov[3, 3])), ids=used,
-            corners=list(uv.reshape(-1, 4, 2)), alternative=alternative)
+            corners=list(uv.reshape(-1, 4, 2)), alternative=alternative), per_marker_rms
 
     def _alternative(self, fits: list, theta: np.ndarray, rms: float, n_points: int):
         """The best fit whose ψ differs from θ's by ≥ 5° and that is within

@@ -156,6 +156,24 @@ class TestArucoEstimator(unittest.TestCase):
                 self.assertLessEqual(e_p, 0.03)
                 self.assertLessEqual(e_psi, 3.0)
 
+    def test_badly_fitting_marker_is_dropped(self):
+        # 2 m, turned 30°, anti-aliased: the side (head) marker's corners miss
+        # the joint fit by ~1.8 px RMS; without it the chest marker alone
+        # gives the measurement (before: no measurement at all).
+        scene = Scene(CameraConfig(supersample=2))
+        x_r = hover_state(scene.params, p_WB=(0.5, -1.0, 1.6), yaw=0.3)
+        x_h = human_in_front(x_r, scene.params, 2.0, np.radians(-30.0), lateral=-0.1)
+        scene.pose(x_r, x_h)
+        gray = rgba_to_gray(scene.image())
+        pipeline = scene.dut.pipeline
+        found = pipeline.detect(gray)
+        self.assertEqual(sorted(found), [0, 2])
+        estimate = pipeline.estimate(gray, scene.dut.X_WS(x_r))
+        self.assertIsNotNone(estimate)
+        self.assertEqual(estimate.ids, [0])
+        np.testing.assert_allclose(estimate.p_WHt, x_h[:3], atol=0.02)
+        self.assertLess(abs(wrap_angle(estimate.psi - x_h[3])), np.radians(3.0))
+
     def test_uses_the_estimated_robot_pose(self):
         # The estimate is 5 cm off along y_W: so is the measurement (camera ->
         # world goes through the ESTIMATED pose).
