@@ -247,6 +247,9 @@ class RobotEstimator(LeafSystem):
     def get_covariance_output_port(self):
         return self._covariance_port
 
+    def get_initialized_output_port(self):
+        return self._initialized_port
+
     def _update(self, context, discrete_state):
         cfg, s = self._config, self._s
         t = context.get_time()
