@@ -6,12 +6,15 @@ Three layers:
   analytic Jacobians from `ocp_terms` and `human_arm`): the least-squares
   residuals of (23a), the state constraints (23g)–(23i) plus the barrier
   domains, and the RK4 shooting map (23c).
-- Two solvers, both through `MathematicalProgram`:
+- Solvers, all through `MathematicalProgram`:
   `RtiSolver`, the default in the closed loop: one Gauss–Newton SQP step per
   control sample (real-time iteration), as a *condensed* QP over the N·n
-  inputs only, built once and updated each step, solved by Drake's Clarabel
-  or OSQP; and `IpoptOcpSolver`, the full nonlinear multiple-shooting problem
-  solved by `IpoptSolver` (cold starts and reference solutions).
+  inputs only, built once and updated each step, solved by Drake's OSQP
+  (default) or Clarabel; and two full nonlinear solves by `IpoptSolver` (cold
+  starts and reference solutions): `IpoptSingleShootingSolver` (default,
+  preconditioned, converges in tens of iterations) and `IpoptOcpSolver`
+  (multiple shooting, the dynamics one vector constraint; L-BFGS stalls on it,
+  see the single-shooting docstring).
 - `Nmpc`, the LeafSystem that runs one of them periodically.
 
 The OCP (what both solvers solve)
@@ -44,8 +47,13 @@ y_v = 1 − cβ (22c). References of y_s, y_e, y_v are 0 (III-E).
 
 Additions to the paper, documented here: the barrier domain constraints
 above (the paper's cost alone cannot keep a solver's iterates inside
-d_hr > d_g), and the FoV written as four linear inequalities in S_p_Ht
-(`ocp_terms.fov_constraints`).
+d_hr > d_g), the FoV written as four linear inequalities in S_p_Ht
+(`ocp_terms.fov_constraints`) and tightened by `NmpcConfig.fov_margin`, and
+small relative-velocity weights in the REACH-like phases (see
+`default_phase_weights`). The motion task's Ht_ω_B is what (8b) computes:
+the relative angular velocity expressed in B (`ocp_terms.trunk_relative_velocity`).
+The model keeps the object's weight at its mount in every phase (the
+TRANSFER phase's release is a disturbance the feedback absorbs).
 """
 
 import dataclasses
@@ -56,7 +64,7 @@ import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import (ClarabelSolver, IpoptSolver, MathematicalProgram,
                              OsqpSolver, SolverOptions)
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from handover import human_arm
 from handover import ocp_terms as ot
@@ -318,6 +326,7 @@ class OcpEvaluator:
         self.normalize = True
         self._geometry_key = None
         self._geometry_value = None
+        self._frames = {}  # side -> (p_HtHs, R_HtHs)
 
     # ---- weights and sides ---------------------------------------------------
 
@@ -329,10 +338,15 @@ class OcpEvaluator:
         position at x0 when the configuration says "auto" (fixed per solve)."""
         side = self.side
         if side is None:
-            p_HtB = ot.trunk_relative_pose(x0)[0]
-            side = human_arm.receiving_side(self.config.body, p_HtB)
-        return (human_arm.p_HtHs(side, self.config.body),
-                human_arm.rotation_HtHs(side))
+            body = self.config.body
+            p_HtB = (ot.trunk_relative_pose(x0)[0] if body.receiving_arm == "auto"
+                     else None)
+            side = human_arm.receiving_side(body, p_HtB)
+        frame = self._frames.get(side)
+        if frame is None:
+            frame = self._frames[side] = (human_arm.p_HtHs(side, self.config.body),
+                                          human_arm.rotation_HtHs(side))
+        return frame
 
     # ---- model ---------------------------------------------------------------
 
@@ -586,8 +600,10 @@ class RtiSolver:
     (A, lb, ub), and gives the shifted previous inputs as the initial guess
     (OSQP warm-starts from it; Clarabel, an interior-point method, ignores it).
 
-    Infeasible QP (a linearized state constraint cannot be met, e.g. the
-    measurement is already outside the FoV): the QP is solved again with each
+    When OSQP fails (its ADMM stalls at max_iter on some ill-conditioned
+    steps, or the QP is infeasible) the same QP goes to Clarabel. Infeasible
+    QP (a linearized state constraint cannot be met, e.g. the measurement is
+    already outside the FoV): the QP is solved again by Clarabel with each
     state-constraint row relaxed to its value at Δu = 0, which is then
     feasible by construction; the result says `relaxed`.
 
@@ -620,7 +636,7 @@ class RtiSolver:
         if cfg.qp_solver == "osqp":
             self.solver = OsqpSolver()
             sid = self.solver.solver_id()
-            for k, v in (("eps_abs", tol), ("eps_rel", tol), ("max_iter", 4000), ("polishing", 0),
+            for k, v in (("eps_abs", tol), ("eps_rel", tol), ("max_iter", 1000), ("polishing", 0),
                          ("verbose", 0), ("adaptive_rho_interval", 25)):
                 self.options.SetOption(sid, k, v)
         self.fallback_solver = ClarabelSolver()
@@ -676,6 +692,10 @@ class RtiSolver:
                             axis=1).reshape(-1)
         offset = v0 - A_all @ u_bar  # row value = offset + A_all U
         result = self._solve_qp(A_all, lb - offset, ub - offset, u_bar)
+        if result is None and self.solver is not self.fallback_solver:
+            # OSQP's ADMM can stall on ill-conditioned steps (max_iter): the
+            # interior-point Clarabel solves the same QP.
+            result = self._solve_qp(A_all, lb - offset, ub - offset, u_bar, fallback=True)
         relaxed = result is None
         if relaxed:
             # Relax each row to what Δu = 0 achieves, which is then feasible,

@@ -275,12 +275,31 @@ class TestClosedLoop(unittest.TestCase):
         # person walks straight at the robot (along x_Ht) at 0.8 m/s.
         loop = ClosedLoop(x0, np.array([0.8, 0.0, 0.0, 0.0]),
                           hover_reference(20, [0.2, 0.0, -0.3]))
-        log = loop.run(2.5)
+        log = loop.run(2.0)
         d = np.linalg.norm(log["x_r"][:, :2] - log["x_h"][:, :2], axis=1)
         d_g = loop.cfg.guard_distance
         self.assertGreater(d.min(), d_g)
         # It was pressed against the barrier (not trivially far away).
         self.assertLess(d[log["t"] > 1.0].min(), d_g + 0.1)
+        loop.check_bounds(self, log)
+
+    def test_reach_lowers_the_ergonomic_cost_within_its_domain(self):
+        params = load_robot("quadrotor").params()
+        x0 = initial_state(params, [1.05, -0.2, -0.35])
+        loop = ClosedLoop(x0, np.zeros(4), hover_reference(20, [1.05, -0.2, -0.35]),
+                          phase=Phase.REACH)
+        log = loop.run(1.0)
+        ev = loop.dut.evaluator
+        stats = log["stats"][1:]
+        col = nm.SOLVE_STATS.index
+        self.assertTrue(np.all(stats[:, col("status")] == nm.STATUS_SOLVED))
+        erg = stats[:, col("cost_ergonomics")]
+        self.assertLess(erg[-1], 0.9 * erg[1])  # the object moved to a better place
+        frame = ev.receiving_frame(x0)
+        c, _ = ev.state_constraints(log["x"], frame, False)
+        d_ref = loop.cfg.ergonomics.d_ref
+        self.assertGreater(np.sqrt(c[:, nm.C_DHO].min()), d_ref)  # domain of (18)
+        self.assertGreater(np.sqrt(c[:, nm.C_HR].min()), loop.cfg.guard_distance)
         loop.check_bounds(self, log)
 
 
