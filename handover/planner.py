@@ -30,8 +30,9 @@ class Planner(LeafSystem):
 
     The plan is a `MotionPlan` in F_Ht (motion_plan.py). It is made
 
-    - on entering APPROACH (and at the start): from the robot's current
-      relative position and velocity round the navigation circle to the front;
+    - on entering APPROACH (and at the start, unless the run starts in
+      SEARCH): from the robot's current relative position and velocity (capped
+      at the cruise speed) round the navigation circle to the front;
     - on entering RETREAT: straight back out to `retreat_distance`;
     - during APPROACH, again when the robot is farther than `replan_distance`
       from the reference point of now. Because the plan is relative, the
@@ -105,24 +106,34 @@ class Planner(LeafSystem):
         p_HtB, v_HtB = self._relative(context)
         new = dataclasses.replace(s, phase=phase)
         entered = phase != s.phase
-        if s.plan is None or (entered and phase == Phase.APPROACH):
-            new.plan = MotionPlan(approach_waypoints(p_HtB, self._config), t,
-                                  self._config.cruise_speed, v_start=v_HtB)
-        elif entered and phase == Phase.RETREAT:
-            new.plan = MotionPlan(retreat_waypoints(p_HtB, self._config), t,
-                                  self._config.cruise_speed, v_start=v_HtB)
-        elif entered and phase == Phase.SEARCH:
+        if phase == Phase.SEARCH and (entered or s.plan is None):
             new.plan = MotionPlan(p_HtB[None, :], t, self._config.cruise_speed)
+        elif s.plan is None or (entered and phase == Phase.APPROACH):
+            new.plan = self._plan(approach_waypoints(p_HtB, self._config), t, v_HtB)
+        elif entered and phase == Phase.RETREAT:
+            new.plan = self._plan(retreat_waypoints(p_HtB, self._config), t, v_HtB)
         elif phase == Phase.APPROACH:
             p_ref, _ = s.plan.position_velocity([t])
             if np.linalg.norm(p_ref[0] - p_HtB) > self._config.replan_distance:
                 logger.info("t = %.2f s: robot %.2f m off the reference, replanning",
                             t, np.linalg.norm(p_ref[0] - p_HtB))
-                new.plan = MotionPlan(approach_waypoints(p_HtB, self._config), t,
-                                      self._config.cruise_speed, v_start=v_HtB)
+                new.plan = self._plan(approach_waypoints(p_HtB, self._config), t, v_HtB)
                 new.replans = s.replans + 1
         state.get_mutable_abstract_state(self._state_index).set_value(new)
         return EventStatus.Succeeded()
+
+    def _plan(self, waypoints: np.ndarray, t: float, v_HtB: np.ndarray) -> MotionPlan:
+        """A plan from the robot's relative position and velocity.
+
+        The start velocity keeps the reference continuous with the robot's
+        motion, but only up to the cruise speed: a cubic spline that starts
+        faster than it cruises overshoots its first leg (a robot thrown off
+        its path would be sent farther off).
+        """
+        speed = float(np.linalg.norm(v_HtB))
+        cap = self._config.cruise_speed
+        v_start = v_HtB if speed <= cap else v_HtB * (cap / speed)
+        return MotionPlan(waypoints, t, cap, v_start=v_start)
 
     def _calc_reference(self, context, output: BasicVector):
         s = context.get_abstract_state(self._state_index).get_value()

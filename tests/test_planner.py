@@ -86,3 +86,21 @@ class TestPlanner(unittest.TestCase):
         self.assertEqual(dut.replans(dut_context), 1)
         y = dut.get_output_port().Eval(dut_context).reshape(N + 1, YM_SIZE)
         np.testing.assert_allclose(y[0, 0:3], [3.0, 0.0, -0.3], atol=5e-3)
+
+    def test_search_holds_and_fast_starts_are_capped(self):
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        diagram, dut, context = self.make(_robot_state([-3.0, 0.0, 1.1], 0.0), x_h,
+                                          phase=Phase.SEARCH)
+        y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).reshape(N + 1,
+                                                                                 YM_SIZE)
+        np.testing.assert_allclose(y[:, 0:3], np.tile([-3.0, 0.0, -0.3], (N + 1, 1)),
+                                   atol=1e-12)
+        np.testing.assert_allclose(y[:, 7:10], 0.0)
+        # A robot moving away at 4 m/s: the new plan starts at the cruise speed.
+        x_r = _robot_state([-3.0, 0.0, 1.1], 0.0)
+        x_r[7:10] = [-4.0, 0.0, 0.0]
+        diagram, dut, context = self.make(x_r, x_h)
+        y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).reshape(N + 1,
+                                                                                 YM_SIZE)
+        np.testing.assert_allclose(np.linalg.norm(y[0, 7:10]), PlannerConfig().cruise_speed,
+                                   rtol=1e-9)
