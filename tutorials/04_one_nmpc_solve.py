@@ -38,6 +38,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from handover import human_arm  # noqa: E402
 from handover import nmpc as nm  # noqa: E402
 from handover import ocp_terms as ot  # noqa: E402
 from handover.camera import CameraConfig, fov_angles  # noqa: E402
@@ -239,13 +240,22 @@ for label, cfg in (("ergonomics on", config), ("ergonomics off", no_erg)):
     res, ev_r, p_r = solve(cfg, Phase.REACH, x0=x0_front, reference=hold)
     frame = ev_r.receiving_frame(x0_front)
     p_HsO = ot.object_in_shoulder(res.X, params.p_BO, *frame)[0]
-    tau = nm.human_arm.torques_at_object(p_HsO, params.object_mass, arm, config.ergonomics)[0]
+    tau = human_arm.torques_at_object(p_HsO, params.object_mass, arm, config.ergonomics)[0]
     print(f"{label:>15}: object at the last node p_HsO = {p_HsO[-1]}, "
           f"Σ|τ_h| {np.abs(tau[0]).sum():.2f} -> {np.abs(tau[-1]).sum():.2f} N m")
 
 # %% [markdown]
-# **Try:** `solver="ipopt"` in the closed loop runs `IpoptSingleShootingSolver`
-# (Drake's `IpoptSolver`) on the same OCP; on this state
-# `nm.IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))`
-# reaches the same cost as the converged RTI (tests/test_nmpc.py checks it),
-# in seconds rather than milliseconds.
+# ## Cross-check with IPOPT
+#
+# The same OCP solved by Drake's `IpoptSolver` (`IpoptSingleShootingSolver`:
+# the inputs as decision variables, the states simulated, analytic
+# gradients); `NmpcConfig(solver="ipopt")` would use it in the closed loop.
+# It reaches the cost of the converged RTI, in seconds instead of a few tens
+# of milliseconds per RTI step (skipped in short mode).
+
+# %%
+if not SHORT:
+    t0 = time.perf_counter()
+    ipopt = nm.IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+    print(f"IPOPT: {ipopt.status}, cost {ipopt.cost:.5f} (RTI {result.cost:.5f}), "
+          f"{time.perf_counter() - t0:.1f} s wall")

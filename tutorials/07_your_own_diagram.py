@@ -20,7 +20,6 @@
 #    d_hr of eq. (11) and keeps its minimum.
 
 # %%
-import dataclasses
 import os
 from pathlib import Path
 
