@@ -162,6 +162,23 @@ class TestSolversAgree(unittest.TestCase):
         for name, v in ev.violations(X, U, p).items():
             self.assertLess(v, 1e-5, name)
 
+    def test_multiple_shooting_ipopt_matches_single_shooting(self):
+        # Short horizon: Drake's IPOPT (L-BFGS) converges on the multiple-
+        # shooting problem there; at N = 20 it stalls (IpoptSingleShootingSolver).
+        params = load_robot("quadrotor").params()
+        cfg = nm.NmpcConfig(horizon_steps=4, horizon_time=0.2, ipopt_max_iter=400)
+        ev = nm.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
+        u_h = np.array([0.3, 0.0, 0.0, 0.0])
+        p = nm.OcpParameters(x0, u_h, hover_reference(4), Phase.APPROACH)
+        ms = nm.IpoptOcpSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+        ss = nm.IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+        self.assertTrue(ms.success, ms.status)
+        self.assertTrue(ss.success, ss.status)
+        np.testing.assert_allclose(ms.cost, ss.cost, rtol=1e-4)
+        np.testing.assert_allclose(ms.X[0], x0)  # (23b)
+        np.testing.assert_allclose(ev.simulate(x0, ms.U, u_h), ms.X, atol=1e-6)  # (23c)
+
 
 class ClosedLoop:
     """GtmrPlant + HumanWalker + Nmpc with a constant trunk-frame reference."""
