@@ -199,6 +199,15 @@ plt.close(fig)
 print("wrote", OUT / "log_fields.png")
 
 # %% [markdown]
+# **Reading it.** The run starts in SEARCH (the person not yet seen) and
+# switches to APPROACH once the filter has them. In the first few tenths of
+# a second the trunk estimate can be far off: at this writing the camera's
+# first frame (t = 0) is read with the robot estimator's pose before its
+# first mocap sample, and the human filter takes ~0.3 s to discard that start
+# (it logs a restart); from then on it follows the truth within a few cm.
+# `rmse_human_position_m` of a short run is dominated by that start.
+
+# %% [markdown]
 # ## figures/
 #
 # `fig2_diagram.dot` (and `.svg` when Graphviz is installed) — the Diagram;
