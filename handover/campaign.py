@@ -41,7 +41,6 @@ import math
 import multiprocessing
 import os
 import shlex
-import sys
 import time
 import traceback
 from pathlib import Path
@@ -50,7 +49,6 @@ import numpy as np
 
 from handover.config import ConfigError, load_config, require
 from handover.human_walker import HumanMotionSegment, HumanScript, HumanWaypoint
-from handover.robots import RobotConfig
 from handover.scenarios import LoadScenario, RobotStartConfig, Scenario
 
 logger = logging.getLogger(__name__)
@@ -373,13 +371,14 @@ def episode_scenario(base: Scenario, config: CampaignConfig, seed: int, *,
     require(isinstance(seed, (int, np.integer)) and seed >= 0, "seed", seed,
             "an integer >= 0")
     rng = np.random.default_rng((CAMPAIGN_STREAM, int(seed)))
+    base = copy.deepcopy(base)  # the episode shares no mutable part with the caller's
     p_HtB = config.robot_start.sample(rng)
     body = dataclasses.replace(base.human.body, height_m=_uniform(rng, config.human_height_m),
                                mass_kg=_uniform(rng, config.human_mass_kg))
     object_mass = _uniform(rng, config.object_mass_kg)
     script = config.human_motion.sample(rng, base.human_motion.initial_position)
     scenario = dataclasses.replace(
-        copy.deepcopy(base),
+        base,
         random_seed=int(seed) if config.randomize_noise_seed else base.random_seed,
         robot=dataclasses.replace(base.robot, object_mass=object_mass),
         robot_start=dataclasses.replace(base.robot_start,
@@ -536,8 +535,9 @@ def _pool_pass(tasks: list[dict], workers: int, on_result) -> tuple[list, list]:
     queue = list(tasks)
     inflight = {}
     suspects = []
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                initializer=_worker_init) as pool:
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                  initializer=_worker_init)
+    try:
         while queue or inflight:
             while queue and len(inflight) < workers and not suspects:
                 task = queue.pop(0)
@@ -559,6 +559,8 @@ def _pool_pass(tasks: list[dict], workers: int, on_result) -> tuple[list, list]:
                         suspects.append(task)
                 inflight.clear()
                 break
+    finally:  # on an interrupt too: what has not started is not started
+        pool.shutdown(wait=True, cancel_futures=True)
     return suspects, queue
 
 
@@ -578,7 +580,9 @@ def run_local(tasks: list[dict], workers: int, on_result) -> None:
                 logger.error("episode %s/%s seed %d: its worker process died",
                              t["family"], t["variant"], t["seed"])
                 on_result(_crashed(t, "the worker process died (a crash in native code "
-                                      "or os._exit); rerun it alone to see why"))
+                                      "or os._exit; rerun it alone to see why; a script "
+                                      "calling campaign.main needs an `if __name__ == "
+                                      "'__main__':` guard, as 'spawn' imports it again)"))
 
 
 def import_ray():

@@ -249,6 +249,34 @@ def _plot_distribution(rows_by_arm: dict, key: str, title: str, unit: str, path:
     return True
 
 
+def _plot_paired(rows: list[dict], family: str, variant: str, key: str, title: str,
+                 unit: str, path: Path) -> bool:
+    """Variant against baseline, one point per seed both completed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    base = {r["seed"]: r.get(key) for r in rows if r["family"] == family
+            and r["variant"] == "baseline" and r.get("status") == "ok"}
+    pairs = [(base[r["seed"]], r.get(key)) for r in rows if r["family"] == family
+             and r["variant"] == variant and r.get("status") == "ok" and r["seed"] in base]
+    pairs = np.array([(a, b) for a, b in pairs if isinstance(a, (int, float))
+                      and isinstance(b, (int, float))], dtype=float).reshape(-1, 2)
+    if len(pairs) == 0:
+        return False
+    fig, ax = plt.subplots(figsize=(3.8, 3.6))
+    ax.scatter(pairs[:, 0], pairs[:, 1], s=14)
+    lo, hi = float(np.min(pairs)), float(np.max(pairs))
+    ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+    label = f"{title} [{unit}]" if unit else title
+    ax.set_xlabel(f"baseline: {label}", fontsize=8)
+    ax.set_ylabel(f"{variant}: {label}", fontsize=8)
+    ax.set_title(f"{family}, same seeds (n={len(pairs)})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
 def _fmt(v) -> str:
     if v is None:
         return "–"
@@ -306,6 +334,13 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
         if _plot_distribution(by_arm, key, title, unit, out_dir / name,
                               guard if key == "min_planar_distance_m" else None):
             images.append((title, name))
+    for a in ablations:
+        for key in ("min_planar_distance_m", "sum_abs_tau_at_transfer_Nm"):
+            name = f"plots/paired_{a['family']}_{a['variant']}_{key}.png"
+            title, unit = DISTRIBUTIONS[key]
+            if _plot_paired(rows, a["family"], a["variant"], key, title, unit,
+                            out_dir / name):
+                images.append((f"{a['family']}: {a['variant']} vs baseline, {title}", name))
 
     parts = ["<!doctype html><html><head><meta charset='utf-8'><title>handover campaign"
              "</title><style>body{font-family:sans-serif;max-width:1100px;margin:auto}"

@@ -175,6 +175,10 @@ class TestEpisodeScenario(unittest.TestCase):
             scenario, name = run_module.load_from_args(parser.parse_args(cmd[2:]))
             self.assertEqual(name, "episode_0004")
             self.assertEqual(scenario, dut)
+            # The file's one scenario is also the default of `handover run`.
+            scenario, _ = run_module.load_from_args(parser.parse_args(
+                ["--scenario_file", str(f)]))
+            self.assertEqual(scenario, dut)
 
     def test_parameters_read_back(self):
         s = episode_scenario(self.base, self.config, 8)
@@ -183,6 +187,41 @@ class TestEpisodeScenario(unittest.TestCase):
         np.testing.assert_allclose(dut["start_distance_m"], math.hypot(p[0], p[1]))
         np.testing.assert_allclose(dut["human_height_m"], s.human.body.height_m)
         self.assertEqual(dut["noise_seed"], 8)
+
+
+class TestPlan(unittest.TestCase):
+    def test_arms_folders_and_resume_rules(self):
+        base = dataclasses.replace(_base(), duration=SHORT)
+        with tempfile.TemporaryDirectory() as tmp:
+            dut = campaign.plan_episodes(base, CampaignConfig(), Path(tmp), [3, 4],
+                                         families=["default", "walk_off"],
+                                         ablations=["prediction"], inject={4: "raise"})
+            self.assertEqual([(e.family, e.variant, e.seed) for e in dut], [
+                (f, v, s) for f in ("default", "walk_off")
+                for v in ("baseline", "no_prediction") for s in (3, 4)])
+            ep = dut[0]
+            self.assertEqual(ep.out_dir, Path(tmp) / "default/baseline/episode_0003")
+            # The injected seed's file holds the invalid field; its parameters
+            # are those of the valid draw.
+            with self.assertRaisesRegex(ConfigError, "duration"):
+                LoadScenario(data=dut[1].scenario_yaml, scenario_name="episode_0004")
+            self.assertEqual(dut[1].params["duration_s"], SHORT)
+            with self.assertRaisesRegex(ConfigError, "ablation"):
+                campaign.plan_episodes(base, CampaignConfig(), Path(tmp), [3],
+                                       ablations=["nope"])
+            # Resume rules: done = a result and the same scenario file.
+            ep.out_dir.mkdir(parents=True)
+            self.assertFalse(campaign._is_done(ep, retry_failed=False))
+            (ep.out_dir / "scenario.yaml").write_text(ep.scenario_yaml)
+            (ep.out_dir / "result.json").write_text(json.dumps({"status": "failed"}))
+            self.assertTrue(campaign._is_done(ep, retry_failed=False))
+            self.assertFalse(campaign._is_done(ep, retry_failed=True))
+            (ep.out_dir / "result.json").write_text(json.dumps({"status": "ok"}))
+            self.assertFalse(campaign._is_done(ep, retry_failed=False))  # no metrics.json
+            (ep.out_dir / "metrics.json").write_text("{}")
+            self.assertTrue(campaign._is_done(ep, retry_failed=False))
+            (ep.out_dir / "scenario.yaml").write_text(dut[2].scenario_yaml)  # changed
+            self.assertFalse(campaign._is_done(ep, retry_failed=False))
 
 
 class TestWilson(unittest.TestCase):
@@ -250,6 +289,8 @@ class TestReport(unittest.TestCase):
                 self.assertIn(src, page)
                 self.assertEqual((Path(tmp) / src).read_bytes()[:4], b"\x89PNG")
             self.assertIn("plots/min_planar_distance_m.png", dut["images"])
+            self.assertIn("plots/paired_default_no_prediction_min_planar_distance_m.png",
+                          dut["images"])
 
 
 class TestRealCampaign(unittest.TestCase):
