@@ -94,6 +94,12 @@ class HumanFilterConfig:
     #: Restart from the next measurement when none was accepted for this
     #: long (s): the prediction is then worthless.
     reset_after_s: float = 3.0
+    #: Coasting: once no measurement was accepted for this long (s), the
+    #: velocity estimate decays with time constant `coast_velocity_tau_s`, so a
+    #: person lost from view is predicted to stop (within v τ) rather than to
+    #: walk on forever at the last velocity.
+    coast_after_s: float = 0.5
+    coast_velocity_tau_s: float = 1.0
     #: Restart from the next measurement after this many consecutive gated
     #: measurements: the measurements agree with each other, not the filter.
     reset_after_rejections: int = 15
@@ -102,7 +108,7 @@ class HumanFilterConfig:
         for name in ("rate_hz", "accel_psd_xy", "accel_psd_z", "yaw_accel_psd",
                      "sigma_position", "sigma_yaw", "gate_chi2",
                      "initial_sigma_velocity", "initial_sigma_yaw_rate",
-                     "reset_after_s"):
+                     "reset_after_s", "coast_after_s", "coast_velocity_tau_s"):
             value = getattr(self, name)
             require(math.isfinite(value) and value > 0, name, value,
                     "a finite number > 0")
@@ -336,7 +342,10 @@ class HumanFilter(LeafSystem):
                                  "(NIS %.1f > %.1f)", t, nis, cfg.gate_chi2)
             book.t_state = t_meas
         if book.initialized:
-            x, P = kf_predict(x, P, t - book.t_state, cfg)
+            dt = t - book.t_state
+            x, P = kf_predict(x, P, dt, cfg)
+            if t - book.t_last_accepted > cfg.coast_after_s:
+                x[4:8] *= math.exp(-dt / cfg.coast_velocity_tau_s)
         book.t_state = t
         s[_X] = x
         s[_P] = P.ravel()

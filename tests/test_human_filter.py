@@ -250,5 +250,30 @@ class TestHumanFilter(unittest.TestCase):
                                    atol=1e-2)
 
 
+    def test_coasting_stops_a_lost_person(self):
+        # Walking at 1 m/s along x, then unseen for 5 s: the prediction goes on
+        # for coast_after_s, then slows with tau, so it stops within v (c + tau)
+        # of the last sighting instead of 5 m farther.
+        cfg = HumanFilterConfig(coast_after_s=0.5, coast_velocity_tau_s=1.0)
+        dut = HumanFilter(cfg)
+        context = dut.CreateDefaultContext()
+        simulator = Simulator(dut, context)
+        m = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
+        t_lost = 2.0
+        for k in range(int(7 * RATE_HZ)):
+            tk = k / RATE_HZ
+            m.time = tk
+            m.valid = 1.0 if tk < t_lost else 0.0
+            m[:4] = [min(tk, t_lost), 0.0, 1.4, 0.0]
+            dut.get_measurement_input_port().FixValue(context, m[:])
+            simulator.AdvanceTo((k + 0.5) / RATE_HZ)
+        x_h = dut.get_x_h_output_port().Eval(context)
+        u_h = dut.get_u_h_output_port().Eval(context)
+        travelled = x_h[0] - t_lost
+        self.assertLess(travelled, 1.0 * (cfg.coast_after_s + cfg.coast_velocity_tau_s) + 0.1)
+        self.assertGreater(travelled, 1.0 * cfg.coast_after_s - 0.1)
+        self.assertLess(np.linalg.norm(u_h[:3]), 0.02)
+
+
 if __name__ == "__main__":
     unittest.main()
