@@ -241,8 +241,14 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
 
 
 def SetInitialStates(handover: HandoverDiagram, context) -> None:
-    """Puts the robot and the person where the scenario starts them."""
+    """Puts the robot and the person where the scenario starts them, and starts
+    the robot's estimator at the robot's state."""
     gtmr = handover.system("gtmr")
     gtmr.GetMyMutableContextFromRoot(context).SetContinuousState(handover.x_r0)
     human = handover.system("human")
     human.GetMyMutableContextFromRoot(context).SetContinuousState(handover.x_h0)
+    # The robot knows where it starts (it was on mocap before the run began);
+    # the person it has still to find (the filter starts empty: SEARCH).
+    estimator = handover.system("robot_estimator")
+    estimator.SetInitialEstimate(estimator.GetMyMutableContextFromRoot(context),
+                                 handover.x_r0, context.get_time())

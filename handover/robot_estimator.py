@@ -250,6 +250,27 @@ class RobotEstimator(LeafSystem):
     def get_initialized_output_port(self):
         return self._initialized_port
 
+    def SetInitialEstimate(self, context, x_r: np.ndarray, t: float = 0.0) -> None:
+        """Starts the filter at a known state (the robot was on mocap before
+        the run began), so consumers never read the uninitialized origin.
+
+        The covariance is the mocap's for pose, `initial_sigma_velocity` for
+        velocity; the next samples update it as usual.
+        """
+        cfg, s = self._config, self._s
+        x_r = np.asarray(x_r, dtype=float)
+        x = np.array(context.get_discrete_state(self._index).get_value())
+        x[s["p"]], x[s["v"]] = x_r[P_WB], x_r[V_WB]
+        x[s["q"]] = x_r[Q_WB] / np.linalg.norm(x_r[Q_WB])
+        x[s["w"]] = x_r[W_BB]
+        x[s["gamma"]] = x_r[gamma_slice(self._n)]
+        x[s["P"]] = np.diag([cfg.mocap_sigma_position**2] * 3
+                            + [cfg.initial_sigma_velocity**2] * 3
+                            + [cfg.mocap_sigma_attitude**2] * 3).ravel()
+        x[s["initialized"]] = 1.0
+        x[s["t_state"]] = t
+        context.SetDiscreteState(self._index, x)
+
     def _update(self, context, discrete_state):
         cfg, s = self._config, self._s
         t = context.get_time()

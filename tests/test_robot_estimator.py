@@ -158,6 +158,17 @@ class TestRobotEstimator(unittest.TestCase):
         np.testing.assert_array_equal(a, b)
         self.assertFalse(np.allclose(a, c))
 
+    def test_set_initial_estimate(self):
+        params = load_robot("quadrotor").params()
+        dut = RobotEstimator(params)
+        context = dut.CreateDefaultContext()
+        self.assertEqual(dut.get_initialized_output_port().Eval(context)[0], 0.0)
+        x_r = hover_state(params, p_WB=(-3.0, 2.0, 1.2), yaw=0.8)
+        dut.SetInitialEstimate(context, x_r)
+        self.assertEqual(dut.get_initialized_output_port().Eval(context)[0], 1.0)
+        np.testing.assert_allclose(dut.get_state_output_port().Eval(context), x_r,
+                                   atol=1e-12)
+
     def test_quat_log(self):
         theta = np.array([0.3, -1.2, 2.0])
         angle = np.linalg.norm(theta)
