@@ -411,7 +411,8 @@ def episode_parameters(scenario: Scenario) -> dict:
         "start_bearing_deg": float(math.degrees(math.atan2(p[1], p[0])) % 360.0),
         "human_height_m": scenario.human.body.height_m,
         "human_mass_kg": scenario.human.body.mass_kg,
-        "object_mass_kg": scenario.robot.resolved().object_mass,
+        "object_mass_kg": scenario.robot.object_mass if scenario.robot.object_mass
+        is not None else scenario.robot.resolved().object_mass,
         "human_initial_yaw_deg": math.degrees(script.initial_yaw),
         "human_waypoints": len(script.waypoints),
         "human_segments": len(script.segments),

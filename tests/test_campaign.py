@@ -346,6 +346,21 @@ class TestRealCampaign(unittest.TestCase):
                 (out / "default/baseline/episode_0000/result.json").stat().st_mtime_ns, stamp)
 
 
+class TestRayOptional(unittest.TestCase):
+    def test_missing_ray_gives_a_clear_error(self):
+        import sys
+        saved = sys.modules.get("ray", "absent")
+        sys.modules["ray"] = None  # `import ray` raises ImportError, as if not installed
+        try:
+            with self.assertRaisesRegex(RuntimeError, r"pip install 'ray>=2.9'"):
+                campaign.import_ray()
+        finally:
+            if saved == "absent":
+                del sys.modules["ray"]
+            else:
+                sys.modules["ray"] = saved
+
+
 @unittest.skipUnless(importlib.util.find_spec("ray"), "ray is not installed (optional)")
 class TestRayBackend(unittest.TestCase):
     def test_local_ray_instance_runs_the_episode(self):
