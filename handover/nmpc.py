@@ -665,7 +665,7 @@ class RtiSolver:
 
         # Cost: r(ΔU) = r0 + M ΔU over all nodes, in U = Ū + ΔU.
         r_y, J_y, _, su = ev.residuals(X_bar, U_bar, p, frame)
-        M = np.einsum("kij,kjz->kiz", J_y, G).reshape(-1, self.nz)
+        M = (J_y @ G).reshape(-1, self.nz)
         r0 = (r_y + np.einsum("kij,kj->ki", J_y, g)).reshape(-1)
         c0 = r0 - M @ u_bar
         Q = 2.0 * (M.T @ M + su * su * np.eye(self.nz))
@@ -678,7 +678,7 @@ class RtiSolver:
         gam = ev.layout.gamma
         lb_c = ev.constraint_lower_bounds(p.phase)
         Gk = G[1:]
-        A_c = np.einsum("kij,kjz->kiz", J_c, Gk)
+        A_c = (J_c @ Gk)
         v_c = c + np.einsum("kij,kj->ki", J_c, g[1:])  # value at ΔU = 0
         A_g = Gk[:, gam, :]
         v_g = X_bar[1:, gam] + g[1:, gam]
@@ -709,7 +709,7 @@ class RtiSolver:
                                time.perf_counter() - t0, relaxed)
         u_new, status, iters = result
         du = u_new - u_bar
-        X = X_bar + g + np.einsum("kiz,z->ki", G, du)
+        X = X_bar + g + G @ du
         U = u_new.reshape(N, n)
         # Cost per task from the Gauss-Newton model of the residuals at the new plan.
         r_new = (r0 + M @ du).reshape(N + 1, NY)
@@ -1004,12 +1004,12 @@ class IpoptSingleShootingSolver:
         _, _, G = ev.condense(p.x0, X, U, p.u_h)
         r_y, J_y, r_u, su = ev.residuals(X, U, p, self._frame)
         value = float(np.sum(r_y ** 2) + np.sum(r_u ** 2))
-        M = np.einsum("kij,kjz->kiz", J_y, G).reshape(-1, self.nz)
+        M = (J_y @ G).reshape(-1, self.nz)
         grad_u = 2.0 * (M.T @ r_y.reshape(-1)) + 2.0 * su * r_u.reshape(-1)
         c, J_c = ev.state_constraints(X[1:], self._frame)
         gam = ev.layout.gamma
         Gk = G[1:]
-        A_c = np.einsum("kij,kjz->kiz", J_c, Gk)
+        A_c = (J_c @ Gk)
         cons = np.concatenate([c, X[1:, gam]], axis=1).reshape(-1)
         J_cons = np.concatenate([A_c, Gk[:, gam, :]], axis=1).reshape(self.rows, -1)
         self._cache_key = key

@@ -83,7 +83,10 @@ def _mT(R: np.ndarray) -> np.ndarray:
 
 
 def _mv(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return np.einsum("...ij,...j->...i", M, v)
+    # matmul, not einsum: BLAS-backed and ~2x faster on these small batches.
+    M = np.asarray(M)
+    v = np.asarray(v)
+    return (M @ v[..., None])[..., 0]
 
 
 # --------------------------------------------------------------------------
