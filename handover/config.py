@@ -41,10 +41,14 @@ def validate_tree(obj: Any, prefix: str = "") -> None:
         return
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
-        items = value if isinstance(value, (list, tuple)) else [value]
-        for i, item in enumerate(items):
-            sub = f"{prefix}{f.name}" + (f"[{i}]" if items is value else "")
-            validate_tree(item, sub + ".")
+        if isinstance(value, dict):
+            items = [(f"{f.name}.{k}", v) for k, v in value.items()]
+        elif isinstance(value, (list, tuple)):
+            items = [(f"{f.name}[{i}]", v) for i, v in enumerate(value)]
+        else:
+            items = [(f.name, value)]
+        for name, item in items:
+            validate_tree(item, f"{prefix}{name}.")
     validate = getattr(obj, "validate", None)
     if callable(validate):
         try:

@@ -11,7 +11,8 @@ import numpy as np
 
 from handover import human_arm, ocp_terms
 from handover.gtmr_model import P_WB, Q_WB, GtmrParams, gamma_slice
-from handover.rotations import quat_multiply, quat_conjugate, wrap_angle
+from handover.motion_plan import YM_P
+from handover.rotations import quat_conjugate, quat_multiply, wrap_angle, yaw_rotation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,7 +35,9 @@ def derived_series(log: dict, ctx: RunContext) -> dict:
     `d_hr` (the planar distance of (11) [m]), `p_HsO` (the object in the
     receiving shoulder frame [m]) and `tau_h` (the receiving arm's joint
     torques to hold the object there, (15) [N m]); `gamma` (the rotor forces
-    [N]) and `p_WO` (the object [m]).
+    [N]), `p_WO` (the object [m]) and `p_W_reference` (node 0 of the
+    planner's reference put in W with the person's ESTIMATED pose, as the
+    NMPC sees it [m]).
     """
     x = np.concatenate([log["x_r_true"], log["x_h_true"]], axis=1)
     p = ctx.params
@@ -47,6 +50,11 @@ def derived_series(log: dict, ctx: RunContext) -> dict:
     tau, _ = human_arm.torques_at_object(p_HsO, p.object_mass, ctx.body.arm(),
                                          ctx.ergonomics)
     out = dict(log)
+    if "reference" in log:
+        p_ref = log["reference"][:, YM_P]
+        x_h_est = log["x_h_est"]
+        out["p_W_reference"] = x_h_est[:, :3] + np.einsum(
+            "kij,kj->ki", yaw_rotation(x_h_est[:, 3]), p_ref)
     out.update(
         c_beta=c_beta, in_fov=np.all(g >= 0.0, axis=1).astype(float), d_hr=np.sqrt(d2),
         p_HsO=p_HsO, tau_h=tau, gamma=log["x_r_true"][:, gamma_slice(p.n)],

@@ -71,6 +71,16 @@ class TestMetrics(unittest.TestCase):
                                    atol=1e-12)
         self.assertTrue(np.all(log["in_fov"] == 1.0))
 
+    def test_reference_in_world(self):
+        raw = self.synthetic_log()
+        T = len(raw["t"])
+        raw["x_h_est"][:, 3] = np.pi / 2  # the person faces +y
+        raw["reference"] = np.zeros((T, 13 * 3))
+        raw["reference"][:, 0:3] = [1.0, 0.0, -0.3]  # 1 m in front, 0.3 m below
+        log = derived_series(raw, self.ctx)
+        expected = raw["x_h_est"][:, :3] + np.array([0.0, 1.0, -0.3])
+        np.testing.assert_allclose(log["p_W_reference"], expected, atol=1e-12)
+
     def test_metrics(self):
         log = derived_series(self.synthetic_log(), self.ctx)
         m = compute_metrics(log, self.ctx, wall_time=4.0)
