@@ -207,6 +207,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
         "nmpc_stats": nmpc.GetOutputPort("solve_stats"),
         "saturation": gtmr.GetOutputPort("rotor_saturation"),
         "reference": planner.GetOutputPort("reference"),
+        "human_filter_status": status,
     }
     recorder = builder.AddNamedSystem("recorder", Recorder(
         {name: port.size() for name, port in channels.items()}, period=0.01))

@@ -107,7 +107,10 @@ def compute_metrics(log: dict, ctx: RunContext, *, wall_time: float | None = Non
     tmap = human_arm.torque_map(arm, p.object_mass, resolution=0.01)
     best = float(np.min(tmap.total[tmap.reachable]))
     x_r_t, x_r_e = log["x_r_true"], log["x_r_est"]
-    x_h_t, x_h_e = log["x_h_true"], log["x_h_est"]
+    # The person's estimate counts from the filter's first measurement on.
+    seen = (log["human_filter_status"][:, 0] > 0.5 if "human_filter_status" in log
+            else np.ones(len(t), dtype=bool))
+    x_h_t, x_h_e = log["x_h_true"][seen], log["x_h_est"][seen]
     sim_time = float(t[-1]) if len(t) else 0.0
     metrics = {
         "success": success,
