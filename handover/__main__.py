@@ -13,6 +13,8 @@ import sys
 SUBCOMMANDS = {
     "demo": ("handover.gtmr_demo", "the main job of `make demo`"),
     "run": ("handover.run", "one handover from a scenario file: replay, log, metrics, figures"),
+    "campaign": ("handover.campaign",
+                 "many randomized handovers in parallel (local pool or Ray), with a report"),
 }
 
 
