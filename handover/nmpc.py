@@ -639,6 +639,7 @@ class RtiSolver:
             for k, v in (("eps_abs", tol), ("eps_rel", tol), ("max_iter", 1000), ("polishing", 0),
                          ("verbose", 0), ("adaptive_rho_interval", 25)):
                 self.options.SetOption(sid, k, v)
+        self.rows_kept = self.n_rows  # after `_necessary_rows`, last step
         self.fallback_solver = ClarabelSolver()
         self.fallback_options = SolverOptions()
         sid = self.fallback_solver.solver_id()
@@ -691,11 +692,24 @@ class RtiSolver:
                              np.broadcast_to(ev.params.gamma_max, (N, n))],
                             axis=1).reshape(-1)
         offset = v0 - A_all @ u_bar  # row value = offset + A_all U
-        result = self._solve_qp(A_all, lb - offset, ub - offset, u_bar)
+        keep = self._necessary_rows(Q, b, u_bar, A_all, v0, lb, ub)
+        self.rows_kept = int(np.count_nonzero(keep))
+        A_k, lb_k, ub_k = A_all[keep], (lb - offset)[keep], (ub - offset)[keep]
+        result = self._solve_qp(A_k, lb_k, ub_k, u_bar)
+        if result is not None and not np.all(keep):
+            # Verify the dropped rows (the screening's premise, Δu = 0
+            # feasible, holds only up to the last QP's tolerance).
+            rows = offset + A_all @ result[0]
+            tol = 10 * self.ev.config.qp_tolerance
+            if np.any((rows < lb - tol) | (rows > ub + tol)):
+                keep = np.isfinite(lb) | np.isfinite(ub)
+                self.rows_kept = int(np.count_nonzero(keep))
+                A_k, lb_k, ub_k = A_all[keep], (lb - offset)[keep], (ub - offset)[keep]
+                result = self._solve_qp(A_k, lb_k, ub_k, u_bar)
         if result is None and self.solver is not self.fallback_solver:
             # OSQP's ADMM can stall on ill-conditioned steps (max_iter): the
             # interior-point Clarabel solves the same QP.
-            result = self._solve_qp(A_all, lb - offset, ub - offset, u_bar, fallback=True)
+            result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=True)
         relaxed = result is None
         if relaxed:
             # Relax each row to what Δu = 0 achieves, which is then feasible,
@@ -724,6 +738,49 @@ class RtiSolver:
         return SolveResult(ok, status if ok else "non_finite", iters, X, U,
                            sum(per.values()), per, time.perf_counter() - t0, relaxed,
                            margin)
+
+    def _necessary_rows(self, Q, b, u_bar, A, v0, lb, ub) -> np.ndarray:
+        """The constraint rows that can be active at the QP's solution (exact).
+
+        OSQP's setup cost grows with each dense row (~11 µs a row here), and
+        most rows are far from active. When Δu = 0 is feasible, the optimum
+        Δu* has q(Δu*) ≤ q(0) = 0 for q(Δu) = ½ Δuᵀ Q Δu + gᵀ Δu, g = Q ū + b,
+        so it lies in the ellipsoid ½ (Δu − c)ᵀ Q (Δu − c) ≤ ½ cᵀ Q c,
+        c = −Q⁻¹ g. A row v0 + a Δu ∈ [lb, ub] that holds over the whole
+        ellipsoid (a c ± √(a Q⁻¹ aᵀ) √(cᵀ Q c) inside the bounds) is
+        redundant: the QP without it has the same solution (which also lies
+        in the ellipsoid, hence satisfies it). Rows with both bounds infinite
+        are always dropped. Otherwise (Δu = 0 infeasible) every finite row is
+        kept. Δu = 0 is feasible only up to the previous QP's tolerance, so
+        `solve` checks the dropped rows at the solution and re-solves with
+        all rows if one is violated.
+        """
+        finite = np.isfinite(lb) | np.isfinite(ub)
+        # Δu = 0 is the shifted previous solution: feasible up to that QP's
+        # tolerance (the solve verifies the dropped rows afterwards).
+        tol = 10 * self.ev.config.qp_tolerance
+        feasible0 = bool(np.all(v0 >= lb - tol) and np.all(v0 <= ub + tol))
+        if not feasible0:
+            keep = finite
+        else:
+            try:
+                L = np.linalg.cholesky(Q)
+            except np.linalg.LinAlgError:
+                return finite
+            g = Q @ u_bar + b
+            y = np.linalg.solve(L, g)
+            c = -np.linalg.solve(L.T, y)
+            radius = np.sqrt(max(float(y @ y), 0.0))  # √(cᵀ Q c) = |L⁻¹ g|
+            W = np.linalg.solve(L, A.T)  # L⁻¹ aᵀ per column
+            spread = np.sqrt(np.sum(W * W, axis=0)) * radius
+            centre = v0 + A @ c
+            # A small safety factor on the spread for rounding.
+            redundant = ((centre - 1.001 * spread >= lb) & (centre + 1.001 * spread <= ub))
+            keep = finite & ~redundant
+        if not np.any(keep):
+            keep = np.zeros(len(lb), dtype=bool)
+            keep[np.argmax(finite) if np.any(finite) else 0] = True
+        return keep
 
     def _solve_qp(self, A, lb, ub, u_guess, fallback=False):
         """Solves the QP with the given constraint rows; (u, status, iters) or None."""

@@ -162,6 +162,27 @@ class TestSolversAgree(unittest.TestCase):
         for name, v in ev.violations(X, U, p).items():
             self.assertLess(v, 1e-5, name)
 
+    def test_row_screening_keeps_the_qp_solution(self):
+        params = load_robot("quadrotor").params()
+        cfg = nm.NmpcConfig(qp_tolerance=1e-8)
+        ev = nm.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
+        u_h = np.array([0.3, 0.0, 0.0, 0.0])
+        p = nm.OcpParameters(x0, u_h, hover_reference(20), Phase.APPROACH)
+        screened = nm.RtiSolver(ev)
+        full = nm.RtiSolver(ev)
+        full._necessary_rows = lambda Q, b, u, A, v0, lb, ub: np.isfinite(lb) | np.isfinite(ub)
+        X, U = ev.hover_guess(x0, u_h)
+        kept = []
+        for _ in range(6):
+            r1 = screened.solve(p, X, U)
+            r2 = full.solve(p, X, U)
+            self.assertTrue(r1.success and r2.success)
+            np.testing.assert_allclose(r1.U, r2.U, rtol=1e-5, atol=1e-3)
+            kept.append(screened.rows_kept)
+            X, U = r1.X, r1.U
+        self.assertLess(min(kept), full.rows_kept)  # rows were dropped
+
     def test_multiple_shooting_ipopt_matches_single_shooting(self):
         # Short horizon: Drake's IPOPT (L-BFGS) converges on the multiple-
         # shooting problem there; at N = 20 it stalls (IpoptSingleShootingSolver).
