@@ -768,10 +768,11 @@ class RtiSolver:
             except np.linalg.LinAlgError:
                 return finite
             g = Q @ u_bar + b
-            y = np.linalg.solve(L, g)
-            c = -np.linalg.solve(L.T, y)
+            L_inv = np.linalg.solve(L, np.eye(len(g)))  # one factorization, 3 uses
+            y = L_inv @ g
+            c = -(L_inv.T @ y)
             radius = np.sqrt(max(float(y @ y), 0.0))  # √(cᵀ Q c) = |L⁻¹ g|
-            W = np.linalg.solve(L, A.T)  # L⁻¹ aᵀ per column
+            W = L_inv @ A.T  # L⁻¹ aᵀ per column
             spread = np.sqrt(np.sum(W * W, axis=0)) * radius
             centre = v0 + A @ c
             # A small safety factor on the spread for rounding.
