@@ -139,14 +139,30 @@ def _reach_weights() -> TaskWeights:
                        visibility=3.0, u_r=2e-4)
 
 
+def _hold_weights() -> TaskWeights:
+    # WAIT and TRANSFER: the robot holds the object where REACH brought it
+    # (the planner holds that relative pose), so it never pushes the object
+    # into the hand (III-C); the person's hand comes to it.
+    return _approach_weights()
+
+
+def _search_weights() -> TaskWeights:
+    # SEARCH: the person is lost, or not yet seen, so their estimate is only
+    # a prediction: no position or attitude task relative to it; brake to a
+    # hover (relative velocities) and follow the planner's yaw sweep (ω_z).
+    return TaskWeights(motion=[0.0] * 7 + [3.0, 3.0, 3.0, 0.3, 0.3, 1.0],
+                       safety=1.0, visibility=0.0, u_r=2e-4)
+
+
 def default_phase_weights() -> dict[str, TaskWeights]:
     """One weight set per `Phase` name (III-C): APPROACH motion, safety,
-    visibility; REACH/WAIT/TRANSFER ergonomics, safety, visibility, motion
-    pose off; RETREAT and SEARCH as APPROACH (the planner's reference moves
-    the robot back / holds it and turns)."""
+    visibility; REACH ergonomics, safety, visibility, motion pose off; WAIT
+    and TRANSFER hold the pose REACH reached; RETREAT as APPROACH (the
+    planner's reference moves the robot back); SEARCH velocities and yaw rate
+    only (the person's pose is not known)."""
     return {"APPROACH": _approach_weights(), "REACH": _reach_weights(),
-            "WAIT": _reach_weights(), "TRANSFER": _reach_weights(),
-            "RETREAT": _approach_weights(), "SEARCH": _approach_weights()}
+            "WAIT": _hold_weights(), "TRANSFER": _hold_weights(),
+            "RETREAT": _approach_weights(), "SEARCH": _search_weights()}
 
 
 @dataclasses.dataclass

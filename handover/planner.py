@@ -43,8 +43,9 @@ class Planner(LeafSystem):
 
     In SEARCH (the person lost from view) the reference holds the robot's
     relative position at rest and faces where the filter predicts the person,
-    sweeping the yaw by ±`search_sweep` to find them. In REACH, WAIT and
-    TRANSFER the motion task is off (III-C); the reference holds the plan's end.
+    sweeping the yaw by ±`search_sweep` to find them. In REACH the motion
+    task is off (III-C) and the reference holds the plan's end; on entering
+    WAIT it holds the relative position REACH reached, through TRANSFER.
 
     .. pydrake_system::
 
@@ -107,6 +108,9 @@ class Planner(LeafSystem):
         new = dataclasses.replace(s, phase=phase)
         entered = phase != s.phase
         if phase == Phase.SEARCH and (entered or s.plan is None):
+            new.plan = MotionPlan(p_HtB[None, :], t, self._config.cruise_speed)
+        elif entered and phase == Phase.WAIT:
+            # Hold the object where REACH brought it; TRANSFER keeps this plan.
             new.plan = MotionPlan(p_HtB[None, :], t, self._config.cruise_speed)
         elif s.plan is None or (entered and phase == Phase.APPROACH):
             new.plan = self._plan(approach_waypoints(p_HtB, self._config), t, v_HtB)
