@@ -597,6 +597,9 @@ def shift_plan(X: np.ndarray, U: np.ndarray, evaluator: OcpEvaluator,
 class RtiSolver:
     """Real-time iteration: one Gauss–Newton SQP step per call, as a condensed QP.
 
+    (Class attribute OSQP_HOLDOFF_STEPS: after OSQP fails a step, that many
+    steps go to Clarabel first.)
+
     Linearization (multiple-shooting RTI, as in the paper's MATMPC/acados
     scheme): around a guess (X̄, Ū) (the previous plan shifted by one node,
     with X̄_0 replaced by the measurement), all N RK4 steps and their
@@ -630,6 +633,8 @@ class RtiSolver:
         evaluator: the OCP's functions.
     """
 
+    OSQP_HOLDOFF_STEPS = 50
+
     def __init__(self, evaluator: OcpEvaluator):
         self.ev = evaluator
         cfg = evaluator.config
@@ -656,6 +661,7 @@ class RtiSolver:
                          ("verbose", 0), ("adaptive_rho_interval", 25)):
                 self.options.SetOption(sid, k, v)
         self.rows_kept = self.n_rows  # after `_necessary_rows`, last step
+        self._osqp_holdoff = 0  # steps left before OSQP is tried first again
         self.fallback_solver = ClarabelSolver()
         self.fallback_options = SolverOptions()
         sid = self.fallback_solver.solver_id()
@@ -711,18 +717,24 @@ class RtiSolver:
         keep = self._necessary_rows(Q, b, u_bar, A_all, v0, lb, ub)
         self.rows_kept = int(np.count_nonzero(keep))
         A_k, lb_k, ub_k = A_all[keep], (lb - offset)[keep], (ub - offset)[keep]
-        result = self._solve_qp(A_k, lb_k, ub_k, u_bar)
+        # After OSQP stalled, Clarabel goes first for a while (REACH-like
+        # steps, with the ergonomic terms on, are where ADMM stalls in runs).
+        first_fallback = self._osqp_holdoff > 0
+        self._osqp_holdoff = max(self._osqp_holdoff - 1, 0)
+        result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=first_fallback)
+        if result is None and not first_fallback:
+            self._osqp_holdoff = self.OSQP_HOLDOFF_STEPS
         if result is not None and not np.all(keep):
             # Verify the dropped rows (the screening's premise, Δu = 0
-            # feasible, holds only up to the last QP's tolerance).
+            # feasible, may not hold; see `_necessary_rows`).
             rows = offset + A_all @ result[0]
             tol = 10 * self.ev.config.qp_tolerance
             if np.any((rows < lb - tol) | (rows > ub + tol)):
                 keep = np.isfinite(lb) | np.isfinite(ub)
                 self.rows_kept = int(np.count_nonzero(keep))
                 A_k, lb_k, ub_k = A_all[keep], (lb - offset)[keep], (ub - offset)[keep]
-                result = self._solve_qp(A_k, lb_k, ub_k, u_bar)
-        if result is None and self.solver is not self.fallback_solver:
+                result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=first_fallback)
+        if result is None and self.solver is not self.fallback_solver and not first_fallback:
             # OSQP's ADMM can stall on ill-conditioned steps (max_iter): the
             # interior-point Clarabel solves the same QP.
             result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=True)
@@ -756,7 +768,7 @@ class RtiSolver:
                            margin)
 
     def _necessary_rows(self, Q, b, u_bar, A, v0, lb, ub) -> np.ndarray:
-        """The constraint rows that can be active at the QP's solution (exact).
+        """The constraint rows that may be active at the QP's solution.
 
         OSQP's setup cost grows with each dense row (~11 µs a row here), and
         most rows are far from active. When Δu = 0 is feasible, the optimum
@@ -764,36 +776,32 @@ class RtiSolver:
         so it lies in the ellipsoid ½ (Δu − c)ᵀ Q (Δu − c) ≤ ½ cᵀ Q c,
         c = −Q⁻¹ g. A row v0 + a Δu ∈ [lb, ub] that holds over the whole
         ellipsoid (a c ± √(a Q⁻¹ aᵀ) √(cᵀ Q c) inside the bounds) is
-        redundant: the QP without it has the same solution (which also lies
-        in the ellipsoid, hence satisfies it). Rows with both bounds infinite
-        are always dropped. Otherwise (Δu = 0 infeasible) every finite row is
-        kept. Δu = 0 is feasible only up to the previous QP's tolerance, so
-        `solve` checks the dropped rows at the solution and re-solves with
-        all rows if one is violated.
+        redundant: the QP without it has the same solution. Rows with both
+        bounds infinite are always dropped; rows violated at Δu = 0 are
+        always kept. When Δu = 0 is not feasible (a constraint active at
+        the previous plan, linearization error) the ellipsoid test is only a
+        good guess, so `solve` checks the dropped rows at the solution and
+        re-solves with every row if one is violated: the QP solution is
+        exact either way (the reduced QP is a relaxation whose solution is
+        feasible for the full one).
         """
         finite = np.isfinite(lb) | np.isfinite(ub)
-        # Δu = 0 is the shifted previous solution: feasible up to that QP's
-        # tolerance (the solve verifies the dropped rows afterwards).
-        tol = 10 * self.ev.config.qp_tolerance
-        feasible0 = bool(np.all(v0 >= lb - tol) and np.all(v0 <= ub + tol))
-        if not feasible0:
-            keep = finite
-        else:
-            try:
-                L = np.linalg.cholesky(Q)
-            except np.linalg.LinAlgError:
-                return finite
-            g = Q @ u_bar + b
-            L_inv = np.linalg.solve(L, np.eye(len(g)))  # one factorization, 3 uses
-            y = L_inv @ g
-            c = -(L_inv.T @ y)
-            radius = np.sqrt(max(float(y @ y), 0.0))  # √(cᵀ Q c) = |L⁻¹ g|
-            W = L_inv @ A.T  # L⁻¹ aᵀ per column
-            spread = np.sqrt(np.sum(W * W, axis=0)) * radius
-            centre = v0 + A @ c
-            # A small safety factor on the spread for rounding.
-            redundant = ((centre - 1.001 * spread >= lb) & (centre + 1.001 * spread <= ub))
-            keep = finite & ~redundant
+        violated0 = (v0 < lb) | (v0 > ub)
+        try:
+            L = np.linalg.cholesky(Q)
+        except np.linalg.LinAlgError:
+            return finite
+        g = Q @ u_bar + b
+        L_inv = np.linalg.solve(L, np.eye(len(g)))  # one factorization, 3 uses
+        y = L_inv @ g
+        c = -(L_inv.T @ y)
+        radius = np.sqrt(max(float(y @ y), 0.0))  # √(cᵀ Q c) = |L⁻¹ g|
+        W = L_inv @ A.T  # L⁻¹ aᵀ per column
+        spread = np.sqrt(np.sum(W * W, axis=0)) * radius
+        centre = v0 + A @ c
+        # A small safety factor on the spread for rounding.
+        redundant = (centre - 1.001 * spread >= lb) & (centre + 1.001 * spread <= ub)
+        keep = finite & (~redundant | violated0)
         if not np.any(keep):
             keep = np.zeros(len(lb), dtype=bool)
             keep[np.argmax(finite) if np.any(finite) else 0] = True
