@@ -51,14 +51,21 @@ class SupervisorConfig:
     walk_away_speed: float = 0.3
     # No valid camera measurement of the person for this long -> SEARCH [s].
     lost_timeout: float = 1.5
+    # The object counts as in the receiving arm's workspace within this
+    # distance of its front half-annulus [m]: the wrist and the shoulder girdle
+    # reach a little beyond the 2-link arm's a1 + a2, and the ergonomic
+    # optimum of (15)-(18) lies on the outer circle when d_ref is near r.
+    workspace_tolerance: float = 0.04
+    # ... and within this distance of the arm's plane, |y_z| of (16) [m].
+    workspace_plane_tolerance: float = 0.08
 
     def validate(self):
         for name in ("reach_enter_distance", "settle_speed", "dwell_time",
                      "reach_timeout", "transfer_timeout", "walk_away_speed",
-                     "lost_timeout"):
+                     "lost_timeout", "workspace_plane_tolerance"):
             value = getattr(self, name)
             require(value > 0, name, value, "> 0")
-        for name in ("wait_before_transfer", "release_hold"):
+        for name in ("wait_before_transfer", "release_hold", "workspace_tolerance"):
             value = getattr(self, name)
             require(value >= 0, name, value, ">= 0")
         require(self.reach_exit_distance > self.reach_enter_distance,

@@ -28,8 +28,8 @@ class PhaseSupervisor(LeafSystem):
     - the time since the camera last saw the person (filter status; infinite
       before the first measurement, so a run starts in SEARCH and goes to
       APPROACH once the person is seen: the plan is made from a real estimate);
-    - whether the object is in the receiving arm's front workspace and within
-      `workspace_plane_tolerance` of its plane;
+    - whether the object is within `workspace_tolerance` of the receiving
+      arm's front workspace and within `workspace_plane_tolerance` of its plane;
     - `grasped`: whether the person holds the object. A real robot would sense
       the release through its rotor loads (a wrench observer, as the paper
       suggests); here the flag comes from the simulated world.
@@ -56,13 +56,11 @@ class PhaseSupervisor(LeafSystem):
         body: the person's arm and shoulders.
         side: the receiving arm.
         period: update period [s].
-        workspace_plane_tolerance: |y_z| (16) below which the object counts as in
-            the arm's plane [m].
     """
 
     def __init__(self, config: SupervisorConfig, planner: PlannerConfig,
                  robot: GtmrParams, body: human_arm.HumanBodyConfig, side: str, *,
-                 period: float = 0.02, workspace_plane_tolerance: float = 0.08):
+                 period: float = 0.02):
         super().__init__()
         self._logic = PhaseLogic(config)
         self._robot = robot
@@ -72,7 +70,7 @@ class PhaseSupervisor(LeafSystem):
         self._p_approach = np.array([planner.approach_distance, 0.0,
                                      planner.approach_height])
         self._retreat_distance = planner.retreat_distance
-        self._plane_tolerance = workspace_plane_tolerance
+        self._config = config
         n = robot.n
         self._x_r_port = self.DeclareVectorInputPort("x_r", state_size(n))
         self._x_h_port = self.DeclareVectorInputPort("x_h", 4)
@@ -103,8 +101,9 @@ class PhaseSupervisor(LeafSystem):
         p_HsO, _ = ocp_terms.object_in_shoulder(
             x, self._robot.p_BO, human_arm.p_HtHs(self._side, self._body),
             human_arm.R_HtHs)
-        in_ws = bool(human_arm.in_front_workspace(p_HsO[:2], self._arm)
-                     and abs(p_HsO[2]) < self._plane_tolerance)
+        p_proj, _ = human_arm.project_to_workspace(p_HsO[:2], self._arm)
+        in_ws = bool(np.linalg.norm(p_proj - p_HsO[:2]) <= self._config.workspace_tolerance
+                     and abs(p_HsO[2]) < self._config.workspace_plane_tolerance)
         return Observation(
             t=t,
             distance_to_approach_point=float(np.linalg.norm(p_HtB - self._p_approach)),

@@ -78,3 +78,14 @@ class TestPhaseSupervisor(unittest.TestCase):
         dut, simulator = self.make(p_HtB=p_HtB)
         obs = dut.observe(dut.GetMyContextFromRoot(simulator.get_context()))
         self.assertTrue(obs.object_in_workspace)
+        # Just outside the outer circle, within the tolerance: still in; beyond: out.
+        r = self.body.arm().reach
+        tol = SupervisorConfig().workspace_tolerance
+        for extra, expected in [(0.5 * tol, True), (2.0 * tol, False)]:
+            direction = np.array([0.6, -0.8, 0.0])
+            p_HsO = (r + extra) * direction
+            p_HtO = human_arm.p_HtHs("right", self.body) + human_arm.R_HtHs @ p_HsO
+            p_HtB = p_HtO - yaw_rotation(np.pi) @ self.params.p_BO
+            dut, simulator = self.make(p_HtB=p_HtB)
+            obs = dut.observe(dut.GetMyContextFromRoot(simulator.get_context()))
+            self.assertEqual(obs.object_in_workspace, expected, extra)
