@@ -611,8 +611,17 @@ class RtiSolver:
     (Gauss–Newton Hessian 2(MᵀM + w_u I), M = ∂r/∂u through G; the cost is
     least squares, so no second derivatives), one dense linear constraint
     (γ bounds and the 7 state constraints per node, linearized), and the
-    γ̇ box. Measured: far cheaper per step in Python than 40 small bindings
-    of a sparse multiple-shooting QP (see bench_nmpc).
+    γ̇ box: three bindings to update, whatever N. (A sparse multiple-shooting
+    QP with per-node bindings was not built for comparison.) Rows that
+    cannot be active are dropped before each solve (`_necessary_rows`):
+    OSQP's setup grows with every dense row.
+
+    Per-step cost on this 2-core machine (bench_nmpc, APPROACH, CPU time):
+    ~7 ms median, of which the batched RK4 + Jacobians ~2.6 ms (4 calls of
+    gtmr_dynamics and 1 of its Jacobian at ~0.3 / 0.7 ms each), outputs and
+    constraints ~1.5 ms, the QP (OSQP) ~1.5 ms after screening. With the
+    ergonomic terms on (REACH), OSQP's ADMM stalls at max_iter on most steps
+    and Clarabel solves them (~18 ms a step).
 
     The program is built once; each step updates the cost with
     `UpdateCoefficients`, the linear constraint with `UpdateCoefficients`
