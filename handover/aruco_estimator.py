@@ -359,9 +359,9 @@ class MarkerTrunkEstimator:
                 continue
             X_SM = RigidTransform(RotationMatrix(cv2.Rodrigues(rvecs[k])[0]), tvecs[k].ravel())
             X_WM = X_WS @ X_SM
-            if X_WM.rotation().matrix()[2, 1] < math.cos(math.radians(_MAX_MARKER_TILT_DEG)):
-                continue  # y_M · z_W: this pose tilts the upright marker
             X_WHt = X_WM @ row.X_HtM.inverse()
+            if X_WHt.rotation().matrix()[2, 2] < math.cos(math.radians(_MAX_MARKER_TILT_DEG)):
+                continue  # z_Ht · z_W: this pose tilts the upright trunk
             psi = float(yaw_of_rotation(X_WHt.rotation().matrix()))
             p_WHt = X_WM.translation() - yaw_rotation(psi) @ row.X_HtM.translation()
             out.append((p_WHt, psi, float(np.ravel(errors)[k])))

@@ -192,6 +192,9 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
                        ("reference", planner.GetOutputPort("reference")),
                        ("phase", supervisor.GetOutputPort("phase"))]:
         builder.Connect(port, nmpc.GetInputPort(name))
+    # The model drops the object's weight from (3c) once the person holds it
+    # (the same signal the supervisor's TRANSFER -> RETREAT uses).
+    builder.Connect(transfer.GetOutputPort("grasped"), nmpc.GetInputPort("object_grasped"))
     builder.Connect(nmpc.GetOutputPort("u_r"), gtmr.GetInputPort("u_r"))
     builder.Connect(supervisor.GetOutputPort("phase"), transfer.GetInputPort("phase"))
 

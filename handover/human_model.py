@@ -24,6 +24,7 @@ documented fractions of H, for the look only: nothing but the arm lengths and
 the shoulder positions enters the controller.
 """
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,7 +57,9 @@ FOREARM_RADIUS = 0.018
 LEG_RADIUS = 0.03
 NECK_RADIUS = 0.03
 
-MARKER_FACES = ("chest", "back", "left", "right")
+# The faces, in the order of MarkerConfig.ids. "chest_left" is the chest V's
+# plate on the person's left (+y_Ht); "left"/"right" are the head's sides.
+MARKER_FACES = ("chest_left", "chest_right", "back_left", "back_right", "left", "right")
 # Clearance between a marker plate and the surface it is on, m (no z-fighting).
 MARKER_STANDOFF = 0.002
 # The plate is thin: this fraction of its side.
@@ -74,12 +77,22 @@ class MarkerConfig:
         dictionary: an OpenCV ArUco dictionary name, e.g. "DICT_4X4_50".
         size: side of the black square (what cv2 pose estimation calls the marker
             length), m.
-        ids: the marker id of each face, in the order chest, back, left, right.
+        ids: the marker id of each face, in the order of `MARKER_FACES`:
+            chest_left, chest_right, back_left, back_right, left, right.
+        v_angle_deg: the chest's (and back's) two plates form a ridge (a
+            shallow "V" seen from above): each plate's normal is turned this
+            far from the trunk's x (chest) or −x (back) towards its side, deg.
+            Why: a single flat marker seen near face-on has a mirror pose
+            that the aliased image cannot rule out (yaw errors of 15-25° at
+            2-4 m); two plates at different angles are never coplanar, so the
+            upright-trunk fit to both is well-posed at every frontal view.
     """
 
     dictionary: str = "DICT_4X4_50"
     size: float = 0.14
-    ids: list[int] = field(default_factory=lambda: [0, 1, 2, 3])
+    ids: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4, 5])
+    v_angle_deg: float = 25.0
+    roll_deg: float = 0.0
 
     def validate(self) -> None:
         import cv2
@@ -95,6 +108,10 @@ class MarkerConfig:
         n = aruco_dictionary(self.dictionary).bytesList.shape[0]
         require(all(0 <= int(i) < n for i in self.ids), "ids", self.ids,
                 f"ids in [0, {n}) for {self.dictionary}")
+        require(np.isfinite(self.v_angle_deg) and 10.0 <= self.v_angle_deg <= 40.0,
+                "v_angle_deg", self.v_angle_deg, "an angle in [10, 40] deg")
+        require(np.isfinite(self.roll_deg) and 0.0 <= self.roll_deg <= 30.0,
+                "roll_deg", self.roll_deg, "an angle in [0, 30] deg")
 
 
 @dataclass
@@ -115,10 +132,20 @@ class HumanModelConfig:
         self.body.validate()
         self.markers.validate()
         require(self.name.isidentifier(), "name", self.name, "an identifier")
-        require(self.markers.size * plate_scale(self.markers.dictionary)
-                < HEAD_DEPTH * self.body.height_m * 1.2, "markers.size", self.markers.size,
-                "a marker whose plate fits the side of the head "
+        plate = plate_extent(self.markers)
+        require(plate < HEAD_DEPTH * self.body.height_m * 1.2, "markers.size",
+                self.markers.size, "a marker whose plate fits the side of the head "
                 f"(< {HEAD_DEPTH * self.body.height_m * 1.2:.3f} m with its border)")
+        d = body_dimensions(self.body)
+        half_span = (plate_extent(self.markers)
+                     * math.cos(math.radians(self.markers.v_angle_deg)))
+        # A plate may overhang the trunk's side by an upper arm's radius: it
+        # sits in front of the chest, clear of the arm hanging beside it.
+        limit = 0.5 * d.trunk_width + UPPER_ARM_RADIUS
+        require(half_span <= limit, "markers.size", self.markers.size,
+                f"two plates side by side across the chest (each {half_span:.3f} m wide at "
+                f"{self.markers.v_angle_deg}°; at most {limit:.3f} m for a trunk "
+                f"{d.trunk_width:.3f} m wide)")
 
 
 class BodyDimensions(NamedTuple):
@@ -192,6 +219,12 @@ def plate_scale(dictionary: str) -> float:
     return (bits + 2 * MARKER_QUIET_BITS) / bits
 
 
+def plate_extent(markers: MarkerConfig) -> float:
+    """Width (= height) of a marker's plate, rolled by `roll_deg` in its plane, m."""
+    a = math.radians(markers.roll_deg)
+    return markers.size * plate_scale(markers.dictionary) * (math.cos(a) + math.sin(a))
+
+
 def marker_corners_M(size: float) -> np.ndarray:
     """The black square's corners in M, OpenCV's order (TL, TR, BR, BL); (4, 3), m.
 
@@ -205,40 +238,52 @@ class MarkerPose(NamedTuple):
     """One row of the marker table."""
 
     id: int
-    face: str  # "chest", "back", "left" or "right"
+    face: str  # one of MARKER_FACES
     X_HtM: RigidTransform  # the marker frame in the trunk frame
     size: float  # side of the black square, m
 
 
-def _R_from_normal(n_Ht: np.ndarray) -> RotationMatrix:
-    """R_HtM for a marker facing n (z_M = n), upright (y_M = z_Ht), x_M = y_M × z_M."""
+def _R_from_normal(n_Ht: np.ndarray, roll: float = 0.0) -> RotationMatrix:
+    """R_HtM for a marker facing n (z_M = n), upright (y_M = z_Ht, x_M = y_M × z_M)
+    then turned by `roll` (rad) about z_M."""
     z = np.asarray(n_Ht, dtype=float)
     y = np.array([0.0, 0.0, 1.0])
-    return RotationMatrix(np.column_stack([np.cross(y, z), y, z]))
+    return RotationMatrix(np.column_stack([np.cross(y, z), y, z])) @ RotationMatrix.MakeZRotation(
+        roll)
 
 
 def marker_table(config: HumanModelConfig) -> tuple[MarkerPose, ...]:
     """THE marker table: every marker's id and pose X_HtM in the trunk frame.
 
-    Chest and back: on the trunk's front and back faces at chest height (Winter's
-    nipple line). Left and right: on plates over the ears, at the head's centre.
+    Chest and back: two plates each, at chest height (Winter's nipple line),
+    forming a ridge along the trunk's centre line (`chest_ridge`): each
+    plate's outer edge touches the trunk's face, its normal is turned
+    `markers.v_angle_deg` towards its side. Left and right: on plates over
+    the ears, at the head's centre.
     """
     d = body_dimensions(config.body)
     chest_z = d.chest_height - d.shoulder_height
     head_z = d.chin_height + 0.5 * d.head_height - d.shoulder_height
-    front = 0.5 * d.trunk_depth + MARKER_STANDOFF
     side = 0.5 * d.head_width + head_plate_thickness(config) + MARKER_STANDOFF
+    plate = plate_extent(config.markers)
+    front = 0.5 * d.trunk_depth + MARKER_STANDOFF
+    c, s = math.cos(math.radians(config.markers.v_angle_deg)), math.sin(
+        math.radians(config.markers.v_angle_deg))
+    # A plate's centre is half a plate from the ridge, along the plate.
+    x_c, y_c = front + 0.5 * plate * s, 0.5 * plate * c
     placements = {
-        "chest": ([1.0, 0.0, 0.0], [front, 0.0, chest_z]),
-        "back": ([-1.0, 0.0, 0.0], [-front, 0.0, chest_z]),
+        "chest_left": ([c, s, 0.0], [x_c, y_c, chest_z]),
+        "chest_right": ([c, -s, 0.0], [x_c, -y_c, chest_z]),
+        "back_left": ([-c, s, 0.0], [-x_c, y_c, chest_z]),
+        "back_right": ([-c, -s, 0.0], [-x_c, -y_c, chest_z]),
         "left": ([0.0, 1.0, 0.0], [0.0, side, head_z]),
         "right": ([0.0, -1.0, 0.0], [0.0, -side, head_z]),
     }
     rows = []
     for face, marker_id in zip(MARKER_FACES, config.markers.ids):
         n, p = placements[face]
-        rows.append(MarkerPose(int(marker_id), face, RigidTransform(_R_from_normal(n), p),
-                               config.markers.size))
+        R = _R_from_normal(n, math.radians(config.markers.roll_deg))
+        rows.append(MarkerPose(int(marker_id), face, RigidTransform(R, p), config.markers.size))
     return tuple(rows)
 
 
@@ -412,7 +457,7 @@ def human_sdf(config: HumanModelConfig) -> str:
                        f"<ellipsoid><radii>{0.5 * d.head_depth:.6f} {0.5 * d.head_width:.6f} "
                        f"{0.5 * d.head_height:.6f}</radii></ellipsoid>", _SKIN))
     # The ear plates (a head band) that carry the side markers.
-    plate_side = config.markers.size * plate_scale(config.markers.dictionary)
+    plate_side = plate_extent(config.markers)
     t = head_plate_thickness(config)
     for side, sign in (("left", 1.0), ("right", -1.0)):
         out.append(_visual(f"{side}_ear_plate",
@@ -430,6 +475,17 @@ def human_sdf(config: HumanModelConfig) -> str:
         out.append(_visual(f"{side}_foot",
                            _pose((0.25 * d.foot_length, y, 0.5 * d.ankle_height - sh)),
                            _box(d.foot_length, d.foot_width, d.ankle_height), _SHOES))
+    # The chest's and back's ridges: a block behind each V plate, down into
+    # the torso, so the plates do not float.
+    plate_side = config.markers.size * plate_scale(config.markers.dictionary)
+    depth = plate_extent(config.markers) * math.sin(math.radians(config.markers.v_angle_deg)) + 0.01
+    t = plate_side * MARKER_THICKNESS_FRACTION
+    for row in marker_table(config):
+        if row.face.startswith(("chest", "back")):
+            X = row.X_HtM @ RigidTransform([0.0, 0.0, -t - 0.5 * depth])
+            out.append(_visual(f"{row.face}_mount",
+                               _pose(X.translation(), _rpy_of(X.rotation())),
+                               _box(plate_side, plate_side, depth), _BAND))
     # Markers: thin textured plates, posed from THE marker table.
     for row in marker_table(config):
         uri = marker_mesh_uri(config.markers.dictionary, row.id)

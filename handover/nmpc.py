@@ -52,8 +52,8 @@ d_hr > d_g), the FoV written as four linear inequalities in S_p_Ht
 small relative-velocity weights in the REACH-like phases (see
 `default_phase_weights`). The motion task's Ht_ω_B is what (8b) computes:
 the relative angular velocity expressed in B (`ocp_terms.trunk_relative_velocity`).
-The model keeps the object's weight at its mount in every phase (the
-TRANSFER phase's release is a disturbance the feedback absorbs).
+The model carries the object's weight at its mount until the `Nmpc`
+system's optional `object_grasped` input says the person holds it.
 """
 
 import dataclasses
@@ -328,6 +328,8 @@ class OcpEvaluator:
         require(np.isfinite(alpha_v) and lo < alpha_v < np.pi, "alpha_v", alpha_v,
                 f"in (2 fov_margin = {lo}, π) rad")
         self.params = params
+        self._carried_params = params  # with the object at its mount
+        self._free_params = dataclasses.replace(params, object_mass=0.0)
         self.config = config
         self.alpha_h = float(alpha_h)
         self.alpha_v = float(alpha_v)
@@ -343,6 +345,18 @@ class OcpEvaluator:
         self._geometry_key = None
         self._geometry_value = None
         self._frames = {}  # side -> (p_HtHs, R_HtHs)
+
+    def set_object_carried(self, carried: bool) -> None:
+        """The model carries the object (its weight at p_BO, (3c)) or not
+        (after the person took it); also sets γ_hover."""
+        params = self._carried_params if carried else self._free_params
+        if params is not self.params:
+            self.params = params
+            self.gamma_hover = hover_gamma(params)
+
+    @property
+    def object_carried(self) -> bool:
+        return self.params is self._carried_params
 
     # ---- weights and sides ---------------------------------------------------
 
@@ -1223,6 +1237,7 @@ class Nmpc(LeafSystem):
         - u_h
         - reference
         - phase
+        - object_grasped (optional)
         output_ports:
         - u_r
         - predicted_trajectory
@@ -1234,6 +1249,9 @@ class Nmpc(LeafSystem):
     - `reference` ((N+1)·13): y_m^r (22a) at the N + 1 nodes, node-major
       (`motion_plan.YM_*` per node).
     - `phase` (1): a `Phase` value; selects the weight set.
+    - `object_grasped` (1, optional): 1 once the person holds the object
+      (e.g. `ObjectTransfer`'s `grasped`): the model then drops the object's
+      weight from (3c). Not connected: the robot carries it.
     - `u_r` (n): γ̇ [N/s], held between updates (discrete state).
     - `predicted_trajectory` ((N+1)·nx): the plan's states x = [x_r, x_h],
       node-major, to draw.
@@ -1274,6 +1292,7 @@ class Nmpc(LeafSystem):
         self._u_h_port = self.DeclareVectorInputPort("u_h", 4)
         self._reference_port = self.DeclareVectorInputPort("reference", (N + 1) * YM_SIZE)
         self._phase_port = self.DeclareVectorInputPort("phase", 1)
+        self._grasped_port = self.DeclareVectorInputPort("object_grasped", 1)
         self._u_index = self.DeclareDiscreteState(n)
         self._X_index = self.DeclareDiscreteState((N + 1) * nx)
         self._U_index = self.DeclareDiscreteState(N * n)
@@ -1303,6 +1322,9 @@ class Nmpc(LeafSystem):
 
     def get_phase_input_port(self):
         return self._phase_port
+
+    def get_object_grasped_input_port(self):
+        return self._grasped_port
 
     def get_u_r_output_port(self):
         return self._u_r_port
@@ -1358,6 +1380,10 @@ class Nmpc(LeafSystem):
         except ValueError as e:
             logger.warning("%s; using APPROACH weights", e)
             phase = Phase.APPROACH
+        if self._grasped_port.HasValue(context):
+            grasped = self._grasped_port.Eval(context)[0]
+            # Deterministic from the input: the model follows the port each update.
+            ev.set_object_carried(not (np.isfinite(grasped) and grasped > 0.5))
         x0 = np.concatenate([x_r, x_h])
         inputs_ok = bool(np.all(np.isfinite(x0)) and np.all(np.isfinite(u_h))
                          and np.all(np.isfinite(reference)))

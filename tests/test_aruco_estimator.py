@@ -114,64 +114,33 @@ class TestArucoEstimator(unittest.TestCase):
 
     def test_rendered_poses(self):
         """Distance 1-4 m, relative yaw -60..60 deg: trunk position ≤ 3 cm within
-        3 m and ≤ 6 cm at 4 m, yaw ≤ 3° (issue 4). Near-frontal poses at ≥ 2 m
-        are the exception tested below."""
-        rows = self.render_grid((1.0, 2.0, 3.0, 4.0), (-60, -45, -30, 0, 30, 45, 60))
-        rows += self.render_grid((1.0, 1.5), (-15, 15))
+        3 m and ≤ 6 cm at 4 m, yaw ≤ 3° (issue 4), near-frontal views included
+        (the chest's two angled plates make them well-posed)."""
+        rows = self.render_grid((1.0, 2.0, 3.0, 4.0), (-60, -45, -30, -15, 0, 15, 30, 45, 60))
         for distance, yaw_deg, e_p, e_psi, n, s_p, s_psi in rows:
             bound = 0.03 if distance <= 3.0 else 0.06
             self.assertLessEqual(e_p, bound, f"{distance} m, {yaw_deg}°")
             self.assertLessEqual(e_psi, 3.0, f"{distance} m, {yaw_deg}°")
 
-    def test_near_frontal_far_yaw_is_weak(self):
-        """KNOWN LIMITATION (issue 4's yaw ≤ 3° is NOT met here): turned by 15°
-        at 2-4 m, only the chest marker is seen, ~15-29 px wide; its image
-        changes with cos ψ, and the perspective cue (≤ 0.5 px) is at the
-        render's aliasing level, so the fit may take the mirror pose. What
-        holds: position within 5 cm and yaw within 30°; where the estimator
-        knows it is ambiguous (3-4 m) it says so (σ_ψ ≥ half the error)."""
-        rows = self.render_grid((2.0, 3.0, 4.0), (-15, 15))
-        for distance, yaw_deg, e_p, e_psi, n, s_p, s_psi in rows:
-            self.assertLessEqual(e_p, 0.05, f"{distance} m, {yaw_deg}°")
-            self.assertLessEqual(e_psi, 30.0, f"{distance} m, {yaw_deg}°")
-            if distance >= 3.0:
-                self.assertGreaterEqual(s_psi, 0.5 * e_psi, f"{distance} m, {yaw_deg}°")
-
-    def test_supersampled_camera_resolves_near_frontal_yaw(self):
-        """With camera.supersample = 2 (an anti-aliased image) the 15° poses
-        that fail above are within the issue's bounds at 2 and 3 m."""
-        scene = Scene(CameraConfig(supersample=2))
-        x_r = hover_state(scene.params, p_WB=(0.5, -1.0, 1.6), yaw=0.3)
-        for distance in (2.0, 3.0):
-            for yaw_deg in (-15, 15):
-                x_h = human_in_front(x_r, scene.params, distance, np.radians(yaw_deg),
-                                     lateral=0.1 * np.sign(yaw_deg))
-                scene.pose(x_r, x_h)
-                m = scene.measure()
-                self.assertEqual(m.valid, 1.0)
-                e_p = np.linalg.norm(np.array(m[0:3]) - x_h[0:3])
-                e_psi = np.degrees(abs(wrap_angle(m.psi - x_h[3])))
-                print(f"aruco supersample 2, {distance:.0f} m {yaw_deg:+3d}°: "
-                      f"{100 * e_p:.1f} cm, {e_psi:.2f}°")
-                self.assertLessEqual(e_p, 0.03)
-                self.assertLessEqual(e_psi, 3.0)
-
     def test_badly_fitting_marker_is_dropped(self):
-        # 2 m, turned 30°, anti-aliased: the side (head) marker's corners miss
-        # the joint fit by ~1.8 px RMS; without it the chest marker alone
-        # gives the measurement (before: no measurement at all).
-        scene = Scene(CameraConfig(supersample=2))
+        # 2 m, turned 30°: both chest plates and the head's side plate are
+        # seen. Shift the head marker's corners by 6 px (as a partial
+        # occlusion or a bad corner refinement would): the joint fit misses
+        # the gate, that marker is dropped and the chest plates measure.
+        scene = self.scene
         x_r = hover_state(scene.params, p_WB=(0.5, -1.0, 1.6), yaw=0.3)
         x_h = human_in_front(x_r, scene.params, 2.0, np.radians(-30.0), lateral=-0.1)
         scene.pose(x_r, x_h)
-        gray = rgba_to_gray(scene.image())
         pipeline = scene.dut.pipeline
-        found = pipeline.detect(gray)
-        self.assertEqual(sorted(found), [0, 2])
-        estimate = pipeline.estimate(gray, scene.dut.X_WS(x_r))
+        found = pipeline.detect(rgba_to_gray(scene.image()))
+        self.assertEqual(sorted(found), [0, 1, 4])
+        clean = pipeline.estimate_from_detections(found, scene.dut.X_WS(x_r))
+        self.assertEqual(sorted(clean.ids), [0, 1, 4])
+        found[4] = found[4] + np.array([6.0, 0.0])
+        estimate = pipeline.estimate_from_detections(found, scene.dut.X_WS(x_r))
         self.assertIsNotNone(estimate)
-        self.assertEqual(estimate.ids, [0])
-        np.testing.assert_allclose(estimate.p_WHt, x_h[:3], atol=0.02)
+        self.assertEqual(sorted(estimate.ids), [0, 1])
+        np.testing.assert_allclose(estimate.p_WHt, x_h[:3], atol=0.03)
         self.assertLess(abs(wrap_angle(estimate.psi - x_h[3])), np.radians(3.0))
 
     def test_uses_the_estimated_robot_pose(self):

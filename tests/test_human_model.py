@@ -51,9 +51,9 @@ class TestMarkerTable(unittest.TestCase):
 
     def test_duplicate_or_bad_ids_fail(self):
         with self.assertRaisesRegex(ConfigError, "markers.ids"):
-            load_config(hm.HumanModelConfig, data="markers: {ids: [0, 1, 1, 3]}\n")
+            load_config(hm.HumanModelConfig, data="markers: {ids: [0, 1, 1, 3, 4, 5]}\n")
         with self.assertRaisesRegex(ConfigError, "markers.ids"):
-            load_config(hm.HumanModelConfig, data="markers: {ids: [0, 1, 2, 50]}\n")
+            load_config(hm.HumanModelConfig, data="markers: {ids: [0, 1, 2, 3, 4, 50]}\n")
         with self.assertRaisesRegex(ConfigError, "markers.dictionary = 'DICT_FOO'"):
             load_config(hm.HumanModelConfig, data="markers: {dictionary: DICT_FOO}\n")
         with self.assertRaisesRegex(ConfigError, "body.height_m"):
@@ -67,8 +67,10 @@ class TestMarkerTable(unittest.TestCase):
         yaw = np.radians(np.arange(0.0, 360.0, 0.5))
         d = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=-1)
         best = np.degrees(np.arccos(np.max(d @ normals.T, axis=-1)))
-        self.assertLessEqual(best.max(), 45.0 + 1e-9)
-        np.testing.assert_allclose(best.max(), 45.0, atol=0.5)
+        # Chest plates at ±v from x, back plates at ±v from −x, head plates on
+        # ±y: the widest gap is between a chest plate and a head plate.
+        v = self.config.markers.v_angle_deg
+        np.testing.assert_allclose(best.max(), 0.5 * (90.0 - v), atol=0.5)
 
     def test_corners_in_opencv_order(self):
         dut = hm.marker_corners_M(0.2)
@@ -274,9 +276,14 @@ class TestRenderedMarkers(unittest.TestCase):
                 if obliquity > 50.0:
                     continue  # seen edge-on: detected, but its pose is not checked
                 checked += 1
-                ok, rvec, tvec = cv2.solvePnP(hm.marker_corners_M(row.size), corners, K, None,
-                                              flags=cv2.SOLVEPNP_IPPE_SQUARE)
-                self.assertTrue(ok)
+                # Both IPPE solutions: near face-on a single small marker's
+                # mirror pose fits the aliased corners as well (the estimator
+                # resolves it by fusing plates); the table pose must be one.
+                n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+                    hm.marker_corners_M(row.size), corners, K, None,
+                    flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                self.assertGreaterEqual(n, 1)
+                tvec = tvecs[0]
                 # The detector's corners of a ~20-30 px marker sit ~0.3 px inside the
                 # black square, so the marker looks small and far: measured 2 % deep
                 # face-on, up to 6 % at 45° (the render's own scale is exact, checked
@@ -290,9 +297,13 @@ class TestRenderedMarkers(unittest.TestCase):
                                                err_msg=msg)
                 self.assertLess(np.linalg.norm(tvec.ravel() - p_true),
                                 0.07 * np.linalg.norm(p_true), msg)
-                R_err = RotationMatrix(cv2.Rodrigues(rvec)[0]).inverse() @ X_SM_true.rotation()
-                angle = np.degrees(np.arccos(np.clip((np.trace(R_err.matrix()) - 1) / 2, -1, 1)))
-                self.assertLess(angle, 10.0, msg)
+                angles = []
+                for rvec in rvecs:
+                    R_err = (RotationMatrix(cv2.Rodrigues(rvec)[0]).inverse()
+                             @ X_SM_true.rotation())
+                    angles.append(np.degrees(np.arccos(
+                        np.clip((np.trace(R_err.matrix()) - 1) / 2, -1, 1))))
+                self.assertLess(min(angles), 10.0, msg)
             # At every yaw some marker faces the camera within 50° and is detected.
             self.assertGreaterEqual(checked, 1, f"no marker at yaw {np.degrees(psi):.0f}°")
 

@@ -3,13 +3,13 @@ import unittest
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from handover import nmpc as nm
 from handover import ocp_terms as ot
 from handover.config import ConfigError
-from handover.gtmr_model import hover_state
+from handover.gtmr_model import hover_state, object_weight_O
 from handover.gtmr_plant import GtmrPlant
 from handover.human_walker import HumanWalker
 from handover.motion_plan import motion_reference
@@ -201,10 +201,32 @@ class TestSolversAgree(unittest.TestCase):
         np.testing.assert_allclose(ev.simulate(x0, ms.U, u_h), ms.X, atol=1e-6)  # (23c)
 
 
+class ObjectRelease(LeafSystem):
+    """The object's weight at the mount (as the plant's default) until
+    `t_release`, then nothing; `grasped` steps from 0 to 1 then."""
+
+    def __init__(self, params, t_release):
+        super().__init__()
+        self.params, self.t_release = params, t_release
+        self.DeclareVectorInputPort("x_r", 13 + params.n)
+        self.DeclareVectorOutputPort("object_wrench", 6, self._calc_wrench)
+        self.DeclareVectorOutputPort("grasped", 1, self._calc_grasped)
+
+    def _calc_wrench(self, context, output):
+        q_WB = self.get_input_port().Eval(context)[3:7]
+        f_O = (object_weight_O(q_WB, self.params) if context.get_time() < self.t_release
+               else np.zeros(3))
+        output.SetFromVector(np.concatenate([f_O, np.zeros(3)]))
+
+    def _calc_grasped(self, context, output):
+        output.SetFromVector([float(context.get_time() >= self.t_release)])
+
+
 class ClosedLoop:
     """GtmrPlant + HumanWalker + Nmpc with a constant trunk-frame reference."""
 
-    def __init__(self, x0, u_h, reference, phase=Phase.APPROACH, config=None):
+    def __init__(self, x0, u_h, reference, phase=Phase.APPROACH, config=None,
+                 release_at=None, tell=True):
         self.params = params = load_robot("quadrotor").params()
         self.cfg = cfg = config or nm.NmpcConfig()
         N = cfg.horizon_steps
@@ -223,6 +245,16 @@ class ClosedLoop:
         b.Connect(human.GetOutputPort("state"), self.dut.GetInputPort("x_h"))
         b.Connect(human.GetOutputPort("velocity"), self.dut.GetInputPort("u_h"))
         b.Connect(self.dut.GetOutputPort("u_r"), self.plant.GetInputPort("u_r"))
+        if release_at is not None:
+            # The person takes the object at `release_at`: the wrench on the
+            # robot's mount steps to zero; the NMPC is told (tell) or not.
+            release = b.AddSystem(ObjectRelease(params, release_at))
+            b.Connect(self.plant.GetOutputPort("state"), release.get_input_port())
+            b.Connect(release.GetOutputPort("object_wrench"),
+                      self.plant.GetInputPort("object_wrench"))
+            grasped = (release.GetOutputPort("grasped") if tell else
+                       b.AddSystem(ConstantVectorSource([0.0])).get_output_port())
+            b.Connect(grasped, self.dut.GetInputPort("object_grasped"))
         dt = cfg.control_period
         self.logs = {}
         for name, port in [("x_r", self.plant.GetOutputPort("state")),
@@ -339,6 +371,28 @@ class TestClosedLoop(unittest.TestCase):
         self.assertGreater(np.sqrt(c[:, nm.C_DHO].min()), d_ref)  # domain of (18)
         self.assertGreater(np.sqrt(c[:, nm.C_HR].min()), loop.cfg.guard_distance)
         loop.check_bounds(self, log)
+
+    def test_object_grasped_input_removes_the_weight_from_the_model(self):
+        # Hovering with the 0.25 kg tool, the person takes it at 0.3 s: the
+        # thrust and the moment of its weight at p_BO vanish at once. Told
+        # (object_grasped), the model drops the weight and the robot stays
+        # near the reference; untold, it keeps compensating a weight that is
+        # gone and drifts away.
+        params = load_robot("quadrotor").params()
+        x0 = initial_state(params, TARGET)
+        errors = {}
+        for tell in (True, False):
+            loop = ClosedLoop(x0, np.zeros(4), hover_reference(20), release_at=0.3, tell=tell)
+            log = loop.run(2.0)
+            p_HtB = ot.trunk_relative_pose(log["x"])[0]
+            errors[tell] = np.linalg.norm(p_HtB - TARGET, axis=1)
+            self.assertEqual(loop.dut.evaluator.object_carried, not tell)
+            self.assertTrue(np.all(np.isfinite(log["u_r"])))
+        print(f"release: worst error told {errors[True].max():.3f} m, "
+              f"untold {errors[False].max():.3f} m")
+        self.assertLess(errors[True].max(), 0.15)
+        self.assertLess(errors[True][-20:].max(), 0.03)  # settled again
+        self.assertGreater(errors[False].max(), 2 * errors[True].max())
 
 
 class TestFallbacks(unittest.TestCase):
