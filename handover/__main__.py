@@ -15,6 +15,8 @@ SUBCOMMANDS = {
     "run": ("handover.run", "one handover from a scenario file: replay, log, metrics, figures"),
     "campaign": ("handover.campaign",
                  "many randomized handovers in parallel (local pool or Ray), with a report"),
+    "compare": ("handover.compare",
+                "two runs' top views overlaid (Fig. 4) and their key metrics side by side"),
 }
 
 

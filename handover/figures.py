@@ -73,43 +73,87 @@ def fig3_camera(image_rgb: np.ndarray, path: Path, title: str = "") -> Path:
     return _save(fig, path)
 
 
-def _topview(ax, log, label, color, reference=True):
+# Fig. 4's colours: the paper's runs (1) blue and (2) orange, the person red.
+TOPVIEW_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd")
+PERSON_COLORS = ("#d62728", "#8c1c1c", "#e377c2", "#7f7f7f")
+
+
+def draw_run_topview(ax, log: dict, *, label: str = "", color: str = TOPVIEW_COLORS[0],
+                     reference: bool = True, person: bool = True,
+                     person_color: str = PERSON_COLORS[0], person_label: str | None = None,
+                     guard_distance: float | None = None):
+    """Draws one run's paths in the x-y plane of W on `ax` (Fig. 4).
+
+    The robot's true path from a square (start) to a triangle (end); if
+    `reference`, node 0 of the planner's reference in W (`p_W_reference`,
+    dashed light blue) during APPROACH, the phase where the motion task (22a)
+    is weighed; if `person`, the person's true path from a circle (start) to
+    a star (end) with their final heading; if `guard_distance` (d_g of (11)
+    [m]), the guard circle round the person where the robot came closest
+    (dotted, the robot's position then a cross).
+
+    Args:
+        log: the derived log of `metrics.derived_series`.
+        label: the run's name in the legend ("" for a single run).
+        person_label: the person's legend entry (default: "person <label>").
+    """
     x_r, x_h = log["x_r_true"], log["x_h_true"]
+    suffix = f" {label}".rstrip()
     if reference and "p_W_reference" in log:
         ref = log["p_W_reference"]
         ok = np.all(np.isfinite(ref), axis=1)
-        ax.plot(ref[ok, 0], ref[ok, 1], color="#8ecae6", lw=1.2, ls="--",
-                label="reference (node 0)")
-    ax.plot(x_r[:, 0], x_r[:, 1], color=color, lw=1.8, label=f"robot {label}".strip())
+        if "phase" in log:
+            ok &= np.round(log["phase"][:, 0]).astype(int) == int(Phase.APPROACH)
+        # NaN breaks the line where the reference is not drawn.
+        shown = np.where(ok[:, None], ref[:, :2], np.nan)
+        ax.plot(shown[:, 0], shown[:, 1], color="#8ecae6", lw=1.2, ls="--",
+                label=f"reference{suffix} (node 0)")
+    ax.plot(x_r[:, 0], x_r[:, 1], color=color, lw=1.8, label=f"robot{suffix}")
     ax.plot(x_r[0, 0], x_r[0, 1], "s", color=color, ms=7)
     ax.plot(x_r[-1, 0], x_r[-1, 1], "^", color=color, ms=8)
+    if person:
+        ax.plot(x_h[:, 0], x_h[:, 1], color=person_color, lw=1.8, label=person_label or f"person{suffix}")
+        ax.plot(x_h[0, 0], x_h[0, 1], "o", color=person_color, ms=7)
+        ax.plot(x_h[-1, 0], x_h[-1, 1], "*", color=person_color, ms=11)
+        psi = x_h[-1, 3]
+        ax.arrow(x_h[-1, 0], x_h[-1, 1], 0.4 * np.cos(psi), 0.4 * np.sin(psi),
+                 color=person_color, width=0.01, head_width=0.08)
+    if guard_distance is not None and len(x_r):
+        d = np.hypot(x_r[:, 0] - x_h[:, 0], x_r[:, 1] - x_h[:, 1])
+        k = int(np.argmin(d))
+        theta = np.linspace(0.0, 2.0 * np.pi, 120)
+        ax.plot(x_h[k, 0] + guard_distance * np.cos(theta),
+                x_h[k, 1] + guard_distance * np.sin(theta), color=color, lw=1.0, ls=":",
+                label=f"guard d_g = {guard_distance:.2f} m{suffix}, closest {d[k]:.2f} m")
+        ax.plot(x_r[k, 0], x_r[k, 1], "x", color=color, ms=8)
 
 
-def fig4_topview(runs: list[tuple[dict, str]], path: Path) -> Path:
-    """Fig. 4: top view of the robot and person paths, one or more runs.
-
-    Args:
-        runs: (derived log, label) pairs; the first run's person is drawn.
-    """
-    fig, ax = plt.subplots(figsize=(6.5, 6.0))
-    colors = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"]
-    for i, (log, label) in enumerate(runs):
-        _topview(ax, log, label, colors[i % len(colors)], reference=(i == 0))
-    x_h = runs[0][0]["x_h_true"]
-    ax.plot(x_h[:, 0], x_h[:, 1], color="#d62728", lw=1.8, label="person")
-    ax.plot(x_h[0, 0], x_h[0, 1], "o", color="#d62728", ms=7)
-    ax.plot(x_h[-1, 0], x_h[-1, 1], "*", color="#d62728", ms=11)
-    # The person's heading at the end.
-    psi = x_h[-1, 3]
-    ax.arrow(x_h[-1, 0], x_h[-1, 1], 0.4 * np.cos(psi), 0.4 * np.sin(psi),
-             color="#d62728", width=0.01, head_width=0.08)
+def finish_topview(ax, path: Path, title: str = "") -> Path:
+    """Equal axes, labels, grid and legend of a top view; saves its figure."""
     ax.set_aspect("equal")
     ax.set_xlabel("x_W [m]")
     ax.set_ylabel("y_W [m]")
-    ax.set_title("top view (square: start, triangle: end)")
+    ax.set_title(title or "top view (square: start, triangle: end)")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    return _save(fig, path)
+    return _save(ax.figure, path)
+
+
+def fig4_topview(runs: list[tuple[dict, str]], path: Path,
+                 guard_distance: float | None = None) -> Path:
+    """Fig. 4: top view of the robot and person paths, one or more runs.
+
+    Args:
+        runs: (derived log, label) pairs; the first run's person and reference
+            are drawn (the runs share the scripted person).
+        guard_distance: d_g [m] to draw round the person, per run; None: not drawn.
+    """
+    fig, ax = plt.subplots(figsize=(6.5, 6.0))
+    for i, (log, label) in enumerate(runs):
+        draw_run_topview(ax, log, label=label, color=TOPVIEW_COLORS[i % len(TOPVIEW_COLORS)],
+                         reference=(i == 0), person=(i == 0),
+                         guard_distance=guard_distance)
+    return finish_topview(ax, path)
 
 
 def fig5_human_estimate(log: dict, path: Path) -> Path:

@@ -14,6 +14,7 @@ import logging
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -30,7 +31,8 @@ from handover.scenarios import LoadScenario, Scenario
 logger = logging.getLogger(__name__)
 
 
-def add_arguments(parser: argparse.ArgumentParser):
+def add_scenario_arguments(parser: argparse.ArgumentParser):
+    """--scenario_file, --scenario_name, --scenario_text, --seed (read by `load_from_args`)."""
     parser.add_argument("--scenario_file", default="diagrams/paper.yaml",
                         help="YAML file of scenarios (default: %(default)s)")
     parser.add_argument("--scenario_name", default=None,
@@ -39,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser):
                         help="YAML overriding fields of the scenario, e.g. "
                              "'{duration: 10}'")
     parser.add_argument("--seed", type=int, default=None, help="the random seed")
+
+
+def add_arguments(parser: argparse.ArgumentParser):
+    add_scenario_arguments(parser)
     parser.add_argument("--duration", type=float, default=None,
                         help="simulated seconds (default: the scenario's)")
     parser.add_argument("--out", default=None,
@@ -57,7 +63,7 @@ def load_from_args(args) -> tuple[Scenario, str]:
         scenario = LoadScenario(data=args.scenario_text, defaults=scenario)
     if args.seed is not None:
         scenario = dataclasses.replace(scenario, random_seed=args.seed)
-    if args.duration is not None:
+    if getattr(args, "duration", None) is not None:
         scenario = dataclasses.replace(scenario, duration=args.duration)
     return scenario, name
 
@@ -143,6 +149,89 @@ def nmpc_timing(log: dict) -> dict:
     }
 
 
+class Session(NamedTuple):
+    """A built run, ready to simulate: what `build_session` returns."""
+
+    handover: HandoverDiagram
+    simulator: Simulator
+    monitor: _Progress  # the progress line and the frame kept for Fig. 3
+    meshcat: Meshcat | None  # the viewer the replay is recorded in
+
+
+def build_session(scenario: Scenario, meshcat: Meshcat | None, progress: bool) -> Session:
+    """The Diagram of `scenario` in a Simulator, initial states set, monitor attached.
+
+    Args:
+        scenario: the run.
+        meshcat: where to draw and record the replay; None: no replay.
+        progress: print a progress line on stderr.
+    """
+    handover = MakeHandoverDiagram(scenario, meshcat=meshcat)
+    simulator = Simulator(handover.diagram)
+    ResetIntegratorFromFlags(simulator, scenario.simulation.integrator,
+                             scenario.simulation.max_step)
+    SetInitialStates(handover, simulator.get_mutable_context())
+    monitor = _Progress(handover, progress)
+    simulator.set_monitor(monitor)
+    return Session(handover, simulator, monitor, meshcat)
+
+
+def simulate(session: Session, duration: float, *,
+             set_transforms_while_recording: bool = False) -> float:
+    """Records (if there is a viewer) and simulates to `duration` or until the
+    monitor ends the run. Returns the wall-clock seconds it took.
+
+    Args:
+        set_transforms_while_recording: also draw live in the viewer (costs
+            time; a batch run only needs the recording).
+    """
+    visualizer = session.handover.meshcat_visualizer
+    if visualizer is not None:
+        visualizer.StartRecording(
+            set_transforms_while_recording=set_transforms_while_recording)
+    wall0 = time.perf_counter()
+    session.simulator.Initialize()
+    try:
+        session.simulator.AdvanceTo(duration)
+    finally:
+        wall = time.perf_counter() - wall0
+        session.monitor.finish()
+    return wall
+
+
+def write_outputs(session: Session, out_dir: str | Path, wall_time: float) -> dict:
+    """Writes replay.html (if recorded), log.npz, metrics.json and figures/ of
+    a simulated session to `out_dir`. Returns the metrics."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    handover, monitor = session.handover, session.monitor
+    scenario = handover.scenario
+    if handover.meshcat_visualizer is not None:
+        handover.meshcat_visualizer.StopRecording()
+        handover.meshcat_visualizer.PublishRecording()
+        (out_dir / "replay.html").write_text(session.meshcat.StaticHtml())
+
+    log = derived_series(handover.recorder.arrays(), handover.run_context)
+    np.savez_compressed(out_dir / "log.npz", **log)
+    metrics = compute_metrics(log, handover.run_context, wall_time=wall_time)
+    metrics.update(nmpc_timing(log))
+    metrics["scenario_seed"] = scenario.random_seed
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+
+    fig_dir = out_dir / "figures"
+    figures.fig2_diagram(handover.diagram, fig_dir)
+    if monitor.frame is not None:
+        figures.fig3_camera(draw_markers(handover, monitor.frame), fig_dir / "fig3_camera.png",
+                            f"onboard camera, {max(monitor._frame_markers, 0)} markers")
+    figures.fig4_topview([(log, "")], fig_dir / "fig4_topview.png",
+                         guard_distance=handover.run_context.guard_distance)
+    figures.fig5_human_estimate(log, fig_dir / "fig5_human_estimate.png")
+    figures.fig6_torque_map(log, scenario.human.body, handover.params.object_mass,
+                            fig_dir / "fig6_torque_map.png")
+    figures.fig7_visibility(log, fig_dir / "fig7_visibility.png")
+    return metrics
+
+
 def run(*, scenario: Scenario, out_dir: str | Path, meshcat: bool | None = None,
         progress: bool = True) -> dict:
     """Runs one handover and writes its outputs to `out_dir`. Returns the metrics.
@@ -153,50 +242,11 @@ def run(*, scenario: Scenario, out_dir: str | Path, meshcat: bool | None = None,
         meshcat: record the replay (default: the scenario's `visualization.meshcat`).
         progress: print a progress line on stderr.
     """
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
     use_meshcat = scenario.visualization.meshcat if meshcat is None else meshcat
-    viewer = Meshcat() if use_meshcat else None
-    handover = MakeHandoverDiagram(scenario, meshcat=viewer)
-    simulator = Simulator(handover.diagram)
-    ResetIntegratorFromFlags(simulator, scenario.simulation.integrator,
-                             scenario.simulation.max_step)
-    context = simulator.get_mutable_context()
-    SetInitialStates(handover, context)
-    monitor = _Progress(handover, progress)
-    simulator.set_monitor(monitor)
-    if handover.meshcat_visualizer is not None:
-        handover.meshcat_visualizer.StartRecording(set_transforms_while_recording=False)
-    wall0 = time.perf_counter()
-    simulator.Initialize()
-    try:
-        simulator.AdvanceTo(scenario.duration)
-    finally:
-        wall = time.perf_counter() - wall0
-        monitor.finish()
-    if handover.meshcat_visualizer is not None:
-        handover.meshcat_visualizer.StopRecording()
-        handover.meshcat_visualizer.PublishRecording()
-        (out_dir / "replay.html").write_text(viewer.StaticHtml())
-
-    log = derived_series(handover.recorder.arrays(), handover.run_context)
-    np.savez_compressed(out_dir / "log.npz", **log)
-    metrics = compute_metrics(log, handover.run_context, wall_time=wall)
-    metrics.update(nmpc_timing(log))
-    metrics["scenario_seed"] = scenario.random_seed
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-
-    fig_dir = out_dir / "figures"
-    figures.fig2_diagram(handover.diagram, fig_dir)
-    if monitor.frame is not None:
-        figures.fig3_camera(draw_markers(handover, monitor.frame), fig_dir / "fig3_camera.png",
-                            f"onboard camera, {max(monitor._frame_markers, 0)} markers")
-    figures.fig4_topview([(log, "")], fig_dir / "fig4_topview.png")
-    figures.fig5_human_estimate(log, fig_dir / "fig5_human_estimate.png")
-    figures.fig6_torque_map(log, scenario.human.body, handover.params.object_mass,
-                            fig_dir / "fig6_torque_map.png")
-    figures.fig7_visibility(log, fig_dir / "fig7_visibility.png")
-    return metrics
+    session = build_session(scenario, Meshcat() if use_meshcat else None, progress)
+    wall = simulate(session, scenario.duration)
+    return write_outputs(session, out_dir, wall)
 
 
 def main(args) -> int:
