@@ -17,6 +17,9 @@ SUBCOMMANDS = {
                  "many randomized handovers in parallel (local pool or Ray), with a report"),
     "compare": ("handover.compare",
                 "two runs' top views overlaid (Fig. 4) and their key metrics side by side"),
+    "live": ("handover.live",
+             "the handover in real time, the person driven from the Meshcat page; "
+             "saves the replay on Ctrl-C"),
 }
 
 

@@ -124,7 +124,8 @@ def draw_run_topview(ax, log: dict, *, label: str = "", color: str = TOPVIEW_COL
         theta = np.linspace(0.0, 2.0 * np.pi, 120)
         ax.plot(x_h[k, 0] + guard_distance * np.cos(theta),
                 x_h[k, 1] + guard_distance * np.sin(theta), color=color, lw=1.0, ls=":",
-                label=f"guard d_g = {guard_distance:.2f} m{suffix}, closest {d[k]:.2f} m")
+                label=f"guard d_g = {guard_distance:.2f} m{suffix}, "
+                      f"closest {d[k]:.2f} m")
         ax.plot(x_r[k, 0], x_r[k, 1], "x", color=color, ms=8)
 
 

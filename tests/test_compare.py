@@ -20,7 +20,7 @@ from handover.phases import Phase
 from handover.robots import load_robot
 
 GUARD = 0.6  # d_g [m]
-REFERENCE_OFFSET_APPROACH = 0.05  # the reference beside the robot in APPROACH [m]
+REFERENCE_OFFSET_APPROACH = 0.05  # run A: the reference beside the robot in APPROACH [m]
 HORIZON_NODES = 4  # N + 1 nodes of the logged reference
 
 
@@ -66,7 +66,8 @@ class TestCompare(unittest.TestCase):
         self.tmp = tempfile.TemporaryDirectory()
         self.root = Path(self.tmp.name)
         self.dir_a, self.dir_b = self.root / "with_prediction", self.root / "without"
-        self.metrics_a = write_run(self.dir_a, radius=1.2, reference_offset=0.05)
+        self.metrics_a = write_run(self.dir_a, radius=1.2,
+                                   reference_offset=REFERENCE_OFFSET_APPROACH)
         self.metrics_b = write_run(self.dir_b, radius=0.5, reference_offset=0.2)
 
     def tearDown(self):

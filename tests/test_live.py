@@ -1,0 +1,91 @@
+"""`handover live`: the Diagram in real time, the person on the page's controls.
+
+Each run simulates under a second of the `paper` scenario (the camera renders
+and the NMPC solves, so even that takes several seconds on this machine).
+"""
+
+import contextlib
+import io
+import json
+import os
+import signal
+import tempfile
+import threading
+import unittest
+from pathlib import Path
+
+import numpy as np
+
+from handover import live
+from handover.__main__ import main as handover_main
+from handover.human_walker import LiveHumanInput
+from handover.meshcat_extras import recorded_tracks
+from handover.scenarios import LoadScenario
+from handover.utils import models_dir
+
+PAPER = models_dir().parent / "diagrams" / "paper.yaml"
+
+
+class TestLive(unittest.TestCase):
+    def setUp(self):
+        self.tmp = tempfile.TemporaryDirectory()
+        self.out = Path(self.tmp.name)
+
+    def tearDown(self):
+        self.tmp.cleanup()
+
+    def test_duration_flag_writes_the_replay(self):
+        stdout = io.StringIO()
+        with contextlib.redirect_stdout(stdout):
+            rc = handover_main(["live", "--scenario_file", str(PAPER), "--scenario_name",
+                                "paper", "--duration", "0.5", "--quiet",
+                                "--out", str(self.out)])
+        self.assertEqual(rc, 0)
+        self.assertIn("http://localhost:", stdout.getvalue())
+        for name in ("replay.html", "log.npz", "metrics.json", "figures/fig4_topview.png"):
+            self.assertTrue((self.out / name).is_file(), name)
+        m = json.loads((self.out / "metrics.json").read_text())
+        self.assertAlmostEqual(m["sim_time_s"], 0.5, places=6)
+        # The replay holds the recording: the robot's body moves in it as in the log.
+        tracks = recorded_tracks((self.out / "replay.html").read_text())
+        body = [p for p in tracks.tracks if p.endswith("quadrotor/body")]
+        self.assertEqual(len(body), 1, sorted(tracks.tracks))
+        log = np.load(self.out / "log.npz")
+        keys = tracks.keys(body[0], "position")
+        self.assertGreater(len(keys), 10)  # 30 frames a second over 0.5 s
+        frame, value = keys[-1]
+        k = int(round(frame / tracks.fps / 0.01))
+        np.testing.assert_allclose(value, log["x_r_true"][k, 0:3], atol=0.02)
+
+    def test_page_drives_the_person_and_ctrl_c_saves(self):
+        scenario = live.live_scenario(
+            LoadScenario(filename=PAPER, scenario_name="paper"), duration=None)
+        speed = 0.6  # m/s forward, on the page's slider
+        with live.StopRequest() as stop:
+            dut = live.start(scenario, progress=False)
+            self.assertIsInstance(dut.handover.system("human_input"), LiveHumanInput)
+            self.assertEqual(dut.simulator.get_target_realtime_rate(), 1.0)
+            dut.meshcat.SetSliderValue(LiveHumanInput.SLIDERS[0], speed)
+            # Ctrl-C a few seconds in (the run itself would never end).
+            timer = threading.Timer(4.0, os.kill, (os.getpid(), signal.SIGINT))
+            timer.start()
+            try:
+                m = live.finish(dut, self.out, stop)
+            finally:
+                timer.cancel()
+        self.assertTrue(stop.requested)
+        self.assertTrue((self.out / "replay.html").is_file())
+        log = np.load(self.out / "log.npz")
+        t = log["t"]
+        self.assertGreater(len(t), 10)
+        self.assertAlmostEqual(m["sim_time_s"], t[-1], places=9)
+        # The person faces +x_W and walks forward at the slider's speed: the
+        # page is read at t = 0 (the sample at t = 0 is logged before that
+        # update), so x_h' = u_h from the start.
+        np.testing.assert_allclose(log["u_h_true"][1:, 0], speed, atol=1e-9)
+        np.testing.assert_allclose(log["x_h_true"][:, 0] - log["x_h_true"][0, 0],
+                                   speed * t, atol=1e-3)
+
+
+if __name__ == "__main__":
+    unittest.main()
