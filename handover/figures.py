@@ -112,7 +112,8 @@ def draw_run_topview(ax, log: dict, *, label: str = "", color: str = TOPVIEW_COL
     ax.plot(x_r[0, 0], x_r[0, 1], "s", color=color, ms=7)
     ax.plot(x_r[-1, 0], x_r[-1, 1], "^", color=color, ms=8)
     if person:
-        ax.plot(x_h[:, 0], x_h[:, 1], color=person_color, lw=1.8, label=person_label or f"person{suffix}")
+        ax.plot(x_h[:, 0], x_h[:, 1], color=person_color, lw=1.8,
+                label=person_label or f"person{suffix}")
         ax.plot(x_h[0, 0], x_h[0, 1], "o", color=person_color, ms=7)
         ax.plot(x_h[-1, 0], x_h[-1, 1], "*", color=person_color, ms=11)
         psi = x_h[-1, 3]
