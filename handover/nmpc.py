@@ -1219,8 +1219,9 @@ SOLVE_STATS = (
     "phase",  # the phase whose weights were used
     "min_constraint_margin",  # smallest c − lb over nodes 1..N of the plan (FoV
                               # rows scaled per metre of depth; < 0: violated)
-    "cpu_time",  # process CPU time of the last update's solve [s] (all threads);
-                 # on a loaded machine the honest measure of the work done
+    "cpu_time",  # CPU time of the updating thread during the solve [s] (BLAS
+                 # runs in it: handover limits BLAS to one thread); on a loaded
+                 # machine the honest measure of the work done
 )
 STATUS_SOLVED, STATUS_RELAXED, STATUS_SHIFTED, STATUS_HOVER = 0, 1, 2, 3
 
@@ -1388,7 +1389,7 @@ class Nmpc(LeafSystem):
         inputs_ok = bool(np.all(np.isfinite(x0)) and np.all(np.isfinite(u_h))
                          and np.all(np.isfinite(reference)))
         result = None
-        cpu0 = time.process_time()
+        cpu0 = time.thread_time()  # process_time costs ~2 ms with many threads
         if inputs_ok:
             p = OcpParameters(x0, u_h, reference, phase)
             try:
@@ -1437,7 +1438,7 @@ class Nmpc(LeafSystem):
             X, U = np.zeros((N + 1, nx)), np.zeros((N, n))
             initialized = 0.0
         stats[SOLVE_STATS.index("solve_time")] = 0.0 if result is None else result.solve_time
-        stats[SOLVE_STATS.index("cpu_time")] = time.process_time() - cpu0
+        stats[SOLVE_STATS.index("cpu_time")] = time.thread_time() - cpu0
         stats[SOLVE_STATS.index("success")] = float(ok)
         stats[SOLVE_STATS.index("status")] = status
         stats[SOLVE_STATS.index("failures")] = failures
