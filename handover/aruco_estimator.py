@@ -555,11 +555,16 @@ class ArucoHumanEstimator(LeafSystem):
         camera: the camera configuration (K and rate).
         human: the human model (markers).
         config: the estimator's configuration.
+        enabled: False declares no camera tick: the camera is never sampled
+            (nothing is rendered) and `measurement` stays "no measurement".
+            For runs whose controller uses the true person
+            (`estimation.human: ground_truth`), where the frames would be
+            rendered for nothing (rendering is most of a run's time).
     """
 
     def __init__(self, params: GtmrParams, camera: CameraConfig,
                  human: HumanModelConfig | None = None,
-                 config: ArucoEstimatorConfig | None = None):
+                 config: ArucoEstimatorConfig | None = None, enabled: bool = True):
         super().__init__()
         human = human if human is not None else HumanModelConfig()
         self._pipeline = MarkerTrunkEstimator(human, camera, config)
@@ -576,13 +581,15 @@ class ArucoHumanEstimator(LeafSystem):
         self._measurement_index = self.DeclareDiscreteState(initial[:])
         period = 1.0 / camera.rate_hz
         self._debug_index = None
+        self.enabled = bool(enabled)
         if self._config.debug_image:
             self._debug_index = self.DeclareAbstractState(
                 AbstractValue.Make(ImageRgba8U(camera.width, camera.height)))
-            self.DeclarePeriodicUnrestrictedUpdateEvent(
-                period_sec=period, offset_sec=0.0, update=self._unrestricted_update)
+            if self.enabled:
+                self.DeclarePeriodicUnrestrictedUpdateEvent(
+                    period_sec=period, offset_sec=0.0, update=self._unrestricted_update)
             self._debug_port = self.DeclareStateOutputPort("debug_image", self._debug_index)
-        else:
+        elif self.enabled:
             self.DeclarePeriodicDiscreteUpdateEvent(
                 period_sec=period, offset_sec=0.0, update=self._discrete_update)
         self._measurement_port = self.DeclareStateOutputPort(

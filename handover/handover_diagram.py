@@ -148,7 +148,10 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     # ... and the person through its camera (II-B, IV-B).
     camera = AddRobotCamera(builder, scene_graph, params, scenario.camera, name="camera")
     aruco = builder.AddNamedSystem(
-        "aruco_estimator", ArucoHumanEstimator(params, scenario.camera, scenario.human))
+        "aruco_estimator", ArucoHumanEstimator(
+            params, scenario.camera, scenario.human,
+            # On the true person the frames would be rendered for nothing.
+            enabled=est.human == "estimated"))
     builder.Connect(camera.color_image, aruco.get_color_image_input_port())
     builder.Connect(robot_est["estimator"].get_state_output_port(),
                     aruco.get_robot_state_input_port())

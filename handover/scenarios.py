@@ -75,7 +75,8 @@ class EstimationConfig:
 
     Attributes:
         robot: "estimated" (sensors and RobotEstimator) or "ground_truth".
-        human: "estimated" (camera, ArUco, HumanFilter) or "ground_truth".
+        human: "estimated" (camera, ArUco, HumanFilter) or "ground_truth" (the
+            controller gets the true person; the camera is then not sampled).
         robot_sensors: rates and noise of mocap, IMU and rotor sensors.
         robot_estimator: the robot's filter; null: matched to the sensors.
         human_filter: the person's Kalman filter.

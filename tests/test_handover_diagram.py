@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handover.human_filter import HumanMeasurement
 from handover.config import ConfigError
 from handover.handover_diagram import SUBSYSTEM_NAMES, MakeHandoverDiagram
 from handover.scenarios import LoadScenario, scenario_names
@@ -64,6 +65,23 @@ class TestDiagram(unittest.TestCase):
         self.assertIn(("camera", "color_image", "aruco_estimator", "color_image"), connections)
         self.assertIn(("aruco_estimator", "measurement", "human_filter", "measurement"),
                       connections)
+        self.assertIn(("transfer", "grasped", "nmpc", "object_grasped"), connections)
+        aruco = handover.system("aruco_estimator")
+        self.assertTrue(aruco.enabled)
+        self.assertAlmostEqual(aruco.GetUniquePeriodicDiscreteUpdateAttribute().period_sec(),
+                               1.0 / scenario.camera.rate_hz)
+
+    def test_true_person_samples_no_camera(self):
+        # The controller on the true person: the camera is never sampled (no
+        # periodic event), so nothing is rendered for nothing.
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        scenario.estimation.human = "ground_truth"
+        aruco = MakeHandoverDiagram(scenario).system("aruco_estimator")
+        self.assertFalse(aruco.enabled)
+        self.assertIsNone(aruco.GetUniquePeriodicDiscreteUpdateAttribute())
+        context = aruco.CreateDefaultContext()
+        m = HumanMeasurement(aruco.get_measurement_output_port().Eval(context))
+        self.assertEqual(m.valid, 0.0)
 
 
 class TestShortRun(unittest.TestCase):
