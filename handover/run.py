@@ -260,5 +260,6 @@ def main(args) -> int:
             "rotor_force_violations", "rotor_rate_violations", "fov_fraction",
             "real_time_factor", "nmpc_ms_median")
     print(json.dumps({k: metrics.get(k) for k in keys}))
-    print(f"wrote {out}/replay.html, log.npz, metrics.json, figures/")
+    replay = "replay.html, " if (Path(out) / "replay.html").exists() and not args.no_meshcat else ""
+    print(f"wrote {out}/{replay}log.npz, metrics.json, figures/")
     return 0

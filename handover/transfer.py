@@ -48,6 +48,12 @@ class TransferConfig:
     # ... and the object is at most this far from the arm plane (|y_z|, (16))
     # [m]: a hand is ~0.08 m wide and the wrist can bend out of the plane.
     off_plane_tolerance: float = 0.08
+    # The person leans (trunk, shoulder) to take an object this far beyond
+    # the arm's workspace (radially outside its outer circle) [m]. The
+    # paper's OCP leaves the object where the torque, distance (18) and
+    # visibility terms balance, which can be a few cm outside the circle:
+    # a person leans the few cm rather than wait. 0: the arm only.
+    lean_reach: float = 0.08
     # Update period of the hand [s].
     period: float = 0.01
 
@@ -55,6 +61,8 @@ class TransferConfig:
         for name in ("hand_speed", "grasp_distance", "off_plane_tolerance", "period"):
             value = getattr(self, name)
             require(value > 0, name, value, "> 0")
+        require(0.0 <= self.lean_reach <= 0.3, "lean_reach", self.lean_reach,
+                "in [0, 0.3] m")
 
 
 def step_toward(p: np.ndarray, goal: np.ndarray, max_step: float) -> np.ndarray:
@@ -152,6 +160,15 @@ class ObjectTransfer(LeafSystem):
                                                 human_arm.R_HtHs)
         return p_HsO
 
+    def hand_goal(self, p_HsO: np.ndarray) -> np.ndarray:
+        """Where the hand reaches for the object at p_HsO, (x_Hs, y_Hs) [m]:
+        the object itself when it is in the front workspace or at most
+        `lean_reach` outside it, else its projection onto the workspace."""
+        goal, _ = human_arm.project_to_workspace(p_HsO[:2], self._arm)
+        if np.linalg.norm(p_HsO[:2] - goal) <= self._config.lean_reach:
+            goal = np.array(p_HsO[:2], dtype=float)
+        return goal
+
     def _update(self, context, discrete_state):
         s = context.get_discrete_state(self._state_index).get_value().copy()
         if s[_ATTACHED] > 0.5:
@@ -163,7 +180,7 @@ class ObjectTransfer(LeafSystem):
         hand = s[_HAND]
         if phase == Phase.TRANSFER:
             p_HsO = self.object_in_shoulder(x_r, x_h)
-            goal, _ = human_arm.project_to_workspace(p_HsO[:2], self._arm)
+            goal = self.hand_goal(p_HsO)
             hand = step_toward(hand, goal, step)
             if (np.linalg.norm(hand - p_HsO[:2]) < self._config.grasp_distance
                     and abs(p_HsO[2]) < self._config.off_plane_tolerance):

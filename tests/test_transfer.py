@@ -77,6 +77,23 @@ class TestObjectTransfer(unittest.TestCase):
             human_arm.p_HtHs("right", self.body) + human_arm.R_HtHs @ [0, -arm.reach, 0])
         np.testing.assert_allclose(after["hand_target"][:3], rest_W, atol=1e-12)
 
+    def test_the_person_leans_a_few_cm_beyond_the_arm(self):
+        # Radially outside the outer circle (the arm's reach) by 5 cm: taken
+        # by leaning (lean_reach 8 cm); by 15 cm: the hand stops on the circle.
+        arm = self.body.arm()
+        direction = np.array([0.8, -0.6])
+        lean = TransferConfig().lean_reach
+        for beyond, taken in ((0.5 * lean, 1.0), (lean + 0.07, 0.0)):
+            p_HsO = np.array([*((arm.reach + beyond) * direction), 0.0])
+            _, _, after = self.simulate(self.robot_state_with_object_at(p_HsO),
+                                        Phase.TRANSFER, 4.0)
+            self.assertEqual(after["grasped"][0], taken, f"{beyond} m beyond the reach")
+            if not taken:
+                p_W_circle = self.x_h[:3] + yaw_rotation(self.x_h[3]) @ (
+                    human_arm.p_HtHs("right", self.body)
+                    + human_arm.R_HtHs @ [*(arm.reach * direction), 0.0])
+                np.testing.assert_allclose(after["hand_target"][:3], p_W_circle, atol=1e-9)
+
     def test_step_toward(self):
         p = step_toward(np.zeros(2), np.array([3.0, 4.0]), 1.0)
         np.testing.assert_allclose(p, [0.6, 0.8])
