@@ -1434,6 +1434,7 @@ class Nmpc(LeafSystem):
                             context.get_time(), None if result is None else result.status)
         if not np.all(np.isfinite(u_r)):  # never output NaN
             u_r = np.zeros(n)
+        u_r = self._within_rotor_limits(u_r, x_r)
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
             X, U = np.zeros((N + 1, nx)), np.zeros((N, n))
             initialized = 0.0
@@ -1461,6 +1462,30 @@ class Nmpc(LeafSystem):
             [initialized, failures])
         discrete_state.get_mutable_vector(self._stats_index).SetFromVector(stats)
         return EventStatus.Succeeded()
+
+    def _within_rotor_limits(self, u_r: np.ndarray, x_r: np.ndarray) -> np.ndarray:
+        """u_r projected onto (23f), and onto what keeps γ in (23e) while it is
+        held for one control period, from the γ in x_r.
+
+        The QP meets its bounds only to its tolerance (~1e-4 in u) and the
+        plan's γ is a linear prediction: this final clip keeps the true
+        rotors inside [γ_min, γ_max] (the plant's clamp is for commands that
+        ask for more, not for the controller to rely on). Where the two
+        intervals do not meet (γ already outside, e.g. a bad estimate), (23f)
+        wins.
+        """
+        prm = self.evaluator.params
+        lo, hi = np.asarray(prm.gamma_dot_min, float), np.asarray(prm.gamma_dot_max, float)
+        gamma = x_r[self.evaluator.layout.gamma] if np.all(np.isfinite(x_r)) else None
+        if gamma is not None:
+            dt = self.config.control_period
+            margin = 1e-6 * (np.asarray(prm.gamma_max) - np.asarray(prm.gamma_min))
+            lo_g = (np.asarray(prm.gamma_min) + margin - gamma) / dt
+            hi_g = (np.asarray(prm.gamma_max) - margin - gamma) / dt
+            ok = (np.maximum(lo, lo_g) <= np.minimum(hi, hi_g))
+            lo = np.where(ok, np.maximum(lo, lo_g), lo)
+            hi = np.where(ok, np.minimum(hi, hi_g), hi)
+        return np.clip(u_r, lo, hi)
 
     def _margin(self, X, phase, x0) -> float:
         c, _ = self.ev.state_constraints(X[1:], self.ev.receiving_frame(x0), False)
