@@ -144,3 +144,65 @@ class TestShortRun(unittest.TestCase):
             k = int(round(frame / tracks.fps / 0.01))
             np.testing.assert_allclose(value, log["x_r_true"][k, 0:3], atol=0.02)
         self.assertTrue(any("nmpc_prediction" in p for p in tracks.tracks))
+
+
+class TestScriptedHandover(unittest.TestCase):
+    """Issue 6: the whole sequence in closed loop, on the real plant and solvers.
+
+    The `reach_only` scenario (the robot starts in front of a standing
+    person) on true states, so the camera is not sampled: the perception
+    chain has its own tests, and this one stays under a minute.
+    """
+
+    @classmethod
+    def setUpClass(cls):
+        from handover.run import run
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.out = Path(cls.tmp.name)
+        scenario = LoadScenario(filename=PAPER, scenario_name="reach_only")
+        scenario.estimation.human = "ground_truth"
+        scenario.estimation.robot = "ground_truth"
+        scenario.duration = 30.0  # ends at the end of RETREAT (stop_when_done)
+        cls.metrics = run(scenario=scenario, out_dir=cls.out, meshcat=False, progress=False)
+        cls.log = dict(np.load(cls.out / "log.npz"))
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def test_phases_in_order(self):
+        from handover.phases import Phase
+        phases = [Phase(int(p)) for p in self.log["phase"][:, 0]]
+        firsts = {}
+        for k, p in enumerate(phases):
+            firsts.setdefault(p, k)
+        order = [Phase.APPROACH, Phase.REACH, Phase.WAIT, Phase.TRANSFER, Phase.RETREAT]
+        for p in order:
+            self.assertIn(p, firsts, p.name)
+        self.assertEqual(sorted(order, key=firsts.get), order)
+        self.assertEqual(phases[-1], Phase.RETREAT)
+        # After TRANSFER began, never back to the earlier phases.
+        after = set(phases[firsts[Phase.TRANSFER]:])
+        self.assertLessEqual(after, {Phase.TRANSFER, Phase.RETREAT})
+
+    def test_object_in_the_hand_and_its_weight_off_the_robot(self):
+        self.assertTrue(self.metrics["success"])
+        self.assertEqual(self.log["grasped"][-1, 0], 1.0)
+        # The object stayed with the hand while the robot retreated: at the
+        # end it is far from where the robot carries it.
+        from handover.robots import load_robot
+        from handover.rotations import quat_to_rotation
+        params = load_robot("quadrotor").params()
+        x_r = self.log["x_r_true"][-1]
+        p_WO_mount = x_r[0:3] + quat_to_rotation(x_r[3:7]) @ params.p_BO
+        self.assertGreater(np.linalg.norm(self.log["p_WO"][-1] - p_WO_mount), 0.2)
+        # The weight left the robot: it hovers on the thrust of its own mass.
+        gamma = self.log["gamma"][-1]
+        np.testing.assert_allclose(gamma.sum(), params.mass * params.gravity, rtol=0.03)
+
+    def test_safe_and_within_limits(self):
+        m = self.metrics
+        self.assertGreaterEqual(m["min_planar_distance_m"], m["guard_distance_m"])
+        self.assertEqual(m["rotor_force_violations"], 0)
+        self.assertEqual(m["rotor_rate_violations"], 0)
+        self.assertTrue(np.all(np.isfinite(self.log["u_r"])))
