@@ -16,8 +16,10 @@ error-state Kalman filter", 2017, Sec. 5 and 6):
 
 The rest of x_r (1): w_BB is the latest gyro reading (the gyro noise,
 0.02 rad/s, is far below the rates the NMPC cares about), γ the latest
-rotor measurement. Sensors have no bias in this simulation (the paper's
-noise is white Gaussian), so the filter estimates none.
+rotor measurement, brought to the reader's time with the commanded γ̇ when
+the optional `u_r` input is connected (see `RobotEstimator`). Sensors have
+no bias in this simulation (the paper's noise is white Gaussian), so the
+filter estimates none.
 
 Also here: the switch `ground_truth` / `estimated` (see `select_estimate`)
 and `AddRobotStateEstimation`, which adds the sensors and this filter to a
@@ -36,7 +38,7 @@ from handover.config import require
 from handover.gtmr_model import P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice, state_size
 from handover.robot_sensors import (IMU_SIZE, MOCAP_SIZE, ImuMeasurement,
                                     MocapMeasurement, RobotSensors, RobotSensorsConfig,
-                                    rotation_vector_to_quat)
+                                    rotation_vector_to_quat, rotor_measurement_size)
 from handover.rotations import quat_conjugate, quat_multiply, quat_to_rotation, skew
 
 logger = logging.getLogger(__name__)
@@ -154,8 +156,9 @@ def eskf_mocap_update(p, v, q, P, p_meas, q_meas, sigma_position, sigma_attitude
     return p, v, q, 0.5 * (P + P.T)
 
 
-# Discrete state layout: p, v, q (nominal), P (81), w_BB, γ (n), then bookkeeping.
-_Book = ("t_state", "t_imu", "t_mocap", "initialized")
+# Discrete state layout: p, v, q (nominal), P (81), w_BB, γ (n), then bookkeeping:
+# t_gamma is the time γ refers to, t_rotors the last rotor sample used.
+_Book = ("t_state", "t_imu", "t_mocap", "initialized", "t_gamma", "t_rotors")
 
 
 class RobotEstimator(LeafSystem):
@@ -168,6 +171,25 @@ class RobotEstimator(LeafSystem):
     valid mocap sample (zero velocity); until then `state` is the rest state
     at the origin and `initialized` is 0. A non-finite sample is ignored.
 
+    Rotor thrusts γ: the rotors are sampled at 100 Hz and γ̇ reaches tens of
+    N/s, so the last sample is up to a sensor period (+ one tick) old: a
+    reader ticking with the sensor (the NMPC at 100 Hz, offset 0) reads the
+    previous tick's sample, 10-12 ms stale (up to 0.6 N off in the closed
+    loop). But the robot knows the command it gives its rotors, and
+    γ̇ = u_r (eq. (2)): with the optional `u_r` input connected (the
+    controller's held command), γ is kept with the time t_γ it refers to; a
+    new sample (newer than the last used) resets it to the measured γ at its
+    sample time, each tick advances it to the tick's time with the u_r it
+    reads (the command held since the previous tick), and `state`
+    extrapolates it to the reader's time: γ + u_r (t - t_γ). The rate and
+    the result are clipped to the rotor bounds (20), as the rotors do
+    (`gtmr_plant`). Limit: exact when u_r has been constant since t_γ, i.e.
+    when the command changes only on this filter's ticks (the NMPC at
+    100 Hz, offset 0, is on the 500 Hz grid) and the rotors follow it
+    (rotor noise aside); otherwise it is off by the command's change times
+    the time since that change. Not connected: γ is the last sample as it
+    is (the previous behaviour).
+
     .. pydrake_system::
 
         name: RobotEstimator
@@ -175,15 +197,18 @@ class RobotEstimator(LeafSystem):
         - mocap
         - imu
         - rotors
+        - u_r (optional)
         output_ports:
         - state
         - covariance
         - initialized
 
-    - mocap (8), imu (7), rotors (n): the `RobotSensors` outputs.
+    - mocap (8), imu (7), rotors (n + 1): the `RobotSensors` outputs.
+    - u_r (n): the commanded γ̇ (N/s) the rotors receive, held between the
+      controller's ticks (the NMPC's `u_r`). Optional, see above.
     - state (13 + n): [p_WB, q_WB, v_WB, w_BB, γ], `gtmr_model` layout,
       predicted from the last update to the reader's time with the last IMU
-      sample.
+      sample (and γ with u_r).
     - covariance (81): the 9x9 covariance of [δp, δv, δθ (in B)], row-major.
     - initialized (1): 1 once the first mocap sample has been used.
 
@@ -201,7 +226,8 @@ class RobotEstimator(LeafSystem):
         self._n = n
         self._mocap_port = self.DeclareVectorInputPort("mocap", MOCAP_SIZE)
         self._imu_port = self.DeclareVectorInputPort("imu", IMU_SIZE)
-        self._rotors_port = self.DeclareVectorInputPort("rotors", n)
+        self._rotors_port = self.DeclareVectorInputPort("rotors", rotor_measurement_size(n))
+        self._u_r_port = self.DeclareVectorInputPort("u_r", n)
         # Named slices of the discrete state.
         i = 0
         self._s = {}
@@ -215,13 +241,15 @@ class RobotEstimator(LeafSystem):
         initial = np.zeros(i)
         initial[self._s["q"]] = [1.0, 0.0, 0.0, 0.0]
         initial[self._s["P"]] = np.eye(ERROR_SIZE).ravel()
-        initial[self._s["t_imu"]] = initial[self._s["t_mocap"]] = -np.inf
+        for name in ("t_imu", "t_mocap", "t_gamma", "t_rotors"):
+            initial[self._s[name]] = -np.inf
         self._index = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=1.0 / self._config.rate_hz, offset_sec=0.0, update=self._update)
         ticket = {self.discrete_state_ticket(self._index)}
         self._state_port = self.DeclareVectorOutputPort(
-            "state", state_size(n), self._calc_state, prerequisites_of_calc=ticket)
+            "state", state_size(n), self._calc_state, prerequisites_of_calc=ticket | {
+                self._u_r_port.ticket()})
         self._covariance_port = self.DeclareVectorOutputPort(
             "covariance", ERROR_SIZE**2, self._calc_covariance,
             prerequisites_of_calc=ticket)
@@ -240,6 +268,9 @@ class RobotEstimator(LeafSystem):
 
     def get_rotors_input_port(self):
         return self._rotors_port
+
+    def get_u_r_input_port(self):
+        return self._u_r_port
 
     def get_state_output_port(self):
         return self._state_port
@@ -264,6 +295,7 @@ class RobotEstimator(LeafSystem):
         x[s["q"]] = x_r[Q_WB] / np.linalg.norm(x_r[Q_WB])
         x[s["w"]] = x_r[W_BB]
         x[s["gamma"]] = x_r[gamma_slice(self._n)]
+        x[s["t_gamma"]] = t
         x[s["P"]] = np.diag([cfg.mocap_sigma_position**2] * 3
                             + [cfg.initial_sigma_velocity**2] * 3
                             + [cfg.mocap_sigma_attitude**2] * 3).ravel()
@@ -301,9 +333,15 @@ class RobotEstimator(LeafSystem):
         if np.all(np.isfinite(imu[:])) and imu.time > x[s["t_imu"]]:
             x[s["t_imu"]] = imu.time
             x[s["imu"]] = imu[0:6]
-        gamma = self._rotors_port.Eval(context)
-        if np.all(np.isfinite(gamma)):
-            x[s["gamma"]] = gamma
+        rotors = self._rotors_port.Eval(context)
+        if np.all(np.isfinite(rotors)) and rotors[-1] > x[s["t_rotors"]]:
+            x[s["gamma"]], x[s["t_gamma"]] = rotors[:-1], rotors[-1]
+            x[s["t_rotors"]] = rotors[-1]
+        u_r = self._commanded_rate(context)
+        if u_r is not None and t > x[s["t_gamma"]] > -np.inf:
+            # The command read now is the one held since the last tick.
+            x[s["gamma"]] = self._advance_gamma(x[s["gamma"]], u_r, t - x[s["t_gamma"]])
+            x[s["t_gamma"]] = t
 
         if x[s["initialized"]]:
             dt = t - x[s["t_state"]]
@@ -332,8 +370,27 @@ class RobotEstimator(LeafSystem):
                                         x[s["imu"]][0:3], x[s["imu"]][3:6], dt,
                                         self._params.gravity, 0.0, 0.0)
         out[P_WB], out[Q_WB], out[V_WB] = p, q, v
-        out[W_BB], out[gamma_slice(self._n)] = x[s["w"]], x[s["gamma"]]
+        gamma = x[s["gamma"]]
+        u_r = self._commanded_rate(context)
+        dt = context.get_time() - x[s["t_gamma"]]
+        if u_r is not None and np.isfinite(dt) and dt > 0.0:
+            gamma = self._advance_gamma(gamma, u_r, dt)
+        out[W_BB], out[gamma_slice(self._n)] = x[s["w"]], gamma
         output.SetFromVector(out)
+
+    def _commanded_rate(self, context):
+        """u_r (N/s), or None when not connected or not finite (then γ is not
+        extrapolated)."""
+        if not self._u_r_port.HasValue(context):
+            return None
+        u_r = self._u_r_port.Eval(context)
+        return u_r if np.all(np.isfinite(u_r)) else None
+
+    def _advance_gamma(self, gamma, u_r, dt):
+        """γ after dt (s) of command u_r, eq. (2), inside the bounds (20)."""
+        p = self._params
+        rate = np.clip(u_r, p.gamma_dot_min, p.gamma_dot_max)
+        return np.clip(gamma + rate * dt, p.gamma_min, p.gamma_max)
 
     def _calc_covariance(self, context, output: BasicVector):
         output.SetFromVector(context.get_discrete_state(self._index).get_value()[self._s["P"]])
@@ -368,7 +425,8 @@ def AddRobotStateEstimation(builder: DiagramBuilder, true_state: OutputPort,
                             sensors_config: RobotSensorsConfig | None = None,
                             estimator_config: RobotEstimatorConfig | None = None,
                             source: str = "estimated",
-                            prefix: str = "robot") -> dict:
+                            prefix: str = "robot",
+                            u_r: OutputPort | None = None) -> dict:
     """Adds `RobotSensors` and `RobotEstimator` on `true_state` (the plant's `state`).
 
     Args:
@@ -379,6 +437,9 @@ def AddRobotStateEstimation(builder: DiagramBuilder, true_state: OutputPort,
         estimator_config: default: `RobotEstimatorConfig.matching(sensors_config)`.
         source: "ground_truth" or "estimated": which state `x_r` is.
         prefix: system names are f"{prefix}_sensors", f"{prefix}_estimator".
+        u_r: the commanded γ̇ (n) to connect to the estimator's `u_r` input
+            (γ brought to the reader's time, see `RobotEstimator`); None leaves
+            it unconnected (it can be connected later, `get_u_r_input_port`).
 
     Returns:
         dict with "sensors", "estimator" (the systems) and "x_r" (the port to read).
@@ -395,6 +456,8 @@ def AddRobotStateEstimation(builder: DiagramBuilder, true_state: OutputPort,
     builder.Connect(sensors.get_mocap_output_port(), estimator.get_mocap_input_port())
     builder.Connect(sensors.get_imu_output_port(), estimator.get_imu_input_port())
     builder.Connect(sensors.get_rotors_output_port(), estimator.get_rotors_input_port())
+    if u_r is not None:
+        builder.Connect(u_r, estimator.get_u_r_input_port())
     x_r = select_estimate(source, ground_truth=true_state,
                           estimated=estimator.get_state_output_port())
     return dict(sensors=sensors, estimator=estimator, x_r=x_r)

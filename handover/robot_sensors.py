@@ -24,6 +24,7 @@ found:
 """
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -46,6 +47,22 @@ ImuMeasurement = namedview(
                        "time"])
 MOCAP_SIZE = len(MocapMeasurement._fields)
 IMU_SIZE = len(ImuMeasurement._fields)
+
+
+@functools.cache
+def rotor_measurement_view(n: int):
+    """The `namedview` class `RotorMeasurement{n}` of the rotors output:
+    measured γ (N) as gamma_0 … gamma_{n-1}, then the sample time (s).
+
+    The time tells a reader how old γ is: γ changes fast (γ̇ = u_r, eq. (2),
+    tens of N/s), so a consumer can bring it to its own time (`RobotEstimator`).
+    """
+    return namedview(f"RotorMeasurement{n}", [f"gamma_{i}" for i in range(n)] + ["time"])
+
+
+def rotor_measurement_size(n: int) -> int:
+    """Size of the rotors output for n rotors: n thrusts and the sample time."""
+    return n + 1
 
 # Sensor ids in the noise seeds; fixed forever so that seeds keep meaning.
 _MOCAP, _IMU, _ROTORS = 0, 1, 2
@@ -131,7 +148,8 @@ class RobotSensors(LeafSystem):
 
     Each sensor samples the `state` input periodically (its own rate, first
     sample at t = 0, also taken at initialization so outputs are valid from
-    the start) and holds the noisy sample on its output.
+    the start) and holds the noisy sample on its output, with the sample's
+    time (readers between samples know how old it is).
 
     .. pydrake_system::
 
@@ -146,7 +164,7 @@ class RobotSensors(LeafSystem):
     - state (13 + n): the true GTMR state (1), `gtmr_model` layout.
     - mocap (8): a `MocapMeasurement` [p_WB, q_WB, time].
     - imu (7): an `ImuMeasurement` [w_BB, f_B, time].
-    - rotors (n): measured γ (N).
+    - rotors (n + 1): a `rotor_measurement_view(n)` [γ (N), time (s)].
 
     Args:
         params: the robot (its n, and for the "model" accelerometer its
@@ -169,7 +187,9 @@ class RobotSensors(LeafSystem):
         imu_initial = np.zeros(IMU_SIZE + 8)
         imu_initial[IMU_SIZE - 1] = imu_initial[IMU_SIZE + 3] = -np.inf  # no sample yet
         self._imu_index = self.DeclareDiscreteState(imu_initial)
-        self._rotors_index = self.DeclareDiscreteState(n)
+        rotors_initial = np.zeros(rotor_measurement_size(n))
+        rotors_initial[-1] = -np.inf  # no sample yet
+        self._rotors_index = self.DeclareDiscreteState(rotors_initial)
         cfg = self._config
         for period, update in ((1.0 / cfg.mocap_rate_hz, self._sample_mocap),
                                (1.0 / cfg.imu_rate_hz, self._sample_imu),
@@ -252,8 +272,10 @@ class RobotSensors(LeafSystem):
         t = context.get_time()
         x = self._state_port.Eval(context)
         rng = noise_generator(cfg.random_seed, _ROTORS, self._index(t, cfg.rotor_rate_hz))
-        gamma = x[gamma_slice(self._n)] + cfg.rotor_sigma * rng.standard_normal(self._n)
-        discrete_state.get_mutable_vector(self._rotors_index).set_value(gamma)
+        m = np.zeros(rotor_measurement_size(self._n))
+        m[:-1] = x[gamma_slice(self._n)] + cfg.rotor_sigma * rng.standard_normal(self._n)
+        m[-1] = t
+        discrete_state.get_mutable_vector(self._rotors_index).set_value(m)
         return EventStatus.Succeeded()
 
     def _calc_imu(self, context, output: BasicVector):

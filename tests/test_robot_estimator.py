@@ -3,7 +3,7 @@ import unittest
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from handover.config import ConfigError
 from handover.gtmr_model import P_WB, Q_WB, V_WB, W_BB, gamma_slice, hover_state
@@ -59,6 +59,30 @@ class Manoeuvre(LeafSystem):
 
     def _calc(self, context, output):
         output.SetFromVector(self._pinv @ self.wrench_rate(context.get_time()))
+
+
+class HeldCommand(LeafSystem):
+    """u_r held over 10 ms, like the NMPC's (100 Hz, offset 0): at t_k = k/100
+    it becomes A cos(2π 2 t_k) on every rotor + B cos(2π 3 t_k) [1, -1, 1, -1]
+    (a collective climb and sink under a small yaw swing, γ within its bounds).
+    """
+
+    A, B = 25.0, 10.0   # N/s
+
+    def __init__(self):
+        super().__init__()
+        index = self.DeclareDiscreteState(self.command(0.0))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=0.01, offset_sec=0.0,
+                                                update=self._update)
+        self.DeclareStateOutputPort("u_r", index)
+
+    def command(self, t):
+        return (self.A * np.cos(2 * np.pi * 2.0 * t) * np.ones(4)
+                + self.B * np.cos(2 * np.pi * 3.0 * t) * np.array([1.0, -1.0, 1.0, -1.0]))
+
+    def _update(self, context, discrete_state):
+        discrete_state.get_mutable_vector().set_value(self.command(context.get_time()))
+        return EventStatus.Succeeded()
 
 
 def run_estimation(seed, source="estimated", t_final=10.0, accel_source="finite_difference"):
@@ -157,6 +181,80 @@ class TestRobotEstimator(unittest.TestCase):
         _, c, _ = run_estimation(seed=2, t_final=0.3)
         np.testing.assert_array_equal(a, b)
         self.assertFalse(np.allclose(a, c))
+
+    def test_gamma_brought_to_the_readers_time(self):
+        # The real plant under a command held over 10 ms, as the NMPC's is;
+        # two sensor + estimator sets on it, one told the command, one not.
+        params = dataclasses.replace(load_robot("quadrotor").params(), object_mass=0.0)
+        builder = DiagramBuilder()
+        plant = builder.AddSystem(GtmrPlant(params))
+        command = builder.AddSystem(HeldCommand())
+        builder.Connect(command.get_output_port(), plant.get_u_r_input_port())
+        told = AddRobotStateEstimation(builder, plant.get_state_output_port(), params,
+                                       prefix="told", u_r=command.get_output_port())
+        blind = AddRobotStateEstimation(builder, plant.get_state_output_port(), params,
+                                        prefix="blind")
+        simulator = Simulator(builder.Build())
+        context = simulator.get_mutable_context()
+        plant.set_state(plant.GetMyMutableContextFromRoot(context),
+                        hover_state(params, (0.0, 0.0, 1.0)))
+
+        def read(port):
+            return port.Eval(port.get_system().GetMyContextFromRoot(context))
+
+        errors = {"told": [], "blind": [], "told_between": []}
+        held = []
+        for k in range(1, 101):
+            # At a 100 Hz tick, before its events: what the NMPC reads.
+            simulator.AdvanceTo(k / 100.0)
+            gamma = read(plant.get_state_output_port())[gamma_slice(4)]
+            for name, parts in (("told", told), ("blind", blind)):
+                errors[name].append(gamma - read(parts["x_r"])[gamma_slice(4)])
+            held.append(read(command.get_output_port()))
+            # 1 ms later, the command has changed but the filter has not yet
+            # had the new sample (its next tick is at 2 ms): any other reader.
+            simulator.AdvanceTo(k / 100.0 + 0.001)
+            gamma = read(plant.get_state_output_port())[gamma_slice(4)]
+            errors["told_between"].append(gamma - read(told["x_r"])[gamma_slice(4)])
+        errors = {name: np.array(e) for name, e in errors.items()}
+        held = np.array(held)
+        # The command is tens of N/s and changes every tick; the rotors follow
+        # it (no clamp), so γ̇ = u_r exactly.
+        self.assertGreater(np.abs(held).max(), 30.0)
+        self.assertTrue(np.all(np.any(np.diff(held, axis=0) != 0.0, axis=1)))
+        saturation = read(plant.get_rotor_saturation_output_port())
+        np.testing.assert_array_equal(saturation[:2], 0.0)
+        # Told the command: exact at the ticks and between them (rotor noise 0).
+        np.testing.assert_array_less(np.abs(errors["told"]), 1e-6)
+        np.testing.assert_array_less(np.abs(errors["told_between"]), 1e-6)
+        # Not told: the sample of the previous tick, 10 ms old, off by what
+        # the held command adds in 10 ms (the hand formula u Δt): > 0.1 N.
+        np.testing.assert_allclose(errors["blind"], held * 0.01, atol=1e-6)
+        self.assertGreater(np.abs(errors["blind"]).max(), 0.3)
+
+    def test_gamma_extrapolation_respects_rotor_bounds(self):
+        # The estimator alone: one rotor sample at t = 0, a command held since;
+        # at 50 ms, γ + u Δt with u and the result inside (20), as the rotors do.
+        params = load_robot("quadrotor").params()
+        dut = RobotEstimator(params)
+        context = dut.CreateDefaultContext()
+        x_r = hover_state(params, (0.0, 0.0, 1.0))
+        dut.GetInputPort("mocap").FixValue(context, np.concatenate([x_r[0:7], [0.0]]))
+        dut.GetInputPort("imu").FixValue(context, [0.0, 0.0, 0.0, 0.0, 0.0, 9.81, 0.0])
+        gamma_0 = np.array([3.0, 7.5, 0.5, 4.0])
+        dut.GetInputPort("rotors").FixValue(context, np.concatenate([gamma_0, [0.0]]))
+        u = np.array([20.0, 20.0, -20.0, 100.0])   # N/s; rate bound 60 N/s
+        dut.get_u_r_input_port().FixValue(context, u)
+        simulator = Simulator(dut, context)
+        simulator.AdvanceTo(0.05)
+        self.assertEqual(dut.get_initialized_output_port().Eval(context)[0], 1.0)
+        gamma = dut.get_state_output_port().Eval(context)[gamma_slice(4)]
+        # By hand: 3 + 20·0.05; 7.5 + 1 clipped at 8; 0.5 - 1 clipped at 0.2;
+        # 4 + 60·0.05 (the rate clipped).
+        np.testing.assert_allclose(gamma, [4.0, 8.0, 0.2, 7.0], atol=1e-12)
+        np.testing.assert_array_equal(params.gamma_max, 8.0)
+        np.testing.assert_array_equal(params.gamma_min, 0.2)
+        np.testing.assert_array_equal(params.gamma_dot_max, 60.0)
 
     def test_set_initial_estimate(self):
         params = load_robot("quadrotor").params()

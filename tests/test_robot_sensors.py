@@ -11,7 +11,8 @@ from handover.gtmr_model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, allocation_
 from handover.gtmr_plant import GtmrPlant
 from handover.robots import load_robot
 from handover.robot_sensors import (IMU_SIZE, ImuMeasurement, MocapMeasurement,
-                                    RobotSensors, RobotSensorsConfig)
+                                    RobotSensors, RobotSensorsConfig,
+                                    rotor_measurement_view)
 from handover.rotations import (quat_conjugate, quat_from_yaw, quat_multiply,
                                 quat_to_rotation)
 
@@ -72,6 +73,8 @@ class TestRobotSensors(unittest.TestCase):
         # Stamps at the configured rates, from t = 0.
         np.testing.assert_allclose(mocap[:, -1], np.arange(101) / 50.0, atol=1e-9)
         np.testing.assert_allclose(imu[:, -1], np.arange(1001) / 500.0, atol=1e-9)
+        rotors = unique_samples(logs["rotors"], -1)
+        np.testing.assert_allclose(rotors[:, -1], np.arange(201) / 100.0, atol=1e-9)
         rotor_changes = np.count_nonzero(np.any(np.diff(logs["rotors"], axis=0) != 0, axis=1))
         self.assertEqual(rotor_changes, 200)
         # Mocap noise: position and attitude (as a rotation vector in B).
@@ -87,7 +90,8 @@ class TestRobotSensors(unittest.TestCase):
         for e, sigma in ((imu[:, 0:3] - self.x[W_BB], 0.02), (imu[:, 3:6] - g_B, 0.1)):
             np.testing.assert_allclose(e.mean(axis=0), 0.0, atol=4 * sigma / np.sqrt(len(e)))
             np.testing.assert_allclose(e.std(axis=0), sigma, rtol=0.1)
-        e_gamma = logs["rotors"][::10] - self.x[gamma_slice(4)]
+        e_gamma = rotors[:, :-1] - self.x[gamma_slice(4)]
+        np.testing.assert_allclose(e_gamma.mean(), 0.0, atol=4 * 0.05 / np.sqrt(e_gamma.size))
         np.testing.assert_allclose(e_gamma.std(), 0.05, rtol=0.2)
 
     def test_same_seed_same_outputs(self):
@@ -118,6 +122,12 @@ class TestRobotSensors(unittest.TestCase):
         mocap = MocapMeasurement(dut.get_mocap_output_port().Eval(context))
         np.testing.assert_allclose(mocap[0:7], x[0:7], atol=1e-12)
         self.assertEqual(IMU_SIZE, 7)
+        # The rotors: γ exactly (no noise by default), then the sample time.
+        self.assertEqual(dut.get_rotors_output_port().size(), 4 + 1)
+        rotors = rotor_measurement_view(4)(dut.get_rotors_output_port().Eval(context))
+        np.testing.assert_array_equal(rotors[:-1], x[gamma_slice(4)])
+        self.assertEqual(rotors.gamma_3, 2.5)
+        self.assertEqual(rotors.time, 0.0)
 
     def test_finite_difference_accelerometer_matches_model(self):
         # The real plant with unbalanced thrust ramps (it tilts, spins and
