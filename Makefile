@@ -19,8 +19,9 @@ $(STAMP): $(VPY) pyproject.toml
 
 venv: $(STAMP)
 
+# The main job: the paper's handover (Sec. IV), camera and NMPC in the loop.
 demo: $(STAMP)
-	$(VPY) -m handover demo --out out
+	$(VPY) -m handover run --scenario_file diagrams/paper.yaml --scenario_name paper --out out/paper
 
 test: $(STAMP)
 	$(VPY) -m pytest -q tests

@@ -11,7 +11,7 @@ import sys
 
 # name -> (module, one-line help)
 SUBCOMMANDS = {
-    "demo": ("handover.gtmr_demo", "the main job of `make demo`"),
+    "demo": ("handover.gtmr_demo", "the GTMR plant alone, open loop (tutorial 01; Sec. II-A)"),
     "run": ("handover.run", "one handover from a scenario file: replay, log, metrics, figures"),
     "campaign": ("handover.campaign",
                  "many randomized handovers in parallel (local pool or Ray), with a report"),

@@ -199,6 +199,9 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     # (the same signal the supervisor's TRANSFER -> RETREAT uses).
     builder.Connect(transfer.GetOutputPort("grasped"), nmpc.GetInputPort("object_grasped"))
     builder.Connect(nmpc.GetOutputPort("u_r"), gtmr.GetInputPort("u_r"))
+    # The robot knows its command: the estimator carries γ forward by it
+    # between rotor samples (γ̇ = u_r, eq. (2)), so the NMPC's x0 is not stale.
+    builder.Connect(nmpc.GetOutputPort("u_r"), robot_est["estimator"].get_u_r_input_port())
     builder.Connect(supervisor.GetOutputPort("phase"), transfer.GetInputPort("phase"))
 
     # What the run keeps (log.npz).

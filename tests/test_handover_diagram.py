@@ -66,6 +66,7 @@ class TestDiagram(unittest.TestCase):
         self.assertIn(("aruco_estimator", "measurement", "human_filter", "measurement"),
                       connections)
         self.assertIn(("transfer", "grasped", "nmpc", "object_grasped"), connections)
+        self.assertIn(("nmpc", "u_r", "robot_estimator", "u_r"), connections)
         aruco = handover.system("aruco_estimator")
         self.assertTrue(aruco.enabled)
         self.assertAlmostEqual(aruco.GetUniquePeriodicDiscreteUpdateAttribute().period_sec(),
@@ -130,6 +131,11 @@ class TestShortRun(unittest.TestCase):
         m = json.loads((self.out / "metrics.json").read_text())
         self.assertAlmostEqual(m["min_planar_distance_m"], float(d.min()), places=9)
         self.assertTrue(np.all(np.isfinite(log["u_r"])))
+        # The estimator carries γ by the command between rotor samples: the
+        # estimate is the truth up to floating point (no rotor clamped).
+        if m["plant_clamp_count"] == 0:
+            np.testing.assert_allclose(log["x_r_est"][:, 13:], log["x_r_true"][:, 13:],
+                                       atol=1e-6)
 
     def test_replay_has_the_recording(self):
         from handover.meshcat_extras import recorded_tracks
