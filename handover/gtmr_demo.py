@@ -1,10 +1,10 @@
 """`handover demo`: the GTMR hovering, then flying a short open-loop manoeuvre.
 
-Until the whole handover exists this is what `make demo` runs: the robot of
+The plant alone, before any controller (tutorial 01 runs it): the robot of
 the scenario (the paper's quadrotor by default) hovers with its tool, flies a
 leg forward and stops, turns round on the spot, flies forward back to the
-start, turns round again and hovers — all open loop, from a thrust-rate profile u_r(t) computed before the
-run. The run is recorded in Meshcat and saved as `out/<scenario>/replay.html`
+start, turns round again and hovers — all open loop, from a thrust-rate
+profile u_r(t) computed before the run. The run is recorded in Meshcat and saved as `out/<scenario>/replay.html`
 (it opens offline), with `thrusts.png` (γ(t) against its bounds).
 
 The feedforward: the attitude is scripted, R_WB(t) = R_z(ψ(t)) R_y(θ(t)), with

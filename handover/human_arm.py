@@ -546,6 +546,31 @@ def y_z(p_HsO: np.ndarray) -> VectorWithJacobian:
     return VectorWithJacobian(p_HsO[..., 2].copy(), grad)
 
 
+def y_w(p_HsO: np.ndarray, arm: ArmParams) -> VectorWithJacobian:
+    """y_w, the object's distance in the arm plane to the front workspace, m:
+    |(x, y) − proj(x, y)| with the exact projection of `project_to_workspace`
+    (0 inside the half-annulus); (...,), (..., 3).
+
+    NOT IN THE PAPER: the in-plane complement of y_z (16). The torques (15)
+    are evaluated at the projection, so outside the outer circle they do not
+    grow with the distance, and lowering the object outside the circle lowers
+    its projection toward the arm's rest (the torque minimum): a robot free to
+    tilt (the hexarotor) carried the tool out of reach and down. y_w makes
+    "out of reach" cost what "out of the plane" costs through y_z. Its square
+    (the cost) is C¹; the gradient is the unit vector away from the
+    workspace, and 0 inside.
+    """
+    p_HsO = np.asarray(p_HsO, dtype=float)
+    proj, _ = project_to_workspace(p_HsO[..., :2], arm)
+    e = p_HsO[..., :2] - proj
+    d = np.linalg.norm(e, axis=-1)
+    safe = np.where(d > 1e-12, d, 1.0)
+    grad = np.zeros(p_HsO.shape)
+    grad[..., :2] = np.where((d > 1e-12)[..., None], e / safe[..., None], 0.0)
+    # Inside, the projection returns the point up to rounding: exactly 0.
+    return VectorWithJacobian(np.where(d > 1e-12, d, 0.0), grad)
+
+
 def handover_distance(p_HsO: np.ndarray) -> VectorWithJacobian:
     """d_ho, the horizontal distance from the object to the y_Hs axis (the vertical
     line through the shoulder): √(x² + z²) in F_Hs, m, and its gradient (..., 3).
@@ -582,7 +607,9 @@ def y_ho(p_HsO: np.ndarray, erg: ErgonomicsConfig) -> VectorWithJacobian:
 
 def ergonomic_outputs(p_HsO: np.ndarray, object_mass: float, arm: ArmParams,
                       erg: ErgonomicsConfig) -> VectorWithJacobian:
-    """y_e = [τ_h (2), y_z, y_ho] of eq. (22d), from eqs. (15), (16), (18), and ∂y_e/∂p_HsO.
+    """y_e = [τ_h (2), y_z, y_ho, y_w] of eq. (22d), from eqs. (15), (16), (18), and
+    ∂y_e/∂p_HsO; y_w (`y_w`, the distance out of reach in the arm plane) is
+    not in the paper.
 
     Args:
         p_HsO: the object in the receiving arm's shoulder frame, (..., 3), m.
@@ -591,14 +618,16 @@ def ergonomic_outputs(p_HsO: np.ndarray, object_mass: float, arm: ArmParams,
         erg: the ergonomics parameters.
 
     Returns:
-        y_e (..., 4) and ∂y_e/∂p_HsO (..., 4, 3). Finite for every finite input.
+        y_e (..., 5) and ∂y_e/∂p_HsO (..., 5, 3). Finite for every finite input.
     """
     p_HsO = np.asarray(p_HsO, dtype=float)
     tau, dtau = torques_at_object(p_HsO, object_mass, arm, erg)
     z, dz = y_z(p_HsO)
     ho, dho = y_ho(p_HsO, erg)
-    value = np.concatenate([tau, z[..., None], ho[..., None]], axis=-1)
-    jac = np.concatenate([dtau, dz[..., None, :], dho[..., None, :]], axis=-2)
+    w, dw = y_w(p_HsO, arm)
+    value = np.concatenate([tau, z[..., None], ho[..., None], w[..., None]], axis=-1)
+    jac = np.concatenate([dtau, dz[..., None, :], dho[..., None, :], dw[..., None, :]],
+                         axis=-2)
     return VectorWithJacobian(value, jac)
 
 

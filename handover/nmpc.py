@@ -39,7 +39,7 @@ Node 0 is the measured state: its constraints cannot be changed by any
 input, so they are not imposed (imposing them would make the problem
 infeasible whenever the measurement is slightly outside).
 
-Outputs y = [y_m (13), y_s, y_e (4), y_v] (21), 19 per node: y_m (22a) by
+Outputs y = [y_m (13), y_s, y_e (5), y_v] (21), 20 per node: y_m (22a) by
 eqs. (7)–(9) with the reference quaternion's sign chosen closest to the
 prediction (q and −q are the same attitude); y_s (11); y_e (22d) =
 human_arm.ergonomic_outputs of the object in the receiving shoulder frame;
@@ -75,11 +75,11 @@ from handover.phases import Phase
 
 logger = logging.getLogger(__name__)
 
-NY = 19  # outputs per node: y_m 13, y_s 1, y_e 4, y_v 1 (21)
+NY = 20  # outputs per node: y_m 13, y_s 1, y_e 5, y_v 1 (21)
 Y_M = slice(0, 13)
 Y_S = 13
-Y_E = slice(14, 18)
-Y_V = 18
+Y_E = slice(14, 19)
+Y_V = 19
 NC = 7  # state constraints per node: FoV 4, c_ho, d_hr², d_ho²
 C_FOV = slice(0, 4)
 C_HO, C_HR, C_DHO = 4, 5, 6
@@ -95,23 +95,25 @@ class TaskWeights:
         motion: 13 weights of y_m (22a): Ht_p_B [1/m²] (3), Ht_q_B (4),
             Ht_v_B [s²/m²] (3), Ht_ω_B [s²/rad²] (3).
         safety: weight of y_s (11).
-        ergonomics: 4 weights of y_e (22d): τ_h [1/(N m)²] (2), y_z [1/m²], y_ho.
+        ergonomics: 5 weights of y_e (22d): τ_h [1/(N m)²] (2), y_z [1/m²], y_ho,
+            y_w [1/m²] (the distance out of the arm's reach, not in the paper:
+            `human_arm.y_w`).
         visibility: weight of y_v = 1 − cβ (22c).
         u_r: weight of each γ̇ [s²/N²] (the input regularization of (23a)).
     """
 
     motion: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 13)
     safety: float = 0.0
-    ergonomics: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 4)
+    ergonomics: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 5)
     visibility: float = 0.0
     u_r: float = 1e-3
 
     def validate(self):
         require(len(self.motion) == 13 and all(np.isfinite(self.motion))
                 and min(self.motion) >= 0, "motion", self.motion, "13 weights ≥ 0")
-        require(len(self.ergonomics) == 4 and all(np.isfinite(self.ergonomics))
+        require(len(self.ergonomics) == 5 and all(np.isfinite(self.ergonomics))
                 and min(self.ergonomics) >= 0, "ergonomics", self.ergonomics,
-                "4 weights ≥ 0")
+                "5 weights ≥ 0 (τ_h (2), y_z, y_ho, y_w)")
         for name in ("safety", "visibility"):
             v = getattr(self, name)
             require(np.isfinite(v) and v >= 0, name, v, "a weight ≥ 0")
@@ -119,7 +121,7 @@ class TaskWeights:
                 "a weight > 0 (it makes the QP strictly convex)")
 
     def output_weights(self) -> np.ndarray:
-        """The 19 diagonal weights of y (21) in the layout Y_M, Y_S, Y_E, Y_V."""
+        """The 20 diagonal weights of y (21) in the layout Y_M, Y_S, Y_E, Y_V."""
         return np.concatenate([self.motion, [self.safety], self.ergonomics,
                                [self.visibility]]).astype(float)
 
@@ -131,11 +133,21 @@ def _approach_weights() -> TaskWeights:
 
 
 def _reach_weights() -> TaskWeights:
-    # The motion task is off (III-C, IV-D) for pose; small weights on the
+    # The motion task is off (III-C, IV-D) for position; small weights on the
     # relative velocities only damp the robot while the ergonomic terms choose
-    # where it goes (set them to 0 for the paper's exact cost).
-    return TaskWeights(motion=[0.0] * 7 + [1.0, 1.0, 1.0, 0.1, 0.1, 0.1],
-                       safety=1.0, ergonomics=[0.05, 0.05, 20.0, 1.0],
+    # where it goes (set them to 0 for the paper's exact cost). The attitude
+    # keeps its APPROACH weight (level, camera to the person): the paper flies
+    # a quadrotor, whose attitude its motion fixes; the fully actuated
+    # hexarotor otherwise holds the tool tilted, a rotor at 9.6 N of its 10
+    # (8.1 N with the weight). y_z (16) and y_w (out of reach, not in the
+    # paper) are weighed so that 0.1 m off the arm's plane or out of its
+    # reach costs about what 6 N m of torque saves: without y_w and with y_z
+    # at 20, the hexarotor pitched 17° to carry the tool out of reach and
+    # down toward the arm's rest (the torques are evaluated at the
+    # projection, which that lowers), saturated its rotors and lost the
+    # person from view.
+    return TaskWeights(motion=[0.0] * 3 + [2.0] * 4 + [1.0, 1.0, 1.0, 0.1, 0.1, 0.1],
+                       safety=1.0, ergonomics=[0.05, 0.05, 200.0, 1.0, 200.0],
                        visibility=3.0, u_r=2e-4)
 
 
@@ -436,7 +448,7 @@ class OcpEvaluator:
 
     def outputs(self, X: np.ndarray, u_h: np.ndarray, frame, jacobian=True,
                 ergonomics=True):
-        """y (21) at every node: (K, 19) and ∂y/∂x (K, 19, nx).
+        """y (21) at every node: (K, 20) and ∂y/∂x (K, 20, nx).
 
         With `ergonomics` False, y_e (whose weights are then all zero) is left
         at 0 and not evaluated: the inverse kinematics is the costliest term.
@@ -467,7 +479,7 @@ class OcpEvaluator:
         return y, J
 
     def output_references(self, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """y^r (K, 19): the motion reference (quaternion sign aligned with the
+        """y^r (K, 20): the motion reference (quaternion sign aligned with the
         prediction) and 0 for y_s, y_e, y_v (III-E)."""
         ref = np.zeros_like(y)
         ref[:, Y_M] = reference
@@ -478,7 +490,7 @@ class OcpEvaluator:
         """The least-squares residuals of (23a): cost = ‖r_y‖² + ‖r_u‖².
 
         Returns:
-            r_y (N+1, 19) = √W (y − y^r), J_y (N+1, 19, nx), r_u (N, n) = √w_u u,
+            r_y (N+1, 20) = √W (y − y^r), J_y (N+1, 20, nx), r_u (N, n) = √w_u u,
             √w_u (scalar).
         """
         w = self.weights(p.phase)

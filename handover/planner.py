@@ -9,7 +9,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from handover import ocp_terms
-from handover.motion_plan import (YM_SIZE, MotionPlan, PlannerConfig,
+from handover.motion_plan import (YM_Q, YM_SIZE, MotionPlan, PlannerConfig,
                                   approach_waypoints, motion_reference,
                                   retreat_waypoints)
 from handover.phases import Phase
@@ -23,6 +23,11 @@ class _PlanState:
     plan: MotionPlan | None = None
     phase: Phase | None = None
     replans: int = 0
+    # WAIT and TRANSFER hold the relative attitude REACH reached (Ht_q_B),
+    # not the camera-facing one of the plan: the tool sits on a stick, so a
+    # turn of the body moves it (the hexarotor's 30° stick by 8 cm, out of
+    # the arm's plane).
+    hold_q_HtB: np.ndarray | None = None
 
 
 class Planner(LeafSystem):
@@ -45,7 +50,8 @@ class Planner(LeafSystem):
     relative position at rest and faces where the filter predicts the person,
     sweeping the yaw by ±`search_sweep` to find them. In REACH the motion
     task is off (III-C) and the reference holds the plan's end; on entering
-    WAIT it holds the relative position REACH reached, through TRANSFER.
+    WAIT it holds the relative pose (position and attitude) REACH reached,
+    through TRANSFER.
 
     .. pydrake_system::
 
@@ -94,24 +100,33 @@ class Planner(LeafSystem):
             prerequisites_of_calc={self.all_sources_ticket()})
 
     def _relative(self, context) -> tuple[np.ndarray, np.ndarray]:
+        p_HtB, v_HtB, _ = self._relative_pose(context)
+        return p_HtB, v_HtB
+
+    def _relative_pose(self, context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Ht_p_B, Ht_v_B, Ht_q_B) of the robot now."""
         x = np.concatenate([self._x_r_port.Eval(context), self._x_h_port.Eval(context)])
         u_h = self._u_h_port.Eval(context)
-        p_HtB, _, _, _ = ocp_terms.trunk_relative_pose(x)
+        p_HtB, _, q_HtB, _ = ocp_terms.trunk_relative_pose(x)
         v_HtB, _, _, _ = ocp_terms.trunk_relative_velocity(x, u_h)
-        return p_HtB, v_HtB
+        return p_HtB, v_HtB, q_HtB
 
     def _update(self, context, state):
         s = context.get_abstract_state(self._state_index).get_value()
         phase = Phase.from_value(self._phase_port.Eval(context)[0])
         t = context.get_time()
-        p_HtB, v_HtB = self._relative(context)
+        p_HtB, v_HtB, q_HtB = self._relative_pose(context)
         new = dataclasses.replace(s, phase=phase)
         entered = phase != s.phase
+        if phase not in (Phase.WAIT, Phase.TRANSFER):
+            new.hold_q_HtB = None
         if phase == Phase.SEARCH and (entered or s.plan is None):
             new.plan = MotionPlan(p_HtB[None, :], t, self._config.cruise_speed)
         elif entered and phase == Phase.WAIT:
             # Hold the object where REACH brought it; TRANSFER keeps this plan.
             new.plan = MotionPlan(p_HtB[None, :], t, self._config.cruise_speed)
+            q = np.asarray(q_HtB, dtype=float)
+            new.hold_q_HtB = q / np.linalg.norm(q)
         elif s.plan is None or (entered and phase == Phase.APPROACH):
             new.plan = self._plan(approach_waypoints(p_HtB, self._config), t, v_HtB)
         elif entered and phase == Phase.RETREAT:
@@ -149,6 +164,9 @@ class Planner(LeafSystem):
             y = s.plan.reference(t)
         if s.phase == Phase.SEARCH:
             y = self._search_reference(context, y, t)
+        elif s.hold_q_HtB is not None:
+            y = y.copy()
+            y[:, YM_Q] = s.hold_q_HtB
         output.SetFromVector(y.reshape(-1))
 
     def _search_reference(self, context, y, t):

@@ -322,9 +322,16 @@ class TestErgonomicOutputs(unittest.TestCase):
         np.testing.assert_allclose(dut[:2], tau, atol=1e-12)
         np.testing.assert_allclose(dut[2], 0.1)
         np.testing.assert_allclose(dut[3], 0.02 / (np.hypot(0.5, 0.1) - 0.3), rtol=1e-12)
+        self.assertEqual(dut[4], 0.0)  # in reach (0.54 m < a1 + a2): y_w = 0
         # Outside the reach: the torques of the projected point.
         far = np.array([2.0, -1.0, 0.0])
         dut, _ = ha.ergonomic_outputs(far, 0.25, self.arm, erg)
+        # y_w: how far beyond the arm's full reach a1 + a2, radially.
+        np.testing.assert_allclose(dut[4], np.hypot(2.0, -1.0) - (self.arm.a1 + self.arm.a2),
+                                   rtol=1e-12)
+        # Behind the shoulder, within reach: the distance to the front half-plane.
+        behind, _ = ha.ergonomic_outputs(np.array([-0.2, -0.4, 0.0]), 0.25, self.arm, erg)
+        np.testing.assert_allclose(behind[4], 0.2, rtol=1e-12)
         r_out = ha.workspace_radii(self.arm, erg.elbow_margin)[1]
         q, _ = ha.inverse_kinematics(far[:2] / np.linalg.norm(far[:2]) * r_out, self.arm)
         np.testing.assert_allclose(dut[:2], ha.joint_torques(q, 0.25, self.arm).value,
@@ -350,8 +357,8 @@ class TestErgonomicOutputs(unittest.TestCase):
                             np.zeros((1, 3)), np.array([[0.0, -0.5, 0.0], [-1, 0, 0]])])
         for cfg in (erg, ha.ErgonomicsConfig()):
             y, J = ha.ergonomic_outputs(p, 0.25, self.arm, cfg)
-            self.assertEqual(y.shape, (p.shape[0], 4))
-            self.assertEqual(J.shape, (p.shape[0], 4, 3))
+            self.assertEqual(y.shape, (p.shape[0], 5))
+            self.assertEqual(J.shape, (p.shape[0], 5, 3))
             self.assertTrue(np.all(np.isfinite(y)) and np.all(np.isfinite(J)))
 
     def test_derivatives_match_finite_differences(self):
@@ -364,8 +371,9 @@ class TestErgonomicOutputs(unittest.TestCase):
         for cfg in (ha.ErgonomicsConfig(), ha.ErgonomicsConfig(projection_smoothing=0.05)):
             r_in, r_out = ha.workspace_radii(self.arm, cfg.elbow_margin)
             for p in pts:
-                if abs(np.linalg.norm(p[:2]) - r_out) < 1e-3:
-                    continue  # the exact projection's kink
+                if min(abs(np.linalg.norm(p[:2]) - r)
+                       for r in (r_out, self.arm.a1 + self.arm.a2)) < 1e-3:
+                    continue  # the exact projections' kinks (τ_h's, y_w's)
                 y, J = ha.ergonomic_outputs(p, 0.25, self.arm, cfg)
                 J_fd = numerical_jacobian(
                     lambda x: ha.ergonomic_outputs(x, 0.25, self.arm, cfg).value, p, h=1e-7)

@@ -98,10 +98,14 @@ class TestEvaluator(unittest.TestCase):
                 f = lambda x: dut.residuals(np.vstack([x[None]] * 7), self.U, p, frame,
                                             False)[0][k]
                 np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
-        # REACH weighs every ergonomic output: their rows are not zero.
+        # REACH weighs every ergonomic output: their rows are not zero, but
+        # y_w's where the object is in reach (y_w = 0 and flat there).
         p = nm.OcpParameters(self.x0, self.u_h, self.ref, Phase.REACH)
-        _, J, _, _ = dut.residuals(self.X, self.U, p, frame)
-        self.assertTrue(np.all(np.abs(J[:, nm.Y_E]).sum(axis=-1) > 0))
+        r, J, _, _ = dut.residuals(self.X, self.U, p, frame)
+        rows = np.abs(J[:, nm.Y_E]).sum(axis=-1)
+        self.assertTrue(np.all(rows[:, :4] > 0))
+        y_w = r[:, nm.Y_E][:, 4]
+        np.testing.assert_array_equal(rows[:, 4] > 0, y_w != 0)
 
     def test_state_constraint_jacobian(self):
         dut = self.dut

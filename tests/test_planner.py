@@ -104,3 +104,36 @@ class TestPlanner(unittest.TestCase):
                                                                                  YM_SIZE)
         np.testing.assert_allclose(np.linalg.norm(y[0, 7:10]), PlannerConfig().cruise_speed,
                                    rtol=1e-9)
+
+
+class TestWaitHoldsThePose(unittest.TestCase):
+    make = TestPlanner.make
+    set_source = TestPlanner.set_source
+
+    def test_wait_holds_position_and_attitude_reached(self):
+        # The robot in front, turned 0.2 rad away from facing the person and
+        # rolled a little: WAIT's reference is that pose, position AND
+        # attitude (the tool sits on a stick: turning would move it).
+        x_h = np.array([0.5, -0.2, 1.4, 0.4])
+        p_rel = np.array([1.0, 0.1, -0.3])
+        facing = x_h[3] + np.pi
+        x_r = _robot_state(x_h[:3] + yaw_rotation(x_h[3]) @ p_rel, facing + 0.2)
+        roll = np.array([np.cos(0.05), np.sin(0.05), 0.0, 0.0])
+        from handover.rotations import quat_multiply
+        x_r[3:7] = quat_multiply(x_r[3:7], roll)
+        diagram, dut, context = self.make(x_r, x_h, phase=Phase.REACH)
+        self.simulator.AdvanceTo(0.05)
+        self.set_source(diagram, context, "phase", [float(Phase.WAIT)])
+        self.simulator.AdvanceTo(0.1)
+        y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).reshape(N + 1,
+                                                                                 YM_SIZE)
+        np.testing.assert_allclose(y[:, 0:3], np.tile(p_rel, (N + 1, 1)), atol=1e-9)
+        q_HtB = quat_multiply(quat_from_yaw(-x_h[3]), x_r[3:7])
+        q_HtB *= np.sign(q_HtB[0] * y[0, 3])
+        np.testing.assert_allclose(y[:, 3:7], np.tile(q_HtB, (N + 1, 1)), atol=1e-9)
+        # Back in APPROACH the camera-facing attitude of the plan returns.
+        self.set_source(diagram, context, "phase", [float(Phase.APPROACH)])
+        self.simulator.AdvanceTo(0.15)
+        y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).reshape(N + 1,
+                                                                                 YM_SIZE)
+        self.assertGreater(np.abs(np.abs(y[0, 3:7] @ q_HtB) - 1.0), 1e-3)

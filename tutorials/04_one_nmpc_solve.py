@@ -234,7 +234,7 @@ hold = MotionPlan(p_HtB_front[None, :], 0.0, 0.6).reference(h * np.arange(N + 1)
 no_erg = dataclasses.replace(
     config, phase_weights={**nm.default_phase_weights(),
                            "REACH": dataclasses.replace(config.phase_weights["REACH"],
-                                                        ergonomics=[0.0] * 4)})
+                                                        ergonomics=[0.0] * 5)})
 arm = config.body.arm()
 for label, cfg in (("ergonomics on", config), ("ergonomics off", no_erg)):
     res, ev_r, p_r = solve(cfg, Phase.REACH, x0=x0_front, reference=hold)
