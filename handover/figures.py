@@ -184,7 +184,8 @@ def fig6_torque_map(log: dict, body: human_arm.HumanBodyConfig, object_mass: flo
 
     The colour map is `human_arm.torque_map` (the torques of (15) at each
     point, the workspace's outside shown projected); the path is the object's
-    (x_Hs, y_Hs) during the given phases, from the square to the triangle.
+    (x_Hs, y_Hs) during the given phases: the last stretch of them from the
+    square to the triangle, earlier ones (a REACH left for APPROACH) dashed.
     """
     arm = body.arm()
     r = arm.reach
@@ -199,8 +200,16 @@ def fig6_torque_map(log: dict, body: human_arm.HumanBodyConfig, object_mass: flo
     for radius in (r_in, r_out):
         ax.plot(radius * np.cos(theta), radius * np.sin(theta), "w-", lw=0.8)
     in_phase = np.isin(np.round(log["phase"][:, 0]).astype(int), [int(p) for p in phases])
-    p = log["p_HsO"][in_phase]
-    if len(p):
+    # Each stretch of consecutive samples in the phases is its own line (a
+    # person who walks off during REACH sends the robot back to APPROACH):
+    # the last one, which ends the handover, bold from square to triangle.
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], in_phase.astype(int), [0]])))
+    stretches = [log["p_HsO"][a:b] for a, b in zip(edges[0::2], edges[1::2])]
+    for k, p in enumerate(stretches[:-1]):
+        ax.plot(p[:, 0], p[:, 1], "--", color="#ff9999", lw=1.0,
+                label="earlier reach" if k == 0 else None)
+    if stretches:
+        p = stretches[-1]
         ax.plot(p[:, 0], p[:, 1], color="#ff4d4d", lw=1.8, label="object p_O")
         ax.plot(p[0, 0], p[0, 1], "s", color="#ff4d4d", ms=7)
         ax.plot(p[-1, 0], p[-1, 1], "^", color="#ff4d4d", ms=8)
