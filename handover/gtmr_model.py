@@ -324,6 +324,16 @@ def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
     return A, B
 
 
+def applied_rotor_rate(gamma: np.ndarray, u: np.ndarray, params: GtmrParams) -> np.ndarray:
+    """The thrust rate physical rotors apply for the command u = γ̇ at thrusts γ
+    [N/s]: u inside [γ̇_min, γ̇_max], and none that pushes γ past [γ_min, γ_max]
+    (the limits (20)); (..., n)."""
+    p = params
+    rate = np.clip(u, p.gamma_dot_min, p.gamma_dot_max)
+    rate = np.where((gamma >= p.gamma_max) & (rate > 0.0), 0.0, rate)
+    return np.where((gamma <= p.gamma_min) & (rate < 0.0), 0.0, rate)
+
+
 def hover_gamma(params: GtmrParams) -> np.ndarray:
     """γ for a level hover (R_WB = I, at rest) with the object's weight at its mount.
 

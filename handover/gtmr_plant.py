@@ -25,8 +25,8 @@ import logging
 import numpy as np
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from handover.gtmr_model import (P_WB, Q_WB, GtmrParams, gamma_slice, gtmr_dynamics,
-                                 hover_state, robot_state_view)
+from handover.gtmr_model import (P_WB, Q_WB, GtmrParams, applied_rotor_rate, gamma_slice,
+                                 gtmr_dynamics, hover_state, robot_state_view)
 
 logger = logging.getLogger(__name__)
 
@@ -129,10 +129,7 @@ class GtmrPlant(LeafSystem):
         """The thrust rate the rotors apply for command u at thrusts γ [N/s]."""
         if not self._physical_limits:
             return u
-        p = self._params
-        rate = np.clip(u, p.gamma_dot_min, p.gamma_dot_max)
-        rate = np.where((gamma >= p.gamma_max) & (rate > 0.0), 0.0, rate)
-        return np.where((gamma <= p.gamma_min) & (rate < 0.0), 0.0, rate)
+        return applied_rotor_rate(gamma, u, self._params)
 
     def _object_wrench(self, context):
         if not self._wrench_port.HasValue(context):

@@ -35,7 +35,8 @@ from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
                                        LeafSystem, OutputPort)
 
 from handover.config import require
-from handover.gtmr_model import P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice, state_size
+from handover.gtmr_model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, applied_rotor_rate,
+                                 gamma_slice, state_size)
 from handover.robot_sensors import (IMU_SIZE, MOCAP_SIZE, ImuMeasurement,
                                     MocapMeasurement, RobotSensors, RobotSensorsConfig,
                                     rotation_vector_to_quat, rotor_measurement_size)
@@ -387,9 +388,9 @@ class RobotEstimator(LeafSystem):
         return u_r if np.all(np.isfinite(u_r)) else None
 
     def _advance_gamma(self, gamma, u_r, dt):
-        """γ after dt (s) of command u_r, eq. (2), inside the bounds (20)."""
+        """γ after dt (s) of command u_r, eq. (2), as the rotors apply it (20)."""
         p = self._params
-        rate = np.clip(u_r, p.gamma_dot_min, p.gamma_dot_max)
+        rate = applied_rotor_rate(gamma, u_r, p)
         return np.clip(gamma + rate * dt, p.gamma_min, p.gamma_max)
 
     def _calc_covariance(self, context, output: BasicVector):

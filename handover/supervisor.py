@@ -101,9 +101,9 @@ class PhaseSupervisor(LeafSystem):
         p_HsO, _ = ocp_terms.object_in_shoulder(
             x, self._robot.p_BO, human_arm.p_HtHs(self._side, self._body),
             human_arm.R_HtHs)
-        p_proj, _ = human_arm.project_to_workspace(p_HsO[:2], self._arm)
-        in_ws = bool(np.linalg.norm(p_proj - p_HsO[:2]) <= self._config.workspace_tolerance
-                     and abs(p_HsO[2]) < self._config.workspace_plane_tolerance)
+        # Out of reach in the arm plane (y_w) and off the plane (y_z, (16)).
+        in_ws = bool(human_arm.y_w(p_HsO, self._arm).value <= self._config.workspace_tolerance
+                     and abs(human_arm.y_z(p_HsO).value) < self._config.workspace_plane_tolerance)
         return Observation(
             t=t,
             distance_to_approach_point=float(np.linalg.norm(p_HtB - self._p_approach)),

@@ -164,9 +164,9 @@ class ObjectTransfer(LeafSystem):
         """Where the hand reaches for the object at p_HsO, (x_Hs, y_Hs) [m]:
         the object itself when it is in the front workspace or at most
         `lean_reach` outside it, else its projection onto the workspace."""
+        if human_arm.y_w(p_HsO, self._arm).value <= self._config.lean_reach:
+            return np.array(p_HsO[:2], dtype=float)
         goal, _ = human_arm.project_to_workspace(p_HsO[:2], self._arm)
-        if np.linalg.norm(p_HsO[:2] - goal) <= self._config.lean_reach:
-            goal = np.array(p_HsO[:2], dtype=float)
         return goal
 
     def _update(self, context, discrete_state):
