@@ -474,8 +474,11 @@ def replay_command(scenario_file: Path, scenario_name: str, seed: int,
 # --- running one episode (in a worker) ---------------------------------------------
 
 def _worker_init():
-    # One thread per worker: the workers are the parallelism.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    # One thread per worker: the workers are the parallelism. LP_NUM_THREADS is
+    # Mesa llvmpipe's (the camera's renderer): two workers rendering with one
+    # thread each render ~7 % faster than with two each on this 2-core machine.
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                "LP_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     logging.basicConfig(level=logging.WARNING,
                         format="%(levelname)s %(name)s [episode worker]: %(message)s")
