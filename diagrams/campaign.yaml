@@ -35,3 +35,9 @@ campaign:
     walk_off_distance: [6.0, 10.0]
     walk_off_speed: [1.0, 1.5]
     walk_off_spread_deg: 60.0
+    # marker_dropouts: bursts of lost frames and of lost markers (faults.FaultBursts)
+    frame_loss: {rate_hz: 0.2, duration_s: [0.1, 0.5], probability: 0.8}
+    marker_loss: {rate_hz: 0.3, duration_s: [0.2, 1.0], probability: 0.5}
+    # solver_failures: bursts of failed NMPC solves; longer than
+    # nmpc.max_failures (5) periods of 10 ms, the robot hovers, then cold-starts
+    solver_failures: {rate_hz: 0.2, duration_s: [0.02, 0.1], probability: 1.0}

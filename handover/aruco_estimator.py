@@ -46,6 +46,7 @@ from pydrake.systems.sensors import ImageRgba8U
 
 from handover.camera import CameraConfig, camera_matrix
 from handover.config import require
+from handover.faults import STREAM_FRAME_LOSS, STREAM_MARKER_LOSS, BurstSchedule
 from handover.gtmr_model import P_WB, Q_WB, GtmrParams, state_size
 from handover.human_filter import MEASUREMENT_SIZE, HumanMeasurement
 from handover.human_model import (HumanModelConfig, MarkerPose, aruco_dictionary,
@@ -560,11 +561,14 @@ class ArucoHumanEstimator(LeafSystem):
             For runs whose controller uses the true person
             (`estimation.human: ground_truth`), where the frames would be
             rendered for nothing (rendering is most of a run's time).
+        seed: seeds the injected faults of `camera.frame_loss` and
+            `camera.marker_loss` (the scenario's random_seed).
     """
 
     def __init__(self, params: GtmrParams, camera: CameraConfig,
                  human: HumanModelConfig | None = None,
-                 config: ArucoEstimatorConfig | None = None, enabled: bool = True):
+                 config: ArucoEstimatorConfig | None = None, enabled: bool = True,
+                 seed: int = 0):
         super().__init__()
         human = human if human is not None else HumanModelConfig()
         self._pipeline = MarkerTrunkEstimator(human, camera, config)
@@ -573,6 +577,8 @@ class ArucoHumanEstimator(LeafSystem):
         self._X_BS = RigidTransform(RotationMatrix(np.asarray(params.R_BS)),
                                     np.asarray(params.p_BS))
         self._log = _RateLimitedLog(self._config.log_period_s)
+        self._frame_loss = BurstSchedule(camera.frame_loss, seed, STREAM_FRAME_LOSS)
+        self._marker_loss = BurstSchedule(camera.marker_loss, seed, STREAM_MARKER_LOSS)
         self._image_port = self.DeclareAbstractInputPort(
             "color_image", AbstractValue.Make(ImageRgba8U(camera.width, camera.height)))
         self._state_port = self.DeclareVectorInputPort("robot_state", state_size(params.n))
@@ -631,8 +637,21 @@ class ArucoHumanEstimator(LeafSystem):
                 self._log(logging.WARNING, "state", "ArucoHumanEstimator: no valid robot "
                           "pose at t=%.3f s; no measurement", t)
                 return m[:], gray, estimate
-            gray = rgba_to_gray(self._image_port.Eval(context))
-            estimate = self._pipeline.estimate(gray, self.X_WS(state))
+            k = int(round(t * self._camera.rate_hz))  # the frame's index
+            if self._frame_loss.faulty(t, k):
+                # A lost frame: nothing rendered, a blank image to the detector.
+                self._log(logging.WARNING, "frame_loss", "ArucoHumanEstimator: frame "
+                          "lost at t=%.3f s (injected); a blank frame", t)
+                gray = np.zeros((self._camera.height, self._camera.width), np.uint8)
+            else:
+                gray = rgba_to_gray(self._image_port.Eval(context))
+            found = self._pipeline.detect(gray)
+            lost = self._marker_loss.faulty_subset(t, k, found)
+            if lost:
+                self._log(logging.WARNING, "marker_loss", "ArucoHumanEstimator: markers "
+                          "%s lost at t=%.3f s (injected)", sorted(lost), t)
+                found = {i: c for i, c in found.items() if i not in lost}
+            estimate = self._pipeline.estimate_from_detections(found, self.X_WS(state))
         except (cv2.error, np.linalg.LinAlgError, ValueError) as e:
             self._log(logging.WARNING, "error", "ArucoHumanEstimator: frame at t=%.3f s "
                       "failed (%s); no measurement", t, e)

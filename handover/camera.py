@@ -55,6 +55,7 @@ from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
 from handover.config import require
+from handover.faults import FaultBursts
 
 #: The SceneGraph renderer every onboard camera uses (registered once).
 RENDERER_NAME = "handover_vtk"
@@ -96,6 +97,13 @@ class CameraConfig:
     #: so edges are aliased and sub-pixel cues vanish). 1: plain rendering;
     #: 2 costs ~3-4x the render time (bench_perception).
     supersample: int = 1
+    #: Injected faults (not in the paper; the robustness family
+    #: `marker_dropouts`): frames lost in bursts (the estimator gets a blank
+    #: frame, nothing is rendered) ...
+    frame_loss: FaultBursts = dataclasses.field(default_factory=FaultBursts)
+    #: ... and markers lost in bursts (occluded, blurred: each detected marker
+    #: of a frame in a burst is dropped with the burst's probability).
+    marker_loss: FaultBursts = dataclasses.field(default_factory=FaultBursts)
 
     def validate(self):
         for name in ("width", "height"):

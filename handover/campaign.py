@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from handover.config import ConfigError, load_config, require
+from handover.faults import FaultBursts
 from handover.human_walker import HumanMotionSegment, HumanScript, HumanWaypoint
 from handover.scenarios import LoadScenario, RobotStartConfig, Scenario
 
@@ -162,6 +163,11 @@ class FamiliesConfig:
         walk_off_speed: [min, max] their speed [m/s].
         walk_off_spread_deg: the walk-off direction is away from the robot's
             start, ± this [deg].
+        frame_loss, marker_loss: "marker_dropouts" sets the camera's
+            `frame_loss` and `marker_loss` to these (faults.FaultBursts).
+        solver_failures: "solver_failures" sets `nmpc.inject_failures` to this;
+            bursts longer than nmpc.max_failures control periods reach the
+            safe hover.
     """
 
     noise_scale: float = 3.0
@@ -175,6 +181,12 @@ class FamiliesConfig:
     walk_off_distance: list[float] = dataclasses.field(default_factory=lambda: [6.0, 10.0])
     walk_off_speed: list[float] = dataclasses.field(default_factory=lambda: [1.0, 1.5])
     walk_off_spread_deg: float = 60.0
+    frame_loss: FaultBursts = dataclasses.field(default_factory=lambda: FaultBursts(
+        rate_hz=0.2, duration_s=[0.1, 0.5], probability=0.8))
+    marker_loss: FaultBursts = dataclasses.field(default_factory=lambda: FaultBursts(
+        rate_hz=0.3, duration_s=[0.2, 1.0], probability=0.5))
+    solver_failures: FaultBursts = dataclasses.field(default_factory=lambda: FaultBursts(
+        rate_hz=0.2, duration_s=[0.02, 0.1], probability=1.0))
 
     def validate(self):
         require(math.isfinite(self.noise_scale) and self.noise_scale > 0, "noise_scale",
@@ -297,14 +309,25 @@ def _family_walk_off(scenario, cfg: FamiliesConfig, rng):
             wait=_uniform(rng, cfg.walk_off_delay), face_direction=True, final_yaw=None)]))
 
 
+def _family_marker_dropouts(scenario, cfg: FamiliesConfig, rng):
+    camera = dataclasses.replace(scenario.camera, frame_loss=copy.deepcopy(cfg.frame_loss),
+                                 marker_loss=copy.deepcopy(cfg.marker_loss))
+    return dataclasses.replace(scenario, camera=camera)
+
+
+def _family_solver_failures(scenario, cfg: FamiliesConfig, rng):
+    nmpc = dataclasses.replace(scenario.nmpc,
+                               inject_failures=copy.deepcopy(cfg.solver_failures))
+    return dataclasses.replace(scenario, nmpc=nmpc)
+
+
 @dataclasses.dataclass(frozen=True)
 class Family:
-    """A named kind of episode: a transform of the randomized scenario, or the
-    hook another module must provide first (`transform` None)."""
+    """A named kind of episode: a transform (scenario, FamiliesConfig, rng) ->
+    scenario of the randomized scenario."""
 
     description: str
-    transform: object = None
-    needs: str = ""
+    transform: object
 
 
 FAMILIES = {
@@ -314,15 +337,10 @@ FAMILIES = {
                         _family_walk_into),
     "turn_away": Family("the person turns away (90-180 deg) mid-approach", _family_turn_away),
     "walk_off": Family("the person walks off, away from the robot", _family_walk_off),
-    "marker_dropouts": Family(
-        "markers and camera frames lost in bursts", None,
-        "a frame-dropout model in camera.py/aruco_estimator.py (e.g. CameraConfig."
-        "dropout: {burst_rate_hz, burst_duration_s, frame_loss_prob, marker_loss_prob, "
-        "random_seed}) that blanks frames / drops markers from the measurement"),
-    "solver_failures": Family(
-        "injected NMPC solver failures", None,
-        "a failure-injection field in NmpcConfig (e.g. inject_failures: {rate_hz, "
-        "burst_steps, random_seed}) that makes Nmpc treat chosen solves as failed"),
+    "marker_dropouts": Family("camera frames and markers lost in bursts",
+                              _family_marker_dropouts),
+    "solver_failures": Family("NMPC solves failing in bursts (injected)",
+                              _family_solver_failures),
 }
 
 # ablation name -> (variant folder, transform)
@@ -360,12 +378,10 @@ def episode_scenario(base: Scenario, config: CampaignConfig, seed: int, *,
     family and variant of a seed shares the start, the person and the object.
 
     Raises:
-        ConfigError: an unknown family or variant, or a family that needs a hook.
+        ConfigError: an unknown family or variant.
     """
     require(family in FAMILIES, "family", family, f"one of {sorted(FAMILIES)}")
     fam = FAMILIES[family]
-    require(fam.transform is not None, "family", family,
-            f"a family the configuration can express ({family!r} needs {fam.needs})")
     variants = {BASELINE: None, **{v: t for v, t in ABLATIONS.values()}}
     require(variant in variants, "variant", variant, f"one of {sorted(variants)}")
     require(isinstance(seed, (int, np.integer)) and seed >= 0, "seed", seed,
@@ -875,8 +891,6 @@ def main(args) -> int:
     families = args.family or ["default"]
     for family in families:
         require(family in FAMILIES, "--family", family, f"one of {list(FAMILIES)}")
-        require(FAMILIES[family].transform is not None, "--family", family,
-                f"an available family; {family!r} needs {FAMILIES[family].needs}")
     kwargs = dict(base=base, config=config, out_dir=out, episodes=args.episodes,
                   first_seed=args.first_seed, families=families,
                   ablations=args.ablation or [], workers=args.workers,

@@ -151,7 +151,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
         "aruco_estimator", ArucoHumanEstimator(
             params, scenario.camera, scenario.human,
             # On the true person the frames would be rendered for nothing.
-            enabled=est.human == "estimated"))
+            enabled=est.human == "estimated", seed=scenario.random_seed))
     builder.Connect(camera.color_image, aruco.get_color_image_input_port())
     builder.Connect(robot_est["estimator"].get_state_output_port(),
                     aruco.get_robot_state_input_port())
@@ -185,7 +185,8 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
                        ("phase", supervisor.GetOutputPort("phase"))]:
         builder.Connect(port, planner.GetInputPort(name))
     nmpc = builder.AddNamedSystem("nmpc", Nmpc(params, nmpc_config, alpha_h=alpha_h,
-                                               alpha_v=alpha_v, side=side))
+                                               alpha_v=alpha_v, side=side,
+                                               seed=scenario.random_seed))
     if scenario.predict_human_motion:
         nmpc_u_h = u_h
     else:  # the paper's orange run of Fig. 4: no prediction of the person

@@ -69,6 +69,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from handover import human_arm
 from handover import ocp_terms as ot
 from handover.config import require
+from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
 from handover.gtmr_model import GtmrParams, hover_gamma
 from handover.motion_plan import YM_Q, YM_SIZE
 from handover.phases import Phase
@@ -215,6 +216,10 @@ class NmpcConfig:
             after a safe hover): "rti" (`cold_start_iterations` RTI steps from
             the hover guess) or "ipopt" (a full IPOPT solve; seconds of wall time).
         cold_start_iterations: RTI steps of an "rti" cold start.
+        inject_failures: injected solver failures (not in the paper; the
+            robustness family `solver_failures`): an update inside a burst
+            discards its solve as failed, so the failure handling above runs.
+            The default injects nothing.
     """
 
     horizon_steps: int = 20
@@ -244,6 +249,7 @@ class NmpcConfig:
     hover_gain: float = 5.0
     cold_start: str = "rti"
     cold_start_iterations: int = 5
+    inject_failures: FaultBursts = dataclasses.field(default_factory=FaultBursts)
 
     def validate(self):
         require(isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200,
@@ -1289,13 +1295,15 @@ class Nmpc(LeafSystem):
         config: the NMPC configuration.
         alpha_h, alpha_v: the camera's FoV angles [rad] (`camera.fov_angles`).
         side: the receiving arm (see `OcpEvaluator`).
+        seed: seeds `config.inject_failures` (the scenario's random_seed).
     """
 
     def __init__(self, params: GtmrParams, config: NmpcConfig, *, alpha_h: float,
-                 alpha_v: float, side: str | None = None):
+                 alpha_v: float, side: str | None = None, seed: int = 0):
         super().__init__()
         self.ev = OcpEvaluator(params, config, alpha_h, alpha_v, side)
         self.config = config
+        self._injected = BurstSchedule(config.inject_failures, seed, STREAM_SOLVER_FAILURE)
         ev = self.ev
         N, n, nx = ev.N, ev.nu, ev.nx
         self._rti = RtiSolver(ev)
@@ -1419,6 +1427,10 @@ class Nmpc(LeafSystem):
                            context.get_time())
         ok = (result is not None and result.success and np.all(np.isfinite(result.U))
               and np.all(np.isfinite(result.X)))
+        k = int(round(context.get_time() / cfg.control_period))
+        injected = ok and self._injected.faulty(context.get_time(), k)
+        if injected:
+            ok = False
         stats = np.zeros(len(SOLVE_STATS))
         if ok:
             failures = 0
@@ -1443,7 +1455,8 @@ class Nmpc(LeafSystem):
                 u_r = U[0]
                 status = STATUS_SHIFTED
                 logger.info("t = %.3f s: NMPC solve failed (%s): previous plan shifted",
-                            context.get_time(), None if result is None else result.status)
+                            context.get_time(), "injected" if injected else
+                            None if result is None else result.status)
         if not np.all(np.isfinite(u_r)):  # never output NaN
             u_r = np.zeros(n)
         u_r = self._within_rotor_limits(u_r, x_r)

@@ -18,6 +18,7 @@ from handover.aruco_estimator import (AddHumanPerception, ArucoEstimatorConfig,
                                       refine_corners_edges, rgba_to_gray, trunk_reprojection)
 from handover.camera import AddRobotCamera, CameraConfig, camera_matrix
 from handover.config import ConfigError
+from handover.faults import FaultBursts
 from handover.gtmr_model import hover_state
 from handover.human_filter import MEASUREMENT_SIZE, HumanMeasurement
 from handover.human_model import HumanModelConfig, marker_corners_M, marker_table
@@ -248,6 +249,53 @@ class TestArucoEstimator(unittest.TestCase):
         with self.assertRaises(ConfigError) as cm:
             ArucoEstimatorConfig(corner_refinement="magic").validate()
         self.assertEqual(cm.exception.field, "corner_refinement")
+
+
+class TestInjectedFaults(unittest.TestCase):
+    """Frames and markers lost in bursts (the `marker_dropouts` family)."""
+
+    def measure_at(self, camera: CameraConfig, t: float):
+        scene = Scene(camera)
+        x_r = hover_state(scene.params, p_WB=(0.5, -1.0, 1.6), yaw=0.3)
+        # 2 m, turned 30°: markers 0, 1 (chest plates) and 4 (head side) seen.
+        scene.pose(x_r, human_in_front(x_r, scene.params, 2.0, np.radians(-30.0),
+                                       lateral=-0.1))
+        scene.context.SetTime(t)
+        return scene
+
+    def test_lost_frames_and_markers(self):
+        # A burst from a few ms after `start_after_s` for 60 s, so t = 1 s is in it.
+        burst = dict(rate_hz=100.0, duration_s=[60.0, 60.0], start_after_s=0.5)
+        scene = self.measure_at(CameraConfig(), 1.0)
+        self.assertEqual(scene.measure().n_markers, 3)
+
+        scene = self.measure_at(CameraConfig(frame_loss=FaultBursts(**burst)), 1.0)
+        with self.assertLogs("handover.aruco_estimator", logging.WARNING) as logs:
+            m = scene.measure()
+        self.assertEqual(m.valid, 0.0)
+        self.assertTrue(np.all(np.isfinite(m[:])))
+        self.assertIn("frame lost", "".join(logs.output))
+        # Before the burst the same estimator measures.
+        scene.context.SetTime(0.4)
+        self.assertEqual(scene.measure().valid, 1.0)
+
+        scene = self.measure_at(CameraConfig(marker_loss=FaultBursts(**burst)), 1.0)
+        with self.assertLogs("handover.aruco_estimator", logging.WARNING) as logs:
+            self.assertEqual(scene.measure().valid, 0.0)
+        self.assertIn("markers [0, 1, 4] lost", "".join(logs.output))
+
+        # Half of the markers on average: over frames of a burst, some
+        # frames measure with fewer markers, and never with more.
+        scene = self.measure_at(CameraConfig(marker_loss=FaultBursts(
+            **burst, probability=0.5)), 1.0)
+        counts = []
+        for k in range(12):
+            scene.context.SetTime(1.0 + k / 60.0)
+            m = scene.measure()
+            counts.append(m.n_markers if m.valid else 0)
+        self.assertTrue(set(counts) <= {0, 1, 2, 3}, counts)
+        self.assertLess(np.mean(counts), 3.0)
+        self.assertGreater(np.mean(counts), 0.0)
 
 
 class TestDebugImage(unittest.TestCase):

@@ -148,14 +148,24 @@ class TestEpisodeScenario(unittest.TestCase):
         stand, rotate = turn.human_motion.segments
         self.assertTrue(cfg.turn_away_time[0] <= stand.duration <= cfg.turn_away_time[1])
 
-        for name in ("marker_dropouts", "solver_failures"):
-            with self.assertRaisesRegex(ConfigError, "needs"):
-                episode_scenario(self.base, self.config, 3, family=name)
+        drop = episode_scenario(self.base, self.config, 3, family="marker_dropouts")
+        self.assertEqual(drop.camera.frame_loss, cfg.frame_loss)
+        self.assertEqual(drop.camera.marker_loss, cfg.marker_loss)
+        self.assertTrue(drop.camera.frame_loss.enabled and drop.camera.marker_loss.enabled)
+        self.assertFalse(drop.nmpc.inject_failures.enabled)
+        fail = episode_scenario(self.base, self.config, 3, family="solver_failures")
+        self.assertEqual(fail.nmpc.inject_failures, cfg.solver_failures)
+        self.assertTrue(fail.nmpc.inject_failures.enabled)
+        self.assertFalse(fail.camera.frame_loss.enabled)
+        # The default family injects nothing.
+        default = episode_scenario(self.base, self.config, 3)
+        self.assertFalse(default.camera.frame_loss.enabled or default.camera.marker_loss.enabled
+                         or default.nmpc.inject_failures.enabled)
         with self.assertRaisesRegex(ConfigError, "family"):
             episode_scenario(self.base, self.config, 3, family="nope")
 
     def test_scenario_file_round_trip(self):
-        for family in ("default", "walk_into", "turn_away", "walk_off", "noise_x3"):
+        for family in campaign.FAMILIES:
             for variant in ("baseline", "no_prediction", "no_ergonomics", "ground_truth"):
                 dut = episode_scenario(self.base, self.config, 9, family=family,
                                        variant=variant)

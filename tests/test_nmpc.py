@@ -9,6 +9,7 @@ from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 from handover import nmpc as nm
 from handover import ocp_terms as ot
 from handover.config import ConfigError
+from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
 from handover.gtmr_model import hover_state, object_weight_O
 from handover.gtmr_plant import GtmrPlant
 from handover.human_walker import HumanWalker
@@ -442,6 +443,40 @@ class TestFallbacks(unittest.TestCase):
         sim.AdvanceTo(0.12)
         stats = dut.GetOutputPort("solve_stats").Eval(ctx)
         self.assertEqual(stats[col("status")], nm.STATUS_SOLVED)
+
+    def test_injected_failures_follow_their_bursts(self):
+        """`inject_failures`: every update inside a burst fails (shifted plan,
+        then the safe hover), every other solves; u_r stays finite."""
+        params = load_robot("quadrotor").params()
+        cfg = nm.NmpcConfig(max_failures=3, inject_failures=FaultBursts(
+            rate_hz=4.0, duration_s=[0.02, 0.08], start_after_s=0.05))
+        dut = nm.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right", seed=2)
+        x0 = initial_state(params, TARGET)
+        ctx = dut.CreateDefaultContext()
+        dut.GetInputPort("x_r").FixValue(ctx, x0[:-4])
+        dut.GetInputPort("x_h").FixValue(ctx, x0[-4:])
+        dut.GetInputPort("u_h").FixValue(ctx, np.zeros(4))
+        dut.GetInputPort("reference").FixValue(ctx, hover_reference(20).reshape(-1))
+        dut.GetInputPort("phase").FixValue(ctx, [float(Phase.APPROACH)])
+        schedule = BurstSchedule(cfg.inject_failures, 2, STREAM_SOLVER_FAILURE)
+        windows = [w for w in schedule.windows() if w[0] < 1.0]
+        self.assertGreater(len(windows), 1)
+        col = nm.SOLVE_STATS.index
+        sim = Simulator(dut, ctx)
+        failed, statuses = [], []
+        for k in range(100):
+            sim.AdvanceTo(0.01 * k + 0.005)  # the update at 0.01 k is done
+            stats = dut.GetOutputPort("solve_stats").Eval(ctx)
+            self.assertTrue(np.all(np.isfinite(dut.GetOutputPort("u_r").Eval(ctx))))
+            failed.append(stats[col("success")] == 0.0)
+            statuses.append(stats[col("status")])
+        expected = [schedule.active(0.01 * k) for k in range(100)]
+        self.assertEqual(failed, expected)
+        self.assertIn(nm.STATUS_SHIFTED, statuses)
+        # Seed 2 has a burst of 6 updates (0.73-0.78 s): past max_failures.
+        longest = max(sum(a <= 0.01 * k < b for k in range(100)) for a, b in windows)
+        self.assertGreaterEqual(longest, cfg.max_failures)
+        self.assertIn(nm.STATUS_HOVER, statuses)
 
     def test_infeasible_linearization_is_relaxed_not_failed(self):
         params = load_robot("quadrotor").params()
