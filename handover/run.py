@@ -39,7 +39,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser):
                         help="the scenario in the file (default: the file's first)")
     parser.add_argument("--scenario_text", default=None,
                         help="YAML overriding fields of the scenario, e.g. "
-                             "'{duration: 10}'")
+                             "'{estimation: {human: ground_truth}}'")
     parser.add_argument("--seed", type=int, default=None, help="the random seed")
 
 
