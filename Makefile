@@ -6,7 +6,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv clean
+.PHONY: demo test test-ray venv clean
 
 $(VPY):
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VPY) -m pytest -q tests
+
+# Optional: the campaign's Ray backend on a local Ray instance (installs the
+# `ray` extra into the same venv; `make test` skips that test without it).
+test-ray: $(STAMP)
+	$(VPY) -m pip install -e '.[ray]'
+	$(VPY) -m pytest -q tests/test_campaign.py -k Ray
 
 clean:
 	rm -rf out .pytest_cache
