@@ -794,8 +794,11 @@ def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
         ep = by_key[(result["family"], result["variant"], result["seed"])]
         _write_json(ep.out_dir / RESULT_FILE, result)
         count["done"] += 1
-        logger.info("[%d/%d] %s seed %d: %s %s", count["done"], len(tasks), ep.arm, ep.seed,
-                    result["status"], result.get("error", "")[:200])
+        elapsed = time.perf_counter() - wall0
+        left = elapsed / count["done"] * (len(tasks) - count["done"])
+        logger.info("[%d/%d] %s seed %d: %s %s (%.0f min left at this pace)", count["done"],
+                    len(tasks), ep.arm, ep.seed, result["status"],
+                    result.get("error", "")[:200], left / 60.0)
 
     wall0 = time.perf_counter()
     started = time.time()
