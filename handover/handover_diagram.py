@@ -199,6 +199,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     # The model drops the object's weight from (3c) once the person holds it
     # (the same signal the supervisor's TRANSFER -> RETREAT uses).
     builder.Connect(transfer.GetOutputPort("grasped"), nmpc.GetInputPort("object_grasped"))
+    builder.Connect(status, nmpc.GetInputPort("human_status"))
     builder.Connect(nmpc.GetOutputPort("u_r"), gtmr.GetInputPort("u_r"))
     # The robot knows its command: the estimator carries γ forward by it
     # between rotor samples (γ̇ = u_r, eq. (2)), so the NMPC's x0 is not stale.

@@ -71,6 +71,7 @@ from handover import ocp_terms as ot
 from handover.config import require
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
 from handover.gtmr_model import GtmrParams, hover_gamma
+from handover.human_filter import HumanFilterStatus
 from handover.motion_plan import YM_Q, YM_SIZE
 from handover.phases import Phase
 
@@ -196,6 +197,12 @@ class NmpcConfig:
         safety_min_gap: below this gap d_hr − d_g, y_s is continued by its
             tangent (ocp_terms.safety_output) [m].
         guard_margin: m_g, the hard constraint keeps d_hr ≥ d_g + m_g [m].
+        unseen_accel, unseen_speed, unseen_max_inflation: while the person
+            goes unmeasured, the guard grows by `guard_inflation` (not in the
+            paper): how fast they may speed up [m/s²] and walk [m/s] away from
+            the filter's prediction, and the largest growth [m]. The estimate
+            of a person the camera has lost goes on at the velocity last seen;
+            they may have started walking at the robot since.
         handover_margin: m_ref, the hard constraint d_ho ≥ d_ref + m_ref when
             y_ho is weighed [m].
         fov_margin: the OCP's FoV half-angles are α/2 − fov_margin [rad]: a
@@ -233,6 +240,9 @@ class NmpcConfig:
     epsilon_m: float = 0.05
     safety_min_gap: float = 0.02
     guard_margin: float = 0.03
+    unseen_accel: float = 2.0
+    unseen_speed: float = 1.5
+    unseen_max_inflation: float = 0.6
     handover_margin: float = 0.02
     fov_margin: float = 0.03
     phase_weights: dict[str, TaskWeights] = dataclasses.field(
@@ -268,6 +278,11 @@ class NmpcConfig:
                 "in (0, 0.1)")
         require(np.isfinite(self.fov_margin) and 0 <= self.fov_margin < 0.3,
                 "fov_margin", self.fov_margin, "in [0, 0.3) rad")
+        for name in ("unseen_accel", "unseen_speed"):
+            v = getattr(self, name)
+            require(np.isfinite(v) and v > 0, name, v, "a finite value > 0")
+        require(np.isfinite(self.unseen_max_inflation) and self.unseen_max_inflation >= 0,
+                "unseen_max_inflation", self.unseen_max_inflation, "a distance >= 0 m")
         for name in ("guard_distance", "epsilon_m", "safety_min_gap", "guard_margin",
                      "handover_margin", "ipopt_tol", "ipopt_max_cpu_time",
                      "hover_gain"):
@@ -303,6 +318,25 @@ class NmpcConfig:
         return self.horizon_time / self.horizon_steps
 
 
+def guard_inflation(time_unseen: float, config: NmpcConfig) -> float:
+    """How much the hard guard constraint d_hr ≥ d_g + m_g grows [m] when the
+    person has gone unmeasured for `time_unseen` [s] (not in the paper).
+
+    A person the camera has lost goes on, to the filter, at the velocity it
+    last saw; since then they may have sped up by at most a (unseen_accel)
+    to at most v (unseen_speed) relative to it. So the robot keeps the guard
+    from everywhere they may be: ½ a t² until t = v / a, then
+    v² / (2a) + v (t − v/a), clipped to [0, max]. +inf (never seen) and NaN
+    give the max.
+    """
+    if not np.isfinite(time_unseen):
+        return float(config.unseen_max_inflation)
+    a, v = config.unseen_accel, config.unseen_speed
+    t = max(float(time_unseen), 0.0)
+    growth = 0.5 * a * t * t if t <= v / a else 0.5 * v * v / a + v * (t - v / a)
+    return float(min(growth, config.unseen_max_inflation))
+
+
 @dataclasses.dataclass
 class OcpParameters:
     """What changes between solves (the parameters p of (23c)).
@@ -312,12 +346,15 @@ class OcpParameters:
         u_h: the human input (4,) of (5) [m/s, rad/s].
         reference: y_m^r at nodes 0..N, (N+1, 13).
         phase: selects the weight set.
+        guard_inflation: added to d_g + m_g in the hard guard constraint [m]
+            (`guard_inflation`; 0: the OCP of the paper).
     """
 
     x0: np.ndarray
     u_h: np.ndarray
     reference: np.ndarray
     phase: Phase
+    guard_inflation: float = 0.0
 
 
 class OcpEvaluator:
@@ -453,11 +490,14 @@ class OcpEvaluator:
         return self._geometry_value
 
     def outputs(self, X: np.ndarray, u_h: np.ndarray, frame, jacobian=True,
-                ergonomics=True):
+                ergonomics=True, guard_inflation: float = 0.0):
         """y (21) at every node: (K, 20) and ∂y/∂x (K, 20, nx).
 
         With `ergonomics` False, y_e (whose weights are then all zero) is left
         at 0 and not evaluated: the inverse kinematics is the costliest term.
+        `guard_inflation` (`OcpParameters`) grows d_g of the barrier (11) as
+        it grows the hard guard constraint, so a robot inside the grown guard
+        is pushed out, not only kept from coming closer.
         """
         cfg = self.config
         K = X.shape[0]
@@ -466,8 +506,8 @@ class OcpEvaluator:
         camera, (p_HsO, J_O) = self._geometry(X, frame)
         y_m, J_m = ot.motion_output(X, u_h)
         y[:, Y_M] = y_m
-        y_s, J_s = ot.safety_output(X, cfg.guard_distance, cfg.epsilon_m,
-                                    cfg.safety_min_gap)
+        y_s, J_s = ot.safety_output(X, cfg.guard_distance + guard_inflation,
+                                    cfg.epsilon_m, cfg.safety_min_gap)
         y[:, Y_S] = y_s
         if ergonomics:
             y_e, dy_e = human_arm.ergonomic_outputs(p_HsO, self.params.object_mass,
@@ -502,7 +542,8 @@ class OcpEvaluator:
         w = self.weights(p.phase)
         sw = np.sqrt(w.output_weights())
         y, J = self.outputs(X, p.u_h, frame, jacobian,
-                            ergonomics=bool(np.any(sw[Y_E] > 0)))
+                            ergonomics=bool(np.any(sw[Y_E] > 0)),
+                            guard_inflation=p.guard_inflation)
         r_y = sw * (y - self.output_references(y, p.reference))
         J_y = sw[None, :, None] * J if jacobian else None
         su = np.sqrt(w.u_r)
@@ -521,13 +562,14 @@ class OcpEvaluator:
 
     # ---- constraints -----------------------------------------------------------
 
-    def constraint_lower_bounds(self, phase: Phase) -> np.ndarray:
+    def constraint_lower_bounds(self, phase: Phase, guard_inflation: float = 0.0
+                                ) -> np.ndarray:
         """lb (7,) of `state_constraints` c ≥ lb; the d_ho row is −∞ unless the
-        phase weighs y_ho."""
+        phase weighs y_ho; the guard row is (d_g + m_g + guard_inflation)²."""
         cfg = self.config
         lb = np.zeros(NC)
         lb[C_HO] = self.c_ho_min
-        lb[C_HR] = (cfg.guard_distance + cfg.guard_margin) ** 2
+        lb[C_HR] = (cfg.guard_distance + cfg.guard_margin + guard_inflation) ** 2
         uses_ho = self.weights(phase).ergonomics[3] > 0.0
         lb[C_DHO] = (cfg.ergonomics.d_ref + cfg.handover_margin) ** 2 if uses_ho \
             else -np.inf
@@ -563,7 +605,7 @@ class OcpEvaluator:
         """The largest violation (≥ 0) of each constraint group over nodes 1..N."""
         frame = self.receiving_frame(p.x0)
         c, _ = self.state_constraints(X[1:], frame, jacobian=False)
-        lb = self.constraint_lower_bounds(p.phase)
+        lb = self.constraint_lower_bounds(p.phase, p.guard_inflation)
         G = X[1:, self.layout.gamma]
         prm = self.params
         viol = np.maximum(lb - c, 0.0)
@@ -740,7 +782,7 @@ class RtiSolver:
         c, J_c = ev.state_constraints(X_bar, frame)  # shares the outputs' geometry
         c, J_c = c[1:], J_c[1:]
         gam = ev.layout.gamma
-        lb_c = ev.constraint_lower_bounds(p.phase)
+        lb_c = ev.constraint_lower_bounds(p.phase, p.guard_inflation)
         Gk = G[1:]
         A_c = (J_c @ Gk)
         v_c = c + np.einsum("kij,kj->ki", J_c, g[1:])  # value at ΔU = 0
@@ -1032,7 +1074,7 @@ class IpoptOcpSolver:
         self._frame = ev.receiving_frame(p.x0)
         self.evaluations = 0
         self.x0_box.evaluator().set_bounds(p.x0, p.x0)
-        lb = np.tile(ev.constraint_lower_bounds(p.phase), ev.N)
+        lb = np.tile(ev.constraint_lower_bounds(p.phase, p.guard_inflation), ev.N)
         self.state.evaluator().UpdateLowerBound(lb)
         X_guess = np.array(X_guess, dtype=float)
         X_guess[0] = p.x0
@@ -1162,7 +1204,8 @@ class IpoptSingleShootingSolver:
         self._p = p
         self._frame = ev.receiving_frame(p.x0)
         self.evaluations = 0
-        lb = np.concatenate([np.broadcast_to(ev.constraint_lower_bounds(p.phase), (N, NC)),
+        lb_c = ev.constraint_lower_bounds(p.phase, p.guard_inflation)
+        lb = np.concatenate([np.broadcast_to(lb_c, (N, NC)),
                              np.broadcast_to(ev.params.gamma_min, (N, n))], axis=1)
         ub = np.concatenate([np.full((N, NC), np.inf),
                              np.broadcast_to(ev.params.gamma_max, (N, n))], axis=1)
@@ -1240,6 +1283,7 @@ SOLVE_STATS = (
     "cpu_time",  # CPU time of the updating thread during the solve [s] (BLAS
                  # runs in it: handover limits BLAS to one thread); on a loaded
                  # machine the honest measure of the work done
+    "guard_inflation",  # the hard guard constraint's growth for an unseen person [m]
 )
 STATUS_SOLVED, STATUS_RELAXED, STATUS_SHIFTED, STATUS_HOVER = 0, 1, 2, 3
 
@@ -1257,6 +1301,7 @@ class Nmpc(LeafSystem):
         - reference
         - phase
         - object_grasped (optional)
+        - human_status (optional)
         output_ports:
         - u_r
         - predicted_trajectory
@@ -1271,6 +1316,10 @@ class Nmpc(LeafSystem):
     - `object_grasped` (1, optional): 1 once the person holds the object
       (e.g. `ObjectTransfer`'s `grasped`): the model then drops the object's
       weight from (3c). Not connected: the robot carries it.
+    - `human_status` (5, optional): `HumanFilter`'s status; its
+      time_since_measurement (how long the person has gone unmeasured [s])
+      grows the hard guard constraint by `guard_inflation`. Not connected:
+      it never grows.
     - `u_r` (n): γ̇ [N/s], held between updates (discrete state).
     - `predicted_trajectory` ((N+1)·nx): the plan's states x = [x_r, x_h],
       node-major, to draw.
@@ -1314,6 +1363,8 @@ class Nmpc(LeafSystem):
         self._reference_port = self.DeclareVectorInputPort("reference", (N + 1) * YM_SIZE)
         self._phase_port = self.DeclareVectorInputPort("phase", 1)
         self._grasped_port = self.DeclareVectorInputPort("object_grasped", 1)
+        self._unseen_port = self.DeclareVectorInputPort("human_status",
+                                                        len(HumanFilterStatus._fields))
         self._u_index = self.DeclareDiscreteState(n)
         self._X_index = self.DeclareDiscreteState((N + 1) * nx)
         self._U_index = self.DeclareDiscreteState(N * n)
@@ -1346,6 +1397,9 @@ class Nmpc(LeafSystem):
 
     def get_object_grasped_input_port(self):
         return self._grasped_port
+
+    def get_human_status_input_port(self):
+        return self._unseen_port
 
     def get_u_r_output_port(self):
         return self._u_r_port
@@ -1408,10 +1462,14 @@ class Nmpc(LeafSystem):
         x0 = np.concatenate([x_r, x_h])
         inputs_ok = bool(np.all(np.isfinite(x0)) and np.all(np.isfinite(u_h))
                          and np.all(np.isfinite(reference)))
-        result = None
+        result, p = None, None
         cpu0 = time.thread_time()  # process_time costs ~2 ms with many threads
         if inputs_ok:
-            p = OcpParameters(x0, u_h, reference, phase)
+            inflation = 0.0
+            if self._unseen_port.HasValue(context):
+                status = HumanFilterStatus(self._unseen_port.Eval(context))
+                inflation = guard_inflation(float(status.time_since_measurement), cfg)
+            p = OcpParameters(x0, u_h, reference, phase, inflation)
             try:
                 if initialized < 0.5:
                     result = self._cold_start(p)
@@ -1469,6 +1527,7 @@ class Nmpc(LeafSystem):
         stats[SOLVE_STATS.index("status")] = status
         stats[SOLVE_STATS.index("failures")] = failures
         stats[SOLVE_STATS.index("phase")] = int(phase)
+        stats[SOLVE_STATS.index("guard_inflation")] = 0.0 if p is None else p.guard_inflation
         if result is not None:
             stats[SOLVE_STATS.index("iterations")] = result.iterations
             if ok:
@@ -1477,7 +1536,7 @@ class Nmpc(LeafSystem):
                     stats[SOLVE_STATS.index(f"cost_{task}")] = result.cost_terms.get(task, 0.0)
                 margin = result.min_margin
                 if not np.isfinite(margin):
-                    margin = self._margin(result.X, phase, x0)
+                    margin = self._margin(result.X, p)
                 stats[SOLVE_STATS.index("min_constraint_margin")] = margin
         stats = np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300)
         discrete_state.get_mutable_vector(self._u_index).SetFromVector(u_r)
@@ -1512,7 +1571,7 @@ class Nmpc(LeafSystem):
             hi = np.where(ok, np.minimum(hi, hi_g), hi)
         return np.clip(u_r, lo, hi)
 
-    def _margin(self, X, phase, x0) -> float:
-        c, _ = self.ev.state_constraints(X[1:], self.ev.receiving_frame(x0), False)
-        m = c - self.ev.constraint_lower_bounds(phase)
+    def _margin(self, X, p: OcpParameters) -> float:
+        c, _ = self.ev.state_constraints(X[1:], self.ev.receiving_frame(p.x0), False)
+        m = c - self.ev.constraint_lower_bounds(p.phase, p.guard_inflation)
         return float(np.min(m[np.isfinite(m)]))

@@ -12,6 +12,7 @@ from handover.config import ConfigError
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
 from handover.gtmr_model import hover_state, object_weight_O
 from handover.gtmr_plant import GtmrPlant
+from handover.human_filter import HumanFilterStatus
 from handover.human_walker import HumanWalker
 from handover.motion_plan import motion_reference
 from handover.phases import Phase
@@ -231,7 +232,7 @@ class ClosedLoop:
     """GtmrPlant + HumanWalker + Nmpc with a constant trunk-frame reference."""
 
     def __init__(self, x0, u_h, reference, phase=Phase.APPROACH, config=None,
-                 release_at=None, tell=True):
+                 release_at=None, tell=True, human_status=None):
         self.params = params = load_robot("quadrotor").params()
         self.cfg = cfg = config or nm.NmpcConfig()
         N = cfg.horizon_steps
@@ -246,6 +247,9 @@ class ClosedLoop:
                   self.dut.GetInputPort("reference"))
         b.Connect(b.AddSystem(ConstantVectorSource([float(phase)])).get_output_port(),
                   self.dut.GetInputPort("phase"))
+        if human_status is not None:
+            b.Connect(b.AddSystem(ConstantVectorSource(human_status)).get_output_port(),
+                      self.dut.GetInputPort("human_status"))
         b.Connect(self.plant.GetOutputPort("state"), self.dut.GetInputPort("x_r"))
         b.Connect(human.GetOutputPort("state"), self.dut.GetInputPort("x_h"))
         b.Connect(human.GetOutputPort("velocity"), self.dut.GetInputPort("u_h"))
@@ -358,6 +362,37 @@ class TestClosedLoop(unittest.TestCase):
         self.assertLess(d[log["t"] > 1.0].min(), d_g + 0.1)
         loop.check_bounds(self, log)
 
+    def test_unseen_person_grows_the_guard(self):
+        """The person unmeasured for 10 s: the robot, hovering 0.8 m from where
+        they were last seen, backs off to d_g + m_g + the largest inflation;
+        seen now, it stays."""
+        params = load_robot("quadrotor").params()
+        p_HtB = [0.8, 0.0, -0.3]
+        x0 = initial_state(params, p_HtB)
+        cfg = nm.NmpcConfig()
+        self.assertEqual(nm.guard_inflation(10.0, cfg), cfg.unseen_max_inflation)
+        status = HumanFilterStatus(np.zeros(len(HumanFilterStatus._fields)))
+        status.initialized = 1.0
+        finals = {}
+        for unseen in (0.0, 10.0):
+            status.time_since_measurement = unseen
+            loop = ClosedLoop(x0, np.zeros(4), hover_reference(20, p_HtB),
+                              human_status=status[:].copy())
+            log = loop.run(2.5)
+            d = np.linalg.norm(log["x_r"][:, :2] - log["x_h"][:, :2], axis=1)
+            self.assertTrue(np.all(np.isfinite(log["u_r"])))
+            inflation = log["stats"][1:, nm.SOLVE_STATS.index("guard_inflation")]
+            np.testing.assert_allclose(inflation, nm.guard_inflation(unseen, cfg))
+            finals[unseen] = d[-1]
+            if unseen > 0:  # out of the grown guard within a second
+                self.assertGreater(d[log["t"] >= 1.0].min(),
+                                   cfg.guard_distance + cfg.guard_margin
+                                   + cfg.unseen_max_inflation - 0.02)
+        np.testing.assert_allclose(finals[0.0], 0.8, atol=0.03)
+        expected = cfg.guard_distance + cfg.guard_margin + cfg.unseen_max_inflation
+        self.assertGreater(finals[10.0], expected - 0.02)
+        self.assertLess(finals[10.0], expected + 0.15)
+
     def test_reach_lowers_the_ergonomic_cost_within_its_domain(self):
         params = load_robot("quadrotor").params()
         x0 = initial_state(params, [1.05, -0.2, -0.35])
@@ -398,6 +433,32 @@ class TestClosedLoop(unittest.TestCase):
         self.assertLess(errors[True].max(), 0.15)
         self.assertLess(errors[True][-20:].max(), 0.03)  # settled again
         self.assertGreater(errors[False].max(), 2 * errors[True].max())
+
+
+class TestGuardInflation(unittest.TestCase):
+    def test_grows_as_a_person_speeding_up_to_a_walk_up_to_its_max(self):
+        cfg = nm.NmpcConfig(unseen_accel=2.0, unseen_speed=1.5, unseen_max_inflation=0.6)
+        self.assertEqual(nm.guard_inflation(0.0, cfg), 0.0)
+        self.assertAlmostEqual(nm.guard_inflation(0.5, cfg), 0.25)  # ½ a t²
+        # Past v/a = 0.75 s (0.5625 m) at v.
+        self.assertAlmostEqual(nm.guard_inflation(0.76, cfg), 0.5625 + 0.015)
+        # Continuous and nondecreasing.
+        t = np.linspace(0.0, 2.0, 2001)
+        g = np.array([nm.guard_inflation(x, cfg) for x in t])
+        self.assertTrue(np.all(np.diff(g) >= 0.0))
+        self.assertLess(np.max(np.diff(g)), 1.5 * 0.001 + 1e-12)
+        self.assertEqual(nm.guard_inflation(5.0, cfg), 0.6)
+        self.assertEqual(nm.guard_inflation(np.inf, cfg), 0.6)  # never seen
+        self.assertEqual(nm.guard_inflation(np.nan, cfg), 0.6)
+        off = nm.NmpcConfig(unseen_max_inflation=0.0)
+        self.assertEqual(nm.guard_inflation(np.inf, off), 0.0)
+        # The bound it moves: (d_g + m_g + inflation)².
+        ev = nm.OcpEvaluator(load_robot("quadrotor").params(), cfg, ALPHA_H, ALPHA_V, "right")
+        lb = ev.constraint_lower_bounds(Phase.APPROACH, 0.3)
+        self.assertAlmostEqual(np.sqrt(lb[nm.C_HR]),
+                               cfg.guard_distance + cfg.guard_margin + 0.3)
+        with self.assertRaisesRegex(ConfigError, "unseen_speed"):
+            nm.NmpcConfig(unseen_speed=-1.0).validate()
 
 
 class TestFallbacks(unittest.TestCase):
