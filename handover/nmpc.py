@@ -1502,7 +1502,8 @@ class Nmpc(LeafSystem):
                 gamma = x_r[ev.layout.gamma] if np.all(np.isfinite(x_r)) else ev.gamma_hover
                 u_r = np.clip(cfg.hover_gain * (ev.gamma_hover - gamma),
                               ev.params.gamma_dot_min, ev.params.gamma_dot_max)
-                if failures == cfg.max_failures or initialized < 0.5:
+                # Once per hover: when it begins, or when a cold start fails.
+                if failures == cfg.max_failures or (initialized < 0.5 and failures == 1):
                     logger.warning("t = %.3f s: %d failed NMPC solves: safe hover",
                                    context.get_time(), int(failures))
                 status = STATUS_HOVER
