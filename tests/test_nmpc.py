@@ -461,18 +461,25 @@ class TestGuardInflation(unittest.TestCase):
             nm.NmpcConfig(unseen_speed=-1.0).validate()
 
 
+def hovering_inputs(dut, params):
+    """x0 hovering at TARGET, and a context of `dut` (an Nmpc) with its
+    inputs fixed there: still person, hover reference, APPROACH."""
+    x0 = initial_state(params, TARGET)
+    ctx = dut.CreateDefaultContext()
+    dut.GetInputPort("x_r").FixValue(ctx, x0[:-4])
+    dut.GetInputPort("x_h").FixValue(ctx, x0[-4:])
+    dut.GetInputPort("u_h").FixValue(ctx, np.zeros(4))
+    dut.GetInputPort("reference").FixValue(ctx, hover_reference(20).reshape(-1))
+    dut.GetInputPort("phase").FixValue(ctx, [float(Phase.APPROACH)])
+    return x0, ctx
+
+
 class TestFallbacks(unittest.TestCase):
     def test_failed_solves_shift_then_hover_never_nan(self):
         params = load_robot("quadrotor").params()
         cfg = nm.NmpcConfig(max_failures=3)
         dut = nm.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
-        x0 = initial_state(params, TARGET)
-        ctx = dut.CreateDefaultContext()
-        dut.GetInputPort("x_r").FixValue(ctx, x0[:-4])
-        dut.GetInputPort("x_h").FixValue(ctx, x0[-4:])
-        dut.GetInputPort("u_h").FixValue(ctx, np.zeros(4))
-        dut.GetInputPort("reference").FixValue(ctx, hover_reference(20).reshape(-1))
-        dut.GetInputPort("phase").FixValue(ctx, [float(Phase.APPROACH)])
+        x0, ctx = hovering_inputs(dut, params)
         sim = Simulator(dut, ctx)
         sim.AdvanceTo(0.045)  # updates at 0, 0.01, .., 0.04 done
         col = nm.SOLVE_STATS.index
@@ -512,13 +519,7 @@ class TestFallbacks(unittest.TestCase):
         cfg = nm.NmpcConfig(max_failures=3, inject_failures=FaultBursts(
             rate_hz=4.0, duration_s=[0.02, 0.08], start_after_s=0.05))
         dut = nm.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right", seed=2)
-        x0 = initial_state(params, TARGET)
-        ctx = dut.CreateDefaultContext()
-        dut.GetInputPort("x_r").FixValue(ctx, x0[:-4])
-        dut.GetInputPort("x_h").FixValue(ctx, x0[-4:])
-        dut.GetInputPort("u_h").FixValue(ctx, np.zeros(4))
-        dut.GetInputPort("reference").FixValue(ctx, hover_reference(20).reshape(-1))
-        dut.GetInputPort("phase").FixValue(ctx, [float(Phase.APPROACH)])
+        x0, ctx = hovering_inputs(dut, params)
         schedule = BurstSchedule(cfg.inject_failures, 2, STREAM_SOLVER_FAILURE)
         windows = [w for w in schedule.windows() if w[0] < 1.0]
         self.assertGreater(len(windows), 1)
