@@ -19,6 +19,9 @@ of metrics.json, status, error, the replay command) and report.html
   only then). The episode function (`run_episode`) is the same for both.
 - Resumable: an episode whose result.json exists and whose scenario.yaml is the
   one it would run again is skipped (failures too, unless `--retry_failed`).
+  Each result records the code that ran it (`code_version`: the package
+  version and git commit); an episode of other code is kept, with a warning,
+  and the report says when its rows come from more than one version.
 - Failures never stop the campaign: an exception is recorded with its message
   and traceback; a worker process that dies (a segfault) breaks the pool, the
   episodes that were in flight are re-run one by one, alone, and the one whose
@@ -41,12 +44,14 @@ import math
 import multiprocessing
 import os
 import shlex
+import subprocess
 import time
 import traceback
 from pathlib import Path
 
 import numpy as np
 
+from handover import __version__
 from handover.config import ConfigError, load_config, require
 from handover.faults import FaultBursts
 from handover.human_walker import HumanMotionSegment, HumanScript, HumanWaypoint
@@ -487,6 +492,31 @@ def replay_command(scenario_file: Path, scenario_name: str, seed: int,
     return shlex.join(cmd)
 
 
+def code_version() -> str:
+    """The code that runs here: the package version, and when the package is a
+    git checkout its commit (+".dirty" with uncommitted changes to tracked
+    files), e.g. "0.1.0+gee664ac1f2b3.dirty". Computed once per process."""
+    global _CODE_VERSION
+    if _CODE_VERSION is None:
+        root = Path(__file__).resolve().parent.parent
+        version = __version__
+        try:
+            def git(*args):
+                return subprocess.run(["git", "-C", str(root), *args], capture_output=True,
+                                      text=True, timeout=10, check=True).stdout.strip()
+            if Path(git("rev-parse", "--show-toplevel")).resolve() == root:
+                version += "+g" + git("rev-parse", "--short=12", "HEAD")
+                if git("status", "--porcelain", "--untracked-files=no"):
+                    version += ".dirty"
+        except (OSError, subprocess.SubprocessError):
+            pass  # an installed package, or no git: the version alone
+        _CODE_VERSION = version
+    return _CODE_VERSION
+
+
+_CODE_VERSION = None
+
+
 # --- running one episode (in a worker) ---------------------------------------------
 
 def _worker_init():
@@ -520,7 +550,7 @@ def run_episode(task: dict) -> dict:
     wall0, cpu0 = time.perf_counter(), time.process_time()
     result = {"family": task["family"], "variant": task["variant"], "seed": task["seed"],
               "pid": os.getpid(), "host": os.uname().nodename, "status": "ok",
-              "error": "", "traceback": ""}
+              "error": "", "traceback": "", "code_version": code_version()}
     try:
         scenario = LoadScenario(data=task["scenario_yaml"],
                                 scenario_name=task["scenario_name"])
@@ -540,7 +570,8 @@ def run_episode(task: dict) -> dict:
 def _crashed(task: dict, why: str) -> dict:
     return {"family": task["family"], "variant": task["variant"], "seed": task["seed"],
             "pid": None, "host": None, "status": "crashed", "error": why,
-            "traceback": "", "wall_s": None, "cpu_s": None, "finished": time.time()}
+            "traceback": "", "wall_s": None, "cpu_s": None, "finished": time.time(),
+            "code_version": code_version()}
 
 
 # --- backends -----------------------------------------------------------------
@@ -692,6 +723,31 @@ def _is_done(ep: Episode, retry_failed: bool) -> bool:
     return not retry_failed
 
 
+def _warn_other_code(kept: list[Episode]) -> None:
+    """One warning for the kept episodes that other code ran. They are kept:
+    most commits do not change what an episode does; a new --out runs all."""
+    other = {}
+    for ep in kept:
+        ran_with = json.loads((ep.out_dir / RESULT_FILE).read_text()).get("code_version")
+        if ran_with != code_version():
+            other.setdefault(ran_with or "unknown", []).append(ep.seed)
+    for version, seeds in other.items():
+        logger.warning("%d episodes kept from code %s (this is %s), seeds %s; a new --out "
+                       "folder runs them with this code", len(seeds), version,
+                       code_version(), _seed_ranges(seeds))
+
+
+def _seed_ranges(seeds) -> str:
+    """[0, 1, 2, 5] -> "0-2, 5"."""
+    seeds, parts = sorted(set(seeds)), []
+    for s in seeds:
+        if parts and s == parts[-1][1] + 1:
+            parts[-1][1] = s
+        else:
+            parts.append([s, s])
+    return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in parts)
+
+
 def _write_json(path: Path, data) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(data, indent=2) + "\n")
@@ -717,7 +773,8 @@ def table_rows(episodes: list[Episode]) -> list[dict]:
             "status": "not_run", "error": ""}
         row["status"] = result.get("status")
         row["error"] = result.get("error", "")
-        for key in ("final_phase", "final_planar_distance_m", "wall_s", "cpu_s", "pid"):
+        for key in ("final_phase", "final_planar_distance_m", "wall_s", "cpu_s", "pid",
+                    "code_version"):
             row[key] = result.get(key)
         metrics_file = ep.out_dir / "metrics.json"
         if result.get("status") == "ok" and metrics_file.is_file():
@@ -777,9 +834,12 @@ def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
     inject_failure = inject_failure or {}
     seeds = list(range(first_seed, first_seed + episodes))
     plan = plan_episodes(base, config, out_dir, seeds, families, ablations, inject_failure)
-    todo = [ep for ep in plan if not _is_done(ep, retry_failed)]
+    todo, kept = [], []
+    for ep in plan:
+        (kept if _is_done(ep, retry_failed) else todo).append(ep)
     logger.info("campaign %s: %d episodes, %d to run, %d already done", out_dir, len(plan),
                 len(todo), len(plan) - len(todo))
+    _warn_other_code(kept)
     by_key = {(ep.family, ep.variant, ep.seed): ep for ep in todo}
     tasks = []
     for ep in todo:

@@ -295,6 +295,16 @@ def _table(headers, rows) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def code_versions(rows: list[dict]) -> dict:
+    """{code version: episodes} of the rows that ran, most episodes first."""
+    counts = {}
+    for r in rows:
+        if r.get("status") in ("ok", "failed", "crashed"):
+            v = str(r.get("code_version") or "unknown")
+            counts[v] = counts.get(v, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
+
+
 def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
                  info: dict | None = None) -> dict:
     """Writes out_dir/report.html and out_dir/plots/*.png; returns the summary
@@ -352,6 +362,13 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
     if base:
         parts.append("<p>Base: " + ", ".join(f"{html.escape(k)} = {_fmt(v)}"
                                              for k, v in base.items()) + "</p>")
+    versions = code_versions(rows)
+    if versions:
+        parts.append("<p>Code: " + ", ".join(
+            f"{html.escape(v)} ({n} episodes)" for v, n in versions.items()) + "</p>")
+    if len(versions) > 1:
+        parts.append("<p class='fail'>The episodes ran with more than one version of the "
+                     "code: compare them with care, or run again into a new folder.</p>")
     parts.append("<h2>Targets</h2>")
     parts.append(_table(["target", "wanted", "measured", "pass"], [
         [html.escape(k), html.escape(v["target"]), _fmt(v["value"]),
@@ -389,6 +406,7 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
     parts.append("</body></html>")
     (out_dir / "report.html").write_text("\n".join(parts))
     return {"arms": summary, "targets": tgt, "ablations": ablations,
+            "code_versions": versions,
             "worst": [{"arm": _arm(r), "seed": r["seed"], "status": r.get("status"),
                        "replay": r.get("replay")} for r in worst],
             "images": [src for _, src in images]}

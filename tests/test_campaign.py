@@ -11,6 +11,7 @@ import importlib.util
 import json
 import math
 import shlex
+import subprocess
 import tempfile
 import unittest
 from pathlib import Path
@@ -234,6 +235,21 @@ class TestPlan(unittest.TestCase):
             self.assertFalse(campaign._is_done(ep, retry_failed=False))
 
 
+class TestCodeVersion(unittest.TestCase):
+    def test_version_and_commit(self):
+        from handover import __version__
+        dut = campaign.code_version()
+        self.assertTrue(dut.startswith(__version__), dut)
+        git = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"],
+                             capture_output=True, text=True)
+        if git.returncode == 0:  # a checkout (CI clones one): its commit
+            self.assertTrue(dut.startswith(f"{__version__}+g{git.stdout.strip()[:12]}"), dut)
+
+    def test_seed_ranges(self):
+        self.assertEqual(campaign._seed_ranges([5, 0, 2, 1, 7, 8]), "0-2, 5, 7-8")
+        self.assertEqual(campaign._seed_ranges([3]), "3")
+
+
 class TestWilson(unittest.TestCase):
     def test_bounds_solve_the_score_equation(self):
         z = 1.959964
@@ -347,13 +363,27 @@ class TestRealCampaign(unittest.TestCase):
             self.assertTrue((out / "report.html").is_file())
             self.assertIn("episode_0003", (out / "report.html").read_text())
 
-            # Resume: nothing runs again.
-            stamp = (out / "default/baseline/episode_0000/result.json").stat().st_mtime_ns
-            self.assertEqual(campaign.main(args), 0)
+            # Every result says which code ran it.
+            self.assertEqual({rows[s]["code_version"] for s in range(4)},
+                             {campaign.code_version()})
+
+            # Resume: nothing runs again, and an episode that other code ran is
+            # kept, with one warning naming its seed and that code.
+            result0 = out / "default/baseline/episode_0000/result.json"
+            old = dict(json.loads(result0.read_text()), code_version="0.0.9+gdeadbeef0000")
+            result0.write_text(json.dumps(old))
+            stamp = result0.stat().st_mtime_ns
+            with self.assertLogs("handover.campaign", "WARNING") as logs:
+                self.assertEqual(campaign.main(args), 0)
+            (warning,) = [m for m in logs.output if "kept from code" in m]
+            self.assertIn("1 episodes kept from code 0.0.9+gdeadbeef0000", warning)
+            self.assertIn("seeds 0;", warning)
             info = json.loads((out / "campaign.json").read_text())
             self.assertEqual([i["episodes_run"] for i in info["invocations"]], [4, 0])
-            self.assertEqual(
-                (out / "default/baseline/episode_0000/result.json").stat().st_mtime_ns, stamp)
+            self.assertEqual(result0.stat().st_mtime_ns, stamp)
+            page = (out / "report.html").read_text()
+            self.assertIn("0.0.9+gdeadbeef0000 (1 episodes)", page)
+            self.assertIn("more than one version of the code", page)
 
 
 class TestRayOptional(unittest.TestCase):
