@@ -711,8 +711,7 @@ def _is_done(ep: Episode, retry_failed: bool) -> bool:
     scenario_file = ep.out_dir / SCENARIO_FILE
     if not (result_file.is_file() and scenario_file.is_file()):
         return False
-    if scenario_file.read_text() != ep.scenario_yaml:
-        logger.warning("%s: its scenario changed since it ran; running it again", ep.out_dir)
+    if _scenario_changed(ep):
         return False
     try:
         result = json.loads(result_file.read_text())
@@ -721,6 +720,12 @@ def _is_done(ep: Episode, retry_failed: bool) -> bool:
     if result.get("status") == "ok":
         return (ep.out_dir / "metrics.json").is_file()
     return not retry_failed
+
+
+def _scenario_changed(ep: Episode) -> bool:
+    """Whether the episode's folder holds a scenario other than the one it would run."""
+    scenario_file = ep.out_dir / SCENARIO_FILE
+    return scenario_file.is_file() and scenario_file.read_text() != ep.scenario_yaml
 
 
 def _warn_other_code(kept: list[Episode]) -> None:
@@ -839,6 +844,11 @@ def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
         (kept if _is_done(ep, retry_failed) else todo).append(ep)
     logger.info("campaign %s: %d episodes, %d to run, %d already done", out_dir, len(plan),
                 len(todo), len(plan) - len(todo))
+    changed = [ep.seed for ep in todo if _scenario_changed(ep)]
+    if changed:
+        logger.warning("%d episodes in %s ran another scenario (the base, the ranges or "
+                       "the code's defaults changed); running them again: seeds %s",
+                       len(changed), out_dir, _seed_ranges(changed))
     _warn_other_code(kept)
     by_key = {(ep.family, ep.variant, ep.seed): ep for ep in todo}
     tasks = []

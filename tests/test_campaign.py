@@ -231,7 +231,9 @@ class TestPlan(unittest.TestCase):
             self.assertFalse(campaign._is_done(ep, retry_failed=False))  # no metrics.json
             (ep.out_dir / "metrics.json").write_text("{}")
             self.assertTrue(campaign._is_done(ep, retry_failed=False))
+            self.assertFalse(campaign._scenario_changed(ep))
             (ep.out_dir / "scenario.yaml").write_text(dut[2].scenario_yaml)  # changed
+            self.assertTrue(campaign._scenario_changed(ep))
             self.assertFalse(campaign._is_done(ep, retry_failed=False))
 
 
