@@ -17,8 +17,8 @@ of metrics.json, status, error, the replay command) and report.html
 - Parallel: a local process pool ('spawn' context: Drake's threads and a fork
   do not mix) or Ray tasks (`--backend ray`, an optional dependency, imported
   only then). The episode function (`run_episode`) is the same for both.
-- Resumable: an episode whose result.json exists and whose scenario.yaml is the
-  one it would run again is skipped (failures too, unless `--retry_failed`).
+- Resumable: an episode whose result.json exists and whose scenario.yaml loads
+  as the scenario it would run again is skipped (failures too, unless `--retry_failed`).
   Each result records the code that ran it (`code_version`: the package
   version and git commit); an episode of other code is kept, with a warning,
   and the report says when its rows come from more than one version.
@@ -723,9 +723,22 @@ def _is_done(ep: Episode, retry_failed: bool) -> bool:
 
 
 def _scenario_changed(ep: Episode) -> bool:
-    """Whether the episode's folder holds a scenario other than the one it would run."""
+    """Whether the episode's folder holds a scenario other than the one it would
+    run: compared as loaded `Scenario` values, so a field this code added
+    (written now, absent from an older file, which loads its default) or a
+    change of layout alone does not count; what the code does is
+    `code_version`'s to say."""
     scenario_file = ep.out_dir / SCENARIO_FILE
-    return scenario_file.is_file() and scenario_file.read_text() != ep.scenario_yaml
+    if not scenario_file.is_file():
+        return False
+    saved = scenario_file.read_text()
+    if saved == ep.scenario_yaml:
+        return False
+    try:
+        return (LoadScenario(data=saved, scenario_name=ep.scenario_name)
+                != LoadScenario(data=ep.scenario_yaml, scenario_name=ep.scenario_name))
+    except Exception:  # unreadable, or the scenario it would run is invalid: changed
+        return True
 
 
 def _warn_other_code(kept: list[Episode]) -> None:

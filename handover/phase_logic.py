@@ -4,6 +4,7 @@ Pure logic with no Drake system, so each transition is tested alone; the
 `PhaseSupervisor` system feeds it observations and keeps it in abstract state.
 
     APPROACH ──in front, settled──> REACH ──object in the workspace──> WAIT
+                                      │  (or near it, after reach_stall_time)
         ▲  ▲                          │ person walks away / timeout     │ waited
         │  └──────────────────────────┴─────────────────────────────────┤
         │                                                              ▼
@@ -15,6 +16,17 @@ Every transition waits for its condition to hold for `dwell_time` without a
 break (hysteresis in time), and the conditions to leave a phase are looser
 than those to enter it (hysteresis in space), so a state on a boundary does
 not chatter.
+
+REACH ends when the NMPC has brought the object into the arm's workspace. For a
+short, heavy person the ergonomic optimum of (15)-(18) can settle just outside
+it: the torques (evaluated at the projection onto the workspace) pull the
+object down toward the arm's rest as hard as y_w pulls it in, and the hard
+d_ho ≥ d_ref + m_ref keeps it from coming closer (3 of 100 campaign episodes,
+people of 1.60-1.62 m and 90-94 kg, hovered ~4 cm out for the whole 25 s
+timeout). After `reach_stall_time` in REACH the supervisor therefore accepts
+an object within `reach_stall_tolerance` of the workspace, which a person
+reaches by leaning (not in the paper); WAIT entered that way stays while the
+object stays that near.
 """
 
 import dataclasses
@@ -41,6 +53,14 @@ class SupervisorConfig:
     # REACH that does not bring the object into the workspace in this time
     # goes back to APPROACH, which replans [s].
     reach_timeout: float = 25.0
+    # After this long in REACH, an object within `reach_stall_tolerance` of the
+    # workspace (and near the arm's plane) is accepted: the NMPC's optimum has
+    # settled there, and the person leans to take it [s] (< reach_timeout; a
+    # REACH that ends normally lasts 1-2 s).
+    reach_stall_time: float = 5.0
+    # ... within this distance of the front half-annulus [m] (≥
+    # workspace_tolerance; below the 8 cm a person leans, transfer.lean_reach).
+    reach_stall_tolerance: float = 0.06
     # How long the robot waits, still, before the person reaches [s].
     wait_before_transfer: float = 1.0
     # TRANSFER that does not end in a grasp in this time goes to RETREAT [s].
@@ -61,13 +81,19 @@ class SupervisorConfig:
 
     def validate(self):
         for name in ("reach_enter_distance", "settle_speed", "dwell_time",
-                     "reach_timeout", "transfer_timeout", "walk_away_speed",
+                     "reach_timeout", "reach_stall_time", "transfer_timeout",
+                     "walk_away_speed",
                      "lost_timeout", "workspace_plane_tolerance"):
             value = getattr(self, name)
             require(value > 0, name, value, "> 0")
         for name in ("wait_before_transfer", "release_hold", "workspace_tolerance"):
             value = getattr(self, name)
             require(value >= 0, name, value, ">= 0")
+        require(self.reach_stall_time < self.reach_timeout, "reach_stall_time",
+                self.reach_stall_time, f"< reach_timeout = {self.reach_timeout} s")
+        require(self.reach_stall_tolerance >= self.workspace_tolerance,
+                "reach_stall_tolerance", self.reach_stall_tolerance,
+                f">= workspace_tolerance = {self.workspace_tolerance} m")
         require(self.reach_exit_distance > self.reach_enter_distance,
                 "reach_exit_distance", self.reach_exit_distance,
                 f"> reach_enter_distance = {self.reach_enter_distance} m (hysteresis)")
@@ -92,6 +118,9 @@ class Observation:
     grasped: bool
     # The retreat path has been flown to its end.
     retreat_done: bool = False
+    # The object is within `reach_stall_tolerance` of the workspace (and near
+    # its plane): a person leaning reaches it.
+    object_near_workspace: bool = False
 
 
 @dataclasses.dataclass
@@ -106,6 +135,9 @@ class PhaseState:
     # Transitions taken, (t, from, to), for the logs and tests.
     history: list = dataclasses.field(default_factory=list)
     done: bool = False
+    # WAIT was entered from a stalled REACH with the object only near the
+    # workspace: it stays while the object stays near.
+    leaning: bool = False
 
 
 class PhaseLogic:
@@ -133,11 +165,12 @@ class PhaseLogic:
         if s.phase == Phase.REACH:
             if walked_away or in_phase > c.reach_timeout:
                 return Phase.APPROACH
-            return Phase.WAIT if o.object_in_workspace else None
+            stalled_near = in_phase > c.reach_stall_time and o.object_near_workspace
+            return Phase.WAIT if o.object_in_workspace or stalled_near else None
         if s.phase == Phase.WAIT:
             if walked_away:
                 return Phase.APPROACH
-            if not o.object_in_workspace:
+            if not (o.object_in_workspace or (s.leaning and o.object_near_workspace)):
                 return Phase.REACH
             return Phase.TRANSFER if in_phase > c.wait_before_transfer else None
         if s.phase == Phase.TRANSFER:
@@ -168,7 +201,13 @@ class PhaseLogic:
         else:
             hold = c.dwell_time
         if o.t - s.pending_since >= hold:
-            logger.info("t = %.2f s: phase %s -> %s", o.t, s.phase.name, want.name)
+            leaning = (s.phase == Phase.REACH and want == Phase.WAIT
+                       and not o.object_in_workspace)
+            logger.info("t = %.2f s: phase %s -> %s%s", o.t, s.phase.name, want.name,
+                        " (REACH stalled with the object %.0f cm or less out of reach: "
+                        "the person leans)" % (100 * c.reach_stall_tolerance)
+                        if leaning else "")
             s.history.append((o.t, s.phase, want))
+            s.leaning = leaning or (s.leaning and want == Phase.TRANSFER)
             s.phase, s.entered_at, s.pending = want, o.t, None
         return s

@@ -29,7 +29,9 @@ class PhaseSupervisor(LeafSystem):
       before the first measurement, so a run starts in SEARCH and goes to
       APPROACH once the person is seen: the plan is made from a real estimate);
     - whether the object is within `workspace_tolerance` of the receiving
-      arm's front workspace and within `workspace_plane_tolerance` of its plane;
+      arm's front workspace and within `workspace_plane_tolerance` of its plane,
+      and whether it is within `reach_stall_tolerance` (a stalled REACH
+      accepts that, phase_logic's docstring);
     - `grasped`: whether the person holds the object. A real robot would sense
       the release through its rotor loads (a wrench observer, as the paper
       suggests); here the flag comes from the simulated world.
@@ -102,8 +104,10 @@ class PhaseSupervisor(LeafSystem):
             x, self._robot.p_BO, human_arm.p_HtHs(self._side, self._body),
             human_arm.R_HtHs)
         # Out of reach in the arm plane (y_w) and off the plane (y_z, (16)).
-        in_ws = bool(human_arm.y_w(p_HsO, self._arm).value <= self._config.workspace_tolerance
-                     and abs(human_arm.y_z(p_HsO).value) < self._config.workspace_plane_tolerance)
+        y_w = float(human_arm.y_w(p_HsO, self._arm).value)
+        in_plane = abs(human_arm.y_z(p_HsO).value) < self._config.workspace_plane_tolerance
+        in_ws = bool(y_w <= self._config.workspace_tolerance and in_plane)
+        near_ws = bool(y_w <= self._config.reach_stall_tolerance and in_plane)
         return Observation(
             t=t,
             distance_to_approach_point=float(np.linalg.norm(p_HtB - self._p_approach)),
@@ -111,6 +115,7 @@ class PhaseSupervisor(LeafSystem):
             human_speed=float(np.linalg.norm(u_h[:2])),
             time_since_seen=seen,
             object_in_workspace=in_ws,
+            object_near_workspace=near_ws,
             grasped=bool(self._grasped_port.Eval(context)[0] > 0.5)
             if self._grasped_port.HasValue(context) else False,
             retreat_done=bool(np.hypot(p_HtB[0], p_HtB[1])

@@ -232,6 +232,16 @@ class TestPlan(unittest.TestCase):
             (ep.out_dir / "metrics.json").write_text("{}")
             self.assertTrue(campaign._is_done(ep, retry_failed=False))
             self.assertFalse(campaign._scenario_changed(ep))
+            # A file of older code, without a field this code added (it loads
+            # the default), holds the same scenario.
+            older = "\n".join(line for line in ep.scenario_yaml.splitlines()
+                              if "reach_stall_time" not in line)
+            self.assertNotEqual(older, ep.scenario_yaml)
+            (ep.out_dir / "scenario.yaml").write_text(older)
+            self.assertFalse(campaign._scenario_changed(ep))
+            self.assertTrue(campaign._is_done(ep, retry_failed=False))
+            (ep.out_dir / "scenario.yaml").write_text("not: [a scenario")  # unreadable
+            self.assertTrue(campaign._scenario_changed(ep))
             (ep.out_dir / "scenario.yaml").write_text(dut[2].scenario_yaml)  # changed
             self.assertTrue(campaign._scenario_changed(ep))
             self.assertFalse(campaign._is_done(ep, retry_failed=False))

@@ -91,7 +91,56 @@ class TestPhaseLogic(unittest.TestCase):
             _far(t), distance_to_approach_point=0.1, relative_speed=0.0))
         self.assertEqual(s.phase, Phase.APPROACH)
 
+    def test_stalled_reach_accepts_an_object_near_the_workspace(self):
+        # A short, heavy person: the NMPC's optimum settles just out of reach.
+        c = self.config
+        near = lambda t: dataclasses.replace(
+            _far(t), distance_to_approach_point=0.1, relative_speed=0.02,
+            object_near_workspace=True)
+        s = PhaseState(phase=Phase.REACH)
+        t = self.run_until(s, 0.0, c.reach_stall_time, near)
+        self.assertEqual(s.phase, Phase.REACH)  # not before the stall time ...
+        t = self.run_until(s, t, c.dwell_time + 4 * DT, near)
+        self.assertEqual(s.phase, Phase.WAIT)  # ... then after the dwell
+        self.assertTrue(s.leaning)
+        self.assertGreater(s.history[-1][0], c.reach_stall_time + c.dwell_time - 1e-9)
+        # That WAIT stays while the object stays near, and goes on to TRANSFER.
+        t = self.run_until(s, t, c.wait_before_transfer + c.dwell_time + 4 * DT, near)
+        self.assertEqual(s.phase, Phase.TRANSFER)
+        # Farther than the stall tolerance, REACH runs to its timeout.
+        s = PhaseState(phase=Phase.REACH)
+        self.run_until(s, 0.0, c.reach_timeout + 1.0, lambda t: dataclasses.replace(
+            near(t), object_near_workspace=False))
+        self.assertEqual([h[2] for h in s.history], [Phase.APPROACH])
+        # A WAIT entered the stalled way goes back to REACH once the object is
+        # no longer near.
+        s = PhaseState(phase=Phase.REACH)
+        t = self.run_until(s, 0.0, c.reach_stall_time + c.dwell_time + 4 * DT, near)
+        self.assertEqual(s.phase, Phase.WAIT)
+        self.run_until(s, t, c.dwell_time + 4 * DT, lambda t: dataclasses.replace(
+            near(t), object_near_workspace=False))
+        self.assertEqual(s.phase, Phase.REACH)
+        self.assertFalse(s.leaning)
+
+    def test_a_wait_entered_in_the_workspace_keeps_the_strict_rule(self):
+        # Entered the normal way, WAIT leaves when the object leaves the
+        # workspace, even while it stays near it (the rule is only for stalls).
+        s = PhaseState(phase=Phase.REACH)
+        inside = lambda t: dataclasses.replace(
+            _far(t), distance_to_approach_point=0.1, relative_speed=0.02,
+            object_in_workspace=True, object_near_workspace=True)
+        t = self.run_until(s, 0.0, 1.0, inside)
+        self.assertEqual(s.phase, Phase.WAIT)
+        self.assertFalse(s.leaning)
+        self.run_until(s, t, 0.8, lambda t: dataclasses.replace(
+            inside(t), object_in_workspace=False))
+        self.assertEqual(s.phase, Phase.REACH)
+
     def test_bad_config(self):
+        with self.assertRaisesRegex(ConfigError, "reach_stall_time = 30.0"):
+            load_config(SupervisorConfig, data="reach_stall_time: 30.0\n")
+        with self.assertRaisesRegex(ConfigError, "reach_stall_tolerance = 0.01"):
+            load_config(SupervisorConfig, data="reach_stall_tolerance: 0.01\n")
         with self.assertRaisesRegex(ConfigError, "reach_exit_distance = 0.1"):
             load_config(SupervisorConfig, data="reach_exit_distance: 0.1\n")
         with self.assertRaisesRegex(ConfigError, "dwell_time = 0.0"):
