@@ -100,6 +100,16 @@ class HumanFilterConfig:
     #: walk on forever at the last velocity.
     coast_after_s: float = 0.5
     coast_velocity_tau_s: float = 1.0
+    #: The yaw rate coasts sooner and faster: once no measurement was accepted
+    #: for `coast_yaw_after_s` (s) it decays with `coast_yaw_rate_tau_s` (s).
+    #: A person's turn lasts under a second; extrapolated for longer, it spins
+    #: the estimated trunk frame, and a robot holding its pose in that frame
+    #: (WAIT) orbits the stale position. In a campaign episode the orbit
+    #: carried the robot sideways into the path of a person who had turned
+    #: side-on, unseen, and walked at it (0.15 m, the guard 0.45 m); the yaw
+    #: estimate drifts now by at most Ω (after + τ) ≈ 0.2 rad at 0.6 rad/s.
+    coast_yaw_after_s: float = 0.1
+    coast_yaw_rate_tau_s: float = 0.25
     #: Restart from the next measurement after this many consecutive gated
     #: measurements: the measurements agree with each other, not the filter.
     reset_after_rejections: int = 15
@@ -108,7 +118,8 @@ class HumanFilterConfig:
         for name in ("rate_hz", "accel_psd_xy", "accel_psd_z", "yaw_accel_psd",
                      "sigma_position", "sigma_yaw", "gate_chi2",
                      "initial_sigma_velocity", "initial_sigma_yaw_rate",
-                     "reset_after_s", "coast_after_s", "coast_velocity_tau_s"):
+                     "reset_after_s", "coast_after_s", "coast_velocity_tau_s",
+                     "coast_yaw_after_s", "coast_yaw_rate_tau_s"):
             value = getattr(self, name)
             require(math.isfinite(value) and value > 0, name, value,
                     "a finite number > 0")
@@ -344,8 +355,11 @@ class HumanFilter(LeafSystem):
         if book.initialized:
             dt = t - book.t_state
             x, P = kf_predict(x, P, dt, cfg)
-            if t - book.t_last_accepted > cfg.coast_after_s:
-                x[4:8] *= math.exp(-dt / cfg.coast_velocity_tau_s)
+            unseen = t - book.t_last_accepted
+            if unseen > cfg.coast_after_s:
+                x[V_SLICE] *= math.exp(-dt / cfg.coast_velocity_tau_s)
+            if unseen > cfg.coast_yaw_after_s:
+                x[OMEGA_INDEX] *= math.exp(-dt / cfg.coast_yaw_rate_tau_s)
         book.t_state = t
         s[_X] = x
         s[_P] = P.ravel()

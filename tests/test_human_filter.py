@@ -4,7 +4,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
-from handover.config import ConfigError
+from handover.config import ConfigError, load_config
 from handover.human_filter import (
     MEASUREMENT_SIZE, HumanFilter, HumanFilterConfig, HumanFilterStatus,
     HumanMeasurement, cv_process_noise, cv_transition)
@@ -273,6 +273,32 @@ class TestHumanFilter(unittest.TestCase):
         self.assertLess(travelled, 1.0 * (cfg.coast_after_s + cfg.coast_velocity_tau_s) + 0.1)
         self.assertGreater(travelled, 1.0 * cfg.coast_after_s - 0.1)
         self.assertLess(np.linalg.norm(u_h[:3]), 0.02)
+
+    def test_a_lost_person_stops_turning_soon(self):
+        # Turning at 0.6 rad/s, then unseen for 3 s: the yaw estimate turns on
+        # for coast_yaw_after_s, then the rate decays with its tau, so the yaw
+        # moves by at most Ω (after + τ) past the last sighting (1.8 rad
+        # without coasting), and the rate ends near 0.
+        cfg = HumanFilterConfig()
+        omega, t_lost = 0.6, 2.0
+        dut = HumanFilter(cfg)
+        context = dut.CreateDefaultContext()
+        simulator = Simulator(dut, context)
+        m = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
+        for k in range(int(5 * RATE_HZ)):
+            tk = k / RATE_HZ
+            m.time = tk
+            m.valid = 1.0 if tk < t_lost else 0.0
+            m[:4] = [0.0, 0.0, 1.4, omega * min(tk, t_lost)]
+            dut.get_measurement_input_port().FixValue(context, m[:])
+            simulator.AdvanceTo((k + 0.5) / RATE_HZ)
+        turned = dut.get_x_h_output_port().Eval(context)[3] - omega * t_lost
+        bound = omega * (cfg.coast_yaw_after_s + cfg.coast_yaw_rate_tau_s)
+        self.assertLess(turned, bound + 0.05)
+        self.assertGreater(turned, 0.5 * omega * cfg.coast_yaw_after_s)
+        self.assertLess(abs(dut.get_u_h_output_port().Eval(context)[3]), 0.01)
+        with self.assertRaisesRegex(ConfigError, "coast_yaw_rate_tau_s"):
+            load_config(HumanFilterConfig, data="coast_yaw_rate_tau_s: 0\n")
 
 
 if __name__ == "__main__":
