@@ -34,6 +34,23 @@ def walker_truth(t):
     return x_h, u_h
 
 
+
+def _track(config, duration, seen, pose):
+    """A HumanFilter fed a camera measurement at RATE_HZ for `duration` s:
+    pose(t) = [p_WHt, ψ], valid while seen(t). Returns (filter, context)."""
+    dut = HumanFilter(config)
+    context = dut.CreateDefaultContext()
+    simulator = Simulator(dut, context)
+    m = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
+    for k in range(int(duration * RATE_HZ)):
+        tk = k / RATE_HZ
+        m.time = tk
+        m.valid = 1.0 if seen(tk) else 0.0
+        m[:4] = pose(tk)
+        dut.get_measurement_input_port().FixValue(context, m[:])
+        simulator.AdvanceTo((k + 0.5) / RATE_HZ)
+    return dut, context
+
 class MeasurementSource(LeafSystem):
     """Noisy camera-rate measurements of `walker_truth`, with gaps and outliers.
 
@@ -233,17 +250,10 @@ class TestHumanFilter(unittest.TestCase):
 
     def test_restart_after_long_loss(self):
         # The person "teleports" 5 m while unseen for 4 s: the filter restarts.
-        dut = HumanFilter(HumanFilterConfig(reset_after_s=3.0))
-        context = dut.CreateDefaultContext()
-        simulator = Simulator(dut, context)
-        m = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
-        for k in range(int(6 * RATE_HZ)):
-            tk = k / RATE_HZ
-            m.time = tk
-            m.valid = 0.0 if 1.0 <= tk < 5.0 else 1.0
-            m[:4] = [0.0, 0.0, 1.4, 0.0] if tk < 1.0 else [5.0, 0.0, 1.4, 0.0]
-            dut.get_measurement_input_port().FixValue(context, m[:])
-            simulator.AdvanceTo((k + 0.5) / RATE_HZ)
+        dut, context = _track(
+            HumanFilterConfig(reset_after_s=3.0), 6.0,
+            seen=lambda tk: not 1.0 <= tk < 5.0,
+            pose=lambda tk: [0.0, 0.0, 1.4, 0.0] if tk < 1.0 else [5.0, 0.0, 1.4, 0.0])
         np.testing.assert_allclose(dut.get_x_h_output_port().Eval(context),
                                    [5.0, 0.0, 1.4, 0.0], atol=1e-3)
         np.testing.assert_allclose(dut.get_u_h_output_port().Eval(context), 0.0,
@@ -255,18 +265,9 @@ class TestHumanFilter(unittest.TestCase):
         # for coast_after_s, then slows with tau, so it stops within v (c + tau)
         # of the last sighting instead of 5 m farther.
         cfg = HumanFilterConfig(coast_after_s=0.5, coast_velocity_tau_s=1.0)
-        dut = HumanFilter(cfg)
-        context = dut.CreateDefaultContext()
-        simulator = Simulator(dut, context)
-        m = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
         t_lost = 2.0
-        for k in range(int(7 * RATE_HZ)):
-            tk = k / RATE_HZ
-            m.time = tk
-            m.valid = 1.0 if tk < t_lost else 0.0
-            m[:4] = [min(tk, t_lost), 0.0, 1.4, 0.0]
-            dut.get_measurement_input_port().FixValue(context, m[:])
-            simulator.AdvanceTo((k + 0.5) / RATE_HZ)
+        dut, context = _track(cfg, 7.0, seen=lambda tk: tk < t_lost,
+                              pose=lambda tk: [min(tk, t_lost), 0.0, 1.4, 0.0])
         x_h = dut.get_x_h_output_port().Eval(context)
         u_h = dut.get_u_h_output_port().Eval(context)
         travelled = x_h[0] - t_lost
@@ -281,17 +282,8 @@ class TestHumanFilter(unittest.TestCase):
         # without coasting), and the rate ends near 0.
         cfg = HumanFilterConfig()
         omega, t_lost = 0.6, 2.0
-        dut = HumanFilter(cfg)
-        context = dut.CreateDefaultContext()
-        simulator = Simulator(dut, context)
-        m = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
-        for k in range(int(5 * RATE_HZ)):
-            tk = k / RATE_HZ
-            m.time = tk
-            m.valid = 1.0 if tk < t_lost else 0.0
-            m[:4] = [0.0, 0.0, 1.4, omega * min(tk, t_lost)]
-            dut.get_measurement_input_port().FixValue(context, m[:])
-            simulator.AdvanceTo((k + 0.5) / RATE_HZ)
+        dut, context = _track(cfg, 5.0, seen=lambda tk: tk < t_lost,
+                              pose=lambda tk: [0.0, 0.0, 1.4, omega * min(tk, t_lost)])
         turned = dut.get_x_h_output_port().Eval(context)[3] - omega * t_lost
         bound = omega * (cfg.coast_yaw_after_s + cfg.coast_yaw_rate_tau_s)
         self.assertLess(turned, bound + 0.05)
