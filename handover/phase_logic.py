@@ -22,10 +22,11 @@ short, heavy person the ergonomic optimum of (15)-(18) can settle just outside
 it: the torques (evaluated at the projection onto the workspace) pull the
 object down toward the arm's rest as hard as y_w pulls it in, and the hard
 d_ho ≥ d_ref + m_ref keeps it from coming closer (in the campaigns, people of
-1.60-1.62 m and 90-94 kg hovered ~4 cm out for the whole 25 s timeout). After `reach_stall_time` in REACH the supervisor therefore accepts
-an object within `reach_stall_tolerance` of the workspace, which a person
-reaches by leaning (not in the paper); WAIT entered that way stays while the
-object stays that near.
+1.60-1.62 m and 90-94 kg hovered ~4 cm out for the whole 25 s timeout). After
+`reach_stall_time` in REACH the supervisor therefore accepts an object within
+`reach_stall_tolerance` of the workspace, which a person reaches by leaning
+(not in the paper); WAIT entered that way stays while the object stays that
+near.
 """
 
 import dataclasses
@@ -81,8 +82,7 @@ class SupervisorConfig:
     def validate(self):
         for name in ("reach_enter_distance", "settle_speed", "dwell_time",
                      "reach_timeout", "reach_stall_time", "transfer_timeout",
-                     "walk_away_speed",
-                     "lost_timeout", "workspace_plane_tolerance"):
+                     "walk_away_speed", "lost_timeout", "workspace_plane_tolerance"):
             value = getattr(self, name)
             require(value > 0, name, value, "> 0")
         for name in ("wait_before_transfer", "release_hold", "workspace_tolerance"):
