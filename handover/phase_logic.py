@@ -207,6 +207,6 @@ class PhaseLogic:
                         "the person leans)" % (100 * c.reach_stall_tolerance)
                         if leaning else "")
             s.history.append((o.t, s.phase, want))
-            s.leaning = leaning or (s.leaning and want == Phase.TRANSFER)
+            s.leaning = leaning  # read only in WAIT
             s.phase, s.entered_at, s.pending = want, o.t, None
         return s
