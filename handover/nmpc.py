@@ -30,7 +30,7 @@ every node ((N+1) x 13, F_Ht, layout of `motion_plan.YM_*`), the phase
          γ_min ≤ γ_k ≤ γ_max,        k = 1..N                          (23e)
          γ̇_min ≤ u_k ≤ γ̇_max,        k = 0..N−1                        (23f)
          c_ho,k ≥ (a1 − a2)²,        k = 1..N                          (23g)
-         FoV in product form ≥ 0,    k = 1..N                          (23h)-(23i)
+         FoV in product form ≥ 0,    k = 1..N, not in SEARCH           (23h)-(23i)
          d_hr,k² ≥ (d_g + m_g)²,     k = 1..N        (addition: domain of (11))
          d_ho,k² ≥ (d_ref + m_ref)², k = 1..N, when the phase weighs y_ho
                                                       (addition: domain of (18))
@@ -49,6 +49,8 @@ Additions to the paper, documented here: the barrier domain constraints
 above (the paper's cost alone cannot keep a solver's iterates inside
 d_hr > d_g), the FoV written as four linear inequalities in S_p_Ht
 (`ocp_terms.fov_constraints`) and tightened by `NmpcConfig.fov_margin`, and
+off in SEARCH (`TaskWeights.fov_constraints`: the lost person's estimate is
+stale, and keeping it in view would pin the search sweep to it), and
 small relative-velocity weights in the REACH-like phases (see
 `default_phase_weights`). The motion task's Ht_ω_B is what (8b) computes:
 the relative angular velocity expressed in B (`ocp_terms.trunk_relative_velocity`).
@@ -102,6 +104,11 @@ class TaskWeights:
             `human_arm.y_w`).
         visibility: weight of y_v = 1 − cβ (22c).
         u_r: weight of each γ̇ [s²/N²] (the input regularization of (23a)).
+        fov_constraints: whether the FoV constraints (23h)-(23i) hold in this
+            phase. Off only in SEARCH (not in the paper, whose person is never
+            lost): there the person's pose is a stale prediction, and keeping
+            it in view would confine the search sweep to the camera's own
+            half-angle around the place the person was last seen.
     """
 
     motion: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 13)
@@ -109,6 +116,7 @@ class TaskWeights:
     ergonomics: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 5)
     visibility: float = 0.0
     u_r: float = 1e-3
+    fov_constraints: bool = True
 
     def validate(self):
         require(len(self.motion) == 13 and all(np.isfinite(self.motion))
@@ -121,6 +129,8 @@ class TaskWeights:
             require(np.isfinite(v) and v >= 0, name, v, "a weight ≥ 0")
         require(np.isfinite(self.u_r) and self.u_r > 0, "u_r", self.u_r,
                 "a weight > 0 (it makes the QP strictly convex)")
+        require(isinstance(self.fov_constraints, bool), "fov_constraints",
+                self.fov_constraints, "true or false")
 
     def output_weights(self) -> np.ndarray:
         """The 20 diagonal weights of y (21) in the layout Y_M, Y_S, Y_E, Y_V."""
@@ -163,9 +173,10 @@ def _hold_weights() -> TaskWeights:
 def _search_weights() -> TaskWeights:
     # SEARCH: the person is lost, or not yet seen, so their estimate is only
     # a prediction: no position or attitude task relative to it; brake to a
-    # hover (relative velocities) and follow the planner's yaw sweep (ω_z).
+    # hover (relative velocities) and follow the planner's yaw sweep (ω_z),
+    # free of the FoV constraints on that prediction.
     return TaskWeights(motion=[0.0] * 7 + [3.0, 3.0, 3.0, 0.3, 0.3, 1.0],
-                       safety=1.0, visibility=0.0, u_r=2e-4)
+                       safety=1.0, visibility=0.0, u_r=2e-4, fov_constraints=False)
 
 
 def default_phase_weights() -> dict[str, TaskWeights]:
@@ -564,10 +575,13 @@ class OcpEvaluator:
 
     def constraint_lower_bounds(self, phase: Phase, guard_inflation: float = 0.0
                                 ) -> np.ndarray:
-        """lb (7,) of `state_constraints` c ≥ lb; the d_ho row is −∞ unless the
-        phase weighs y_ho; the guard row is (d_g + m_g + guard_inflation)²."""
+        """lb (7,) of `state_constraints` c ≥ lb; the FoV rows are −∞ where the
+        phase's `fov_constraints` is off, the d_ho row unless the phase weighs
+        y_ho; the guard row is (d_g + m_g + guard_inflation)²."""
         cfg = self.config
         lb = np.zeros(NC)
+        if not self.weights(phase).fov_constraints:
+            lb[C_FOV] = -np.inf
         lb[C_HO] = self.c_ho_min
         lb[C_HR] = (cfg.guard_distance + cfg.guard_margin + guard_inflation) ** 2
         uses_ho = self.weights(phase).ergonomics[3] > 0.0

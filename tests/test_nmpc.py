@@ -412,6 +412,33 @@ class TestClosedLoop(unittest.TestCase):
         self.assertGreater(np.sqrt(c[:, nm.C_HR].min()), loop.cfg.guard_distance)
         loop.check_bounds(self, log)
 
+    def test_search_sweep_is_free_of_the_fov_constraints(self):
+        """SEARCH asks for a 1 rad/s yaw turn for 1.5 s: free of (23h)-(23i),
+        the camera turns well past its half-angle from the (stale) person;
+        with them, as in the other phases, it stops at the edge of the view."""
+        params = load_robot("quadrotor").params()
+        x0 = initial_state(params, TARGET)
+        ref = hover_reference(20)
+        ref[:, 12] = 1.0  # Ht_ω_B z [rad/s], the planner's sweep rate
+        turned = {}
+        for fov_constraints in (False, True):
+            cfg = nm.NmpcConfig()
+            self.assertFalse(cfg.phase_weights["SEARCH"].fov_constraints)
+            cfg.phase_weights["SEARCH"] = dataclasses.replace(
+                cfg.phase_weights["SEARCH"], fov_constraints=fov_constraints)
+            loop = ClosedLoop(x0, np.zeros(4), ref, phase=Phase.SEARCH, config=cfg)
+            log = loop.run(1.5)
+            self.assertTrue(np.all(np.isfinite(log["u_r"])))
+            # The bearing of the trunk in the camera, from the true states.
+            p_SHt, _ = ot.trunk_in_camera(log["x"], params.p_BS, params.R_BS)
+            turned[fov_constraints] = np.degrees(
+                np.abs(np.arctan2(p_SHt[:, 0], p_SHt[:, 2]))).max()
+        half = np.degrees(ALPHA_H) / 2
+        print(f"search sweep: trunk bearing up to {turned[False]:.1f}° free, "
+              f"{turned[True]:.1f}° with the FoV constraints (half-angle {half:.0f}°)")
+        self.assertGreater(turned[False], half + 20.0)
+        self.assertLess(turned[True], half)
+
     def test_object_grasped_input_removes_the_weight_from_the_model(self):
         # Hovering with the 0.25 kg tool, the person takes it at 0.3 s: the
         # thrust and the moment of its weight at p_BO vanish at once. Told
