@@ -49,6 +49,15 @@ class PlannerConfig:
     replan_distance: float = 1.0
     # Distance from the trunk axis of the retreat point, in front [m].
     retreat_distance: float = 2.5
+    # SEARCH (the person lost from view), `search_yaw`: first one sweep of
+    # the yaw by ±search_sweep_deg over search_period [s] about the heading
+    # at which they were lost (they are most likely near there), then a turn
+    # on the spot at search_spin_rate [rad/s], so a person anywhere around is
+    # found: at 0.5 rad/s a turn takes 12.6 s, and a point stays in a 58° FoV
+    # for 2 s. 0 sweeps forever.
+    search_sweep_deg: float = 45.0
+    search_period: float = 6.0
+    search_spin_rate: float = 0.5
 
     def validate(self):
         require(self.navigation_radius > 0, "navigation_radius", self.navigation_radius,
@@ -64,6 +73,30 @@ class PlannerConfig:
         require(self.retreat_distance > self.approach_distance, "retreat_distance",
                 self.retreat_distance,
                 f"> approach_distance = {self.approach_distance} m")
+        require(math.isfinite(self.search_sweep_deg) and 0 <= self.search_sweep_deg
+                <= 180, "search_sweep_deg", self.search_sweep_deg, "in [0, 180] deg")
+        require(math.isfinite(self.search_period) and self.search_period > 0,
+                "search_period", self.search_period, "> 0 s")
+        require(math.isfinite(self.search_spin_rate) and 0 <= self.search_spin_rate
+                <= 3.0, "search_spin_rate", self.search_spin_rate, "in [0, 3] rad/s")
+
+
+def search_yaw(tau: np.ndarray, config: PlannerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The yaw offset [rad] and yaw rate [rad/s] of the SEARCH reference at
+    times tau [s] since SEARCH began (not in the paper, whose person is never
+    lost): one sweep A sin(2π τ/P) (A = search_sweep_deg, P = search_period),
+    then a steady turn at search_spin_rate ω, in the direction the sweep
+    ends in. The offset is the integral of the rate (continuous at τ = P);
+    with ω = 0 the sweep repeats.
+    """
+    tau = np.asarray(tau, dtype=float)
+    a, period, spin = (math.radians(config.search_sweep_deg), config.search_period,
+                       config.search_spin_rate)
+    w = 2 * np.pi / period
+    sweeping = (tau < period) | (spin == 0.0)
+    offset = np.where(sweeping, a * np.sin(w * tau), spin * (tau - period))
+    rate = np.where(sweeping, a * w * np.cos(w * tau), spin)
+    return offset, rate
 
 
 def approach_waypoints(p_HtB0: np.ndarray, config: PlannerConfig) -> np.ndarray:

@@ -2,7 +2,6 @@
 
 import dataclasses
 import logging
-import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -11,7 +10,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from handover import ocp_terms
 from handover.motion_plan import (YM_Q, YM_SIZE, MotionPlan, PlannerConfig,
                                   approach_waypoints, motion_reference,
-                                  retreat_waypoints)
+                                  retreat_waypoints, search_yaw)
 from handover.phases import Phase
 from handover.rotations import quat_from_yaw, quat_multiply
 
@@ -28,6 +27,8 @@ class _PlanState:
     # turn of the body moves it (the hexarotor's 30° stick by 8 cm, out of
     # the arm's plane).
     hold_q_HtB: np.ndarray | None = None
+    # When the current SEARCH began [s] (the time origin of `search_yaw`).
+    search_t0: float = 0.0
 
 
 class Planner(LeafSystem):
@@ -47,8 +48,10 @@ class Planner(LeafSystem):
       robot off the path.
 
     In SEARCH (the person lost from view) the reference holds the robot's
-    relative position at rest and faces where the filter predicts the person,
-    sweeping the yaw by ±`search_sweep` to find them. In REACH the motion
+    relative position at rest and turns the yaw to find them: one sweep about
+    the heading at which they were lost, then a turn on the spot
+    (`motion_plan.search_yaw`; the NMPC's SEARCH weights track only the
+    rates, and its FoV constraints are off there). In REACH the motion
     task is off (III-C) and the reference holds the plan's end; on entering
     WAIT it holds the relative pose (position and attitude) REACH reached,
     through TRANSFER.
@@ -73,21 +76,16 @@ class Planner(LeafSystem):
         horizon_steps: N of the NMPC.
         horizon_time: T of the NMPC [s].
         period: how often the plan is checked [s].
-        search_sweep: yaw amplitude of the search sweep [rad].
-        search_period: period of the search sweep [s].
     """
 
     def __init__(self, config: PlannerConfig, *, n_rotors: int, horizon_steps: int,
-                 horizon_time: float, period: float = 0.02,
-                 search_sweep: float = math.radians(45.0), search_period: float = 6.0):
+                 horizon_time: float, period: float = 0.02):
         super().__init__()
         config.validate()
         self._config = config
         self._n = n_rotors
         self._node_dt = horizon_time / horizon_steps
         self._N = horizon_steps
-        self._search_sweep = search_sweep
-        self._search_period = search_period
         self._x_r_port = self.DeclareVectorInputPort("x_r", 13 + n_rotors)
         self._x_h_port = self.DeclareVectorInputPort("x_h", 4)
         self._u_h_port = self.DeclareVectorInputPort("u_h", 4)
@@ -122,6 +120,7 @@ class Planner(LeafSystem):
             new.hold_q_HtB = None
         if phase == Phase.SEARCH and (entered or s.plan is None):
             new.plan = MotionPlan(p_HtB[None, :], t, self._config.cruise_speed)
+            new.search_t0 = t
         elif entered and phase == Phase.WAIT:
             # Hold the object where REACH brought it; TRANSFER keeps this plan.
             new.plan = MotionPlan(p_HtB[None, :], t, self._config.cruise_speed)
@@ -163,19 +162,18 @@ class Planner(LeafSystem):
         else:
             y = s.plan.reference(t)
         if s.phase == Phase.SEARCH:
-            y = self._search_reference(context, y, t)
+            y = self._search_reference(y, t - s.search_t0)
         elif s.hold_q_HtB is not None:
             y = y.copy()
             y[:, YM_Q] = s.hold_q_HtB
         output.SetFromVector(y.reshape(-1))
 
-    def _search_reference(self, context, y, t):
-        """Adds the search sweep to the yaw of a held reference."""
-        sweep = self._search_sweep * np.sin(2 * np.pi * t / self._search_period)
-        rate = (self._search_sweep * 2 * np.pi / self._search_period
-                * np.cos(2 * np.pi * t / self._search_period))
+    def _search_reference(self, y, tau):
+        """Adds `search_yaw` at the times tau since SEARCH began to the yaw of
+        a held reference."""
+        offset, rate = search_yaw(np.maximum(tau, 0.0), self._config)
         y = y.copy()
-        y[:, 3:7] = quat_multiply(quat_from_yaw(sweep), y[:, 3:7])
+        y[:, YM_Q] = quat_multiply(quat_from_yaw(offset), y[:, YM_Q])
         y[:, 12] += rate
         return y
 

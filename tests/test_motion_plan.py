@@ -72,3 +72,35 @@ class TestMotionPlan(unittest.TestCase):
                         data="navigation_radius: 1.0\napproach_distance: 1.5\n")
         with self.assertRaisesRegex(ConfigError, "cruise_speed = -1.0"):
             load_config(mp.PlannerConfig, data="cruise_speed: -1.0\n")
+        for field, value in [("search_period", 0.0), ("search_spin_rate", -0.1),
+                             ("search_sweep_deg", 200.0)]:
+            with self.assertRaisesRegex(ConfigError, f"{field} = {value}"):
+                load_config(mp.PlannerConfig, data=f"{field}: {value}\n")
+
+
+class TestSearchYaw(unittest.TestCase):
+    def test_one_sweep_then_a_steady_turn(self):
+        cfg = mp.PlannerConfig(search_sweep_deg=45.0, search_period=6.0,
+                               search_spin_rate=0.5)
+        dt = 1e-3
+        tau = np.arange(0.0, 20.0, dt)
+        offset, rate = mp.search_yaw(tau, cfg)
+        # The offset is the integral of the rate (trapezoid; the rate steps
+        # from A 2π/P to ω at P, which costs the rule half a step there).
+        integral = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * dt)])
+        np.testing.assert_allclose(offset, integral, atol=dt)
+        sweep = tau < 6.0
+        self.assertAlmostEqual(np.degrees(offset[sweep].max()), 45.0, places=3)
+        self.assertAlmostEqual(np.degrees(offset[sweep].min()), -45.0, places=3)
+        np.testing.assert_allclose(rate[~sweep], 0.5)
+        # One whole turn 2π / ω after the sweep.
+        self.assertAlmostEqual(float(mp.search_yaw(6.0 + 2 * np.pi / 0.5, cfg)[0]),
+                               2 * np.pi, places=9)
+
+    def test_no_spin_repeats_the_sweep(self):
+        cfg = mp.PlannerConfig(search_spin_rate=0.0)
+        a, _ = mp.search_yaw(np.array([1.3]), cfg)
+        b, _ = mp.search_yaw(np.array([1.3 + 3 * cfg.search_period]), cfg)
+        np.testing.assert_allclose(a, b, atol=1e-12)
+        self.assertLessEqual(np.abs(mp.search_yaw(np.linspace(0, 60, 999), cfg)[0]).max(),
+                             np.radians(cfg.search_sweep_deg) + 1e-12)

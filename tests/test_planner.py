@@ -5,7 +5,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from handover.motion_plan import YM_SIZE, PlannerConfig
+from handover.motion_plan import YM_SIZE, PlannerConfig, search_yaw
 from handover.phases import Phase
 from handover.planner import Planner
 from handover.rotations import quat_from_yaw, yaw_rotation
@@ -104,6 +104,26 @@ class TestPlanner(unittest.TestCase):
                                                                                  YM_SIZE)
         np.testing.assert_allclose(np.linalg.norm(y[0, 7:10]), PlannerConfig().cruise_speed,
                                    rtol=1e-9)
+
+
+    def test_search_turns_from_its_own_start(self):
+        """The yaw rate of the SEARCH reference follows `search_yaw` from the
+        moment SEARCH began, not from t = 0: a sweep, then a steady turn."""
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        diagram, dut, context = self.make(_robot_state([-2.0, 0.0, 1.1], 0.0), x_h)
+        dut_context = dut.GetMyContextFromRoot(context)
+        self.simulator.AdvanceTo(1.0)
+        self.set_source(diagram, context, "phase", [float(Phase.SEARCH)])
+        cfg = PlannerConfig()
+        node_t = np.arange(N + 1) * T / N
+        for tau in (1.5, 7.0):  # in the sweep, in the turn
+            self.simulator.AdvanceTo(1.0 + tau)
+            y = dut.get_output_port().Eval(dut_context).reshape(N + 1, YM_SIZE)
+            # SEARCH began at the first update after 1.0 s (period 0.02 s).
+            _, rate = search_yaw(tau + node_t, cfg)
+            np.testing.assert_allclose(y[:, 12], rate, atol=0.02)
+            np.testing.assert_allclose(y[:, 7:10], 0.0)  # holds its place
+        np.testing.assert_allclose(y[:, 12], cfg.search_spin_rate)
 
 
 class TestWaitHoldsThePose(unittest.TestCase):
