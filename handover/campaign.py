@@ -31,7 +31,9 @@ Test hook (documented, used by tests/test_campaign.py): `--inject_failure S`
 writes seed S's scenario with an invalid field (duration = -1), so loading it
 in the worker raises the ConfigError the user would see; `--inject_failure S:exit`
 makes the worker process exit abruptly (os._exit) before the run, as a crash
-in native code would.
+in native code would; `--inject_failure S:demand` fails a real DRAKE_DEMAND in
+the worker (non-finite coefficients given to a MathematicalProgram
+constraint), which pydrake raises as SystemExit.
 """
 
 import argparse
@@ -540,6 +542,15 @@ def _end_state(log_file: Path) -> dict:
                 "final_planar_distance_m": float(log["d_hr"][-1])}
 
 
+def _fail_a_drake_demand():
+    """The test hook "demand": what the NMPC once did in a campaign episode."""
+    from pydrake.solvers import MathematicalProgram
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(1)
+    constraint = prog.AddLinearConstraint(np.eye(1), [0.0], [1.0], x)
+    constraint.evaluator().UpdateCoefficients(np.full((1, 1), np.inf), [0.0], [1.0])
+
+
 def run_episode(task: dict) -> dict:
     """Runs one episode (the function the pool and Ray both run). Never raises
     for a failing episode: the result says `status` "ok" or "failed" with the
@@ -552,12 +563,16 @@ def run_episode(task: dict) -> dict:
               "pid": os.getpid(), "host": os.uname().nodename, "status": "ok",
               "error": "", "traceback": "", "code_version": code_version()}
     try:
+        if task.get("inject") == "demand":
+            _fail_a_drake_demand()
         scenario = LoadScenario(data=task["scenario_yaml"],
                                 scenario_name=task["scenario_name"])
         out = Path(task["out_dir"])
         run(scenario=scenario, out_dir=out, meshcat=task["meshcat"], progress=False)
         result.update(_end_state(out / "log.npz"))
-    except Exception as e:  # every failure is recorded; the campaign goes on
+    except (Exception, SystemExit) as e:  # every failure is recorded; the campaign goes on
+        # SystemExit: pydrake raises it for a failed DRAKE_DEMAND. Uncaught,
+        # the pool hands it to the parent, which exits (the whole campaign).
         result.update(status="failed", error=f"{type(e).__name__}: {e}",
                       traceback=traceback.format_exc())
         logger.warning("episode %s/%s seed %d failed: %s", task["family"], task["variant"],
@@ -839,7 +854,8 @@ def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
         address: the Ray cluster (None: a local instance).
         meshcat: record replay.html in each episode folder.
         retry_failed: re-run the episodes recorded as failed.
-        inject_failure: test hook, {seed: "raise" | "exit"} (module docstring).
+        inject_failure: test hook, {seed: "raise" | "exit" | "demand"} (module
+            docstring).
         base_description: how the base was given (file, name), for the report.
     """
     from handover import campaign_report
@@ -869,8 +885,8 @@ def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
         ep.out_dir.mkdir(parents=True, exist_ok=True)
         (ep.out_dir / RESULT_FILE).unlink(missing_ok=True)
         (ep.out_dir / SCENARIO_FILE).write_text(ep.scenario_yaml)
-        tasks.append(ep.task(meshcat, "exit" if inject_failure.get(ep.seed) == "exit"
-                             else None))
+        kind = inject_failure.get(ep.seed)
+        tasks.append(ep.task(meshcat, kind if kind in ("exit", "demand") else None))
     count = {"done": 0}
 
     def on_result(result: dict):
@@ -917,8 +933,9 @@ def _parse_inject(values) -> dict:
     for v in values or []:
         seed, _, kind = v.partition(":")
         kind = kind or "raise"
-        if not seed.isdigit() or kind not in ("raise", "exit"):
-            raise ConfigError("--inject_failure", v, "SEED or SEED:raise or SEED:exit")
+        if not seed.isdigit() or kind not in ("raise", "exit", "demand"):
+            raise ConfigError("--inject_failure", v,
+                              "SEED or SEED:raise, SEED:exit, SEED:demand")
         inject[int(seed)] = kind
     return inject
 
@@ -957,7 +974,7 @@ def add_arguments(parser: argparse.ArgumentParser):
     parser.add_argument("--report_only", action="store_true",
                         help="only rewrite campaign.csv and report.html from DIR")
     parser.add_argument("--inject_failure", action="append", default=None,
-                        metavar="SEED[:raise|exit]",
+                        metavar="SEED[:raise|exit|demand]",
                         help="test hook: make this seed's episode fail (see the module doc)")
     parser.add_argument("--quiet", action="store_true", help="warnings only")
 

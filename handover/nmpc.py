@@ -780,30 +780,38 @@ class RtiSolver:
         N, n = ev.N, ev.nu
         frame = ev.receiving_frame(p.x0)
         U_bar = np.clip(U_guess, ev.params.gamma_dot_min, ev.params.gamma_dot_max)
-        X_bar, g, G = self.linearize(p, X_guess, U_bar)
-        u_bar = U_bar.reshape(-1)
+        # A linearization point far off the dynamics (a diverged guess) can
+        # overflow; that is checked below, before anything reaches Drake.
+        with np.errstate(over="ignore", invalid="ignore"):
+            X_bar, g, G = self.linearize(p, X_guess, U_bar)
+            u_bar = U_bar.reshape(-1)
 
-        # Cost: r(ΔU) = r0 + M ΔU over all nodes, in U = Ū + ΔU.
-        r_y, J_y, _, su = ev.residuals(X_bar, U_bar, p, frame)
-        M = (J_y @ G).reshape(-1, self.nz)
-        r0 = (r_y + np.einsum("kij,kj->ki", J_y, g)).reshape(-1)
-        c0 = r0 - M @ u_bar
-        Q = 2.0 * (M.T @ M + su * su * np.eye(self.nz))
-        b = 2.0 * (M.T @ c0)
+            # Cost: r(ΔU) = r0 + M ΔU over all nodes, in U = Ū + ΔU.
+            r_y, J_y, _, su = ev.residuals(X_bar, U_bar, p, frame)
+            M = (J_y @ G).reshape(-1, self.nz)
+            r0 = (r_y + np.einsum("kij,kj->ki", J_y, g)).reshape(-1)
+            c0 = r0 - M @ u_bar
+            Q = 2.0 * (M.T @ M + su * su * np.eye(self.nz))
+            b = 2.0 * (M.T @ c0)
+
+            # Constraints at nodes 1..N: [c (7), γ (n)] linearized.
+            c, J_c = ev.state_constraints(X_bar, frame)  # shares the outputs' geometry
+            c, J_c = c[1:], J_c[1:]
+            gam = ev.layout.gamma
+            lb_c = ev.constraint_lower_bounds(p.phase, p.guard_inflation)
+            Gk = G[1:]
+            A_c = (J_c @ Gk)
+            v_c = c + np.einsum("kij,kj->ki", J_c, g[1:])  # value at ΔU = 0
+            A_g = Gk[:, gam, :]
+            v_g = X_bar[1:, gam] + g[1:, gam]
+            A_all = np.concatenate([A_c, A_g], axis=1).reshape(self.n_rows, self.nz)
+            v0 = np.concatenate([v_c, v_g], axis=1).reshape(-1)
+        # Drake's UpdateCoefficients demands finite matrices, and a failed
+        # DRAKE_DEMAND is a SystemExit in Python: it would end the run.
+        if not all(np.all(np.isfinite(a)) for a in (Q, b, c0, A_all, v0)):
+            return SolveResult(False, "non_finite_linearization", 0, X_bar, U_bar, np.nan,
+                               {}, time.perf_counter() - t0)
         self.cost.evaluator().UpdateCoefficients(Q, b, float(c0 @ c0), is_convex=True)
-
-        # Constraints at nodes 1..N: [c (7), γ (n)] linearized.
-        c, J_c = ev.state_constraints(X_bar, frame)  # shares the outputs' geometry
-        c, J_c = c[1:], J_c[1:]
-        gam = ev.layout.gamma
-        lb_c = ev.constraint_lower_bounds(p.phase, p.guard_inflation)
-        Gk = G[1:]
-        A_c = (J_c @ Gk)
-        v_c = c + np.einsum("kij,kj->ki", J_c, g[1:])  # value at ΔU = 0
-        A_g = Gk[:, gam, :]
-        v_g = X_bar[1:, gam] + g[1:, gam]
-        A_all = np.concatenate([A_c, A_g], axis=1).reshape(self.n_rows, self.nz)
-        v0 = np.concatenate([v_c, v_g], axis=1).reshape(-1)
         lb = np.concatenate([np.broadcast_to(lb_c, (N, NC)),
                              np.broadcast_to(ev.params.gamma_min, (N, n))],
                             axis=1).reshape(-1)
@@ -1450,7 +1458,15 @@ class Nmpc(LeafSystem):
             result = self._rti.solve(p, X, U)
             if not result.success:
                 break
-            X, U = result.X, result.U
+            # Each iteration from the simulated inputs (single shooting): from
+            # a hard start (after a safe hover, tilted and turning), the QP's
+            # linear prediction is far off the dynamics, and linearizing
+            # around it again diverged (overflow, in a campaign episode).
+            U = result.U
+            X = result.X = self.ev.simulate(p.x0, U, p.u_h)
+            if not np.all(np.isfinite(X)):
+                result.success, result.status = False, "non_finite_simulation"
+                break
         result.solve_time = time.perf_counter() - t0
         return result
 
@@ -1491,8 +1507,11 @@ class Nmpc(LeafSystem):
                     fraction = cfg.control_period / ev.h
                     X_g, U_g = shift_plan_by(X_prev, U_prev, fraction, ev, u_h)
                     result = self._solver(cfg.solver).solve(p, X_g, U_g)
-            except (RuntimeError, ValueError, np.linalg.LinAlgError) as e:
-                logger.warning("t = %.3f s: NMPC solve raised %s", context.get_time(), e)
+            except (RuntimeError, ValueError, np.linalg.LinAlgError, SystemExit) as e:
+                # SystemExit: pydrake raises it for a failed DRAKE_DEMAND inside
+                # a solver call; a failing solver must not end the run.
+                logger.warning("t = %.3f s: NMPC solve raised %s: %s", context.get_time(),
+                               type(e).__name__, e)
                 result = None
         else:
             logger.warning("t = %.3f s: non-finite NMPC inputs; not solving",

@@ -342,14 +342,19 @@ class TestRealCampaign(unittest.TestCase):
             campaign.add_arguments(parser)
             args = parser.parse_args([
                 "--scenario_file", str(PAPER), "--scenario_name", "paper",
-                "--campaign_file", str(CAMPAIGN), "--episodes", "4", "--workers", "2",
+                "--campaign_file", str(CAMPAIGN), "--episodes", "5", "--workers", "2",
                 "--duration", str(SHORT), "--out", str(out), "--quiet",
-                "--inject_failure", "2", "--inject_failure", "3:exit"])
+                "--inject_failure", "2", "--inject_failure", "3:exit",
+                "--inject_failure", "4:demand"])
             self.assertEqual(campaign.main(args), 0)
             rows = {r["seed"]: r for r in campaign_report.load_table(out / "campaign.csv")}
-            self.assertEqual([rows[s]["status"] for s in range(4)],
-                             ["ok", "ok", "failed", "crashed"])
+            self.assertEqual([rows[s]["status"] for s in range(5)],
+                             ["ok", "ok", "failed", "crashed", "failed"])
             self.assertIn("duration", rows[2]["error"])
+            # A failed DRAKE_DEMAND (pydrake's SystemExit) is a failed episode,
+            # not the end of the campaign.
+            self.assertIn("SystemExit", rows[4]["error"])
+            self.assertIn("IsFinite", rows[4]["error"])
             result2 = json.loads((out / "default/baseline/episode_0002/result.json")
                                  .read_text())
             self.assertIn("ConfigError", result2["traceback"])
@@ -376,7 +381,7 @@ class TestRealCampaign(unittest.TestCase):
             self.assertIn("episode_0003", (out / "report.html").read_text())
 
             # Every result says which code ran it.
-            self.assertEqual({rows[s]["code_version"] for s in range(4)},
+            self.assertEqual({rows[s]["code_version"] for s in range(5)},
                              {campaign.code_version()})
 
             # Resume: nothing runs again, and an episode that other code ran is
@@ -391,7 +396,7 @@ class TestRealCampaign(unittest.TestCase):
             self.assertIn("1 episodes kept from code 0.0.9+gdeadbeef0000", warning)
             self.assertIn("seeds 0;", warning)
             info = json.loads((out / "campaign.json").read_text())
-            self.assertEqual([i["episodes_run"] for i in info["invocations"]], [4, 0])
+            self.assertEqual([i["episodes_run"] for i in info["invocations"]], [5, 0])
             self.assertEqual(result0.stat().st_mtime_ns, stamp)
             page = (out / "report.html").read_text()
             self.assertIn("0.0.9+gdeadbeef0000 (1 episodes)", page)

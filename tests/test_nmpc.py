@@ -539,6 +539,23 @@ class TestFallbacks(unittest.TestCase):
         stats = dut.GetOutputPort("solve_stats").Eval(ctx)
         self.assertEqual(stats[col("status")], nm.STATUS_SOLVED)
 
+    def test_diverged_guess_fails_the_step_not_the_run(self):
+        """A linearization point far off the dynamics overflows; the RTI step
+        reports it (before Drake's UpdateCoefficients, whose failed
+        DRAKE_DEMAND on non-finite matrices is a SystemExit in pydrake)."""
+        params = load_robot("quadrotor").params()
+        ev = nm.OcpEvaluator(params, nm.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
+        x0 = initial_state(params, TARGET)
+        p = nm.OcpParameters(x0, np.zeros(4), hover_reference(ev.N), Phase.APPROACH)
+        X, U = ev.hover_guess(x0, np.zeros(4))
+        X[1:, 7:13] = 1e200  # velocities of a diverged plan
+        rti = nm.RtiSolver(ev)
+        r = rti.solve(p, X, U)
+        self.assertFalse(r.success)
+        self.assertEqual(r.status, "non_finite_linearization")
+        # The same solver then solves from a sound guess.
+        self.assertTrue(rti.solve(p, *ev.hover_guess(x0, np.zeros(4))).success)
+
     def test_injected_failures_follow_their_bursts(self):
         """`inject_failures`: every update inside a burst fails (shifted plan,
         then the safe hover), every other solves; u_r stays finite."""
