@@ -1459,9 +1459,10 @@ class Nmpc(LeafSystem):
             if not result.success:
                 break
             # Each iteration from the simulated inputs (single shooting): from
-            # a hard start (after a safe hover, tilted and turning), the QP's
-            # linear prediction is far off the dynamics, and linearizing
-            # around it again diverged (overflow, in a campaign episode).
+            # a hard start the QP's linear prediction can be far off the
+            # dynamics, and linearizing around it again can diverge (a
+            # campaign episode overflowed in the cold start after a safe
+            # hover).
             U = result.U
             X = result.X = self.ev.simulate(p.x0, U, p.u_h)
             if not np.all(np.isfinite(X)):
