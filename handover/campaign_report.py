@@ -31,6 +31,8 @@ DISTRIBUTIONS = {
     "handover_time_s": ("time to handover", "s"),
     "sum_abs_tau_at_transfer_Nm": ("sum |tau_h| at transfer", "N m"),
     "fov_fraction": ("fraction of time in the FoV", ""),
+    "max_tilt_deg": ("largest tilt of the robot", "deg"),
+    "max_body_rate_rad_s": ("largest body rate of the robot", "rad/s"),
     "nmpc_ms_median": ("NMPC time per step (median)", "ms"),
     "nmpc_ms_p95": ("NMPC time per step (p95)", "ms"),
     "real_time_factor": ("real-time factor", ""),
@@ -101,6 +103,7 @@ def summarize_arm(rows: list[dict]) -> dict:
         "episodes_with_guard_violation": sum(1 for r in ran
                                              if (r.get("guard_violations") or 0) > 0),
         "failed_handovers_not_ended_safe": len(unsafe),
+        "episodes_below_floor": sum(1 for r in ran if _below_floor(r)),
     }
     for key in DISTRIBUTIONS:
         v = _values(ran, key)
@@ -110,13 +113,20 @@ def summarize_arm(rows: list[dict]) -> dict:
     return out
 
 
+def _below_floor(row) -> bool:
+    """The robot went below the floor (z = 0) at some time: it fell."""
+    h = row.get("min_height_m")
+    return isinstance(h, (int, float)) and h < 0.0
+
+
 def _ended_safe(row) -> bool:
-    """A run that did not hand over ended safe: beyond the guard distance, and
-    not in TRANSFER (holding, searching, approaching or retreating)."""
+    """A run that did not hand over ended safe: beyond the guard distance, not
+    in TRANSFER (holding, searching, approaching or retreating), and never
+    below the floor (a robot that fell far away is not safe)."""
     d, g = row.get("final_planar_distance_m"), row.get("guard_distance_m")
     if d is None or g is None:
         return False
-    return d >= g and row.get("final_phase") != "TRANSFER"
+    return d >= g and row.get("final_phase") != "TRANSFER" and not _below_floor(row)
 
 
 def targets(rows: list[dict], info: dict | None) -> dict:
@@ -129,6 +139,8 @@ def targets(rows: list[dict], info: dict | None) -> dict:
     ran = [r for r in rows if r.get("status") == "ok"]
     violations = int(sum(r.get("guard_violations") or 0 for r in ran))
     crashed = sum(1 for r in rows if r.get("status") in ("failed", "crashed"))
+    unsafe = sum(1 for r in ran if _below_floor(r)
+                 or (r.get("success") is not True and not _ended_safe(r)))
     out = {
         "success_default": {
             "target": f">= {SUCCESS_TARGET:.0%}", "value": k / n if n else None,
@@ -139,6 +151,10 @@ def targets(rows: list[dict], info: dict | None) -> dict:
                              "pass": violations == 0 if ran else None},
         "no_crash": {"target": "no episode fails or crashes", "value": crashed,
                      "pass": crashed == 0},
+        "ends_safe": {"target": "every failed handover ends safe (beyond d_g, not in "
+                                "TRANSFER), and no robot falls below the floor",
+                      "value": unsafe, "episodes_completed": len(ran),
+                      "pass": unsafe == 0 if ran else None},
     }
     inv = [i for i in info.get("invocations", []) if i.get("episodes_run", 0) > 0]
     if inv:
@@ -379,7 +395,7 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
     parts.append("<h2>Arms</h2>")
     keys = ["episodes", "completed", "failed", "crashed", "successes", "success_rate",
             "success_ci95", "guard_violation_samples", "episodes_with_guard_violation",
-            "failed_handovers_not_ended_safe"]
+            "failed_handovers_not_ended_safe", "episodes_below_floor"]
     parts.append(_table(["arm"] + keys, [[html.escape(a)] + [_fmt(s[k]) for k in keys]
                                          for a, s in summary.items()]))
     parts.append(_table(["arm", "metric", "median", "p95", "min", "max", "n"], [

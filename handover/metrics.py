@@ -107,6 +107,7 @@ def compute_metrics(log: dict, ctx: RunContext, *, wall_time: float | None = Non
     tmap = human_arm.torque_map(arm, p.object_mass, resolution=0.01)
     best = float(np.min(tmap.total[tmap.reachable]))
     x_r_t, x_r_e = log["x_r_true"], log["x_r_est"]
+    tilt, rate = ocp_terms.tilt_and_rate(x_r_t)
     # The person's estimate counts from the filter's first measurement on.
     seen = (log["human_filter_status"][:, 0] > 0.5 if "human_filter_status" in log
             else np.ones(len(t), dtype=bool))
@@ -124,6 +125,11 @@ def compute_metrics(log: dict, ctx: RunContext, *, wall_time: float | None = Non
         "rotor_rate_worst_excess_N_per_s": rate_worst,
         "plant_clamp_count": int(np.nanmax(log["saturation"][:, :2].sum(axis=1)))
         if "saturation" in log and len(t) else 0,
+        # The flight envelope (`ocp_terms.flight_envelope`) and the floor
+        # (z = 0 in W): a robot that throws itself over is not a safe one.
+        "max_tilt_deg": float(np.degrees(tilt.max())) if len(t) else None,
+        "max_body_rate_rad_s": float(rate.max()) if len(t) else None,
+        "min_height_m": float(np.min(x_r_t[:, P_WB][:, 2])) if len(t) else None,
         "fov_fraction": float(np.mean(log["in_fov"])) if len(t) else None,
         "mean_c_beta": float(np.mean(log["c_beta"])) if len(t) else None,
         "tau_h_at_transfer_Nm": log["tau_h"][i_grasp].tolist() if i_grasp is not None

@@ -34,6 +34,7 @@ every node ((N+1) x 13, F_Ht, layout of `motion_plan.YM_*`), the phase
          d_hr,k² ≥ (d_g + m_g)²,     k = 1..N        (addition: domain of (11))
          d_ho,k² ≥ (d_ref + m_ref)², k = 1..N, when the phase weighs y_ho
                                                       (addition: domain of (18))
+         tilt_k ≤ tilt_max, |ω_k| ≤ ω_max, k = 1..N  (addition: flight envelope)
 
 Node 0 is the measured state: its constraints cannot be changed by any
 input, so they are not imposed (imposing them would make the problem
@@ -47,7 +48,10 @@ y_v = 1 − cβ (22c). References of y_s, y_e, y_v are 0 (III-E).
 
 Additions to the paper, documented here: the barrier domain constraints
 above (the paper's cost alone cannot keep a solver's iterates inside
-d_hr > d_g), the FoV written as four linear inequalities in S_p_Ht
+d_hr > d_g), the flight envelope (`ocp_terms.flight_envelope`: tilt and
+body rates bounded, so the robot never throws itself over chasing a
+reference that a turning person swings by meters), the FoV written as four
+linear inequalities in S_p_Ht
 (`ocp_terms.fov_constraints`) and tightened by `NmpcConfig.fov_margin`, and
 off in SEARCH (`TaskWeights.fov_constraints`: the lost person's estimate is
 stale, and keeping it in view would pin the search sweep to it), and
@@ -84,9 +88,10 @@ Y_M = slice(0, 13)
 Y_S = 13
 Y_E = slice(14, 19)
 Y_V = 19
-NC = 7  # state constraints per node: FoV 4, c_ho, d_hr², d_ho²
+NC = 7 + ot.ENVELOPE_ROWS  # per node: FoV 4, c_ho, d_hr², d_ho², envelope 7
 C_FOV = slice(0, 4)
 C_HO, C_HR, C_DHO = 4, 5, 6
+C_ENV = slice(7, 7 + ot.ENVELOPE_ROWS)  # tilt, ±ω_B (`ocp_terms.flight_envelope`)
 TASKS = ("motion", "safety", "ergonomics", "visibility", "u_r")
 
 
@@ -216,6 +221,9 @@ class NmpcConfig:
             they may have started walking at the robot since.
         handover_margin: m_ref, the hard constraint d_ho ≥ d_ref + m_ref when
             y_ho is weighed [m].
+        tilt_max_deg, body_rate_max: the flight envelope (not in the paper):
+            the body's z axis within tilt_max_deg [deg] of the vertical and
+            every body rate within ±body_rate_max [rad/s] at nodes 1..N.
         fov_margin: the OCP's FoV half-angles are α/2 − fov_margin [rad]: a
             tightening (an addition to (23h)-(23i)) that absorbs the RTI's
             linearization error and the motion between nodes, so the true
@@ -256,6 +264,8 @@ class NmpcConfig:
     unseen_max_inflation: float = 0.6
     handover_margin: float = 0.02
     fov_margin: float = 0.03
+    tilt_max_deg: float = 35.0
+    body_rate_max: float = 3.0
     phase_weights: dict[str, TaskWeights] = dataclasses.field(
         default_factory=default_phase_weights)
     body: human_arm.HumanBodyConfig = dataclasses.field(
@@ -289,6 +299,10 @@ class NmpcConfig:
                 "in (0, 0.1)")
         require(np.isfinite(self.fov_margin) and 0 <= self.fov_margin < 0.3,
                 "fov_margin", self.fov_margin, "in [0, 0.3) rad")
+        require(np.isfinite(self.tilt_max_deg) and 5.0 <= self.tilt_max_deg <= 90.0,
+                "tilt_max_deg", self.tilt_max_deg, "in [5, 90] deg")
+        require(np.isfinite(self.body_rate_max) and self.body_rate_max > 0,
+                "body_rate_max", self.body_rate_max, "> 0 rad/s")
         for name in ("unseen_accel", "unseen_speed"):
             v = getattr(self, name)
             require(np.isfinite(v) and v > 0, name, v, "a finite value > 0")
@@ -587,13 +601,15 @@ class OcpEvaluator:
         uses_ho = self.weights(phase).ergonomics[3] > 0.0
         lb[C_DHO] = (cfg.ergonomics.d_ref + cfg.handover_margin) ** 2 if uses_ho \
             else -np.inf
+        lb[C_ENV] = [np.cos(np.radians(cfg.tilt_max_deg))] + [-cfg.body_rate_max] * 6
         return lb
 
     def state_constraints(self, X: np.ndarray, frame, jacobian=True):
-        """c(x) (K, 7) ≥ lb at every node, and ∂c/∂x (K, 7, nx).
+        """c(x) (K, NC) ≥ lb at every node, and ∂c/∂x (K, NC, nx).
 
         Rows: FoV (23h)-(23i) in product form (4), c_ho (23g), d_hr² (domain
-        of (11)), d_ho² (domain of (18)). All smooth everywhere.
+        of (11)), d_ho² (domain of (18)), the flight envelope (7). All smooth
+        everywhere.
         """
         K = X.shape[0]
         c = np.empty((K, NC))
@@ -608,7 +624,10 @@ class OcpEvaluator:
         c[:, C_HR] = d2
         d, dd = human_arm.handover_distance(p_HsO)
         c[:, C_DHO] = d * d
+        e, J_e = ot.flight_envelope(X)
+        c[:, C_ENV] = e
         if jacobian:
+            J[:, C_ENV] = J_e
             J[:, C_FOV] = G @ J_S
             J[:, C_HO] = np.einsum("ki,kij->kj", dv, J_O)
             J[:, C_HR] = J_d2
@@ -625,6 +644,8 @@ class OcpEvaluator:
         viol = np.maximum(lb - c, 0.0)
         return {"fov": float(viol[:, C_FOV].max()), "c_ho": float(viol[:, C_HO].max()),
                 "guard": float(viol[:, C_HR].max()), "d_ho": float(viol[:, C_DHO].max()),
+                "tilt": float(viol[:, C_ENV.start].max()),
+                "body_rate": float(viol[:, C_ENV.start + 1:C_ENV.stop].max()),
                 "gamma": float(max(np.max(prm.gamma_min - G), np.max(G - prm.gamma_max),
                                    0.0)),
                 "gamma_dot": float(max(np.max(prm.gamma_dot_min - U),

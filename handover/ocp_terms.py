@@ -331,6 +331,48 @@ def fov_constraints(p_SHt: np.ndarray, alpha_h: float, alpha_v: float) -> tuple[
     return _mv(G, np.asarray(p_SHt, dtype=float)), G
 
 
+ENVELOPE_ROWS = 7  # tilt, then ±ω_B (3 + 3)
+
+
+def flight_envelope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The flight envelope's state functions (not in the paper), c ≥ lb:
+
+        c_0 = z_W · z_B = 1 − 2 (q_x² + q_y²)  ≥ cos(tilt_max),
+        c_1..3 = W_BB,  c_4..6 = −W_BB       ≥ −ω_max,
+
+    the tilt of the body's z axis from the vertical, and the body rates. Near
+    a person the robot must not throw itself over: without them, a person
+    turning at 1.5 rad/s 4.8 m away swings the trunk-frame reference by
+    meters in a second, and the OCP chased it at 60° of tilt and 13 rad/s.
+    Smooth everywhere (c_0 is exact for a unit quaternion, which RK4 keeps).
+
+    Args:
+        x: states (..., nx) in the layout of `StateLayout` (only q and ω read).
+
+    Returns:
+        c (..., 7), dc/dx (..., 7, nx).
+    """
+    x = np.asarray(x, dtype=float)
+    q = x[..., StateLayout.Q_WB]
+    w = x[..., StateLayout.W_BB]
+    c = np.concatenate([(1.0 - 2.0 * (q[..., 1:2] ** 2 + q[..., 2:3] ** 2)), w, -w],
+                       axis=-1)
+    J = np.zeros(x.shape[:-1] + (ENVELOPE_ROWS, x.shape[-1]))
+    J[..., 0, 4] = -4.0 * q[..., 1]
+    J[..., 0, 5] = -4.0 * q[..., 2]
+    i = np.arange(3)
+    J[..., 1 + i, 10 + i] = 1.0
+    J[..., 4 + i, 10 + i] = -1.0
+    return c, J
+
+
+def tilt_and_rate(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The tilt [rad] and the largest body rate |ω_i| [rad/s] of
+    `flight_envelope`, for logs and metrics."""
+    c, _ = flight_envelope(x)
+    return np.arccos(np.clip(c[..., 0], -1.0, 1.0)), np.max(np.abs(c[..., 1:4]), axis=-1)
+
+
 # --------------------------------------------------------------------------
 # Ergonomics: the object in the shoulder frame, (15)-(18).
 # --------------------------------------------------------------------------

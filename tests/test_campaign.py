@@ -279,8 +279,9 @@ class TestWilson(unittest.TestCase):
 
 
 def _row(seed, variant="baseline", status="ok", success=True, d=1.0, g=0.45, viol=0,
-         phase="RETREAT", family="default"):
+         phase="RETREAT", family="default", z_min=1.0):
     return {"family": family, "variant": variant, "seed": seed, "status": status,
+            "min_height_m": z_min if status == "ok" else None,
             "error": "" if status == "ok" else "boom", "success": success if status == "ok"
             else None, "min_planar_distance_m": d if status == "ok" else None,
             "guard_distance_m": g if status == "ok" else None,
@@ -298,6 +299,10 @@ class TestReport(unittest.TestCase):
         rows += [_row(18, success=False, d=0.40, viol=3, phase="TRANSFER"),
                  _row(19, status="crashed")]
         rows += [_row(s, variant="no_prediction", d=0.8) for s in range(20)]
+        # A robot that fell 40 m below the floor, 8 m from the person, in SEARCH:
+        # by distance and phase a safe end, but not a safe robot.
+        rows += [_row(3, family="solver_failures", success=False, d=8.0, phase="SEARCH",
+                      z_min=-40.0)]
         info = {"invocations": [{"episodes_run": 40, "wall_s": 100.0, "workers": 2,
                                  "cpu_count": 2, "episode_cpu_s": 190.0,
                                  "worker_pids": [11, 12]}]}
@@ -310,7 +315,13 @@ class TestReport(unittest.TestCase):
                                        campaign_report.wilson_interval(18, 20))
             self.assertEqual(arm["guard_violation_samples"], 3)
             self.assertEqual(arm["failed_handovers_not_ended_safe"], 1)
+            self.assertEqual(arm["episodes_below_floor"], 0)
+            fell = dut["arms"]["solver_failures/baseline"]
+            self.assertEqual((fell["failed_handovers_not_ended_safe"],
+                              fell["episodes_below_floor"]), (1, 1))
             t = dut["targets"]
+            self.assertEqual(t["ends_safe"]["value"], 2)  # seed 18 close, seed 3 fell
+            self.assertFalse(t["ends_safe"]["pass"])
             self.assertFalse(t["success_default"]["pass"])  # 18/20 = 90 % < 95 %
             self.assertFalse(t["guard_violations"]["pass"])
             self.assertTrue(t["uses_cores"]["pass"])  # 1.9 CPU-s/s on 2 cores

@@ -11,7 +11,7 @@ from handover.metrics import (RunContext, attitude_error, bound_violations,
                               compute_metrics, derived_series)
 from handover.recorder import Recorder
 from handover.robots import load_robot
-from handover.rotations import quat_from_yaw
+from handover.rotations import quat_from_yaw, quat_multiply
 
 
 class TestRecorder(unittest.TestCase):
@@ -94,6 +94,21 @@ class TestMetrics(unittest.TestCase):
         self.assertAlmostEqual(m["real_time_factor"], 0.5, places=12)
         self.assertEqual(m["fov_fraction"], 1.0)
         self.assertEqual(m["rotor_force_violations"], 0)
+        # Level hover at 1.4 m: no tilt, no body rate.
+        self.assertAlmostEqual(m["max_tilt_deg"], 0.0, places=5)
+        self.assertEqual(m["max_body_rate_rad_s"], 0.0)
+        self.assertAlmostEqual(m["min_height_m"], 1.4, places=12)
+        # Tilted 20° about x_W at one sample, rolling at 2 rad/s, 0.3 m deep.
+        raw = self.synthetic_log()
+        q = raw["x_r_true"][50, 3:7]
+        raw["x_r_true"][50, 3:7] = quat_multiply(
+            [np.cos(np.radians(10.0)), np.sin(np.radians(10.0)), 0.0, 0.0], q)
+        raw["x_r_true"][50, 10] = 2.0
+        raw["x_r_true"][60, 2] = -0.3
+        m = compute_metrics(derived_series(raw, self.ctx), self.ctx, wall_time=4.0)
+        self.assertAlmostEqual(m["max_tilt_deg"], 20.0, places=6)
+        self.assertEqual(m["max_body_rate_rad_s"], 2.0)
+        self.assertAlmostEqual(m["min_height_m"], -0.3, places=12)
 
     def test_bound_violations_and_attitude_error(self):
         v = np.array([[0.0, 1.0], [2.5, 0.0], [0.0, -1.2]])

@@ -58,7 +58,8 @@ class TestConfig(unittest.TestCase):
     def test_bad_values_name_the_field(self):
         for field, value in [("horizon_steps", 1), ("solver", "snopt"),
                              ("qp_solver", "gurobi"), ("control_period", 0.2),
-                             ("guard_distance", -1.0)]:
+                             ("guard_distance", -1.0), ("tilt_max_deg", 120.0),
+                             ("body_rate_max", 0.0)]:
             with self.assertRaises(ConfigError) as cm:
                 dataclasses.replace(nm.NmpcConfig(), **{field: value}).validate()
             self.assertIn(field, str(cm.exception))
@@ -411,6 +412,32 @@ class TestClosedLoop(unittest.TestCase):
         self.assertGreater(np.sqrt(c[:, nm.C_DHO].min()), d_ref)  # domain of (18)
         self.assertGreater(np.sqrt(c[:, nm.C_HR].min()), loop.cfg.guard_distance)
         loop.check_bounds(self, log)
+
+    def test_flight_envelope_bounds_tilt_and_rates(self):
+        """A reference 3 m to the side: with the envelope open the robot
+        throws itself over (≈50°, ≈9 rad/s); with the default one it stays
+        within 35° and about 3 rad/s (the bounds hold at the nodes; the true
+        motion between them may exceed them slightly), and still arrives."""
+        params = load_robot("quadrotor").params()
+        x0 = initial_state(params, TARGET)
+        goal = TARGET + np.array([0.0, 3.0, 0.0])
+        peaks = {}
+        for open_envelope in (True, False):
+            cfg = (nm.NmpcConfig(tilt_max_deg=90.0, body_rate_max=100.0) if open_envelope
+                   else nm.NmpcConfig())
+            loop = ClosedLoop(x0, np.zeros(4), hover_reference(20, goal), config=cfg)
+            log = loop.run(2.5)
+            tilt, rate = ot.tilt_and_rate(log["x_r"])
+            peaks[open_envelope] = (np.degrees(tilt.max()), rate.max())
+            p_HtB = ot.trunk_relative_pose(log["x"])[0]
+            self.assertLess(np.linalg.norm(p_HtB[-1] - goal), 0.05)
+        print(f"envelope: open {peaks[True][0]:.1f}°, {peaks[True][1]:.2f} rad/s; "
+              f"default {peaks[False][0]:.1f}°, {peaks[False][1]:.2f} rad/s")
+        cfg = nm.NmpcConfig()
+        self.assertGreater(peaks[True][0], cfg.tilt_max_deg + 5.0)
+        self.assertGreater(peaks[True][1], 2 * cfg.body_rate_max)
+        self.assertLess(peaks[False][0], cfg.tilt_max_deg + 1.0)
+        self.assertLess(peaks[False][1], 1.1 * cfg.body_rate_max)
 
     def test_search_sweep_is_free_of_the_fov_constraints(self):
         """SEARCH asks for a 1 rad/s yaw turn for 1.5 s: free of (23h)-(23i),

@@ -208,6 +208,29 @@ class TestSafetyAndVisibility(unittest.TestCase):
                     x, p_BO, p_HtHs, R_HtHs)[0], x), atol=1e-7)
 
 
+    def test_flight_envelope(self):
+        """c_0 is z_W · z_B of the rotation matrix (an independent formula);
+        the rates are ±W_BB; the Jacobian is the finite differences'."""
+        L = ot.StateLayout(N_ROTORS)
+        c, J = ot.flight_envelope(self.x)
+        self.assertEqual(c.shape, (len(self.x), ot.ENVELOPE_ROWS))
+        for i in range(6):
+            x = self.x[i]
+            R = rot.quat_to_rotation(x[L.Q_WB])
+            self.assertAlmostEqual(c[i, 0], R[2, 2], places=12)
+            np.testing.assert_allclose(c[i, 1:4], x[L.W_BB])
+            np.testing.assert_allclose(c[i, 4:7], -x[L.W_BB])
+            np.testing.assert_allclose(
+                J[i], fd_jacobian(lambda x: ot.flight_envelope(x)[0], x), atol=1e-7)
+        # A 30° roll (about x_W) with body rates (1, -2.5, 0.5): tilt 30°, rate 2.5.
+        x = self.x[0].copy()
+        x[L.Q_WB] = [np.cos(np.radians(15.0)), np.sin(np.radians(15.0)), 0.0, 0.0]
+        x[L.W_BB] = [1.0, -2.5, 0.5]
+        tilt, rate = ot.tilt_and_rate(x)
+        self.assertAlmostEqual(np.degrees(tilt), 30.0, places=9)
+        self.assertAlmostEqual(rate, 2.5)
+
+
 class TestModel(unittest.TestCase):
     def setUp(self):
         self.rng = np.random.default_rng(3)
