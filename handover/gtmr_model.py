@@ -356,6 +356,50 @@ def hover_gamma(params: GtmrParams) -> np.ndarray:
     return gamma
 
 
+def leveling_gamma(x: np.ndarray, params: GtmrParams, *, natural_frequency: float = 6.0,
+                   damping: float = 0.8, climb_damping: float = 2.0) -> np.ndarray:
+    """γ that levels the robot, keeping its heading, and stops its rotation,
+    with the weights compensated: the NMPC's fallback when it cannot plan
+    (not in the paper; open-loop hover thrust lets a tilted, turning robot
+    fall over).
+
+    The torque is a PD on the geometric attitude error to the level
+    attitude of the same yaw, e_R = ½ vee(R_dᵀ R − Rᵀ R_d) (Lee, Leok and
+    McClamroch, CDC 2010), through (3c):
+        τ = J (−ω_n² e_R − 2 ζ ω_n ω) + ω × J ω − τ_object,
+    and the force in B is the weight with a vertical damping,
+    (m + m_o) (g − k_v v_z) R_WBᵀ z_W, its z_B part divided by cos(tilt) (at
+    most 2x) so that a quadrotor, which has only that part, keeps its height
+    while it levels. γ is the minimum-norm
+    least-squares solution of [G_f; G_τ] γ = [f; τ], clipped to its bounds.
+
+    Args:
+        x: the robot's state (1), (13 + n,).
+        params: the robot (its object's weight included, as carried).
+        natural_frequency, damping: ω_n [rad/s] and ζ of the attitude loop.
+        climb_damping: k_v [1/s].
+    """
+    x = np.asarray(x, dtype=float)
+    q, w = x[Q_WB], x[W_BB]
+    R = quat_to_rotation(q)
+    yaw = np.arctan2(R[1, 0], R[0, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    R_d = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    E = R_d.T @ R - R.T @ R_d
+    e_R = 0.5 * np.array([E[2, 1], E[0, 2], E[1, 0]])
+    J = params.inertia
+    _, tau_obj_B = _object_wrench(R, params, None, None)
+    tau = (J @ (-natural_frequency ** 2 * e_R - 2 * damping * natural_frequency * w)
+           + cross(w, J @ w) - tau_obj_B)
+    g = params.gravity
+    # Weight, and a vertical damping a_z = −k_v v_z so that a fall is braked.
+    a_z = g - climb_damping * x[V_WB][2]
+    f_B = (params.mass + params.object_mass) * a_z * (R.T @ Z_W)
+    f_B[2] /= max(R[2, 2], 0.5) ** 2  # z_B part: m g cos θ -> m g / cos θ
+    gamma, *_ = np.linalg.lstsq(params.allocation, np.concatenate([f_B, tau]), rcond=None)
+    return np.clip(gamma, params.gamma_min, params.gamma_max)
+
+
 def hover_state(params: GtmrParams, p_WB=(0.0, 0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
     """The state (1) of a level hover at p_WB with heading `yaw` [rad] and γ = hover_gamma."""
     x = np.zeros(state_size(params.n))

@@ -76,7 +76,7 @@ from handover import human_arm
 from handover import ocp_terms as ot
 from handover.config import require
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
-from handover.gtmr_model import GtmrParams, hover_gamma
+from handover.gtmr_model import GtmrParams, hover_gamma, leveling_gamma
 from handover.human_filter import HumanFilterStatus
 from handover.motion_plan import YM_Q, YM_SIZE
 from handover.phases import Phase
@@ -235,9 +235,11 @@ class NmpcConfig:
             preconditioned; converges) or "multiple_shooting" (`IpoptOcpSolver`).
         ipopt_tol, ipopt_max_iter, ipopt_max_cpu_time [s]: IPOPT's options.
         max_failures: consecutive failed solves after which the system commands
-            a safe hover.
-        hover_gain: the safe hover's γ̇ = gain (γ_hover − γ), clipped to the
-            γ̇ bounds [1/s].
+            a safe hover: γ̇ = hover_gain (γ_level − γ), clipped to the γ̇
+            bounds, with γ_level of `gtmr_model.leveling_gamma` (levels the
+            robot, stops its rotation and its fall; not in the paper).
+        hover_gain: that gain [1/s]; 40 (25 ms) leaves the attitude loop's
+            phase margin to the rotor lag.
         cold_start: how the `Nmpc` system makes its first plan (and a new one
             after a safe hover): "rti" (`cold_start_iterations` RTI steps from
             the hover guess) or "ipopt" (a full IPOPT solve; seconds of wall time).
@@ -277,7 +279,7 @@ class NmpcConfig:
     ipopt_max_iter: int = 300
     ipopt_max_cpu_time: float = 30.0
     max_failures: int = 5
-    hover_gain: float = 5.0
+    hover_gain: float = 40.0
     cold_start: str = "rti"
     cold_start_iterations: int = 5
     inject_failures: FaultBursts = dataclasses.field(default_factory=FaultBursts)
@@ -1554,8 +1556,15 @@ class Nmpc(LeafSystem):
         else:
             failures += 1
             if failures >= cfg.max_failures or initialized < 0.5:
-                gamma = x_r[ev.layout.gamma] if np.all(np.isfinite(x_r)) else ev.gamma_hover
-                u_r = np.clip(cfg.hover_gain * (ev.gamma_hover - gamma),
+                if np.all(np.isfinite(x_r)):
+                    # Level the robot and stop its rotation (a PD through the
+                    # rotors), not open-loop hover thrust, which let a robot
+                    # tilted and turning when planning failed fall over.
+                    gamma = x_r[ev.layout.gamma]
+                    target = leveling_gamma(x_r, ev.params)
+                else:
+                    gamma = target = ev.gamma_hover
+                u_r = np.clip(cfg.hover_gain * (target - gamma),
                               ev.params.gamma_dot_min, ev.params.gamma_dot_max)
                 # Once per hover: when it begins, or when a cold start fails.
                 if failures == cfg.max_failures or (initialized < 0.5 and failures == 1):

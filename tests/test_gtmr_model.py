@@ -3,7 +3,7 @@ import unittest
 import numpy as np
 
 from handover import gtmr_model as gm
-from handover.rotations import quat_normalize, quat_to_rotation, skew
+from handover.rotations import quat_multiply, quat_normalize, quat_to_rotation, skew
 
 ARM = 0.25  # m
 C = 0.016  # m, drag-to-thrust ratio
@@ -102,6 +102,29 @@ class TestDynamics(unittest.TestCase):
                 np.testing.assert_allclose(x[gm.gamma_slice(dut_params.n)], gamma)
                 xdot = gm.gtmr_dynamics(x, np.zeros(dut_params.n), dut_params)
                 np.testing.assert_allclose(xdot, 0.0, atol=1e-9)
+
+    def test_leveling_gamma(self):
+        """At a level hover it is hover_gamma; rolled, pitched or turning, the
+        angular acceleration it gives in (3c) opposes the tilt and the rate,
+        and the heading is left alone."""
+        for dut_params in (_x_quadrotor(), _tilted_hexarotor()):
+            x = gm.hover_state(dut_params, p_WB=[0.0, 0.0, 1.5], yaw=0.7)
+            np.testing.assert_allclose(gm.leveling_gamma(x, dut_params),
+                                       gm.hover_gamma(dut_params), atol=1e-9)
+            for axis in range(2):  # 10° about x_B, then y_B
+                y = x.copy()
+                dq = np.zeros(4)
+                dq[0], dq[1 + axis] = np.cos(np.radians(5.0)), np.sin(np.radians(5.0))
+                y[gm.Q_WB] = quat_normalize(quat_multiply(x[gm.Q_WB], dq))
+                y[gm.gamma_slice(dut_params.n)] = gm.leveling_gamma(y, dut_params)
+                w_dot = gm.gtmr_dynamics(y, np.zeros(dut_params.n), dut_params)[gm.W_BB]
+                self.assertLess(w_dot[axis], 0.0)
+                self.assertLess(abs(w_dot[2]), 1e-6 + 0.01 * abs(w_dot[axis]))
+            z = x.copy()  # level, rolling at 2 rad/s: braked
+            z[gm.W_BB] = [2.0, 0.0, 0.0]
+            z[gm.gamma_slice(dut_params.n)] = gm.leveling_gamma(z, dut_params)
+            self.assertLess(gm.gtmr_dynamics(z, np.zeros(dut_params.n),
+                                             dut_params)[gm.W_BB][0], 0.0)
 
     def test_hover_gamma_quadrotor_by_hand(self):
         params = _x_quadrotor(object_mass=0.25, p_BO=(0.35, 0.0, -0.06))

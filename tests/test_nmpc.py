@@ -17,7 +17,7 @@ from handover.human_walker import HumanWalker
 from handover.motion_plan import motion_reference
 from handover.phases import Phase
 from handover.robots import load_robot
-from handover.rotations import quat_to_rotation, yaw_of_rotation
+from handover.rotations import quat_multiply, quat_to_rotation, yaw_of_rotation
 
 ALPHA_H = np.radians(80.0)
 ALPHA_V = np.radians(60.0)
@@ -565,6 +565,53 @@ class TestFallbacks(unittest.TestCase):
         sim.AdvanceTo(0.12)
         stats = dut.GetOutputPort("solve_stats").Eval(ctx)
         self.assertEqual(stats[col("status")], nm.STATUS_SOLVED)
+
+    def test_safe_hover_levels_a_tumbling_robot(self):
+        """No solve possible (the person's estimate is NaN) while the robot is
+        rolled 40° and turning at (4, −1, 0.5) rad/s: the fallback levels it
+        and stops it in 2 s, losing under 1 m of height; hover thrust held
+        open loop from the same state turns it past 60° within 1 s."""
+        params = load_robot("quadrotor").params()
+        x0 = initial_state(params, TARGET)
+        x_r0 = x0[:-4].copy()
+        x_r0[3:7] = quat_multiply([np.cos(np.radians(20.0)), np.sin(np.radians(20.0)),
+                                   0.0, 0.0], x_r0[3:7])
+        x_r0[10:13] = [4.0, -1.0, 0.5]
+        bad = x0[-4:].copy()
+        bad[0] = np.nan
+        finals = {}
+        for fallback in (True, False):
+            b = DiagramBuilder()
+            plant = b.AddSystem(GtmrPlant(params))
+            if fallback:
+                dut = b.AddSystem(nm.Nmpc(params, nm.NmpcConfig(), alpha_h=ALPHA_H,
+                                          alpha_v=ALPHA_V, side="right"))
+                for name, v in [("x_h", bad), ("u_h", np.zeros(4)),
+                                ("reference", hover_reference(20).reshape(-1)),
+                                ("phase", [float(Phase.APPROACH)])]:
+                    b.Connect(b.AddSystem(ConstantVectorSource(np.asarray(v, float)))
+                              .get_output_port(), dut.GetInputPort(name))
+                b.Connect(plant.GetOutputPort("state"), dut.GetInputPort("x_r"))
+                b.Connect(dut.GetOutputPort("u_r"), plant.GetInputPort("u_r"))
+            else:
+                b.Connect(b.AddSystem(ConstantVectorSource(np.zeros(4))).get_output_port(),
+                          plant.GetInputPort("u_r"))
+            sink = b.AddSystem(VectorLogSink(plant.GetOutputPort("state").size(),
+                                             publish_period=0.01))
+            b.Connect(plant.GetOutputPort("state"), sink.get_input_port())
+            sim = Simulator(b.Build())
+            plant.GetMyMutableContextFromRoot(sim.get_mutable_context()).SetContinuousState(
+                x_r0)
+            sim.AdvanceTo(2.0 if fallback else 1.0)
+            x = sink.FindLog(sim.get_context()).data().T
+            self.assertTrue(np.all(np.isfinite(x)))
+            tilt, rate = ot.tilt_and_rate(x)
+            finals[fallback] = (np.degrees(tilt), rate, x[:, 2] - x_r0[2])
+        tilt, rate, dz = finals[True]
+        self.assertLess(tilt[-1], 3.0)
+        self.assertLess(rate[-1], 0.2)
+        self.assertGreater(dz.min(), -1.0)
+        self.assertGreater(finals[False][0].max(), 60.0)
 
     def test_diverged_guess_fails_the_step_not_the_run(self):
         """A linearization point far off the dynamics overflows; the RTI step
