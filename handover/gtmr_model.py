@@ -367,11 +367,13 @@ def leveling_gamma(x: np.ndarray, params: GtmrParams, *, natural_frequency: floa
     attitude of the same yaw, e_R = ½ vee(R_dᵀ R − Rᵀ R_d) (Lee, Leok and
     McClamroch, CDC 2010), through (3c):
         τ = J (−ω_n² e_R − 2 ζ ω_n ω) + ω × J ω − τ_object,
+    its yaw part scaled down to what the rotors' bounds leave,
     and the force in B is the weight with a vertical damping,
     (m + m_o) (g − k_v v_z) R_WBᵀ z_W, its z_B part divided by cos(tilt) (at
     most 2x) so that a quadrotor, which has only that part, keeps its height
-    while it levels. γ is the minimum-norm
-    least-squares solution of [G_f; G_τ] γ = [f; τ], clipped to its bounds.
+    while it levels. γ is the minimum-norm least-squares solution of
+    [G_f; G_τ] γ = [f; τ] without the yaw torque, clipped to its bounds, plus
+    as much of the yaw torque's solution as the bounds leave room for.
 
     Args:
         x: the robot's state (1), (13 + n,).
@@ -396,8 +398,18 @@ def leveling_gamma(x: np.ndarray, params: GtmrParams, *, natural_frequency: floa
     a_z = g - climb_damping * x[V_WB][2]
     f_B = (params.mass + params.object_mass) * a_z * (R.T @ Z_W)
     f_B[2] /= max(R[2, 2], 0.5) ** 2  # z_B part: m g cos θ -> m g / cos θ
-    gamma, *_ = np.linalg.lstsq(params.allocation, np.concatenate([f_B, tau]), rcond=None)
-    return np.clip(gamma, params.gamma_min, params.gamma_max)
+    # Yaw comes last: a multi-rotor's yaw authority is weak (drag torques),
+    # and the tool's weight, tilted, has a moment about z_B that would take
+    # every rotor to a bound and leave none for roll and pitch.
+    A = params.allocation
+    gamma, *_ = np.linalg.lstsq(A, np.concatenate([f_B, tau[:2], [0.0]]), rcond=None)
+    d_yaw, *_ = np.linalg.lstsq(A, np.array([0.0] * 5 + [tau[2]]), rcond=None)
+    gamma = np.clip(gamma, params.gamma_min, params.gamma_max)
+    room = np.where(d_yaw > 0, params.gamma_max - gamma, params.gamma_min - gamma)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        limits = np.where(np.abs(d_yaw) > 1e-12, room / d_yaw, np.inf)
+    scale = float(np.clip(np.min(limits), 0.0, 1.0))
+    return np.clip(gamma + scale * d_yaw, params.gamma_min, params.gamma_max)
 
 
 def hover_state(params: GtmrParams, p_WB=(0.0, 0.0, 0.0), yaw: float = 0.0) -> np.ndarray:

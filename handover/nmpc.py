@@ -655,9 +655,31 @@ class OcpEvaluator:
 
     def hover_guess(self, x0: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray,
                                                                    np.ndarray]:
-        """An initial guess: γ̇ driving γ toward hover (within bounds), simulated."""
+        """An initial guess: γ held (γ̇ = 0), simulated."""
         U = np.zeros((self.N, self.nu))
         X = self.simulate(x0, U, u_h)
+        return X, U
+
+    def leveling_guess(self, x0: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray,
+                                                                      np.ndarray]:
+        """An initial guess: the safe hover's closed loop, simulated (γ̇ =
+        hover_gain (γ_level − γ) within its bounds, `gtmr_model.leveling_gamma`).
+        From a level hover it is `hover_guess`; from a tilted, turning robot it
+        stays near a hover, where holding γ diverges within the horizon and
+        the first QPs, linearized there, are relaxed far off (a campaign
+        episode then flew into the floor and to 0.30 m of the person)."""
+        lay, prm = self.layout, self.params
+        X = np.empty((self.N + 1, self.nx))
+        U = np.empty((self.N, self.nu))
+        X[0] = x0
+        # The gain over a step h held constant: γ closes 1 − exp(−k h) of its
+        # error, as the continuous loop would (k h = 2 would overshoot).
+        gain = -np.expm1(-self.config.hover_gain * self.h) / self.h
+        for k in range(self.N):
+            x_r = X[k, lay.x_r]
+            U[k] = np.clip(gain * (leveling_gamma(x_r, prm) - x_r[lay.gamma]),
+                           prm.gamma_dot_min, prm.gamma_dot_max)
+            X[k + 1] = ot.rk4_step(X[k], U[k], u_h, self.h, prm, True, False)
         return X, U
 
 
@@ -1472,7 +1494,7 @@ class Nmpc(LeafSystem):
         return self._ipopt
 
     def _cold_start(self, p: OcpParameters) -> SolveResult:
-        X, U = self.ev.hover_guess(p.x0, p.u_h)
+        X, U = self.ev.leveling_guess(p.x0, p.u_h)
         if self.config.cold_start == "ipopt":
             return self._solver("ipopt").solve(p, X, U)
         t0 = time.perf_counter()

@@ -120,6 +120,19 @@ class TestDynamics(unittest.TestCase):
                 w_dot = gm.gtmr_dynamics(y, np.zeros(dut_params.n), dut_params)[gm.W_BB]
                 self.assertLess(w_dot[axis], 0.0)
                 self.assertLess(abs(w_dot[2]), 1e-6 + 0.01 * abs(w_dot[axis]))
+            # Rolled 40° with the tool: its weight's moment about z_B must not
+            # take every rotor to a bound (yaw comes last), and the roll is
+            # still corrected.
+            y = x.copy()
+            y[gm.Q_WB] = quat_normalize(quat_multiply(
+                x[gm.Q_WB], [np.cos(np.radians(20.0)), np.sin(np.radians(20.0)), 0, 0]))
+            gamma = gm.leveling_gamma(y, dut_params)
+            at_bound = ((gamma <= dut_params.gamma_min + 1e-9)
+                        | (gamma >= dut_params.gamma_max - 1e-9))
+            self.assertFalse(np.all(at_bound), gamma)
+            y[gm.gamma_slice(dut_params.n)] = gamma
+            self.assertLess(gm.gtmr_dynamics(y, np.zeros(dut_params.n),
+                                             dut_params)[gm.W_BB][0], 0.0)
             z = x.copy()  # level, rolling at 2 rad/s: braked
             z[gm.W_BB] = [2.0, 0.0, 0.0]
             z[gm.gamma_slice(dut_params.n)] = gm.leveling_gamma(z, dut_params)

@@ -569,8 +569,8 @@ class TestFallbacks(unittest.TestCase):
     def test_safe_hover_levels_a_tumbling_robot(self):
         """No solve possible (the person's estimate is NaN) while the robot is
         rolled 40° and turning at (4, −1, 0.5) rad/s: the fallback levels it
-        and stops it in 2 s, losing under 1 m of height; hover thrust held
-        open loop from the same state turns it past 60° within 1 s."""
+        and stops it within 1 s, keeping its height to 0.1 m; hover thrust
+        held open loop from the same state turns it past 60° within 1 s."""
         params = load_robot("quadrotor").params()
         x0 = initial_state(params, TARGET)
         x_r0 = x0[:-4].copy()
@@ -602,16 +602,35 @@ class TestFallbacks(unittest.TestCase):
             sim = Simulator(b.Build())
             plant.GetMyMutableContextFromRoot(sim.get_mutable_context()).SetContinuousState(
                 x_r0)
-            sim.AdvanceTo(2.0 if fallback else 1.0)
+            sim.AdvanceTo(1.0)
             x = sink.FindLog(sim.get_context()).data().T
             self.assertTrue(np.all(np.isfinite(x)))
             tilt, rate = ot.tilt_and_rate(x)
             finals[fallback] = (np.degrees(tilt), rate, x[:, 2] - x_r0[2])
         tilt, rate, dz = finals[True]
-        self.assertLess(tilt[-1], 3.0)
-        self.assertLess(rate[-1], 0.2)
-        self.assertGreater(dz.min(), -1.0)
+        self.assertLess(tilt[-1], 2.0)
+        self.assertLess(rate[-1], 0.1)
+        self.assertGreater(dz.min(), -0.1)
         self.assertGreater(finals[False][0].max(), 60.0)
+
+    def test_cold_start_guess_levels_the_robot(self):
+        """The cold start's guess is the safe hover's closed loop: from a level
+        hover it is the held-γ guess; from a robot rolled 40° and turning at
+        4 rad/s its tilt comes down over the horizon, where holding γ rolls
+        the robot on past 90°."""
+        params = load_robot("quadrotor").params()
+        ev = nm.OcpEvaluator(params, nm.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
+        x0 = initial_state(params, TARGET)
+        for a, b in zip(ev.leveling_guess(x0, np.zeros(4)), ev.hover_guess(x0, np.zeros(4))):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+        x0[3:7] = quat_multiply([np.cos(np.radians(20.0)), np.sin(np.radians(20.0)),
+                                 0.0, 0.0], x0[3:7])
+        x0[10:13] = [4.0, -1.0, 0.5]
+        tilt_level = np.degrees(ot.tilt_and_rate(ev.leveling_guess(x0, np.zeros(4))[0])[0])
+        tilt_held = np.degrees(ot.tilt_and_rate(ev.hover_guess(x0, np.zeros(4))[0])[0])
+        self.assertLessEqual(tilt_level.max(), tilt_level[0] + 1e-9)
+        self.assertLess(tilt_level[-1], 2.0)
+        self.assertGreater(tilt_held.max(), 90.0)
 
     def test_diverged_guess_fails_the_step_not_the_run(self):
         """A linearization point far off the dynamics overflows; the RTI step
