@@ -240,6 +240,8 @@ class NmpcConfig:
             robot, stops its rotation and its fall; not in the paper).
         hover_gain: that gain [1/s]; 40 (25 ms) leaves the attitude loop's
             phase margin to the rotor lag.
+        level_natural_frequency [rad/s], level_damping, level_climb_damping
+            [1/s]: ω_n, ζ and k_v of `gtmr_model.leveling_gamma`.
         cold_start: how the `Nmpc` system makes its first plan (and a new one
             after a safe hover): "rti" (`cold_start_iterations` RTI steps from
             the hover guess) or "ipopt" (a full IPOPT solve; seconds of wall time).
@@ -280,6 +282,9 @@ class NmpcConfig:
     ipopt_max_cpu_time: float = 30.0
     max_failures: int = 5
     hover_gain: float = 40.0
+    level_natural_frequency: float = 6.0
+    level_damping: float = 0.8
+    level_climb_damping: float = 2.0
     cold_start: str = "rti"
     cold_start_iterations: int = 5
     inject_failures: FaultBursts = dataclasses.field(default_factory=FaultBursts)
@@ -312,7 +317,8 @@ class NmpcConfig:
                 "unseen_max_inflation", self.unseen_max_inflation, "a distance >= 0 m")
         for name in ("guard_distance", "epsilon_m", "safety_min_gap", "guard_margin",
                      "handover_margin", "ipopt_tol", "ipopt_max_cpu_time",
-                     "hover_gain"):
+                     "hover_gain", "level_natural_frequency", "level_damping",
+                     "level_climb_damping"):
             v = getattr(self, name)
             require(np.isfinite(v) and v > 0, name, v, "> 0")
         require(self.ipopt_formulation in ("single_shooting", "multiple_shooting"),
@@ -660,6 +666,13 @@ class OcpEvaluator:
         X = self.simulate(x0, U, u_h)
         return X, U
 
+    def level_gamma(self, x_r: np.ndarray) -> np.ndarray:
+        """`gtmr_model.leveling_gamma` with this OCP's model and gains."""
+        cfg = self.config
+        return leveling_gamma(x_r, self.params, natural_frequency=cfg.level_natural_frequency,
+                              damping=cfg.level_damping,
+                              climb_damping=cfg.level_climb_damping)
+
     def leveling_guess(self, x0: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray,
                                                                       np.ndarray]:
         """An initial guess: the safe hover's closed loop, simulated (γ̇ =
@@ -677,7 +690,7 @@ class OcpEvaluator:
         gain = -np.expm1(-self.config.hover_gain * self.h) / self.h
         for k in range(self.N):
             x_r = X[k, lay.x_r]
-            U[k] = np.clip(gain * (leveling_gamma(x_r, prm) - x_r[lay.gamma]),
+            U[k] = np.clip(gain * (self.level_gamma(x_r) - x_r[lay.gamma]),
                            prm.gamma_dot_min, prm.gamma_dot_max)
             X[k + 1] = ot.rk4_step(X[k], U[k], u_h, self.h, prm, True, False)
         return X, U
@@ -1583,7 +1596,7 @@ class Nmpc(LeafSystem):
                     # rotors), not open-loop hover thrust, which let a robot
                     # tilted and turning when planning failed fall over.
                     gamma = x_r[ev.layout.gamma]
-                    target = leveling_gamma(x_r, ev.params)
+                    target = ev.level_gamma(x_r)
                 else:
                     gamma = target = ev.gamma_hover
                 u_r = np.clip(cfg.hover_gain * (target - gamma),
