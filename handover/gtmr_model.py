@@ -27,7 +27,8 @@ import numpy as np
 
 from handover.rotations import (cross, quat_derivative, quat_left_matrix,
                                 quat_right_matrix, quat_rotate_jacobian,
-                                quat_rotate_transpose_jacobian, quat_to_rotation, skew)
+                                quat_rotate_transpose_jacobian, quat_to_rotation, skew,
+                                yaw_of_rotation, yaw_rotation)
 
 # Named slices of the state (1).
 P_WB = slice(0, 3)
@@ -384,9 +385,7 @@ def leveling_gamma(x: np.ndarray, params: GtmrParams, *, natural_frequency: floa
     x = np.asarray(x, dtype=float)
     q, w = x[Q_WB], x[W_BB]
     R = quat_to_rotation(q)
-    yaw = np.arctan2(R[1, 0], R[0, 0])
-    c, s = np.cos(yaw), np.sin(yaw)
-    R_d = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    R_d = yaw_rotation(yaw_of_rotation(R))
     E = R_d.T @ R - R.T @ R_d
     e_R = 0.5 * np.array([E[2, 1], E[0, 2], E[1, 0]])
     J = params.inertia

@@ -852,7 +852,7 @@ class RtiSolver:
             Q = 2.0 * (M.T @ M + su * su * np.eye(self.nz))
             b = 2.0 * (M.T @ c0)
 
-            # Constraints at nodes 1..N: [c (7), γ (n)] linearized.
+            # Constraints at nodes 1..N: [c (NC), γ (n)] linearized.
             c, J_c = ev.state_constraints(X_bar, frame)  # shares the outputs' geometry
             c, J_c = c[1:], J_c[1:]
             gam = ev.layout.gamma

@@ -358,11 +358,11 @@ def flight_envelope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     c = np.concatenate([(1.0 - 2.0 * (q[..., 1:2] ** 2 + q[..., 2:3] ** 2)), w, -w],
                        axis=-1)
     J = np.zeros(x.shape[:-1] + (ENVELOPE_ROWS, x.shape[-1]))
-    J[..., 0, 4] = -4.0 * q[..., 1]
-    J[..., 0, 5] = -4.0 * q[..., 2]
-    i = np.arange(3)
-    J[..., 1 + i, 10 + i] = 1.0
-    J[..., 4 + i, 10 + i] = -1.0
+    iq, iw = StateLayout.Q_WB.start, StateLayout.W_BB.start + np.arange(3)
+    J[..., 0, iq + 1] = -4.0 * q[..., 1]
+    J[..., 0, iq + 2] = -4.0 * q[..., 2]
+    J[..., 1 + np.arange(3), iw] = 1.0
+    J[..., 4 + np.arange(3), iw] = -1.0
     return c, J
 
 
