@@ -15,7 +15,8 @@ of metrics.json, status, error, the replay command) and report.html
 (campaign_report.py).
 
 - Parallel: a local process pool ('spawn' context: Drake's threads and a fork
-  do not mix) or Ray tasks (`--backend ray`, an optional dependency, imported
+  do not mix; the workers do not import the caller's main script, so a script
+  needs no `if __name__ == "__main__":` guard) or Ray tasks (`--backend ray`, an optional dependency, imported
   only then). The episode function (`run_episode`) is the same for both.
 - Resumable: an episode whose result.json exists and whose scenario.yaml loads
   as the scenario it would run again is skipped (failures too, unless `--retry_failed`).
@@ -38,17 +39,20 @@ constraint), which pydrake raises as SystemExit.
 
 import argparse
 import concurrent.futures as cf
+import contextlib
 import copy
 import dataclasses
 import json
 import logging
 import math
-import multiprocessing
+import multiprocessing.context
 import os
 import shlex
 import subprocess
+import sys
 import time
 import traceback
+import types
 from pathlib import Path
 
 import numpy as np
@@ -591,17 +595,55 @@ def _crashed(task: dict, why: str) -> dict:
 
 # --- backends -----------------------------------------------------------------
 
+@contextlib.contextmanager
+def _main_module_hidden():
+    """While a worker process starts: a stand-in `__main__` with no file and no
+    spec, so 'spawn' tells the child to import no main module.
+
+    'spawn' runs the parent's main script again in every child (as
+    `__mp_main__`, spawn.get_preparation_data), so a script that calls
+    `run_campaign` without an `if __name__ == "__main__":` guard started a
+    campaign again in each worker, which died. The workers need none of it:
+    the initializer and the episode function are this module's."""
+    main = sys.modules.get("__main__")
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        if main is None:
+            del sys.modules["__main__"]
+        else:
+            sys.modules["__main__"] = main
+
+
+class _SpawnProcessWithoutMain(multiprocessing.context.SpawnProcess):
+    """A 'spawn' process whose child does not import the parent's main script."""
+
+    def start(self):
+        with _main_module_hidden():
+            super().start()
+
+
+class _SpawnContextWithoutMain(multiprocessing.context.SpawnContext):
+    """The 'spawn' context of the campaign's pool (processes: `_SpawnProcessWithoutMain`).
+    'spawn', not 'fork': Drake's threads and a fork do not mix."""
+
+    Process = _SpawnProcessWithoutMain
+
+
+SPAWN_CONTEXT = _SpawnContextWithoutMain()
+
+
 def _pool_pass(tasks: list[dict], workers: int, on_result) -> tuple[list, list]:
     """Runs tasks in one process pool until done or until the pool breaks.
 
     Returns (suspects, unsubmitted): the tasks in flight when a worker died,
     and those not started yet.
     """
-    context = multiprocessing.get_context("spawn")
     queue = list(tasks)
     inflight = {}
     suspects = []
-    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context,
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=SPAWN_CONTEXT,
                                   initializer=_worker_init)
     try:
         while queue or inflight:
@@ -646,9 +688,7 @@ def run_local(tasks: list[dict], workers: int, on_result) -> None:
                 logger.error("episode %s/%s seed %d: its worker process died",
                              t["family"], t["variant"], t["seed"])
                 on_result(_crashed(t, "the worker process died (a crash in native code "
-                                      "or os._exit; rerun it alone to see why; a script "
-                                      "calling campaign.main needs an `if __name__ == "
-                                      "'__main__':` guard, as 'spawn' imports it again)"))
+                                      "or os._exit; rerun it alone to see why)"))
 
 
 def import_ray():
@@ -840,7 +880,9 @@ def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
                  retry_failed: bool = False, inject_failure: dict | None = None,
                  base_description: dict | None = None) -> dict:
     """Runs (or resumes) a campaign into `out_dir`; writes campaign.csv,
-    campaign.json and report.html. Returns the report's summary (targets).
+    campaign.json and report.html. Returns the report's summary
+    (`campaign_report.write_report`: per-arm statistics, targets, paired
+    ablations, worst episodes).
 
     Args:
         base: the scenario every episode randomizes.

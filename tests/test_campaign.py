@@ -12,6 +12,7 @@ import json
 import math
 import shlex
 import subprocess
+import sys
 import tempfile
 import unittest
 from pathlib import Path
@@ -340,6 +341,46 @@ class TestReport(unittest.TestCase):
             self.assertIn("plots/min_planar_distance_m.png", dut["images"])
             self.assertIn("plots/paired_default_no_prediction_min_planar_distance_m.png",
                           dut["images"])
+
+
+class TestWorkersSkipTheMainScript(unittest.TestCase):
+    # A script without an `if __name__ == "__main__":` guard: under plain
+    # 'spawn', each child runs it again (it writes its line again, then its
+    # own Process.start() raises in the bootstrapping child, exit code 1).
+    SCRIPT = """
+import sys, time
+from pathlib import Path
+from handover import campaign
+with open(sys.argv[1], "a") as f:
+    f.write("ran\\n")
+context = campaign.SPAWN_CONTEXT if sys.argv[2] == "campaign" else campaign.multiprocessing.get_context("spawn")
+p = context.Process(target=time.sleep, args=(0.0,))
+p.start()
+p.join()
+print("child exit code", p.exitcode)
+sys.exit(p.exitcode)
+"""
+
+    def run_script(self, context: str) -> tuple[int, list[str]]:
+        with tempfile.TemporaryDirectory() as tmp:
+            script, marker = Path(tmp) / "unguarded.py", Path(tmp) / "ran.txt"
+            script.write_text(self.SCRIPT)
+            proc = subprocess.run([sys.executable, str(script), str(marker), context],
+                                  capture_output=True, text=True, timeout=120, cwd=ROOT)
+            return proc.returncode, marker.read_text().splitlines()
+
+    def test_an_unguarded_script_runs_once(self):
+        code, lines = self.run_script("campaign")
+        self.assertEqual((code, lines), (0, ["ran"]))
+        code, lines = self.run_script("spawn")  # what the context fixes
+        self.assertEqual((code, lines), (1, ["ran", "ran"]))
+
+    def test_main_module_is_restored(self):
+        main = sys.modules["__main__"]
+        with campaign._main_module_hidden():
+            self.assertIsNot(sys.modules["__main__"], main)
+            self.assertIsNone(sys.modules["__main__"].__spec__)
+        self.assertIs(sys.modules["__main__"], main)
 
 
 class TestRealCampaign(unittest.TestCase):

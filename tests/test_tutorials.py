@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handover import campaign_report
 from handover.meshcat_extras import recorded_tracks
 from handover.utils import models_dir
 
@@ -32,6 +33,8 @@ EXPECTED = {
     "06_whole_handover": ["replay.html", "metrics.json", "log.npz", "log_fields.png",
                           "figures/fig4_topview.png"],
     "07_your_own_diagram": ["human_script.png", "my_approach.png", "my_approach.dot"],
+    "08_campaign": ["randomization.png", "paired.png", "campaign/campaign.csv",
+                    "campaign/report.html"],
 }
 TIMEOUT_S = 400  # per tutorial, on a loaded machine
 
@@ -104,6 +107,18 @@ class TestTutorials(unittest.TestCase):
         folder = self.run_tutorial("07_your_own_diagram")
         dot = (folder / "my_approach.dot").read_text()
         self.assertIn("planar_distance", dot)  # the new system is wired in
+
+    def test_08_campaign(self):
+        folder = self.run_tutorial("08_campaign")
+        rows = campaign_report.load_table(folder / "campaign" / "campaign.csv")
+        # 2 seeds x (baseline, no_prediction), all run by the pool from a script
+        # without a __main__ guard
+        self.assertEqual(sorted((r["variant"], r["seed"]) for r in rows),
+                         [("baseline", 0), ("baseline", 1),
+                          ("no_prediction", 0), ("no_prediction", 1)])
+        self.assertTrue(all(r["status"] == "ok" for r in rows), rows)
+        self.assertTrue(all(r["predict_human_motion"] == (r["variant"] == "baseline")
+                            for r in rows))
 
 
 if __name__ == "__main__":
