@@ -129,8 +129,11 @@ class HumanMotionRanges:
         _require_range(self.turn_rate, "turn_rate", 0.05, 5.0, "rad/s")
         _require_range(self.final_yaw_deg, "final_yaw_deg", -180.0, 180.0, "deg")
 
-    def sample(self, rng: np.random.Generator, initial_position) -> HumanScript:
-        """A random `HumanScript` from the person's start."""
+    def sample(self, rng: np.random.Generator, initial_position, *,
+               walk_accel: float | None = 1.5, turn_accel: float | None = 4.0
+               ) -> HumanScript:
+        """A random `HumanScript` from the person's start; its walks and turns
+        ramp at `walk_accel` [m/s²] and `turn_accel` [rad/s²] (`HumanScript`)."""
         p0 = np.asarray(initial_position, dtype=float)
         yaw0 = math.radians(_uniform(rng, self.initial_yaw_deg))
         n = int(rng.integers(int(self.waypoints[0]), int(self.waypoints[1]) + 1))
@@ -153,7 +156,8 @@ class HumanMotionRanges:
                 wait=_uniform(rng, self.wait), face_direction=True,
                 final_yaw=yaw0 + math.radians(_uniform(rng, self.final_yaw_deg))))
         return HumanScript(initial_position=[float(p0[0]), float(p0[1])], initial_yaw=yaw0,
-                           turn_rate=turn_rate, segments=[], waypoints=waypoints)
+                           turn_rate=turn_rate, walk_accel=walk_accel,
+                           turn_accel=turn_accel, segments=[], waypoints=waypoints)
 
 
 @dataclasses.dataclass
@@ -403,7 +407,9 @@ def episode_scenario(base: Scenario, config: CampaignConfig, seed: int, *,
     body = dataclasses.replace(base.human.body, height_m=_uniform(rng, config.human_height_m),
                                mass_kg=_uniform(rng, config.human_mass_kg))
     object_mass = _uniform(rng, config.object_mass_kg)
-    script = config.human_motion.sample(rng, base.human_motion.initial_position)
+    script = config.human_motion.sample(rng, base.human_motion.initial_position,
+                                        walk_accel=base.human_motion.walk_accel,
+                                        turn_accel=base.human_motion.turn_accel)
     scenario = dataclasses.replace(
         base,
         random_seed=int(seed) if config.randomize_noise_seed else base.random_seed,

@@ -174,13 +174,30 @@ class HumanScript:
         initial_position: [x, y] of the trunk in W at t = 0, m.
         initial_yaw: ψ_Ht at t = 0, rad.
         turn_rate: rate of the in-place turns of the waypoints, rad/s.
+        walk_accel: the waypoints' walks speed up from standing and slow down
+            to it at this acceleration (a trapezoidal speed profile), m/s²;
+            null: the speed steps, as a joystick's command would (the
+            segments' inputs always step).
+        turn_accel: the same for the in-place turns' yaw rate, rad/s².
         segments: constant-input stretches.
         waypoints: points to walk to, in order.
+
+    A person's trunk cannot step its velocity: in gait initiation the walking
+    speed is reached by the end of the first or second step, within about
+    0.6–1 s (Jian, Winter et al., Gait & Posture 1 (1993) 9–22), a mean
+    acceleration of about 1–2 m/s² at 1.2 m/s. The default 1.5 m/s² stays
+    within what the controller assumes of a person it cannot see
+    (`NmpcConfig.unseen_accel`, 2 m/s²). In a campaign episode with steps, a
+    person standing 0.9 m from the robot was at 1.06 m/s within one 10 ms
+    step, walking at it; the estimate lagged the step, the camera lost them,
+    and the robot came within 0.38 m of them (the guard: 0.45 m).
     """
 
     initial_position: list[float] = field(default_factory=lambda: [0.0, 0.0])
     initial_yaw: float = 0.0
     turn_rate: float = 1.0
+    walk_accel: float | None = 1.5
+    turn_accel: float | None = 4.0
     segments: list[HumanMotionSegment] = field(default_factory=list)
     waypoints: list[HumanWaypoint] = field(default_factory=list)
 
@@ -191,6 +208,12 @@ class HumanScript:
                 "a finite angle (rad)")
         require(np.isfinite(self.turn_rate) and 0.0 < self.turn_rate <= 5.0, "turn_rate",
                 self.turn_rate, "a rate in (0, 5] rad/s")
+        require(self.walk_accel is None or (np.isfinite(self.walk_accel)
+                                            and self.walk_accel > 0.0),
+                "walk_accel", self.walk_accel, "an acceleration > 0 m/s² or null (steps)")
+        require(self.turn_accel is None or (np.isfinite(self.turn_accel)
+                                            and self.turn_accel > 0.0),
+                "turn_accel", self.turn_accel, "an acceleration > 0 rad/s² or null (steps)")
 
     def initial_state(self, z: float) -> np.ndarray:
         """x_h(0) = [x, y, z, ψ] with the trunk at height z (the shoulder height), m."""
@@ -201,16 +224,32 @@ class _Piece(NamedTuple):
     t0: float
     t1: float
     x0: np.ndarray  # x_h at t0
-    velocity: np.ndarray  # (3,) in `frame`
+    velocity: np.ndarray  # (3,) in `frame`, at t0
     trunk_frame: bool
-    yaw_rate: float
+    yaw_rate: float  # at t0
+    accel: np.ndarray | None = None  # (3,) world frame; world-frame pieces only
+    yaw_accel: float = 0.0
+
+
+def trapezoid_profile(distance: float, speed: float, accel: float | None
+                      ) -> tuple[float, float, float]:
+    """A rest-to-rest move over `distance` at most at `speed`, speeding up and
+    slowing down at `accel` (None: at once): (ramp time, cruise time, peak
+    speed). A move too short to reach `speed` is a triangle (cruise 0)."""
+    if accel is None:
+        return 0.0, distance / speed, speed
+    if distance >= speed * speed / accel:
+        return speed / accel, (distance - speed * speed / accel) / speed, speed
+    peak = float(np.sqrt(accel * distance))
+    return peak / accel, 0.0, peak
 
 
 class HumanProfile:
     """A compiled `HumanScript`: u_h(t) and x_h(t) in closed form.
 
-    Pieces of constant input; a trunk-frame velocity with a yaw rate integrates
-    to an arc, exactly.
+    Pieces of constant input or, for the waypoints' walks and turns, of
+    constant acceleration (`HumanScript.walk_accel`, `turn_accel`); a
+    trunk-frame velocity with a yaw rate integrates to an arc, exactly.
     """
 
     def __init__(self, script: HumanScript, z0: float):
@@ -232,27 +271,46 @@ class HumanProfile:
             dist = float(np.linalg.norm(delta))
             if dist > 1e-9:
                 if w.face_direction:
-                    self._turn_to(np.arctan2(delta[1], delta[0]), script.turn_rate)
+                    self._turn_to(np.arctan2(delta[1], delta[0]), script.turn_rate,
+                                  script.turn_accel)
                     delta = np.asarray(w.position, dtype=float) - self._x[:2]
-                v = np.array([*(delta / dist * w.speed), 0.0])
-                self._add(dist / w.speed, v, False, 0.0)
+                self._walk(delta / dist, dist, w.speed, script.walk_accel)
                 self._x[:2] = w.position  # remove round-off from the closed form
             self.waypoint_arrivals.append((self._t, self._x.copy()))
             if w.final_yaw is not None:
-                self._turn_to(w.final_yaw, script.turn_rate)
+                self._turn_to(w.final_yaw, script.turn_rate, script.turn_accel)
         self.end_time = self._t
         self.final_state = self._x.copy()
 
-    def _turn_to(self, yaw: float, rate: float) -> None:
+    def _turn_to(self, yaw: float, rate: float, accel: float | None) -> None:
         dpsi = float(wrap_angle(yaw - self._x[PSI]))
         if abs(dpsi) > 1e-12:
-            self._add(abs(dpsi) / rate, [0, 0, 0], False, np.sign(dpsi) * rate)
+            sign, psi_end = float(np.sign(dpsi)), self._x[PSI] + dpsi
+            ramp, cruise, peak = trapezoid_profile(abs(dpsi), rate, accel)
+            zero = [0.0, 0.0, 0.0]
+            self._add(ramp, zero, False, 0.0, yaw_accel=sign * (accel or 0.0))
+            self._add(cruise, zero, False, sign * peak)
+            self._add(ramp, zero, False, sign * peak, yaw_accel=-sign * (accel or 0.0))
+            self._x[PSI] = psi_end  # remove round-off from the closed form
 
-    def _add(self, duration, velocity, trunk_frame, yaw_rate) -> None:
+    def _walk(self, direction: np.ndarray, distance: float, speed: float,
+              accel: float | None) -> None:
+        """Rest to rest along `direction` (a unit (2,) in W), trapezoidal speed."""
+        ramp, cruise, peak = trapezoid_profile(distance, speed, accel)
+        e = np.array([*direction, 0.0])
+        self._add(ramp, 0.0 * e, False, 0.0, accel=(accel or 0.0) * e)
+        self._add(cruise, peak * e, False, 0.0)
+        self._add(ramp, peak * e, False, 0.0, accel=-(accel or 0.0) * e)
+
+    def _add(self, duration, velocity, trunk_frame, yaw_rate, *, accel=None,
+             yaw_accel: float = 0.0) -> None:
         if duration <= 0:
             return
+        assert accel is None or not trunk_frame  # arcs have constant input
         piece = _Piece(self._t, self._t + duration, self._x.copy(),
-                       np.asarray(velocity, dtype=float), bool(trunk_frame), float(yaw_rate))
+                       np.asarray(velocity, dtype=float), bool(trunk_frame), float(yaw_rate),
+                       None if accel is None else np.asarray(accel, dtype=float),
+                       float(yaw_accel))
         self._pieces.append(piece)
         self._x = self._state_in(piece, duration)
         self._t = piece.t1
@@ -262,9 +320,11 @@ class HumanProfile:
         x0, v, w = piece.x0, piece.velocity, piece.yaw_rate
         x = x0.copy()
         psi0 = x0[PSI]
-        x[PSI] = psi0 + w * tau
+        x[PSI] = psi0 + w * tau + 0.5 * piece.yaw_accel * tau * tau
         if not piece.trunk_frame:
             x[P_WHT] += v * tau
+            if piece.accel is not None:
+                x[P_WHT] += 0.5 * piece.accel * tau * tau
             return x
         # ∫ R_z(ψ0 + w s) ds over [0, τ] applied to the trunk-frame velocity.
         if abs(w) < 1e-9:
@@ -288,12 +348,15 @@ class HumanProfile:
         p = self._piece_at(t)
         if p is None:
             return np.zeros(STATE_SIZE)
+        tau = t - p.t0
         v = p.velocity
         if p.trunk_frame:
-            psi = p.x0[PSI] + p.yaw_rate * (t - p.t0)
+            psi = p.x0[PSI] + p.yaw_rate * tau
             c, s = np.cos(psi), np.sin(psi)
             v = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
-        return np.array([*v, p.yaw_rate])
+        elif p.accel is not None:
+            v = v + p.accel * tau
+        return np.array([*v, p.yaw_rate + p.yaw_accel * tau])
 
     def x_h(self, t: float) -> np.ndarray:
         """x_h(t) of the script, in closed form."""
@@ -306,7 +369,8 @@ class HumanProfile:
 
     @property
     def breakpoints(self) -> list[float]:
-        """The times where u_h jumps, s (for simulations that want to step on them)."""
+        """The times where u_h jumps or its slope does, s (for simulations that
+        want to step on them)."""
         return [p.t0 for p in self._pieces] + [self.end_time]
 
 

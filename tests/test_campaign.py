@@ -91,6 +91,15 @@ class TestEpisodeScenario(unittest.TestCase):
             # the scenario says (start_p_HtB is the campaign's draw).
             HumanProfile(s.human_motion, 1.4)
             np.testing.assert_allclose(s.start_p_HtB(), p)
+            # The walks ramp as the base scenario's script says.
+            self.assertEqual((s.human_motion.walk_accel, s.human_motion.turn_accel),
+                             (self.base.human_motion.walk_accel,
+                              self.base.human_motion.turn_accel))
+        steps = dataclasses.replace(self.base, human_motion=dataclasses.replace(
+            self.base.human_motion, walk_accel=None, turn_accel=None))
+        s = episode_scenario(steps, cfg, 3)
+        self.assertIsNone(s.human_motion.walk_accel)
+        self.assertIsNone(s.human_motion.turn_accel)
 
     def test_variants_share_the_draws_and_switch_one_thing(self):
         base = episode_scenario(self.base, self.config, 5)

@@ -112,6 +112,47 @@ class TestScript(unittest.TestCase):
         np.testing.assert_allclose(profile.u_h(-1.0), 0.0)
         np.testing.assert_allclose(profile.u_h(profile.end_time + 1.0), 0.0)
 
+    def test_walks_and_turns_ramp_at_the_script_accelerations(self):
+        a, alpha, v, rate = 1.5, 4.0, 1.2, 1.0
+        script = hw.HumanScript(turn_rate=rate, walk_accel=a, turn_accel=alpha, waypoints=[
+            hw.HumanWaypoint(position=[0.0, 3.0], speed=v, wait=0.5),  # turn π/2, walk 3 m
+            hw.HumanWaypoint(position=[0.0, 3.3], speed=v, face_direction=False)])  # 0.3 m
+        profile = hw.HumanProfile(script, 1.4)
+        t = np.arange(0.0, profile.end_time + 0.5, 1e-3)
+        u = np.array([profile.u_h(ti) for ti in t])
+        # Continuous, with the script's accelerations as bounds (finite differences).
+        du = np.diff(u, axis=0) / 1e-3
+        self.assertLessEqual(np.max(np.linalg.norm(du[:, :3], axis=1)), a * (1 + 1e-6))
+        self.assertLessEqual(np.max(np.abs(du[:, 3])), alpha * (1 + 1e-6))
+        self.assertAlmostEqual(np.max(np.linalg.norm(u[:, :3], axis=1)), v, places=3)
+        self.assertAlmostEqual(np.max(np.abs(u[:, 3])), rate, places=3)
+        # Rest to rest: the trapezoid's times, by hand (a turn of π/2 at 1 rad/s
+        # with 4 rad/s² ramps; 3 m at 1.2 m/s with 1.5 m/s² ramps; then a 0.3 m
+        # triangle peaking at sqrt(a d)).
+        t_turn = (np.pi / 2) / rate + rate / alpha
+        t_walk = 3.0 / v + v / a
+        (t1, x1), (t2, x2) = profile.waypoint_arrivals
+        self.assertAlmostEqual(t1, 0.5 + t_turn + t_walk, places=9)
+        self.assertAlmostEqual(t2 - t1, 2.0 * np.sqrt(0.3 / a), places=9)
+        np.testing.assert_allclose(x1, [0.0, 3.0, 1.4, np.pi / 2], atol=1e-12)
+        np.testing.assert_allclose(x2[:2], [0.0, 3.3], atol=1e-12)
+        peak = max(np.linalg.norm(profile.u_h(ti)[:3]) for ti in np.linspace(t1, t2, 201))
+        self.assertAlmostEqual(peak, np.sqrt(a * 0.3), places=3)
+        # The closed-form state integrates u_h (a simulated walker follows it).
+        simulator, source, dut = scripted_diagram(script, 1.4)
+        for ti in (0.5 + 0.1, 0.5 + t_turn + 0.3, t1 - 0.2, t2):
+            simulator.AdvanceTo(ti)
+            x = dut.get_state_output_port().Eval(dut.GetMyContextFromRoot(
+                simulator.get_context()))
+            np.testing.assert_allclose(x, source.profile.x_h(ti), atol=1e-6)
+
+    def test_null_accelerations_step(self):
+        script = hw.HumanScript(walk_accel=None, turn_accel=None, waypoints=[
+            hw.HumanWaypoint(position=[2.0, 0.0], speed=0.8)])
+        profile = hw.HumanProfile(script, 1.4)
+        np.testing.assert_allclose(profile.u_h(1e-6), [0.8, 0.0, 0.0, 0.0])
+        self.assertAlmostEqual(profile.end_time, 2.0 / 0.8)
+
     def test_script_from_yaml_and_validation(self):
         dut = load_config(hw.HumanScript, data="""
 initial_position: [0.0, 1.0]
@@ -131,6 +172,11 @@ waypoints:
             load_config(hw.HumanScript, data="waypoints: [{position: [1, 1], speed: 0}]\n")
         with self.assertRaisesRegex(ConfigError, "turn_rate"):
             load_config(hw.HumanScript, data="turn_rate: -1\n")
+        with self.assertRaisesRegex(ConfigError, "walk_accel = 0"):
+            load_config(hw.HumanScript, data="walk_accel: 0\n")
+        with self.assertRaisesRegex(ConfigError, "turn_accel"):
+            load_config(hw.HumanScript, data="turn_accel: .nan\n")
+        self.assertIsNone(load_config(hw.HumanScript, data="walk_accel: null\n").walk_accel)
 
 
 class TestLiveInput(unittest.TestCase):
