@@ -129,12 +129,11 @@ class HumanMotionRanges:
         _require_range(self.turn_rate, "turn_rate", 0.05, 5.0, "rad/s")
         _require_range(self.final_yaw_deg, "final_yaw_deg", -180.0, 180.0, "deg")
 
-    def sample(self, rng: np.random.Generator, initial_position, *,
-               walk_accel: float | None = 1.5, turn_accel: float | None = 4.0
-               ) -> HumanScript:
-        """A random `HumanScript` from the person's start; its walks and turns
-        ramp at `walk_accel` [m/s²] and `turn_accel` [rad/s²] (`HumanScript`)."""
-        p0 = np.asarray(initial_position, dtype=float)
+    def sample(self, rng: np.random.Generator, base: HumanScript) -> HumanScript:
+        """A random walk: `base` with a drawn initial yaw, turn rate and
+        waypoints, and no segments; the rest (the start, how the walks and
+        turns ramp) is the base's."""
+        p0 = np.asarray(base.initial_position, dtype=float)
         yaw0 = math.radians(_uniform(rng, self.initial_yaw_deg))
         n = int(rng.integers(int(self.waypoints[0]), int(self.waypoints[1]) + 1))
         turn_rate = _uniform(rng, self.turn_rate)
@@ -155,9 +154,8 @@ class HumanMotionRanges:
                 position=[float(q[0]), float(q[1])], speed=_uniform(rng, self.speed),
                 wait=_uniform(rng, self.wait), face_direction=True,
                 final_yaw=yaw0 + math.radians(_uniform(rng, self.final_yaw_deg))))
-        return HumanScript(initial_position=[float(p0[0]), float(p0[1])], initial_yaw=yaw0,
-                           turn_rate=turn_rate, walk_accel=walk_accel,
-                           turn_accel=turn_accel, segments=[], waypoints=waypoints)
+        return dataclasses.replace(base, initial_yaw=yaw0, turn_rate=turn_rate, segments=[],
+                                   waypoints=waypoints)
 
 
 @dataclasses.dataclass
@@ -407,9 +405,7 @@ def episode_scenario(base: Scenario, config: CampaignConfig, seed: int, *,
     body = dataclasses.replace(base.human.body, height_m=_uniform(rng, config.human_height_m),
                                mass_kg=_uniform(rng, config.human_mass_kg))
     object_mass = _uniform(rng, config.object_mass_kg)
-    script = config.human_motion.sample(rng, base.human_motion.initial_position,
-                                        walk_accel=base.human_motion.walk_accel,
-                                        turn_accel=base.human_motion.turn_accel)
+    script = config.human_motion.sample(rng, base.human_motion)
     scenario = dataclasses.replace(
         base,
         random_seed=int(seed) if config.randomize_noise_seed else base.random_seed,
