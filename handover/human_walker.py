@@ -424,6 +424,10 @@ class LiveInputConfig:
         deadzone: stick values below this magnitude read as 0.
         period: how often the page is read, s.
         sliders: add on-page sliders (forward, left, yaw rate) and a stop button.
+        max_accel: the person's velocity follows the stick or sliders at most
+            this fast, m/s² (as a script's `HumanScript.walk_accel`: a trunk
+            cannot step its velocity); null: at once.
+        max_yaw_accel: the same for the yaw rate, rad/s².
     """
 
     max_speed: float = 1.2
@@ -431,6 +435,8 @@ class LiveInputConfig:
     deadzone: float = 0.1
     period: float = 0.02
     sliders: bool = True
+    max_accel: float | None = 1.5
+    max_yaw_accel: float | None = 4.0
 
     def validate(self) -> None:
         require(np.isfinite(self.max_speed) and 0 < self.max_speed <= 3, "max_speed",
@@ -440,6 +446,22 @@ class LiveInputConfig:
         require(0 <= self.deadzone < 1, "deadzone", self.deadzone, "a value in [0, 1)")
         require(np.isfinite(self.period) and 0 < self.period <= 0.5, "period", self.period,
                 "a period in (0, 0.5] s")
+        for name in ("max_accel", "max_yaw_accel"):
+            value = getattr(self, name)
+            require(value is None or (np.isfinite(value) and value > 0), name, value,
+                    "an acceleration > 0 or null (at once)")
+
+
+def rate_limited(current: np.ndarray, target: np.ndarray, max_step: float | None
+                 ) -> np.ndarray:
+    """`current` moved towards `target` by at most `max_step` (Euclidean
+    norm); None: `target`."""
+    current, target = np.asarray(current, dtype=float), np.asarray(target, dtype=float)
+    if max_step is None:
+        return target.copy()
+    step = target - current
+    norm = float(np.linalg.norm(step))
+    return target.copy() if norm <= max_step else current + step * (max_step / norm)
 
 
 class LiveHumanInput(LeafSystem):
@@ -477,7 +499,8 @@ class LiveHumanInput(LeafSystem):
                 meshcat.AddSlider(name, -top, top, top / 50.0, 0.0)
             meshcat.AddButton(self.STOP_BUTTON)
         self._stop_clicks = 0
-        # The command in the trunk frame: forward, left (m/s), yaw rate (rad/s).
+        # The command in the trunk frame: forward, left (m/s), yaw rate (rad/s),
+        # following the page's at most at max_accel, max_yaw_accel.
         self._command_index = self.DeclareDiscreteState(3)
         self.DeclarePeriodicDiscreteUpdateEvent(c.period, 0.0, self._read_page)
         self._state_port = self.DeclareVectorInputPort("state", STATE_SIZE)
@@ -521,7 +544,13 @@ class LiveHumanInput(LeafSystem):
         command = self.command_from_page()
         if not np.all(np.isfinite(command)):
             command = np.zeros(3)
-        discrete_state.set_value(self._command_index, command)
+        c = self._config
+        now = context.get_discrete_state(self._command_index).value()
+        v = rate_limited(now[:2], command[:2],
+                         None if c.max_accel is None else c.max_accel * c.period)
+        w = rate_limited(now[2:], command[2:],
+                         None if c.max_yaw_accel is None else c.max_yaw_accel * c.period)
+        discrete_state.set_value(self._command_index, np.concatenate([v, w]))
 
     def _calc_u(self, context, output):
         forward, left, yaw_rate = context.get_discrete_state(self._command_index).value()

@@ -214,13 +214,44 @@ class TestLiveInput(unittest.TestCase):
         np.testing.assert_allclose(u, 0.0)  # the sliders start at 0
         self.meshcat.SetSliderValue(hw.LiveHumanInput.SLIDERS[0], 0.6)
         self.meshcat.SetSliderValue(hw.LiveHumanInput.SLIDERS[2], 0.2)
-        simulator.AdvanceTo(0.2)
-        context = simulator.get_context()
-        u = live.get_u_output_port().Eval(live.GetMyContextFromRoot(context))
-        psi = walker.get_state_output_port().Eval(walker.GetMyContextFromRoot(context))[3]
+
+        def u_and_psi(t):
+            simulator.AdvanceTo(t)
+            context = simulator.get_context()
+            u = live.get_u_output_port().Eval(live.GetMyContextFromRoot(context))
+            psi = walker.get_state_output_port().Eval(walker.GetMyContextFromRoot(context))[3]
+            return u, psi
+
+        # Ramping at the defaults, 1.5 m/s² and 4 rad/s², read every 20 ms from
+        # t = 0.12 s: 0.6 m/s after 0.4 s, 0.2 rad/s after 0.05 s.
+        u, psi = u_and_psi(0.2)
+        self.assertAlmostEqual(float(np.hypot(u[0], u[1])), 1.5 * 0.1, places=9)
+        self.assertAlmostEqual(u[3], 0.2, places=9)
+        u, psi = u_and_psi(0.6)
         np.testing.assert_allclose(u, [0.6 * np.cos(psi), 0.6 * np.sin(psi), 0.0, 0.2],
                                    atol=1e-12)
         self.assertGreater(psi, 0.5)  # the walker turns
+
+    def test_without_a_ramp_the_sliders_step(self):
+        diagram, live, walker = self._diagram(hw.LiveInputConfig(max_accel=None,
+                                                                 max_yaw_accel=None))
+        simulator = Simulator(diagram)
+        simulator.AdvanceTo(0.1)
+        self.meshcat.SetSliderValue(hw.LiveHumanInput.SLIDERS[1], -0.5)
+        simulator.AdvanceTo(0.125)
+        context = simulator.get_context()
+        u = live.get_u_output_port().Eval(live.GetMyContextFromRoot(context))
+        left = self.meshcat.GetSliderValue(hw.LiveHumanInput.SLIDERS[1])  # on the slider's steps
+        self.assertAlmostEqual(left, -0.5, delta=0.02)
+        np.testing.assert_allclose(u, [-left * np.sin(0.5), left * np.cos(0.5), 0.0, 0.0],
+                                   atol=1e-12)
+
+    def test_rate_limited(self):
+        np.testing.assert_allclose(hw.rate_limited([0.0, 0.0], [3.0, 4.0], 1.0), [0.6, 0.8])
+        np.testing.assert_allclose(hw.rate_limited([0.0, 0.0], [0.3, 0.4], 1.0), [0.3, 0.4])
+        np.testing.assert_allclose(hw.rate_limited([1.0], [-1.0], None), [-1.0])
+        with self.assertRaisesRegex(ConfigError, "max_accel = -1"):
+            hw.LiveInputConfig(max_accel=-1.0).validate()
 
     def test_stick_deadzone(self):
         dut = hw.LiveHumanInput(self.meshcat, hw.LiveInputConfig(deadzone=0.2, sliders=False))
