@@ -70,6 +70,8 @@ def attitude_error(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
 
 def _rmse(e: np.ndarray) -> float:
     """Root mean square of the error norms of the finite rows of e, (T,) or (T, k)."""
+    if len(e) == 0:  # a run stopped before its first sample
+        return float("nan")
     rows = np.asarray(e, dtype=float).reshape(len(e), -1)
     rows = rows[np.all(np.isfinite(rows), axis=1)]
     if len(rows) == 0:

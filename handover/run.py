@@ -220,6 +220,10 @@ def write_outputs(session: Session, out_dir: str | Path, wall_time: float) -> di
 
     fig_dir = out_dir / "figures"
     figures.fig2_diagram(handover.diagram, fig_dir)
+    if len(log["t"]) == 0:
+        logger.warning("the run stopped before its first logged sample: no figures of "
+                       "its series in %s", fig_dir)
+        return metrics
     if monitor.frame is not None:
         figures.fig3_camera(draw_markers(handover, monitor.frame), fig_dir / "fig3_camera.png",
                             f"onboard camera, {max(monitor._frame_markers, 0)} markers")

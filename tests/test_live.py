@@ -18,7 +18,7 @@ import numpy as np
 
 from handover import live
 from handover.__main__ import main as handover_main
-from handover.human_walker import LiveHumanInput
+from handover.human_walker import LiveHumanInput, LiveInputConfig
 from handover.meshcat_extras import recorded_tracks
 from handover.scenarios import LoadScenario
 from handover.utils import models_dir
@@ -79,12 +79,21 @@ class TestLive(unittest.TestCase):
         t = log["t"]
         self.assertGreater(len(t), 10)
         self.assertAlmostEqual(m["sim_time_s"], t[-1], places=9)
-        # The person faces +x_W and walks forward at the slider's speed: the
-        # page is read at t = 0 (the sample at t = 0 is logged before that
-        # update), so x_h' = u_h from the start.
-        np.testing.assert_allclose(log["u_h_true"][1:, 0], speed, atol=1e-9)
-        np.testing.assert_allclose(log["x_h_true"][:, 0] - log["x_h_true"][0, 0],
-                                   speed * t, atol=1e-3)
+        # The person faces +x_W and speeds up to the slider's speed at
+        # LiveInputConfig.max_accel (1.5 m/s²), the page read every 20 ms from
+        # t = 0 (the sample at t = 0 is logged before that read): 0.03 m/s a
+        # read, 0.6 m/s from 0.4 s on; the trunk moves as ∫ u_h.
+        config = LiveInputConfig()
+        u = log["u_h_true"][:, 0]
+        self.assertEqual(u[0], 0.0)
+        self.assertTrue(np.all(np.diff(u) >= -1e-12))
+        self.assertLessEqual(np.max(np.diff(u)), config.max_accel * config.period + 1e-9)
+        late = t > speed / config.max_accel + 0.05
+        self.assertGreater(np.count_nonzero(late), 10)
+        np.testing.assert_allclose(u[late], speed, atol=1e-9)
+        ramp = speed ** 2 / (2 * config.max_accel)  # the distance lost to the ramp
+        np.testing.assert_allclose(log["x_h_true"][late, 0] - log["x_h_true"][0, 0],
+                                   speed * t[late] - ramp, atol=0.02)
 
 
 if __name__ == "__main__":

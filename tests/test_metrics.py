@@ -110,6 +110,15 @@ class TestMetrics(unittest.TestCase):
         self.assertEqual(m["max_body_rate_rad_s"], 2.0)
         self.assertAlmostEqual(m["min_height_m"], -0.3, places=12)
 
+    def test_an_empty_log_has_metrics(self):
+        # A live run stopped before its first sample (Ctrl-C on a loaded machine).
+        raw = {k: v[:0] for k, v in self.synthetic_log().items()}
+        m = compute_metrics(derived_series(raw, self.ctx), self.ctx, wall_time=1.0)
+        self.assertFalse(m["success"])
+        self.assertEqual(m["guard_violations"], 0)
+        self.assertIsNone(m["fov_fraction"])
+        self.assertTrue(np.isnan(m["rmse_robot_position_m"]))
+
     def test_bound_violations_and_attitude_error(self):
         v = np.array([[0.0, 1.0], [2.5, 0.0], [0.0, -1.2]])
         count, worst = bound_violations(v, np.array([-1.0, -1.0]), np.array([2.0, 2.0]), 1e-9)
