@@ -16,8 +16,9 @@ of metrics.json, status, error, the replay command) and report.html
 
 - Parallel: a local process pool ('spawn' context: Drake's threads and a fork
   do not mix; the workers do not import the caller's main script, so a script
-  needs no `if __name__ == "__main__":` guard) or Ray tasks (`--backend ray`, an optional dependency, imported
-  only then). The episode function (`run_episode`) is the same for both.
+  needs no `if __name__ == "__main__":` guard) or Ray tasks (`--backend ray`,
+  an optional dependency, imported only then). The episode function
+  (`run_episode`) is the same for both.
 - Resumable: an episode whose result.json exists and whose scenario.yaml loads
   as the scenario it would run again is skipped (failures too, unless `--retry_failed`).
   Each result records the code that ran it (`code_version`: the package

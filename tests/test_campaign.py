@@ -362,7 +362,10 @@ from pathlib import Path
 from handover import campaign
 with open(sys.argv[1], "a") as f:
     f.write("ran\\n")
-context = campaign.SPAWN_CONTEXT if sys.argv[2] == "campaign" else campaign.multiprocessing.get_context("spawn")
+if sys.argv[2] == "campaign":
+    context = campaign.SPAWN_CONTEXT
+else:
+    context = campaign.multiprocessing.get_context("spawn")
 p = context.Process(target=time.sleep, args=(0.0,))
 p.start()
 p.join()

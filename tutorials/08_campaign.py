@@ -82,8 +82,9 @@ fig.colorbar(sc, ax=ax, label="height from the shoulder line [m]")
 axes[1].hist([p["human_height_m"] for p in params], bins=15)
 axes[1].set(xlabel="person's height [m]", ylabel="episodes", title="the person")
 axes[2].hist([p["human_path_m"] for p in params], bins=15)
+top_speed = max(p["human_max_speed_mps"] for p in params)
 axes[2].set(xlabel="walked path [m]", ylabel="episodes",
-            title=f"the walk (max speed ≤ {max(p['human_max_speed_mps'] for p in params):.2f} m/s)")
+            title=f"the walk (max speed ≤ {top_speed:.2f} m/s)")
 fig.tight_layout()
 fig.savefig(OUT / "randomization.png", dpi=110)
 print("start distances: %.2f-%.2f m" % (min(p["start_distance_m"] for p in params),
@@ -106,8 +107,9 @@ print("seed 7 starts at p_HtB =", np.round(with_p.start_p_HtB(), 3),
 # ## Your own ranges
 #
 # A `CampaignConfig` is a dataclass: replace the fields your study varies
-# (`dataclasses.replace`, which leaves the loaded one as it was). Here the robot starts closer (3–4 m), so the tutorial's episodes
-# reach the person sooner. (In a YAML file, the same is
+# (`dataclasses.replace`, which leaves the loaded one as it was). Here the
+# robot starts closer (3–4 m), so the tutorial's episodes reach the person
+# sooner. (In a YAML file, the same is
 # `robot_start: {distance: [3.0, 4.0], ...}` under `campaign:`; load it with
 # `--campaign_file`.)
 
