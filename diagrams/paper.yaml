@@ -17,10 +17,10 @@ paper: &paper
     initial_position: [0.0, 0.0]
     initial_yaw: 0.0
     turn_rate: 1.0
-    # walks and turns start and stop at 1.5 m/s² and 4 rad/s² (the defaults;
-    # null: the speed steps, as a joystick's command would)
-    walk_accel: 1.5
-    turn_accel: 4.0
+    # null: the walks' and turns' speeds step, as a joystick's command would;
+    # e.g. 1.5 (m/s²) and 4.0 (rad/s²) ramp them (HumanScript.walk_accel)
+    walk_accel: null
+    turn_accel: null
     waypoints:
       # The red star of Fig. 4, then the red triangle; each time the person
       # turns to walk, then turns back to face where they faced.

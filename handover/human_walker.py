@@ -185,9 +185,11 @@ class HumanScript:
     A person's trunk cannot step its velocity: in gait initiation the walking
     speed is reached by the end of the first or second step, within about
     0.6–1 s (Jian, Winter et al., Gait & Posture 1 (1993) 9–22), a mean
-    acceleration of about 1–2 m/s² at 1.2 m/s. The default 1.5 m/s² stays
+    acceleration of about 1–2 m/s² at 1.2 m/s; 1.5 m/s² and 4 rad/s² stay
     within what the controller assumes of a person it cannot see
-    (`NmpcConfig.unseen_accel`, 2 m/s²). In a campaign episode with steps, a
+    (`NmpcConfig.unseen_accel`, 2 m/s²). The default is still null (steps):
+    with the ramps, `make demo` lost the person in REACH and never found them
+    again (the camera's loss of the person at handover range, issue 9's note). In a campaign episode with steps, a
     person standing 0.9 m from the robot was at 1.06 m/s within one 10 ms
     step, walking at it; the estimate lagged the step, the camera lost them,
     and the robot came within 0.38 m of them (the guard: 0.45 m).
@@ -196,8 +198,8 @@ class HumanScript:
     initial_position: list[float] = field(default_factory=lambda: [0.0, 0.0])
     initial_yaw: float = 0.0
     turn_rate: float = 1.0
-    walk_accel: float | None = 1.5
-    turn_accel: float | None = 4.0
+    walk_accel: float | None = None
+    turn_accel: float | None = None
     segments: list[HumanMotionSegment] = field(default_factory=list)
     waypoints: list[HumanWaypoint] = field(default_factory=list)
 
@@ -291,7 +293,8 @@ class HumanProfile:
             self._add(ramp, zero, False, 0.0, yaw_accel=sign * (accel or 0.0))
             self._add(cruise, zero, False, sign * peak)
             self._add(ramp, zero, False, sign * peak, yaw_accel=-sign * (accel or 0.0))
-            self._x[PSI] = psi_end  # remove round-off from the closed form
+            if accel is not None:
+                self._x[PSI] = psi_end  # remove round-off from the closed form
 
     def _walk(self, direction: np.ndarray, distance: float, speed: float,
               accel: float | None) -> None:
