@@ -21,6 +21,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from handover.config import require
 from handover.rotations import wrap_angle
+from handover.utils import step_toward
 
 logger = logging.getLogger(__name__)
 
@@ -293,7 +294,7 @@ class HumanProfile:
             self._add(ramp, zero, False, 0.0, yaw_accel=sign * (accel or 0.0))
             self._add(cruise, zero, False, sign * peak)
             self._add(ramp, zero, False, sign * peak, yaw_accel=-sign * (accel or 0.0))
-            if accel is not None:
+            if accel is not None:  # steps keep the old closed form, bit for bit
                 self._x[PSI] = psi_end  # remove round-off from the closed form
 
     def _walk(self, direction: np.ndarray, distance: float, speed: float,
@@ -455,17 +456,6 @@ class LiveInputConfig:
                     "an acceleration > 0 or null (at once)")
 
 
-def rate_limited(current: np.ndarray, target: np.ndarray, max_step: float | None
-                 ) -> np.ndarray:
-    """`current` moved towards `target` by at most `max_step` (Euclidean
-    norm); None: `target`."""
-    current, target = np.asarray(current, dtype=float), np.asarray(target, dtype=float)
-    if max_step is None:
-        return target.copy()
-    step = target - current
-    norm = float(np.linalg.norm(step))
-    return target.copy() if norm <= max_step else current + step * (max_step / norm)
-
 
 class LiveHumanInput(LeafSystem):
     """u_h from a gamepad on the Meshcat page, or from on-page sliders.
@@ -549,10 +539,10 @@ class LiveHumanInput(LeafSystem):
             command = np.zeros(3)
         c = self._config
         now = context.get_discrete_state(self._command_index).value()
-        v = rate_limited(now[:2], command[:2],
-                         None if c.max_accel is None else c.max_accel * c.period)
-        w = rate_limited(now[2:], command[2:],
-                         None if c.max_yaw_accel is None else c.max_yaw_accel * c.period)
+        v = command[:2] if c.max_accel is None else step_toward(
+            now[:2], command[:2], c.max_accel * c.period)
+        w = command[2:] if c.max_yaw_accel is None else step_toward(
+            now[2:], command[2:], c.max_yaw_accel * c.period)
         discrete_state.set_value(self._command_index, np.concatenate([v, w]))
 
     def _calc_u(self, context, output):

@@ -22,7 +22,7 @@ from handover.config import require
 from handover.gtmr_model import P_WB, Q_WB, GtmrParams, object_weight_O, state_size
 from handover.phases import Phase
 from handover.rotations import quat_to_rotation, rotation_to_quat, yaw_rotation
-from handover.utils import ConfigureParser
+from handover.utils import ConfigureParser, step_toward
 
 TOOL_MODEL_URL = "package://handover/objects/tool.sdf"
 
@@ -64,12 +64,6 @@ class TransferConfig:
         require(0.0 <= self.lean_reach <= 0.3, "lean_reach", self.lean_reach,
                 "in [0, 0.3] m")
 
-
-def step_toward(p: np.ndarray, goal: np.ndarray, max_step: float) -> np.ndarray:
-    """p moved straight toward goal by at most max_step."""
-    d = goal - p
-    dist = float(np.linalg.norm(d))
-    return goal.copy() if dist <= max_step else p + d * (max_step / dist)
 
 
 class ObjectTransfer(LeafSystem):

@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import numpy as np
+
 from pydrake.multibody.parsing import Parser
 
 PACKAGE_NAME = "handover"
@@ -37,3 +39,11 @@ def resolve_package_url(url: str) -> Path:
     if not path.is_file():
         raise FileNotFoundError(f"model file {url!r} not found (looked at {path})")
     return path
+
+
+def step_toward(p: np.ndarray, goal: np.ndarray, max_step: float) -> np.ndarray:
+    """p moved straight toward goal by at most max_step (Euclidean norm)."""
+    p, goal = np.asarray(p, dtype=float), np.asarray(goal, dtype=float)
+    d = goal - p
+    dist = float(np.linalg.norm(d))
+    return goal.copy() if dist <= max_step else p + d * (max_step / dist)

@@ -246,10 +246,7 @@ class TestLiveInput(unittest.TestCase):
         np.testing.assert_allclose(u, [-left * np.sin(0.5), left * np.cos(0.5), 0.0, 0.0],
                                    atol=1e-12)
 
-    def test_rate_limited(self):
-        np.testing.assert_allclose(hw.rate_limited([0.0, 0.0], [3.0, 4.0], 1.0), [0.6, 0.8])
-        np.testing.assert_allclose(hw.rate_limited([0.0, 0.0], [0.3, 0.4], 1.0), [0.3, 0.4])
-        np.testing.assert_allclose(hw.rate_limited([1.0], [-1.0], None), [-1.0])
+    def test_max_accel_validation(self):
         with self.assertRaisesRegex(ConfigError, "max_accel = -1"):
             hw.LiveInputConfig(max_accel=-1.0).validate()
 
