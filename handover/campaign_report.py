@@ -31,6 +31,7 @@ DISTRIBUTIONS = {
     "handover_time_s": ("time to handover", "s"),
     "sum_abs_tau_at_transfer_Nm": ("sum |tau_h| at transfer", "N m"),
     "fov_fraction": ("fraction of time in the FoV", ""),
+    "unseen_fraction_near": ("fraction of REACH-TRANSFER unseen", ""),
     "max_tilt_deg": ("largest tilt of the robot", "deg"),
     "max_body_rate_rad_s": ("largest body rate of the robot", "rad/s"),
     "nmpc_ms_median": ("NMPC time per step (median)", "ms"),

@@ -37,6 +37,7 @@ from handover.camera import AddRobotCamera, fov_angles
 from handover.gtmr_model import GtmrParams, hover_state
 from handover.gtmr_plant import GtmrPlant
 from handover.human_filter import HumanFilter, HumanFilterStatus
+from handover.human_model import chest_marker_view
 from handover.human_visual import AddHumanVisual
 from handover.human_walker import HumanWalker, LiveHumanInput, ScriptedHumanInput
 from handover.meshcat_extras import AddReplayOverlays
@@ -184,9 +185,9 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     for name, port in [("x_r", x_r), ("x_h", x_h), ("u_h", u_h),
                        ("phase", supervisor.GetOutputPort("phase"))]:
         builder.Connect(port, planner.GetInputPort(name))
-    nmpc = builder.AddNamedSystem("nmpc", Nmpc(params, nmpc_config, alpha_h=alpha_h,
-                                               alpha_v=alpha_v, side=side,
-                                               seed=scenario.random_seed))
+    nmpc = builder.AddNamedSystem("nmpc", Nmpc(
+        params, nmpc_config, alpha_h=alpha_h, alpha_v=alpha_v, side=side,
+        seed=scenario.random_seed, marker_view=chest_marker_view(scenario.human)))
     if scenario.predict_human_motion:
         nmpc_u_h = u_h
     else:  # the paper's orange run of Fig. 4: no prediction of the person

@@ -287,6 +287,30 @@ def marker_table(config: HumanModelConfig) -> tuple[MarkerPose, ...]:
     return tuple(rows)
 
 
+class MarkerView(NamedTuple):
+    """What the NMPC keeps in the camera's image at handover range (not in
+    the paper; `nmpc.TaskWeights.marker_in_view`)."""
+
+    p_HtC: np.ndarray  # the centre between the chest's two plates, in Ht, m
+    radius: float  # the ball about p_HtC kept inside the FoV, m
+
+
+def chest_marker_view(config: HumanModelConfig) -> MarkerView:
+    """The chest markers as a ball for the FoV: the centre of the two chest
+    plates (`marker_table`) and the radius of one plate's circumscribed
+    circle (its quiet zone included).
+
+    Why this ball: a plate is wholly in the image only if all of it is, and
+    ArUco detects nothing less. When the ball is inside the image, the
+    vertical extent of both plates is, and of the two plates (each reaching
+    from the centre line to one side), the one that points towards the
+    image's centre is wholly inside: at least one marker can be detected.
+    """
+    chest = [m.X_HtM.translation() for m in marker_table(config)
+             if m.face.startswith("chest")]
+    return MarkerView(np.mean(chest, axis=0), plate_extent(config.markers) / math.sqrt(2.0))
+
+
 def head_plate_thickness(config: HumanModelConfig) -> float:
     """Thickness of the ear plates that carry the side markers, m."""
     return 0.01 * config.body.height_m

@@ -12,6 +12,7 @@ import numpy as np
 from handover import human_arm, ocp_terms
 from handover.gtmr_model import P_WB, Q_WB, GtmrParams, gamma_slice
 from handover.motion_plan import YM_P
+from handover.phases import Phase
 from handover.rotations import quat_conjugate, quat_multiply, wrap_angle, yaw_rotation
 
 
@@ -60,6 +61,24 @@ def derived_series(log: dict, ctx: RunContext) -> dict:
         p_HsO=p_HsO, tau_h=tau, gamma=log["x_r_true"][:, gamma_slice(p.n)],
         p_WO=log["object_pose"][:, :3])
     return out
+
+
+# A person not measured for longer than this is "unseen" (6 frames at 60 Hz) [s].
+UNSEEN_AFTER_S = 0.1
+# The phases in which the robot is close, in front of the person.
+NEAR_PHASES = (Phase.REACH, Phase.WAIT, Phase.TRANSFER)
+
+
+def unseen_fraction_near(log: dict) -> float | None:
+    """The fraction of REACH, WAIT and TRANSFER during which the camera had
+    not measured the person for more than `UNSEEN_AFTER_S` (the filter's
+    `time_since_measurement`); None if the run never got near."""
+    if "human_filter_status" not in log or "phase" not in log:
+        return None
+    near = np.isin(log["phase"][:, 0], [float(p) for p in NEAR_PHASES])
+    if not near.any():
+        return None
+    return float(np.mean(log["human_filter_status"][near, 1] > UNSEEN_AFTER_S))
 
 
 def attitude_error(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
@@ -134,6 +153,7 @@ def compute_metrics(log: dict, ctx: RunContext, *, wall_time: float | None = Non
         "min_height_m": float(np.min(x_r_t[:, P_WB][:, 2])) if len(t) else None,
         "fov_fraction": float(np.mean(log["in_fov"])) if len(t) else None,
         "mean_c_beta": float(np.mean(log["c_beta"])) if len(t) else None,
+        "unseen_fraction_near": unseen_fraction_near(log),
         "tau_h_at_transfer_Nm": log["tau_h"][i_grasp].tolist() if i_grasp is not None
         else None,
         "sum_abs_tau_at_transfer_Nm": float(np.abs(log["tau_h"][i_grasp]).sum())

@@ -72,7 +72,7 @@ from pydrake.solvers import (ClarabelSolver, IpoptSolver, MathematicalProgram,
                              OsqpSolver, SolverOptions)
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from handover import human_arm
+from handover import human_arm, human_model
 from handover import ocp_terms as ot
 from handover.config import require
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
@@ -88,10 +88,11 @@ Y_M = slice(0, 13)
 Y_S = 13
 Y_E = slice(14, 19)
 Y_V = 19
-NC = 7 + ot.ENVELOPE_ROWS  # per node: FoV 4, c_ho, d_hr², d_ho², envelope 7
+NC = 11 + ot.ENVELOPE_ROWS  # per node: FoV 4, c_ho, d_hr², d_ho², marker FoV 4, envelope 7
 C_FOV = slice(0, 4)
 C_HO, C_HR, C_DHO = 4, 5, 6
-C_ENV = slice(7, 7 + ot.ENVELOPE_ROWS)  # tilt, ±ω_B (`ocp_terms.flight_envelope`)
+C_MFOV = slice(7, 11)  # the chest markers' ball in the FoV (`TaskWeights.marker_in_view`)
+C_ENV = slice(11, 11 + ot.ENVELOPE_ROWS)  # tilt, ±ω_B (`ocp_terms.flight_envelope`)
 TASKS = ("motion", "safety", "ergonomics", "visibility", "u_r")
 
 
@@ -114,6 +115,14 @@ class TaskWeights:
             lost): there the person's pose is a stale prediction, and keeping
             it in view would confine the search sweep to the camera's own
             half-angle around the place the person was last seen.
+        marker_in_view: whether the chest markers' ball (`human_model.
+            chest_marker_view`) must be inside the FoV as well (4 more rows
+            of the form (23h)-(23i), not in the paper), where the FoV
+            constraints hold. On in REACH, WAIT and TRANSFER, where the robot
+            is in front of the person and close: the trunk point (the middle
+            of the shoulders) alone let the chest, 0.17 m below it, leave the
+            image while the robot climbed into REACH; the camera then lost
+            the person for 43 % of REACH (the median of 100 episodes).
     """
 
     motion: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 13)
@@ -122,6 +131,7 @@ class TaskWeights:
     visibility: float = 0.0
     u_r: float = 1e-3
     fov_constraints: bool = True
+    marker_in_view: bool = False
 
     def validate(self):
         require(len(self.motion) == 13 and all(np.isfinite(self.motion))
@@ -136,6 +146,8 @@ class TaskWeights:
                 "a weight > 0 (it makes the QP strictly convex)")
         require(isinstance(self.fov_constraints, bool), "fov_constraints",
                 self.fov_constraints, "true or false")
+        require(isinstance(self.marker_in_view, bool), "marker_in_view",
+                self.marker_in_view, "true or false")
 
     def output_weights(self) -> np.ndarray:
         """The 20 diagonal weights of y (21) in the layout Y_M, Y_S, Y_E, Y_V."""
@@ -165,14 +177,14 @@ def _reach_weights() -> TaskWeights:
     # person from view.
     return TaskWeights(motion=[0.0] * 3 + [2.0] * 4 + [1.0, 1.0, 1.0, 0.1, 0.1, 0.1],
                        safety=1.0, ergonomics=[0.05, 0.05, 200.0, 1.0, 200.0],
-                       visibility=3.0, u_r=2e-4)
+                       visibility=3.0, u_r=2e-4, marker_in_view=True)
 
 
 def _hold_weights() -> TaskWeights:
     # WAIT and TRANSFER: the robot holds the object where REACH brought it
     # (the planner holds that relative pose), so it never pushes the object
     # into the hand (III-C); the person's hand comes to it.
-    return _approach_weights()
+    return dataclasses.replace(_approach_weights(), marker_in_view=True)
 
 
 def _search_weights() -> TaskWeights:
@@ -402,10 +414,14 @@ class OcpEvaluator:
         side: the receiving arm, "right" or "left"; None: from the
             configuration's `body.receiving_arm` (for "auto", per solve from the
             robot's side at x(t)).
+        marker_view: the chest markers' ball of `TaskWeights.marker_in_view`
+            (`human_model.chest_marker_view` of the person's model); None:
+            that of the default markers on `config.body`.
     """
 
     def __init__(self, params: GtmrParams, config: NmpcConfig, alpha_h: float,
-                 alpha_v: float, side: str | None = None):
+                 alpha_v: float, side: str | None = None,
+                 marker_view: human_model.MarkerView | None = None):
         config.validate()
         if side is not None:
             require(side in human_arm.SIDES, "side", side, f"one of {human_arm.SIDES}")
@@ -415,6 +431,15 @@ class OcpEvaluator:
                 f"in (2 fov_margin = {lo}, π) rad")
         require(np.isfinite(alpha_v) and lo < alpha_v < np.pi, "alpha_v", alpha_v,
                 f"in (2 fov_margin = {lo}, π) rad")
+        if marker_view is None:
+            marker_view = human_model.chest_marker_view(
+                human_model.HumanModelConfig(body=config.body))
+        p_HtC = np.asarray(marker_view.p_HtC, dtype=float)
+        require(p_HtC.shape == (3,) and np.all(np.isfinite(p_HtC)), "marker_view.p_HtC",
+                marker_view.p_HtC, "a point (3,) in the trunk frame, m")
+        require(np.isfinite(marker_view.radius) and marker_view.radius >= 0,
+                "marker_view.radius", marker_view.radius, "a radius ≥ 0 m")
+        self.marker_view = human_model.MarkerView(p_HtC, float(marker_view.radius))
         self.params = params
         self._carried_params = params  # with the object at its mount
         self._free_params = dataclasses.replace(params, object_mass=0.0)
@@ -512,13 +537,16 @@ class OcpEvaluator:
     # ---- cost ----------------------------------------------------------------
 
     def _geometry(self, X: np.ndarray, frame):
-        """(S_p_Ht, ∂/∂x) and (Hs_p_O, ∂/∂x) at the nodes X, shared by the
-        outputs and the constraints (memoized on the last X and frame)."""
+        """(S_p_Ht, ∂/∂x), (Hs_p_O, ∂/∂x) and (S_p_C, ∂/∂x) (the chest markers'
+        centre) at the nodes X, shared by the outputs and the constraints
+        (memoized on the last X and frame)."""
         key = (X.shape, X.tobytes(), frame[0].tobytes())
         if self._geometry_key != key:
             self._geometry_value = (
                 ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS),
-                ot.object_in_shoulder(X, self.params.p_BO, *frame))
+                ot.object_in_shoulder(X, self.params.p_BO, *frame),
+                ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS,
+                                   self.marker_view.p_HtC))
             self._geometry_key = key
         return self._geometry_value
 
@@ -536,7 +564,7 @@ class OcpEvaluator:
         K = X.shape[0]
         y = np.empty((K, NY))
         J = np.empty((K, NY, self.nx)) if jacobian else None
-        camera, (p_HsO, J_O) = self._geometry(X, frame)
+        camera, (p_HsO, J_O), _ = self._geometry(X, frame)
         y_m, J_m = ot.motion_output(X, u_h)
         y[:, Y_M] = y_m
         y_s, J_s = ot.safety_output(X, cfg.guard_distance + guard_inflation,
@@ -597,13 +625,20 @@ class OcpEvaluator:
 
     def constraint_lower_bounds(self, phase: Phase, guard_inflation: float = 0.0
                                 ) -> np.ndarray:
-        """lb (7,) of `state_constraints` c ≥ lb; the FoV rows are −∞ where the
-        phase's `fov_constraints` is off, the d_ho row unless the phase weighs
-        y_ho; the guard row is (d_g + m_g + guard_inflation)²."""
+        """lb (NC,) of `state_constraints` c ≥ lb; the FoV rows are −∞ where the
+        phase's `fov_constraints` is off, the marker FoV rows also where its
+        `marker_in_view` is, the d_ho row unless the phase weighs y_ho; the
+        guard row is (d_g + m_g + guard_inflation)²."""
         cfg = self.config
+        w = self.weights(phase)
         lb = np.zeros(NC)
-        if not self.weights(phase).fov_constraints:
+        if not w.fov_constraints:
             lb[C_FOV] = -np.inf
+        if w.fov_constraints and w.marker_in_view:
+            lb[C_MFOV] = ot.fov_ball_lower_bound(self.marker_view.radius,
+                                                 *self._fov_angles())
+        else:
+            lb[C_MFOV] = -np.inf
         lb[C_HO] = self.c_ho_min
         lb[C_HR] = (cfg.guard_distance + cfg.guard_margin + guard_inflation) ** 2
         uses_ho = self.weights(phase).ergonomics[3] > 0.0
@@ -612,20 +647,25 @@ class OcpEvaluator:
         lb[C_ENV] = [np.cos(np.radians(cfg.tilt_max_deg))] + [-cfg.body_rate_max] * 6
         return lb
 
+    def _fov_angles(self) -> tuple[float, float]:
+        """The OCP's FoV angles: the camera's, less 2 `fov_margin` [rad]."""
+        m = 2 * self.config.fov_margin
+        return self.alpha_h - m, self.alpha_v - m
+
     def state_constraints(self, X: np.ndarray, frame, jacobian=True):
         """c(x) (K, NC) ≥ lb at every node, and ∂c/∂x (K, NC, nx).
 
         Rows: FoV (23h)-(23i) in product form (4), c_ho (23g), d_hr² (domain
-        of (11)), d_ho² (domain of (18)), the flight envelope (7). All smooth
-        everywhere.
+        of (11)), d_ho² (domain of (18)), the chest markers' centre in the FoV
+        (4, the same pyramid), the flight envelope (7). All smooth everywhere.
         """
         K = X.shape[0]
         c = np.empty((K, NC))
         J = np.empty((K, NC, self.nx)) if jacobian else None
-        (p_SHt, J_S), (p_HsO, J_O) = self._geometry(X, frame)
-        g, G = ot.fov_constraints(p_SHt, self.alpha_h - 2 * self.config.fov_margin,
-                                  self.alpha_v - 2 * self.config.fov_margin)
+        (p_SHt, J_S), (p_HsO, J_O), (p_SC, J_C) = self._geometry(X, frame)
+        g, G = ot.fov_constraints(p_SHt, *self._fov_angles())
         c[:, C_FOV] = g
+        c[:, C_MFOV] = ot.fov_constraints(p_SC, *self._fov_angles())[0]
         v, dv = human_arm.c_ho(p_HsO)
         c[:, C_HO] = v
         d2, J_d2 = ot.planar_distance_squared(X)
@@ -637,6 +677,7 @@ class OcpEvaluator:
         if jacobian:
             J[:, C_ENV] = J_e
             J[:, C_FOV] = G @ J_S
+            J[:, C_MFOV] = G @ J_C
             J[:, C_HO] = np.einsum("ki,kij->kj", dv, J_O)
             J[:, C_HR] = J_d2
             J[:, C_DHO] = np.einsum("ki,kij->kj", 2.0 * d[:, None] * dd, J_O)
@@ -651,6 +692,7 @@ class OcpEvaluator:
         prm = self.params
         viol = np.maximum(lb - c, 0.0)
         return {"fov": float(viol[:, C_FOV].max()), "c_ho": float(viol[:, C_HO].max()),
+                "marker_fov": float(viol[:, C_MFOV].max()),
                 "guard": float(viol[:, C_HR].max()), "d_ho": float(viol[:, C_DHO].max()),
                 "tilt": float(viol[:, C_ENV.start].max()),
                 "body_rate": float(viol[:, C_ENV.start + 1:C_ENV.stop].max()),
@@ -1425,12 +1467,14 @@ class Nmpc(LeafSystem):
         alpha_h, alpha_v: the camera's FoV angles [rad] (`camera.fov_angles`).
         side: the receiving arm (see `OcpEvaluator`).
         seed: seeds `config.inject_failures` (the scenario's random_seed).
+        marker_view: the chest markers' ball (see `OcpEvaluator`).
     """
 
     def __init__(self, params: GtmrParams, config: NmpcConfig, *, alpha_h: float,
-                 alpha_v: float, side: str | None = None, seed: int = 0):
+                 alpha_v: float, side: str | None = None, seed: int = 0,
+                 marker_view: human_model.MarkerView | None = None):
         super().__init__()
-        self.ev = OcpEvaluator(params, config, alpha_h, alpha_v, side)
+        self.ev = OcpEvaluator(params, config, alpha_h, alpha_v, side, marker_view)
         self.config = config
         self._injected = BurstSchedule(config.inject_failures, seed, STREAM_SOLVER_FAILURE)
         ev = self.ev

@@ -17,6 +17,7 @@ import dataclasses
 
 import numpy as np
 
+from handover.config import require
 from handover.rotations import (quat_conjugate, quat_from_yaw, quat_left_matrix,
                                 quat_right_matrix, quat_rotate_jacobian,
                                 quat_rotate_transpose_jacobian, quat_to_rotation,
@@ -256,18 +257,26 @@ def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
 # Visibility: the trunk in the camera frame, (19), (22c).
 # --------------------------------------------------------------------------
 
-def trunk_in_camera(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray) -> tuple[
-        np.ndarray, np.ndarray]:
+def trunk_in_camera(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
+                    p_HtP: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """S_p_Ht = R_BSᵀ (R_WBᵀ (p_Ht − p_B) − p_BS), the trunk seen by the sensor S.
 
+    With `p_HtP`, the same for a point P fixed on the trunk (e.g. the chest
+    markers' centre, `human_model.chest_marker_centre`): p_Ht becomes
+    p_Ht + R_z(ψ) Ht_p_P, which also depends on the person's yaw ψ.
+
     Returns:
-        p_SHt (..., 3), J (..., 3, nx).
+        p_SHt (..., 3) (or p_SP), J (..., 3, nx).
     """
     x = np.asarray(x, dtype=float)
     L = _layout(x)
     q_B = x[..., L.Q_WB]
     R_B = quat_to_rotation(q_B)
     d = x[..., L.p_WHt] - x[..., L.P_WB]
+    if p_HtP is not None:
+        psi = x[..., L.psi]
+        p_HtP = np.asarray(p_HtP, dtype=float)
+        d = d + _mv(yaw_rotation(psi), p_HtP)
     R_SB = np.asarray(R_BS, dtype=float).T
     p_SHt = _mv(R_SB, _mv(_mT(R_B), d) - p_BS)
     J = _zeros_jac(x, 3)
@@ -275,6 +284,8 @@ def trunk_in_camera(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray) -> tuple[
     J[..., :, L.p_WHt] = A
     J[..., :, L.P_WB] = -A
     J[..., :, L.Q_WB] = R_SB @ quat_rotate_transpose_jacobian(q_B, d)
+    if p_HtP is not None:
+        J[..., :, L.psi] = _mv(A, _mv(yaw_rotation_derivative(psi), p_HtP))
     return p_SHt, J
 
 
@@ -329,6 +340,26 @@ def fov_constraints(p_SHt: np.ndarray, alpha_h: float, alpha_v: float) -> tuple[
     tv = np.tan(0.5 * alpha_v)
     G = np.array([[-1.0, 0.0, th], [1.0, 0.0, th], [0.0, -1.0, tv], [0.0, 1.0, tv]])
     return _mv(G, np.asarray(p_SHt, dtype=float)), G
+
+
+def fov_ball_lower_bound(radius: float, alpha_h: float, alpha_v: float) -> np.ndarray:
+    """The lower bounds (4,) of `fov_constraints` that keep a ball, not only
+    its centre, inside the FoV pyramid (not in the paper).
+
+    Row i of the product form is G_i · p ≥ 0, a plane through the camera's
+    centre with normal G_i; the ball of radius r about p is on its inner side
+    when G_i · p ≥ r |G_i|, with |G_i| = sqrt(1 + tan²(α/2)) = 1 / cos(α/2).
+    Still linear in p. Why: a marker is a patch, not a point; ArUco finds it
+    only when all of it is in the image, and at handover range a 0.14 m
+    marker spans 10–20° of a 45° image.
+
+    Args:
+        radius: r [m], ≥ 0.
+        alpha_h, alpha_v: the FoV angles the pyramid has [rad].
+    """
+    require(np.isfinite(radius) and radius >= 0.0, "radius", radius, "a radius ≥ 0 m")
+    ch, cv = np.cos(0.5 * alpha_h), np.cos(0.5 * alpha_v)
+    return radius * np.array([1.0 / ch, 1.0 / ch, 1.0 / cv, 1.0 / cv])
 
 
 ENVELOPE_ROWS = 7  # tilt, then ±ω_B (3 + 3)

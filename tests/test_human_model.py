@@ -72,6 +72,51 @@ class TestMarkerTable(unittest.TestCase):
         v = self.config.markers.v_angle_deg
         np.testing.assert_allclose(best.max(), 0.5 * (90.0 - v), atol=0.5)
 
+    def test_chest_ball_in_the_image_shows_a_whole_chest_plate(self):
+        """`chest_marker_view`'s claim: cameras in front of the person, at
+        handover range and aimed near the chest; whenever the ball is inside
+        the real camera's FoV pyramid, all four corners of at least one chest
+        plate (its quiet zone included) project into the image."""
+        from handover import camera
+        from handover import ocp_terms as ot
+
+        cam = camera.CameraConfig()
+        K = camera.camera_matrix(cam)
+        a_h, a_v = camera.fov_angles(cam)
+        view = hm.chest_marker_view(self.config)
+        lb = ot.fov_ball_lower_bound(view.radius, a_h, a_v)
+        plates = [row for row in hm.marker_table(self.config) if row.face.startswith("chest")]
+        corners_M = hm.marker_corners_M(self.config.markers.size
+                                        * hm.plate_scale(self.config.markers.dictionary))
+        corners_Ht = [(row.X_HtM.rotation().matrix() @ corners_M.T).T
+                      + row.X_HtM.translation() for row in plates]
+        rng = np.random.default_rng(3)
+        shown, trials = 0, 0
+        while trials < 300:
+            p_HtS = rng.uniform([0.55, -0.5, -0.45], [1.4, 0.5, 0.15])
+            look = view.p_HtC - p_HtS
+            yaw = np.arctan2(look[1], look[0]) + rng.uniform(-0.5, 0.5)
+            pitch = -np.arctan2(look[2], np.hypot(look[0], look[1])) + rng.uniform(-0.4, 0.4)
+            z = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw),
+                          -np.sin(pitch)])
+            x = np.cross(z, [0.0, 0.0, 1.0])
+            x /= np.linalg.norm(x)
+            R_HtS = np.column_stack([x, np.cross(z, x), z])  # OpenCV: x right, y down
+            g, _ = ot.fov_constraints(R_HtS.T @ (view.p_HtC - p_HtS), a_h, a_v)
+            if not np.all(g >= lb):
+                continue
+            trials += 1
+            whole = []
+            for c_Ht in corners_Ht:
+                c_S = (R_HtS.T @ (c_Ht - p_HtS).T).T
+                uv = (K @ c_S.T).T
+                uv = uv[:, :2] / uv[:, 2:]
+                whole.append(bool(np.all(c_S[:, 2] > 0) and np.all(uv >= 0)
+                                  and np.all(uv[:, 0] <= cam.width - 1)
+                                  and np.all(uv[:, 1] <= cam.height - 1)))
+            shown += any(whole)
+        self.assertEqual(shown, trials)
+
     def test_corners_in_opencv_order(self):
         dut = hm.marker_corners_M(0.2)
         np.testing.assert_allclose(dut[0], [-0.1, 0.1, 0])  # top-left

@@ -119,6 +119,21 @@ class TestMetrics(unittest.TestCase):
         self.assertIsNone(m["fov_fraction"])
         self.assertTrue(np.isnan(m["rmse_robot_position_m"]))
 
+    def test_unseen_fraction_near(self):
+        """Counted over REACH, WAIT and TRANSFER only, unseen after 0.1 s."""
+        from handover.metrics import unseen_fraction_near
+        from handover.phases import Phase
+
+        phase = np.array([Phase.APPROACH] * 4 + [Phase.REACH] * 4 + [Phase.WAIT] * 2
+                         + [Phase.RETREAT] * 2, dtype=float)[:, None]
+        status = np.zeros((12, 5))
+        status[:, 1] = [5.0, 5.0, 5.0, 5.0, 0.0, 0.05, 0.2, 0.3, 0.1, 1.0, 9.0, 9.0]
+        log = {"phase": phase, "human_filter_status": status}
+        self.assertAlmostEqual(unseen_fraction_near(log), 3 / 6)
+        log["phase"] = np.full((12, 1), float(Phase.APPROACH))
+        self.assertIsNone(unseen_fraction_near(log))
+        self.assertIsNone(unseen_fraction_near({"phase": phase}))
+
     def test_bound_violations_and_attitude_error(self):
         v = np.array([[0.0, 1.0], [2.5, 0.0], [0.0, -1.2]])
         count, worst = bound_violations(v, np.array([-1.0, -1.0]), np.array([2.0, 2.0]), 1e-9)

@@ -118,6 +118,29 @@ class TestEvaluator(unittest.TestCase):
             f = lambda x: dut.state_constraints(x[None], frame, False)[0][0]
             np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
 
+    def test_marker_rows_hold_only_near_the_person(self):
+        """The chest markers' FoV rows bound c in REACH, WAIT and TRANSFER
+        (the ball's bound of `fov_ball_lower_bound`), are free elsewhere, and
+        are the chest centre's FoV rows (a point 0.17 m below the trunk's)."""
+        dut = self.dut
+        for phase in Phase:
+            lb = dut.constraint_lower_bounds(phase)[nm.C_MFOV]
+            if phase in (Phase.REACH, Phase.WAIT, Phase.TRANSFER):
+                np.testing.assert_allclose(lb, ot.fov_ball_lower_bound(
+                    dut.marker_view.radius, *dut._fov_angles()))
+                self.assertGreater(lb.min(), 0.1)
+            else:
+                self.assertTrue(np.all(lb == -np.inf), phase)
+        c, _ = dut.state_constraints(self.X, dut.receiving_frame(self.x0), False)
+        p_SC, _ = ot.trunk_in_camera(self.X, self.params.p_BS, self.params.R_BS,
+                                     dut.marker_view.p_HtC)
+        np.testing.assert_allclose(c[:, nm.C_MFOV],
+                                   ot.fov_constraints(p_SC, *dut._fov_angles())[0])
+        with self.assertRaises(ConfigError) as cm:
+            dataclasses.replace(nm.default_phase_weights()["REACH"],
+                                marker_in_view="yes").validate()
+        self.assertIn("marker_in_view", str(cm.exception))
+
     def test_condensed_sensitivities_match_simulation(self):
         dut = self.dut
         X_bar, g, G = dut.condense(self.x0, self.X, self.U, self.u_h)
@@ -233,7 +256,7 @@ class ClosedLoop:
     """GtmrPlant + HumanWalker + Nmpc with a constant trunk-frame reference."""
 
     def __init__(self, x0, u_h, reference, phase=Phase.APPROACH, config=None,
-                 release_at=None, tell=True, human_status=None):
+                 release_at=None, tell=True, human_status=None, alpha=(ALPHA_H, ALPHA_V)):
         self.params = params = load_robot("quadrotor").params()
         self.cfg = cfg = config or nm.NmpcConfig()
         N = cfg.horizon_steps
@@ -242,8 +265,8 @@ class ClosedLoop:
         human = b.AddNamedSystem("human", HumanWalker(x0[-4:]))
         b.Connect(b.AddSystem(ConstantVectorSource(u_h)).get_output_port(),
                   human.GetInputPort("u_h"))
-        self.dut = b.AddNamedSystem("nmpc", nm.Nmpc(params, cfg, alpha_h=ALPHA_H,
-                                                     alpha_v=ALPHA_V, side="right"))
+        self.dut = b.AddNamedSystem("nmpc", nm.Nmpc(params, cfg, alpha_h=alpha[0],
+                                                     alpha_v=alpha[1], side="right"))
         b.Connect(b.AddSystem(ConstantVectorSource(reference.reshape(-1))).get_output_port(),
                   self.dut.GetInputPort("reference"))
         b.Connect(b.AddSystem(ConstantVectorSource([float(phase)])).get_output_port(),
@@ -412,6 +435,38 @@ class TestClosedLoop(unittest.TestCase):
         self.assertGreater(np.sqrt(c[:, nm.C_DHO].min()), d_ref)  # domain of (18)
         self.assertGreater(np.sqrt(c[:, nm.C_HR].min()), loop.cfg.guard_distance)
         loop.check_bounds(self, log)
+
+    def test_reach_keeps_the_chest_markers_in_the_image(self):
+        """REACH from the approach point, with the real camera: the robot
+        climbs to bring the object to the hand. Without `marker_in_view` the
+        chest's ball leaves the image on the way (the campaigns' lost person);
+        with it (the default) the ball stays inside the camera's real FoV on
+        the true closed loop, and REACH still ends near the same place."""
+        from handover import camera, human_model
+
+        params = load_robot("quadrotor").params()
+        alpha = camera.fov_angles(camera.CameraConfig())
+        view = human_model.chest_marker_view(human_model.HumanModelConfig())
+        lb = ot.fov_ball_lower_bound(view.radius, *alpha)
+        margins, finals = {}, {}
+        for on in (False, True):
+            cfg = nm.NmpcConfig()
+            self.assertTrue(cfg.phase_weights["REACH"].marker_in_view)
+            weights = dict(cfg.phase_weights)
+            weights["REACH"] = dataclasses.replace(weights["REACH"], marker_in_view=on)
+            cfg = dataclasses.replace(cfg, phase_weights=weights)
+            x0 = initial_state(params, TARGET)
+            loop = ClosedLoop(x0, np.zeros(4), hover_reference(20), phase=Phase.REACH,
+                              config=cfg, alpha=alpha)
+            log = loop.run(2.0)
+            status = log["stats"][1:, nm.SOLVE_STATS.index("status")]
+            self.assertTrue(np.all(status == nm.STATUS_SOLVED))
+            p_SC, _ = ot.trunk_in_camera(log["x"], params.p_BS, params.R_BS, view.p_HtC)
+            margins[on] = np.min(ot.fov_constraints(p_SC, *alpha)[0] - lb)
+            finals[on] = ot.trunk_relative_pose(log["x"][-1])[0]
+        self.assertLess(margins[False], -0.05)  # the chest left the image
+        self.assertGreater(margins[True], 0.0)
+        self.assertLess(np.linalg.norm(finals[True] - finals[False]), 0.1)
 
     def test_flight_envelope_bounds_tilt_and_rates(self):
         """A reference 3 m to the side: with the envelope open the robot

@@ -179,6 +179,48 @@ class TestSafetyAndVisibility(unittest.TestCase):
                 Jv[i], fd_jacobian(lambda x: ot.visibility_output(
                     x, self.p_BS, self.R_BS)[0], x)[0], atol=1e-7)
 
+    def test_point_on_trunk_in_camera(self):
+        """A point fixed on the trunk (R_z(ψ) Ht_p_P from p_Ht): the hand
+        formula, and the Jacobian by finite differences (ψ included)."""
+        L = ot.StateLayout(N_ROTORS)
+        p_HtP = np.array([0.15, -0.05, -0.17])
+        p, J = ot.trunk_in_camera(self.x, self.p_BS, self.R_BS, p_HtP)
+        for i in range(6):
+            x = self.x[i]
+            R_WB = rot.quat_to_rotation(x[L.Q_WB])
+            R_WS = R_WB @ self.R_BS
+            p_WP = x[L.p_WHt] + rot.yaw_rotation(x[L.psi]) @ p_HtP
+            np.testing.assert_allclose(p[i], R_WS.T @ (p_WP - x[0:3] - R_WB @ self.p_BS),
+                                       atol=1e-12)
+            J_fd = fd_jacobian(lambda x: ot.trunk_in_camera(x, self.p_BS, self.R_BS,
+                                                            p_HtP)[0], x)
+            np.testing.assert_allclose(J[i], J_fd, atol=1e-7)
+            self.assertGreater(np.abs(J[i][:, L.psi]).max(), 1e-3)  # ψ moves the point
+
+    def test_fov_ball_bound_keeps_the_whole_ball_inside(self):
+        """G_i · p ≥ r |G_i| for all four rows iff every point of the ball of
+        radius r about p is inside the pyramid: sampled on the sphere, and the
+        sphere's point farthest out of a failing row is outside."""
+        a_h, a_v, r = np.radians(58.0), np.radians(45.0), 0.13
+        lb = ot.fov_ball_lower_bound(r, a_h, a_v)
+        dirs = self.rng.normal(size=(2000, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        centres = self.rng.uniform([-0.6, -0.5, 0.1], [0.6, 0.5, 1.5], size=(300, 3))
+        g, G = ot.fov_constraints(centres, a_h, a_v)
+        ok = np.all(g >= lb, axis=1)
+        self.assertTrue(0 < ok.sum() < len(centres))
+        for c, inside, gi in zip(centres, ok, g):
+            sphere = c + r * dirs
+            if inside:
+                self.assertGreaterEqual(ot.fov_constraints(sphere, a_h, a_v)[0].min(), -1e-12)
+            else:
+                i = int(np.argmin(gi - lb))
+                worst = c - r * G[i] / np.linalg.norm(G[i])
+                self.assertLess(ot.fov_constraints(worst, a_h, a_v)[0][i], 0.0)
+        np.testing.assert_array_equal(ot.fov_ball_lower_bound(0.0, a_h, a_v), 0.0)
+        with self.assertRaisesRegex(Exception, "radius"):
+            ot.fov_ball_lower_bound(-0.1, a_h, a_v)
+
     def test_fov_product_form_matches_ratio_form(self):
         a_h, a_v = np.radians(80.0), np.radians(60.0)
         pts = self.rng.normal(size=(200, 3))
