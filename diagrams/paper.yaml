@@ -17,10 +17,11 @@ paper: &paper
     initial_position: [0.0, 0.0]
     initial_yaw: 0.0
     turn_rate: 1.0
-    # null: the walks' and turns' speeds step, as a joystick's command would;
-    # e.g. 1.5 (m/s²) and 4.0 (rad/s²) ramp them (HumanScript.walk_accel)
-    walk_accel: null
-    turn_accel: null
+    # The walks' and turns' speeds ramp (HumanScript.walk_accel): a trunk
+    # reaches walking speed in about 0.6-1 s from standing (gait initiation,
+    # Jian, Winter et al. 1993). null steps them, as a joystick's command would.
+    walk_accel: 1.5  # m/s²
+    turn_accel: 4.0  # rad/s²
     waypoints:
       # The red star of Fig. 4, then the red triangle; each time the person
       # turns to walk, then turns back to face where they faced.
