@@ -752,6 +752,8 @@ class SolveResult:
         solve_time: wall time of the whole step [s].
         relaxed: RTI only: the QP was infeasible and was re-solved with the
             state constraints relaxed to what the linearization point allows.
+        relaxation: the index in `RELAXATION_TIERS` of the rows relaxed
+            (0: none).
         min_margin: the smallest c − lb of the state constraints over nodes
             1..N (RTI: of the linearized rows at the solution); < 0: violated.
     """
@@ -766,6 +768,7 @@ class SolveResult:
     solve_time: float
     relaxed: bool = False
     min_margin: float = np.nan
+    relaxation: int = 0
 
 
 def shift_plan(X: np.ndarray, U: np.ndarray, evaluator: OcpEvaluator,
@@ -819,9 +822,11 @@ class RtiSolver:
     When OSQP fails (its ADMM stalls at max_iter on some ill-conditioned
     steps, or the QP is infeasible) the same QP goes to Clarabel. Infeasible
     QP (a linearized state constraint cannot be met, e.g. the measurement is
-    already outside the FoV): the QP is solved again by Clarabel with each
-    state-constraint row relaxed to its value at Δu = 0, which is then
-    feasible by construction; the result says `relaxed`.
+    already outside the FoV): the QP is solved again by Clarabel with rows
+    relaxed to their values at Δu = 0, tier by tier (`RELAXATION_TIERS`):
+    the FoV rows, then also the flight envelope, then the arm's domain, then
+    every row, which is feasible by construction; the result says `relaxed`
+    and which tier.
 
     The returned X is the QP's (linear) prediction X̄ + g + G Δu, on which
     the linearized constraints hold; the next step relinearizes around it.
@@ -838,6 +843,14 @@ class RtiSolver:
         N, n = evaluator.N, evaluator.nu
         self.nz = N * n
         self.n_rows = N * (NC + n)
+        # The rows `solve` relaxes when the QP is infeasible, tier by tier
+        # (`RELAXATION_TIERS`; each a mask over the n_rows rows).
+        per_node = np.zeros((len(RELAXATION_TIERS) - 1, NC + n), dtype=bool)
+        per_node[:, C_FOV] = per_node[:, C_MFOV] = True
+        per_node[1:, C_ENV] = True
+        per_node[2:, C_HO] = per_node[2:, C_DHO] = True
+        per_node[3] = True
+        self._relaxation_groups = [np.tile(row, N) for row in per_node]
         self.prog = MathematicalProgram()
         self.u_vars = self.prog.NewContinuousVariables(self.nz, "u")
         self.cost = self.prog.AddQuadraticCost(np.eye(self.nz), np.zeros(self.nz),
@@ -944,13 +957,23 @@ class RtiSolver:
             # interior-point Clarabel solves the same QP.
             result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=True)
         relaxed = result is None
+        relaxation = 0
         if relaxed:
-            # Relax each row to what Δu = 0 achieves, which is then feasible,
-            # and solve with the interior-point Clarabel (robust where OSQP's
-            # ADMM converges slowly, e.g. on nearly active relaxed rows).
-            result = self._solve_qp(A_all, np.minimum(lb, v0) - offset,
-                                    np.maximum(ub, v0) - offset, u_bar,
-                                    fallback=True)
+            # Relax rows to what Δu = 0 achieves, the person's view first,
+            # then the flight envelope, the arm's domain, then every row
+            # (which is feasible by construction), and solve with the
+            # interior-point Clarabel (robust where OSQP's ADMM converges
+            # slowly, e.g. on nearly active relaxed rows). The guard yields
+            # last: all at once, as before, let a robot chasing a person who
+            # walked off fly through them (0.32 m, campaign seed 40), the
+            # guard's rows relaxed to a do-nothing plan that was inside it.
+            for relaxation, group in enumerate(self._relaxation_groups, start=1):
+                lo = np.where(group, np.minimum(lb, v0), lb)
+                hi = np.where(group, np.maximum(ub, v0), ub)
+                result = self._solve_qp(A_all, lo - offset, hi - offset, u_bar,
+                                        fallback=True)
+                if result is not None:
+                    break
         if result is None:
             return SolveResult(False, "qp_failed", 0, X_bar, U_bar, np.nan, {},
                                time.perf_counter() - t0, relaxed)
@@ -970,7 +993,7 @@ class RtiSolver:
         margin = float(np.min(rows[np.isfinite(rows)]))
         return SolveResult(ok, status if ok else "non_finite", iters, X, U,
                            sum(per.values()), per, time.perf_counter() - t0, relaxed,
-                           margin)
+                           margin, relaxation)
 
     def _necessary_rows(self, Q, b, u_bar, A, v0, lb, ub) -> np.ndarray:
         """The constraint rows that may be active at the QP's solution.
@@ -1406,7 +1429,13 @@ SOLVE_STATS = (
                  # runs in it: handover limits BLAS to one thread); on a loaded
                  # machine the honest measure of the work done
     "guard_inflation",  # the hard guard constraint's growth for an unseen person [m]
+    "relaxation",  # status 1: the rows relaxed (`RELAXATION_TIERS`), else 0
 )
+#: What an infeasible RTI QP relaxes, in order (`SolveResult.relaxation`):
+#: 1 the FoV rows (the trunk's and the chest markers'), 2 also the flight
+#: envelope, 3 also the arm's domain rows (c_ho (23g), d_ho), 4 every row
+#: (the guard and the rotor bounds included).
+RELAXATION_TIERS = ("none", "fov", "envelope", "arm", "all")
 STATUS_SOLVED, STATUS_RELAXED, STATUS_SHIFTED, STATUS_HOVER = 0, 1, 2, 3
 
 
@@ -1676,6 +1705,7 @@ class Nmpc(LeafSystem):
             stats[SOLVE_STATS.index("iterations")] = result.iterations
             if ok:
                 stats[SOLVE_STATS.index("cost")] = result.cost
+                stats[SOLVE_STATS.index("relaxation")] = result.relaxation
                 for task in TASKS:
                     stats[SOLVE_STATS.index(f"cost_{task}")] = result.cost_terms.get(task, 0.0)
                 margin = result.min_margin

@@ -192,6 +192,42 @@ class TestSolversAgree(unittest.TestCase):
         for name, v in ev.violations(X, U, p).items():
             self.assertLess(v, 1e-5, name)
 
+    def test_infeasible_qp_relaxes_the_view_before_the_guard(self):
+        """An infeasible QP relaxes its rows tier by tier (`RELAXATION_TIERS`),
+        nested, the guard and the rotor bounds in the last tier only. Facing
+        90° away from the person, only the FoV is out of reach: the plan
+        relaxes it alone and keeps the guard and the envelope. A person
+        rushing at the robot from 0.6 m at 1.8 m/s leaves no plan outside the
+        guard: every row is relaxed."""
+        params = load_robot("quadrotor").params()
+        ev = nm.OcpEvaluator(params, nm.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
+        masks = nm.RtiSolver(ev)._relaxation_groups
+        self.assertEqual(len(masks), len(nm.RELAXATION_TIERS) - 1)
+        for inner, outer in zip(masks, masks[1:]):
+            self.assertTrue(np.all(outer[inner]))  # nested
+        per_node = [m.reshape(ev.N, -1) for m in masks]
+        self.assertTrue(np.all(per_node[0][:, nm.C_FOV]) and np.all(per_node[0][:, nm.C_MFOV]))
+        for m in per_node[:-1]:
+            self.assertFalse(np.any(m[:, nm.C_HR]))  # the guard ...
+            self.assertFalse(np.any(m[:, nm.NC:]))  # ... and γ only in the last
+        self.assertTrue(np.all(masks[-1]))
+        cases = [("fov", [1.3, 0.0, -0.3], np.radians(90.0), [0.0, 0.0, 0.0, 0.0]),
+                 ("all", [0.6, 0.0, -0.3], 0.0, [1.8, 0.0, 0.0, 0.0])]
+        for tier, p_HtB, yaw, u_h in cases:
+            x0 = initial_state(params, p_HtB, yaw)
+            u_h = np.array(u_h)
+            p = nm.OcpParameters(x0, u_h, hover_reference(ev.N, p_HtB), Phase.APPROACH)
+            r = nm.RtiSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+            self.assertTrue(r.success and r.relaxed, tier)
+            self.assertEqual(nm.RELAXATION_TIERS[r.relaxation], tier)
+            v = ev.violations(r.X, r.U, p)
+            if tier == "fov":
+                self.assertGreater(v["fov"], 1.0)
+                for name in ("guard", "tilt", "body_rate", "gamma", "c_ho"):
+                    self.assertLess(v[name], 1e-6, name)
+            else:
+                self.assertGreater(v["guard"], 0.1)
+
     def test_row_screening_keeps_the_qp_solution(self):
         params = load_robot("quadrotor").params()
         cfg = nm.NmpcConfig(qp_tolerance=1e-8)
