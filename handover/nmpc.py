@@ -627,7 +627,7 @@ class OcpEvaluator:
                                 ) -> np.ndarray:
         """lb (NC,) of `state_constraints` c ≥ lb; the FoV rows are −∞ where the
         phase's `fov_constraints` is off, the marker FoV rows also where its
-        `marker_in_view` is, the d_ho row unless the phase weighs y_ho; the
+        `marker_in_view` is off, the d_ho row unless the phase weighs y_ho; the
         guard row is (d_g + m_g + guard_inflation)²."""
         cfg = self.config
         w = self.weights(phase)
