@@ -188,9 +188,8 @@ class HumanScript:
     0.6–1 s (Jian, Winter et al., Gait & Posture 1 (1993) 9–22), a mean
     acceleration of about 1–2 m/s² at 1.2 m/s; 1.5 m/s² and 4 rad/s² stay
     within what the controller assumes of a person it cannot see
-    (`NmpcConfig.unseen_accel`, 2 m/s²). The default is still null (steps):
-    with the ramps, `make demo` lost the person in REACH and never found them
-    again (the camera's loss of the person at handover range, issue 9's note). In a campaign episode with steps, a
+    (`NmpcConfig.unseen_accel`, 2 m/s²). The dataclass's default is null
+    (steps); diagrams/paper.yaml ramps them. In a campaign episode with steps, a
     person standing 0.9 m from the robot was at 1.06 m/s within one 10 ms
     step, walking at it; the estimate lagged the step, the camera lost them,
     and the robot came within 0.38 m of them (the guard: 0.45 m).

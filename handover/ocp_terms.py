@@ -262,7 +262,7 @@ def trunk_in_camera(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
     """S_p_Ht = R_BSᵀ (R_WBᵀ (p_Ht − p_B) − p_BS), the trunk seen by the sensor S.
 
     With `p_HtP`, the same for a point P fixed on the trunk (e.g. the chest
-    markers' centre, `human_model.chest_marker_centre`): p_Ht becomes
+    markers' centre, `human_model.chest_marker_view`): p_Ht becomes
     p_Ht + R_z(ψ) Ht_p_P, which also depends on the person's yaw ψ.
 
     Returns:
