@@ -32,6 +32,7 @@ DISTRIBUTIONS = {
     "sum_abs_tau_at_transfer_Nm": ("sum |tau_h| at transfer", "N m"),
     "fov_fraction": ("fraction of time in the FoV", ""),
     "unseen_fraction_near": ("fraction of REACH-TRANSFER unseen", ""),
+    "approach_path_rmse_m": ("RMS error to the planned path in APPROACH", "m"),
     "max_tilt_deg": ("largest tilt of the robot", "deg"),
     "max_body_rate_rad_s": ("largest body rate of the robot", "rad/s"),
     "nmpc_ms_median": ("NMPC time per step (median)", "ms"),
@@ -191,8 +192,8 @@ def paired_ablations(rows: list[dict]) -> list[dict]:
         entry = {"family": family, "variant": variant, "paired_seeds": len(seeds),
                  "successes_baseline": sum(1 for s in seeds if base[s].get("success") is True),
                  "successes_variant": sum(1 for s in seeds if runs[s].get("success") is True)}
-        for key in ("min_planar_distance_m", "handover_time_s", "sum_abs_tau_at_transfer_Nm",
-                    "fov_fraction", "rmse_human_position_m"):
+        for key in ("min_planar_distance_m", "approach_path_rmse_m", "handover_time_s",
+                    "sum_abs_tau_at_transfer_Nm", "fov_fraction", "rmse_human_position_m"):
             d = [runs[s][key] - base[s][key] for s in seeds
                  if isinstance(runs[s].get(key), (int, float))
                  and isinstance(base[s].get(key), (int, float))]
@@ -362,7 +363,8 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
                               guard if key == "min_planar_distance_m" else None):
             images.append((title, name))
     for a in ablations:
-        for key in ("min_planar_distance_m", "sum_abs_tau_at_transfer_Nm"):
+        for key in ("min_planar_distance_m", "approach_path_rmse_m",
+                    "sum_abs_tau_at_transfer_Nm"):
             name = f"plots/paired_{a['family']}_{a['variant']}_{key}.png"
             title, unit = DISTRIBUTIONS[key]
             if _plot_paired(rows, a["family"], a["variant"], key, title, unit,

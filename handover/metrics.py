@@ -81,6 +81,26 @@ def unseen_fraction_near(log: dict) -> float | None:
     return float(np.mean(log["human_filter_status"][near, 1] > UNSEEN_AFTER_S))
 
 
+def approach_path_rmse(log: dict) -> float | None:
+    """How faithfully the robot flew the path planned relative to the person
+    (IV-C, Fig. 4: without prediction "the motion of the AR reflects with less
+    fidelity the original planned path") [m].
+
+    The root mean square, over APPROACH, of the distance between Ht_p_B of
+    eq. (7), from the TRUE states, and node 0 of the planner's reference (the
+    path's point for now, in F_Ht). None if the run has no APPROACH sample or
+    no reference.
+    """
+    if "reference" not in log or "phase" not in log:
+        return None
+    approach = log["phase"][:, 0] == float(Phase.APPROACH)
+    if not approach.any():
+        return None
+    x = np.concatenate([log["x_r_true"], log["x_h_true"]], axis=1)[approach]
+    p_HtB, _, _, _ = ocp_terms.trunk_relative_pose(x)
+    return _rmse(p_HtB - log["reference"][approach][:, YM_P])
+
+
 def attitude_error(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
     """The angle of the rotation between two attitudes [rad], (..., 4) -> (...)."""
     dq = quat_multiply(quat_conjugate(q_a), q_b)
@@ -154,6 +174,7 @@ def compute_metrics(log: dict, ctx: RunContext, *, wall_time: float | None = Non
         "fov_fraction": float(np.mean(log["in_fov"])) if len(t) else None,
         "mean_c_beta": float(np.mean(log["c_beta"])) if len(t) else None,
         "unseen_fraction_near": unseen_fraction_near(log),
+        "approach_path_rmse_m": approach_path_rmse(log),
         "tau_h_at_transfer_Nm": log["tau_h"][i_grasp].tolist() if i_grasp is not None
         else None,
         "sum_abs_tau_at_transfer_Nm": float(np.abs(log["tau_h"][i_grasp]).sum())

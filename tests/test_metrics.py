@@ -134,6 +134,33 @@ class TestMetrics(unittest.TestCase):
         self.assertIsNone(unseen_fraction_near(log))
         self.assertIsNone(unseen_fraction_near({"phase": phase}))
 
+    def test_approach_path_rmse(self):
+        """Ht_p_B against the reference's node 0, over APPROACH only, in the
+        person's TRUE frame."""
+        from handover.metrics import approach_path_rmse
+        from handover.phases import Phase
+
+        raw = self.synthetic_log()
+        T = len(raw["t"])
+        # The person faces +y, so the robot at (d, 0) in W is at (0, -d) in F_Ht
+        # and 0 m above the trunk point.
+        raw["x_h_true"][:, 3] = np.pi / 2
+        d = raw["x_r_true"][:, 0]
+        raw["reference"] = np.zeros((T, 13 * 3))
+        raw["reference"][:, 0:3] = np.stack([0.3 + 0 * d, -d, 0.4 + 0 * d], axis=1)
+        phase = np.full(T, float(Phase.APPROACH))
+        phase[100:] = float(Phase.REACH)  # a 5 m error, outside APPROACH
+        raw["reference"][100:, 0] = 5.0
+        raw["phase"] = phase[:, None]
+        # A 0.3 m error along x_Ht and 0.4 m along z_Ht: 0.5 m.
+        self.assertAlmostEqual(approach_path_rmse(raw), 0.5, places=9)
+        m = compute_metrics(derived_series(raw, self.ctx), self.ctx, wall_time=4.0)
+        self.assertAlmostEqual(m["approach_path_rmse_m"], 0.5, places=9)
+        raw["phase"][:] = float(Phase.REACH)
+        self.assertIsNone(approach_path_rmse(raw))
+        del raw["reference"]
+        self.assertIsNone(approach_path_rmse(raw))
+
     def test_bound_violations_and_attitude_error(self):
         v = np.array([[0.0, 1.0], [2.5, 0.0], [0.0, -1.2]])
         count, worst = bound_violations(v, np.array([-1.0, -1.0]), np.array([2.0, 2.0]), 1e-9)
