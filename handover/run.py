@@ -134,18 +134,21 @@ def draw_markers(handover: HandoverDiagram, rgb: np.ndarray) -> np.ndarray:
 
 
 def nmpc_timing(log: dict) -> dict:
-    """Median, p95 and max NMPC time per step [ms] and the failure count."""
+    """Median, p95 and max NMPC time per step [ms] and the count of samples
+    after a failed update (its `failures` counter is then at least 1; the
+    initial state before the first update, all zeros, is not a failure)."""
     from handover.nmpc import SOLVE_STATS
     stats = log["nmpc_stats"]
     t_col = SOLVE_STATS.index("solve_time")
     ok_col = SOLVE_STATS.index("success")
+    failed = (stats[:, ok_col] < 0.5) & (stats[:, SOLVE_STATS.index("failures")] >= 1)
     times = stats[:, t_col]
     times = times[np.isfinite(times) & (times > 0)] * 1e3
     return {
         "nmpc_ms_median": float(np.median(times)) if len(times) else None,
         "nmpc_ms_p95": float(np.percentile(times, 95)) if len(times) else None,
         "nmpc_ms_max": float(np.max(times)) if len(times) else None,
-        "nmpc_failures": int(np.sum(stats[:, ok_col] < 0.5)),
+        "nmpc_failures": int(np.sum(failed)),
     }
 
 

@@ -168,3 +168,19 @@ class TestMetrics(unittest.TestCase):
         self.assertAlmostEqual(worst, 0.5)
         self.assertAlmostEqual(float(attitude_error(quat_from_yaw(0.2), quat_from_yaw(-0.3))),
                                0.5, places=12)
+
+
+class TestNmpcTiming(unittest.TestCase):
+    def test_failures_count_failed_updates_not_the_initial_state(self):
+        from handover.nmpc import SOLVE_STATS
+        from handover.run import nmpc_timing
+
+        stats = np.zeros((6, len(SOLVE_STATS)))  # row 0: before the first update
+        col = SOLVE_STATS.index
+        stats[1:, col("success")] = [1, 0, 0, 1, 1]
+        stats[1:, col("failures")] = [0, 1, 2, 0, 0]
+        stats[1:, col("solve_time")] = [0.004, 0.010, 0.0, 0.002, 0.006]
+        m = nmpc_timing({"nmpc_stats": stats})
+        self.assertEqual(m["nmpc_failures"], 2)
+        self.assertAlmostEqual(m["nmpc_ms_median"], 5.0)  # 2, 4, 6, 10 ms
+        self.assertAlmostEqual(m["nmpc_ms_max"], 10.0)
