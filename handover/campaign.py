@@ -43,6 +43,7 @@ import concurrent.futures as cf
 import contextlib
 import copy
 import dataclasses
+import faulthandler
 import json
 import logging
 import math
@@ -72,6 +73,8 @@ CAMPAIGN_STREAM = 0x4A0D0E5
 
 RESULT_FILE = "result.json"
 SCENARIO_FILE = "scenario.yaml"
+# The Python stacks of a worker that died of a fatal signal in this episode.
+NATIVE_CRASH_FILE = "native_crash.txt"
 TABLE_FILE = "campaign.csv"
 INFO_FILE = "campaign.json"
 
@@ -558,6 +561,27 @@ def _fail_a_drake_demand():
     constraint.evaluator().UpdateCoefficients(np.full((1, 1), np.inf), [0.0], [1.0])
 
 
+@contextlib.contextmanager
+def native_traceback(out_dir: Path):
+    """While an episode runs: if its process dies of a fatal signal (SIGSEGV,
+    or SIGABRT from glibc's heap checks), faulthandler writes every thread's
+    Python stack to out_dir/NATIVE_CRASH_FILE. Appended, so the trace of a
+    worker that died survives the episode's re-run alone; the file is removed
+    when it stayed empty. (Two campaign workers have died so, of "free():
+    corrupted unsorted chunks" and "malloc(): unsorted double linked list
+    corrupted", their episodes passing when re-run.)"""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / NATIVE_CRASH_FILE
+    with open(path, "a") as f:
+        faulthandler.enable(file=f, all_threads=True)
+        try:
+            yield path
+        finally:
+            faulthandler.disable()
+    if path.stat().st_size == 0:
+        path.unlink()
+
+
 def run_episode(task: dict) -> dict:
     """Runs one episode (the function the pool and Ray both run). Never raises
     for a failing episode: the result says `status` "ok" or "failed" with the
@@ -575,7 +599,8 @@ def run_episode(task: dict) -> dict:
         scenario = LoadScenario(data=task["scenario_yaml"],
                                 scenario_name=task["scenario_name"])
         out = Path(task["out_dir"])
-        run(scenario=scenario, out_dir=out, meshcat=task["meshcat"], progress=False)
+        with native_traceback(out):
+            run(scenario=scenario, out_dir=out, meshcat=task["meshcat"], progress=False)
         result.update(_end_state(out / "log.npz"))
     except (Exception, SystemExit) as e:  # every failure is recorded; the campaign goes on
         # SystemExit: pydrake raises it for a failed DRAKE_DEMAND. Uncaught,
@@ -685,6 +710,12 @@ def run_local(tasks: list[dict], workers: int, on_result) -> None:
     queue = list(tasks)
     while queue:
         suspects, queue = _pool_pass(queue, workers, on_result)
+        if suspects:
+            logger.warning("a worker process died with %s in flight; each is re-run alone "
+                           "(a Python stack, if the process died of a signal, is in its "
+                           "folder's %s)", ", ".join(
+                               f"{t['family']}/{t['variant']} seed {t['seed']}"
+                               for t in suspects), NATIVE_CRASH_FILE)
         for task in suspects:
             again, _ = _pool_pass([task], 1, on_result)
             for t in again:

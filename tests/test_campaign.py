@@ -352,6 +352,31 @@ class TestReport(unittest.TestCase):
                           dut["images"])
 
 
+class TestNativeTraceback(unittest.TestCase):
+    def test_a_fatal_signal_leaves_the_python_stack_in_the_episode_folder(self):
+        """A process aborting (what glibc's heap checks do) inside
+        `native_traceback` writes its stack there; a normal end leaves no file."""
+        code = ("import os, sys\nfrom pathlib import Path\n"
+                "from handover.campaign import native_traceback\n"
+                "def deep_in_the_episode():\n    os.abort()\n"
+                "with native_traceback(Path(sys.argv[1])):\n"
+                "    if sys.argv[2] == 'abort':\n        deep_in_the_episode()\n")
+        with tempfile.TemporaryDirectory() as tmp:
+            for mode in ("ok", "abort"):
+                out = Path(tmp) / mode
+                proc = subprocess.run([sys.executable, "-c", code, str(out), mode],
+                                      capture_output=True, text=True, timeout=60)
+                crash = out / campaign.NATIVE_CRASH_FILE
+                if mode == "ok":
+                    self.assertEqual(proc.returncode, 0, proc.stderr)
+                    self.assertFalse(crash.exists())
+                else:
+                    self.assertNotEqual(proc.returncode, 0)
+                    text = crash.read_text()
+                    self.assertIn("Fatal Python error: Aborted", text)
+                    self.assertIn("deep_in_the_episode", text)
+
+
 class TestWorkersSkipTheMainScript(unittest.TestCase):
     # A script without an `if __name__ == "__main__":` guard: under plain
     # 'spawn', each child runs it again (it writes its line again, then its
