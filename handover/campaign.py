@@ -572,12 +572,15 @@ def native_traceback(out_dir: Path):
     corrupted", their episodes passing when re-run.)"""
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / NATIVE_CRASH_FILE
+    was_enabled = faulthandler.is_enabled()  # pytest's, in a test run in-process
     with open(path, "a") as f:
         faulthandler.enable(file=f, all_threads=True)
         try:
             yield path
         finally:
             faulthandler.disable()
+            if was_enabled:
+                faulthandler.enable(file=sys.__stderr__, all_threads=True)
     if path.stat().st_size == 0:
         path.unlink()
 
