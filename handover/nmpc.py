@@ -849,7 +849,7 @@ class RtiSolver:
         per_node[:, C_FOV] = per_node[:, C_MFOV] = True
         per_node[1:, C_ENV] = True
         per_node[2:, C_HO] = per_node[2:, C_DHO] = True
-        per_node[3] = True
+        per_node[-1] = True  # "all"
         self._relaxation_groups = [np.tile(row, N) for row in per_node]
         self.prog = MathematicalProgram()
         self.u_vars = self.prog.NewContinuousVariables(self.nz, "u")
