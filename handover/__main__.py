@@ -3,11 +3,20 @@
 Each subcommand lives in its own module exposing `add_arguments(parser)` and
 `main(args) -> int`; it is imported only when it is run, so `handover --help`
 stays fast and one broken subcommand cannot break the others.
+
+Bad input (handover.config.InputError) ends any subcommand with one line,
+`handover <command>: error: ...`, and exit status 2; `--debug` (or
+HANDOVER_DEBUG=1) shows its traceback. Ctrl-C ends it with status 130 (`run`
+and `live` save first: handover.cli.StopRequest). Any other exception is a
+bug and shows its traceback.
 """
 
-import argparse
 import importlib
 import sys
+
+from handover.cli import (EXIT_INPUT_ERROR, EXIT_INTERRUPTED, ArgumentParser,
+                          debug_requested)
+from handover.config import InputError
 
 # name -> (module, one-line help)
 SUBCOMMANDS = {
@@ -24,7 +33,7 @@ SUBCOMMANDS = {
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="handover", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="handover", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     name = next((a for a in (sys.argv[1:] if argv is None else argv)
                  if a in SUBCOMMANDS), None)
@@ -32,8 +41,23 @@ def main(argv=None) -> int:
         p = sub.add_parser(command, help=help_text)
         if command == name:
             importlib.import_module(module).add_arguments(p)
+            p.add_argument("--debug", action="store_true",
+                           help="show the traceback of an input error (also: "
+                                "HANDOVER_DEBUG=1)")
     args = parser.parse_args(argv)
-    return importlib.import_module(SUBCOMMANDS[args.command][0]).main(args) or 0
+    prog = f"handover {args.command}"
+    try:
+        return importlib.import_module(SUBCOMMANDS[args.command][0]).main(args) or 0
+    except InputError as e:
+        if debug_requested(args):
+            raise
+        sys.stdout.flush()
+        print(f"{prog}: error: {e.one_line()}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+    except KeyboardInterrupt:
+        sys.stdout.flush()
+        print(f"\n{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ import math
 import multiprocessing.context
 import os
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -59,11 +60,12 @@ from pathlib import Path
 
 import numpy as np
 
-from handover import __version__
+from handover import __version__, cli
 from handover.config import ConfigError, load_config, require
 from handover.faults import FaultBursts
 from handover.human_walker import HumanMotionSegment, HumanScript, HumanWaypoint
 from handover.scenarios import LoadScenario, RobotStartConfig, Scenario
+from handover.utils import atomic_write_text, atomic_writer
 
 logger = logging.getLogger(__name__)
 
@@ -532,6 +534,9 @@ _CODE_VERSION = None
 # --- running one episode (in a worker) ---------------------------------------------
 
 def _worker_init():
+    # Ctrl-C in a terminal reaches every process of its group: the workers
+    # leave it to the parent, which stops scheduling and decides what to keep.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # One thread per worker: the workers are the parallelism. LP_NUM_THREADS is
     # Mesa llvmpipe's (the camera's renderer): two workers rendering with one
     # thread each render ~7 % faster than with two each on this 2-core machine.
@@ -665,8 +670,21 @@ class _SpawnContextWithoutMain(multiprocessing.context.SpawnContext):
 SPAWN_CONTEXT = _SpawnContextWithoutMain()
 
 
-def _pool_pass(tasks: list[dict], workers: int, on_result) -> tuple[list, list]:
-    """Runs tasks in one process pool until done or until the pool breaks.
+def _terminate_workers(pool: cf.ProcessPoolExecutor) -> None:
+    """Kills a pool's worker processes at once (their episodes are abandoned)."""
+    if hasattr(pool, "terminate_workers"):  # Python >= 3.14
+        pool.terminate_workers()
+        return
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            process.terminate()
+
+
+def _pool_pass(tasks: list[dict], workers: int, on_result, stop=None) -> tuple[list, list]:
+    """Runs tasks in one process pool until done, until the pool breaks or
+    until `stop.requested` (then the episodes in flight finish, no new one
+    starts). A KeyboardInterrupt (a second Ctrl-C) kills the workers and
+    propagates: the episodes in flight are abandoned, unrecorded.
 
     Returns (suspects, unsubmitted): the tasks in flight when a worker died,
     and those not started yet.
@@ -676,14 +694,16 @@ def _pool_pass(tasks: list[dict], workers: int, on_result) -> tuple[list, list]:
     suspects = []
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=SPAWN_CONTEXT,
                                   initializer=_worker_init)
+    stopping = lambda: stop is not None and stop.requested  # noqa: E731
     try:
         while queue or inflight:
-            while queue and len(inflight) < workers and not suspects:
+            while queue and len(inflight) < workers and not suspects and not stopping():
                 task = queue.pop(0)
                 inflight[pool.submit(run_episode, task)] = task
             if not inflight:
                 break
-            done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
+            # A timeout, so that a Ctrl-C stops scheduling within a second.
+            done, _ = cf.wait(inflight, timeout=0.5, return_when=cf.FIRST_COMPLETED)
             for future in done:
                 task = inflight.pop(future)
                 try:
@@ -698,21 +718,25 @@ def _pool_pass(tasks: list[dict], workers: int, on_result) -> tuple[list, list]:
                         suspects.append(task)
                 inflight.clear()
                 break
+    except KeyboardInterrupt:
+        _terminate_workers(pool)
+        raise
     finally:  # on an interrupt too: what has not started is not started
         pool.shutdown(wait=True, cancel_futures=True)
     return suspects, queue
 
 
-def run_local(tasks: list[dict], workers: int, on_result) -> None:
+def run_local(tasks: list[dict], workers: int, on_result, stop=None) -> None:
     """Runs the tasks in a local 'spawn' process pool of `workers` processes.
 
     A worker that dies takes the pool down; the episodes then in flight are
     re-run alone, each in a fresh one-process pool, and the one that dies
-    again is recorded as crashed; the others go on in a fresh pool.
+    again is recorded as crashed; the others go on in a fresh pool. Once
+    `stop.requested`, no new episode starts (`_pool_pass`).
     """
     queue = list(tasks)
-    while queue:
-        suspects, queue = _pool_pass(queue, workers, on_result)
+    while queue and not (stop is not None and stop.requested):
+        suspects, queue = _pool_pass(queue, workers, on_result, stop)
         if suspects:
             logger.warning("a worker process died with %s in flight; each is re-run alone "
                            "(a Python stack, if the process died of a signal, is in its "
@@ -720,6 +744,8 @@ def run_local(tasks: list[dict], workers: int, on_result) -> None:
                                f"{t['family']}/{t['variant']} seed {t['seed']}"
                                for t in suspects), NATIVE_CRASH_FILE)
         for task in suspects:
+            if stop is not None and stop.requested:
+                break
             again, _ = _pool_pass([task], 1, on_result)
             for t in again:
                 logger.error("episode %s/%s seed %d: its worker process died",
@@ -738,10 +764,13 @@ def import_ray():
     return ray
 
 
-def run_ray(tasks: list[dict], workers: int, on_result, address: str | None = None) -> None:
+def run_ray(tasks: list[dict], workers: int, on_result, address: str | None = None,
+            stop=None) -> None:
     """Runs the tasks as Ray tasks (`ray.init(address=address)`; None starts a
     local instance with `workers` CPUs). On a cluster, every node needs this
-    package installed and `--out` on a file system all nodes share."""
+    package installed and `--out` on a file system all nodes share. Once
+    `stop.requested`, the tasks not yet finished are cancelled (Ray queued
+    them all at once, so there is no "in flight" to wait for)."""
     ray = import_ray()
     started = not ray.is_initialized()
     if started:
@@ -754,7 +783,11 @@ def run_ray(tasks: list[dict], workers: int, on_result, address: str | None = No
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_episode)
         refs = {remote.remote(task): task for task in tasks}
         while refs:
-            done, _ = ray.wait(list(refs), num_returns=1)
+            if stop is not None and stop.requested:
+                for ref in refs:
+                    ray.cancel(ref, force=True)
+                break
+            done, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
             for ref in done:
                 task = refs.pop(ref)
                 try:
@@ -859,9 +892,7 @@ def _seed_ranges(seeds) -> str:
 
 
 def _write_json(path: Path, data) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)  # atomic: a result file is whole or absent
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")  # whole or absent
 
 
 def _flatten(prefix: str, value, out: dict) -> None:
@@ -903,7 +934,7 @@ def write_table(rows: list[dict], path: Path) -> None:
     columns = []
     for row in rows:
         columns += [k for k in row if k not in columns]
-    with open(path, "w", newline="") as f:
+    with atomic_writer(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=columns, restval="")
         writer.writeheader()
         for row in rows:
@@ -915,7 +946,7 @@ def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
                  workers: int | None = None, backend: str = "local",
                  address: str | None = None, meshcat: bool = False,
                  retry_failed: bool = False, inject_failure: dict | None = None,
-                 base_description: dict | None = None) -> dict:
+                 base_description: dict | None = None, stop=None) -> dict:
     """Runs (or resumes) a campaign into `out_dir`; writes campaign.csv,
     campaign.json and report.html. Returns the report's summary
     (`campaign_report.write_report`: per-arm statistics, targets, paired
@@ -936,8 +967,12 @@ def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
         inject_failure: test hook, {seed: "raise" | "exit" | "demand"} (module
             docstring).
         base_description: how the base was given (file, name), for the report.
+        stop: a `cli.StopRequest`: once requested, no new episode starts, the
+            ones in flight finish, and the outputs cover what finished (a
+            KeyboardInterrupt, its second Ctrl-C, abandons those in flight).
+            The summary then says `interrupted`; running the campaign again
+            into `out_dir` resumes it.
     """
-    from handover import campaign_report
     require(episodes >= 1, "episodes", episodes, "an integer >= 1")
     require(backend in ("local", "ray"), "backend", backend, "'local' or 'ray'")
     workers = workers or os.cpu_count() or 1
@@ -980,26 +1015,44 @@ def run_campaign(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
 
     wall0 = time.perf_counter()
     started = time.time()
-    if tasks:
-        if backend == "ray":
-            run_ray(tasks, workers, on_result, address)
-        else:
-            run_local(tasks, workers, on_result)
+    abandoned = False
+    try:
+        if tasks:
+            if backend == "ray":
+                run_ray(tasks, workers, on_result, address, stop)
+            else:
+                run_local(tasks, workers, on_result, stop)
+    except KeyboardInterrupt:  # a second Ctrl-C: the episodes in flight are dropped
+        abandoned = True
     wall = time.perf_counter() - wall0
-    results = [json.loads((by_key[(t["family"], t["variant"], t["seed"])].out_dir
-                           / RESULT_FILE).read_text()) for t in tasks]
+    result_files = [by_key[(t["family"], t["variant"], t["seed"])].out_dir / RESULT_FILE
+                    for t in tasks]
+    results = [json.loads(f.read_text()) for f in result_files if f.is_file()]
     info_file = out_dir / INFO_FILE
     info = json.loads(info_file.read_text()) if info_file.is_file() else {"invocations": []}
     info.update(base=base_description or {}, config=dataclasses.asdict(config),
                 families=list(families), ablations=list(ablations), seeds=seeds)
+    interrupted = abandoned or (stop is not None and stop.requested)
     info["invocations"].append({
         "started": started, "wall_s": wall, "backend": backend, "workers": workers,
-        "cpu_count": os.cpu_count(), "episodes_run": len(tasks),
+        "cpu_count": os.cpu_count(), "episodes_run": len(results),
+        "episodes_planned": len(tasks), "interrupted": interrupted,
         "episode_wall_s": sum(r["wall_s"] or 0.0 for r in results),
         "episode_cpu_s": sum(r["cpu_s"] or 0.0 for r in results),
         "worker_pids": sorted({r["pid"] for r in results if r.get("pid") is not None}),
     })
     _write_json(info_file, info)
+    summary = write_outputs(out_dir, plan, info)
+    summary["interrupted"] = interrupted
+    summary["episodes_done"] = len(plan) - len(tasks) + len(results)
+    summary["episodes_planned"] = len(plan)
+    return summary
+
+
+def write_outputs(out_dir: Path, plan: list[Episode], info: dict) -> dict:
+    """campaign.csv and report.html of the planned episodes (those not run yet
+    are rows of status "not_run"); returns the report's summary."""
+    from handover import campaign_report
     rows = table_rows(plan)
     write_table(rows, out_dir / TABLE_FILE)
     return campaign_report.write_report(out_dir, rows=rows, info=info)
@@ -1020,29 +1073,27 @@ def _parse_inject(values) -> dict:
 
 
 def add_arguments(parser: argparse.ArgumentParser):
-    parser.add_argument("--scenario_file", default="diagrams/paper.yaml",
-                        help="YAML file of scenarios (default: %(default)s)")
-    parser.add_argument("--scenario_name", default=None,
-                        help="the base scenario (default: the file's first)")
-    parser.add_argument("--scenario_text", default=None,
-                        help="YAML overriding fields of the base scenario")
+    from handover import run as batch
+    batch.add_scenario_arguments(parser, seed=False)
     parser.add_argument("--campaign_file", default="diagrams/campaign.yaml",
                         help="YAML with the randomization ranges (default: %(default)s)")
     parser.add_argument("--campaign_name", default="campaign",
                         help="its key (default: %(default)s)")
-    parser.add_argument("--episodes", type=int, default=100, help="seeds (default: 100)")
-    parser.add_argument("--first_seed", type=int, default=0, help="the first seed")
-    parser.add_argument("--workers", type=int, default=None,
+    parser.add_argument("--episodes", type=cli.int_at_least(1), default=100,
+                        help="seeds (default: 100)")
+    parser.add_argument("--first_seed", type=cli.int_at_least(0), default=0,
+                        help="the first seed")
+    parser.add_argument("--workers", type=cli.int_at_least(1), default=None,
                         help="parallel episodes (default: the CPU count)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
     parser.add_argument("--address", default=None,
                         help="Ray cluster address (default: a local Ray instance)")
-    parser.add_argument("--family", action="append", default=None,
+    parser.add_argument("--family", action="append", default=None, choices=list(FAMILIES),
                         help=f"episode family, repeatable: {', '.join(FAMILIES)} "
                              "(default: default)")
     parser.add_argument("--ablation", action="append", default=None, choices=sorted(ABLATIONS),
                         help="also run every seed with this variant, repeatable")
-    parser.add_argument("--duration", type=float, default=None,
+    parser.add_argument("--duration", type=cli.positive_seconds, default=None,
                         help="simulated seconds per episode (default: the scenario's)")
     parser.add_argument("--out", default=None,
                         help="campaign folder (default: out/campaign_<scenario_name>)")
@@ -1059,42 +1110,38 @@ def add_arguments(parser: argparse.ArgumentParser):
 
 
 def main(args) -> int:
-    from handover.scenarios import scenario_names
+    from handover import run as batch
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")
-    name = args.scenario_name or scenario_names(args.scenario_file)[0]
-    base = LoadScenario(filename=args.scenario_file, scenario_name=name)
-    if args.scenario_text:
-        base = LoadScenario(data=args.scenario_text, defaults=base)
-    if args.duration is not None:
-        base = dataclasses.replace(base, duration=args.duration)
+    base, name = batch.load_from_args(args)
     config = LoadCampaignConfig(filename=args.campaign_file, name=args.campaign_name)
-    out = Path(args.out or f"out/campaign_{name}")
+    out = cli.check_output_folder(args.out or f"out/campaign_{name}")
     families = args.family or ["default"]
-    for family in families:
-        require(family in FAMILIES, "--family", family, f"one of {list(FAMILIES)}")
-    kwargs = dict(base=base, config=config, out_dir=out, episodes=args.episodes,
-                  first_seed=args.first_seed, families=families,
-                  ablations=args.ablation or [], workers=args.workers,
-                  backend=args.backend, address=args.address, meshcat=args.meshcat,
-                  retry_failed=args.retry_failed,
-                  inject_failure=_parse_inject(args.inject_failure),
-                  base_description={"scenario_file": args.scenario_file,
-                                    "scenario_name": name,
-                                    "scenario_text": args.scenario_text,
-                                    "duration": base.duration})
+    inject = _parse_inject(args.inject_failure)
     if args.report_only:
-        from handover import campaign_report
         seeds = range(args.first_seed, args.first_seed + args.episodes)
-        plan = plan_episodes(base, config, out, seeds, families, args.ablation or [],
-                             kwargs["inject_failure"])
-        rows = table_rows(plan)
-        write_table(rows, out / TABLE_FILE)
+        plan = plan_episodes(base, config, out, seeds, families, args.ablation or [], inject)
         info_file = out / INFO_FILE
         info = json.loads(info_file.read_text()) if info_file.is_file() else {}
-        summary = campaign_report.write_report(out, rows=rows, info=info)
+        summary = write_outputs(out, plan, info)
     else:
-        summary = run_campaign(**kwargs)
+        with cli.StopRequest("no new episodes; the ones in flight finish and are kept "
+                             "(Ctrl-C again to drop them now)") as stop:
+            summary = run_campaign(
+                base=base, config=config, out_dir=out, episodes=args.episodes,
+                first_seed=args.first_seed, families=families,
+                ablations=args.ablation or [], workers=args.workers,
+                backend=args.backend, address=args.address, meshcat=args.meshcat,
+                retry_failed=args.retry_failed, inject_failure=inject, stop=stop,
+                base_description={"scenario_file": args.scenario_file,
+                                  "scenario_name": name,
+                                  "scenario_text": args.scenario_text,
+                                  "duration": base.duration})
     print(json.dumps(summary["targets"], indent=2))
     print(f"wrote {out}/{TABLE_FILE}, {out}/report.html")
+    if summary.get("interrupted"):
+        print(f"interrupted: {summary['episodes_done']} of {summary['episodes_planned']} "
+              f"episodes done and kept; run the same command again (same --out {out}) to "
+              f"run the rest", file=sys.stderr)
+        return cli.EXIT_INTERRUPTED
     return 0

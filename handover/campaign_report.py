@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from handover.utils import atomic_write_text
+
 SUCCESS_TARGET = 0.95
 # "Uses both cores": the episodes' CPU time over the campaign's wall time, as a
 # fraction of the cores it could use (min(workers, CPUs)).
@@ -423,7 +425,7 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
          _fmt((r.get("error") or "")[:300]), f"<code>{html.escape(r.get('replay') or '')}</code>"]
         for r in worst]))
     parts.append("</body></html>")
-    (out_dir / "report.html").write_text("\n".join(parts))
+    atomic_write_text(out_dir / "report.html", "\n".join(parts))
     return {"arms": summary, "targets": tgt, "ablations": ablations,
             "code_versions": versions,
             "worst": [{"arm": _arm(r), "seed": r["seed"], "status": r.get("status"),

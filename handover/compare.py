@@ -13,14 +13,18 @@ FoV fraction and the robot's RMSE to the planner's reference.
 import argparse
 import json
 import math
-import sys
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from handover import figures
+from handover import cli, figures
+from handover.config import InputError
 from handover.phases import Phase
+
+
+class RunFolderError(InputError, FileNotFoundError):
+    """A folder given to compare is not a finished `handover run` output."""
 
 
 class RunOutputs(NamedTuple):
@@ -36,21 +40,22 @@ def load_run(folder: str | Path, label: str | None = None) -> RunOutputs:
     """Reads DIR/log.npz and DIR/metrics.json (the latter may be missing).
 
     Raises:
-        FileNotFoundError: naming the folder or the log it lacks.
+        RunFolderError (a FileNotFoundError): naming the folder, the log it
+            lacks or the series the log lacks.
     """
     folder = Path(folder)
     if not folder.is_dir():
-        raise FileNotFoundError(f"{folder}: no such run folder (expected the --out of "
+        raise RunFolderError(f"{folder}: no such run folder (expected the --out of "
                                 f"`handover run`)")
     log_path = folder / "log.npz"
     if not log_path.is_file():
-        raise FileNotFoundError(f"{log_path}: missing; {folder} is not a finished "
+        raise RunFolderError(f"{log_path}: missing; {folder} is not a finished "
                                 f"`handover run` output (log.npz, metrics.json, figures/)")
     with np.load(log_path) as data:
         log = {k: data[k] for k in data.files}
     for key in ("t", "x_r_true", "x_h_true"):
         if key not in log:
-            raise KeyError(f"{log_path}: no `{key}` series (has {sorted(log)})")
+            raise RunFolderError(f"{log_path}: no `{key}` series (has {sorted(log)})")
     metrics_path = folder / "metrics.json"
     metrics = json.loads(metrics_path.read_text()) if metrics_path.is_file() else {}
     return RunOutputs(folder, label or folder.resolve().name, log, metrics)
@@ -174,17 +179,14 @@ def add_arguments(parser: argparse.ArgumentParser):
 
 def main(args) -> int:
     labels = args.labels or (None, None)
-    try:
-        run_a = load_run(args.dir_a, labels[0])
-        run_b = load_run(args.dir_b, labels[1])
-    except (FileNotFoundError, KeyError) as e:
-        print(f"handover compare: {e.args[0] if e.args else e}", file=sys.stderr)
-        return 2
+    run_a = load_run(args.dir_a, labels[0])  # an InputError ends the command (__main__)
+    run_b = load_run(args.dir_b, labels[1])
     if args.labels is None and run_a.label == run_b.label:
         # Two folders of the same name: tell them apart by their paths.
         run_a = run_a._replace(label=str(run_a.folder))
         run_b = run_b._replace(label=str(run_b.folder))
     out = Path(args.out) if args.out else run_a.folder / "figures" / "fig4_compare.png"
+    cli.check_output_folder(out.parent, "--out")
     print(metrics_table([run_a, run_b]))
     print(f"wrote {compare(run_a, run_b, out)}")
     return 0

@@ -31,7 +31,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from handover.config import ConfigError, load_config, require
+from handover import cli
+from handover.config import load_config, require
 from handover.gtmr_model import (P_WB, Q_WB, GtmrParams, gamma_slice, gtmr_dynamics,
                                  hover_gamma, state_size)
 from handover.gtmr_plant import GtmrPlant
@@ -161,7 +162,8 @@ def _load_scenario(args) -> GtmrDemoScenario:
     scenario = load_config(GtmrDemoScenario, filename=args.scenario_file,
                            name=args.scenario_name)
     if args.scenario_text:
-        scenario = load_config(GtmrDemoScenario, data=args.scenario_text, defaults=scenario)
+        scenario = load_config(GtmrDemoScenario, data=args.scenario_text, defaults=scenario,
+                               source="--scenario_text")
     if args.duration is not None:
         scenario = dataclasses.replace(scenario, duration=args.duration)
         scenario.validate()
@@ -284,18 +286,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario_text", default="",
                         help="YAML text overriding fields of the scenario, e.g. "
                              "'{tilt_max_deg: 8}'")
-    parser.add_argument("--duration", type=float, default=None,
+    parser.add_argument("--duration", type=cli.positive_seconds, default=None,
                         help="simulated time [s] (default: the whole manoeuvre)")
 
 
 def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        scenario = _load_scenario(args)
-    except (ConfigError, FileNotFoundError) as e:
-        logger.error("bad scenario: %s", e)
-        return 2
-    out_dir = Path(args.out) / args.scenario_name
+    scenario = _load_scenario(args)  # an InputError ends the command (handover.__main__)
+    out_dir = cli.check_output_folder(Path(args.out) / args.scenario_name)
     summary = run(scenario=scenario, out_dir=out_dir)
     print(json.dumps(summary, indent=2))
     return 0

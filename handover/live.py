@@ -18,14 +18,11 @@ import dataclasses
 import json
 import logging
 import math
-import signal
-import sys
-import threading
 from pathlib import Path
 
 from pydrake.geometry import Meshcat, MeshcatParams
-from pydrake.systems.framework import EventStatus
 
+from handover import cli
 from handover import run as batch
 from handover.scenarios import Scenario
 
@@ -34,35 +31,8 @@ logger = logging.getLogger(__name__)
 REALTIME_RATE = 1.0  # sim seconds per wall-clock second the simulator aims at
 
 
-class StopRequest:
-    """Ctrl-C (SIGINT) asks the run to end after the current step, so the
-    recording and the log are saved; a second Ctrl-C aborts at once.
-
-    A context manager: the handler is installed on entry (main thread only:
-    Python delivers signals there) and the previous one restored on exit.
-    """
-
-    def __init__(self):
-        self.requested = False
-        self._previous = None
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def __exit__(self, *exc):
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
-        return False
-
-    def _handle(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        sys.stderr.write("\nstopping: saving the replay and the log "
-                         "(Ctrl-C again to abort without saving)\n")
+# The Ctrl-C handler of `run` and `live` (kept here under its first name).
+StopRequest = cli.StopRequest
 
 
 def live_scenario(scenario: Scenario, duration: float | None) -> Scenario:
@@ -94,19 +64,10 @@ def start(scenario: Scenario, port: int | None = None,
 def finish(session: batch.Session, out_dir: str | Path, stop: StopRequest) -> dict:
     """Simulates a `start`ed session until `stop` is requested or its scenario
     ends, then writes its outputs to `out_dir`. Returns the metrics."""
-    progress_monitor = session.monitor
-
-    def monitor(root_context):
-        if stop.requested:
-            return EventStatus.ReachedTermination(session.handover.diagram,
-                                                  "stopped by Ctrl-C")
-        return progress_monitor(root_context)
-
-    session.simulator.set_monitor(monitor)
     # Live: the page shows the run as it happens, and records it too.
-    wall = batch.simulate(session, session.handover.scenario.duration,
+    wall = batch.simulate(session, session.handover.scenario.duration, stop=stop,
                           set_transforms_while_recording=True)
-    return batch.write_outputs(session, out_dir, wall)
+    return batch.write_outputs(session, out_dir, wall, interrupted=stop.requested)
 
 
 def live(*, scenario: Scenario, out_dir: str | Path, port: int | None = None,
@@ -120,10 +81,10 @@ def live(*, scenario: Scenario, out_dir: str | Path, port: int | None = None,
 
 def add_arguments(parser: argparse.ArgumentParser):
     batch.add_scenario_arguments(parser)
-    parser.add_argument("--duration", type=float, default=None,
+    parser.add_argument("--duration", type=cli.positive_seconds, default=None,
                         help="simulated seconds (default: until Ctrl-C; the scenario's "
                              "duration is not used live)")
-    parser.add_argument("--port", type=int, default=None,
+    parser.add_argument("--port", type=cli.port_number, default=None,
                         help="Meshcat's port on localhost (default: the first free one "
                              "from 7000)")
     parser.add_argument("--out", default=None,
@@ -137,6 +98,7 @@ def main(args) -> int:
     duration, args.duration = args.duration, None  # None here: until Ctrl-C
     scenario, name = batch.load_from_args(args)
     out = args.out or f"out/{name}_live"
+    cli.check_output_folder(out)
     metrics = live(scenario=live_scenario(scenario, duration), out_dir=out, port=args.port,
                    progress=not args.quiet)
     keys = ("success", "min_planar_distance_m", "guard_distance_m", "fov_fraction",

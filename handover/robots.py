@@ -31,7 +31,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from handover.config import ConfigError, load_config, require
+from handover.config import ConfigError, ConfigFileError, load_config, require
 from handover.gtmr_model import GtmrParams, allocation_matrices, hover_gamma
 from handover.utils import ConfigureParser, models_dir, resolve_package_url
 
@@ -109,7 +109,8 @@ class RobotConfig:
             return self
         preset_file = models_dir() / "robots" / f"{self.name}.yaml"
         require(preset_file.is_file(), "name", self.name,
-                f"a robot in {preset_file.parent} (fields {missing} were left out)")
+                f"one of the robots {known_robots()} (or every field given: "
+                f"{missing} were left out)")
         preset = load_config(RobotConfig, filename=preset_file)
         return dataclasses.replace(
             preset, **{f.name: getattr(self, f.name) for f in dataclasses.fields(self)
@@ -180,11 +181,16 @@ class RobotConfig:
             p_BS=model.p_BS, R_BS=model.R_BS)
 
 
+def known_robots() -> list[str]:
+    """The robots of `models/robots/` (their names)."""
+    return sorted(p.stem for p in (models_dir() / "robots").glob("*.yaml"))
+
+
 def load_robot(name_or_file: str | Path) -> RobotConfig:
     """Loads and validates a robot: a name in `models/robots/` or a YAML file.
 
     Raises:
-        FileNotFoundError: no such robot or file.
+        ConfigFileError (a FileNotFoundError): no such robot or file.
         ConfigError: a bad value, naming the field and the value.
     """
     text = str(name_or_file)
@@ -193,8 +199,8 @@ def load_robot(name_or_file: str | Path) -> RobotConfig:
     else:
         filename = models_dir() / "robots" / f"{text}.yaml"
         if not filename.is_file():
-            known = sorted(p.stem for p in filename.parent.glob("*.yaml"))
-            raise FileNotFoundError(f"robot {text!r} not found; known robots: {known}")
+            raise ConfigFileError(f"robot {text!r} not found; known robots: "
+                                  f"{known_robots()}")
     return load_config(RobotConfig, filename=filename).resolved()
 
 

@@ -22,17 +22,20 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import EventStatus
 
-from handover import figures
+from handover import cli, figures
+from handover.config import InputError, validate_tree
 from handover.handover_diagram import HandoverDiagram, MakeHandoverDiagram, SetInitialStates
 from handover.metrics import compute_metrics, derived_series
 from handover.phases import Phase
-from handover.scenarios import LoadScenario, Scenario
+from handover.scenarios import LoadScenario, Scenario, scenario_names
+from handover.utils import atomic_write_text, atomic_writer
 
 logger = logging.getLogger(__name__)
 
 
-def add_scenario_arguments(parser: argparse.ArgumentParser):
-    """--scenario_file, --scenario_name, --scenario_text, --seed (read by `load_from_args`)."""
+def add_scenario_arguments(parser: argparse.ArgumentParser, seed: bool = True):
+    """--scenario_file, --scenario_name, --scenario_text and (if `seed`) --seed,
+    read by `load_from_args`."""
     parser.add_argument("--scenario_file", default="diagrams/paper.yaml",
                         help="YAML file of scenarios (default: %(default)s)")
     parser.add_argument("--scenario_name", default=None,
@@ -40,12 +43,14 @@ def add_scenario_arguments(parser: argparse.ArgumentParser):
     parser.add_argument("--scenario_text", default=None,
                         help="YAML overriding fields of the scenario, e.g. "
                              "'{estimation: {human: ground_truth}}'")
-    parser.add_argument("--seed", type=int, default=None, help="the random seed")
+    if seed:
+        parser.add_argument("--seed", type=cli.int_at_least(0), default=None,
+                            help="the random seed (an integer >= 0)")
 
 
 def add_arguments(parser: argparse.ArgumentParser):
     add_scenario_arguments(parser)
-    parser.add_argument("--duration", type=float, default=None,
+    parser.add_argument("--duration", type=cli.positive_seconds, default=None,
                         help="simulated seconds (default: the scenario's)")
     parser.add_argument("--out", default=None,
                         help="output folder (default: out/<scenario_name>)")
@@ -55,16 +60,28 @@ def add_arguments(parser: argparse.ArgumentParser):
 
 
 def load_from_args(args) -> tuple[Scenario, str]:
-    """The scenario the command line names, and its name."""
-    from handover.scenarios import scenario_names
+    """The scenario the command line names, and its name.
+
+    Raises:
+        InputError: the file, the name, the text or a flag is bad (naming it).
+    """
     name = args.scenario_name or scenario_names(args.scenario_file)[0]
     scenario = LoadScenario(filename=args.scenario_file, scenario_name=name)
     if args.scenario_text:
-        scenario = LoadScenario(data=args.scenario_text, defaults=scenario)
-    if args.seed is not None:
-        scenario = dataclasses.replace(scenario, random_seed=args.seed)
+        scenario = LoadScenario(data=args.scenario_text, defaults=scenario,
+                                source="--scenario_text")
+    flags = {}
+    if getattr(args, "seed", None) is not None:
+        flags["random_seed"] = args.seed
     if getattr(args, "duration", None) is not None:
-        scenario = dataclasses.replace(scenario, duration=args.duration)
+        flags["duration"] = args.duration
+    if flags:
+        scenario = dataclasses.replace(scenario, **flags)
+        try:
+            validate_tree(scenario)
+        except InputError as e:
+            raise e.with_source(f"{args.scenario_file}, {name!r} with "
+                                f"{', '.join(flags)} from the command line")
     return scenario, name
 
 
@@ -179,15 +196,27 @@ def build_session(scenario: Scenario, meshcat: Meshcat | None, progress: bool) -
     return Session(handover, simulator, monitor, meshcat)
 
 
-def simulate(session: Session, duration: float, *,
+def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None = None,
              set_transforms_while_recording: bool = False) -> float:
-    """Records (if there is a viewer) and simulates to `duration` or until the
-    monitor ends the run. Returns the wall-clock seconds it took.
+    """Records (if there is a viewer) and simulates to `duration`, until the
+    monitor ends the run, or until `stop` is requested (at the next step).
+    Returns the wall-clock seconds it took.
 
     Args:
+        stop: a Ctrl-C handler (`cli.StopRequest`) the run checks every step.
         set_transforms_while_recording: also draw live in the viewer (costs
             time; a batch run only needs the recording).
     """
+    if stop is not None:
+        progress_monitor = session.monitor
+
+        def monitor(root_context):
+            if stop.requested:
+                return EventStatus.ReachedTermination(session.handover.diagram,
+                                                      "stopped by Ctrl-C")
+            return progress_monitor(root_context)
+
+        session.simulator.set_monitor(monitor)
     visualizer = session.handover.meshcat_visualizer
     if visualizer is not None:
         visualizer.StartRecording(
@@ -202,9 +231,18 @@ def simulate(session: Session, duration: float, *,
     return wall
 
 
-def write_outputs(session: Session, out_dir: str | Path, wall_time: float) -> dict:
+def write_outputs(session: Session, out_dir: str | Path, wall_time: float, *,
+                  interrupted: bool = False) -> dict:
     """Writes replay.html (if recorded), log.npz, metrics.json and figures/ of
-    a simulated session to `out_dir`. Returns the metrics."""
+    a simulated session to `out_dir`. Returns the metrics.
+
+    Each file is written whole or not at all (a temporary file, then renamed),
+    so a run killed while writing leaves no half file that looks finished.
+
+    Args:
+        interrupted: the run was stopped before its end (Ctrl-C); metrics.json
+            says so (`interrupted`, with `sim_time_s` the time reached).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     handover, monitor = session.handover, session.monitor
@@ -212,14 +250,16 @@ def write_outputs(session: Session, out_dir: str | Path, wall_time: float) -> di
     if handover.meshcat_visualizer is not None:
         handover.meshcat_visualizer.StopRecording()
         handover.meshcat_visualizer.PublishRecording()
-        (out_dir / "replay.html").write_text(session.meshcat.StaticHtml())
+        atomic_write_text(out_dir / "replay.html", session.meshcat.StaticHtml())
 
     log = derived_series(handover.recorder.arrays(), handover.run_context)
-    np.savez_compressed(out_dir / "log.npz", **log)
+    with atomic_writer(out_dir / "log.npz", "wb") as f:
+        np.savez_compressed(f, **log)
     metrics = compute_metrics(log, handover.run_context, wall_time=wall_time)
     metrics.update(nmpc_timing(log))
     metrics["scenario_seed"] = scenario.random_seed
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    metrics["interrupted"] = bool(interrupted)
+    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2) + "\n")
 
     fig_dir = out_dir / "figures"
     figures.fig2_diagram(handover.diagram, fig_dir)
@@ -240,20 +280,28 @@ def write_outputs(session: Session, out_dir: str | Path, wall_time: float) -> di
 
 
 def run(*, scenario: Scenario, out_dir: str | Path, meshcat: bool | None = None,
-        progress: bool = True) -> dict:
+        progress: bool = True, stop: cli.StopRequest | None = None) -> dict:
     """Runs one handover and writes its outputs to `out_dir`. Returns the metrics.
 
     Args:
         scenario: the run.
-        out_dir: where replay.html, log.npz, metrics.json and figures/ go.
+        out_dir: where replay.html, log.npz, metrics.json and figures/ go
+            (made when the outputs are written).
         meshcat: record the replay (default: the scenario's `visualization.meshcat`).
         progress: print a progress line on stderr.
+        stop: if given, the run ends at the step after `stop.requested` turns
+            true and its outputs are written, marked `interrupted`.
     """
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
     use_meshcat = scenario.visualization.meshcat if meshcat is None else meshcat
     session = build_session(scenario, Meshcat() if use_meshcat else None, progress)
-    wall = simulate(session, scenario.duration)
-    return write_outputs(session, out_dir, wall)
+    wall = simulate(session, scenario.duration, stop=stop)
+    interrupted = stop is not None and stop.requested
+    return write_outputs(session, out_dir, wall, interrupted=interrupted)
+
+
+SUMMARY_KEYS = ("success", "interrupted", "sim_time_s", "handover_time_s",
+                "min_planar_distance_m", "guard_distance_m", "rotor_force_violations",
+                "rotor_rate_violations", "fov_fraction", "real_time_factor", "nmpc_ms_median")
 
 
 def main(args) -> int:
@@ -261,12 +309,16 @@ def main(args) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     scenario, name = load_from_args(args)
     out = args.out or f"out/{name}"
-    metrics = run(scenario=scenario, out_dir=out, meshcat=not args.no_meshcat,
-                  progress=not args.quiet)
-    keys = ("success", "handover_time_s", "min_planar_distance_m", "guard_distance_m",
-            "rotor_force_violations", "rotor_rate_violations", "fov_fraction",
-            "real_time_factor", "nmpc_ms_median")
-    print(json.dumps({k: metrics.get(k) for k in keys}))
+    cli.check_output_folder(out)
+    # The handler first: a Ctrl-C while the Diagram builds still saves a (short) run.
+    with cli.StopRequest() as stop:
+        metrics = run(scenario=scenario, out_dir=out, meshcat=not args.no_meshcat,
+                      progress=not args.quiet, stop=stop)
+    print(json.dumps({k: metrics.get(k) for k in SUMMARY_KEYS}))
     replay = "replay.html, " if (Path(out) / "replay.html").exists() and not args.no_meshcat else ""
     print(f"wrote {out}/{replay}log.npz, metrics.json, figures/")
+    if metrics["interrupted"]:
+        print(f"interrupted at t = {metrics['sim_time_s']:.2f} s of {scenario.duration:g} s",
+              file=sys.stderr)
+        return cli.EXIT_INTERRUPTED
     return 0

@@ -14,7 +14,7 @@ import numpy as np
 
 from handover import human_arm
 from handover.camera import CameraConfig
-from handover.config import ConfigError, load_config, require
+from handover.config import ConfigFileError, load_config, parse_yaml, require
 from handover.human_filter import HumanFilterConfig
 from handover.human_model import HumanModelConfig
 from handover.human_walker import HumanScript
@@ -187,6 +187,8 @@ class Scenario:
     simulation: SimulationConfig = dataclasses.field(default_factory=SimulationConfig)
 
     def validate(self):
+        require(isinstance(self.random_seed, int) and self.random_seed >= 0, "random_seed",
+                self.random_seed, "an integer >= 0")
         require(self.duration > 0, "duration", self.duration, "> 0 s")
         require(self.human_input in ("scripted", "live"), "human_input", self.human_input,
                 "'scripted' or 'live'")
@@ -222,7 +224,7 @@ class Scenario:
 
 def LoadScenario(*, filename: str | Path | None = None, data: str | None = None,
                  scenario_name: str | None = None,
-                 defaults: Scenario | None = None) -> Scenario:
+                 defaults: Scenario | None = None, source: str | None = None) -> Scenario:
     """Loads and validates a `Scenario` (manipulation's `LoadScenario`).
 
     Args:
@@ -230,20 +232,32 @@ def LoadScenario(*, filename: str | Path | None = None, data: str | None = None,
         data: YAML text.
         scenario_name: the top-level key of the scenario; None: the root.
         defaults: the values of omitted fields (default: `Scenario()`).
+        source: where `data` came from, for messages (e.g. "--scenario_text").
 
     Raises:
-        FileNotFoundError, ConfigError (naming the field and the value).
+        ConfigFileError (a FileNotFoundError; a missing file, YAML syntax, an
+        unknown key or scenario, a wrong type), ConfigError (an invalid value,
+        naming the field and the value); both `InputError`s.
     """
     return load_config(Scenario, filename=filename, data=data, name=scenario_name,
-                       defaults=defaults if defaults is not None else Scenario())
+                       defaults=defaults if defaults is not None else Scenario(),
+                       source=source)
 
 
 def scenario_names(filename: str | Path) -> list[str]:
     """The scenarios of a file (its top-level keys that are not anchors' hosts,
-    i.e. not starting with an underscore)."""
-    import yaml
-    with open(filename) as f:
-        data = yaml.safe_load(f) or {}
+    i.e. not starting with an underscore).
+
+    Raises:
+        ConfigFileError: the file is missing, is not YAML, or is not a mapping.
+    """
+    if not Path(filename).is_file():
+        raise ConfigFileError("no such scenario file").with_source(str(filename))
+    try:
+        data = parse_yaml(Path(filename).read_text()) or {}
+    except ConfigFileError as e:
+        raise e.with_source(str(filename))
     if not isinstance(data, dict):
-        raise ConfigError(str(filename), type(data).__name__, "a mapping of scenarios")
+        raise ConfigFileError(f"holds a {type(data).__name__}, not a mapping of "
+                              f"scenarios").with_source(str(filename))
     return [k for k in data if not str(k).startswith("_")]

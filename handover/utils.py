@@ -1,5 +1,9 @@
-"""Small helpers shared by every module: where the models live, the parser."""
+"""Small helpers shared by every module: where the models live, the parser,
+files written whole or not at all."""
 
+import contextlib
+import os
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -47,3 +51,31 @@ def step_toward(p: np.ndarray, goal: np.ndarray, max_step: float) -> np.ndarray:
     d = goal - p
     dist = float(np.linalg.norm(d))
     return goal.copy() if dist <= max_step else p + d * (max_step / dist)
+
+
+@contextlib.contextmanager
+def atomic_writer(path: str | Path, mode: str = "w", **open_kwargs):
+    """A file object whose contents appear at `path` only when the block ends
+    without an exception: written to a temporary file beside it, flushed to
+    disk, then renamed over `path` (atomic on POSIX). A process killed or
+    interrupted mid-write leaves the old file, or none, never half a file."""
+    path = Path(path)
+    # A unique name opened exclusively ("x"): the file gets the umask's
+    # permissions, as a plain open() would give it (mkstemp's are 0600).
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, mode.replace("w", "x"), **open_kwargs) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Writes `text` to `path` whole or not at all (`atomic_writer`)."""
+    with atomic_writer(path, "w") as f:
+        f.write(text)

@@ -10,10 +10,13 @@ import dataclasses
 import importlib.util
 import json
 import math
+import os
 import shlex
+import signal
 import subprocess
 import sys
 import tempfile
+import time
 import unittest
 from pathlib import Path
 
@@ -490,6 +493,97 @@ class TestRealCampaign(unittest.TestCase):
             page = (out / "report.html").read_text()
             self.assertIn("0.0.9+gdeadbeef0000 (1 episodes)", page)
             self.assertIn("more than one version of the code", page)
+
+
+class StopAfterFirstResult:
+    """A Ctrl-C handler's stand-in whose request comes when the campaign's
+    first result is recorded (not after some seconds: the machine's speed
+    must not matter)."""
+
+    def __init__(self, out: Path):
+        self._out = out
+
+    @property
+    def requested(self) -> bool:
+        return any(self._out.glob(f"*/*/*/{campaign.RESULT_FILE}"))
+
+
+class TestInterruptedCampaign(unittest.TestCase):
+    """Ctrl-C in a campaign: what finished is kept and reported; a resume runs
+    the rest; a half-written episode is never counted as finished."""
+
+    def campaign_args(self, out: Path, episodes: int, workers: int) -> list[str]:
+        return ["--scenario_file", str(PAPER), "--scenario_name", "paper",
+                "--campaign_file", str(CAMPAIGN), "--episodes", str(episodes),
+                "--workers", str(workers), "--duration", str(SHORT), "--out", str(out),
+                "--quiet"]
+
+    def test_stop_keeps_what_finished_and_resume_runs_the_rest(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "c"
+            kwargs = dict(base=dataclasses.replace(_base(), duration=SHORT),
+                          config=CampaignConfig(), out_dir=out, episodes=2, workers=1)
+            summary = campaign.run_campaign(**kwargs, stop=StopAfterFirstResult(out))
+            self.assertTrue(summary["interrupted"])
+            self.assertEqual((summary["episodes_done"], summary["episodes_planned"]), (1, 2))
+            rows = {r["seed"]: r for r in campaign_report.load_table(out / "campaign.csv")}
+            self.assertEqual([rows[0]["status"], rows[1]["status"]], ["ok", "not_run"])
+            self.assertTrue((out / "report.html").is_file())
+            # What a kill during episode 1 could leave: its metrics, a temporary
+            # result file; no result.json, so it is not finished.
+            ep1 = out / "default/baseline/episode_0001"
+            (ep1 / "metrics.json").write_text("{}")
+            (ep1 / ".result.json.1.0.tmp").write_text('{"status": "ok"')
+            result0 = out / "default/baseline/episode_0000" / campaign.RESULT_FILE
+            stamp = result0.stat().st_mtime_ns
+            summary = campaign.run_campaign(**kwargs)
+            self.assertFalse(summary["interrupted"])
+            info = json.loads((out / "campaign.json").read_text())
+            self.assertEqual([i["episodes_run"] for i in info["invocations"]], [1, 1])
+            self.assertEqual([i["interrupted"] for i in info["invocations"]], [True, False])
+            self.assertEqual(result0.stat().st_mtime_ns, stamp)  # not run again
+            rows = campaign_report.load_table(out / "campaign.csv")
+            self.assertEqual([r["status"] for r in rows], ["ok", "ok"])
+
+    def test_ctrl_c_in_a_terminal(self):
+        """A real SIGINT to the command's process group, as a terminal sends it
+        to every process of the campaign, once the first episode has finished."""
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "c"
+            cmd = [sys.executable, "-m", "handover", "campaign",
+                   *self.campaign_args(out, episodes=5, workers=2)]
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True, start_new_session=True)
+            try:
+                deadline = time.monotonic() + 600  # a bound on a stuck run, not a speed
+                while (not any(out.glob(f"*/*/*/{campaign.RESULT_FILE}"))
+                       and proc.poll() is None and time.monotonic() < deadline):
+                    time.sleep(0.05)
+                os.killpg(proc.pid, signal.SIGINT)
+                _, err = proc.communicate(timeout=600)
+            finally:
+                if proc.poll() is None:
+                    os.killpg(proc.pid, signal.SIGKILL)
+            self.assertEqual(proc.returncode, 130, err)
+            self.assertIn("run the same command again", err)
+            self.assertNotIn("Traceback", err)
+            rows = campaign_report.load_table(out / "campaign.csv")
+            done = [r for r in rows if r["status"] == "ok"]
+            rest = [r for r in rows if r["status"] == "not_run"]
+            self.assertEqual(len(done) + len(rest), 5, [r["status"] for r in rows])
+            self.assertGreaterEqual(len(done), 1)
+            self.assertGreaterEqual(len(rest), 1)  # each episode takes seconds
+            for r in done:  # the episodes in flight at Ctrl-C finished, whole
+                self.assertTrue((Path(r["out_dir"]) / "metrics.json").is_file())
+            for r in rest:
+                self.assertFalse((Path(r["out_dir"]) / campaign.RESULT_FILE).exists())
+            self.assertIn("episode_0000", (out / "report.html").read_text())
+            # The same command resumes: it runs only the rest.
+            again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+            self.assertEqual(again.returncode, 0, again.stderr)
+            info = json.loads((out / "campaign.json").read_text())
+            self.assertEqual([i["episodes_run"] for i in info["invocations"]],
+                             [len(done), len(rest)])
 
 
 class TestRayOptional(unittest.TestCase):

@@ -7,10 +7,7 @@ and the NMPC solves, so even that takes several seconds on this machine).
 import contextlib
 import io
 import json
-import os
-import signal
 import tempfile
-import threading
 import unittest
 from pathlib import Path
 
@@ -22,8 +19,10 @@ from handover.human_walker import LiveHumanInput, LiveInputConfig
 from handover.meshcat_extras import recorded_tracks
 from handover.scenarios import LoadScenario
 from handover.utils import models_dir
+from interrupts import SigintAt
 
 PAPER = models_dir().parent / "diagrams" / "paper.yaml"
+SIGINT_AT = 1.0  # s of simulated time
 
 
 class TestLive(unittest.TestCase):
@@ -66,18 +65,18 @@ class TestLive(unittest.TestCase):
             self.assertIsInstance(dut.handover.system("human_input"), LiveHumanInput)
             self.assertEqual(dut.simulator.get_target_realtime_rate(), 1.0)
             dut.meshcat.SetSliderValue(LiveHumanInput.SLIDERS[0], speed)
-            # Ctrl-C a few seconds in (the run itself would never end).
-            timer = threading.Timer(4.0, os.kill, (os.getpid(), signal.SIGINT))
-            timer.start()
-            try:
-                m = live.finish(dut, self.out, stop)
-            finally:
-                timer.cancel()
+            # A real Ctrl-C once 1 s is simulated (the run itself would never
+            # end): when it comes depends on the simulated time, not on how
+            # fast this machine runs.
+            dut = dut._replace(monitor=SigintAt(dut.monitor, SIGINT_AT))
+            m = live.finish(dut, self.out, stop)
         self.assertTrue(stop.requested)
+        self.assertTrue(m["interrupted"])
         self.assertTrue((self.out / "replay.html").is_file())
         log = np.load(self.out / "log.npz")
         t = log["t"]
-        self.assertGreater(len(t), 10)
+        self.assertGreaterEqual(t[-1], SIGINT_AT)
+        self.assertLess(t[-1], SIGINT_AT + 0.05)  # it stopped at the next step
         self.assertAlmostEqual(m["sim_time_s"], t[-1], places=9)
         # The person faces +x_W and speeds up to the slider's speed at
         # LiveInputConfig.max_accel (1.5 m/s²), the page read every 20 ms from

@@ -1,0 +1,145 @@
+"""What every subcommand of `handover` shares: one way to fail on bad input,
+checked flag values, an output folder checked before anything runs, and
+Ctrl-C that stops a run at its next step so that its outputs are saved.
+
+Bad input (an `InputError`, a bad flag) ends a command with one line on
+stderr, `handover <command>: error: ...`, and exit status 2, before any
+output folder is created and before anything is simulated (`__main__.main`
+prints it; `--debug` or HANDOVER_DEBUG=1 shows the traceback). Ctrl-C ends a
+command with status 130.
+"""
+
+import argparse
+import os
+import signal
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+from handover.config import InputError
+
+EXIT_INPUT_ERROR = 2  # argparse's status for a usage error
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
+
+DEBUG_ENV = "HANDOVER_DEBUG"
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """An argparse parser whose usage errors are one line on stderr (the
+    program, the message, where help is) and exit status 2."""
+
+    def error(self, message):
+        self.exit(EXIT_INPUT_ERROR, f"{self.prog}: error: {' '.join(message.split())} "
+                                    f"(see {self.prog} --help)\n")
+
+
+def int_at_least(low: int):
+    """An argparse `type`: an integer >= `low`, or a message naming the value."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} is invalid: expected an integer "
+                                             f">= {low}")
+        return value
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def positive_seconds(text: str) -> float:
+    """An argparse `type`: a finite duration > 0 s."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (0.0 < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"{value} is invalid: expected a duration > 0 s")
+    return value
+
+
+def port_number(text: str) -> int:
+    """An argparse `type`: a TCP port, 1 … 65535."""
+    value = int_at_least(1)(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"{value} is invalid: expected a port <= 65535")
+    return value
+
+
+def check_output_folder(path: str | Path, flag: str = "--out") -> Path:
+    """Checks that `path` is, or can be made, a folder we can write in, and
+    creates nothing: a command calls it before anything runs, so bad input
+    leaves no folder behind.
+
+    Raises:
+        InputError: naming `flag`, the path, and why not.
+    """
+    path = Path(path)
+
+    def fail(why: str):
+        return InputError(f"{flag} {str(path)!r}: {why}")
+
+    existing = path
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        raise fail(f"{existing} is a file, not a folder" if existing != path
+                   else "is a file, not a folder")
+    try:  # the real test: a file made and removed where the outputs would go
+        fd, probe = tempfile.mkstemp(prefix=".handover_probe_", dir=existing)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise fail(f"cannot write in {existing} ({e.strerror})") from None
+    return path
+
+
+class StopRequest:
+    """Ctrl-C (SIGINT) asks the run to end after the current step, so its
+    outputs are saved; a second Ctrl-C aborts at once (KeyboardInterrupt).
+
+    A context manager: the handler is installed on entry (main thread only:
+    Python delivers signals there) and the previous one restored on exit.
+
+    Args:
+        what: the message printed at the first Ctrl-C, after "stopping: ".
+    """
+
+    def __init__(self, what: str = "saving the replay and the log (Ctrl-C again to "
+                                   "abort without saving)"):
+        self.requested = False
+        self._what = what
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+        return False
+
+    def request(self):
+        """What the first Ctrl-C does (also for a caller that stops the run)."""
+        if not self.requested:
+            self.requested = True
+            sys.stderr.write(f"\nstopping: {self._what}\n")
+            sys.stderr.flush()
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.request()
+
+
+def debug_requested(args) -> bool:
+    """Whether input errors should show their traceback (--debug, HANDOVER_DEBUG)."""
+    return bool(getattr(args, "debug", False)) or os.environ.get(DEBUG_ENV, "") not in (
+        "", "0")
