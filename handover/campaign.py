@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from handover import __version__, cli
-from handover.config import ConfigError, load_config, require
+from handover.config import ConfigError, InputError, load_config, require
 from handover.faults import FaultBursts
 from handover.human_walker import HumanMotionSegment, HumanScript, HumanWaypoint
 from handover.scenarios import LoadScenario, RobotStartConfig, Scenario
@@ -1119,6 +1119,9 @@ def main(args) -> int:
     families = args.family or ["default"]
     inject = _parse_inject(args.inject_failure)
     if args.report_only:
+        if not (out / INFO_FILE).is_file():
+            raise InputError(f"--out {str(out)!r}: no campaign there (no {INFO_FILE}); "
+                             f"--report_only rewrites the report of a campaign that ran")
         seeds = range(args.first_seed, args.first_seed + args.episodes)
         plan = plan_episodes(base, config, out, seeds, families, args.ablation or [], inject)
         info_file = out / INFO_FILE

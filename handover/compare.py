@@ -13,6 +13,7 @@ FoV fraction and the robot's RMSE to the planner's reference.
 import argparse
 import json
 import math
+import zipfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -51,13 +52,19 @@ def load_run(folder: str | Path, label: str | None = None) -> RunOutputs:
     if not log_path.is_file():
         raise RunFolderError(f"{log_path}: missing; {folder} is not a finished "
                                 f"`handover run` output (log.npz, metrics.json, figures/)")
-    with np.load(log_path) as data:
-        log = {k: data[k] for k in data.files}
+    try:
+        with np.load(log_path) as data:
+            log = {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
+        raise RunFolderError(f"{log_path}: not a readable log ({e})") from None
     for key in ("t", "x_r_true", "x_h_true"):
         if key not in log:
             raise RunFolderError(f"{log_path}: no `{key}` series (has {sorted(log)})")
     metrics_path = folder / "metrics.json"
-    metrics = json.loads(metrics_path.read_text()) if metrics_path.is_file() else {}
+    try:
+        metrics = json.loads(metrics_path.read_text()) if metrics_path.is_file() else {}
+    except json.JSONDecodeError as e:
+        raise RunFolderError(f"{metrics_path}: not valid JSON ({e})") from None
     return RunOutputs(folder, label or folder.resolve().name, log, metrics)
 
 

@@ -130,6 +130,8 @@ class TestBadInput(unittest.TestCase):
                                 "human_height_m", command="campaign")
         self.assert_input_error(["--scenario_file", PAPER, "--family", "nope"], "--family",
                                 "walk_into", command="campaign")
+        self.assert_input_error(["--scenario_file", PAPER, "--report_only"], "--out",
+                                "no campaign there", command="campaign")
 
     def test_an_output_folder_that_cannot_be_made(self):
         a_file = self.write("a_file", "")
@@ -152,6 +154,13 @@ class TestBadInput(unittest.TestCase):
         self.assertRegex(err, r"^handover compare: error: .*no_run_a: no such run folder")
         self.assert_input_error(["--scenario_file", self.root / "none.yaml"], "none.yaml",
                                 command="demo")
+        run_dir = self.root / "half_written"
+        run_dir.mkdir()
+        (run_dir / "log.npz").write_bytes(b"PK\x03\x04 not a whole zip")
+        rc, _, err = run_cli("compare", run_dir, run_dir)
+        self.assertEqual(rc, 2)
+        self.assertRegex(err, r"^handover compare: error: .*log.npz: not a readable log")
+        self.assertEqual(len(err.strip().splitlines()), 1, err)
 
     def test_debug_shows_the_traceback(self):
         argv = ["run", "--scenario_file", str(self.root / "nope.yaml"), "--out",
