@@ -30,7 +30,7 @@ test: $(STAMP)
 # `ray` extra into the same venv; `make test` skips that test without it).
 test-ray: $(STAMP)
 	$(VPY) -m pip install -e '.[ray]'
-	$(VPY) -m pytest -q tests/test_campaign.py -k Ray
+	$(VPY) -m pytest -q tests/apps/test_campaign.py -k Ray
 
 clean:
 	rm -rf out .pytest_cache

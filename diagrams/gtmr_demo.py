@@ -2,14 +2,14 @@
 
     python diagrams/gtmr_demo.py --scenario_name gtmr_hexarotor --out out
 
-The work is done by `handover.gtmr_demo.run(scenario=...)`, the same function the
+The work is done by `handover.apps.gtmr_demo.run(scenario=...)`, the same function the
 `handover demo` subcommand (`make demo`) calls; this script is its command line.
 """
 
 import argparse
 import sys
 
-from handover.gtmr_demo import (GtmrDemoScenario, add_arguments,  # noqa: F401 (re-exported)
+from handover.apps.gtmr_demo import (GtmrDemoScenario, add_arguments,  # noqa: F401 (re-exported)
                                 main as _main, run)
 
 

@@ -1,4 +1,4 @@
-# Scenarios of the open-loop GTMR demo (handover/gtmr_demo.py, GtmrDemoScenario).
+# Scenarios of the open-loop GTMR demo (handover/apps/gtmr_demo.py, GtmrDemoScenario).
 # `make demo` runs gtmr_quadrotor. Units: m, s, deg.
 
 gtmr_quadrotor: &base

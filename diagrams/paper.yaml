@@ -1,6 +1,6 @@
 # Scenarios of the paper's validation (Sec. IV) and variants.
 # Load one with `handover run --scenario_file diagrams/paper.yaml --scenario_name NAME`.
-# Every field not written here has the default of its dataclass (handover/scenarios.py):
+# Every field not written here has the default of its dataclass (handover/sim/scenarios.py):
 # the paper's figures where the paper gives them.
 
 # The paper's run (IV-B, IV-C, IV-D): the collinear quadrotor with a 0.25 kg tool,

@@ -20,13 +20,13 @@ from handover.config import InputError
 
 # name -> (module, one-line help)
 SUBCOMMANDS = {
-    "demo": ("handover.gtmr_demo", "the GTMR plant alone, open loop (tutorial 01; Sec. II-A)"),
-    "run": ("handover.run", "one handover from a scenario file: replay, log, metrics, figures"),
-    "campaign": ("handover.campaign",
+    "demo": ("handover.apps.gtmr_demo", "the GTMR plant alone, open loop (tutorial 01; Sec. II-A)"),
+    "run": ("handover.apps.run", "one handover from a scenario file: replay, log, metrics, figures"),
+    "campaign": ("handover.apps.campaign",
                  "many randomized handovers in parallel (local pool or Ray), with a report"),
-    "compare": ("handover.compare",
+    "compare": ("handover.apps.compare",
                 "two runs' top views overlaid (Fig. 4) and their key metrics side by side"),
-    "live": ("handover.live",
+    "live": ("handover.apps.live",
              "the handover in real time, the person driven from the Meshcat page; "
              "saves the replay on Ctrl-C"),
 }

@@ -20,7 +20,7 @@ from unittest import mock
 import numpy as np
 
 from handover import cli
-from handover import run as batch
+from handover.apps import run as batch
 from handover.__main__ import main as handover_main
 from handover.config import ConfigFileError, InputError
 from handover.utils import atomic_write_text, atomic_writer

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from handover import campaign_report
-from handover.meshcat_extras import recorded_tracks
+from handover.apps import campaign_report
+from handover.sim.meshcat_extras import recorded_tracks
 from handover.utils import models_dir
 
 ROOT = models_dir().parent

@@ -39,10 +39,10 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from handover.config import load_config
-from handover.gtmr_demo import GtmrDemoScenario, default_scenario_file, run
-from handover.gtmr_model import GRAVITY, gtmr_dynamics, hover_gamma, hover_state
-from handover.gtmr_plant import GtmrPlant
-from handover.robots import load_robot
+from handover.apps.gtmr_demo import GtmrDemoScenario, default_scenario_file, run
+from handover.robot.model import GRAVITY, gtmr_dynamics, hover_gamma, hover_state
+from handover.robot.plant import GtmrPlant
+from handover.robot.config import load_robot
 from handover.utils import models_dir
 
 # HANDOVER_TUTORIAL_SHORT=1 (the test) flies only the first 2 s of the manoeuvre.
@@ -129,7 +129,7 @@ print("ω̇_B =", xdot[10:13], " J⁻¹ G_τ[:, 0] 0.1 =",
 # %% [markdown]
 # ## An open-loop manoeuvre, recorded in Meshcat
 #
-# `handover.gtmr_demo` computes a thrust-rate profile u_r(t) *before* the
+# `handover.apps.gtmr_demo` computes a thrust-rate profile u_r(t) *before* the
 # run, from the model alone: it scripts an attitude (pitch to accelerate,
 # pitch back to brake, yaw turns), inverts (3c) for the body wrench and the
 # allocation for γ(t), and feeds γ̇ to the plant with no feedback. Hover 1 s,

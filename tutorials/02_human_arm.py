@@ -21,7 +21,7 @@
 #   eq. (15);
 # * plus the handover-distance barrier y_ho = b / (d_ho − d_ref), eq. (18).
 #
-# All of this lives in `handover.human_arm` (pure numpy, batched, with
+# All of this lives in `handover.human.arm` (pure numpy, batched, with
 # analytic Jacobians the NMPC uses). This tutorial evaluates it at one object
 # position, checks the torques against a hand-written moment balance, and
 # draws Fig. 6's colour map Σ|τ_h| with that position marked.
@@ -36,7 +36,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handover import human_arm  # noqa: E402
+from handover.human import arm as human_arm  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
 
 SHORT = os.environ.get("HANDOVER_TUTORIAL_SHORT") == "1"

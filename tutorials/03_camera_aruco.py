@@ -31,14 +31,14 @@ import numpy as np
 from pydrake.geometry import SceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
-from handover import figures
-from handover.aruco_estimator import ArucoHumanEstimator, rgba_to_gray
-from handover.camera import AddRobotCamera, CameraConfig, camera_matrix, fov_angles
-from handover.gtmr_model import hover_state
-from handover.human_filter import HumanMeasurement
-from handover.human_model import HumanModelConfig
-from handover.human_visual import AddHumanVisual
-from handover.robots import AddGtmrVisual, load_robot
+from handover.apps import figures
+from handover.perception.aruco import ArucoHumanEstimator, rgba_to_gray
+from handover.perception.camera import AddRobotCamera, CameraConfig, camera_matrix, fov_angles
+from handover.robot.model import hover_state
+from handover.perception.human_filter import HumanMeasurement
+from handover.human.body import HumanModelConfig
+from handover.human.visual import AddHumanVisual
+from handover.robot.config import AddGtmrVisual, load_robot
 from handover.rotations import wrap_angle, yaw_rotation
 from handover.utils import models_dir
 

@@ -38,14 +38,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handover import human_arm  # noqa: E402
-from handover import nmpc as nm  # noqa: E402
-from handover import ocp_terms as ot  # noqa: E402
-from handover.camera import CameraConfig, fov_angles  # noqa: E402
-from handover.handover_diagram import robot_initial_state  # noqa: E402
-from handover.motion_plan import MotionPlan, PlannerConfig, approach_waypoints  # noqa: E402
+from handover.human import arm as human_arm  # noqa: E402
+from handover.control import nmpc as nm  # noqa: E402
+from handover.control import ocp_terms as ot  # noqa: E402
+from handover.perception.camera import CameraConfig, fov_angles  # noqa: E402
+from handover.sim.diagram import robot_initial_state  # noqa: E402
+from handover.task.motion_plan import MotionPlan, PlannerConfig, approach_waypoints  # noqa: E402
 from handover.phases import Phase  # noqa: E402
-from handover.robots import load_robot  # noqa: E402
+from handover.robot.config import load_robot  # noqa: E402
 from handover.rotations import quat_from_yaw, quat_multiply  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
 

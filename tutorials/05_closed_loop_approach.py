@@ -17,7 +17,7 @@
 # motion only from the next measurement, lags behind the relative path, and
 # flies closer to the person.
 #
-# This tutorial runs the whole closed loop twice (`handover.run.run`, the
+# This tutorial runs the whole closed loop twice (`handover.apps.run.run`, the
 # Diagram of Fig. 2: plant, sensors, estimators, planner, supervisor, NMPC)
 # from the `approach_only` scenario, with the person walking from t = 0, and
 # overlays the two runs.
@@ -44,10 +44,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handover import figures, ocp_terms  # noqa: E402
+from handover.control import ocp_terms  # noqa: E402
+from handover.apps import figures
 from handover.rotations import yaw_rotation  # noqa: E402
-from handover.run import run  # noqa: E402
-from handover.scenarios import LoadScenario  # noqa: E402
+from handover.apps.run import run  # noqa: E402
+from handover.sim.scenarios import LoadScenario  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
 
 SHORT = os.environ.get("HANDOVER_TUTORIAL_SHORT") == "1"

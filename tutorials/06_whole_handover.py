@@ -7,7 +7,7 @@
 # %% [markdown]
 # # 6. The whole handover, and how to read its replay, metrics and log
 #
-# `handover.run.run` is what `handover run` does: build the Diagram of the
+# `handover.apps.run.run` is what `handover run` does: build the Diagram of the
 # paper's Fig. 2 (`MakeHandoverDiagram`: the GTMR plant, the walking person,
 # the robot's sensors and estimator, the onboard camera → ArUco → human
 # filter, the planner, the phase supervisor, the NMPC, the object transfer),
@@ -46,12 +46,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handover.figures import shade_phases  # noqa: E402
-from handover.human_filter import HumanMeasurement  # noqa: E402
-from handover.nmpc import SOLVE_STATS  # noqa: E402
+from handover.apps.figures import shade_phases  # noqa: E402
+from handover.perception.human_filter import HumanMeasurement  # noqa: E402
+from handover.control.nmpc import SOLVE_STATS  # noqa: E402
 from handover.phases import Phase  # noqa: E402
-from handover.run import run  # noqa: E402
-from handover.scenarios import LoadScenario  # noqa: E402
+from handover.apps.run import run  # noqa: E402
+from handover.sim.scenarios import LoadScenario  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
 
 SHORT = os.environ.get("HANDOVER_TUTORIAL_SHORT") == "1"
@@ -63,7 +63,7 @@ DURATION = 0.3 if SHORT else 2.0  # simulated seconds; None: the scenario's (80 
 # %% [markdown]
 # ## Run
 #
-# A scenario is a typed dataclass (`handover.scenarios.Scenario`) loaded
+# A scenario is a typed dataclass (`handover.sim.scenarios.Scenario`) loaded
 # from YAML; every field not in the file keeps its default. `run` prints a
 # progress line (sim time, real-time factor, phase) on stderr.
 
@@ -96,7 +96,7 @@ print("wrote", sorted(p.name for p in OUT.iterdir()))
 # ## metrics.json
 #
 # One value per field, computed from the log with the same functions the
-# controller uses (`handover.metrics`):
+# controller uses (`handover.sim.metrics`):
 
 # %%
 MEANING = {

@@ -32,17 +32,17 @@ from pydrake.systems.analysis import Simulator  # noqa: E402
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem  # noqa: E402
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink  # noqa: E402
 
-from handover import ocp_terms  # noqa: E402
-from handover.camera import fov_angles  # noqa: E402
-from handover.gtmr_model import state_size  # noqa: E402
-from handover.gtmr_plant import GtmrPlant  # noqa: E402
-from handover.handover_diagram import MakeHandoverDiagram, robot_initial_state  # noqa: E402
-from handover.human_walker import (HumanMotionSegment, HumanProfile, HumanScript,  # noqa: E402
+from handover.control import ocp_terms  # noqa: E402
+from handover.perception.camera import fov_angles  # noqa: E402
+from handover.robot.model import state_size  # noqa: E402
+from handover.robot.plant import GtmrPlant  # noqa: E402
+from handover.sim.diagram import MakeHandoverDiagram, robot_initial_state  # noqa: E402
+from handover.human.walker import (HumanMotionSegment, HumanProfile, HumanScript,  # noqa: E402
                                    HumanWalker, HumanWaypoint, ScriptedHumanInput)
-from handover.nmpc import Nmpc  # noqa: E402
+from handover.control.nmpc import Nmpc  # noqa: E402
 from handover.phases import Phase  # noqa: E402
-from handover.planner import Planner  # noqa: E402
-from handover.scenarios import LoadScenario  # noqa: E402
+from handover.task.planner import Planner  # noqa: E402
+from handover.sim.scenarios import LoadScenario  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
 
 SHORT = os.environ.get("HANDOVER_TUTORIAL_SHORT") == "1"
@@ -273,4 +273,4 @@ print("wrote", OUT / "my_approach.png", "and", OUT / "my_approach.dot")
 # **Next:** connect `distance.get_d_hr_output_port()` to your own
 # supervisor, swap `Nmpc` for a controller of yours with the same ports
 # (x_r, x_h, u_h, reference, phase → u_r), or run the full handover with the
-# scenario above: `handover.run.run(scenario=scenario, out_dir=...)`.
+# scenario above: `handover.apps.run.run(scenario=scenario, out_dir=...)`.

@@ -10,7 +10,7 @@
 # One run of the handover proves little: the same weights can hand over from
 # one start and stall from another. A *campaign* runs many episodes, each a
 # pure function of (base scenario, randomization, family, variant, seed)
-# (`handover.campaign.episode_scenario`), in parallel, and writes a table
+# (`handover.apps.campaign.episode_scenario`), in parallel, and writes a table
 # (`campaign.csv`, a row per episode) and a report (`report.html`).
 #
 # This tutorial
@@ -42,8 +42,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handover import campaign, campaign_report  # noqa: E402
-from handover.scenarios import LoadScenario  # noqa: E402
+from handover.apps import campaign_report  # noqa: E402
+from handover.apps import campaign
+from handover.sim.scenarios import LoadScenario  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
 
 SHORT = os.environ.get("HANDOVER_TUTORIAL_SHORT") == "1"

@@ -1,0 +1,569 @@
+"""The terms of the OCP of Sec. III (pure math, batched, analytic Jacobians).
+
+Every function takes the controller state x = [x_r, x_h] of (10), shape
+(..., nx) with nx = 17 + n, and broadcasts over the leading axes, so the NMPC
+evaluates a whole horizon (N + 1 nodes) in one call. Jacobians are returned
+with respect to the full x, shape (..., m, nx), and every one of them is
+checked against finite differences in tests/control/test_ocp_terms.py.
+
+Layout of x (see `StateLayout`): p_WB 0:3, q_WB 3:7 (w first), v_WB 7:10,
+w_BB 10:13, γ 13:13+n (the robot state of (1), helper module gtmr_model),
+then the human state (4): p_WHt 13+n:16+n, ψ_Ht 16+n.
+
+No Drake system lives here.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from handover.config import require
+from handover.rotations import (quat_conjugate, quat_from_yaw, quat_left_matrix,
+                                quat_right_matrix, quat_rotate_jacobian,
+                                quat_rotate_transpose_jacobian, quat_to_rotation,
+                                yaw_rotation, yaw_rotation_derivative)
+
+
+@dataclasses.dataclass(frozen=True)
+class StateLayout:
+    """Named slices of the controller state x = [x_r, x_h] of (10).
+
+    Args:
+        n: the number of actuators (rotors) of the GTMR.
+    """
+
+    n: int
+
+    @property
+    def nx_r(self) -> int:
+        return 13 + self.n
+
+    @property
+    def nx(self) -> int:
+        return 17 + self.n
+
+    P_WB = slice(0, 3)
+    Q_WB = slice(3, 7)
+    V_WB = slice(7, 10)
+    W_BB = slice(10, 13)
+
+    @property
+    def gamma(self) -> slice:
+        return slice(13, 13 + self.n)
+
+    @property
+    def x_r(self) -> slice:
+        return slice(0, 13 + self.n)
+
+    @property
+    def x_h(self) -> slice:
+        return slice(13 + self.n, 17 + self.n)
+
+    @property
+    def p_WHt(self) -> slice:
+        return slice(13 + self.n, 16 + self.n)
+
+    @property
+    def psi(self) -> int:
+        return 16 + self.n
+
+
+def _layout(x: np.ndarray) -> StateLayout:
+    nx = x.shape[-1]
+    if nx < 21:
+        raise ValueError(f"state size {nx} < 21: x = [x_r (13+n, n >= 4), x_h (4)]")
+    return StateLayout(nx - 17)
+
+
+def _zeros_jac(x: np.ndarray, m: int) -> np.ndarray:
+    return np.zeros(x.shape[:-1] + (m, x.shape[-1]))
+
+
+def _mT(R: np.ndarray) -> np.ndarray:
+    return np.swapaxes(R, -1, -2)
+
+
+def _mv(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    # matmul, not einsum: BLAS-backed and ~2x faster on these small batches.
+    M = np.asarray(M)
+    v = np.asarray(v)
+    return (M @ v[..., None])[..., 0]
+
+
+# --------------------------------------------------------------------------
+# Motion task in the trunk frame, eqs. (7)-(9).
+# --------------------------------------------------------------------------
+
+def trunk_relative_pose(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                np.ndarray]:
+    """Ht_p_B and Ht_q_B of eq. (7), with their Jacobians w.r.t. x.
+
+    Ht_p_B = R_Htᵀ (p_B − p_Ht) and Ht_R_B = R_Htᵀ R_B, the latter as the
+    quaternion Ht_q_B = q_z(ψ)* ⊗ q_B (R_Ht = R_z(ψ), roll = pitch = 0 (II-C1)).
+
+    Returns:
+        p_HtB (..., 3), J_p (..., 3, nx), q_HtB (..., 4), J_q (..., 4, nx).
+    """
+    x = np.asarray(x, dtype=float)
+    L = _layout(x)
+    psi = x[..., L.psi]
+    Rz = yaw_rotation(psi)
+    dRz = yaw_rotation_derivative(psi)
+    d = x[..., L.P_WB] - x[..., L.p_WHt]
+    p_HtB = _mv(_mT(Rz), d)
+    J_p = _zeros_jac(x, 3)
+    J_p[..., :, L.P_WB] = _mT(Rz)
+    J_p[..., :, L.p_WHt] = -_mT(Rz)
+    J_p[..., :, L.psi] = _mv(_mT(dRz), d)
+
+    q_B = x[..., L.Q_WB]
+    qz_conj = quat_conjugate(quat_from_yaw(psi))
+    q_HtB = _mv(quat_left_matrix(qz_conj), q_B)
+    dqz_conj = np.zeros(psi.shape + (4,))
+    dqz_conj[..., 0] = -0.5 * np.sin(0.5 * psi)
+    dqz_conj[..., 3] = -0.5 * np.cos(0.5 * psi)
+    J_q = _zeros_jac(x, 4)
+    J_q[..., :, L.Q_WB] = quat_left_matrix(qz_conj)
+    J_q[..., :, L.psi] = _mv(quat_right_matrix(q_B), dqz_conj)
+    return p_HtB, J_p, q_HtB, J_q
+
+
+def trunk_relative_velocity(x: np.ndarray, u_h: np.ndarray) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ht_v_B of eq. (8a) and Ht_ω_B of eqs. (8b), (9), with Jacobians w.r.t. x.
+
+    The trunk's velocities come from the human input of (5): v_Ht = u_h[0:3],
+    ω_Ht = [0, 0, Ω_ψ] with Ω_ψ = u_h[3].
+
+    (8a): Ht_v_B = R_Htᵀ (v_B − v_Ht − S(ω_Ht) R_Ht Ht_p_B).
+    (8b), (9): S(Ht_ω_B) = Ht_R_Bᵀ [S(Ht_ω_W) R_Htᵀ R_B + R_Htᵀ S(ω_B) R_B] with
+    Ht_ω_W = −R_Htᵀ ω_Ht. Expanding, S(Ht_ω_B) = R_Bᵀ S(ω_B − ω_Ht) R_B, so
+    Ht_ω_B = R_Bᵀ (ω_B − ω_Ht) = B_ω_B − R_Bᵀ ω_Ht: the angular velocity of B
+    relative to Ht, *expressed in B* (that is what (8b) computes, whatever its
+    name suggests). With roll = pitch = 0 its z component is ψ̇_B − Ω_ψ, as in
+    the planner's reference. The test checks this form against (8b) literally.
+
+    Returns:
+        v_HtB (..., 3), J_v (..., 3, nx), w_HtB (..., 3), J_w (..., 3, nx).
+        u_h is a parameter: no Jacobian w.r.t. it.
+    """
+    x = np.asarray(x, dtype=float)
+    u_h = np.asarray(u_h, dtype=float)
+    L = _layout(x)
+    psi = x[..., L.psi]
+    Rz = yaw_rotation(psi)
+    dRz = yaw_rotation_derivative(psi)
+    w_Ht = np.zeros(np.broadcast_shapes(psi.shape, u_h.shape[:-1]) + (3,))
+    w_Ht[..., 2] = u_h[..., 3]
+    S_w = np.zeros(w_Ht.shape + (3,))
+    S_w[..., 0, 1] = -w_Ht[..., 2]
+    S_w[..., 1, 0] = w_Ht[..., 2]
+    d = x[..., L.P_WB] - x[..., L.p_WHt]
+    rel = x[..., L.V_WB] - u_h[..., 0:3] - _mv(S_w, d)
+    v_HtB = _mv(_mT(Rz), rel)
+    J_v = _zeros_jac(x, 3)
+    RzT_Sw = _mT(Rz) @ S_w
+    J_v[..., :, L.V_WB] = _mT(Rz)
+    J_v[..., :, L.P_WB] = -RzT_Sw
+    J_v[..., :, L.p_WHt] = RzT_Sw
+    J_v[..., :, L.psi] = _mv(_mT(dRz), rel)
+
+    q_B = x[..., L.Q_WB]
+    R_B = quat_to_rotation(q_B)
+    w_HtB = x[..., L.W_BB] - _mv(_mT(R_B), w_Ht)
+    J_w = _zeros_jac(x, 3)
+    J_w[..., :, L.W_BB] = np.eye(3)
+    J_w[..., :, L.Q_WB] = -quat_rotate_transpose_jacobian(q_B, w_Ht)
+    return v_HtB, J_v, w_HtB, J_w
+
+
+def motion_output(x: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """y_m of eq. (22a) = [Ht_p_B, Ht_q_B, Ht_v_B, Ht_ω_B], eqs. (7)-(9).
+
+    Returns:
+        y_m (..., 13) in the layout of motion_plan.YM_*, J (..., 13, nx).
+    """
+    p, Jp, q, Jq = trunk_relative_pose(x)
+    v, Jv, w, Jw = trunk_relative_velocity(x, u_h)
+    return (np.concatenate([p, q, v, w], axis=-1),
+            np.concatenate([Jp, Jq, Jv, Jw], axis=-2))
+
+
+def align_quaternion_reference(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """q_ref or −q_ref, whichever is closer to q (both are the same attitude).
+
+    The motion task (22a) compares quaternions component-wise, so without
+    this a reference of −q for an attitude q would be a 180° error.
+    """
+    q_ref = np.asarray(q_ref, dtype=float)
+    s = np.where(np.sum(q_ref * q, axis=-1, keepdims=True) < 0.0, -1.0, 1.0)
+    return s * q_ref
+
+
+# --------------------------------------------------------------------------
+# Safety, eq. (11).
+# --------------------------------------------------------------------------
+
+def planar_distance_squared(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """d_hr² of (11): squared x-y distance between O_B and the axis z_Ht.
+
+    Smooth everywhere (unlike d_hr at 0), so the barrier's domain is kept by
+    the constraint d_hr² ≥ (d_g + margin)² on this value.
+
+    Returns:
+        d2 (...), J (..., nx).
+    """
+    x = np.asarray(x, dtype=float)
+    L = _layout(x)
+    dxy = x[..., 0:2] - x[..., L.p_WHt][..., 0:2]
+    d2 = np.sum(dxy * dxy, axis=-1)
+    J = np.zeros(x.shape)
+    J[..., 0:2] = 2.0 * dxy
+    J[..., L.p_WHt.start:L.p_WHt.start + 2] = -2.0 * dxy
+    return d2, J
+
+
+def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
+                  min_gap: float) -> tuple[np.ndarray, np.ndarray]:
+    """y_s = ε_m / (d_hr − d_g), eq. (11), with its Jacobian w.r.t. x.
+
+    The barrier is only defined for d_hr > d_g. The OCP keeps every free node
+    there by a hard constraint, but the measured node 0 and trial points of a
+    solver may not be; so below a gap g = d_hr − d_g < min_gap, y_s continues
+    as its tangent line at min_gap (C¹, finite, still increasing as the gap
+    closes). Above min_gap this is exactly (11).
+
+    Args:
+        d_g: the guard distance [m].
+        epsilon_m: the scale ε_m [m].
+        min_gap: the gap below which the tangent continuation is used [m].
+
+    Returns:
+        y_s (...), J (..., nx).
+    """
+    d2, Jd2 = planar_distance_squared(x)
+    d = np.sqrt(np.maximum(d2, 1e-12))
+    gap = d - d_g
+    inside = gap >= min_gap
+    g = np.where(inside, gap, min_gap)
+    y = np.where(inside, epsilon_m / g,
+                 epsilon_m / min_gap - epsilon_m / min_gap**2 * (gap - min_gap))
+    dy_dgap = -epsilon_m / g**2  # the same expression at min_gap for the tangent
+    J = (dy_dgap / (2.0 * d))[..., None] * Jd2
+    return y, J
+
+
+# --------------------------------------------------------------------------
+# Visibility: the trunk in the camera frame, (19), (22c).
+# --------------------------------------------------------------------------
+
+def trunk_in_camera(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
+                    p_HtP: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """S_p_Ht = R_BSᵀ (R_WBᵀ (p_Ht − p_B) − p_BS), the trunk seen by the sensor S.
+
+    With `p_HtP`, the same for a point P fixed on the trunk (e.g. the chest
+    markers' centre, `human_model.chest_marker_view`): p_Ht becomes
+    p_Ht + R_z(ψ) Ht_p_P, which also depends on the person's yaw ψ.
+
+    Returns:
+        p_SHt (..., 3) (or p_SP), J (..., 3, nx).
+    """
+    x = np.asarray(x, dtype=float)
+    L = _layout(x)
+    q_B = x[..., L.Q_WB]
+    R_B = quat_to_rotation(q_B)
+    d = x[..., L.p_WHt] - x[..., L.P_WB]
+    if p_HtP is not None:
+        psi = x[..., L.psi]
+        p_HtP = np.asarray(p_HtP, dtype=float)
+        d = d + _mv(yaw_rotation(psi), p_HtP)
+    R_SB = np.asarray(R_BS, dtype=float).T
+    p_SHt = _mv(R_SB, _mv(_mT(R_B), d) - p_BS)
+    J = _zeros_jac(x, 3)
+    A = R_SB @ _mT(R_B)
+    J[..., :, L.p_WHt] = A
+    J[..., :, L.P_WB] = -A
+    J[..., :, L.Q_WB] = R_SB @ quat_rotate_transpose_jacobian(q_B, d)
+    if p_HtP is not None:
+        J[..., :, L.psi] = _mv(A, _mv(yaw_rotation_derivative(psi), p_HtP))
+    return p_SHt, J
+
+
+def visibility_cosine(p_SHt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cβ, the cosine between S_p_Ht and z_S (III-D); its gradient w.r.t. S_p_Ht.
+
+    cβ = z / |S_p_Ht|. The norm is floored at 1e-6 m (the trunk at the
+    camera's centre) so it is defined everywhere.
+
+    Returns:
+        c_beta (...), dc (..., 3).
+    """
+    p = np.asarray(p_SHt, dtype=float)
+    r = np.maximum(np.linalg.norm(p, axis=-1), 1e-6)
+    c = p[..., 2] / r
+    dc = -c[..., None] * p / r[..., None] ** 2
+    dc[..., 2] += 1.0 / r
+    return c, dc
+
+
+def visibility_output(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
+                      camera=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """y_v = 1 − cβ, eq. (22c), with its Jacobian w.r.t. x.
+
+    Args:
+        camera: `trunk_in_camera(x, p_BS, R_BS)` if already computed.
+
+    Returns:
+        y_v (...), J (..., nx), c_beta (...).
+    """
+    p, Jp = trunk_in_camera(x, p_BS, R_BS) if camera is None else camera
+    c, dc = visibility_cosine(p)
+    return 1.0 - c, -np.einsum("...i,...ij->...j", dc, Jp), c
+
+
+def fov_constraints(p_SHt: np.ndarray, alpha_h: float, alpha_v: float) -> tuple[
+        np.ndarray, np.ndarray]:
+    """The field of view (19), (23h)-(23i), in product form: g ≥ 0.
+
+    |x/z| ≤ tan(α_h/2) and |y/z| ≤ tan(α_v/2) are, with z > 0 (the trunk in
+    front of the camera), the four linear inequalities
+        tan(α_h/2) z − x ≥ 0,  tan(α_h/2) z + x ≥ 0,
+        tan(α_v/2) z − y ≥ 0,  tan(α_v/2) z + y ≥ 0,
+    which are smooth and defined everywhere, and which together imply z ≥ 0
+    (the ratio form is undefined at z = 0 and admits the trunk behind the
+    camera). Pyramid of half-angles α/2 < 90°.
+
+    Returns:
+        g (..., 4), dg/dS_p_Ht (4, 3) (constant).
+    """
+    th = np.tan(0.5 * alpha_h)
+    tv = np.tan(0.5 * alpha_v)
+    G = np.array([[-1.0, 0.0, th], [1.0, 0.0, th], [0.0, -1.0, tv], [0.0, 1.0, tv]])
+    return _mv(G, np.asarray(p_SHt, dtype=float)), G
+
+
+def fov_ball_lower_bound(radius: float, alpha_h: float, alpha_v: float) -> np.ndarray:
+    """The lower bounds (4,) of `fov_constraints` that keep a ball, not only
+    its centre, inside the FoV pyramid (not in the paper).
+
+    Row i of the product form is G_i · p ≥ 0, a plane through the camera's
+    centre with normal G_i; the ball of radius r about p is on its inner side
+    when G_i · p ≥ r |G_i|, with |G_i| = sqrt(1 + tan²(α/2)) = 1 / cos(α/2).
+    Still linear in p. Why: a marker is a patch, not a point; ArUco finds it
+    only when all of it is in the image, and at handover range a 0.14 m
+    marker spans 10–20° of a 45° image.
+
+    Args:
+        radius: r [m], ≥ 0.
+        alpha_h, alpha_v: the FoV angles the pyramid has [rad].
+    """
+    require(np.isfinite(radius) and radius >= 0.0, "radius", radius, "a radius ≥ 0 m")
+    ch, cv = np.cos(0.5 * alpha_h), np.cos(0.5 * alpha_v)
+    return radius * np.array([1.0 / ch, 1.0 / ch, 1.0 / cv, 1.0 / cv])
+
+
+ENVELOPE_ROWS = 7  # tilt, then ±ω_B (3 + 3)
+
+
+def flight_envelope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The flight envelope's state functions (not in the paper), c ≥ lb:
+
+        c_0 = z_W · z_B = 1 − 2 (q_x² + q_y²)  ≥ cos(tilt_max),
+        c_1..3 = W_BB,  c_4..6 = −W_BB       ≥ −ω_max,
+
+    the tilt of the body's z axis from the vertical, and the body rates. Near
+    a person the robot must not throw itself over: without them, a person
+    turning at 1.5 rad/s 4.8 m away swings the trunk-frame reference by
+    meters in a second, and the OCP chased it at 60° of tilt and 13 rad/s.
+    Smooth everywhere (c_0 is exact for a unit quaternion, which RK4 keeps).
+
+    Args:
+        x: states (..., nx) in the layout of `StateLayout` (only q and ω read).
+
+    Returns:
+        c (..., 7), dc/dx (..., 7, nx).
+    """
+    x = np.asarray(x, dtype=float)
+    q = x[..., StateLayout.Q_WB]
+    w = x[..., StateLayout.W_BB]
+    c = np.concatenate([(1.0 - 2.0 * (q[..., 1:2] ** 2 + q[..., 2:3] ** 2)), w, -w],
+                       axis=-1)
+    J = np.zeros(x.shape[:-1] + (ENVELOPE_ROWS, x.shape[-1]))
+    iq, iw = StateLayout.Q_WB.start, StateLayout.W_BB.start + np.arange(3)
+    J[..., 0, iq + 1] = -4.0 * q[..., 1]
+    J[..., 0, iq + 2] = -4.0 * q[..., 2]
+    J[..., 1 + np.arange(3), iw] = 1.0
+    J[..., 4 + np.arange(3), iw] = -1.0
+    return c, J
+
+
+def tilt_and_rate(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The tilt [rad] and the largest body rate |ω_i| [rad/s] of
+    `flight_envelope`, for logs and metrics."""
+    c, _ = flight_envelope(x)
+    return np.arccos(np.clip(c[..., 0], -1.0, 1.0)), np.max(np.abs(c[..., 1:4]), axis=-1)
+
+
+# --------------------------------------------------------------------------
+# Ergonomics: the object in the shoulder frame, (15)-(18).
+# --------------------------------------------------------------------------
+
+def object_in_shoulder(x: np.ndarray, p_BO: np.ndarray, p_HtHs: np.ndarray,
+                       R_HtHs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hs_p_O, the object in the receiving arm's shoulder frame (III-C1).
+
+    p_WO = p_B + R_WB B_p_O; Ht_p_O = R_Htᵀ (p_WO − p_Ht) ("rototranslations
+    similar to (7)"); Hs_p_O = R_HtHsᵀ (Ht_p_O − Ht_p_Hs).
+
+    Returns:
+        p_HsO (..., 3), J (..., 3, nx).
+    """
+    x = np.asarray(x, dtype=float)
+    L = _layout(x)
+    psi = x[..., L.psi]
+    Rz = yaw_rotation(psi)
+    dRz = yaw_rotation_derivative(psi)
+    q_B = x[..., L.Q_WB]
+    p_BO = np.asarray(p_BO, dtype=float)
+    d = x[..., L.P_WB] + _mv(quat_to_rotation(q_B), p_BO) - x[..., L.p_WHt]
+    R_HsHt = np.asarray(R_HtHs, dtype=float).T
+    p_HsO = _mv(R_HsHt, _mv(_mT(Rz), d) - p_HtHs)
+    A = R_HsHt @ _mT(Rz)
+    J = _zeros_jac(x, 3)
+    J[..., :, L.P_WB] = A
+    J[..., :, L.p_WHt] = -A
+    J[..., :, L.Q_WB] = A @ quat_rotate_jacobian(q_B, p_BO)
+    J[..., :, L.psi] = _mv(R_HsHt @ _mT(dRz), d)
+    return p_HsO, J
+
+
+# --------------------------------------------------------------------------
+# The combined model (10) and its RK4 discretization (23c).
+# --------------------------------------------------------------------------
+
+def combined_dynamics(x: np.ndarray, u: np.ndarray, u_h: np.ndarray,
+                      params) -> np.ndarray:
+    """ẋ of x = [x_r, x_h], eq. (10): the GTMR (2), (3) and the person (5).
+
+    The robot part is `gtmr_model.gtmr_dynamics` (the object's weight acting);
+    the human part is ẋ_h = u_h, a parameter of each solve (from the human
+    filter), so the person's future poses are predicted over the horizon.
+
+    Args:
+        x: (..., 17 + n); u: u_r (..., n); u_h: (..., 4); params: GtmrParams.
+    """
+    from handover.robot.model import gtmr_dynamics
+    x = np.asarray(x, dtype=float)
+    L = _layout(x)
+    xr_dot = gtmr_dynamics(x[..., L.x_r], u, params)
+    batch = np.broadcast_shapes(xr_dot.shape[:-1], np.shape(u_h)[:-1])
+    return np.concatenate([np.broadcast_to(xr_dot, batch + (L.nx_r,)),
+                           np.broadcast_to(u_h, batch + (4,))], axis=-1)
+
+
+def combined_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
+                               params) -> tuple[np.ndarray, np.ndarray]:
+    """A = ∂ẋ/∂x (..., nx, nx) and B = ∂ẋ/∂u (..., nx, n) of `combined_dynamics`.
+
+    The human block is zero: ẋ_h = u_h does not depend on x or u_r.
+    """
+    from handover.robot.model import gtmr_dynamics_jacobian
+    x = np.asarray(x, dtype=float)
+    L = _layout(x)
+    A_r, B_r = gtmr_dynamics_jacobian(x[..., L.x_r], u, params)
+    batch = A_r.shape[:-2]
+    A = np.zeros(batch + (L.nx, L.nx))
+    A[..., :L.nx_r, :L.nx_r] = A_r
+    B = np.zeros(batch + (L.nx, L.n))
+    B[..., :L.nx_r, :] = B_r
+    return A, B
+
+
+def normalize_quaternion_block(x: np.ndarray, J: np.ndarray | None = None) -> tuple[
+        np.ndarray, np.ndarray | None]:
+    """x with q_WB/|q_WB|, and J premultiplied by that map's Jacobian.
+
+    ∂(q/|q|)/∂q = (I − q̂ q̂ᵀ)/|q|. Used after each RK4 step (see `rk4_step`).
+    """
+    L = _layout(x)
+    q = x[..., L.Q_WB]
+    r = np.linalg.norm(q, axis=-1, keepdims=True)
+    qh = q / r
+    out = np.array(x)
+    out[..., L.Q_WB] = qh
+    if J is None:
+        return out, None
+    P = (np.eye(4) - qh[..., :, None] * qh[..., None, :]) / r[..., None]
+    J = np.array(J)
+    J[..., L.Q_WB, :] = P @ J[..., L.Q_WB, :]
+    return out, J
+
+
+def rk4_step(x: np.ndarray, u: np.ndarray, u_h: np.ndarray, h: float, params,
+             normalize: bool = True, jacobian: bool = True):
+    """One explicit 4th-order Runge–Kutta step of (10), the map f of (23c).
+
+    u_r and u_h are held over the step. The Jacobians are propagated through
+    the four stages analytically (∂k_i/∂x = A(x_i) ∂x_i/∂x, ...), not by
+    differencing.
+
+    Quaternion drift: with `normalize` (the default in the OCP) q_WB is
+    renormalized at the end of each step and the Jacobian includes that
+    projection, so f is the exact discrete map and every predicted node
+    has a unit quaternion (in the multiple-shooting IPOPT problem this holds
+    at every feasible point, too). RK4 drifts |q| by O((h|ω|)⁵) per step
+    (~1e-5 at h = 0.05 s, |ω| = 1 rad/s), so the projection is a small
+    correction; its role is to stop the drift accumulating.
+
+    Args:
+        x: (..., nx); u: (..., n); u_h: (..., 4); h: the step [s].
+
+    Returns:
+        x_next (..., nx), and if `jacobian`: A_d = ∂x_next/∂x (..., nx, nx),
+        B_d = ∂x_next/∂u (..., nx, n).
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if not jacobian:
+        k1 = combined_dynamics(x, u, u_h, params)
+        k2 = combined_dynamics(x + 0.5 * h * k1, u, u_h, params)
+        k3 = combined_dynamics(x + 0.5 * h * k2, u, u_h, params)
+        k4 = combined_dynamics(x + h * k3, u, u_h, params)
+        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return normalize_quaternion_block(x_next)[0] if normalize else x_next
+    nx = x.shape[-1]
+    eye = np.eye(nx)
+    # The four stages first (each needs the previous one), then the four
+    # Jacobians in ONE batched call at the stacked stage points: the cost of
+    # these numpy functions is per call, not per row.
+    k1 = combined_dynamics(x, u, u_h, params)
+    x2 = x + 0.5 * h * k1
+    k2 = combined_dynamics(x2, u, u_h, params)
+    x3 = x + 0.5 * h * k2
+    k3 = combined_dynamics(x3, u, u_h, params)
+    x4 = x + h * k3
+    k4 = combined_dynamics(x4, u, u_h, params)
+    k_sum = k1 + 2.0 * k2 + 2.0 * k3 + k4
+    stages = np.stack(np.broadcast_arrays(x, x2, x3, x4))
+    A_s, B_s = combined_dynamics_jacobian(stages, np.broadcast_to(u, stages.shape[:-1]
+                                                                  + u.shape[-1:]), params)
+    dk_dx = A_s[0]
+    dk_du = B_s[0]
+    dk_dx_sum = dk_dx
+    dk_du_sum = dk_du
+    for i, (c_in, c_out) in enumerate(((0.5, 2.0), (0.5, 2.0), (1.0, 1.0)), start=1):
+        dxi_dx = eye + c_in * h * dk_dx
+        dxi_du = c_in * h * dk_du
+        dk_dx = A_s[i] @ dxi_dx
+        dk_du = A_s[i] @ dxi_du + B_s[i]
+        dk_dx_sum = dk_dx_sum + c_out * dk_dx
+        dk_du_sum = dk_du_sum + c_out * dk_du
+    x_next = x + (h / 6.0) * k_sum
+    A_d = eye + (h / 6.0) * dk_dx_sum
+    B_d = (h / 6.0) * dk_du_sum
+    if normalize:
+        nxt = x_next.shape[-1]
+        J = np.concatenate([A_d, B_d], axis=-1)
+        x_next, J = normalize_quaternion_block(x_next, J)
+        A_d, B_d = J[..., :nxt], J[..., nxt:]
+    return x_next, A_d, B_d

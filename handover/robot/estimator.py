@@ -1,0 +1,464 @@
+"""RobotEstimator: an error-state Kalman filter of the GTMR's pose (Sec. IV-B).
+
+The paper's robot "state estimation [...] is achieved using simulated motion
+capture (MoCap) and IMU". This is the classic error-state (multiplicative)
+EKF for IMU + pose fusion (J. Solà, "Quaternion kinematics for the
+error-state Kalman filter", 2017, Sec. 5 and 6):
+
+- nominal state p_WB, v_WB, q_WB, propagated with the IMU's gyro w_BB and
+  specific force f_B (held over an IMU period):
+  p += v dt + ½ a dt², v += a dt, a = R_WB f_B - g z_W; q ← q ⊗ exp(w_BB dt);
+- error state δx = [δp (3), δv (3), δθ (3, a small rotation in B)], with
+  covariance P (9x9), propagated with F = ∂δx⁺/∂δx and the gyro/accelerometer
+  white noise;
+- correction with each mocap sample z = (p, q_m): innovation [p_m - p,
+  Log(q⁻¹ ⊗ q_m)], H = [[I, 0, 0], [0, 0, I]], then δθ folded into q.
+
+The rest of x_r (1): w_BB is the latest gyro reading (the gyro noise,
+0.02 rad/s, is far below the rates the NMPC cares about), γ the latest
+rotor measurement, brought to the reader's time with the commanded γ̇ when
+the optional `u_r` input is connected (see `RobotEstimator`). Sensors have
+no bias in this simulation (the paper's noise is white Gaussian), so the
+filter estimates none.
+
+Also here: the switch `ground_truth` / `estimated` (see `select_estimate`)
+and `AddRobotStateEstimation`, which adds the sensors and this filter to a
+diagram and returns the port the controller should read.
+"""
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
+                                       LeafSystem, OutputPort)
+
+from handover.config import require
+from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, applied_rotor_rate,
+                                 gamma_slice, state_size)
+from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, ImuMeasurement,
+                                    MocapMeasurement, RobotSensors, RobotSensorsConfig,
+                                    rotation_vector_to_quat, rotor_measurement_size)
+from handover.rotations import quat_conjugate, quat_multiply, quat_to_rotation, skew
+
+logger = logging.getLogger(__name__)
+
+#: Where a controller's state comes from: the simulator's truth (debugging,
+#: comparisons) or the onboard estimate (the paper's setting).
+ESTIMATE_SOURCES = ("ground_truth", "estimated")
+
+ERROR_SIZE = 9  # [δp, δv, δθ]
+_DP, _DV, _DTH = slice(0, 3), slice(3, 6), slice(6, 9)
+
+
+@dataclasses.dataclass
+class RobotEstimatorConfig:
+    """Configuration of the `RobotEstimator`.
+
+    The noise figures are what the filter assumes; their defaults are the
+    paper's sensor figures (Sec. IV-B), the same as `RobotSensorsConfig`'s
+    (see `RobotEstimatorConfig.matching(sensors)`).
+    """
+
+    #: Filter rate (Hz): the IMU rate, paper: 500 Hz.
+    rate_hz: float = 500.0
+    #: Assumed mocap position noise, per axis (m).
+    mocap_sigma_position: float = 0.003
+    #: Assumed mocap attitude noise, per axis (rad).
+    mocap_sigma_attitude: float = 0.03
+    #: Assumed gyro noise per sample, per axis (rad/s).
+    gyro_sigma: float = 0.02
+    #: Assumed accelerometer noise per sample, per axis (m/s²).
+    accel_sigma: float = 0.1
+    #: Velocity standard deviation at start (m/s): the robot may already move.
+    initial_sigma_velocity: float = 0.5
+
+    def validate(self):
+        for name in ("rate_hz", "mocap_sigma_position", "mocap_sigma_attitude",
+                     "gyro_sigma", "accel_sigma", "initial_sigma_velocity"):
+            value = getattr(self, name)
+            require(math.isfinite(value) and value > 0, name, value,
+                    "a finite number > 0")
+
+    @staticmethod
+    def matching(sensors: RobotSensorsConfig) -> "RobotEstimatorConfig":
+        """The configuration assuming exactly the sensors' rates and noise."""
+        return RobotEstimatorConfig(
+            rate_hz=sensors.imu_rate_hz,
+            mocap_sigma_position=max(sensors.mocap_sigma_position, 1e-6),
+            mocap_sigma_attitude=max(sensors.mocap_sigma_attitude, 1e-6),
+            gyro_sigma=max(sensors.gyro_sigma, 1e-6),
+            accel_sigma=max(sensors.accel_sigma, 1e-6))
+
+
+def quat_log_B(q: np.ndarray) -> np.ndarray:
+    """The rotation vector θ (rad) of a unit quaternion: q = exp(θ/2), |θ| ≤ π."""
+    q = np.asarray(q, dtype=float)
+    if q[0] < 0.0:
+        q = -q  # the shorter of the two rotations
+    s = np.linalg.norm(q[1:])
+    if s < 1e-12:
+        return 2.0 * q[1:]
+    return 2.0 * math.atan2(s, q[0]) * q[1:] / s
+
+
+def eskf_propagate(p, v, q, P, w_BB, f_B, dt, gravity, gyro_sigma, accel_sigma):
+    """One IMU step of the error-state filter (Solà 2017, eqs. 260 and 269).
+
+    The per-sample noise σ of a sensor sampled every dt is white noise of
+    spectral density σ² dt, so over dt it adds (σ dt)² to the velocity
+    (accelerometer) and attitude (gyro) error variances.
+
+    Returns:
+        (p, v, q, P) at t + dt.
+    """
+    R = quat_to_rotation(q)
+    a = R @ f_B - np.array([0.0, 0.0, gravity])
+    p = p + v * dt + 0.5 * a * dt * dt
+    v = v + a * dt
+    q = quat_multiply(q, rotation_vector_to_quat(w_BB * dt))
+    q = q / np.linalg.norm(q)
+    F = np.eye(ERROR_SIZE)
+    F[_DP, _DV] = dt * np.eye(3)
+    F[_DV, _DTH] = -R @ skew(f_B) * dt
+    F[_DTH, _DTH] = quat_to_rotation(rotation_vector_to_quat(w_BB * dt)).T
+    Q = np.zeros((ERROR_SIZE, ERROR_SIZE))
+    Q[_DV, _DV] = (accel_sigma * dt) ** 2 * np.eye(3)
+    Q[_DTH, _DTH] = (gyro_sigma * dt) ** 2 * np.eye(3)
+    P = F @ P @ F.T + Q
+    return p, v, q, 0.5 * (P + P.T)
+
+
+def eskf_mocap_update(p, v, q, P, p_meas, q_meas, sigma_position, sigma_attitude):
+    """The mocap correction of the error-state filter, then the error reset.
+
+    Returns:
+        (p, v, q, P) corrected.
+    """
+    nu = np.concatenate([p_meas - p, quat_log_B(quat_multiply(quat_conjugate(q), q_meas))])
+    H = np.zeros((6, ERROR_SIZE))
+    H[0:3, _DP] = np.eye(3)
+    H[3:6, _DTH] = np.eye(3)
+    R = np.diag([sigma_position**2] * 3 + [sigma_attitude**2] * 3)
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T
+    dx = K @ nu
+    I_KH = np.eye(ERROR_SIZE) - K @ H
+    P = I_KH @ P @ I_KH.T + K @ R @ K.T
+    p = p + dx[_DP]
+    v = v + dx[_DV]
+    q = quat_multiply(q, rotation_vector_to_quat(dx[_DTH]))
+    q = q / np.linalg.norm(q)
+    # Reset Jacobian G = I - S(δθ/2) on the attitude block (Solà eq. 287).
+    G = np.eye(ERROR_SIZE)
+    G[_DTH, _DTH] -= skew(0.5 * dx[_DTH])
+    P = G @ P @ G.T
+    return p, v, q, 0.5 * (P + P.T)
+
+
+# Discrete state layout: p, v, q (nominal), P (81), w_BB, γ (n), then bookkeeping:
+# t_gamma is the time γ refers to, t_rotors the last rotor sample used.
+_Book = ("t_state", "t_imu", "t_mocap", "initialized", "t_gamma", "t_rotors")
+
+
+class RobotEstimator(LeafSystem):
+    """Error-state EKF on mocap + IMU; the x_r (1) estimate for the NMPC (Sec. IV-B).
+
+    At every tick (1/rate_hz) it applies a mocap sample that arrived since
+    the last tick (at the filter's current time: with the sensors' and the
+    filter's clocks aligned, that is the sample's own time), then propagates
+    to the tick's time with the latest IMU sample. It starts from the first
+    valid mocap sample (zero velocity); until then `state` is the rest state
+    at the origin and `initialized` is 0. A non-finite sample is ignored.
+
+    Rotor thrusts γ: the rotors are sampled at 100 Hz and γ̇ reaches tens of
+    N/s, so the last sample is up to a sensor period (+ one tick) old: a
+    reader ticking with the sensor (the NMPC at 100 Hz, offset 0) reads the
+    previous tick's sample, 10-12 ms stale (up to 0.6 N off in the closed
+    loop). But the robot knows the command it gives its rotors, and
+    γ̇ = u_r (eq. (2)): with the optional `u_r` input connected (the
+    controller's held command), γ is kept with the time t_γ it refers to; a
+    new sample (newer than the last used) resets it to the measured γ at its
+    sample time, each tick advances it to the tick's time with the u_r it
+    reads (the command held since the previous tick), and `state`
+    extrapolates it to the reader's time: γ + u_r (t - t_γ). The rate and
+    the result are clipped to the rotor bounds (20), as the rotors do
+    (`gtmr_plant`). Limit: exact when u_r has been constant since t_γ, i.e.
+    when the command changes only on this filter's ticks (the NMPC at
+    100 Hz, offset 0, is on the 500 Hz grid) and the rotors follow it
+    (rotor noise aside); otherwise it is off by the command's change times
+    the time since that change. Not connected: γ is the last sample as it
+    is (the previous behaviour).
+
+    .. pydrake_system::
+
+        name: RobotEstimator
+        input_ports:
+        - mocap
+        - imu
+        - rotors
+        - u_r (optional)
+        output_ports:
+        - state
+        - covariance
+        - initialized
+
+    - mocap (8), imu (7), rotors (n + 1): the `RobotSensors` outputs.
+    - u_r (n): the commanded γ̇ (N/s) the rotors receive, held between the
+      controller's ticks (the NMPC's `u_r`). Optional, see above.
+    - state (13 + n): [p_WB, q_WB, v_WB, w_BB, γ], `gtmr_model` layout,
+      predicted from the last update to the reader's time with the last IMU
+      sample (and γ with u_r).
+    - covariance (81): the 9x9 covariance of [δp, δv, δθ (in B)], row-major.
+    - initialized (1): 1 once the first mocap sample has been used.
+
+    Args:
+        params: the robot (n and gravity).
+        config: the `RobotEstimatorConfig` (validated here).
+    """
+
+    def __init__(self, params: GtmrParams, config: RobotEstimatorConfig | None = None):
+        super().__init__()
+        self._params = params
+        self._config = config if config is not None else RobotEstimatorConfig()
+        self._config.validate()
+        n = params.n
+        self._n = n
+        self._mocap_port = self.DeclareVectorInputPort("mocap", MOCAP_SIZE)
+        self._imu_port = self.DeclareVectorInputPort("imu", IMU_SIZE)
+        self._rotors_port = self.DeclareVectorInputPort("rotors", rotor_measurement_size(n))
+        self._u_r_port = self.DeclareVectorInputPort("u_r", n)
+        # Named slices of the discrete state.
+        i = 0
+        self._s = {}
+        for name, size in (("p", 3), ("v", 3), ("q", 4), ("P", ERROR_SIZE**2),
+                           ("w", 3), ("imu", 6), ("gamma", n)):
+            self._s[name] = slice(i, i + size)
+            i += size
+        for name in _Book:
+            self._s[name] = i
+            i += 1
+        initial = np.zeros(i)
+        initial[self._s["q"]] = [1.0, 0.0, 0.0, 0.0]
+        initial[self._s["P"]] = np.eye(ERROR_SIZE).ravel()
+        for name in ("t_imu", "t_mocap", "t_gamma", "t_rotors"):
+            initial[self._s[name]] = -np.inf
+        self._index = self.DeclareDiscreteState(initial)
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=1.0 / self._config.rate_hz, offset_sec=0.0, update=self._update)
+        ticket = {self.discrete_state_ticket(self._index)}
+        self._state_port = self.DeclareVectorOutputPort(
+            "state", state_size(n), self._calc_state, prerequisites_of_calc=ticket | {
+                self._u_r_port.ticket()})
+        self._covariance_port = self.DeclareVectorOutputPort(
+            "covariance", ERROR_SIZE**2, self._calc_covariance,
+            prerequisites_of_calc=ticket)
+        self._initialized_port = self.DeclareVectorOutputPort(
+            "initialized", 1, self._calc_initialized, prerequisites_of_calc=ticket)
+
+    @property
+    def config(self) -> RobotEstimatorConfig:
+        return self._config
+
+    def get_mocap_input_port(self):
+        return self._mocap_port
+
+    def get_imu_input_port(self):
+        return self._imu_port
+
+    def get_rotors_input_port(self):
+        return self._rotors_port
+
+    def get_u_r_input_port(self):
+        return self._u_r_port
+
+    def get_state_output_port(self):
+        return self._state_port
+
+    def get_covariance_output_port(self):
+        return self._covariance_port
+
+    def get_initialized_output_port(self):
+        return self._initialized_port
+
+    def SetInitialEstimate(self, context, x_r: np.ndarray, t: float = 0.0) -> None:
+        """Starts the filter at a known state (the robot was on mocap before
+        the run began), so consumers never read the uninitialized origin.
+
+        The covariance is the mocap's for pose, `initial_sigma_velocity` for
+        velocity; the next samples update it as usual.
+        """
+        cfg, s = self._config, self._s
+        x_r = np.asarray(x_r, dtype=float)
+        x = np.array(context.get_discrete_state(self._index).get_value())
+        x[s["p"]], x[s["v"]] = x_r[P_WB], x_r[V_WB]
+        x[s["q"]] = x_r[Q_WB] / np.linalg.norm(x_r[Q_WB])
+        x[s["w"]] = x_r[W_BB]
+        x[s["gamma"]] = x_r[gamma_slice(self._n)]
+        x[s["t_gamma"]] = t
+        x[s["P"]] = np.diag([cfg.mocap_sigma_position**2] * 3
+                            + [cfg.initial_sigma_velocity**2] * 3
+                            + [cfg.mocap_sigma_attitude**2] * 3).ravel()
+        x[s["initialized"]] = 1.0
+        x[s["t_state"]] = t
+        context.SetDiscreteState(self._index, x)
+
+    def _update(self, context, discrete_state):
+        cfg, s = self._config, self._s
+        t = context.get_time()
+        x = np.array(context.get_discrete_state(self._index).get_value())
+        p, v, q = x[s["p"]].copy(), x[s["v"]].copy(), x[s["q"]].copy()
+        P = x[s["P"]].reshape(ERROR_SIZE, ERROR_SIZE).copy()
+
+        mocap = MocapMeasurement(self._mocap_port.Eval(context))
+        q_m = np.array(mocap[3:7])
+        mocap_ok = (np.all(np.isfinite(mocap[:])) and abs(np.linalg.norm(q_m) - 1.0) < 0.1
+                    and mocap.time > x[s["t_mocap"]])
+        if mocap_ok:
+            x[s["t_mocap"]] = mocap.time
+            q_m = q_m / np.linalg.norm(q_m)
+            if not x[s["initialized"]]:
+                p, v, q = np.array(mocap[0:3]), np.zeros(3), q_m
+                P = np.diag([cfg.mocap_sigma_position**2] * 3
+                            + [cfg.initial_sigma_velocity**2] * 3
+                            + [cfg.mocap_sigma_attitude**2] * 3)
+                x[s["initialized"]] = 1.0
+                x[s["t_state"]] = t
+            else:
+                p, v, q, P = eskf_mocap_update(
+                    p, v, q, P, np.array(mocap[0:3]), q_m,
+                    cfg.mocap_sigma_position, cfg.mocap_sigma_attitude)
+
+        imu = ImuMeasurement(self._imu_port.Eval(context))
+        if np.all(np.isfinite(imu[:])) and imu.time > x[s["t_imu"]]:
+            x[s["t_imu"]] = imu.time
+            x[s["imu"]] = imu[0:6]
+        rotors = self._rotors_port.Eval(context)
+        if np.all(np.isfinite(rotors)) and rotors[-1] > x[s["t_rotors"]]:
+            x[s["gamma"]], x[s["t_gamma"]] = rotors[:-1], rotors[-1]
+            x[s["t_rotors"]] = rotors[-1]
+        u_r = self._commanded_rate(context)
+        if u_r is not None and t > x[s["t_gamma"]] > -np.inf:
+            # The command read now is the one held since the last tick.
+            x[s["gamma"]] = self._advance_gamma(x[s["gamma"]], u_r, t - x[s["t_gamma"]])
+            x[s["t_gamma"]] = t
+
+        if x[s["initialized"]]:
+            dt = t - x[s["t_state"]]
+            if dt > 0.0 and np.isfinite(x[s["t_imu"]]):
+                w_BB, f_B = x[s["imu"]][0:3], x[s["imu"]][3:6]
+                p, v, q, P = eskf_propagate(
+                    p, v, q, P, w_BB, f_B, dt, self._params.gravity,
+                    cfg.gyro_sigma, cfg.accel_sigma)
+            x[s["w"]] = x[s["imu"]][0:3]
+            x[s["t_state"]] = t
+        x[s["p"]], x[s["v"]], x[s["q"]] = p, v, q
+        x[s["P"]] = P.ravel()
+        discrete_state.get_mutable_vector(self._index).set_value(x)
+        return EventStatus.Succeeded()
+
+    def _calc_state(self, context, output: BasicVector):
+        s = self._s
+        x = context.get_discrete_state(self._index).get_value()
+        out = np.zeros(state_size(self._n))
+        p, v, q = x[s["p"]], x[s["v"]], x[s["q"]]
+        dt = context.get_time() - x[s["t_state"]]
+        if x[s["initialized"]] and dt > 0.0:
+            # Extrapolated to the reader's time: a consumer ticking with the
+            # filter reads its pre-update state, one IMU period old.
+            p, v, q, _ = eskf_propagate(p, v, q, np.zeros((ERROR_SIZE, ERROR_SIZE)),
+                                        x[s["imu"]][0:3], x[s["imu"]][3:6], dt,
+                                        self._params.gravity, 0.0, 0.0)
+        out[P_WB], out[Q_WB], out[V_WB] = p, q, v
+        gamma = x[s["gamma"]]
+        u_r = self._commanded_rate(context)
+        dt = context.get_time() - x[s["t_gamma"]]
+        if u_r is not None and np.isfinite(dt) and dt > 0.0:
+            gamma = self._advance_gamma(gamma, u_r, dt)
+        out[W_BB], out[gamma_slice(self._n)] = x[s["w"]], gamma
+        output.SetFromVector(out)
+
+    def _commanded_rate(self, context):
+        """u_r (N/s), or None when not connected or not finite (then γ is not
+        extrapolated)."""
+        if not self._u_r_port.HasValue(context):
+            return None
+        u_r = self._u_r_port.Eval(context)
+        return u_r if np.all(np.isfinite(u_r)) else None
+
+    def _advance_gamma(self, gamma, u_r, dt):
+        """γ after dt (s) of command u_r, eq. (2), as the rotors apply it (20)."""
+        p = self._params
+        rate = applied_rotor_rate(gamma, u_r, p)
+        return np.clip(gamma + rate * dt, p.gamma_min, p.gamma_max)
+
+    def _calc_covariance(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._index).get_value()[self._s["P"]])
+
+    def _calc_initialized(self, context, output: BasicVector):
+        output.SetFromVector(
+            [context.get_discrete_state(self._index).get_value()[self._s["initialized"]]])
+
+
+def select_estimate(source: str, *, ground_truth: OutputPort,
+                    estimated: OutputPort) -> OutputPort:
+    """The port a consumer reads: the truth or the estimate, by `source`.
+
+    The one switch between `ground_truth` (debugging, comparisons) and
+    `estimated` (the paper's setting), for the robot's x_r and the human's
+    x_h, u_h alike.
+
+    Raises:
+        ConfigError: `source` is not one of ESTIMATE_SOURCES.
+    """
+    require(source in ESTIMATE_SOURCES, "estimate_source", source,
+            f"one of {ESTIMATE_SOURCES}")
+    if ground_truth.size() != estimated.size():
+        raise ValueError(f"select_estimate: ports {ground_truth.get_name()!r} "
+                         f"({ground_truth.size()}) and {estimated.get_name()!r} "
+                         f"({estimated.size()}) differ in size")
+    return ground_truth if source == "ground_truth" else estimated
+
+
+def AddRobotStateEstimation(builder: DiagramBuilder, true_state: OutputPort,
+                            params: GtmrParams, *,
+                            sensors_config: RobotSensorsConfig | None = None,
+                            estimator_config: RobotEstimatorConfig | None = None,
+                            source: str = "estimated",
+                            prefix: str = "robot",
+                            u_r: OutputPort | None = None) -> dict:
+    """Adds `RobotSensors` and `RobotEstimator` on `true_state` (the plant's `state`).
+
+    Args:
+        builder: the diagram builder.
+        true_state: the GTMR plant's state output (13 + n).
+        params: the robot.
+        sensors_config: sensor rates, noise and seed; default: the paper's.
+        estimator_config: default: `RobotEstimatorConfig.matching(sensors_config)`.
+        source: "ground_truth" or "estimated": which state `x_r` is.
+        prefix: system names are f"{prefix}_sensors", f"{prefix}_estimator".
+        u_r: the commanded γ̇ (n) to connect to the estimator's `u_r` input
+            (γ brought to the reader's time, see `RobotEstimator`); None leaves
+            it unconnected (it can be connected later, `get_u_r_input_port`).
+
+    Returns:
+        dict with "sensors", "estimator" (the systems) and "x_r" (the port to read).
+    """
+    require(source in ESTIMATE_SOURCES, "estimate_source", source,
+            f"one of {ESTIMATE_SOURCES}")
+    sensors_config = sensors_config if sensors_config is not None else RobotSensorsConfig()
+    if estimator_config is None:
+        estimator_config = RobotEstimatorConfig.matching(sensors_config)
+    sensors = builder.AddNamedSystem(f"{prefix}_sensors", RobotSensors(params, sensors_config))
+    estimator = builder.AddNamedSystem(f"{prefix}_estimator",
+                                       RobotEstimator(params, estimator_config))
+    builder.Connect(true_state, sensors.get_state_input_port())
+    builder.Connect(sensors.get_mocap_output_port(), estimator.get_mocap_input_port())
+    builder.Connect(sensors.get_imu_output_port(), estimator.get_imu_input_port())
+    builder.Connect(sensors.get_rotors_output_port(), estimator.get_rotors_input_port())
+    if u_r is not None:
+        builder.Connect(u_r, estimator.get_u_r_input_port())
+    x_r = select_estimate(source, ground_truth=true_state,
+                          estimated=estimator.get_state_output_port())
+    return dict(sensors=sensors, estimator=estimator, x_r=x_r)

@@ -1,0 +1,421 @@
+"""The generically-tilted multi-rotor (GTMR) model of the paper, Sec. II-A.
+
+Pure numpy, no Drake system: the plant (`gtmr_plant.GtmrPlant`), the NMPC's
+prediction model and the tests all call these functions, so eqs. (1)–(3)
+live here once.
+
+State (1), `x = [p_WB (3), q_WB (4, w first), v_WB (3), w_BB (3), γ (n)]`:
+position of the body origin B (= its centre of mass) in W, the unit
+quaternion of R_WB, the velocity of B in W, the body rates of B in W
+expressed in B, and the n actuator forces (rotor thrusts) [N]. Input
+`u = γ̇` (n) [N/s], eq. (2).
+
+Every function broadcasts over leading axes: `x` of shape (..., 13 + n) and
+`u` of shape (..., n) give results of shape (..., ·), so a whole NMPC
+horizon is one call.
+
+Quaternion note: R(q) is the polynomial of `rotations.quat_to_rotation`,
+which is a rotation only for |q| = 1. The dynamics are that polynomial
+extension (no normalisation inside), and the analytic Jacobian is its exact
+derivative, so finite differences agree with it everywhere.
+"""
+
+import dataclasses
+import functools
+
+import numpy as np
+
+from handover.rotations import (cross, quat_derivative, quat_left_matrix,
+                                quat_right_matrix, quat_rotate_jacobian,
+                                quat_rotate_transpose_jacobian, quat_to_rotation, skew,
+                                yaw_of_rotation, yaw_rotation)
+
+# Named slices of the state (1).
+P_WB = slice(0, 3)
+Q_WB = slice(3, 7)
+V_WB = slice(7, 10)
+W_BB = slice(10, 13)
+RIGID_BODY_SIZE = 13
+
+GRAVITY = 9.81  # m/s^2, standard gravity rounded as in the paper's models.
+Z_W = np.array([0.0, 0.0, 1.0])
+
+#: Names of the 13 rigid-body entries of the state (1); γ names follow.
+STATE_NAMES = (["p_WB_x", "p_WB_y", "p_WB_z", "q_WB_w", "q_WB_x", "q_WB_y", "q_WB_z",
+                "v_WB_x", "v_WB_y", "v_WB_z", "w_BB_x", "w_BB_y", "w_BB_z"])
+
+
+def gamma_slice(n: int) -> slice:
+    """The slice of γ (the n rotor thrusts) in the state (1)."""
+    return slice(RIGID_BODY_SIZE, RIGID_BODY_SIZE + n)
+
+
+def state_size(n: int) -> int:
+    """13 + n, the size of the state (1)."""
+    return RIGID_BODY_SIZE + n
+
+
+def robot_state_names(n: int) -> list[str]:
+    """Names of the state (1) for `namedview`: STATE_NAMES then gamma_0 … gamma_{n-1}."""
+    return list(STATE_NAMES) + [f"gamma_{i}" for i in range(n)]
+
+
+def input_names(n: int) -> list[str]:
+    """Names of the input u_r = γ̇ (2): gamma_dot_0 … gamma_dot_{n-1}."""
+    return [f"gamma_dot_{i}" for i in range(n)]
+
+
+@functools.cache
+def robot_state_view(n: int):
+    """A `namedview` class of the state (1) for n rotors (x.p_WB_x, x.gamma_0, …)."""
+    from pydrake.common.containers import namedview  # a plain helper, no system
+    return namedview(f"GtmrState{n}", robot_state_names(n))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GtmrParams:
+    """Everything the dynamics (2)–(3) need, as numpy arrays (SI units).
+
+    Built by `handover.robot.config.RobotConfig.params()` from the model file and
+    the robot configuration; tests may build it by hand.
+
+    Attributes:
+        mass: m of (3c), the robot without the carried object [kg].
+        inertia: J (3x3) about the centre of mass (origin of B), in B [kg m^2].
+        G_f: force allocation matrix (3 x n), thrusts [N] -> force in B [N].
+        G_tau: moment allocation matrix (3 x n), thrusts [N] -> moment in B [N m].
+        gamma_min, gamma_max: thrust bounds (n,) [N], (20a).
+        gamma_dot_min, gamma_dot_max: thrust-rate bounds (n,) [N/s], (20b).
+        p_BO: position of the object frame O in B (3,) [m].
+        R_BO: orientation of O in B (3x3).
+        object_mass: m_o, the carried object [kg]; its weight acts through the
+            last term of (3c) unless another wrench on O is given.
+        p_BS: position of the camera frame S in B (3,) [m].
+        R_BS: orientation of S in B (3x3): z_S optical axis along x_B, x_S right
+            (= -y_B), y_S down (= -z_B), OpenCV convention.
+        gravity: g [m/s^2].
+    """
+    mass: float
+    inertia: np.ndarray
+    G_f: np.ndarray
+    G_tau: np.ndarray
+    gamma_min: np.ndarray
+    gamma_max: np.ndarray
+    gamma_dot_min: np.ndarray
+    gamma_dot_max: np.ndarray
+    p_BO: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    R_BO: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))
+    object_mass: float = 0.0
+    p_BS: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    R_BS: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.array([[0.0, 0.0, 1.0],
+                                          [-1.0, 0.0, 0.0],
+                                          [0.0, -1.0, 0.0]]))
+    gravity: float = GRAVITY
+
+    def __post_init__(self):
+        # Frozen arrays: a GtmrParams is shared between systems; nobody may
+        # change it under another's feet.
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, (np.ndarray, list, tuple)):
+                array = np.array(value, dtype=float)
+                array.flags.writeable = False
+                object.__setattr__(self, f.name, array)
+        n = self.G_f.shape[-1]
+        shapes = dict(inertia=(3, 3), G_f=(3, n), G_tau=(3, n), gamma_min=(n,),
+                      gamma_max=(n,), gamma_dot_min=(n,), gamma_dot_max=(n,),
+                      p_BO=(3,), R_BO=(3, 3), p_BS=(3,), R_BS=(3, 3))
+        for name, shape in shapes.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"GtmrParams.{name} has shape "
+                                 f"{getattr(self, name).shape}, expected {shape}")
+        object.__setattr__(self, "_inertia_inv", np.linalg.inv(self.inertia))
+
+    @property
+    def n(self) -> int:
+        """The number of rotors."""
+        return self.G_f.shape[1]
+
+    @property
+    def inertia_inv(self) -> np.ndarray:
+        """J⁻¹ (3x3), computed once."""
+        return self._inertia_inv
+
+    @property
+    def allocation(self) -> np.ndarray:
+        """[G_f; G_tau] (6 x n), thrusts -> body wrench [force; moment] in B."""
+        return np.vstack([self.G_f, self.G_tau])
+
+
+def allocation_matrices(p_BR: np.ndarray, axes_B: np.ndarray, spin: np.ndarray,
+                        drag_to_thrust: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """G_f and G_τ of (3c) from the rotor layout.
+
+    Rotor i at p_i (in B) pushes γ_i along its unit thrust axis a_i, and its
+    spinning propeller's drag exerts a reaction moment c_i γ_i along ±a_i:
+
+        G_f[:, i] = a_i,    G_τ[:, i] = p_i × a_i + spin_i c_i a_i.
+
+    Sign convention of `spin`: spin_i = +1 for a propeller turning clockwise
+    seen from above (from the tip of a_i looking back at the rotor), i.e. its
+    angular velocity is along -a_i; the motor's reaction on the body is then
+    along +a_i (the body is pushed counter-clockwise). spin_i = -1 is the
+    counter-clockwise propeller.
+
+    Args:
+        p_BR: rotor centres in B, (n, 3) [m].
+        axes_B: thrust axes in B, (n, 3), normalised here.
+        spin: ±1 per rotor, (n,).
+        drag_to_thrust: c_i = (drag moment)/(thrust) per rotor, (n,) [m].
+
+    Returns:
+        (G_f, G_tau), each (3, n).
+    """
+    p_BR = np.asarray(p_BR, dtype=float).reshape(-1, 3)
+    axes = np.asarray(axes_B, dtype=float).reshape(-1, 3)
+    axes = axes / np.linalg.norm(axes, axis=-1, keepdims=True)
+    n = p_BR.shape[0]
+    spin = np.broadcast_to(np.asarray(spin, dtype=float), (n,))
+    c = np.broadcast_to(np.asarray(drag_to_thrust, dtype=float), (n,))
+    G_f = axes.T.copy()
+    G_tau = (cross(p_BR, axes) + (spin * c)[:, None] * axes).T
+    return G_f, G_tau
+
+
+def object_weight_O(q_WB: np.ndarray, params: GtmrParams) -> np.ndarray:
+    """^O f_O = R_WOᵀ (-m_o g z_W), R_WO = R_WB R_BO: the object's weight in O."""
+    weight_B = _rotate_transpose(quat_to_rotation(q_WB), _weight_W(params))
+    return weight_B @ params.R_BO  # R_BOᵀ v for row vectors
+
+
+def object_wrench_B(q_WB: np.ndarray, params: GtmrParams, f_O_O: np.ndarray | None = None,
+                    tau_O_O: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The last term of eq. (3c): the wrench on the carried object O, moved to B.
+
+    f_W = R_WO ^O f_O (force in W), τ_B = S(^B p_O) ^B R_O ^O f_O + ^B R_O ^O τ_O
+    (moment about B, in B). With `f_O_O` None the object's weight acts,
+    ^O f_O = R_WOᵀ (-m_o g z_W); then f_W = -m_o g z_W exactly and
+    τ_B = S(^B p_O) R_WBᵀ (-m_o g z_W) (R_BO R_BOᵀ = I taken exactly).
+
+    Args:
+        q_WB: (..., 4).
+        params: the robot.
+        f_O_O: force on the object, in O (..., 3) [N]; None: its weight.
+        tau_O_O: moment on the object about O, in O (..., 3) [N m]; None: zero.
+
+    Returns:
+        (f_W (..., 3), tau_B (..., 3)).
+    """
+    return _object_wrench(quat_to_rotation(q_WB), params, f_O_O, tau_O_O)
+
+
+def _weight_W(params: GtmrParams) -> np.ndarray:
+    return np.array([0.0, 0.0, -params.object_mass * params.gravity])
+
+
+def _rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R v for stacks: (..., 3, 3), (..., 3) -> (..., 3)."""
+    return np.einsum("...ij,...j->...i", R, v)
+
+
+def _rotate_transpose(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rᵀ v for stacks: (..., 3, 3), (..., 3) -> (..., 3)."""
+    return np.einsum("...ji,...j->...i", R, v)
+
+
+def _object_wrench(R_WB, params, f_O_O, tau_O_O):
+    """`object_wrench_B` with R_WB = R(q) already computed (the one implementation)."""
+    batch = R_WB.shape[:-2]
+    if f_O_O is None:
+        weight_W = _weight_W(params)
+        f_W = np.broadcast_to(weight_W, batch + (3,))
+        f_B = _rotate_transpose(R_WB, weight_W)
+    else:
+        f_B = np.asarray(f_O_O, dtype=float) @ params.R_BO.T  # R_BO f, row vectors
+        f_W = _rotate(R_WB, f_B)
+    tau_B = cross(params.p_BO, f_B)
+    if tau_O_O is not None:
+        tau_B = tau_B + np.asarray(tau_O_O, dtype=float) @ params.R_BO.T
+    batch = np.broadcast_shapes(batch, f_W.shape[:-1], tau_B.shape[:-1])
+    return np.broadcast_to(f_W, batch + (3,)), np.broadcast_to(tau_B, batch + (3,))
+
+
+def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
+                  f_O_O: np.ndarray | None = None,
+                  tau_O_O: np.ndarray | None = None) -> np.ndarray:
+    """ẋ of the GTMR: eqs. (2), (3a), (3b), (3c), batched over leading axes.
+
+        ṗ = v,  q̇ = ½ q ⊗ [0; ω],  γ̇ = u_r,
+        m v̇ = -m g z_W + R_WB G_f γ + R_WO ^O f_O,
+        J ω̇ = -ω × J ω + G_τ γ + S(^B p_O) ^B R_O ^O f_O + ^B R_O ^O τ_O.
+
+    m is the robot's mass without the object; the object's weight enters only
+    through the last term (see `object_wrench_B`).
+
+    Args:
+        x: state (1), (..., 13 + n).
+        u: u_r = γ̇, (..., n) [N/s].
+        params: the robot.
+        f_O_O, tau_O_O: wrench on the object in O, (..., 3) each; None: its weight.
+
+    Returns:
+        ẋ, shape broadcast of x and u, (..., 13 + n).
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    n = params.n
+    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+    x = np.broadcast_to(x, batch + (state_size(n),))
+    q, v, w, gamma = x[..., Q_WB], x[..., V_WB], x[..., W_BB], x[..., gamma_slice(n)]
+    R_WB = quat_to_rotation(q)
+    f_obj_W, tau_obj_B = _object_wrench(R_WB, params, f_O_O, tau_O_O)
+    thrust_W = _rotate(R_WB, gamma @ params.G_f.T)
+    Jw = w @ params.inertia.T
+    torque_B = -cross(w, Jw) + gamma @ params.G_tau.T + tau_obj_B
+    xdot = np.empty(batch + (state_size(n),))
+    xdot[..., P_WB] = v
+    xdot[..., Q_WB] = quat_derivative(q, w)
+    xdot[..., V_WB] = -params.gravity * Z_W + (thrust_W + f_obj_W) / params.mass
+    xdot[..., W_BB] = torque_B @ params.inertia_inv.T
+    xdot[..., gamma_slice(n)] = u
+    return xdot
+
+
+def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
+                           params: GtmrParams) -> tuple[np.ndarray, np.ndarray]:
+    """A = ∂ẋ/∂x and B = ∂ẋ/∂u of `gtmr_dynamics` with the object's weight.
+
+    Analytic and exact (the weight's moment depends on q and is included):
+        ∂q̇/∂q = ½ Rm([0; ω]), ∂q̇/∂ω = ½ L(q)[:, 1:],
+        ∂v̇/∂q = (1/m) ∂(R(q) G_f γ)/∂q, ∂v̇/∂γ = (1/m) R(q) G_f,
+        ∂ω̇/∂ω = J⁻¹ (S(Jω) - S(ω) J),
+        ∂ω̇/∂q = J⁻¹ S(^B p_O) ∂(R(q)ᵀ (-m_o g z_W))/∂q, ∂ω̇/∂γ = J⁻¹ G_τ.
+
+    Args:
+        x: (..., 13 + n); u: (..., n) (ẋ is affine in u, so only its batch shape matters).
+
+    Returns:
+        (A (..., 13+n, 13+n), B (..., 13+n, n)).
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    n = params.n
+    nx = state_size(n)
+    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+    x = np.broadcast_to(x, batch + (nx,))
+    q, w, gamma = x[..., Q_WB], x[..., W_BB], x[..., gamma_slice(n)]
+    G = gamma_slice(n)
+    J, J_inv = params.inertia, params.inertia_inv
+    A = np.zeros(batch + (nx, nx))
+    A[..., P_WB, V_WB] = np.eye(3)
+    w_quat = np.concatenate([np.zeros(batch + (1,)), w], axis=-1)
+    A[..., Q_WB, Q_WB] = 0.5 * quat_right_matrix(w_quat)
+    A[..., Q_WB, W_BB] = 0.5 * quat_left_matrix(q)[..., :, 1:]
+    A[..., V_WB, Q_WB] = quat_rotate_jacobian(q, gamma @ params.G_f.T) / params.mass
+    A[..., V_WB, G] = quat_to_rotation(q) @ params.G_f / params.mass
+    Jw = w @ J.T
+    A[..., W_BB, W_BB] = J_inv @ (skew(Jw) - skew(w) @ J)
+    dweight_B_dq = quat_rotate_transpose_jacobian(q, np.broadcast_to(_weight_W(params),
+                                                                      batch + (3,)))
+    A[..., W_BB, Q_WB] = J_inv @ skew(params.p_BO) @ dweight_B_dq
+    A[..., W_BB, G] = J_inv @ params.G_tau
+    B = np.zeros(batch + (nx, n))
+    B[..., G, :] = np.eye(n)
+    return A, B
+
+
+def applied_rotor_rate(gamma: np.ndarray, u: np.ndarray, params: GtmrParams) -> np.ndarray:
+    """The thrust rate physical rotors apply for the command u = γ̇ at thrusts γ
+    [N/s]: u inside [γ̇_min, γ̇_max], and none that pushes γ past [γ_min, γ_max]
+    (the limits (20)); (..., n)."""
+    p = params
+    rate = np.clip(u, p.gamma_dot_min, p.gamma_dot_max)
+    rate = np.where((gamma >= p.gamma_max) & (rate > 0.0), 0.0, rate)
+    return np.where((gamma <= p.gamma_min) & (rate < 0.0), 0.0, rate)
+
+
+def hover_gamma(params: GtmrParams) -> np.ndarray:
+    """γ for a level hover (R_WB = I, at rest) with the object's weight at its mount.
+
+    The minimum-norm solution of [G_f; G_τ] γ = [(m + m_o) g z_B; -S(^B p_O)(-m_o g z_B)],
+    i.e. zero v̇ and ω̇ in (3c).
+
+    Raises:
+        ValueError: the robot cannot hover level (the wrench is outside the
+            range of the allocation), naming the residual.
+    """
+    g = params.gravity
+    force_B = (params.mass + params.object_mass) * g * Z_W
+    torque_B = -cross(params.p_BO, -params.object_mass * g * Z_W)
+    wrench = np.concatenate([force_B, torque_B])
+    gamma, *_ = np.linalg.lstsq(params.allocation, wrench, rcond=None)
+    residual = np.linalg.norm(params.allocation @ gamma - wrench)
+    if residual > 1e-9 * max(1.0, np.linalg.norm(wrench)):
+        raise ValueError(f"the robot cannot hover level: allocation residual "
+                         f"{residual:.3g} N (wrench {wrench.tolist()})")
+    return gamma
+
+
+def leveling_gamma(x: np.ndarray, params: GtmrParams, *, natural_frequency: float = 6.0,
+                   damping: float = 0.8, climb_damping: float = 2.0) -> np.ndarray:
+    """γ that levels the robot, keeping its heading, and stops its rotation,
+    with the weights compensated: the NMPC's fallback when it cannot plan
+    (not in the paper; open-loop hover thrust lets a tilted, turning robot
+    fall over).
+
+    The torque is a PD on the geometric attitude error to the level
+    attitude of the same yaw, e_R = ½ vee(R_dᵀ R − Rᵀ R_d) (Lee, Leok and
+    McClamroch, CDC 2010), through (3c):
+        τ = J (−ω_n² e_R − 2 ζ ω_n ω) + ω × J ω − τ_object,
+    its yaw part scaled down to what the rotors' bounds leave,
+    and the force in B is the weight with a vertical damping,
+    (m + m_o) (g − k_v v_z) R_WBᵀ z_W, its z_B part divided by cos(tilt) (at
+    most 2x) so that a quadrotor, which has only that part, keeps its height
+    while it levels. γ is the minimum-norm least-squares solution of
+    [G_f; G_τ] γ = [f; τ] without the yaw torque, clipped to its bounds, plus
+    as much of the yaw torque's solution as the bounds leave room for.
+
+    Args:
+        x: the robot's state (1), (13 + n,).
+        params: the robot (its object's weight included, as carried).
+        natural_frequency, damping: ω_n [rad/s] and ζ of the attitude loop.
+        climb_damping: k_v [1/s].
+    """
+    x = np.asarray(x, dtype=float)
+    q, w = x[Q_WB], x[W_BB]
+    R = quat_to_rotation(q)
+    R_d = yaw_rotation(yaw_of_rotation(R))
+    E = R_d.T @ R - R.T @ R_d
+    e_R = 0.5 * np.array([E[2, 1], E[0, 2], E[1, 0]])
+    J = params.inertia
+    _, tau_obj_B = _object_wrench(R, params, None, None)
+    tau = (J @ (-natural_frequency ** 2 * e_R - 2 * damping * natural_frequency * w)
+           + cross(w, J @ w) - tau_obj_B)
+    g = params.gravity
+    # Weight, and a vertical damping a_z = −k_v v_z so that a fall is braked.
+    a_z = g - climb_damping * x[V_WB][2]
+    f_B = (params.mass + params.object_mass) * a_z * (R.T @ Z_W)
+    f_B[2] /= max(R[2, 2], 0.5) ** 2  # z_B part: m g cos θ -> m g / cos θ
+    # Yaw comes last: a multi-rotor's yaw authority is weak (drag torques),
+    # and the tool's weight, tilted, has a moment about z_B that would take
+    # every rotor to a bound and leave none for roll and pitch.
+    A = params.allocation
+    gamma, *_ = np.linalg.lstsq(A, np.concatenate([f_B, tau[:2], [0.0]]), rcond=None)
+    d_yaw, *_ = np.linalg.lstsq(A, np.array([0.0] * 5 + [tau[2]]), rcond=None)
+    gamma = np.clip(gamma, params.gamma_min, params.gamma_max)
+    room = np.where(d_yaw > 0, params.gamma_max - gamma, params.gamma_min - gamma)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        limits = np.where(np.abs(d_yaw) > 1e-12, room / d_yaw, np.inf)
+    scale = float(np.clip(np.min(limits), 0.0, 1.0))
+    return np.clip(gamma + scale * d_yaw, params.gamma_min, params.gamma_max)
+
+
+def hover_state(params: GtmrParams, p_WB=(0.0, 0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
+    """The state (1) of a level hover at p_WB with heading `yaw` [rad] and γ = hover_gamma."""
+    x = np.zeros(state_size(params.n))
+    x[P_WB] = p_WB
+    x[Q_WB] = [np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)]
+    x[gamma_slice(params.n)] = hover_gamma(params)
+    return x
+

@@ -1,0 +1,173 @@
+"""GtmrPlant: the multi-rotor of Sec. II-A as a Drake system with continuous state.
+
+The dynamics are `gtmr_model.gtmr_dynamics` (eqs. (2), (3a)–(3c)); this module
+only adds what makes the rotors physical and the system wiring.
+
+Physical rotors (controllers must not rely on this; they respect (20) themselves):
+- the thrust rate applied is the command clipped to [γ̇_min, γ̇_max], and zero
+  for a rotor at a thrust bound whose command pushes out of [γ_min, γ_max];
+  the thrust that acts is γ clipped to [γ_min, γ_max];
+- a periodic unrestricted update (every `saturation_period`) projects γ back
+  into its bounds and q_WB back onto the unit sphere (integration error only),
+  and counts the rotors whose command it had to change: the `rotor_saturation`
+  output is [count_low, count_high, worst_excess]:
+    count_low  — rotor-samples in which the applied rate was above the command
+                 (the command asked for less than γ_min, or a faster decrease
+                 than γ̇_min allows);
+    count_high — rotor-samples in which the applied rate was below the command
+                 (more than γ_max, or faster than γ̇_max);
+    worst_excess — the largest |commanded − applied| rate seen so far [N/s].
+  A count times `saturation_period` is the rotor-time spent saturated [s].
+"""
+
+import logging
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from handover.robot.model import (P_WB, Q_WB, GtmrParams, applied_rotor_rate, gamma_slice,
+                                 gtmr_dynamics, hover_state, robot_state_view)
+
+logger = logging.getLogger(__name__)
+
+SATURATION_NAMES = ["count_low", "count_high", "worst_excess"]
+# A command is "clamped" when it differs from the applied rate by more than this [N/s]:
+# round-off only, so a command sitting exactly on a limit is not counted.
+_CLAMP_TOLERANCE = 1e-9
+
+
+class GtmrPlant(LeafSystem):
+    """The GTMR, state (1) = [p_WB, q_WB, v_WB, w_BB, γ], input u_r = γ̇, eq. (2).
+
+    .. pydrake_system::
+
+        name: GtmrPlant
+        input_ports:
+        - u_r
+        - object_wrench (optional)
+        output_ports:
+        - state
+        - pose
+        - rotor_saturation
+
+    - `u_r` (n): the commanded thrust rates γ̇ [N/s].
+    - `object_wrench` (6): [^O f_O, ^O τ_O], the force [N] and moment [N m] on
+      the carried object, in O, weight included (3c). Not connected: the
+      object's weight acts at its mount.
+    - `state` (13 + n): the continuous state (1); names in `gtmr_model.robot_state_names`.
+    - `pose` (7): [q_WB (unit, w first), p_WB], the generalized positions of a
+      free body, as `robots.AddGtmrVisual`'s pose system takes them.
+    - `rotor_saturation` (3): [count_low, count_high, worst_excess], see the module doc.
+
+    The default state is a level hover at the origin (`gtmr_model.hover_state`).
+
+    Args:
+        params: the robot (`robots.RobotConfig.params()`).
+        saturation_period: period of the projection and counting update [s];
+            0 disables it (and the projection).
+        physical_limits: False applies u_r and γ as they are (for tests of the
+            bare model); True keeps γ inside its bounds as described above.
+    """
+
+    def __init__(self, params: GtmrParams, *, saturation_period: float = 0.01,
+                 physical_limits: bool = True):
+        super().__init__()
+        if saturation_period < 0.0:
+            raise ValueError(f"saturation_period = {saturation_period} must be >= 0 [s]")
+        self._params = params
+        self._physical_limits = physical_limits
+        n = params.n
+        self._n = n
+        self._state_index = self.DeclareContinuousState(BasicVector(hover_state(params)))
+        self._saturation_index = self.DeclareDiscreteState(len(SATURATION_NAMES))
+        self._u_port = self.DeclareVectorInputPort("u_r", n)
+        self._wrench_port = self.DeclareVectorInputPort("object_wrench", 6)
+        self._state_port = self.DeclareStateOutputPort("state", self._state_index)
+        self._pose_port = self.DeclareVectorOutputPort(
+            "pose", 7, self._calc_pose, prerequisites_of_calc={self.xc_ticket()})
+        self._saturation_port = self.DeclareStateOutputPort(
+            "rotor_saturation", self._saturation_index)
+        if saturation_period > 0.0:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(
+                period_sec=saturation_period, offset_sec=0.0, update=self._project_and_count)
+
+    # Accessors.
+    @property
+    def params(self) -> GtmrParams:
+        return self._params
+
+    @property
+    def StateView(self):
+        """The `namedview` class of the state (x.p_WB_x, …, x.gamma_0)."""
+        return robot_state_view(self._n)
+
+    def get_u_r_input_port(self):
+        return self._u_port
+
+    def get_object_wrench_input_port(self):
+        return self._wrench_port
+
+    def get_state_output_port(self):
+        return self._state_port
+
+    def get_pose_output_port(self):
+        return self._pose_port
+
+    def get_rotor_saturation_output_port(self):
+        return self._saturation_port
+
+    def get_state(self, context) -> np.ndarray:
+        """The state (1) in `context` (a copy)."""
+        return context.get_continuous_state_vector().CopyToVector()
+
+    def set_state(self, context, x) -> None:
+        """Sets the state (1) in `context`."""
+        context.SetContinuousState(np.asarray(x, dtype=float))
+
+    # The physics.
+    def applied_rate(self, gamma: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The thrust rate the rotors apply for command u at thrusts γ [N/s]."""
+        if not self._physical_limits:
+            return u
+        return applied_rotor_rate(gamma, u, self._params)
+
+    def _object_wrench(self, context):
+        if not self._wrench_port.HasValue(context):
+            return None, None  # the object's weight, in gtmr_dynamics
+        wrench = self._wrench_port.Eval(context)
+        return wrench[:3], wrench[3:]
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        x = context.get_continuous_state_vector().CopyToVector()
+        u = self._u_port.Eval(context)
+        G = gamma_slice(self._n)
+        gamma = x[G]
+        if self._physical_limits:
+            x[G] = np.clip(gamma, self._params.gamma_min, self._params.gamma_max)
+        f_O_O, tau_O_O = self._object_wrench(context)
+        xdot = gtmr_dynamics(x, self.applied_rate(gamma, u), self._params, f_O_O, tau_O_O)
+        derivatives.get_mutable_vector().SetFromVector(xdot)
+
+    def _calc_pose(self, context, output):
+        x = context.get_continuous_state_vector().CopyToVector()
+        q = x[Q_WB]
+        output.SetFromVector(np.concatenate([q / np.linalg.norm(q), x[P_WB]]))
+
+    def _project_and_count(self, context, state):
+        x = context.get_continuous_state_vector().CopyToVector()
+        u = self._u_port.Eval(context)
+        G = gamma_slice(self._n)
+        counts = context.get_discrete_state(self._saturation_index).CopyToVector()
+        if self._physical_limits:
+            excess = u - self.applied_rate(x[G], u)
+            counts[0] += np.count_nonzero(excess < -_CLAMP_TOLERANCE)
+            counts[1] += np.count_nonzero(excess > _CLAMP_TOLERANCE)
+            counts[2] = max(counts[2], float(np.max(np.abs(excess))))
+            x[G] = np.clip(x[G], self._params.gamma_min, self._params.gamma_max)
+        # Integration error only: (3b) keeps |q| = 1 exactly in continuous time.
+        # Plain division (no sign flip), so q stays continuous in time.
+        x[Q_WB] /= np.linalg.norm(x[Q_WB])
+        state.get_mutable_continuous_state().SetFromVector(x)
+        state.get_mutable_discrete_state(self._saturation_index).SetFromVector(counts)
+        return EventStatus.Succeeded()
+

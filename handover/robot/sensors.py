@@ -1,0 +1,283 @@
+"""Simulated robot sensors: motion capture, IMU and rotor thrusts (Sec. IV-B).
+
+One system, `RobotSensors`, samples the true GTMR state at three rates and
+adds Gaussian noise with the paper's figures (defaults of
+`RobotSensorsConfig`, each with its source).
+
+Repeatability: the noise of sample k of sensor s is drawn from
+`numpy.random.default_rng((random_seed, s, k))`, a generator seeded by the
+configuration's seed, the sensor and the sample index only. The outputs are
+therefore a pure function of (seed, time, true state): two runs with the same
+seed give identical measurements, whatever the contexts, simulators or step
+sizes, and no generator state hides outside the Context.
+
+Accelerometer: it measures the specific force in B, f_B = R_WBᵀ (a_WB + g z_W)
+(the reaction of everything but gravity). `accel_source` chooses how a_WB is
+found:
+- "model": v̇ of `gtmr_model.gtmr_dynamics` at the sampled state (exact for
+  the paper's model (3c) with the object's weight; v̇ does not depend on u_r);
+- "finite_difference": (v(t_k) - v(t_{k-1})) / Δt from the last two samples,
+  i.e. the mean acceleration over the IMU period (what a real IMU's
+  delta-velocity reports), rotated into B at the mid-period attitude; it also
+  sees forces outside the model (a person pulling on the object, thrust
+  clipped at its bounds), at the price of half a period of lag.
+"""
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+from pydrake.common.containers import namedview
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from handover.config import require
+from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice,
+                                 gtmr_dynamics, state_size)
+from handover.rotations import quat_multiply, quat_normalize, quat_to_rotation
+
+#: mocap output: p_WB (m), q_WB (w first; same hemisphere as the true q), and
+#: the sample time (s).
+MocapMeasurement = namedview(
+    "MocapMeasurement", ["p_WB_x", "p_WB_y", "p_WB_z", "q_WB_w", "q_WB_x",
+                         "q_WB_y", "q_WB_z", "time"])
+#: imu output: gyro w_BB (rad/s), specific force f_B (m/s²), sample time (s).
+ImuMeasurement = namedview(
+    "ImuMeasurement", ["w_BB_x", "w_BB_y", "w_BB_z", "f_B_x", "f_B_y", "f_B_z",
+                       "time"])
+MOCAP_SIZE = len(MocapMeasurement._fields)
+IMU_SIZE = len(ImuMeasurement._fields)
+
+
+@functools.cache
+def rotor_measurement_view(n: int):
+    """The `namedview` class `RotorMeasurement{n}` of the rotors output:
+    measured γ (N) as gamma_0 … gamma_{n-1}, then the sample time (s).
+
+    The time tells a reader how old γ is: γ changes fast (γ̇ = u_r, eq. (2),
+    tens of N/s), so a consumer can bring it to its own time (`RobotEstimator`).
+    """
+    return namedview(f"RotorMeasurement{n}", [f"gamma_{i}" for i in range(n)] + ["time"])
+
+
+def rotor_measurement_size(n: int) -> int:
+    """Size of the rotors output for n rotors: n thrusts and the sample time."""
+    return n + 1
+
+# Sensor ids in the noise seeds; fixed forever so that seeds keep meaning.
+_MOCAP, _IMU, _ROTORS = 0, 1, 2
+
+ACCEL_SOURCES = ("model", "finite_difference")
+
+
+@dataclasses.dataclass
+class RobotSensorsConfig:
+    """Rates and noise of the simulated robot sensors.
+
+    Source of the defaults: the paper, Sec. IV-B: "simulated motion capture
+    (MoCap) and IMU, whose respective frequencies are 50Hz and 500Hz. The
+    rotor positions are retrieved at 100Hz. A Gaussian noise is applied on
+    each of these simulated measurements, with respective standard deviations
+    of 0.003m, 0.02rad/s and 0.1m/s², and 0.03rad."
+    """
+
+    #: Seed of every noise sample (see the module docstring).
+    random_seed: int = 0
+    #: Motion-capture rate (Hz), paper: 50 Hz.
+    mocap_rate_hz: float = 50.0
+    #: Motion-capture position noise, per axis (m), paper: 0.003 m.
+    mocap_sigma_position: float = 0.003
+    #: Motion-capture attitude noise, per axis of a small rotation applied in B
+    #: (rad), paper: 0.03 rad.
+    mocap_sigma_attitude: float = 0.03
+    #: IMU rate (Hz), paper: 500 Hz.
+    imu_rate_hz: float = 500.0
+    #: Gyroscope noise, per axis (rad/s), paper: 0.02 rad/s.
+    gyro_sigma: float = 0.02
+    #: Accelerometer noise, per axis (m/s²), paper: 0.1 m/s².
+    accel_sigma: float = 0.1
+    #: How the accelerometer finds a_WB: "finite_difference" (default: it
+    #: sees every force the plant applies, the person's pull on the object,
+    #: the thrust clipped at its bounds) or "model" (gtmr_dynamics with the
+    #: object's weight only).
+    accel_source: str = "finite_difference"
+    #: Rotor-thrust measurement rate (Hz), paper: 100 Hz.
+    rotor_rate_hz: float = 100.0
+    #: Rotor-thrust noise, per rotor (N). The paper gives no figure for the
+    #: rotor measurements; 0 reads γ exactly.
+    rotor_sigma: float = 0.0
+
+    def validate(self):
+        require(isinstance(self.random_seed, int) and self.random_seed >= 0,
+                "random_seed", self.random_seed, "an integer ≥ 0")
+        for name in ("mocap_rate_hz", "imu_rate_hz", "rotor_rate_hz"):
+            value = getattr(self, name)
+            require(math.isfinite(value) and value > 0, name, value,
+                    "a finite rate > 0 Hz")
+        for name in ("mocap_sigma_position", "mocap_sigma_attitude", "gyro_sigma",
+                     "accel_sigma", "rotor_sigma"):
+            value = getattr(self, name)
+            require(math.isfinite(value) and value >= 0, name, value,
+                    "a finite standard deviation ≥ 0")
+        require(self.accel_source in ACCEL_SOURCES, "accel_source",
+                self.accel_source, f"one of {ACCEL_SOURCES}")
+
+
+def noise_generator(seed: int, sensor: int, k: int) -> np.random.Generator:
+    """The generator of sample k of `sensor`: a function of its arguments only."""
+    return np.random.default_rng((seed, sensor, k))
+
+
+def rotation_vector_to_quat(theta: np.ndarray) -> np.ndarray:
+    """exp(θ/2) as a unit quaternion (w first), for a rotation vector θ (rad)."""
+    theta = np.asarray(theta, dtype=float)
+    angle = np.linalg.norm(theta)
+    if angle < 1e-12:
+        return quat_normalize(np.concatenate([[1.0], 0.5 * theta]))
+    return np.concatenate([[np.cos(0.5 * angle)], np.sin(0.5 * angle) * theta / angle])
+
+
+def specific_force_B(q_WB: np.ndarray, a_WB: np.ndarray, gravity: float) -> np.ndarray:
+    """What an accelerometer in B measures: f_B = R_WBᵀ (a_WB + g z_W) (m/s²)."""
+    R_WB = quat_to_rotation(quat_normalize(q_WB))
+    return R_WB.T @ (np.asarray(a_WB, dtype=float) + np.array([0.0, 0.0, gravity]))
+
+
+class RobotSensors(LeafSystem):
+    """Motion capture, IMU and rotor-thrust measurements of the GTMR (Sec. IV-B).
+
+    Each sensor samples the `state` input periodically (its own rate, first
+    sample at t = 0, also taken at initialization so outputs are valid from
+    the start) and holds the noisy sample on its output, with the sample's
+    time (readers between samples know how old it is).
+
+    .. pydrake_system::
+
+        name: RobotSensors
+        input_ports:
+        - state
+        output_ports:
+        - mocap
+        - imu
+        - rotors
+
+    - state (13 + n): the true GTMR state (1), `gtmr_model` layout.
+    - mocap (8): a `MocapMeasurement` [p_WB, q_WB, time].
+    - imu (7): an `ImuMeasurement` [w_BB, f_B, time].
+    - rotors (n + 1): a `rotor_measurement_view(n)` [γ (N), time (s)].
+
+    Args:
+        params: the robot (its n, and for the "model" accelerometer its
+            dynamics and gravity).
+        config: the `RobotSensorsConfig` (validated here).
+    """
+
+    def __init__(self, params: GtmrParams, config: RobotSensorsConfig | None = None):
+        super().__init__()
+        self._params = params
+        self._config = config if config is not None else RobotSensorsConfig()
+        self._config.validate()
+        n = params.n
+        self._n = n
+        self._state_port = self.DeclareVectorInputPort("state", state_size(n))
+        self._mocap_index = self.DeclareDiscreteState(MOCAP_SIZE)
+        # IMU discrete state: the measurement, then the last true velocity
+        # and its time (for the finite-difference accelerometer).
+        # [measurement (7), previous v_WB (3), its time, previous q_WB (4)].
+        imu_initial = np.zeros(IMU_SIZE + 8)
+        imu_initial[IMU_SIZE - 1] = imu_initial[IMU_SIZE + 3] = -np.inf  # no sample yet
+        self._imu_index = self.DeclareDiscreteState(imu_initial)
+        rotors_initial = np.zeros(rotor_measurement_size(n))
+        rotors_initial[-1] = -np.inf  # no sample yet
+        self._rotors_index = self.DeclareDiscreteState(rotors_initial)
+        cfg = self._config
+        for period, update in ((1.0 / cfg.mocap_rate_hz, self._sample_mocap),
+                               (1.0 / cfg.imu_rate_hz, self._sample_imu),
+                               (1.0 / cfg.rotor_rate_hz, self._sample_rotors)):
+            self.DeclarePeriodicDiscreteUpdateEvent(
+                period_sec=period, offset_sec=0.0, update=update)
+            self.DeclareInitializationDiscreteUpdateEvent(update=update)
+        self._mocap_port = self.DeclareStateOutputPort("mocap", self._mocap_index)
+        self._imu_port = self.DeclareVectorOutputPort(
+            "imu", IMU_SIZE, self._calc_imu, prerequisites_of_calc={
+                self.discrete_state_ticket(self._imu_index)})
+        self._rotors_port = self.DeclareStateOutputPort("rotors", self._rotors_index)
+
+    @property
+    def config(self) -> RobotSensorsConfig:
+        return self._config
+
+    def get_state_input_port(self):
+        return self._state_port
+
+    def get_mocap_output_port(self):
+        return self._mocap_port
+
+    def get_imu_output_port(self):
+        return self._imu_port
+
+    def get_rotors_output_port(self):
+        return self._rotors_port
+
+    @staticmethod
+    def _index(t: float, rate_hz: float) -> int:
+        return int(round(t * rate_hz))
+
+    def _sample_mocap(self, context, discrete_state):
+        cfg = self._config
+        t = context.get_time()
+        x = self._state_port.Eval(context)
+        rng = noise_generator(cfg.random_seed, _MOCAP, self._index(t, cfg.mocap_rate_hz))
+        m = MocapMeasurement(np.zeros(MOCAP_SIZE))
+        m[0:3] = x[P_WB] + cfg.mocap_sigma_position * rng.standard_normal(3)
+        q = x[Q_WB] / np.linalg.norm(x[Q_WB])
+        dtheta_B = cfg.mocap_sigma_attitude * rng.standard_normal(3)
+        m[3:7] = quat_multiply(q, rotation_vector_to_quat(dtheta_B))
+        m.time = t
+        discrete_state.get_mutable_vector(self._mocap_index).set_value(m[:])
+        return EventStatus.Succeeded()
+
+    def _sample_imu(self, context, discrete_state):
+        cfg = self._config
+        t = context.get_time()
+        x = self._state_port.Eval(context)
+        old = context.get_discrete_state(self._imu_index).get_value()
+        v_prev, t_prev = old[IMU_SIZE:IMU_SIZE + 3], old[IMU_SIZE + 3]
+        q = x[Q_WB] / np.linalg.norm(x[Q_WB])
+        if cfg.accel_source == "model" or not t > t_prev > -np.inf:
+            # v̇ does not depend on u_r in (3c): evaluate with u = 0. Also the
+            # finite difference's first sample (no previous velocity).
+            a_WB = gtmr_dynamics(x, np.zeros(self._n), self._params)[V_WB]
+            q_f = q
+        else:
+            # The mean acceleration over the period, expressed in the body's
+            # mid-period attitude (else a spinning body's f_B lags by ω Δt).
+            a_WB = (x[V_WB] - v_prev) / (t - t_prev)
+            q_old = old[IMU_SIZE + 4:IMU_SIZE + 8]
+            q_f = q + (q_old if q_old @ q >= 0.0 else -q_old)
+        rng = noise_generator(cfg.random_seed, _IMU, self._index(t, cfg.imu_rate_hz))
+        new = np.zeros(IMU_SIZE + 8)
+        new[0:3] = x[W_BB] + cfg.gyro_sigma * rng.standard_normal(3)
+        new[3:6] = (specific_force_B(q_f, a_WB, self._params.gravity)
+                    + cfg.accel_sigma * rng.standard_normal(3))
+        new[IMU_SIZE - 1] = t
+        new[IMU_SIZE:IMU_SIZE + 3] = x[V_WB]
+        new[IMU_SIZE + 3] = t
+        new[IMU_SIZE + 4:IMU_SIZE + 8] = q
+        discrete_state.get_mutable_vector(self._imu_index).set_value(new)
+        return EventStatus.Succeeded()
+
+    def _sample_rotors(self, context, discrete_state):
+        cfg = self._config
+        t = context.get_time()
+        x = self._state_port.Eval(context)
+        rng = noise_generator(cfg.random_seed, _ROTORS, self._index(t, cfg.rotor_rate_hz))
+        m = np.zeros(rotor_measurement_size(self._n))
+        m[:-1] = x[gamma_slice(self._n)] + cfg.rotor_sigma * rng.standard_normal(self._n)
+        m[-1] = t
+        discrete_state.get_mutable_vector(self._rotors_index).set_value(m)
+        return EventStatus.Succeeded()
+
+    def _calc_imu(self, context, output: BasicVector):
+        output.SetFromVector(
+            context.get_discrete_state(self._imu_index).get_value()[:IMU_SIZE])

@@ -1,0 +1,267 @@
+"""`MakeHandoverDiagram`: every system of the handover wired as the paper's Fig. 2.
+
+```
+ human_input ──> human (HumanWalker) ──x_h true──────────────────────────┐
+                   │                                                     │
+                   └──> human geometry ──> scene_graph <── robot geometry, object
+                                               │                  ▲
+                                    camera (RgbdSensor on the body)       │
+                                               │ image            │
+                              aruco_estimator ──> human_filter ──(x_h, u_h est.)
+                                                                  │
+ gtmr (x_r) ──> robot_sensors ──> robot_estimator ──(x_r est.)     │
+   ▲  ▲                                                           │
+   │  └── transfer (the person takes the object: object wrench)    │
+   │ u_r = γ̇           planner (y_m ref in F_Ht) ──> nmpc <───────┘
+   └──────────────────────────────────────────────────── nmpc
+                       supervisor: SEARCH → APPROACH → REACH → WAIT → TRANSFER → RETREAT
+```
+
+The subsystem names `gtmr`, `human`, `camera`, `aruco_estimator`,
+`human_filter`, `robot_sensors`, `robot_estimator`, `planner`, `supervisor`
+and `nmpc` are an interface: scripts and tests find the systems by them.
+"""
+
+import dataclasses
+import logging
+import math
+from typing import NamedTuple
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from handover.perception.aruco import ArucoHumanEstimator
+from handover.perception.camera import AddRobotCamera, fov_angles
+from handover.robot.model import GtmrParams, hover_state
+from handover.robot.plant import GtmrPlant
+from handover.perception.human_filter import HumanFilter, HumanFilterStatus
+from handover.human.body import chest_marker_view
+from handover.human.visual import AddHumanVisual
+from handover.human.walker import HumanWalker, LiveHumanInput, ScriptedHumanInput
+from handover.sim.meshcat_extras import AddReplayOverlays
+from handover.sim.metrics import RunContext
+from handover.control.nmpc import Nmpc
+from handover.task.planner import Planner
+from handover.sim.recorder import Recorder
+from handover.robot.estimator import AddRobotStateEstimation, select_estimate
+from handover.robot.config import AddGtmrVisual
+from handover.rotations import yaw_rotation
+from handover.sim.scenarios import Scenario
+from handover.task.supervisor import PhaseSupervisor
+from handover.human.transfer import AddObjectVisual, ObjectTransfer
+
+logger = logging.getLogger(__name__)
+
+SUBSYSTEM_NAMES = ("gtmr", "human", "camera", "aruco_estimator", "human_filter",
+                   "robot_sensors", "robot_estimator", "planner", "supervisor", "nmpc")
+
+
+class HandoverDiagram(NamedTuple):
+    """What `MakeHandoverDiagram` built."""
+
+    diagram: Diagram
+    scenario: Scenario
+    params: GtmrParams
+    side: str  # the receiving arm
+    x_r0: np.ndarray  # the robot's initial state
+    x_h0: np.ndarray  # the person's initial state
+    recorder: Recorder
+    run_context: RunContext  # constants to read the log with (metrics.py)
+    meshcat_visualizer: MeshcatVisualizer | None
+
+    def system(self, name: str):
+        """The subsystem named `name` (see SUBSYSTEM_NAMES)."""
+        return self.diagram.GetSubsystemByName(name)
+
+
+def robot_initial_state(params: GtmrParams, x_h0: np.ndarray,
+                        p_HtB0: np.ndarray) -> np.ndarray:
+    """A level hover at p_HtB0 from the person, the camera (x_B) facing the trunk."""
+    p_WB = x_h0[:3] + yaw_rotation(x_h0[3]) @ p_HtB0
+    yaw = math.atan2(x_h0[1] - p_WB[1], x_h0[0] - p_WB[0])
+    return hover_state(params, p_WB=p_WB, yaw=yaw)
+
+
+def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
+                        ) -> HandoverDiagram:
+    """Builds the whole handover for `scenario`.
+
+    Args:
+        scenario: a validated scenario (`LoadScenario`).
+        meshcat: where to draw; None: no visualization (the run is faster).
+            Needed for `human_input: live`.
+
+    Returns:
+        A `HandoverDiagram`; set the initial states with `SetInitialStates`.
+    """
+    scenario.validate()
+    if scenario.human_input == "live" and meshcat is None:
+        raise ValueError("human_input = 'live' needs a Meshcat to read the controls from")
+    builder = DiagramBuilder()
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    robot = scenario.robot.resolved()
+    params = robot.params()
+    n = params.n
+    side = scenario.receiving_side()
+    body = scenario.human.body
+    nmpc_config = scenario.nmpc_config()
+    alpha_h, alpha_v = fov_angles(scenario.camera)
+
+    # The robot and its geometry.
+    gtmr = builder.AddNamedSystem("gtmr", GtmrPlant(params))
+    robot_pose = AddGtmrVisual(builder, scene_graph, robot)
+    builder.Connect(gtmr.GetOutputPort("pose"), robot_pose.get_input_port())
+
+    # The person, their input and geometry.
+    x_h0 = scenario.human_motion.initial_state(body.shoulder_height_m())
+    human = builder.AddNamedSystem("human", HumanWalker(x_h0))
+    if scenario.human_input == "scripted":
+        human_input = builder.AddNamedSystem(
+            "human_input", ScriptedHumanInput(scenario.human_motion, x_h0[2]))
+    else:
+        human_input = builder.AddNamedSystem("human_input", LiveHumanInput(meshcat))
+        builder.Connect(human.GetOutputPort("state"), human_input.GetInputPort("state"))
+    builder.Connect(human_input.GetOutputPort("u_h"), human.GetInputPort("u_h"))
+    human_visual = AddHumanVisual(builder, scene_graph, scenario.human)
+    builder.Connect(human.GetOutputPort("state"), human_visual.state_input)
+
+    # The world's side of the transfer: the object and the person's hand.
+    transfer = builder.AddNamedSystem(
+        "transfer", ObjectTransfer(scenario.transfer, params, body, side))
+    builder.Connect(gtmr.GetOutputPort("state"), transfer.GetInputPort("robot_state"))
+    builder.Connect(human.GetOutputPort("state"), transfer.GetInputPort("human_state"))
+    builder.Connect(transfer.GetOutputPort("object_wrench"),
+                    gtmr.GetInputPort("object_wrench"))
+    builder.Connect(transfer.GetOutputPort("hand_target"), human_visual.hand_target_input)
+    AddObjectVisual(builder, scene_graph, transfer.GetOutputPort("object_pose"))
+
+    # The robot knows itself through its sensors (IV-B).
+    est = scenario.estimation
+    robot_est = AddRobotStateEstimation(
+        builder, gtmr.GetOutputPort("state"), params,
+        sensors_config=dataclasses.replace(est.robot_sensors,
+                                           random_seed=scenario.random_seed),
+        estimator_config=est.robot_estimator, source=est.robot, prefix="robot")
+    x_r = robot_est["x_r"]
+
+    # ... and the person through its camera (II-B, IV-B).
+    camera = AddRobotCamera(builder, scene_graph, params, scenario.camera, name="camera")
+    aruco = builder.AddNamedSystem(
+        "aruco_estimator", ArucoHumanEstimator(
+            params, scenario.camera, scenario.human,
+            # On the true person the frames would be rendered for nothing.
+            enabled=est.human == "estimated", seed=scenario.random_seed))
+    builder.Connect(camera.color_image, aruco.get_color_image_input_port())
+    builder.Connect(robot_est["estimator"].get_state_output_port(),
+                    aruco.get_robot_state_input_port())
+    human_filter = builder.AddNamedSystem("human_filter", HumanFilter(est.human_filter))
+    builder.Connect(aruco.get_measurement_output_port(),
+                    human_filter.get_measurement_input_port())
+    x_h = select_estimate(est.human, ground_truth=human.GetOutputPort("state"),
+                          estimated=human_filter.get_x_h_output_port())
+    u_h = select_estimate(est.human, ground_truth=human.GetOutputPort("velocity"),
+                          estimated=human_filter.get_u_h_output_port())
+    if est.human == "ground_truth":
+        seen = np.zeros(len(HumanFilterStatus._fields))
+        seen[0] = 1.0  # initialized, seen now: the truth is always known
+        status = builder.AddNamedSystem("human_always_seen",
+                                        ConstantVectorSource(seen)).get_output_port()
+    else:
+        status = human_filter.get_status_output_port()
+
+    # The task: phases, the motion reference, the controller.
+    supervisor = builder.AddNamedSystem("supervisor", PhaseSupervisor(
+        scenario.supervisor, scenario.planner, params, body, side,
+        period=nmpc_config.control_period))
+    for name, port in [("x_r", x_r), ("x_h", x_h), ("u_h", u_h),
+                       ("human_filter_status", status),
+                       ("grasped", transfer.GetOutputPort("grasped"))]:
+        builder.Connect(port, supervisor.GetInputPort(name))
+    planner = builder.AddNamedSystem("planner", Planner(
+        scenario.planner, n_rotors=n, horizon_steps=nmpc_config.horizon_steps,
+        horizon_time=nmpc_config.horizon_time, period=nmpc_config.control_period))
+    for name, port in [("x_r", x_r), ("x_h", x_h), ("u_h", u_h),
+                       ("phase", supervisor.GetOutputPort("phase"))]:
+        builder.Connect(port, planner.GetInputPort(name))
+    nmpc = builder.AddNamedSystem("nmpc", Nmpc(
+        params, nmpc_config, alpha_h=alpha_h, alpha_v=alpha_v, side=side,
+        seed=scenario.random_seed, marker_view=chest_marker_view(scenario.human)))
+    if scenario.predict_human_motion:
+        nmpc_u_h = u_h
+    else:  # the paper's orange run of Fig. 4: no prediction of the person
+        nmpc_u_h = builder.AddNamedSystem(
+            "no_prediction", ConstantVectorSource(np.zeros(4))).get_output_port()
+    for name, port in [("x_r", x_r), ("x_h", x_h), ("u_h", nmpc_u_h),
+                       ("reference", planner.GetOutputPort("reference")),
+                       ("phase", supervisor.GetOutputPort("phase"))]:
+        builder.Connect(port, nmpc.GetInputPort(name))
+    # The model drops the object's weight from (3c) once the person holds it
+    # (the same signal the supervisor's TRANSFER -> RETREAT uses).
+    builder.Connect(transfer.GetOutputPort("grasped"), nmpc.GetInputPort("object_grasped"))
+    builder.Connect(status, nmpc.GetInputPort("human_status"))
+    builder.Connect(nmpc.GetOutputPort("u_r"), gtmr.GetInputPort("u_r"))
+    # The robot knows its command: the estimator carries γ forward by it
+    # between rotor samples (γ̇ = u_r, eq. (2)), so the NMPC's x0 is not stale.
+    builder.Connect(nmpc.GetOutputPort("u_r"), robot_est["estimator"].get_u_r_input_port())
+    builder.Connect(supervisor.GetOutputPort("phase"), transfer.GetInputPort("phase"))
+
+    # What the run keeps (log.npz).
+    channels = {
+        "x_r_true": gtmr.GetOutputPort("state"), "x_r_est": x_r,
+        "x_h_true": human.GetOutputPort("state"), "u_h_true": human.GetOutputPort("velocity"),
+        "x_h_est": x_h, "u_h_est": u_h,
+        "u_r": nmpc.GetOutputPort("u_r"), "phase": supervisor.GetOutputPort("phase"),
+        "object_pose": transfer.GetOutputPort("object_pose"),
+        "grasped": transfer.GetOutputPort("grasped"),
+        "measurement": aruco.get_measurement_output_port(),
+        "nmpc_stats": nmpc.GetOutputPort("solve_stats"),
+        "saturation": gtmr.GetOutputPort("rotor_saturation"),
+        "reference": planner.GetOutputPort("reference"),
+        "human_filter_status": status,
+    }
+    recorder = builder.AddNamedSystem("recorder", Recorder(
+        {name: port.size() for name, port in channels.items()}, period=0.01))
+    for name, port in channels.items():
+        builder.Connect(port, recorder.GetInputPort(name))
+
+    visualizer = None
+    if meshcat is not None:
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder, scene_graph, meshcat, MeshcatVisualizerParams(
+                role=Role.kIllustration,
+                publish_period=scenario.visualization.publish_period))
+        overlays = AddReplayOverlays(builder, meshcat, params, scenario.camera,
+                                     nmpc_config.horizon_steps, nmpc_config.guard_distance,
+                                     config=scenario.visualization.overlays)
+        builder.Connect(planner.GetOutputPort("reference"),
+                        overlays.get_reference_input_port())
+        builder.Connect(nmpc.GetOutputPort("predicted_trajectory"),
+                        overlays.get_predicted_trajectory_input_port())
+        builder.Connect(gtmr.GetOutputPort("state"), overlays.get_x_r_input_port())
+        builder.Connect(human.GetOutputPort("state"), overlays.get_x_h_input_port())
+
+    diagram = builder.Build()
+    diagram.set_name("handover")
+    x_r0 = robot_initial_state(params, x_h0, scenario.start_p_HtB())
+    run_context = RunContext(params=params, alpha_h=alpha_h, alpha_v=alpha_v, body=body,
+                             side=side, guard_distance=nmpc_config.guard_distance,
+                             ergonomics=nmpc_config.ergonomics)
+    return HandoverDiagram(diagram=diagram, scenario=scenario, params=params, side=side,
+                           x_r0=x_r0, x_h0=x_h0, recorder=recorder,
+                           run_context=run_context, meshcat_visualizer=visualizer)
+
+
+def SetInitialStates(handover: HandoverDiagram, context) -> None:
+    """Puts the robot and the person where the scenario starts them, and starts
+    the robot's estimator at the robot's state."""
+    gtmr = handover.system("gtmr")
+    gtmr.GetMyMutableContextFromRoot(context).SetContinuousState(handover.x_r0)
+    human = handover.system("human")
+    human.GetMyMutableContextFromRoot(context).SetContinuousState(handover.x_h0)
+    # The robot knows where it starts (it was on mocap before the run began);
+    # the person it has still to find (the filter starts empty: SEARCH).
+    estimator = handover.system("robot_estimator")
+    estimator.SetInitialEstimate(estimator.GetMyMutableContextFromRoot(context),
+                                 handover.x_r0, context.get_time())

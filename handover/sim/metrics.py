@@ -1,0 +1,193 @@
+"""What a run achieved: series derived from `log.npz`, and `metrics.json`.
+
+Everything here is computed from the logged time series, with the same
+functions the NMPC optimizes (ocp_terms, human_arm), so a metric means what
+the controller's term means. No Drake system lives here.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from handover.human import arm as human_arm
+from handover.control import ocp_terms
+from handover.robot.model import P_WB, Q_WB, GtmrParams, gamma_slice
+from handover.task.motion_plan import YM_P
+from handover.phases import Phase
+from handover.rotations import quat_conjugate, quat_multiply, wrap_angle, yaw_rotation
+
+
+@dataclasses.dataclass(frozen=True)
+class RunContext:
+    """The constants a log is read with (from the scenario)."""
+
+    params: GtmrParams
+    alpha_h: float  # horizontal FoV [rad]
+    alpha_v: float  # vertical FoV [rad]
+    body: human_arm.HumanBodyConfig
+    side: str  # the receiving arm
+    guard_distance: float  # d_g [m]
+    ergonomics: human_arm.ErgonomicsConfig
+
+
+def derived_series(log: dict, ctx: RunContext) -> dict:
+    """Adds the series a reader wants but the Diagram does not carry.
+
+    From the TRUE states: `c_beta` (cβ, III-D), `in_fov` (1 where (19) holds),
+    `d_hr` (the planar distance of (11) [m]), `p_HsO` (the object in the
+    receiving shoulder frame [m]) and `tau_h` (the receiving arm's joint
+    torques to hold the object there, (15) [N m]); `gamma` (the rotor forces
+    [N]), `p_WO` (the object [m]) and `p_W_reference` (node 0 of the
+    planner's reference put in W with the person's ESTIMATED pose, as the
+    NMPC sees it [m]).
+    """
+    x = np.concatenate([log["x_r_true"], log["x_h_true"]], axis=1)
+    p = ctx.params
+    p_SHt, _ = ocp_terms.trunk_in_camera(x, p.p_BS, p.R_BS)
+    _, _, c_beta = ocp_terms.visibility_output(x, p.p_BS, p.R_BS)
+    g, _ = ocp_terms.fov_constraints(p_SHt, ctx.alpha_h, ctx.alpha_v)
+    d2, _ = ocp_terms.planar_distance_squared(x)
+    p_HsO, _ = ocp_terms.object_in_shoulder(x, p.p_BO, human_arm.p_HtHs(ctx.side, ctx.body),
+                                            human_arm.R_HtHs)
+    tau, _ = human_arm.torques_at_object(p_HsO, p.object_mass, ctx.body.arm(),
+                                         ctx.ergonomics)
+    out = dict(log)
+    if "reference" in log:
+        p_ref = log["reference"][:, YM_P]
+        x_h_est = log["x_h_est"]
+        out["p_W_reference"] = x_h_est[:, :3] + np.einsum(
+            "kij,kj->ki", yaw_rotation(x_h_est[:, 3]), p_ref)
+    out.update(
+        c_beta=c_beta, in_fov=np.all(g >= 0.0, axis=1).astype(float), d_hr=np.sqrt(d2),
+        p_HsO=p_HsO, tau_h=tau, gamma=log["x_r_true"][:, gamma_slice(p.n)],
+        p_WO=log["object_pose"][:, :3])
+    return out
+
+
+# A person not measured for longer than this is "unseen" (6 frames at 60 Hz) [s].
+UNSEEN_AFTER_S = 0.1
+# The phases in which the robot is close, in front of the person.
+NEAR_PHASES = (Phase.REACH, Phase.WAIT, Phase.TRANSFER)
+
+
+def unseen_fraction_near(log: dict) -> float | None:
+    """The fraction of REACH, WAIT and TRANSFER during which the camera had
+    not measured the person for more than `UNSEEN_AFTER_S` (the filter's
+    `time_since_measurement`); None if the run never got near."""
+    if "human_filter_status" not in log or "phase" not in log:
+        return None
+    near = np.isin(log["phase"][:, 0], [float(p) for p in NEAR_PHASES])
+    if not near.any():
+        return None
+    return float(np.mean(log["human_filter_status"][near, 1] > UNSEEN_AFTER_S))
+
+
+def approach_path_rmse(log: dict) -> float | None:
+    """How faithfully the robot flew the path planned relative to the person
+    (IV-C, Fig. 4: without prediction "the motion of the AR reflects with less
+    fidelity the original planned path") [m].
+
+    The root mean square, over APPROACH, of the distance between Ht_p_B of
+    eq. (7), from the TRUE states, and node 0 of the planner's reference (the
+    path's point for now, in F_Ht). None if the run has no APPROACH sample or
+    no reference.
+    """
+    if "reference" not in log or "phase" not in log:
+        return None
+    approach = log["phase"][:, 0] == float(Phase.APPROACH)
+    if not approach.any():
+        return None
+    x = np.concatenate([log["x_r_true"], log["x_h_true"]], axis=1)[approach]
+    p_HtB, _, _, _ = ocp_terms.trunk_relative_pose(x)
+    return _rmse(p_HtB - log["reference"][approach][:, YM_P])
+
+
+def attitude_error(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+    """The angle of the rotation between two attitudes [rad], (..., 4) -> (...)."""
+    dq = quat_multiply(quat_conjugate(q_a), q_b)
+    return 2.0 * np.arctan2(np.linalg.norm(dq[..., 1:], axis=-1), np.abs(dq[..., 0]))
+
+
+def _rmse(e: np.ndarray) -> float:
+    """Root mean square of the error norms of the finite rows of e, (T,) or (T, k)."""
+    if len(e) == 0:  # a run stopped before its first sample
+        return float("nan")
+    rows = np.asarray(e, dtype=float).reshape(len(e), -1)
+    rows = rows[np.all(np.isfinite(rows), axis=1)]
+    if len(rows) == 0:
+        return float("nan")
+    return float(np.sqrt(np.mean(np.sum(rows ** 2, axis=1))))
+
+
+def bound_violations(values: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                     tol: float) -> tuple[int, float]:
+    """(samples with any entry outside [lower − tol, upper + tol], worst excess)."""
+    excess = np.maximum(values - upper, lower - values)
+    worst = float(np.nanmax(excess)) if excess.size else 0.0
+    count = int(np.sum(np.any(excess > tol, axis=-1)))
+    return count, max(worst, 0.0)
+
+
+def compute_metrics(log: dict, ctx: RunContext, *, wall_time: float | None = None) -> dict:
+    """`metrics.json` of a run, from its (derived) log. See the README for fields.
+
+    Args:
+        log: `derived_series` of the recorded arrays.
+        ctx: the constants of the run.
+        wall_time: seconds the run took on the wall clock.
+    """
+    t = log["t"]
+    p = ctx.params
+    grasped = log["grasped"][:, 0] > 0.5
+    success = bool(grasped[-1]) if len(grasped) else False
+    i_grasp = int(np.argmax(grasped)) if grasped.any() else None
+    gamma_count, gamma_worst = bound_violations(log["gamma"], p.gamma_min, p.gamma_max,
+                                                1e-6)
+    u_r = log["u_r"]
+    rate_count, rate_worst = bound_violations(u_r, p.gamma_dot_min, p.gamma_dot_max, 1e-6)
+    arm = ctx.body.arm()
+    tmap = human_arm.torque_map(arm, p.object_mass, resolution=0.01)
+    best = float(np.min(tmap.total[tmap.reachable]))
+    x_r_t, x_r_e = log["x_r_true"], log["x_r_est"]
+    tilt, rate = ocp_terms.tilt_and_rate(x_r_t)
+    # The person's estimate counts from the filter's first measurement on.
+    seen = (log["human_filter_status"][:, 0] > 0.5 if "human_filter_status" in log
+            else np.ones(len(t), dtype=bool))
+    x_h_t, x_h_e = log["x_h_true"][seen], log["x_h_est"][seen]
+    sim_time = float(t[-1]) if len(t) else 0.0
+    metrics = {
+        "success": success,
+        "handover_time_s": float(t[i_grasp]) if i_grasp is not None else None,
+        "min_planar_distance_m": float(np.min(log["d_hr"])) if len(t) else None,
+        "guard_distance_m": ctx.guard_distance,
+        "guard_violations": int(np.sum(log["d_hr"] < ctx.guard_distance)),
+        "rotor_force_violations": gamma_count,
+        "rotor_force_worst_excess_N": gamma_worst,
+        "rotor_rate_violations": rate_count,
+        "rotor_rate_worst_excess_N_per_s": rate_worst,
+        "plant_clamp_count": int(np.nanmax(log["saturation"][:, :2].sum(axis=1)))
+        if "saturation" in log and len(t) else 0,
+        # The flight envelope (`ocp_terms.flight_envelope`) and the floor
+        # (z = 0 in W): a robot that throws itself over is not a safe one.
+        "max_tilt_deg": float(np.degrees(tilt.max())) if len(t) else None,
+        "max_body_rate_rad_s": float(rate.max()) if len(t) else None,
+        "min_height_m": float(np.min(x_r_t[:, P_WB][:, 2])) if len(t) else None,
+        "fov_fraction": float(np.mean(log["in_fov"])) if len(t) else None,
+        "mean_c_beta": float(np.mean(log["c_beta"])) if len(t) else None,
+        "unseen_fraction_near": unseen_fraction_near(log),
+        "approach_path_rmse_m": approach_path_rmse(log),
+        "tau_h_at_transfer_Nm": log["tau_h"][i_grasp].tolist() if i_grasp is not None
+        else None,
+        "sum_abs_tau_at_transfer_Nm": float(np.abs(log["tau_h"][i_grasp]).sum())
+        if i_grasp is not None else None,
+        "best_sum_abs_tau_in_workspace_Nm": best,
+        "rmse_human_position_m": _rmse(x_h_e[:, :3] - x_h_t[:, :3]),
+        "rmse_human_yaw_deg": float(np.degrees(_rmse(wrap_angle(x_h_e[:, 3] - x_h_t[:, 3])))),
+        "rmse_robot_position_m": _rmse(x_r_e[:, P_WB] - x_r_t[:, P_WB]),
+        "rmse_robot_attitude_deg": float(np.degrees(_rmse(
+            attitude_error(x_r_e[:, Q_WB], x_r_t[:, Q_WB])))),
+        "sim_time_s": sim_time,
+        "wall_time_s": wall_time,
+        "real_time_factor": sim_time / wall_time if wall_time else None,
+    }
+    return metrics

@@ -1,0 +1,214 @@
+"""The whole handover: scenarios, the Diagram, and a short run's outputs."""
+
+import json
+import tempfile
+import unittest
+from pathlib import Path
+
+import numpy as np
+
+from handover.perception.human_filter import HumanMeasurement
+from handover.config import ConfigError
+from handover.sim.diagram import SUBSYSTEM_NAMES, MakeHandoverDiagram
+from handover.sim.scenarios import LoadScenario, scenario_names
+from handover.utils import models_dir
+
+DIAGRAMS = models_dir().parent / "diagrams"
+PAPER = DIAGRAMS / "paper.yaml"
+
+
+class TestScenarios(unittest.TestCase):
+    def test_every_scenario_loads(self):
+        names = scenario_names(PAPER)
+        self.assertTrue({"paper", "paper_no_prediction", "hexarotor", "approach_only",
+                         "reach_only"} <= set(names))
+        for name in names:
+            with self.subTest(name=name):
+                scenario = LoadScenario(filename=PAPER, scenario_name=name)
+                self.assertGreater(scenario.duration, 0)
+        self.assertFalse(LoadScenario(filename=PAPER, scenario_name="paper_no_prediction")
+                         .predict_human_motion)
+        self.assertEqual(LoadScenario(filename=PAPER, scenario_name="hexarotor").robot.name,
+                         "hexarotor")
+
+    def test_start_is_behind_the_person_and_repeatable(self):
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        p = scenario.start_p_HtB()
+        np.testing.assert_array_equal(p, scenario.start_p_HtB())
+        self.assertLess(p[0], 0.0)  # behind: x_Ht < 0
+        self.assertTrue(3.0 <= np.hypot(p[0], p[1]) <= 6.0)
+
+    def test_bad_scenario_names_the_field(self):
+        with self.assertRaisesRegex(ConfigError, "planner.approach_distance"):
+            LoadScenario(data="planner: {approach_distance: 0.3, navigation_radius: 2.0}\n")
+        with self.assertRaisesRegex(ConfigError, "stop_at_phase"):
+            LoadScenario(data="stop_at_phase: LANDING\n")
+        with self.assertRaisesRegex(ConfigError, "robot"):
+            LoadScenario(data="estimation: {robot: perfect}\n")
+
+
+class TestDiagram(unittest.TestCase):
+    def test_builds_with_the_named_subsystems(self):
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        handover = MakeHandoverDiagram(scenario)
+        for name in SUBSYSTEM_NAMES:
+            self.assertTrue(handover.diagram.HasSubsystemNamed(name), name)
+        n = handover.params.n
+        self.assertEqual(handover.system("gtmr").GetInputPort("u_r").size(), n)
+        self.assertEqual(handover.system("nmpc").GetOutputPort("u_r").size(), n)
+        # The NMPC drives the plant; the ArUco estimator reads the camera.
+        connections = {
+            (out_sys.get_name(), out_sys.get_output_port(out_i).get_name(),
+             in_sys.get_name(), in_sys.get_input_port(in_i).get_name())
+            for (in_sys, in_i), (out_sys, out_i) in handover.diagram.connection_map().items()}
+        self.assertIn(("nmpc", "u_r", "gtmr", "u_r"), connections)
+        self.assertIn(("camera", "color_image", "aruco_estimator", "color_image"), connections)
+        self.assertIn(("aruco_estimator", "measurement", "human_filter", "measurement"),
+                      connections)
+        self.assertIn(("transfer", "grasped", "nmpc", "object_grasped"), connections)
+        self.assertIn(("nmpc", "u_r", "robot_estimator", "u_r"), connections)
+        aruco = handover.system("aruco_estimator")
+        self.assertTrue(aruco.enabled)
+        self.assertAlmostEqual(aruco.GetUniquePeriodicDiscreteUpdateAttribute().period_sec(),
+                               1.0 / scenario.camera.rate_hz)
+
+    def test_true_person_samples_no_camera(self):
+        # The controller on the true person: the camera is never sampled (no
+        # periodic event), so nothing is rendered for nothing.
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        scenario.estimation.human = "ground_truth"
+        aruco = MakeHandoverDiagram(scenario).system("aruco_estimator")
+        self.assertFalse(aruco.enabled)
+        self.assertIsNone(aruco.GetUniquePeriodicDiscreteUpdateAttribute())
+        context = aruco.CreateDefaultContext()
+        m = HumanMeasurement(aruco.get_measurement_output_port().Eval(context))
+        self.assertEqual(m.valid, 0.0)
+
+
+class TestShortRun(unittest.TestCase):
+    """A short run of the paper's scenario writes every output."""
+
+    @classmethod
+    def setUpClass(cls):
+        from handover.apps.run import run
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.out = Path(cls.tmp.name)
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper",
+                                defaults=None)
+        scenario.duration = 1.0
+        cls.metrics = run(scenario=scenario, out_dir=cls.out, meshcat=True, progress=False)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def test_outputs_exist(self):
+        for name in ("replay.html", "log.npz", "metrics.json", "figures/fig4_topview.png",
+                     "figures/fig5_human_estimate.png", "figures/fig6_torque_map.png",
+                     "figures/fig7_visibility.png", "figures/fig2_diagram.dot"):
+            self.assertTrue((self.out / name).is_file(), name)
+
+    def test_metrics_fields(self):
+        m = json.loads((self.out / "metrics.json").read_text())
+        for key in ("success", "handover_time_s", "min_planar_distance_m", "guard_distance_m",
+                    "rotor_force_violations", "rotor_rate_violations", "fov_fraction",
+                    "mean_c_beta", "rmse_human_position_m", "rmse_robot_position_m",
+                    "nmpc_ms_median", "nmpc_ms_p95", "nmpc_ms_max", "nmpc_failures",
+                    "sim_time_s", "wall_time_s", "real_time_factor"):
+            self.assertIn(key, m)
+        self.assertAlmostEqual(m["sim_time_s"], 1.0, places=6)
+
+    def test_log_fields_and_a_metric_recomputed(self):
+        log = np.load(self.out / "log.npz")
+        t = log["t"]
+        self.assertGreaterEqual(len(t), 100)  # >= 100 Hz over 1 s
+        np.testing.assert_allclose(np.diff(t), 0.01, atol=1e-9)
+        for key in ("x_r_true", "x_r_est", "x_h_true", "x_h_est", "u_h_est", "gamma", "u_r",
+                    "p_WO", "phase", "c_beta", "d_hr", "tau_h", "nmpc_stats"):
+            self.assertEqual(len(log[key]), len(t), key)
+        # The smallest planar distance, by hand from the true positions.
+        d = np.hypot(*(log["x_r_true"][:, 0:2] - log["x_h_true"][:, 0:2]).T)
+        m = json.loads((self.out / "metrics.json").read_text())
+        self.assertAlmostEqual(m["min_planar_distance_m"], float(d.min()), places=9)
+        self.assertTrue(np.all(np.isfinite(log["u_r"])))
+        # The estimator carries γ by the command between rotor samples: the
+        # estimate is the truth up to floating point (no rotor clamped).
+        if m["plant_clamp_count"] == 0:
+            np.testing.assert_allclose(log["x_r_est"][:, 13:], log["x_r_true"][:, 13:],
+                                       atol=1e-6)
+
+    def test_replay_has_the_recording(self):
+        from handover.sim.meshcat_extras import recorded_tracks
+        tracks = recorded_tracks((self.out / "replay.html").read_text())
+        log = np.load(self.out / "log.npz")
+        # The robot body moves in the recording as it moved in the run.
+        body = [p for p in tracks.tracks if p.endswith("quadrotor/body")]
+        self.assertEqual(len(body), 1, sorted(tracks.tracks))
+        keys = tracks.keys(body[0], "position")
+        self.assertGreater(len(keys), 20)  # ~30 frames a second
+        for frame, value in keys[5::10]:
+            k = int(round(frame / tracks.fps / 0.01))
+            np.testing.assert_allclose(value, log["x_r_true"][k, 0:3], atol=0.02)
+        self.assertTrue(any("nmpc_prediction" in p for p in tracks.tracks))
+
+
+class TestScriptedHandover(unittest.TestCase):
+    """Issue 6: the whole sequence in closed loop, on the real plant and solvers.
+
+    The `reach_only` scenario (the robot starts in front of a standing
+    person) on true states, so the camera is not sampled: the perception
+    chain has its own tests, and this one stays under a minute.
+    """
+
+    @classmethod
+    def setUpClass(cls):
+        from handover.apps.run import run
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.out = Path(cls.tmp.name)
+        scenario = LoadScenario(filename=PAPER, scenario_name="reach_only")
+        scenario.estimation.human = "ground_truth"
+        scenario.estimation.robot = "ground_truth"
+        scenario.duration = 30.0  # ends at the end of RETREAT (stop_when_done)
+        cls.metrics = run(scenario=scenario, out_dir=cls.out, meshcat=False, progress=False)
+        cls.log = dict(np.load(cls.out / "log.npz"))
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def test_phases_in_order(self):
+        from handover.phases import Phase
+        phases = [Phase(int(p)) for p in self.log["phase"][:, 0]]
+        firsts = {}
+        for k, p in enumerate(phases):
+            firsts.setdefault(p, k)
+        order = [Phase.APPROACH, Phase.REACH, Phase.WAIT, Phase.TRANSFER, Phase.RETREAT]
+        for p in order:
+            self.assertIn(p, firsts, p.name)
+        self.assertEqual(sorted(order, key=firsts.get), order)
+        self.assertEqual(phases[-1], Phase.RETREAT)
+        # After TRANSFER began, never back to the earlier phases.
+        after = set(phases[firsts[Phase.TRANSFER]:])
+        self.assertLessEqual(after, {Phase.TRANSFER, Phase.RETREAT})
+
+    def test_object_in_the_hand_and_its_weight_off_the_robot(self):
+        self.assertTrue(self.metrics["success"])
+        self.assertEqual(self.log["grasped"][-1, 0], 1.0)
+        # The object stayed with the hand while the robot retreated: at the
+        # end it is far from where the robot carries it.
+        from handover.robot.config import load_robot
+        from handover.rotations import quat_to_rotation
+        params = load_robot("quadrotor").params()
+        x_r = self.log["x_r_true"][-1]
+        p_WO_mount = x_r[0:3] + quat_to_rotation(x_r[3:7]) @ params.p_BO
+        self.assertGreater(np.linalg.norm(self.log["p_WO"][-1] - p_WO_mount), 0.2)
+        # The weight left the robot: it hovers on the thrust of its own mass.
+        gamma = self.log["gamma"][-1]
+        np.testing.assert_allclose(gamma.sum(), params.mass * params.gravity, rtol=0.03)
+
+    def test_safe_and_within_limits(self):
+        m = self.metrics
+        self.assertGreaterEqual(m["min_planar_distance_m"], m["guard_distance_m"])
+        self.assertEqual(m["rotor_force_violations"], 0)
+        self.assertEqual(m["rotor_rate_violations"], 0)
+        self.assertTrue(np.all(np.isfinite(self.log["u_r"])))

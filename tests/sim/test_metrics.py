@@ -1,0 +1,186 @@
+import unittest
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from handover.human import arm as human_arm
+from handover.robot.model import hover_state
+from handover.sim.metrics import (RunContext, attitude_error, bound_violations,
+                              compute_metrics, derived_series)
+from handover.sim.recorder import Recorder
+from handover.robot.config import load_robot
+from handover.rotations import quat_from_yaw, quat_multiply
+
+
+class TestRecorder(unittest.TestCase):
+    def test_samples_at_rate_and_nan_when_unconnected(self):
+        builder = DiagramBuilder()
+        dut = builder.AddSystem(Recorder({"a": 2, "b": 1}, period=0.1))
+        src = builder.AddSystem(ConstantVectorSource(np.array([1.0, 2.0])))
+        builder.Connect(src.get_output_port(), dut.GetInputPort("a"))
+        simulator = Simulator(builder.Build())
+        simulator.AdvanceTo(1.0)
+        log = dut.arrays()
+        np.testing.assert_allclose(log["t"], np.arange(11) * 0.1, atol=1e-12)
+        np.testing.assert_allclose(log["a"], np.tile([1.0, 2.0], (11, 1)))
+        self.assertTrue(np.all(np.isnan(log["b"])))
+
+
+class TestMetrics(unittest.TestCase):
+    def setUp(self):
+        self.params = load_robot("quadrotor").params()
+        self.body = human_arm.HumanBodyConfig()
+        self.ctx = RunContext(params=self.params, alpha_h=np.radians(77.0),
+                              alpha_v=np.radians(60.0), body=self.body, side="right",
+                              guard_distance=0.6, ergonomics=human_arm.ErgonomicsConfig())
+
+    def synthetic_log(self):
+        """The person still at the origin; the robot flies in from 3 m to 1 m in
+        front of them, facing them, at their shoulder height."""
+        t = np.linspace(0.0, 2.0, 201)
+        n = self.params.n
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        d = 3.0 - t
+        x_r = np.stack([hover_state(self.params, p_WB=(di, 0.0, 1.4), yaw=np.pi) for di in d])
+        x_r_est = x_r.copy()
+        x_r_est[:, 0] += 0.01  # 1 cm bias
+        x_h_est = np.tile(x_h, (len(t), 1))
+        x_h_est[:, 3] = np.radians(2.0)  # 2 deg bias
+        grasped = (t > 1.5).astype(float)[:, None]
+        return {
+            "t": t, "x_r_true": x_r, "x_r_est": x_r_est,
+            "x_h_true": np.tile(x_h, (len(t), 1)), "x_h_est": x_h_est,
+            "u_r": np.zeros((len(t), n)), "grasped": grasped,
+            "object_pose": np.zeros((len(t), 7)),
+            "saturation": np.zeros((len(t), 3)),
+        }
+
+    def test_derived_series_against_hand_values(self):
+        log = derived_series(self.synthetic_log(), self.ctx)
+        # Straight in front, at the camera's height offset only: d_hr = distance.
+        np.testing.assert_allclose(log["d_hr"], 3.0 - log["t"], atol=1e-12)
+        # The camera looks straight at the trunk but for its mount offset: cβ
+        # from the offset p_BS by hand.
+        d = 3.0 - log["t"]
+        p_BS = self.params.p_BS
+        # Trunk in B: (d, 0, 0) (B faces -x_W, so x_B points at the trunk).
+        rel = np.stack([d - p_BS[0], -p_BS[1] + 0 * d, -p_BS[2] + 0 * d], axis=1)
+        np.testing.assert_allclose(log["c_beta"], rel[:, 0] / np.linalg.norm(rel, axis=1),
+                                   atol=1e-12)
+        self.assertTrue(np.all(log["in_fov"] == 1.0))
+
+    def test_reference_in_world(self):
+        raw = self.synthetic_log()
+        T = len(raw["t"])
+        raw["x_h_est"][:, 3] = np.pi / 2  # the person faces +y
+        raw["reference"] = np.zeros((T, 13 * 3))
+        raw["reference"][:, 0:3] = [1.0, 0.0, -0.3]  # 1 m in front, 0.3 m below
+        log = derived_series(raw, self.ctx)
+        expected = raw["x_h_est"][:, :3] + np.array([0.0, 1.0, -0.3])
+        np.testing.assert_allclose(log["p_W_reference"], expected, atol=1e-12)
+
+    def test_metrics(self):
+        log = derived_series(self.synthetic_log(), self.ctx)
+        m = compute_metrics(log, self.ctx, wall_time=4.0)
+        self.assertTrue(m["success"])
+        self.assertAlmostEqual(m["handover_time_s"], 1.51, places=9)
+        self.assertAlmostEqual(m["min_planar_distance_m"], 1.0, places=9)
+        self.assertEqual(m["guard_violations"], 0)
+        self.assertAlmostEqual(m["rmse_robot_position_m"], 0.01, places=9)
+        self.assertAlmostEqual(m["rmse_human_yaw_deg"], 2.0, places=9)
+        self.assertAlmostEqual(m["rmse_human_position_m"], 0.0, places=12)
+        self.assertAlmostEqual(m["real_time_factor"], 0.5, places=12)
+        self.assertEqual(m["fov_fraction"], 1.0)
+        self.assertEqual(m["rotor_force_violations"], 0)
+        # Level hover at 1.4 m: no tilt, no body rate.
+        self.assertAlmostEqual(m["max_tilt_deg"], 0.0, places=5)
+        self.assertEqual(m["max_body_rate_rad_s"], 0.0)
+        self.assertAlmostEqual(m["min_height_m"], 1.4, places=12)
+        # Tilted 20° about x_W at one sample, rolling at 2 rad/s, 0.3 m deep.
+        raw = self.synthetic_log()
+        q = raw["x_r_true"][50, 3:7]
+        raw["x_r_true"][50, 3:7] = quat_multiply(
+            [np.cos(np.radians(10.0)), np.sin(np.radians(10.0)), 0.0, 0.0], q)
+        raw["x_r_true"][50, 10] = 2.0
+        raw["x_r_true"][60, 2] = -0.3
+        m = compute_metrics(derived_series(raw, self.ctx), self.ctx, wall_time=4.0)
+        self.assertAlmostEqual(m["max_tilt_deg"], 20.0, places=6)
+        self.assertEqual(m["max_body_rate_rad_s"], 2.0)
+        self.assertAlmostEqual(m["min_height_m"], -0.3, places=12)
+
+    def test_an_empty_log_has_metrics(self):
+        # A live run stopped before its first sample (Ctrl-C on a loaded machine).
+        raw = {k: v[:0] for k, v in self.synthetic_log().items()}
+        m = compute_metrics(derived_series(raw, self.ctx), self.ctx, wall_time=1.0)
+        self.assertFalse(m["success"])
+        self.assertEqual(m["guard_violations"], 0)
+        self.assertIsNone(m["fov_fraction"])
+        self.assertTrue(np.isnan(m["rmse_robot_position_m"]))
+
+    def test_unseen_fraction_near(self):
+        """Counted over REACH, WAIT and TRANSFER only, unseen after 0.1 s."""
+        from handover.sim.metrics import unseen_fraction_near
+        from handover.phases import Phase
+
+        phase = np.array([Phase.APPROACH] * 4 + [Phase.REACH] * 4 + [Phase.WAIT] * 2
+                         + [Phase.RETREAT] * 2, dtype=float)[:, None]
+        status = np.zeros((12, 5))
+        status[:, 1] = [5.0, 5.0, 5.0, 5.0, 0.0, 0.05, 0.2, 0.3, 0.1, 1.0, 9.0, 9.0]
+        log = {"phase": phase, "human_filter_status": status}
+        self.assertAlmostEqual(unseen_fraction_near(log), 3 / 6)
+        log["phase"] = np.full((12, 1), float(Phase.APPROACH))
+        self.assertIsNone(unseen_fraction_near(log))
+        self.assertIsNone(unseen_fraction_near({"phase": phase}))
+
+    def test_approach_path_rmse(self):
+        """Ht_p_B against the reference's node 0, over APPROACH only, in the
+        person's TRUE frame."""
+        from handover.sim.metrics import approach_path_rmse
+        from handover.phases import Phase
+
+        raw = self.synthetic_log()
+        T = len(raw["t"])
+        # The person faces +y, so the robot at (d, 0) in W is at (0, -d) in F_Ht
+        # and 0 m above the trunk point.
+        raw["x_h_true"][:, 3] = np.pi / 2
+        d = raw["x_r_true"][:, 0]
+        raw["reference"] = np.zeros((T, 13 * 3))
+        raw["reference"][:, 0:3] = np.stack([0.3 + 0 * d, -d, 0.4 + 0 * d], axis=1)
+        phase = np.full(T, float(Phase.APPROACH))
+        phase[100:] = float(Phase.REACH)  # a 5 m error, outside APPROACH
+        raw["reference"][100:, 0] = 5.0
+        raw["phase"] = phase[:, None]
+        # A 0.3 m error along x_Ht and 0.4 m along z_Ht: 0.5 m.
+        self.assertAlmostEqual(approach_path_rmse(raw), 0.5, places=9)
+        m = compute_metrics(derived_series(raw, self.ctx), self.ctx, wall_time=4.0)
+        self.assertAlmostEqual(m["approach_path_rmse_m"], 0.5, places=9)
+        raw["phase"][:] = float(Phase.REACH)
+        self.assertIsNone(approach_path_rmse(raw))
+        del raw["reference"]
+        self.assertIsNone(approach_path_rmse(raw))
+
+    def test_bound_violations_and_attitude_error(self):
+        v = np.array([[0.0, 1.0], [2.5, 0.0], [0.0, -1.2]])
+        count, worst = bound_violations(v, np.array([-1.0, -1.0]), np.array([2.0, 2.0]), 1e-9)
+        self.assertEqual(count, 2)
+        self.assertAlmostEqual(worst, 0.5)
+        self.assertAlmostEqual(float(attitude_error(quat_from_yaw(0.2), quat_from_yaw(-0.3))),
+                               0.5, places=12)
+
+
+class TestNmpcTiming(unittest.TestCase):
+    def test_failures_count_failed_updates_not_the_initial_state(self):
+        from handover.control.nmpc import SOLVE_STATS
+        from handover.apps.run import nmpc_timing
+
+        stats = np.zeros((6, len(SOLVE_STATS)))  # row 0: before the first update
+        col = SOLVE_STATS.index
+        stats[1:, col("success")] = [1, 0, 0, 1, 1]
+        stats[1:, col("failures")] = [0, 1, 2, 0, 0]
+        stats[1:, col("solve_time")] = [0.004, 0.010, 0.0, 0.002, 0.006]
+        m = nmpc_timing({"nmpc_stats": stats})
+        self.assertEqual(m["nmpc_failures"], 2)
+        self.assertAlmostEqual(m["nmpc_ms_median"], 5.0)  # 2, 4, 6, 10 ms
+        self.assertAlmostEqual(m["nmpc_ms_max"], 10.0)

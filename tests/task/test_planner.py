@@ -1,0 +1,159 @@
+import unittest
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from handover.task.motion_plan import YM_SIZE, PlannerConfig, search_yaw
+from handover.phases import Phase
+from handover.task.planner import Planner
+from handover.rotations import quat_from_yaw, yaw_rotation
+
+N, T, n = 10, 1.0, 4
+
+
+def _robot_state(p_WB, yaw):
+    x = np.zeros(13 + n)
+    x[0:3] = p_WB
+    x[3:7] = quat_from_yaw(yaw)
+    return x
+
+
+class TestPlanner(unittest.TestCase):
+    def make(self, x_r, x_h, u_h=np.zeros(4), phase=Phase.APPROACH):
+        builder = DiagramBuilder()
+        dut = builder.AddSystem(Planner(PlannerConfig(), n_rotors=n, horizon_steps=N,
+                                        horizon_time=T))
+        self.sources = {}
+        for name, value in [("x_r", x_r), ("x_h", x_h), ("u_h", u_h),
+                            ("phase", [float(phase)])]:
+            src = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
+            builder.Connect(src.get_output_port(), dut.GetInputPort(name))
+            self.sources[name] = src
+        diagram = builder.Build()
+        self.simulator = Simulator(diagram)
+        self.simulator.Initialize()
+        return diagram, dut, self.simulator.get_mutable_context()
+
+    def set_source(self, diagram, context, name, value):
+        src = self.sources[name]
+        src.get_mutable_source_value(
+            src.GetMyMutableContextFromRoot(context)).SetFromVector(
+                np.asarray(value, float))
+
+    def test_reference_shape_and_start(self):
+        x_h = np.array([1.0, 2.0, 1.4, 0.3])
+        p_WB = x_h[:3] + yaw_rotation(0.3) @ np.array([-4.0, 0.5, -0.4])
+        diagram, dut, context = self.make(_robot_state(p_WB, 0.0), x_h)
+        y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context))
+        self.assertEqual(y.shape, ((N + 1) * YM_SIZE,))
+        y = y.reshape(N + 1, YM_SIZE)
+        # Node 0 is the robot's own relative position (the plan starts there).
+        np.testing.assert_allclose(y[0, 0:3], [-4.0, 0.5, -0.4], atol=1e-9)
+
+    def test_reference_moves_with_the_person(self):
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        p_rel = np.array([-3.0, -1.0, -0.3])
+        x_r = _robot_state(x_h[:3] + p_rel, 0.5)
+        # Run A: the person stands still.
+        diagram, dut, context = self.make(x_r, x_h)
+        self.simulator.AdvanceTo(1.0)
+        y_a = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).copy()
+        # Run B: at 0.5 s the person has walked 2 m and turned 90 degrees, and the
+        # robot, rigidly with them, keeps its relative pose.
+        diagram, dut, context = self.make(x_r, x_h)
+        self.simulator.AdvanceTo(0.5)
+        x_h2 = np.array([2.0, 1.0, 1.4, np.pi / 2])
+        p_WB2 = x_h2[:3] + yaw_rotation(x_h2[3]) @ p_rel
+        self.set_source(diagram, context, "x_h", x_h2)
+        self.set_source(diagram, context, "x_r", _robot_state(p_WB2, 0.5 + np.pi / 2))
+        self.simulator.AdvanceTo(1.0)
+        dut_context = dut.GetMyContextFromRoot(context)
+        y_b = dut.get_output_port().Eval(dut_context)
+        # The same reference in F_Ht, so it moved with the person in W.
+        np.testing.assert_allclose(y_b, y_a, atol=1e-12)
+        self.assertEqual(dut.replans(dut_context), 0)
+
+    def test_replans_when_far_off(self):
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        diagram, dut, context = self.make(_robot_state([-3.0, 0.0, 1.1], 0.0), x_h)
+        dut_context = dut.GetMyContextFromRoot(context)
+        # The person turns on the spot by 180 degrees: the robot is now in front
+        # of them in F_Ht, far from the plan's point behind them.
+        self.set_source(diagram, context, "x_h", [0.0, 0.0, 1.4, np.pi])
+        self.simulator.AdvanceTo(0.05)
+        self.assertEqual(dut.replans(dut_context), 1)
+        y = dut.get_output_port().Eval(dut_context).reshape(N + 1, YM_SIZE)
+        np.testing.assert_allclose(y[0, 0:3], [3.0, 0.0, -0.3], atol=5e-3)
+
+    def test_search_holds_and_fast_starts_are_capped(self):
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        diagram, dut, context = self.make(_robot_state([-3.0, 0.0, 1.1], 0.0), x_h,
+                                          phase=Phase.SEARCH)
+        y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).reshape(N + 1,
+                                                                                 YM_SIZE)
+        np.testing.assert_allclose(y[:, 0:3], np.tile([-3.0, 0.0, -0.3], (N + 1, 1)),
+                                   atol=1e-12)
+        np.testing.assert_allclose(y[:, 7:10], 0.0)
+        # A robot moving away at 4 m/s: the new plan starts at the cruise speed.
+        x_r = _robot_state([-3.0, 0.0, 1.1], 0.0)
+        x_r[7:10] = [-4.0, 0.0, 0.0]
+        diagram, dut, context = self.make(x_r, x_h)
+        y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).reshape(N + 1,
+                                                                                 YM_SIZE)
+        np.testing.assert_allclose(np.linalg.norm(y[0, 7:10]), PlannerConfig().cruise_speed,
+                                   rtol=1e-9)
+
+
+    def test_search_turns_from_its_own_start(self):
+        """The yaw rate of the SEARCH reference follows `search_yaw` from the
+        moment SEARCH began, not from t = 0: a sweep, then a steady turn."""
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        diagram, dut, context = self.make(_robot_state([-2.0, 0.0, 1.1], 0.0), x_h)
+        dut_context = dut.GetMyContextFromRoot(context)
+        self.simulator.AdvanceTo(1.0)
+        self.set_source(diagram, context, "phase", [float(Phase.SEARCH)])
+        cfg = PlannerConfig()
+        node_t = np.arange(N + 1) * T / N
+        for tau in (1.5, 7.0):  # in the sweep, in the turn
+            self.simulator.AdvanceTo(1.0 + tau)
+            y = dut.get_output_port().Eval(dut_context).reshape(N + 1, YM_SIZE)
+            # SEARCH began at the first update after 1.0 s (period 0.02 s).
+            _, rate = search_yaw(tau + node_t, cfg)
+            np.testing.assert_allclose(y[:, 12], rate, atol=0.02)
+            np.testing.assert_allclose(y[:, 7:10], 0.0)  # holds its place
+        np.testing.assert_allclose(y[:, 12], cfg.search_spin_rate)
+
+
+class TestWaitHoldsThePose(unittest.TestCase):
+    make = TestPlanner.make
+    set_source = TestPlanner.set_source
+
+    def test_wait_holds_position_and_attitude_reached(self):
+        # The robot in front, turned 0.2 rad away from facing the person and
+        # rolled a little: WAIT's reference is that pose, position AND
+        # attitude (the tool sits on a stick: turning would move it).
+        x_h = np.array([0.5, -0.2, 1.4, 0.4])
+        p_rel = np.array([1.0, 0.1, -0.3])
+        facing = x_h[3] + np.pi
+        x_r = _robot_state(x_h[:3] + yaw_rotation(x_h[3]) @ p_rel, facing + 0.2)
+        roll = np.array([np.cos(0.05), np.sin(0.05), 0.0, 0.0])
+        from handover.rotations import quat_multiply
+        x_r[3:7] = quat_multiply(x_r[3:7], roll)
+        diagram, dut, context = self.make(x_r, x_h, phase=Phase.REACH)
+        self.simulator.AdvanceTo(0.05)
+        self.set_source(diagram, context, "phase", [float(Phase.WAIT)])
+        self.simulator.AdvanceTo(0.1)
+        y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).reshape(N + 1,
+                                                                                 YM_SIZE)
+        np.testing.assert_allclose(y[:, 0:3], np.tile(p_rel, (N + 1, 1)), atol=1e-9)
+        q_HtB = quat_multiply(quat_from_yaw(-x_h[3]), x_r[3:7])
+        q_HtB *= np.sign(q_HtB[0] * y[0, 3])
+        np.testing.assert_allclose(y[:, 3:7], np.tile(q_HtB, (N + 1, 1)), atol=1e-9)
+        # Back in APPROACH the camera-facing attitude of the plan returns.
+        self.set_source(diagram, context, "phase", [float(Phase.APPROACH)])
+        self.simulator.AdvanceTo(0.15)
+        y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).reshape(N + 1,
+                                                                                 YM_SIZE)
+        self.assertGreater(np.abs(np.abs(y[0, 3:7] @ q_HtB) - 1.0), 1e-3)
