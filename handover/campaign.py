@@ -16,7 +16,8 @@ of metrics.json, status, error, the replay command) and report.html
 
 - Parallel: a local process pool ('spawn' context: Drake's threads and a fork
   do not mix; the workers do not import the caller's main script, so a script
-  needs no `if __name__ == "__main__":` guard) or Ray tasks (`--backend ray`,
+  needs no `if __name__ == "__main__":` guard; a worker process runs
+  `EPISODES_PER_WORKER` episodes, then a fresh one takes over) or Ray tasks (`--backend ray`,
   an optional dependency, imported only then). The episode function
   (`run_episode`) is the same for both.
 - Resumable: an episode whose result.json exists and whose scenario.yaml loads
@@ -533,16 +534,30 @@ _CODE_VERSION = None
 
 # --- running one episode (in a worker) ---------------------------------------------
 
+# One thread per worker: the workers are the parallelism. LP_NUM_THREADS is
+# Mesa llvmpipe's (the camera's renderer): two workers rendering with one
+# thread each render ~7 % faster than with two each on this 2-core machine.
+# They are in the worker's environment from its start (`_worker_environment`):
+# unpickling the initializer imports this module, so pydrake (its libgomp)
+# and cv2 (its own OpenBLAS) are loaded, and have read them, before
+# `_worker_init` runs. A variable the user set is kept.
+WORKER_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                     "MKL_NUM_THREADS": "1", "LP_NUM_THREADS": "1"}
+
+# Episodes a worker process runs before a fresh one replaces it. Each
+# episode's Diagram stays alive in its process (pydrake keeps a Diagram with
+# Python LeafSystems from being collected, ~25 MB an episode: a worker grew
+# from 1.0 to 1.7 GB in 50 minutes), and whatever else a long-lived process
+# accumulates goes with it.
+EPISODES_PER_WORKER = 12
+
+
 def _worker_init():
     # Ctrl-C in a terminal reaches every process of its group: the workers
     # leave it to the parent, which stops scheduling and decides what to keep.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # One thread per worker: the workers are the parallelism. LP_NUM_THREADS is
-    # Mesa llvmpipe's (the camera's renderer): two workers rendering with one
-    # thread each render ~7 % faster than with two each on this 2-core machine.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                "LP_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+    for var, value in WORKER_THREAD_ENV.items():
+        os.environ.setdefault(var, value)
     logging.basicConfig(level=logging.WARNING,
                         format="%(levelname)s %(name)s [episode worker]: %(message)s")
 
@@ -652,11 +667,25 @@ def _main_module_hidden():
             sys.modules["__main__"] = main
 
 
+@contextlib.contextmanager
+def _worker_environment():
+    """While a worker process starts: `WORKER_THREAD_ENV` in os.environ, for
+    the variables the user did not set; os.environ is restored after."""
+    added = [var for var in WORKER_THREAD_ENV if var not in os.environ]
+    os.environ.update({var: WORKER_THREAD_ENV[var] for var in added})
+    try:
+        yield
+    finally:
+        for var in added:
+            os.environ.pop(var, None)
+
+
 class _SpawnProcessWithoutMain(multiprocessing.context.SpawnProcess):
-    """A 'spawn' process whose child does not import the parent's main script."""
+    """A 'spawn' process whose child does not import the parent's main script
+    and starts with `WORKER_THREAD_ENV`."""
 
     def start(self):
-        with _main_module_hidden():
+        with _main_module_hidden(), _worker_environment():
             super().start()
 
 
@@ -681,10 +710,12 @@ def _terminate_workers(pool: cf.ProcessPoolExecutor) -> None:
 
 
 def _pool_pass(tasks: list[dict], workers: int, on_result, stop=None) -> tuple[list, list]:
-    """Runs tasks in one process pool until done, until the pool breaks or
-    until `stop.requested` (then the episodes in flight finish, no new one
-    starts). A KeyboardInterrupt (a second Ctrl-C) kills the workers and
-    propagates: the episodes in flight are abandoned, unrecorded.
+    """Runs tasks in one process pool until done, until the pool breaks, until
+    it has started `workers * EPISODES_PER_WORKER` of them (so its processes
+    are replaced) or until `stop.requested` (then the episodes in flight
+    finish, no new one starts). A KeyboardInterrupt (a second Ctrl-C) kills
+    the workers and propagates: the episodes in flight are abandoned,
+    unrecorded.
 
     Returns (suspects, unsubmitted): the tasks in flight when a worker died,
     and those not started yet.
@@ -695,11 +726,14 @@ def _pool_pass(tasks: list[dict], workers: int, on_result, stop=None) -> tuple[l
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=SPAWN_CONTEXT,
                                   initializer=_worker_init)
     stopping = lambda: stop is not None and stop.requested  # noqa: E731
+    budget = workers * EPISODES_PER_WORKER
     try:
         while queue or inflight:
-            while queue and len(inflight) < workers and not suspects and not stopping():
+            while (queue and len(inflight) < workers and not suspects and not stopping()
+                   and budget > 0):
                 task = queue.pop(0)
                 inflight[pool.submit(run_episode, task)] = task
+                budget -= 1
             if not inflight:
                 break
             # A timeout, so that a Ctrl-C stops scheduling within a second.
@@ -731,8 +765,9 @@ def run_local(tasks: list[dict], workers: int, on_result, stop=None) -> None:
 
     A worker that dies takes the pool down; the episodes then in flight are
     re-run alone, each in a fresh one-process pool, and the one that dies
-    again is recorded as crashed; the others go on in a fresh pool. Once
-    `stop.requested`, no new episode starts (`_pool_pass`).
+    again is recorded as crashed; the others go on in a fresh pool. A pool
+    runs at most `EPISODES_PER_WORKER` episodes a worker, then a fresh pool
+    takes the rest. Once `stop.requested`, no new episode starts (`_pool_pass`).
     """
     queue = list(tasks)
     while queue and not (stop is not None and stop.requested):
@@ -775,7 +810,7 @@ def run_ray(tasks: list[dict], workers: int, on_result, address: str | None = No
     started = not ray.is_initialized()
     if started:
         kwargs = dict(address=address, include_dashboard=False, log_to_driver=False,
-                      runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
+                      runtime_env={"env_vars": dict(WORKER_THREAD_ENV)})
         if address is None:
             kwargs["num_cpus"] = workers
         ray.init(**kwargs)

@@ -6,6 +6,7 @@ The simulation is far slower than real time, so the real episodes here last
 """
 
 import argparse
+import concurrent.futures as cf
 import dataclasses
 import importlib.util
 import json
@@ -19,6 +20,7 @@ import tempfile
 import time
 import unittest
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 
@@ -493,6 +495,41 @@ class TestRealCampaign(unittest.TestCase):
             page = (out / "report.html").read_text()
             self.assertIn("0.0.9+gdeadbeef0000 (1 episodes)", page)
             self.assertIn("more than one version of the code", page)
+
+
+def _start_environment() -> dict:
+    """The environment this process started with (not os.environ, which code
+    may have changed since)."""
+    raw = Path("/proc/self/environ").read_bytes().split(b"\0")
+    return dict(item.decode().split("=", 1) for item in raw if b"=" in item)
+
+
+class TestWorkerProcesses(unittest.TestCase):
+    @unittest.skipUnless(Path("/proc/self/environ").is_file(), "needs Linux's /proc")
+    def test_workers_start_with_one_thread_each(self):
+        """The thread limits are in the worker's environment when it starts,
+        before pydrake and cv2 load (they read them once)."""
+        user_set = {var: os.environ[var] for var in campaign.WORKER_THREAD_ENV
+                    if var in os.environ}
+        with cf.ProcessPoolExecutor(1, mp_context=campaign.SPAWN_CONTEXT,
+                                    initializer=campaign._worker_init) as pool:
+            env = pool.submit(_start_environment).result(timeout=300)
+        for var, value in campaign.WORKER_THREAD_ENV.items():
+            self.assertEqual(env.get(var), user_set.get(var, value), var)
+        # The parent's environment is as it was.
+        self.assertEqual({v: os.environ[v] for v in campaign.WORKER_THREAD_ENV
+                          if v in os.environ}, user_set)
+
+    def test_a_fresh_process_after_episodes_per_worker(self):
+        with tempfile.TemporaryDirectory() as tmp, \
+                mock.patch.object(campaign, "EPISODES_PER_WORKER", 1):
+            out = Path(tmp) / "c"
+            campaign.run_campaign(base=dataclasses.replace(_base(), duration=SHORT),
+                                  config=CampaignConfig(), out_dir=out, episodes=2,
+                                  workers=1)
+            pids = [json.loads((out / f"default/baseline/episode_000{s}"
+                                / campaign.RESULT_FILE).read_text())["pid"] for s in (0, 1)]
+            self.assertNotEqual(pids[0], pids[1])
 
 
 class StopAfterFirstResult:
