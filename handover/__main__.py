@@ -29,6 +29,8 @@ SUBCOMMANDS = {
     "live": ("handover.apps.live",
              "the handover in real time, the person driven from the Meshcat page; "
              "saves the replay on Ctrl-C"),
+    "bench": ("handover.apps.bench",
+              "the benchmarks (nmpc, perception): figures printed, not tests"),
 }
 
 

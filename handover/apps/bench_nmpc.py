@@ -11,7 +11,7 @@ The fixed problem (printed figures, not a timed test):
 - N = 20, T = 1 s, 100 Hz control, 200 control steps (2 s);
 - default configuration otherwise (`NmpcConfig()`), FoV 80° x 60°.
 
-Run as `.venv/bin/python -m handover.apps.bench_nmpc` (or `handover bench nmpc`).
+Run as `handover bench nmpc` (or `python -m handover.apps.bench_nmpc`).
 It prints median, p95 and max wall time per control step for RTI and for
 IPOPT (and the process CPU time, the honest figure on a shared machine),
 their iterations, the tracking error, and ends with one JSON line
@@ -38,6 +38,7 @@ from pydrake.systems.analysis import Simulator  # noqa: E402
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink  # noqa: E402
 
+from handover import cli  # noqa: E402
 from handover.control import nmpc as nm  # noqa: E402
 from handover.control import ocp_terms as ot  # noqa: E402
 from handover.robot.model import hover_state  # noqa: E402
@@ -140,9 +141,9 @@ def summarize(name: str, log: dict) -> dict:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--steps", type=int, default=200,
+    parser.add_argument("--steps", type=cli.int_at_least(1), default=200,
                         help="control steps of the RTI run (default 200)")
-    parser.add_argument("--ipopt_steps", type=int, default=200,
+    parser.add_argument("--ipopt_steps", type=cli.int_at_least(0), default=200,
                         help="control steps of the IPOPT run (default 200; 0 skips it)")
     parser.add_argument("--qp_solver", choices=("osqp", "clarabel"), default=None,
                         help="the RTI's QP solver (default: NmpcConfig's)")

@@ -1,6 +1,6 @@
 """Benchmark: time per camera frame of render + detect + estimate (Sec. IV-B).
 
-    .venv/bin/python -m handover.apps.bench_perception [--frames 60] [--width 640] ...
+    handover bench perception [--frames 60] [--width 640] ...
 
 Builds the robot (its onboard camera) and the person in one SceneGraph with
 the real RenderEngineVtk, poses the person at a sweep of distances (1-4 m)
@@ -31,6 +31,7 @@ from pydrake.geometry import Role, SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 
+from handover import cli
 from handover.perception.aruco import ArucoEstimatorConfig, MarkerTrunkEstimator, rgba_to_gray
 from handover.perception.camera import AddRobotCamera, CameraConfig
 from handover.robot.model import hover_state
@@ -41,13 +42,15 @@ from handover.rotations import wrap_angle
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--frames", type=int, default=60, help="frames to time")
-    parser.add_argument("--width", type=int, default=CameraConfig.width)
-    parser.add_argument("--height", type=int, default=CameraConfig.height)
+    parser.add_argument("--frames", type=cli.int_at_least(1), default=60,
+                        help="frames to time")
+    parser.add_argument("--width", type=cli.int_at_least(16), default=CameraConfig.width)
+    parser.add_argument("--height", type=cli.int_at_least(16), default=CameraConfig.height)
     parser.add_argument("--fov_y_deg", type=float, default=CameraConfig.fov_y_deg)
     parser.add_argument("--robot", default="quadrotor")
     parser.add_argument("--corner_refinement", default=ArucoEstimatorConfig.corner_refinement)
-    parser.add_argument("--supersample", type=int, default=CameraConfig.supersample)
+    parser.add_argument("--supersample", type=cli.int_at_least(1),
+                        default=CameraConfig.supersample)
     parser.add_argument("--scene", choices=SCENES, default="full",
                         help="what the camera sees: full (robot and person), markers, empty")
 

@@ -1,0 +1,29 @@
+"""`handover bench`: the benchmarks. They print figures (medians, p95, CPU
+time beside wall time) and end with a line of JSON; they are not tests, and
+their numbers depend on the machine and its load.
+
+    handover bench nmpc [--steps 200] [--ipopt_steps 200] [--qp_solver osqp|clarabel]
+    handover bench perception [--frames 60] [--width 640] [--height 480] [--scene full|empty|markers]
+"""
+
+import argparse
+import importlib
+
+# name -> (module, one-line help); each module has add_arguments and main.
+BENCHMARKS = {
+    "nmpc": ("handover.apps.bench_nmpc",
+             "time per control step of the RTI and IPOPT, closed loop"),
+    "perception": ("handover.apps.bench_perception",
+                   "time per camera frame: render, ArUco detection, estimate"),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser):
+    sub = parser.add_subparsers(dest="benchmark", required=True)
+    for name, (module, help_text) in BENCHMARKS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        importlib.import_module(module).add_arguments(p)
+
+
+def main(args) -> int:
+    return importlib.import_module(BENCHMARKS[args.benchmark][0]).main(args) or 0
