@@ -6,7 +6,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-ray venv clean
+.PHONY: demo test test-fast test-ray venv clean
 
 $(VPY):
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VPY) -m pytest -q tests
+
+# A quick check while editing (under a minute): the suite without the tests
+# marked slow. `make test` is the whole suite, and what CI runs.
+test-fast: $(STAMP)
+	$(VPY) -m pytest -q -m "not slow" tests
 
 # Optional: the campaign's Ray backend on a local Ray instance (installs the
 # `ray` extra into the same venv; `make test` skips that test without it).

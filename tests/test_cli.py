@@ -18,6 +18,7 @@ from pathlib import Path
 from unittest import mock
 
 import numpy as np
+import pytest
 
 from handover import cli
 from handover.apps import run as batch
@@ -188,6 +189,7 @@ class TestBadInput(unittest.TestCase):
         self.assertFalse(self.out.exists())
 
 
+@pytest.mark.slow
 class TestRunInterrupt(unittest.TestCase):
     """Ctrl-C during `handover run` (a real SIGINT at a simulated time)."""
 

@@ -14,6 +14,7 @@ import unittest
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from handover.apps import campaign_report
 from handover.sim.meshcat_extras import recorded_tracks
@@ -39,6 +40,7 @@ EXPECTED = {
 TIMEOUT_S = 400  # per tutorial, on a loaded machine
 
 
+@pytest.mark.slow
 class TestTutorials(unittest.TestCase):
     @classmethod
     def setUpClass(cls):

@@ -23,6 +23,7 @@ from pathlib import Path
 from unittest import mock
 
 import numpy as np
+import pytest
 
 from handover.apps import campaign
 from handover.apps import campaign_report
@@ -383,6 +384,7 @@ class TestNativeTraceback(unittest.TestCase):
                     self.assertIn("deep_in_the_episode", text)
 
 
+@pytest.mark.slow
 class TestWorkersSkipTheMainScript(unittest.TestCase):
     # A script without an `if __name__ == "__main__":` guard: under plain
     # 'spawn', each child runs it again (it writes its line again, then its
@@ -426,6 +428,7 @@ sys.exit(p.exitcode)
         self.assertIs(sys.modules["__main__"], main)
 
 
+@pytest.mark.slow
 class TestRealCampaign(unittest.TestCase):
     """A real campaign through the command: 2 workers, 2 episodes of the real
     run(), one scenario made invalid and one worker that dies; then a resume."""
@@ -505,6 +508,7 @@ def _start_environment() -> dict:
     return dict(item.decode().split("=", 1) for item in raw if b"=" in item)
 
 
+@pytest.mark.slow
 class TestWorkerProcesses(unittest.TestCase):
     @unittest.skipUnless(Path("/proc/self/environ").is_file(), "needs Linux's /proc")
     def test_workers_start_with_one_thread_each(self):
@@ -546,6 +550,7 @@ class StopAfterFirstResult:
         return any(self._out.glob(f"*/*/*/{campaign.RESULT_FILE}"))
 
 
+@pytest.mark.slow
 class TestInterruptedCampaign(unittest.TestCase):
     """Ctrl-C in a campaign: what finished is kept and reported; a resume runs
     the rest; a half-written episode is never counted as finished."""

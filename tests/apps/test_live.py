@@ -12,6 +12,7 @@ import unittest
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from handover.apps import live
 from handover.__main__ import main as handover_main
@@ -25,6 +26,7 @@ PAPER = models_dir().parent / "diagrams" / "paper.yaml"
 SIGINT_AT = 1.0  # s of simulated time
 
 
+@pytest.mark.slow
 class TestLive(unittest.TestCase):
     def setUp(self):
         self.tmp = tempfile.TemporaryDirectory()

@@ -5,6 +5,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+import pytest
 
 from handover.control import nmpc as nm
 from handover.control import ocp_terms as ot
@@ -162,6 +163,7 @@ class TestEvaluator(unittest.TestCase):
         self.assertGreater(per["motion"], 0.0)
 
 
+@pytest.mark.slow
 class TestSolversAgree(unittest.TestCase):
     """On a fixed state, RTI iterated to convergence and IPOPT agree."""
 
@@ -388,6 +390,7 @@ class ClosedLoop:
             test.assertGreater(np.min(ot.fov_constraints(p_SHt, ALPHA_H, ALPHA_V)[0]), 0.0)
 
 
+@pytest.mark.slow
 class TestClosedLoop(unittest.TestCase):
     def test_settles_from_perturbed_hover(self):
         params = load_robot("quadrotor").params()
@@ -620,6 +623,7 @@ def hovering_inputs(dut, params):
     return x0, ctx
 
 
+@pytest.mark.slow
 class TestFallbacks(unittest.TestCase):
     def test_failed_solves_shift_then_hover_never_nan(self):
         params = load_robot("quadrotor").params()

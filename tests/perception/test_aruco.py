@@ -12,6 +12,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import ImageRgba8U
+import pytest
 
 from handover.perception.aruco import (AddHumanPerception, ArucoEstimatorConfig,
                                       ArucoHumanEstimator, fit_trunk,
@@ -318,6 +319,7 @@ class TestDebugImage(unittest.TestCase):
         self.assertEqual(rgba_to_gray(debug).shape, (240, 320))
 
 
+@pytest.mark.slow
 class TestPerceptionChain(unittest.TestCase):
     def test_walking_person_tracked_in_a_diagram(self):
         """Walker -> body geometry -> onboard camera -> ArUco -> filter, simulated.

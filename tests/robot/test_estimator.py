@@ -4,6 +4,7 @@ import unittest
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+import pytest
 
 from handover.config import ConfigError
 from handover.robot.model import P_WB, Q_WB, V_WB, W_BB, gamma_slice, hover_state
@@ -125,6 +126,7 @@ def attitude_errors(q_true, q_est):
                      for a, b in zip(q_true, q_est)])
 
 
+@pytest.mark.slow
 class TestRobotEstimator(unittest.TestCase):
     def test_hover_and_manoeuvre_rmse(self):
         truth, est, parts = run_estimation(seed=5)

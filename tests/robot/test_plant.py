@@ -11,6 +11,7 @@ from pydrake.multibody.tree import SpatialInertia, RotationalInertia
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
+import pytest
 
 from handover.robot import model as gm
 from handover.robot.plant import GtmrPlant
@@ -137,6 +138,7 @@ class TestDerivatives(unittest.TestCase):
         np.testing.assert_allclose(xdot[gm.V_WB], [0, 0, 0.25 * 9.81 / 1.2], atol=1e-12)
 
 
+@pytest.mark.slow
 class TestAgainstMultibodyPlant(unittest.TestCase):
     """The same rigid body in Drake's MultibodyPlant, pushed by the same rotor
     forces (and the object's weight at O) as externally applied spatial forces."""
@@ -218,6 +220,7 @@ class TestAgainstMultibodyPlant(unittest.TestCase):
                       omega=[4.0, 5.0, 6.0, 3.0, 7.0, 2.0], min_angle=1.0, min_distance=1.0)
 
 
+@pytest.mark.slow
 class TestLongIntegration(unittest.TestCase):
     def test_quaternion_stays_unit_over_60_s(self):
         """Torque-free tumbling for 60 s. With the plant's projection (default, every

@@ -6,6 +6,7 @@ import unittest
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from handover.perception.human_filter import HumanMeasurement
 from handover.config import ConfigError
@@ -85,6 +86,7 @@ class TestDiagram(unittest.TestCase):
         self.assertEqual(m.valid, 0.0)
 
 
+@pytest.mark.slow
 class TestShortRun(unittest.TestCase):
     """A short run of the paper's scenario writes every output."""
 
@@ -152,6 +154,7 @@ class TestShortRun(unittest.TestCase):
         self.assertTrue(any("nmpc_prediction" in p for p in tracks.tracks))
 
 
+@pytest.mark.slow
 class TestScriptedHandover(unittest.TestCase):
     """Issue 6: the whole sequence in closed loop, on the real plant and solvers.
 
