@@ -100,6 +100,10 @@ class TestBadInput(unittest.TestCase):
         self.assert_input_error(["--scenario_file", bad], "robot.object_mass", "-1",
                                 ">= 0")
 
+    def test_one_body_of_the_person(self):
+        self.assert_input_error(["--scenario_file", PAPER, "--scenario_text",
+                                 "{nmpc: {body: {height_m: 1.6}}}"], "nmpc.body", "human.body")
+
     def test_scenario_text_is_named_as_the_source(self):
         self.assert_input_error(["--scenario_file", PAPER, "--scenario_text",
                                  "{duration: x}"], "--scenario_text", "duration")

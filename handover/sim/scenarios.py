@@ -159,8 +159,9 @@ class Scenario:
         planner: the approach path (IV-A).
         supervisor: the phase machine.
         transfer: how the person takes the object.
-        nmpc: the controller (III). Its `body` is replaced by `human.body`
-            when the Diagram is built: the person has one body.
+        nmpc: the controller (III). Its `body` is `human.body` when the
+            Diagram is built (the person has one body); a different
+            `nmpc.body` is an error, not silently replaced.
         predict_human_motion: false gives the NMPC u_h = 0 (Fig. 4, orange).
         visualization: the replay.
         simulation: the integrator.
@@ -207,6 +208,10 @@ class Scenario:
                 f"{d_g + self.nmpc.guard_margin} m")
         human_arm.validate_handover_distances(d_g, self.nmpc.ergonomics.d_ref,
                                               self.human.body.arm())
+        # The person has one body, `human.body`; the NMPC gets it (nmpc_config).
+        require(self.nmpc.body in (human_arm.HumanBodyConfig(), self.human.body), "nmpc.body",
+                self.nmpc.body, "left out: the NMPC uses human.body (set the person's "
+                "body there)")
 
     def nmpc_config(self) -> NmpcConfig:
         """The NMPC's configuration with the scenario's one body of the person."""
