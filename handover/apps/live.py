@@ -31,10 +31,6 @@ logger = logging.getLogger(__name__)
 REALTIME_RATE = 1.0  # sim seconds per wall-clock second the simulator aims at
 
 
-# The Ctrl-C handler of `run` and `live` (kept here under its first name).
-StopRequest = cli.StopRequest
-
-
 def live_scenario(scenario: Scenario, duration: float | None) -> Scenario:
     """`scenario` with the person on the page's controls, lasting `duration`
     seconds (None: until stopped)."""
@@ -61,7 +57,7 @@ def start(scenario: Scenario, port: int | None = None,
     return session
 
 
-def finish(session: batch.Session, out_dir: str | Path, stop: StopRequest) -> dict:
+def finish(session: batch.Session, out_dir: str | Path, stop: cli.StopRequest) -> dict:
     """Simulates a `start`ed session until `stop` is requested or its scenario
     ends, then writes its outputs to `out_dir`. Returns the metrics."""
     # Live: the page shows the run as it happens, and records it too.
@@ -75,7 +71,7 @@ def live(*, scenario: Scenario, out_dir: str | Path, port: int | None = None,
     """Runs `scenario` live (see the module's doc) and writes its outputs to
     `out_dir`; Ctrl-C ends it. Returns the metrics. Arguments as `start`'s."""
     # The handler first: a Ctrl-C while the Diagram builds still saves a (short) run.
-    with StopRequest() as stop:
+    with cli.StopRequest() as stop:
         return finish(start(scenario, port, progress), out_dir, stop)
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from handover import cli
 from handover.apps import live
 from handover.__main__ import main as handover_main
 from handover.human.walker import LiveHumanInput, LiveInputConfig
@@ -62,7 +63,7 @@ class TestLive(unittest.TestCase):
         scenario = live.live_scenario(
             LoadScenario(filename=PAPER, scenario_name="paper"), duration=None)
         speed = 0.6  # m/s forward, on the page's slider
-        with live.StopRequest() as stop:
+        with cli.StopRequest() as stop:
             dut = live.start(scenario, progress=False)
             self.assertIsInstance(dut.handover.system("human_input"), LiveHumanInput)
             self.assertEqual(dut.simulator.get_target_realtime_rate(), 1.0)
