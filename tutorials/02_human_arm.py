@@ -21,8 +21,9 @@
 #   eq. (15);
 # * plus the handover-distance barrier y_ho = b / (d_ho − d_ref), eq. (18).
 #
-# All of this lives in `handover.human.arm` (pure numpy, batched, with
-# analytic Jacobians the NMPC uses). This tutorial evaluates it at one object
+# The arm (IK, torques, workspace) lives in `handover.human.arm`, the ergonomic
+# outputs built on it (y_e, the torque map) in `handover.human.ergonomics`
+# (pure numpy, batched, with analytic Jacobians the NMPC uses). This tutorial evaluates it at one object
 # position, checks the torques against a hand-written moment balance, and
 # draws Fig. 6's colour map Σ|τ_h| with that position marked.
 
@@ -37,6 +38,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from handover.human import arm as human_arm  # noqa: E402
+from handover.human import ergonomics as human_ergonomics  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
 
 SHORT = os.environ.get("HANDOVER_TUTORIAL_SHORT") == "1"
@@ -109,8 +111,8 @@ np.testing.assert_allclose(tau, [tau_shoulder, tau_elbow], rtol=1e-12)
 # out beyond d_ref while the torques pull it in.
 
 # %%
-erg = human_arm.ErgonomicsConfig(d_ref=0.5)
-y_e, dy_e = human_arm.ergonomic_outputs(p_HsO, object_mass, arm, erg)
+erg = human_ergonomics.ErgonomicsConfig(d_ref=0.5)
+y_e, dy_e = human_ergonomics.ergonomic_outputs(p_HsO, object_mass, arm, erg)
 print(f"y_e (22d) = τ_h {y_e[:2]}, y_z {y_e[2]:.3f} m, y_ho {y_e[3]:.4f}")
 print("∂y_e/∂p_HsO (analytic, what the NMPC linearizes) =\n", dy_e)
 
@@ -126,8 +128,8 @@ print("∂y_e/∂p_HsO (analytic, what the NMPC linearizes) =\n", dy_e)
 # %%
 resolution = 0.02 if SHORT else 0.005  # m
 r = arm.reach
-tmap = human_arm.torque_map(arm, object_mass, x_range=(0.0, r + 0.05),
-                            y_range=(-r - 0.05, r + 0.05), resolution=resolution)
+tmap = human_ergonomics.torque_map(arm, object_mass, x_range=(0.0, r + 0.05),
+                                   y_range=(-r - 0.05, r + 0.05), resolution=resolution)
 X, Y = np.meshgrid(tmap.x, tmap.y)
 d_ho = np.abs(X)  # in the plane (z = 0) the distance to y_Hs is |x|
 candidates = tmap.reachable & (d_ho > erg.d_ref)

@@ -38,7 +38,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handover.human import arm as human_arm  # noqa: E402
+from handover.human import ergonomics as human_ergonomics  # noqa: E402
 from handover.control import nmpc as nm  # noqa: E402
 from handover.control import ocp_terms as ot  # noqa: E402
 from handover.perception.camera import CameraConfig, fov_angles  # noqa: E402
@@ -240,7 +240,8 @@ for label, cfg in (("ergonomics on", config), ("ergonomics off", no_erg)):
     res, ev_r, p_r = solve(cfg, Phase.REACH, x0=x0_front, reference=hold)
     frame = ev_r.receiving_frame(x0_front)
     p_HsO = ot.object_in_shoulder(res.X, params.p_BO, *frame)[0]
-    tau = human_arm.torques_at_object(p_HsO, params.object_mass, arm, config.ergonomics)[0]
+    tau = human_ergonomics.torques_at_object(p_HsO, params.object_mass, arm,
+                                             config.ergonomics)[0]
     print(f"{label:>15}: object at the last node p_HsO = {p_HsO[-1]}, "
           f"Σ|τ_h| {np.abs(tau[0]).sum():.2f} -> {np.abs(tau[-1]).sum():.2f} N m")
 

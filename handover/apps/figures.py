@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from handover.human import arm as human_arm  # noqa: E402
+from handover.human import ergonomics as human_ergonomics  # noqa: E402
 from handover.phases import Phase  # noqa: E402
 
 logger = logging.getLogger(__name__)
@@ -182,15 +183,15 @@ def fig6_torque_map(log: dict, body: human_arm.HumanBodyConfig, object_mass: flo
                     path: Path, phases=(Phase.REACH, Phase.WAIT, Phase.TRANSFER)) -> Path:
     """Fig. 6: the object's path over Σ|τ_h| in the receiving arm's plane.
 
-    The colour map is `human_arm.torque_map` (the torques of (15) at each
+    The colour map is `human_ergonomics.torque_map` (the torques of (15) at each
     point, the workspace's outside shown projected); the path is the object's
     (x_Hs, y_Hs) during the given phases: the last stretch of them from the
     square to the triangle, earlier ones (a REACH left for APPROACH) dashed.
     """
     arm = body.arm()
     r = arm.reach
-    tmap = human_arm.torque_map(arm, object_mass, x_range=(-0.2, r + 0.4),
-                                y_range=(-r - 0.1, r + 0.1), resolution=0.01)
+    tmap = human_ergonomics.torque_map(arm, object_mass, x_range=(-0.2, r + 0.4),
+                                       y_range=(-r - 0.1, r + 0.1), resolution=0.01)
     fig, ax = plt.subplots(figsize=(6.5, 6.0))
     shown = np.where(tmap.reachable, tmap.total, np.nan)
     mesh = ax.pcolormesh(tmap.x, tmap.y, shown, shading="auto", cmap="viridis")

@@ -1,4 +1,5 @@
-"""The person (Sec. II-C, III-C): the arm and its joint torques (12)–(18)
-(`arm`), the body and its ArUco markers (`body`), the walker (4)–(5) and its
-inputs (`walker`), its Meshcat and camera geometry (`visual`), and the
-person taking the object (`transfer`)."""
+"""The person (Sec. II-C, III-C): the arm, its IK and joint torques (6),
+(12)–(14) (`arm`), the ergonomic outputs built on them (15)–(18) (`ergonomics`),
+the body and its ArUco markers (`body`), the walker (4)–(5) and its inputs
+(`walker`), its Meshcat and camera geometry (`visual`), and the person taking
+the object (`transfer`)."""

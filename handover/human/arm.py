@@ -1,5 +1,10 @@
 """The human arm of the paper (Sec. II-C.2 and III-C): a 2-link planar arm per side.
 
+Its parameters (Winter's anthropometry), the shoulder frames, the kinematics
+and the elbow-down IK (14), the quasi-static joint torques (6), (12)–(13) and
+the front half-annulus workspace. The ergonomic outputs the OCP builds on
+them (y_e, c_ho, the torque map) are `handover.human.ergonomics`.
+
 Pure numpy, no Drake system. Every function broadcasts over leading axes, so the
 NMPC evaluates a whole horizon in one call, and returns exact (analytic)
 derivatives next to the values.
@@ -153,6 +158,7 @@ class HumanBodyConfig:
     grasp_point_fraction: float = 0.5
 
     def validate(self) -> None:
+        """Raises ConfigError naming the first field out of range."""
         require(np.isfinite(self.height_m) and 0.5 <= self.height_m <= 2.5,
                 "height_m", self.height_m, "a body height in [0.5, 2.5] m")
         require(np.isfinite(self.mass_kg) and 10.0 <= self.mass_kg <= 300.0,
@@ -181,58 +187,6 @@ class HumanBodyConfig:
         self.validate()
         return arm_params_from_anthropometry(self.height_m, self.mass_kg,
                                              self.grasp_point_fraction)
-
-
-@dataclass
-class ErgonomicsConfig:
-    """Parameters of the ergonomic outputs y_e (eqs. (15)–(18)). YAML-loadable.
-
-    Attributes:
-        b: scaling of the handover-distance barrier y_ho (18), m (y_ho is unitless).
-        d_ref: desired handover distance d_ref of (18), m; must satisfy
-            d_g < d_ref < r (`validate_handover_distances`).
-        elbow_margin: the projection keeps the elbow angle in
-            [elbow_margin, π − elbow_margin], rad: a straight or fully folded elbow
-            is an IK singularity (dq/dp unbounded), so the outer circle used is
-            the one the hand reaches with the elbow bent by this margin.
-        projection_smoothing: width w of the smooth radial saturation onto the
-            outer circle, m (0: the paper's exact radial projection). See
-            `project_to_workspace`. With 0, ∂τ_h/∂p jumps at the outer circle from
-            its largest value (the IK is near-singular with the elbow almost
-            straight) to zero radially outside; w of a few cm makes it C¹ and
-            keeps a small inward pull outside the workspace.
-        barrier_min_gap: y_ho is b/(d_ho − d_ref) for d_ho − d_ref ≥ this gap, m,
-            and its tangent line below it, so it stays finite everywhere.
-    """
-
-    b: float = 0.01
-    d_ref: float = 0.4
-    elbow_margin: float = 0.05
-    projection_smoothing: float = 0.0
-    barrier_min_gap: float = 0.01
-
-    def validate(self) -> None:
-        require(np.isfinite(self.b) and self.b > 0, "b", self.b, "a number > 0 (m)")
-        require(np.isfinite(self.d_ref) and self.d_ref > 0, "d_ref", self.d_ref,
-                "a distance > 0 (m)")
-        require(np.isfinite(self.elbow_margin) and 0.0 <= self.elbow_margin < 0.5,
-                "elbow_margin", self.elbow_margin, "an angle in [0, 0.5) rad")
-        require(np.isfinite(self.projection_smoothing)
-                and 0.0 <= self.projection_smoothing <= 0.2,
-                "projection_smoothing", self.projection_smoothing, "a width in [0, 0.2] m")
-        require(np.isfinite(self.barrier_min_gap) and self.barrier_min_gap > 0,
-                "barrier_min_gap", self.barrier_min_gap, "a distance > 0 (m)")
-
-
-def validate_handover_distances(d_g: float, d_ref: float, arm: ArmParams) -> None:
-    """The paper's requirement below (18): d_g < d_ref < r, r = a1 + a2.
-
-    Raises:
-        ConfigError: naming d_ref (or d_g) and the valid range.
-    """
-    require(np.isfinite(d_g) and d_g > 0, "d_g", d_g, "a guard distance > 0 (m)")
-    require(np.isfinite(d_ref) and d_g < d_ref < arm.reach, "d_ref", d_ref,
-            f"d_g = {d_g} < d_ref < r = a1 + a2 = {arm.reach:.4f} m")
 
 
 def receiving_side(body: HumanBodyConfig, p_HtB: np.ndarray | None = None) -> str:
@@ -282,7 +236,8 @@ def shoulder_from_trunk(p_HtO: np.ndarray, side: str,
 # --- kinematics ---------------------------------------------------------------
 
 def forward_kinematics(q: np.ndarray, arm: ArmParams) -> np.ndarray:
-    """The grasp point in the arm plane (x_Hs, y_Hs); q (..., 2) -> p (..., 2), m."""
+    """The grasp point in the arm plane (x_Hs, y_Hs), the forward map that Φ_IK of
+    (14) inverts; q (..., 2) -> p (..., 2), m."""
     q = np.asarray(q, dtype=float)
     q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
     return np.stack([arm.a1 * np.cos(q1) + arm.a2 * np.cos(q12),
@@ -296,7 +251,7 @@ def elbow_position(q: np.ndarray, arm: ArmParams) -> np.ndarray:
 
 
 def arm_jacobian(q: np.ndarray, arm: ArmParams) -> np.ndarray:
-    """J_h = ∂p/∂q of the grasp point; q (..., 2) -> (..., 2, 2)."""
+    """J_h = ∂p/∂q of the grasp point, as in (6) and (13); q (..., 2) -> (..., 2, 2)."""
     q = np.asarray(q, dtype=float)
     s1, c1 = np.sin(q[..., 0]), np.cos(q[..., 0])
     s12, c12 = np.sin(q[..., 0] + q[..., 1]), np.cos(q[..., 0] + q[..., 1])
@@ -370,7 +325,10 @@ def inverse_kinematics(p: np.ndarray, arm: ArmParams, elbow_min: float = 0.0,
 # --- statics ------------------------------------------------------------------
 
 def potential_energy(q: np.ndarray, arm: ArmParams) -> np.ndarray:
-    """U(q) of the two links in gravity (−y_Hs), J; q (..., 2) -> (...)."""
+    """U(q), J, of the two links in gravity (−y_Hs); its gradient is G_h of (6).
+
+    q (..., 2) -> (...).
+    """
     q = np.asarray(q, dtype=float)
     y1 = arm.c1 * np.sin(q[..., 0])
     y2 = arm.a1 * np.sin(q[..., 0]) + arm.c2 * np.sin(q[..., 0] + q[..., 1])
@@ -404,7 +362,7 @@ def gravity_torques(q: np.ndarray, arm: ArmParams) -> VectorWithJacobian:
 
 
 def object_weight(object_mass: float, arm: ArmParams) -> np.ndarray:
-    """f_o, the object's weight in the arm plane: (0, −m_o g), N."""
+    """f_o of (6) and (13), the object's weight in the arm plane: (0, −m_o g), N."""
     return np.array([0.0, -float(object_mass) * arm.gravity])
 
 
@@ -432,7 +390,11 @@ def joint_torques(q: np.ndarray, object_mass: float, arm: ArmParams) -> VectorWi
 # --- the workspace ------------------------------------------------------------
 
 def workspace_radii(arm: ArmParams, elbow_margin: float = 0.0) -> tuple[float, float]:
-    """(inner, outer) radii of the annulus the hand reaches with q2 in [m, π − m], m."""
+    """(inner, outer) radii of the annulus the hand reaches with q2 in [m, π − m], m.
+
+    Sec. III-C.1: the workspace of (15); with m = 0 the inner radius |a1 − a2| is
+    the bound of (17).
+    """
     def radius(q2):
         return float(np.sqrt(arm.a1 ** 2 + arm.a2 ** 2 + 2 * arm.a1 * arm.a2 * np.cos(q2)))
     return radius(np.pi - elbow_margin), radius(elbow_margin)
@@ -465,7 +427,7 @@ def project_to_workspace(p: np.ndarray, arm: ArmParams, elbow_margin: float = 0.
     Args:
         p: points in the arm plane (x_Hs, y_Hs), (..., 2), m.
         arm: the arm.
-        elbow_margin: rad, sets the radii (see ErgonomicsConfig.elbow_margin).
+        elbow_margin: rad, sets the radii (see ergonomics.ErgonomicsConfig.elbow_margin).
         smoothing: w, m (0 = exact projection).
 
     Returns:
@@ -511,184 +473,9 @@ def project_to_workspace(p: np.ndarray, arm: ArmParams, elbow_margin: float = 0.
 
 
 def in_front_workspace(p: np.ndarray, arm: ArmParams, elbow_margin: float = 0.0) -> np.ndarray:
-    """True where p (..., 2) lies in the front half-annulus (x ≥ 0, r_in ≤ |p| ≤ r_out)."""
+    """True where p (..., 2) lies in the front half-annulus (x ≥ 0, r_in ≤ |p| ≤ r_out)
+    of Sec. III-C.1."""
     p = np.asarray(p, dtype=float)
     r_in, r_out = workspace_radii(arm, elbow_margin)
     rho = np.linalg.norm(p, axis=-1)
     return (p[..., 0] >= 0.0) & (rho >= r_in) & (rho <= r_out)
-
-
-# --- the ergonomic outputs y_e ------------------------------------------------
-
-def torques_at_object(p_HsO: np.ndarray, object_mass: float, arm: ArmParams,
-                      erg: ErgonomicsConfig) -> VectorWithJacobian:
-    """τ_h for the hand at the object, eq. (15): τ_h(Φ_IK(proj(p_HsO))), and ∂τ_h/∂p_HsO.
-
-    The object (..., 3) in F_Hs is projected onto the arm plane (drop z), onto
-    the front half-annulus (`project_to_workspace`), then through the IK (14) to
-    the torques (13). Returns (..., 2) and (..., 2, 3).
-    """
-    p_HsO = np.asarray(p_HsO, dtype=float)
-    p_proj, dproj = project_to_workspace(p_HsO[..., :2], arm, erg.elbow_margin,
-                                         erg.projection_smoothing)
-    q, dq_dp = inverse_kinematics(p_proj, arm)
-    tau, dtau_dq = joint_torques(q, object_mass, arm)
-    dtau = np.zeros(p_HsO.shape[:-1] + (2, 3))
-    dtau[..., :, :2] = dtau_dq @ dq_dp @ dproj
-    return VectorWithJacobian(tau, dtau)
-
-
-def y_z(p_HsO: np.ndarray) -> VectorWithJacobian:
-    """y_z = z of p_HsO, the object's distance to the arm plane, eq. (16); (...,), (..., 3)."""
-    p_HsO = np.asarray(p_HsO, dtype=float)
-    grad = np.zeros(p_HsO.shape)
-    grad[..., 2] = 1.0
-    return VectorWithJacobian(p_HsO[..., 2].copy(), grad)
-
-
-def y_w(p_HsO: np.ndarray, arm: ArmParams) -> VectorWithJacobian:
-    """y_w, the object's distance in the arm plane to the front workspace, m:
-    |(x, y) − proj(x, y)| with the exact projection of `project_to_workspace`
-    (0 inside the half-annulus); (...,), (..., 3).
-
-    NOT IN THE PAPER: the in-plane complement of y_z (16). The torques (15)
-    are evaluated at the projection, so outside the outer circle they do not
-    grow with the distance, and lowering the object outside the circle lowers
-    its projection toward the arm's rest (the torque minimum): a robot free to
-    tilt (the hexarotor) carried the tool out of reach and down. y_w makes
-    "out of reach" cost what "out of the plane" costs through y_z. Its square
-    (the cost) is C¹; the gradient is the unit vector away from the
-    workspace, and 0 inside.
-    """
-    p_HsO = np.asarray(p_HsO, dtype=float)
-    proj, _ = project_to_workspace(p_HsO[..., :2], arm)
-    e = p_HsO[..., :2] - proj
-    d = np.linalg.norm(e, axis=-1)
-    safe = np.where(d > 1e-12, d, 1.0)
-    grad = np.zeros(p_HsO.shape)
-    grad[..., :2] = np.where((d > 1e-12)[..., None], e / safe[..., None], 0.0)
-    # Inside, the projection returns the point up to rounding: exactly 0.
-    return VectorWithJacobian(np.where(d > 1e-12, d, 0.0), grad)
-
-
-def handover_distance(p_HsO: np.ndarray) -> VectorWithJacobian:
-    """d_ho, the horizontal distance from the object to the y_Hs axis (the vertical
-    line through the shoulder): √(x² + z²) in F_Hs, m, and its gradient (..., 3).
-
-    On the axis itself the gradient is set to 0 (the distance has no gradient there).
-    """
-    p_HsO = np.asarray(p_HsO, dtype=float)
-    d = np.hypot(p_HsO[..., 0], p_HsO[..., 2])
-    safe = np.where(d > 1e-12, d, 1.0)
-    grad = np.stack([p_HsO[..., 0] / safe, np.zeros_like(d), p_HsO[..., 2] / safe], axis=-1)
-    grad = np.where((d > 1e-12)[..., None], grad, 0.0)
-    return VectorWithJacobian(d, grad)
-
-
-def y_ho(p_HsO: np.ndarray, erg: ErgonomicsConfig) -> VectorWithJacobian:
-    """The handover-distance barrier y_ho = b / (d_ho − d_ref), eq. (18); (...,), (..., 3).
-
-    Minimizing y_ho² keeps d_ho > d_ref (it grows without bound as d_ho → d_ref
-    from above) while the torques pull the object in. Domain: d_ho > d_ref.
-    Because the NMPC evaluates it along whole trajectories, it stays finite
-    everywhere: for a gap e = d_ho − d_ref below δ = erg.barrier_min_gap it is
-    the tangent line at δ, y_ho = b/δ − b/δ² (e − δ) (C¹, still decreasing in e,
-    so its square keeps pushing the object out; at e = 0 it is 2b/δ).
-    """
-    d, dd = handover_distance(p_HsO)
-    e = d - erg.d_ref
-    delta = erg.barrier_min_gap
-    inside = e >= delta
-    safe_e = np.where(inside, e, delta)
-    value = np.where(inside, erg.b / safe_e, erg.b / delta - erg.b / delta ** 2 * (e - delta))
-    slope = np.where(inside, -erg.b / safe_e ** 2, -erg.b / delta ** 2)
-    return VectorWithJacobian(value, slope[..., None] * dd)
-
-
-def ergonomic_outputs(p_HsO: np.ndarray, object_mass: float, arm: ArmParams,
-                      erg: ErgonomicsConfig) -> VectorWithJacobian:
-    """y_e = [τ_h (2), y_z, y_ho, y_w] of eq. (22d), from eqs. (15), (16), (18), and
-    ∂y_e/∂p_HsO; y_w (`y_w`, the distance out of reach in the arm plane) is
-    not in the paper.
-
-    Args:
-        p_HsO: the object in the receiving arm's shoulder frame, (..., 3), m.
-        object_mass: m_o, kg.
-        arm: the arm.
-        erg: the ergonomics parameters.
-
-    Returns:
-        y_e (..., 5) and ∂y_e/∂p_HsO (..., 5, 3). Finite for every finite input.
-    """
-    p_HsO = np.asarray(p_HsO, dtype=float)
-    tau, dtau = torques_at_object(p_HsO, object_mass, arm, erg)
-    z, dz = y_z(p_HsO)
-    ho, dho = y_ho(p_HsO, erg)
-    w, dw = y_w(p_HsO, arm)
-    value = np.concatenate([tau, z[..., None], ho[..., None], w[..., None]], axis=-1)
-    jac = np.concatenate([dtau, dz[..., None, :], dho[..., None, :], dw[..., None, :]],
-                         axis=-2)
-    return VectorWithJacobian(value, jac)
-
-
-def c_ho(p_HsO: np.ndarray) -> VectorWithJacobian:
-    """c_ho = x² + y² of p_HsO (the squared norm in the arm plane), eq. (17).
-
-    The constraint is c_ho ≥ (a1 − a2)² (`c_ho_lower_bound`). Returns (...,), (..., 3).
-    """
-    p_HsO = np.asarray(p_HsO, dtype=float)
-    value = p_HsO[..., 0] ** 2 + p_HsO[..., 1] ** 2
-    grad = np.stack([2 * p_HsO[..., 0], 2 * p_HsO[..., 1], np.zeros(value.shape)], axis=-1)
-    return VectorWithJacobian(value, grad)
-
-
-def c_ho_lower_bound(arm: ArmParams) -> float:
-    """(a1 − a2)², the lower bound of constraint (17), m²."""
-    return (arm.a1 - arm.a2) ** 2
-
-
-# --- the torque map of Fig. 6 -------------------------------------------------
-
-@dataclass(frozen=True)
-class TorqueMap:
-    """Σ|τ_h| over a grid of the arm plane (Fig. 6's colour map).
-
-    Attributes:
-        x: (nx,) grid abscissae along x_Hs, m.
-        y: (ny,) grid ordinates along y_Hs, m.
-        total: (ny, nx) Σ|τ_h| at the projected point, N m (rows are y).
-        reachable: (ny, nx) True where the point itself is in the front half-annulus.
-    """
-
-    x: np.ndarray
-    y: np.ndarray
-    total: np.ndarray
-    reachable: np.ndarray
-
-
-def torque_map(arm: ArmParams, object_mass: float, x_range=(0.0, None), y_range=(None, None),
-               resolution: float = 0.01) -> TorqueMap:
-    """Σ|τ_h| (|τ1| + |τ2|, eq. (13) at the elbow-down IK) over a grid of the arm plane.
-
-    Args:
-        arm: the arm.
-        object_mass: m_o, kg.
-        x_range, y_range: (min, max) in m; None entries default to ±(a1 + a2)
-            (x from 0: the front half).
-        resolution: grid step, m.
-    """
-    r = arm.reach
-    x0 = 0.0 if x_range[0] is None else x_range[0]
-    x1 = r if x_range[1] is None else x_range[1]
-    y0 = -r if y_range[0] is None else y_range[0]
-    y1 = r if y_range[1] is None else y_range[1]
-    if not (resolution > 0):
-        raise ConfigError("resolution", resolution, "a grid step > 0 (m)")
-    x = np.arange(x0, x1 + 0.5 * resolution, resolution)
-    y = np.arange(y0, y1 + 0.5 * resolution, resolution)
-    P = np.stack(np.meshgrid(x, y), axis=-1)
-    p_proj, _ = project_to_workspace(P, arm)
-    q, _ = inverse_kinematics(p_proj, arm)
-    tau, _ = joint_torques(q, object_mass, arm)
-    return TorqueMap(x, y, np.abs(tau).sum(axis=-1), in_front_workspace(P, arm))
-

@@ -18,6 +18,7 @@ from pydrake.systems.primitives import MatrixGain
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from handover.human import arm as human_arm
+from handover.human import ergonomics as human_ergonomics
 from handover.control import ocp_terms
 from handover.config import require
 from handover.robot.model import P_WB, Q_WB, GtmrParams, object_weight_O, state_size
@@ -159,7 +160,7 @@ class ObjectTransfer(LeafSystem):
         """Where the hand reaches for the object at p_HsO, (x_Hs, y_Hs) [m]:
         the object itself when it is in the front workspace or at most
         `lean_reach` outside it, else its projection onto the workspace."""
-        if human_arm.y_w(p_HsO, self._arm).value <= self._config.lean_reach:
+        if human_ergonomics.y_w(p_HsO, self._arm).value <= self._config.lean_reach:
             return np.array(p_HsO[:2], dtype=float)
         goal, _ = human_arm.project_to_workspace(p_HsO[:2], self._arm)
         return goal

@@ -1,8 +1,8 @@
 """What a run achieved: series derived from `log.npz`, and `metrics.json`.
 
 Everything here is computed from the logged time series, with the same
-functions the NMPC optimizes (ocp_terms, human_arm), so a metric means what
-the controller's term means. No Drake system lives here.
+functions the NMPC optimizes (ocp_terms, human_arm, human_ergonomics), so a
+metric means what the controller's term means. No Drake system lives here.
 """
 
 import dataclasses
@@ -10,6 +10,7 @@ import dataclasses
 import numpy as np
 
 from handover.human import arm as human_arm
+from handover.human import ergonomics as human_ergonomics
 from handover.control import ocp_terms
 from handover.robot.model import P_WB, Q_WB, GtmrParams, gamma_slice
 from handover.task.motion_plan import YM_P
@@ -27,7 +28,7 @@ class RunContext:
     body: human_arm.HumanBodyConfig
     side: str  # the receiving arm
     guard_distance: float  # d_g [m]
-    ergonomics: human_arm.ErgonomicsConfig
+    ergonomics: human_ergonomics.ErgonomicsConfig
 
 
 def derived_series(log: dict, ctx: RunContext) -> dict:
@@ -49,8 +50,8 @@ def derived_series(log: dict, ctx: RunContext) -> dict:
     d2, _ = ocp_terms.planar_distance_squared(x)
     p_HsO, _ = ocp_terms.object_in_shoulder(x, p.p_BO, human_arm.p_HtHs(ctx.side, ctx.body),
                                             human_arm.R_HtHs)
-    tau, _ = human_arm.torques_at_object(p_HsO, p.object_mass, ctx.body.arm(),
-                                         ctx.ergonomics)
+    tau, _ = human_ergonomics.torques_at_object(p_HsO, p.object_mass, ctx.body.arm(),
+                                                ctx.ergonomics)
     out = dict(log)
     if "reference" in log:
         p_ref = log["reference"][:, YM_P]
@@ -146,7 +147,7 @@ def compute_metrics(log: dict, ctx: RunContext, *, wall_time: float | None = Non
     u_r = log["u_r"]
     rate_count, rate_worst = bound_violations(u_r, p.gamma_dot_min, p.gamma_dot_max, 1e-6)
     arm = ctx.body.arm()
-    tmap = human_arm.torque_map(arm, p.object_mass, resolution=0.01)
+    tmap = human_ergonomics.torque_map(arm, p.object_mass, resolution=0.01)
     best = float(np.min(tmap.total[tmap.reachable]))
     x_r_t, x_r_e = log["x_r_true"], log["x_r_est"]
     tilt, rate = ocp_terms.tilt_and_rate(x_r_t)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from handover.human import arm as human_arm
+from handover.human import ergonomics as human_ergonomics
 from handover.perception.camera import CameraConfig
 from handover.config import ConfigFileError, load_config, parse_yaml, require
 from handover.perception.human_filter import HumanFilterConfig
@@ -206,8 +207,8 @@ class Scenario:
                 "robot_start.distance", self.robot_start.distance,
                 f"starting beyond nmpc.guard_distance + guard_margin = "
                 f"{d_g + self.nmpc.guard_margin} m")
-        human_arm.validate_handover_distances(d_g, self.nmpc.ergonomics.d_ref,
-                                              self.human.body.arm())
+        human_ergonomics.validate_handover_distances(d_g, self.nmpc.ergonomics.d_ref,
+                                                     self.human.body.arm())
         # The person has one body, `human.body`; the NMPC gets it (nmpc_config).
         require(self.nmpc.body in (human_arm.HumanBodyConfig(), self.human.body), "nmpc.body",
                 self.nmpc.body, "left out: the NMPC uses human.body (set the person's "

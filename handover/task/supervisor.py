@@ -8,6 +8,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from handover.human import arm as human_arm
+from handover.human import ergonomics as human_ergonomics
 from handover.control import ocp_terms
 from handover.robot.model import GtmrParams, state_size
 from handover.perception.human_filter import HumanFilterStatus
@@ -105,8 +106,9 @@ class PhaseSupervisor(LeafSystem):
             x, self._robot.p_BO, human_arm.p_HtHs(self._side, self._body),
             human_arm.R_HtHs)
         # Out of reach in the arm plane (y_w) and off the plane (y_z, (16)).
-        y_w = float(human_arm.y_w(p_HsO, self._arm).value)
-        in_plane = abs(human_arm.y_z(p_HsO).value) < self._config.workspace_plane_tolerance
+        y_w = float(human_ergonomics.y_w(p_HsO, self._arm).value)
+        in_plane = (abs(human_ergonomics.y_z(p_HsO).value)
+                    < self._config.workspace_plane_tolerance)
         in_ws = bool(y_w <= self._config.workspace_tolerance and in_plane)
         near_ws = bool(y_w <= self._config.reach_stall_tolerance and in_plane)
         return Observation(

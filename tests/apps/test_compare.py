@@ -13,6 +13,7 @@ import numpy as np
 
 from handover.apps import compare
 from handover.human import arm as human_arm
+from handover.human import ergonomics as human_ergonomics
 from handover.__main__ import main as handover_main
 from handover.robot.model import hover_state
 from handover.sim.metrics import RunContext, compute_metrics, derived_series
@@ -33,7 +34,7 @@ def write_run(folder: Path, radius: float, reference_offset: float):
     params = load_robot("quadrotor").params()
     ctx = RunContext(params=params, alpha_h=np.radians(77.0), alpha_v=np.radians(60.0),
                      body=human_arm.HumanBodyConfig(), side="right", guard_distance=GUARD,
-                     ergonomics=human_arm.ErgonomicsConfig())
+                     ergonomics=human_ergonomics.ErgonomicsConfig())
     t = np.linspace(0.0, 4.0, 401)
     theta = np.pi - np.pi * t / 4.0
     x_h = np.tile([0.0, 0.0, 1.4, 0.0], (len(t), 1))

@@ -7,6 +7,7 @@ import numpy as np
 
 from handover.apps import figures
 from handover.human import arm as human_arm
+from handover.human import ergonomics as human_ergonomics
 from handover.robot.model import hover_state
 from handover.sim.metrics import RunContext, derived_series
 from handover.phases import Phase
@@ -36,7 +37,7 @@ class TestFigures(unittest.TestCase):
         params, raw = _log()
         body = human_arm.HumanBodyConfig()
         ctx = RunContext(params=params, alpha_h=1.3, alpha_v=1.0, body=body, side="right",
-                         guard_distance=0.6, ergonomics=human_arm.ErgonomicsConfig())
+                         guard_distance=0.6, ergonomics=human_ergonomics.ErgonomicsConfig())
         log = derived_series(raw, ctx)
         with tempfile.TemporaryDirectory() as d:
             d = Path(d)

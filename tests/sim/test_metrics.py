@@ -6,6 +6,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from handover.human import arm as human_arm
+from handover.human import ergonomics as human_ergonomics
 from handover.robot.model import hover_state
 from handover.sim.metrics import (RunContext, attitude_error, bound_violations,
                               compute_metrics, derived_series)
@@ -34,7 +35,7 @@ class TestMetrics(unittest.TestCase):
         self.body = human_arm.HumanBodyConfig()
         self.ctx = RunContext(params=self.params, alpha_h=np.radians(77.0),
                               alpha_v=np.radians(60.0), body=self.body, side="right",
-                              guard_distance=0.6, ergonomics=human_arm.ErgonomicsConfig())
+                              guard_distance=0.6, ergonomics=human_ergonomics.ErgonomicsConfig())
 
     def synthetic_log(self):
         """The person still at the origin; the robot flies in from 3 m to 1 m in
