@@ -43,7 +43,7 @@ infeasible whenever the measurement is slightly outside).
 Outputs y = [y_m (13), y_s, y_e (5), y_v] (21), 20 per node: y_m (22a) by
 eqs. (7)–(9) with the reference quaternion's sign chosen closest to the
 prediction (q and −q are the same attitude); y_s (11); y_e (22d) =
-human_arm.ergonomic_outputs of the object in the receiving shoulder frame;
+human_ergonomics.ergonomic_outputs of the object in the receiving shoulder frame;
 y_v = 1 − cβ (22c). References of y_s, y_e, y_v are 0 (III-E).
 
 Additions to the paper, documented here: the barrier domain constraints
@@ -73,6 +73,7 @@ from pydrake.solvers import (ClarabelSolver, IpoptSolver, MathematicalProgram,
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from handover.human import arm as human_arm
+from handover.human import ergonomics as human_ergonomics
 from handover.human import body as human_model
 from handover.control import ocp_terms as ot
 from handover.config import require
@@ -108,7 +109,7 @@ class TaskWeights:
         safety: weight of y_s (11).
         ergonomics: 5 weights of y_e (22d): τ_h [1/(N m)²] (2), y_z [1/m²], y_ho,
             y_w [1/m²] (the distance out of the arm's reach, not in the paper:
-            `human_arm.y_w`).
+            `human_ergonomics.y_w`).
         visibility: weight of y_v = 1 − cβ (22c).
         u_r: weight of each γ̇ [s²/N²] (the input regularization of (23a)).
         fov_constraints: whether the FoV constraints (23h)-(23i) hold in this
@@ -287,8 +288,8 @@ class NmpcConfig:
         default_factory=default_phase_weights)
     body: human_arm.HumanBodyConfig = dataclasses.field(
         default_factory=human_arm.HumanBodyConfig)
-    ergonomics: human_arm.ErgonomicsConfig = dataclasses.field(
-        default_factory=lambda: human_arm.ErgonomicsConfig(d_ref=0.5))
+    ergonomics: human_ergonomics.ErgonomicsConfig = dataclasses.field(
+        default_factory=lambda: human_ergonomics.ErgonomicsConfig(d_ref=0.5))
     ipopt_formulation: str = "single_shooting"
     ipopt_tol: float = 1e-6
     ipopt_max_iter: int = 300
@@ -355,8 +356,8 @@ class NmpcConfig:
             w.validate()
         self.body.validate()
         self.ergonomics.validate()
-        human_arm.validate_handover_distances(self.guard_distance,
-                                              self.ergonomics.d_ref, self.body.arm())
+        human_ergonomics.validate_handover_distances(self.guard_distance,
+                                                     self.ergonomics.d_ref, self.body.arm())
 
     @property
     def step(self) -> float:
@@ -453,7 +454,7 @@ class OcpEvaluator:
         self.nx = self.layout.nx
         self.nu = params.n
         self.arm = config.body.arm()
-        self.c_ho_min = human_arm.c_ho_lower_bound(self.arm)
+        self.c_ho_min = human_ergonomics.c_ho_lower_bound(self.arm)
         self.gamma_hover = hover_gamma(params)
         self.normalize = True
         self._geometry_key = None
@@ -572,8 +573,8 @@ class OcpEvaluator:
                                     cfg.epsilon_m, cfg.safety_min_gap)
         y[:, Y_S] = y_s
         if ergonomics:
-            y_e, dy_e = human_arm.ergonomic_outputs(p_HsO, self.params.object_mass,
-                                                    self.arm, cfg.ergonomics)
+            y_e, dy_e = human_ergonomics.ergonomic_outputs(p_HsO, self.params.object_mass,
+                                                           self.arm, cfg.ergonomics)
             y[:, Y_E] = y_e
         else:
             y[:, Y_E] = 0.0
@@ -667,11 +668,11 @@ class OcpEvaluator:
         g, G = ot.fov_constraints(p_SHt, *self._fov_angles())
         c[:, C_FOV] = g
         c[:, C_MFOV] = ot.fov_constraints(p_SC, *self._fov_angles())[0]
-        v, dv = human_arm.c_ho(p_HsO)
+        v, dv = human_ergonomics.c_ho(p_HsO)
         c[:, C_HO] = v
         d2, J_d2 = ot.planar_distance_squared(X)
         c[:, C_HR] = d2
-        d, dd = human_arm.handover_distance(p_HsO)
+        d, dd = human_ergonomics.handover_distance(p_HsO)
         c[:, C_DHO] = d * d
         e, J_e = ot.flight_envelope(X)
         c[:, C_ENV] = e
