@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from handover.apps import campaign_report
-from handover.sim.meshcat_extras import recorded_tracks
+from handover.sim.replay_html import recorded_tracks
 from handover.utils import models_dir
 
 ROOT = models_dir().parent

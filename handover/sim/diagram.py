@@ -40,7 +40,7 @@ from handover.perception.human_filter import HumanFilter, HumanFilterStatus
 from handover.human.body import chest_marker_view
 from handover.human.visual import AddHumanVisual
 from handover.human.walker import HumanWalker, LiveHumanInput, ScriptedHumanInput
-from handover.sim.meshcat_extras import AddReplayOverlays
+from handover.sim.overlays import AddReplayOverlays
 from handover.sim.metrics import RunContext
 from handover.control.nmpc import Nmpc
 from handover.task.planner import Planner

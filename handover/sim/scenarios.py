@@ -19,7 +19,7 @@ from handover.config import ConfigFileError, load_config, parse_yaml, require
 from handover.perception.human_filter import HumanFilterConfig
 from handover.human.body import HumanModelConfig
 from handover.human.walker import HumanScript
-from handover.sim.meshcat_extras import ReplayOverlaysConfig
+from handover.sim.overlays import ReplayOverlaysConfig
 from handover.task.motion_plan import PlannerConfig
 from handover.control.nmpc import NmpcConfig
 from handover.task.phase_logic import SupervisorConfig
@@ -103,7 +103,7 @@ class VisualizationConfig:
         meshcat: record a replay (replay.html) of the run.
         publish_period: the replay's frame period for the geometry [s].
         overlays: the planner's reference, the NMPC's prediction, the camera's
-            FoV and the guard cylinder (meshcat_extras.py).
+            FoV and the guard cylinder (handover.sim.overlays).
     """
 
     meshcat: bool = True

@@ -18,7 +18,7 @@ from handover import cli
 from handover.apps import live
 from handover.__main__ import main as handover_main
 from handover.human.walker import LiveHumanInput, LiveInputConfig
-from handover.sim.meshcat_extras import recorded_tracks
+from handover.sim.replay_html import recorded_tracks
 from handover.sim.scenarios import LoadScenario
 from handover.utils import models_dir
 from interrupts import SigintAt

@@ -140,7 +140,7 @@ class TestShortRun(unittest.TestCase):
                                        atol=1e-6)
 
     def test_replay_has_the_recording(self):
-        from handover.sim.meshcat_extras import recorded_tracks
+        from handover.sim.replay_html import recorded_tracks
         tracks = recorded_tracks((self.out / "replay.html").read_text())
         log = np.load(self.out / "log.npz")
         # The robot body moves in the recording as it moved in the run.

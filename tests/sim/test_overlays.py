@@ -20,7 +20,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from handover.sim import meshcat_extras as me
+from handover.sim import overlays as ov
+from handover.sim import replay_html as rh
 from handover.control import ocp_terms as ot
 from handover.perception.camera import CameraConfig, camera_matrix, fov_angles
 from handover.config import ConfigError, load_config
@@ -51,7 +52,7 @@ class TestGeometry(unittest.TestCase):
         n = 4
         reference = self.rng.normal(size=(K, YM_SIZE))
         x_h = self.rng.normal(size=(K, 4))
-        dut = me.reference_in_world(reference.ravel(), x_h)
+        dut = ov.reference_in_world(reference.ravel(), x_h)
         # eq. (7) through the OCP's own function: Ht_p_B of the mapped points.
         x = np.zeros((K, 17 + n))
         x[:, 0:3] = dut
@@ -60,8 +61,8 @@ class TestGeometry(unittest.TestCase):
         p_HtB = ot.trunk_relative_pose(x)[0]
         np.testing.assert_allclose(p_HtB, reference[:, YM_P], atol=1e-12)
         # One pose for all nodes is the same as that pose repeated.
-        np.testing.assert_allclose(me.reference_in_world(reference, x_h[0]),
-                                   me.reference_in_world(reference, np.tile(x_h[0], (K, 1))))
+        np.testing.assert_allclose(ov.reference_in_world(reference, x_h[0]),
+                                   ov.reference_in_world(reference, np.tile(x_h[0], (K, 1))))
         # By hand, node 3.
         k = 3
         np.testing.assert_allclose(
@@ -72,12 +73,12 @@ class TestGeometry(unittest.TestCase):
         pairs += [((0, 0, 1.0), (0, 0, 0.0)), ((0, 0, 0.0), (0, 0, 2.0)),
                   ((1.0, 2.0, 3.0), (1.0, 2.0, 3.0 - 1e-7))]
         for p_a, p_b in pairs:
-            X, length = me.segment_transform(p_a, p_b)
+            X, length = ov.segment_transform(p_a, p_b)
             np.testing.assert_allclose(length, np.linalg.norm(np.subtract(p_b, p_a)))
             np.testing.assert_allclose(X @ np.array([0, 0, -0.5 * length]), p_a, atol=1e-12)
             np.testing.assert_allclose(X @ np.array([0, 0, 0.5 * length]), p_b, atol=1e-12)
             self.assertTrue(X.rotation().IsValid())
-        X, length = me.segment_transform((1.0, 2.0, 3.0), (1.0, 2.0, 3.0))
+        X, length = ov.segment_transform((1.0, 2.0, 3.0), (1.0, 2.0, 3.0))
         self.assertEqual(length, 0.0)
         np.testing.assert_allclose(X.GetAsMatrix4(), RigidTransform([1.0, 2.0, 3.0]).GetAsMatrix4())
 
@@ -88,21 +89,21 @@ class TestGeometry(unittest.TestCase):
         X_WB = RigidTransform(Quaternion(q), x_r[:3])
         X_BS = RigidTransform(RotationMatrix(params.R_BS), params.p_BS)
         expected = (X_WB @ X_BS).GetAsMatrix4()
-        dut = me.camera_pose(x_r, params.p_BS, params.R_BS)
+        dut = ov.camera_pose(x_r, params.p_BS, params.R_BS)
         np.testing.assert_allclose(dut.GetAsMatrix4(), expected, atol=1e-12)
         # A slightly non-unit quaternion is the same attitude.
         x_r[3:7] *= 1.3
-        np.testing.assert_allclose(me.camera_pose(x_r, params.p_BS, params.R_BS).GetAsMatrix4(),
+        np.testing.assert_allclose(ov.camera_pose(x_r, params.p_BS, params.R_BS).GetAsMatrix4(),
                                    expected, atol=1e-12)
         for bad in ([0.0, 0.0, 0.0, 0.0], [np.nan, 0.0, 0.0, 1.0]):
             x_r[3:7] = bad
             with self.assertRaisesRegex(ValueError, "q_WB"):
-                me.camera_pose(x_r, params.p_BS, params.R_BS)
+                ov.camera_pose(x_r, params.p_BS, params.R_BS)
 
     def test_fov_pyramid_edges_are_the_image_corners_and_constraint_19(self):
         for config in (CameraConfig(), CameraConfig(width=320, height=240, fov_y_deg=45.0)):
             alpha_h, alpha_v = fov_angles(config)
-            V = me.fov_pyramid_vertices(alpha_h, alpha_v, 1.5)
+            V = ov.fov_pyramid_vertices(alpha_h, alpha_v, 1.5)
             np.testing.assert_allclose(V[0], 0.0)
             np.testing.assert_allclose(V[1:, 2], 1.5)
             # The corners project (OpenCV pinhole) to the image's outer pixel edges.
@@ -119,13 +120,13 @@ class TestGeometry(unittest.TestCase):
                     p = np.array([scale * corner[0], scale * corner[1], corner[2]])
                     g = ot.fov_constraints(p, alpha_h, alpha_v)[0]
                     self.assertEqual(bool(np.all(g >= 0)), inside)
-            mesh = me.fov_pyramid_mesh(alpha_h, alpha_v, 1.5)
+            mesh = ov.fov_pyramid_mesh(alpha_h, alpha_v, 1.5)
             self.assertEqual(mesh.num_triangles(), 4)
             self.assertEqual(mesh.num_vertices(), 5)
 
     def test_guard_transform_spans_the_trunk_axis(self):
         x_h = np.array([0.4, -1.2, 1.43, 0.7])
-        X = me.guard_transform(x_h, 1.43, 0.35)
+        X = ov.guard_transform(x_h, 1.43, 0.35)
         height = 1.43 + 0.35
         np.testing.assert_allclose(X @ np.array([0, 0, -0.5 * height]), [0.4, -1.2, 0.0],
                                    atol=1e-12)
@@ -135,8 +136,8 @@ class TestGeometry(unittest.TestCase):
 
 class TestConfig(unittest.TestCase):
     def test_defaults_and_yaml(self):
-        me.ReplayOverlaysConfig().validate()
-        dut = load_config(me.ReplayOverlaysConfig, data="""
+        ov.ReplayOverlaysConfig().validate()
+        dut = load_config(ov.ReplayOverlaysConfig, data="""
 publish_period: 0.05
 show_fov: false
 fov_depth: 2.0
@@ -145,7 +146,7 @@ prediction: {rgba: [0, 1, 0, 0.5], node_radius: 0.0, segment_radius: 0.01}
         self.assertEqual(dut.publish_period, 0.05)
         self.assertFalse(dut.show_fov)
         self.assertEqual(dut.prediction.rgba, [0, 1, 0, 0.5])
-        self.assertEqual(dut.reference.rgba, me.ReplayOverlaysConfig().reference.rgba)
+        self.assertEqual(dut.reference.rgba, ov.ReplayOverlaysConfig().reference.rgba)
 
     def test_bad_values_name_the_field(self):
         cases = {
@@ -162,15 +163,15 @@ prediction: {rgba: [0, 1, 0, 0.5], node_radius: 0.0, segment_radius: 0.01}
         for field, text in cases.items():
             with self.subTest(field=field):
                 with self.assertRaises(ConfigError) as cm:
-                    load_config(me.ReplayOverlaysConfig, data=text)
+                    load_config(ov.ReplayOverlaysConfig, data=text)
                 self.assertEqual(cm.exception.field, field)
 
     def test_bad_constructor_arguments(self):
         params = load_robot("quadrotor").params()
         with self.assertRaises(ConfigError):
-            me.ReplayOverlays(None, params, CameraConfig(), 0, D_G)
+            ov.ReplayOverlays(None, params, CameraConfig(), 0, D_G)
         with self.assertRaises(ConfigError):
-            me.ReplayOverlays(None, params, CameraConfig(), N, -0.1)
+            ov.ReplayOverlays(None, params, CameraConfig(), N, -0.1)
 
 
 def _linear(v0, v1, duration):
@@ -225,7 +226,7 @@ class _RunHarness:
             plant.Finalize()
             visualizer = MeshcatVisualizer.AddToBuilder(
                 builder, scene_graph, self.meshcat, MeshcatVisualizerParams())
-        dut = me.AddReplayOverlays(builder, self.meshcat, self.params, CameraConfig(), N,
+        dut = ov.AddReplayOverlays(builder, self.meshcat, self.params, CameraConfig(), N,
                                    D_G, config)
         inputs = self._inputs(duration)
         for name in connect:
@@ -255,24 +256,24 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
         visualizer.PublishRecording()
         html = self.meshcat.StaticHtml()
 
-        objects = {c["path"] for c in me.static_html_commands(html)
+        objects = {c["path"] for c in rh.static_html_commands(html)
                    if c["type"] == "set_object"}
-        for overlay in (me.REFERENCE, me.PREDICTION):
+        for overlay in (ov.REFERENCE, ov.PREDICTION):
             for k in range(K):
                 self.assertIn(dut.node_path(overlay, k), objects)
             for k in range(N):
                 self.assertIn(dut.segment_path(overlay, k) + "/unit", objects)
             self.assertNotIn(dut.segment_path(overlay, N) + "/unit", objects)
-        for part in ((me.FOV, "faces"), (me.FOV, "edges"), (me.GUARD, "cylinder")):
+        for part in ((ov.FOV, "faces"), (ov.FOV, "edges"), (ov.GUARD, "cylinder")):
             self.assertIn(dut.path(*part), objects)
 
-        rec = me.recorded_tracks(html)
+        rec = rh.recorded_tracks(html)
         self.assertEqual(rec.fps, FPS)
         # The geometry's tracks are in the same recording.
         self.assertTrue(any(p.startswith("/drake/visualizer/") for p in rec.tracks))
         # Keys all along the run: the paths every 0.1 s, FoV and guard every 1/30 s.
-        self.assertGreaterEqual(len(rec.keys(dut.node_path(me.PREDICTION, 0), "position")), 30)
-        self.assertGreaterEqual(len(rec.keys(dut.path(me.GUARD), "position")), 90)
+        self.assertGreaterEqual(len(rec.keys(dut.node_path(ov.PREDICTION, 0), "position")), 30)
+        self.assertGreaterEqual(len(rec.keys(dut.path(ov.GUARD), "position")), 90)
 
         n = self.n
         for t in (0.3, 0.7, 1.1, 2.3):  # on both periods, t * 64 not an integer
@@ -284,10 +285,10 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
                 # Prediction: p_WB of each node; segments join consecutive nodes.
                 for k in range(K):
                     np.testing.assert_allclose(
-                        rec.value_at(dut.node_path(me.PREDICTION, k), "position", t),
+                        rec.value_at(dut.node_path(ov.PREDICTION, k), "position", t),
                         X[k, 0:3], atol=1e-9)
                 for k in range(N):
-                    path = dut.segment_path(me.PREDICTION, k)
+                    path = dut.segment_path(ov.PREDICTION, k)
                     np.testing.assert_allclose(rec.value_at(path, "position", t),
                                                0.5 * (X[k, 0:3] + X[k + 1, 0:3]), atol=1e-9)
                     np.testing.assert_allclose(
@@ -298,49 +299,49 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
                     x_hk = X[k, 13 + n:]
                     expected = x_hk[:3] + _yaw(x_hk[3]) @ y[k, YM_P]
                     np.testing.assert_allclose(
-                        rec.value_at(dut.node_path(me.REFERENCE, k), "position", t),
+                        rec.value_at(dut.node_path(ov.REFERENCE, k), "position", t),
                         expected, atol=1e-9)
                 # FoV: at O_S, attitude R_WS (three.js quaternion x, y, z, w).
                 R_WB = Quaternion(_unit(x_r[3:7])).rotation()
-                np.testing.assert_allclose(rec.value_at(dut.path(me.FOV), "position", t),
+                np.testing.assert_allclose(rec.value_at(dut.path(ov.FOV), "position", t),
                                            x_r[:3] + R_WB @ self.params.p_BS, atol=1e-9)
-                qx, qy, qz, qw = rec.value_at(dut.path(me.FOV), "quaternion", t)
+                qx, qy, qz, qw = rec.value_at(dut.path(ov.FOV), "quaternion", t)
                 np.testing.assert_allclose(Quaternion(qw, qx, qy, qz).rotation(),
                                            R_WB @ self.params.R_BS, atol=1e-9)
                 # Guard: on the trunk axis.
                 np.testing.assert_allclose(
-                    rec.value_at(dut.path(me.GUARD), "position", t),
+                    rec.value_at(dut.path(ov.GUARD), "position", t),
                     x_h[:3] + [0.0, 0.0, 0.5 * (0.35 - 1.43)], atol=1e-9)
-                for overlay in me.OVERLAYS:
+                for overlay in ov.OVERLAYS:
                     self.assertIs(rec.value_at(dut.path(overlay), "visible", t), True)
 
     def test_reference_with_the_current_person(self):
         duration = 1.0
-        config = me.ReplayOverlaysConfig(reference_human="current")
+        config = ov.ReplayOverlaysConfig(reference_human="current")
         simulator, dut, _, inputs = self._build(
             ("reference", "predicted_trajectory", "x_h"), duration, config)
         self.meshcat.StartRecording(FPS)
         simulator.AdvanceTo(duration)
         self.meshcat.StopRecording()
         self.meshcat.PublishRecording()
-        rec = me.recorded_tracks(self.meshcat.StaticHtml())
+        rec = rh.recorded_tracks(self.meshcat.StaticHtml())
         t = 0.7
         x_h = self._at(inputs["x_h"], t, duration)
         y = self._at(inputs["reference"], t, duration).reshape(K, YM_SIZE)
         for k in (0, 5, N):
             np.testing.assert_allclose(
-                rec.value_at(dut.node_path(me.REFERENCE, k), "position", t),
+                rec.value_at(dut.node_path(ov.REFERENCE, k), "position", t),
                 x_h[:3] + _yaw(x_h[3]) @ y[k, YM_P], atol=1e-9)
 
     def test_missing_inputs_draw_only_what_they_can(self):
         cases = {
             (): (),
-            ("x_h",): (me.GUARD,),
+            ("x_h",): (ov.GUARD,),
             ("reference",): (),
-            ("reference", "x_h"): (me.REFERENCE, me.GUARD),
-            ("predicted_trajectory",): (me.PREDICTION,),
-            ("reference", "predicted_trajectory"): (me.REFERENCE, me.PREDICTION),
-            ("x_r",): (me.FOV,),
+            ("reference", "x_h"): (ov.REFERENCE, ov.GUARD),
+            ("predicted_trajectory",): (ov.PREDICTION,),
+            ("reference", "predicted_trajectory"): (ov.REFERENCE, ov.PREDICTION),
+            ("x_r",): (ov.FOV,),
         }
         for connect, drawn in cases.items():
             with self.subTest(connect=connect):
@@ -352,26 +353,26 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
                 self.meshcat.StopRecording()
                 self.meshcat.PublishRecording()
                 html = self.meshcat.StaticHtml()
-                objects = {c["path"] for c in me.static_html_commands(html)
+                objects = {c["path"] for c in rh.static_html_commands(html)
                            if c["type"] == "set_object"}
-                for overlay in me.OVERLAYS:
+                for overlay in ov.OVERLAYS:
                     made = any(p.startswith(dut.path(overlay) + "/") for p in objects)
                     self.assertEqual(made, overlay in drawn, overlay)
 
     def test_overlays_switched_off_are_not_drawn(self):
-        config = me.ReplayOverlaysConfig(show_reference=False, show_fov=False)
+        config = ov.ReplayOverlaysConfig(show_reference=False, show_fov=False)
         simulator, dut, _, _ = self._build(
             ("reference", "predicted_trajectory", "x_r", "x_h"), 0.5, config)
         simulator.AdvanceTo(0.5)
         html = self.meshcat.StaticHtml()
-        objects = {c["path"] for c in me.static_html_commands(html) if c["type"] == "set_object"}
-        for overlay, drawn in ((me.REFERENCE, False), (me.FOV, False),
-                               (me.PREDICTION, True), (me.GUARD, True)):
+        objects = {c["path"] for c in rh.static_html_commands(html) if c["type"] == "set_object"}
+        for overlay, drawn in ((ov.REFERENCE, False), (ov.FOV, False),
+                               (ov.PREDICTION, True), (ov.GUARD, True)):
             self.assertEqual(any(p.startswith(dut.path(overlay) + "/") for p in objects), drawn)
 
     def test_non_finite_input_hides_its_overlay_and_logs_once(self):
         builder = DiagramBuilder()
-        dut = me.AddReplayOverlays(builder, self.meshcat, self.params, CameraConfig(), N, D_G)
+        dut = ov.AddReplayOverlays(builder, self.meshcat, self.params, CameraConfig(), N, D_G)
         diagram = builder.Build()
         simulator = Simulator(diagram)
         context = dut.GetMyContextFromRoot(simulator.get_mutable_context())
@@ -385,29 +386,29 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
         dut.get_x_h_input_port().FixValue(context, x_h)
         self.meshcat.StartRecording(FPS)
         simulator.AdvanceTo(0.5)
-        with self.assertLogs(me.logger, "WARNING") as logs:
+        with self.assertLogs(ov.logger, "WARNING") as logs:
             dut.get_x_r_input_port().FixValue(context, bad_x_r)
             simulator.AdvanceTo(1.0)
             dut.get_x_r_input_port().FixValue(context, zero_q)
             simulator.AdvanceTo(1.5)
         self.assertEqual(len(logs.records), 1)
-        self.assertIn(me.FOV, logs.output[0])
+        self.assertIn(ov.FOV, logs.output[0])
         dut.get_x_r_input_port().FixValue(context, x_r)
         simulator.AdvanceTo(2.0)
         self.meshcat.StopRecording()
         self.meshcat.PublishRecording()
-        rec = me.recorded_tracks(self.meshcat.StaticHtml())
+        rec = rh.recorded_tracks(self.meshcat.StaticHtml())
         for t, visible in ((0.3, True), (0.7, False), (1.3, False), (1.7, True)):
-            self.assertIs(rec.value_at(dut.path(me.FOV), "visible", t), visible, t)
-            self.assertIs(rec.value_at(dut.path(me.GUARD), "visible", t), True, t)
+            self.assertIs(rec.value_at(dut.path(ov.FOV), "visible", t), visible, t)
+            self.assertIs(rec.value_at(dut.path(ov.GUARD), "visible", t), True, t)
         # Hidden frames keep the last good pose (no NaN ever reaches Meshcat).
-        for frame, value in rec.keys(dut.path(me.FOV), "position"):
+        for frame, value in rec.keys(dut.path(ov.FOV), "position"):
             self.assertTrue(np.all(np.isfinite(value)), frame)
 
 
     def test_zero_prediction_is_hidden_and_the_reference_uses_x_h(self):
         builder = DiagramBuilder()
-        dut = me.AddReplayOverlays(builder, self.meshcat, self.params, CameraConfig(), N, D_G)
+        dut = ov.AddReplayOverlays(builder, self.meshcat, self.params, CameraConfig(), N, D_G)
         simulator = Simulator(builder.Build())
         context = dut.GetMyContextFromRoot(simulator.get_mutable_context())
         reference = np.zeros((K, YM_SIZE))
@@ -418,20 +419,20 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
         dut.get_predicted_trajectory_input_port().FixValue(context,
                                                            np.zeros(K * (17 + self.n)))
         self.meshcat.StartRecording(FPS)
-        with self.assertLogs(me.logger, "WARNING") as logs:
+        with self.assertLogs(ov.logger, "WARNING") as logs:
             simulator.AdvanceTo(0.5)
         self.assertEqual(len(logs.records), 1)
-        self.assertIn(me.PREDICTION, logs.output[0])
+        self.assertIn(ov.PREDICTION, logs.output[0])
         self.meshcat.StopRecording()
         self.meshcat.PublishRecording()
         html = self.meshcat.StaticHtml()
-        objects = {c["path"] for c in me.static_html_commands(html) if c["type"] == "set_object"}
-        self.assertFalse(any(p.startswith(dut.path(me.PREDICTION)) for p in objects))
-        rec = me.recorded_tracks(html)
+        objects = {c["path"] for c in rh.static_html_commands(html) if c["type"] == "set_object"}
+        self.assertFalse(any(p.startswith(dut.path(ov.PREDICTION)) for p in objects))
+        rec = rh.recorded_tracks(html)
         # ψ = 90°: x_Ht is y_W, so node k is (1, 2 + x_k, 1.43).
         for k in (0, N):
             np.testing.assert_allclose(
-                rec.value_at(dut.node_path(me.REFERENCE, k), "position", 0.3),
+                rec.value_at(dut.node_path(ov.REFERENCE, k), "position", 0.3),
                 [1.0, 2.0 + reference[k, 0], 1.43], atol=1e-12)
 
 
@@ -488,7 +489,7 @@ class TestReplayInBrowser(_RunHarness, unittest.TestCase):
         simulator.AdvanceTo(0.5)
         x_r[:] = np.nan
         dut.get_x_r_input_port().FixValue(context, x_r)
-        with self.assertLogs(me.logger, "WARNING"):
+        with self.assertLogs(ov.logger, "WARNING"):
             simulator.AdvanceTo(duration)
         self.meshcat.StopRecording()
         self.meshcat.PublishRecording()
@@ -496,11 +497,11 @@ class TestReplayInBrowser(_RunHarness, unittest.TestCase):
 
         t = 0.7  # published at 0.7 s, keyed at frame floor(0.7 * 64) = 44
         frame_time = math.floor(t * FPS) / FPS
-        node = dut.node_path(me.PREDICTION, 3)
-        unit = dut.segment_path(me.PREDICTION, 3) + "/unit"
-        reference = dut.node_path(me.REFERENCE, 5)
-        guard = dut.path(me.GUARD, "cylinder")
-        fov = dut.path(me.FOV, "faces")
+        node = dut.node_path(ov.PREDICTION, 3)
+        unit = dut.segment_path(ov.PREDICTION, 3) + "/unit"
+        reference = dut.node_path(ov.REFERENCE, 5)
+        guard = dut.path(ov.GUARD, "cylinder")
+        fov = dut.path(ov.FOV, "faces")
         paths = [node, unit, reference, guard, fov]
         page = html.replace("</body>", _PROBE % dict(time=frame_time, paths=json.dumps(paths))
                             + "</body>")
@@ -536,30 +537,6 @@ class TestReplayInBrowser(_RunHarness, unittest.TestCase):
         for path in (node, unit, reference, guard):
             self.assertTrue(out[path]["visible"], path)
         self.assertFalse(out[fov]["visible"])
-
-
-class TestMsgpack(unittest.TestCase):
-    def test_decodes_the_types_meshcat_writes(self):
-        # Hand-packed: {"a": [1, -3, 300, 1.5, true, null, "xy"], "b": bin(2), "c": ext}
-        buf = bytes([0x83, 0xA1, ord("a"), 0x97, 0x01, 0xFD, 0xCD, 0x01, 0x2C,
-                     0xCB]) + np.array([1.5], ">f8").tobytes() + bytes(
-            [0xC3, 0xC0, 0xA2, ord("x"), ord("y"),
-             0xA1, ord("b"), 0xC4, 0x02, 0x07, 0x08,
-             0xA1, ord("c"), 0xD5, 0x17, 0x0A, 0x0B])
-        dut = me.msgpack_unpack(buf)
-        self.assertEqual(dut, {"a": [1, -3, 300, 1.5, True, None, "xy"], "b": b"\x07\x08",
-                               "c": me.MsgpackExt(0x17, b"\x0a\x0b")})
-        with self.assertRaises(ValueError):
-            me.msgpack_unpack(buf + b"\x00")
-
-    def test_a_page_without_recording(self):
-        meshcat = Meshcat()
-        meshcat.SetObject("/drake/a", Sphere(0.1))
-        html = meshcat.StaticHtml()
-        self.assertEqual([c["path"] for c in me.static_html_commands(html)
-                          if c["type"] == "set_object"], ["/drake/a"])
-        with self.assertRaisesRegex(ValueError, "no recording"):
-            me.recorded_tracks(html)
 
 
 if __name__ == "__main__":

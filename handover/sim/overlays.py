@@ -33,9 +33,7 @@ The scene tree names the overlays ("planner_reference", "nmpc_prediction",
 a visibility toggle each: that panel is the legend, in the live viewer and in
 the saved page alike, so no separate legend is drawn.
 
-`static_html_commands` and `recorded_tracks` read a saved page back (the
-commands are base64 msgpack inlined by `Meshcat.StaticHtml`), for tests of a
-replay.
+`handover.sim.replay_html` reads a saved page back, for tests of a replay.
 
 Wiring (in the Diagram builder, beside the MeshcatVisualizer)::
 
@@ -54,13 +52,9 @@ then, as for the geometry: `visualizer.StartRecording()` (or
 and save `meshcat.StaticHtml()`.
 """
 
-import base64
 import dataclasses
 import logging
 import math
-import re
-import struct
-from typing import Any, NamedTuple
 
 import numpy as np
 from pydrake.geometry import (Cylinder, Meshcat, Rgba, Sphere, SurfaceTriangle,
@@ -108,6 +102,7 @@ class PathStyle:
     segment_radius: float = 0.006
 
     def validate(self):
+        """Raises ConfigError naming the first field out of range."""
         _check_rgba("rgba", self.rgba)
         for name in ("node_radius", "segment_radius"):
             value = getattr(self, name)
@@ -168,6 +163,7 @@ class ReplayOverlaysConfig:
     guard_above_trunk: float = 0.35
 
     def validate(self):
+        """Raises ConfigError naming the first field out of range."""
         for name in ("publish_period", "path_period"):
             value = getattr(self, name)
             require(math.isfinite(value) and 1e-3 <= value <= 1.0, name, value,
@@ -215,7 +211,8 @@ def reference_in_world(reference: np.ndarray, x_h: np.ndarray) -> np.ndarray:
 
 
 def predicted_nodes(predicted: np.ndarray, n: int) -> np.ndarray:
-    """The predicted controller states, (K, 17 + n), from the flat node-major vector."""
+    """The predicted controller states x of (10), (K, 17 + n), from the flat
+    node-major vector."""
     return np.asarray(predicted, dtype=float).reshape(-1, StateLayout(n).nx)
 
 
@@ -272,15 +269,15 @@ def fov_pyramid_vertices(alpha_h: float, alpha_v: float, depth: float) -> np.nda
 
 
 def fov_pyramid_mesh(alpha_h: float, alpha_v: float, depth: float) -> TriangleSurfaceMesh:
-    """The pyramid's four side faces (open base) as a mesh in S."""
+    """The four side faces (open base) of the FoV pyramid of (19) as a mesh in S."""
     V = fov_pyramid_vertices(alpha_h, alpha_v, depth)
     faces = [SurfaceTriangle(0, 1 + i, 1 + (i + 1) % 4) for i in range(4)]
     return TriangleSurfaceMesh(faces, list(V))
 
 
 def guard_transform(x_h: np.ndarray, below: float, above: float) -> RigidTransform:
-    """Pose of the guard cylinder (axis z, centred): on the trunk axis z_Ht through
-    p_WHt, from `below` under O_Ht to `above` over it, turned by ψ."""
+    """Pose of the guard cylinder (radius d_g of (11), axis z, centred): on the trunk
+    axis z_Ht through p_WHt, from `below` under O_Ht to `above` over it, turned by ψ."""
     x_h = np.asarray(x_h, dtype=float)
     centre = x_h[:3] + np.array([0.0, 0.0, 0.5 * (above - below)])
     return RigidTransform(RotationMatrix.MakeZRotation(float(x_h[3])), centre)
@@ -408,6 +405,7 @@ class ReplayOverlays(LeafSystem):
 
     @property
     def num_nodes(self) -> int:
+        """K = N + 1, the nodes of each horizon path."""
         return self._K
 
     # Objects.
@@ -580,146 +578,3 @@ def AddReplayOverlays(builder, meshcat: Meshcat, params: GtmrParams, camera: Cam
     """Adds a `ReplayOverlays` named `name` to `builder`; the caller connects its inputs."""
     return builder.AddNamedSystem(
         name, ReplayOverlays(meshcat, params, camera, horizon_steps, guard_distance, config))
-
-
-# ---------------------------------------------------------------------------
-# Reading a saved replay back.
-
-
-class MsgpackExt(NamedTuple):
-    """A msgpack extension value (three.js typed arrays in Meshcat's set_object)."""
-
-    code: int
-    data: bytes
-
-
-def _unpack(buf: bytes, i: int) -> tuple[Any, int]:
-    """One msgpack value from buf[i:]; returns (value, next index)."""
-    b = buf[i]
-    i += 1
-    if b <= 0x7F:
-        return b, i
-    if b >= 0xE0:
-        return b - 0x100, i
-    if 0x80 <= b <= 0x8F:
-        return _unpack_map(buf, i, b & 0x0F)
-    if 0x90 <= b <= 0x9F:
-        return _unpack_array(buf, i, b & 0x0F)
-    if 0xA0 <= b <= 0xBF:
-        n = b & 0x1F
-        return buf[i:i + n].decode("utf-8"), i + n
-    if b == 0xC0:
-        return None, i
-    if b in (0xC2, 0xC3):
-        return b == 0xC3, i
-    fixed = {0xCA: ">f", 0xCB: ">d", 0xCC: ">B", 0xCD: ">H", 0xCE: ">I", 0xCF: ">Q",
-             0xD0: ">b", 0xD1: ">h", 0xD2: ">i", 0xD3: ">q"}
-    if b in fixed:
-        fmt = fixed[b]
-        size = struct.calcsize(fmt)
-        return struct.unpack_from(fmt, buf, i)[0], i + size
-    sized = {0xC4: (1, "bin"), 0xC5: (2, "bin"), 0xC6: (4, "bin"),
-             0xC7: (1, "ext"), 0xC8: (2, "ext"), 0xC9: (4, "ext"),
-             0xD9: (1, "str"), 0xDA: (2, "str"), 0xDB: (4, "str"),
-             0xDC: (2, "array"), 0xDD: (4, "array"), 0xDE: (2, "map"), 0xDF: (4, "map")}
-    if b in sized:
-        width, kind = sized[b]
-        n = int.from_bytes(buf[i:i + width], "big")
-        i += width
-        if kind == "array":
-            return _unpack_array(buf, i, n)
-        if kind == "map":
-            return _unpack_map(buf, i, n)
-        if kind == "ext":
-            code = struct.unpack_from(">b", buf, i)[0]
-            return MsgpackExt(code, bytes(buf[i + 1:i + 1 + n])), i + 1 + n
-        raw = bytes(buf[i:i + n])
-        return (raw.decode("utf-8") if kind == "str" else raw), i + n
-    if 0xD4 <= b <= 0xD8:
-        n = 1 << (b - 0xD4)
-        code = struct.unpack_from(">b", buf, i)[0]
-        return MsgpackExt(code, bytes(buf[i + 1:i + 1 + n])), i + 1 + n
-    raise ValueError(f"msgpack: unknown type byte 0x{b:02x} at {i - 1}")
-
-
-def _unpack_array(buf: bytes, i: int, n: int) -> tuple[list, int]:
-    out = []
-    for _ in range(n):
-        value, i = _unpack(buf, i)
-        out.append(value)
-    return out, i
-
-
-def _unpack_map(buf: bytes, i: int, n: int) -> tuple[dict, int]:
-    out = {}
-    for _ in range(n):
-        key, i = _unpack(buf, i)
-        value, i = _unpack(buf, i)
-        out[key] = value
-    return out, i
-
-
-def msgpack_unpack(buf: bytes) -> Any:
-    """Decodes one msgpack value (the subset Meshcat writes: all but timestamps)."""
-    value, end = _unpack(buf, 0)
-    if end != len(buf):
-        raise ValueError(f"msgpack: {len(buf) - end} trailing bytes")
-    return value
-
-
-_COMMAND = re.compile(r'data:application/octet-binary;base64,([A-Za-z0-9+/=]+)')
-
-
-def static_html_commands(html: str) -> list[dict]:
-    """The Meshcat commands a `Meshcat.StaticHtml()` page replays, in order.
-
-    Each is a dict with "type" ("set_object", "set_transform", "set_property",
-    "set_animation", ...) and the command's fields.
-    """
-    return [msgpack_unpack(base64.b64decode(m.group(1))) for m in _COMMAND.finditer(html)]
-
-
-@dataclasses.dataclass
-class RecordedTracks:
-    """The animation of a saved replay: per path, per property, (frame, value) keys."""
-
-    #: Frames per second of the recording.
-    fps: float
-    #: tracks[path][property] = [(frame, value), ...], e.g. property "position".
-    tracks: dict[str, dict[str, list[tuple[int, Any]]]]
-
-    def keys(self, path: str, prop: str) -> list[tuple[int, Any]]:
-        """The keys of one track, sorted by frame; [] if absent."""
-        return sorted(self.tracks.get(path, {}).get(prop, []), key=lambda kv: kv[0])
-
-    def value_at(self, path: str, prop: str, time: float) -> Any:
-        """The key of `prop` at the frame of `time` (Meshcat's floor(t·fps)), or
-        KeyError when that frame has no key."""
-        frame = math.floor(time * self.fps)
-        for f, v in self.keys(path, prop):
-            if f == frame:
-                return v
-        raise KeyError(f"{path} {prop}: no key at frame {frame} (t = {time} s)")
-
-
-def recorded_tracks(html: str) -> RecordedTracks:
-    """The recording in a `Meshcat.StaticHtml()` page (its set_animation command).
-
-    Raises:
-        ValueError: the page has no recording (PublishRecording not called).
-    """
-    animations = [c for c in static_html_commands(html) if c.get("type") == "set_animation"]
-    if not animations:
-        raise ValueError("the page has no set_animation command: no recording was published")
-    tracks: dict[str, dict[str, list]] = {}
-    fps = None
-    for command in animations:
-        for animation in command["animations"]:
-            clip = animation["clip"]
-            fps = float(clip["fps"])
-            per_path = tracks.setdefault(animation["path"], {})
-            for track in clip["tracks"]:
-                prop = track["name"].lstrip(".")
-                per_path.setdefault(prop, []).extend(
-                    (int(key["time"]), key["value"]) for key in track["keys"])
-    return RecordedTracks(fps=fps, tracks=tracks)
