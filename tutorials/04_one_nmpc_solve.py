@@ -39,7 +39,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from handover.human import arm as human_arm  # noqa: E402
-from handover.control import nmpc as nm  # noqa: E402
+from handover.control.ipopt import IpoptSingleShootingSolver  # noqa: E402
+from handover.control.ocp import OcpEvaluator, OcpParameters  # noqa: E402
+from handover.control.rti import RtiSolver  # noqa: E402
+from handover.control.weights import NmpcConfig, default_phase_weights  # noqa: E402
 from handover.control import ocp_terms as ot  # noqa: E402
 from handover.perception.camera import CameraConfig, fov_angles  # noqa: E402
 from handover.sim.diagram import robot_initial_state  # noqa: E402
@@ -69,7 +72,7 @@ np.set_printoptions(precision=3, suppress=True)
 # %%
 params = load_robot("quadrotor").params()
 alpha_h, alpha_v = fov_angles(CameraConfig())
-config = nm.NmpcConfig()  # N = 20, T = 1 s, the default weights per phase
+config = NmpcConfig()  # N = 20, T = 1 s, the default weights per phase
 N, h = config.horizon_steps, config.step
 x_h0 = np.array([0.0, 0.0, 1.43, 0.0])
 u_h = np.array([0.3, 0.0, 0.0, 0.0])  # m/s forward, no turning
@@ -85,10 +88,10 @@ print(f"N = {N}, T = {config.horizon_time} s, nx = {x0.size}; "
 
 def solve(config, phase=Phase.APPROACH, x0=x0, reference=reference, iterations=None):
     """RTI iterated to convergence from a hover guess; returns (result, evaluator, p)."""
-    ev = nm.OcpEvaluator(params, config, alpha_h, alpha_v, side="right")
-    p = nm.OcpParameters(x0, u_h, reference, phase)
+    ev = OcpEvaluator(params, config, alpha_h, alpha_v, side="right")
+    p = OcpParameters(x0, u_h, reference, phase)
     X, U = ev.hover_guess(x0, u_h)
-    rti = nm.RtiSolver(ev)
+    rti = RtiSolver(ev)
     for _ in range(iterations or (8 if SHORT else 25)):
         result = rti.solve(p, X, U)
         assert result.success, result.status
@@ -192,7 +195,7 @@ print("wrote", plot_paths({"default weights": (result, ev, p)}, OUT / "predicted
 # %%
 def with_weights(**changes):
     """The config with the APPROACH weights changed (TaskWeights field -> value)."""
-    weights = nm.default_phase_weights()
+    weights = default_phase_weights()
     weights["APPROACH"] = dataclasses.replace(weights["APPROACH"], **changes)
     return dataclasses.replace(config, phase_weights=weights)
 
@@ -232,7 +235,7 @@ p_HtB_front = np.array([1.3, -0.1, -0.3])
 x0_front = np.concatenate([robot_initial_state(params, x_h0, p_HtB_front), x_h0])
 hold = MotionPlan(p_HtB_front[None, :], 0.0, 0.6).reference(h * np.arange(N + 1))
 no_erg = dataclasses.replace(
-    config, phase_weights={**nm.default_phase_weights(),
+    config, phase_weights={**default_phase_weights(),
                            "REACH": dataclasses.replace(config.phase_weights["REACH"],
                                                         ergonomics=[0.0] * 5)})
 arm = config.body.arm()
@@ -256,6 +259,6 @@ for label, cfg in (("ergonomics on", config), ("ergonomics off", no_erg)):
 # %%
 if not SHORT:
     t0 = time.perf_counter()
-    ipopt = nm.IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+    ipopt = IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
     print(f"IPOPT: {ipopt.status}, cost {ipopt.cost:.5f} (RTI {result.cost:.5f}), "
           f"{time.perf_counter() - t0:.1f} s wall")

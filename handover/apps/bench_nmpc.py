@@ -39,7 +39,8 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink  # noqa: E402
 
 from handover import cli  # noqa: E402
-from handover.control import nmpc as nm  # noqa: E402
+from handover.control import nmpc  # noqa: E402
+from handover.control.weights import NmpcConfig  # noqa: E402
 from handover.control import ocp_terms as ot  # noqa: E402
 from handover.robot.model import hover_state  # noqa: E402
 from handover.robot.plant import GtmrPlant  # noqa: E402
@@ -56,11 +57,11 @@ TARGET_P_HTB = np.array([1.3, 0.0, -0.3])  # m, in F_Ht
 U_H = np.array([0.3, 0.0, 0.0, 0.0])  # m/s, rad/s
 
 
-def run_closed_loop(solver: str, steps: int, config: nm.NmpcConfig | None = None) -> dict:
+def run_closed_loop(solver: str, steps: int, config: NmpcConfig | None = None) -> dict:
     """Runs the benchmark problem with `solver` ("rti" or "ipopt") for `steps`
     control steps; returns the logs (stats, relative position, time)."""
     params = load_robot("quadrotor").params()
-    cfg = config or nm.NmpcConfig()
+    cfg = config or NmpcConfig()
     cfg.solver = solver
     N = cfg.horizon_steps
     b = DiagramBuilder()
@@ -69,23 +70,23 @@ def run_closed_loop(solver: str, steps: int, config: nm.NmpcConfig | None = None
     human = b.AddNamedSystem("human", HumanWalker(x_h0))
     b.Connect(b.AddSystem(ConstantVectorSource(U_H)).get_output_port(),
               human.GetInputPort("u_h"))
-    nmpc = b.AddNamedSystem("nmpc", nm.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V,
-                                            side="right"))
+    controller = b.AddNamedSystem("nmpc", nmpc.Nmpc(params, cfg, alpha_h=ALPHA_H,
+                                                    alpha_v=ALPHA_V, side="right"))
     p_ref = np.tile(TARGET_P_HTB, (N + 1, 1))
     reference = motion_reference(p_ref, np.zeros_like(p_ref)).reshape(-1)
     b.Connect(b.AddSystem(ConstantVectorSource(reference)).get_output_port(),
-              nmpc.GetInputPort("reference"))
+              controller.GetInputPort("reference"))
     b.Connect(b.AddSystem(ConstantVectorSource([float(Phase.APPROACH)])).get_output_port(),
-              nmpc.GetInputPort("phase"))
-    b.Connect(plant.GetOutputPort("state"), nmpc.GetInputPort("x_r"))
-    b.Connect(human.GetOutputPort("state"), nmpc.GetInputPort("x_h"))
-    b.Connect(human.GetOutputPort("velocity"), nmpc.GetInputPort("u_h"))
-    b.Connect(nmpc.GetOutputPort("u_r"), plant.GetInputPort("u_r"))
+              controller.GetInputPort("phase"))
+    b.Connect(plant.GetOutputPort("state"), controller.GetInputPort("x_r"))
+    b.Connect(human.GetOutputPort("state"), controller.GetInputPort("x_h"))
+    b.Connect(human.GetOutputPort("velocity"), controller.GetInputPort("u_h"))
+    b.Connect(controller.GetOutputPort("u_r"), plant.GetInputPort("u_r"))
     dt = cfg.control_period
     sinks = {}
     for name, port in [("x_r", plant.GetOutputPort("state")),
                        ("x_h", human.GetOutputPort("state")),
-                       ("stats", nmpc.GetOutputPort("solve_stats"))]:
+                       ("stats", controller.GetOutputPort("solve_stats"))]:
         sinks[name] = b.AddSystem(VectorLogSink(port.size(), publish_period=dt))
         b.Connect(port, sinks[name].get_input_port())
     diagram = b.Build()
@@ -109,7 +110,7 @@ def run_closed_loop(solver: str, steps: int, config: nm.NmpcConfig | None = None
 
 def summarize(name: str, log: dict) -> dict:
     """Figures of one run (the cold-start step excluded from the timing)."""
-    col = nm.SOLVE_STATS.index
+    col = nmpc.SOLVE_STATS.index
     stats = log["stats"][1:]  # the updates 0..steps−1 (see run_closed_loop)
     times = stats[1:, col("solve_time")] * 1e3
     cpu = stats[1:, col("cpu_time")] * 1e3
@@ -123,7 +124,7 @@ def summarize(name: str, log: dict) -> dict:
         "cpu_ms_p95": float(np.percentile(cpu, 95)), "cold_start_ms": float(stats[0, col("solve_time")] * 1e3),
         "iterations_median": float(np.median(iters)), "iterations_max": float(np.max(iters)),
         "failures": int(np.sum(stats[:, col("success")] < 0.5)),
-        "relaxed": int(np.sum(stats[:, col("status")] == nm.STATUS_RELAXED)),
+        "relaxed": int(np.sum(stats[:, col("status")] == nmpc.STATUS_RELAXED)),
         "tracking_error_start_m": float(err[0]), "tracking_error_final_m": float(err[-1]),
         "tracking_error_rms_last_0.5s_m": float(np.sqrt(np.mean(err[last] ** 2))),
         "wall_s": log["wall"],
@@ -153,7 +154,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args) -> int:
     def config():
-        cfg = nm.NmpcConfig()
+        cfg = NmpcConfig()
         if args.qp_solver is not None:
             cfg.qp_solver = args.qp_solver
         if args.qp_tolerance is not None:

@@ -20,7 +20,7 @@ from handover.human.body import HumanModelConfig
 from handover.human.walker import HumanScript
 from handover.sim.meshcat_extras import ReplayOverlaysConfig
 from handover.task.motion_plan import PlannerConfig
-from handover.control.nmpc import NmpcConfig
+from handover.control.weights import NmpcConfig
 from handover.task.phase_logic import SupervisorConfig
 from handover.phases import Phase
 from handover.robot.estimator import ESTIMATE_SOURCES, RobotEstimatorConfig

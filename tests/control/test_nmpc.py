@@ -1,272 +1,25 @@
+"""The `Nmpc` system (control/nmpc.py) in closed loop, and its fallbacks."""
+
 import dataclasses
 import unittest
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 import pytest
 
-from handover.control import nmpc as nm
+from handover.control import nmpc, ocp, rti, weights
 from handover.control import ocp_terms as ot
-from handover.config import ConfigError
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
 from handover.robot.model import hover_state, object_weight_O
 from handover.robot.plant import GtmrPlant
 from handover.perception.human_filter import HumanFilterStatus
 from handover.human.walker import HumanWalker
-from handover.task.motion_plan import motion_reference
 from handover.phases import Phase
 from handover.robot.config import load_robot
 from handover.rotations import quat_multiply, quat_to_rotation, yaw_of_rotation
-
-ALPHA_H = np.radians(80.0)
-ALPHA_V = np.radians(60.0)
-SHOULDER_HEIGHT = 1.43  # m, the trunk frame's height in these tests
-TARGET = np.array([1.3, 0.0, -0.3])  # Ht_p_B of the hover reference [m]
-
-
-def fd_jacobian(f, x, eps=1e-6):
-    y0 = np.atleast_1d(f(x))
-    J = np.zeros((y0.size, x.size))
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = eps
-        J[:, i] = (np.atleast_1d(f(x + e)) - np.atleast_1d(f(x - e))).reshape(-1) / (2 * eps)
-    return J
-
-
-def hover_reference(N, p_HtB=TARGET):
-    p = np.tile(p_HtB, (N + 1, 1))
-    return motion_reference(p, np.zeros_like(p))
-
-
-def initial_state(params, p_HtB, yaw_offset=0.0, x_h=(0.0, 0.0, SHOULDER_HEIGHT, 0.0)):
-    """x = [x_r, x_h] with the robot hovering at p_HtB (trunk frame) facing the
-    person, its yaw perturbed by yaw_offset."""
-    x_h = np.asarray(x_h, dtype=float)
-    R = np.array([[np.cos(x_h[3]), -np.sin(x_h[3]), 0], [np.sin(x_h[3]), np.cos(x_h[3]), 0],
-                  [0, 0, 1]])
-    p_WB = x_h[:3] + R @ np.asarray(p_HtB)
-    yaw = x_h[3] + np.arctan2(-p_HtB[1], -p_HtB[0]) + yaw_offset
-    return np.concatenate([hover_state(params, p_WB=p_WB, yaw=yaw), x_h])
-
-
-class TestConfig(unittest.TestCase):
-    def test_defaults_validate(self):
-        nm.NmpcConfig().validate()
-
-    def test_bad_values_name_the_field(self):
-        for field, value in [("horizon_steps", 1), ("solver", "snopt"),
-                             ("qp_solver", "gurobi"), ("control_period", 0.2),
-                             ("guard_distance", -1.0), ("tilt_max_deg", 120.0),
-                             ("body_rate_max", 0.0)]:
-            with self.assertRaises(ConfigError) as cm:
-                dataclasses.replace(nm.NmpcConfig(), **{field: value}).validate()
-            self.assertIn(field, str(cm.exception))
-        weights = nm.default_phase_weights()
-        del weights["REACH"]
-        with self.assertRaises(ConfigError) as cm:
-            nm.NmpcConfig(phase_weights=weights).validate()
-        self.assertIn("REACH", str(cm.exception))
-        bad = nm.default_phase_weights()
-        bad["APPROACH"].motion = [1.0] * 12
-        with self.assertRaises(ConfigError) as cm:
-            nm.NmpcConfig(phase_weights=bad).validate()
-        self.assertIn("motion", str(cm.exception))
-
-
-class TestEvaluator(unittest.TestCase):
-    @classmethod
-    def setUpClass(cls):
-        cls.params = load_robot("quadrotor").params()
-        cls.cfg = nm.NmpcConfig(horizon_steps=6, horizon_time=0.3)
-        cls.dut = nm.OcpEvaluator(cls.params, cls.cfg, ALPHA_H, ALPHA_V, side="right")
-
-    def setUp(self):
-        rng = np.random.default_rng(4)
-        self.x0 = initial_state(self.params, [0.9, -0.2, -0.35], 0.2)
-        self.x0[7:13] += rng.normal(scale=0.2, size=6)
-        self.u_h = np.array([0.3, -0.1, 0.0, 0.2])
-        self.U = rng.normal(scale=5.0, size=(6, 4))
-        self.X = self.dut.simulate(self.x0, self.U, self.u_h)
-        self.ref = hover_reference(6, [1.0, 0.1, -0.3])
-
-    def test_residual_jacobian_all_tasks(self):
-        dut = self.dut
-        frame = dut.receiving_frame(self.x0)
-        for phase in (Phase.APPROACH, Phase.REACH):
-            p = nm.OcpParameters(self.x0, self.u_h, self.ref, phase)
-            _, J, _, _ = dut.residuals(self.X, self.U, p, frame)
-            for k in (0, 3, 6):
-                f = lambda x: dut.residuals(np.vstack([x[None]] * 7), self.U, p, frame,
-                                            False)[0][k]
-                np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
-        # REACH weighs every ergonomic output: their rows are not zero, but
-        # y_w's where the object is in reach (y_w = 0 and flat there).
-        p = nm.OcpParameters(self.x0, self.u_h, self.ref, Phase.REACH)
-        r, J, _, _ = dut.residuals(self.X, self.U, p, frame)
-        rows = np.abs(J[:, nm.Y_E]).sum(axis=-1)
-        self.assertTrue(np.all(rows[:, :4] > 0))
-        y_w = r[:, nm.Y_E][:, 4]
-        np.testing.assert_array_equal(rows[:, 4] > 0, y_w != 0)
-
-    def test_state_constraint_jacobian(self):
-        dut = self.dut
-        frame = dut.receiving_frame(self.x0)
-        c, J = dut.state_constraints(self.X, frame)
-        for k in (1, 4):
-            f = lambda x: dut.state_constraints(x[None], frame, False)[0][0]
-            np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
-
-    def test_marker_rows_hold_only_near_the_person(self):
-        """The chest markers' FoV rows bound c in REACH, WAIT and TRANSFER
-        (the ball's bound of `fov_ball_lower_bound`), are free elsewhere, and
-        are the chest centre's FoV rows (a point 0.17 m below the trunk's)."""
-        dut = self.dut
-        for phase in Phase:
-            lb = dut.constraint_lower_bounds(phase)[nm.C_MFOV]
-            if phase in (Phase.REACH, Phase.WAIT, Phase.TRANSFER):
-                np.testing.assert_allclose(lb, ot.fov_ball_lower_bound(
-                    dut.marker_view.radius, *dut._fov_angles()))
-                self.assertGreater(lb.min(), 0.1)
-            else:
-                self.assertTrue(np.all(lb == -np.inf), phase)
-        c, _ = dut.state_constraints(self.X, dut.receiving_frame(self.x0), False)
-        p_SC, _ = ot.trunk_in_camera(self.X, self.params.p_BS, self.params.R_BS,
-                                     dut.marker_view.p_HtC)
-        np.testing.assert_allclose(c[:, nm.C_MFOV],
-                                   ot.fov_constraints(p_SC, *dut._fov_angles())[0])
-        with self.assertRaises(ConfigError) as cm:
-            dataclasses.replace(nm.default_phase_weights()["REACH"],
-                                marker_in_view="yes").validate()
-        self.assertIn("marker_in_view", str(cm.exception))
-
-    def test_condensed_sensitivities_match_simulation(self):
-        dut = self.dut
-        X_bar, g, G = dut.condense(self.x0, self.X, self.U, self.u_h)
-        np.testing.assert_allclose(g, 0.0, atol=1e-12)  # on a simulated trajectory
-        J_fd = fd_jacobian(lambda u: dut.simulate(self.x0, u.reshape(6, 4), self.u_h)
-                           .reshape(-1), self.U.reshape(-1), eps=1e-5)
-        np.testing.assert_allclose(G.reshape(-1, 24), J_fd, atol=1e-6)
-        # Off the trajectory, the defects enter g.
-        X_off = self.X + 0.01
-        _, g2, _ = dut.condense(self.x0, X_off, self.U, self.u_h)
-        self.assertGreater(np.abs(g2).max(), 1e-3)
-
-    def test_cost_per_task_sums(self):
-        p = nm.OcpParameters(self.x0, self.u_h, self.ref, Phase.APPROACH)
-        total, per = self.dut.cost(self.X, self.U, p)
-        self.assertEqual(set(per), set(nm.TASKS))
-        np.testing.assert_allclose(total, sum(per.values()))
-        self.assertEqual(per["ergonomics"], 0.0)  # off in APPROACH
-        self.assertGreater(per["motion"], 0.0)
-
-
-@pytest.mark.slow
-class TestSolversAgree(unittest.TestCase):
-    """On a fixed state, RTI iterated to convergence and IPOPT agree."""
-
-    def test_rti_converged_equals_ipopt(self):
-        params = load_robot("quadrotor").params()
-        cfg = nm.NmpcConfig(qp_tolerance=1e-8, ipopt_tol=1e-8)
-        ev = nm.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
-        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
-        u_h = np.array([0.3, 0.0, 0.0, 0.0])
-        p = nm.OcpParameters(x0, u_h, hover_reference(cfg.horizon_steps), Phase.APPROACH)
-        X, U = ev.hover_guess(x0, u_h)
-        rti = nm.RtiSolver(ev)
-        for _ in range(25):
-            r = rti.solve(p, X, U)
-            self.assertTrue(r.success)
-            self.assertFalse(r.relaxed)
-            step = np.abs(r.U - U).max()
-            X, U = r.X, r.U
-        self.assertLess(step, 1e-3)  # converged
-        # The plan is (near) dynamically consistent at convergence.
-        np.testing.assert_allclose(ev.simulate(x0, U, u_h), X, atol=1e-4)
-        rti_cost = ev.cost(X, U, p)[0]
-        ip = nm.IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
-        self.assertTrue(ip.success, ip.status)
-        np.testing.assert_allclose(ip.cost, rti_cost, rtol=0.01)
-        for name, v in ev.violations(ip.X, ip.U, p).items():
-            self.assertLess(v, 1e-5, name)
-        for name, v in ev.violations(X, U, p).items():
-            self.assertLess(v, 1e-5, name)
-
-    def test_infeasible_qp_relaxes_the_view_before_the_guard(self):
-        """An infeasible QP relaxes its rows tier by tier (`RELAXATION_TIERS`),
-        nested, the guard and the rotor bounds in the last tier only. Facing
-        90° away from the person, only the FoV is out of reach: the plan
-        relaxes it alone and keeps the guard and the envelope. A person
-        rushing at the robot from 0.6 m at 1.8 m/s leaves no plan outside the
-        guard: every row is relaxed."""
-        params = load_robot("quadrotor").params()
-        ev = nm.OcpEvaluator(params, nm.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
-        masks = nm.RtiSolver(ev)._relaxation_groups
-        self.assertEqual(len(masks), len(nm.RELAXATION_TIERS) - 1)
-        for inner, outer in zip(masks, masks[1:]):
-            self.assertTrue(np.all(outer[inner]))  # nested
-        per_node = [m.reshape(ev.N, -1) for m in masks]
-        self.assertTrue(np.all(per_node[0][:, nm.C_FOV]) and np.all(per_node[0][:, nm.C_MFOV]))
-        for m in per_node[:-1]:
-            self.assertFalse(np.any(m[:, nm.C_HR]))  # the guard ...
-            self.assertFalse(np.any(m[:, nm.NC:]))  # ... and γ only in the last
-        self.assertTrue(np.all(masks[-1]))
-        cases = [("fov", [1.3, 0.0, -0.3], np.radians(90.0), [0.0, 0.0, 0.0, 0.0]),
-                 ("all", [0.6, 0.0, -0.3], 0.0, [1.8, 0.0, 0.0, 0.0])]
-        for tier, p_HtB, yaw, u_h in cases:
-            x0 = initial_state(params, p_HtB, yaw)
-            u_h = np.array(u_h)
-            p = nm.OcpParameters(x0, u_h, hover_reference(ev.N, p_HtB), Phase.APPROACH)
-            r = nm.RtiSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
-            self.assertTrue(r.success and r.relaxed, tier)
-            self.assertEqual(nm.RELAXATION_TIERS[r.relaxation], tier)
-            v = ev.violations(r.X, r.U, p)
-            if tier == "fov":
-                self.assertGreater(v["fov"], 1.0)
-                for name in ("guard", "tilt", "body_rate", "gamma", "c_ho"):
-                    self.assertLess(v[name], 1e-6, name)
-            else:
-                self.assertGreater(v["guard"], 0.1)
-
-    def test_row_screening_keeps_the_qp_solution(self):
-        params = load_robot("quadrotor").params()
-        cfg = nm.NmpcConfig(qp_tolerance=1e-8)
-        ev = nm.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
-        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
-        u_h = np.array([0.3, 0.0, 0.0, 0.0])
-        p = nm.OcpParameters(x0, u_h, hover_reference(20), Phase.APPROACH)
-        screened = nm.RtiSolver(ev)
-        full = nm.RtiSolver(ev)
-        full._necessary_rows = lambda Q, b, u, A, v0, lb, ub: np.isfinite(lb) | np.isfinite(ub)
-        X, U = ev.hover_guess(x0, u_h)
-        kept = []
-        for _ in range(6):
-            r1 = screened.solve(p, X, U)
-            r2 = full.solve(p, X, U)
-            self.assertTrue(r1.success and r2.success)
-            np.testing.assert_allclose(r1.U, r2.U, rtol=1e-5, atol=1e-3)
-            kept.append(screened.rows_kept)
-            X, U = r1.X, r1.U
-        self.assertLess(min(kept), full.rows_kept)  # rows were dropped
-
-    def test_multiple_shooting_ipopt_matches_single_shooting(self):
-        # Short horizon: Drake's IPOPT (L-BFGS) converges on the multiple-
-        # shooting problem there; at N = 20 it stalls (IpoptSingleShootingSolver).
-        params = load_robot("quadrotor").params()
-        cfg = nm.NmpcConfig(horizon_steps=4, horizon_time=0.2, ipopt_max_iter=400)
-        ev = nm.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
-        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
-        u_h = np.array([0.3, 0.0, 0.0, 0.0])
-        p = nm.OcpParameters(x0, u_h, hover_reference(4), Phase.APPROACH)
-        ms = nm.IpoptOcpSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
-        ss = nm.IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
-        self.assertTrue(ms.success, ms.status)
-        self.assertTrue(ss.success, ss.status)
-        np.testing.assert_allclose(ms.cost, ss.cost, rtol=1e-4)
-        np.testing.assert_allclose(ms.X[0], x0)  # (23b)
-        np.testing.assert_allclose(ev.simulate(x0, ms.U, u_h), ms.X, atol=1e-6)  # (23c)
+from ocp_cases import ALPHA_H, ALPHA_V, TARGET, hover_reference, initial_state
 
 
 class ObjectRelease(LeafSystem):
@@ -296,14 +49,13 @@ class ClosedLoop:
     def __init__(self, x0, u_h, reference, phase=Phase.APPROACH, config=None,
                  release_at=None, tell=True, human_status=None, alpha=(ALPHA_H, ALPHA_V)):
         self.params = params = load_robot("quadrotor").params()
-        self.cfg = cfg = config or nm.NmpcConfig()
-        N = cfg.horizon_steps
+        self.cfg = cfg = config or weights.NmpcConfig()
         b = DiagramBuilder()
         self.plant = b.AddNamedSystem("gtmr", GtmrPlant(params))
         human = b.AddNamedSystem("human", HumanWalker(x0[-4:]))
         b.Connect(b.AddSystem(ConstantVectorSource(u_h)).get_output_port(),
                   human.GetInputPort("u_h"))
-        self.dut = b.AddNamedSystem("nmpc", nm.Nmpc(params, cfg, alpha_h=alpha[0],
+        self.dut = b.AddNamedSystem("nmpc", nmpc.Nmpc(params, cfg, alpha_h=alpha[0],
                                                      alpha_v=alpha[1], side="right"))
         b.Connect(b.AddSystem(ConstantVectorSource(reference.reshape(-1))).get_output_port(),
                   self.dut.GetInputPort("reference"))
@@ -358,8 +110,8 @@ class ClosedLoop:
         prm = self.params
         N, nx, n = ev.N, ev.nx, ev.nu
         stats = log["stats"]
-        status = stats[:, nm.SOLVE_STATS.index("status")]
-        test.assertTrue(np.all(status == nm.STATUS_SOLVED), np.unique(status))
+        status = stats[:, nmpc.SOLVE_STATS.index("status")]
+        test.assertTrue(np.all(status == nmpc.STATUS_SOLVED), np.unique(status))
         test.assertTrue(np.all(np.isfinite(log["u_r"])))
         # The applied γ̇ and the true γ.
         test.assertTrue(np.all(log["u_r"] >= prm.gamma_dot_min - tol))
@@ -375,14 +127,14 @@ class ClosedLoop:
         p_SHt, _ = ot.trunk_in_camera(log["x"], prm.p_BS, prm.R_BS)
         g, _ = ot.fov_constraints(p_SHt, ALPHA_H, ALPHA_V)
         test.assertGreater(np.min(g), 0.0)
-        test.assertGreater(np.min(c[:, nm.C_HO] - lb[nm.C_HO]), -tol)
+        test.assertGreater(np.min(c[:, ocp.C_HO] - lb[ocp.C_HO]), -tol)
         # Every node of every plan: γ, γ̇, (23g) as the OCP states them; the FoV
         # (19) with the camera's real angles (the OCP's tightening by
         # fov_margin absorbs the RTI's second-order linearization error).
         for X, U in zip(log["X"][1:], log["U"][1:]):
             X = X.reshape(N + 1, nx)
             U = U.reshape(N, n)
-            p = nm.OcpParameters(X[0], np.zeros(4), np.zeros((N + 1, 13)), Phase.APPROACH)
+            p = ocp.OcpParameters(X[0], np.zeros(4), np.zeros((N + 1, 13)), Phase.APPROACH)
             v = ev.violations(X, U, p)
             for name in ("gamma", "gamma_dot", "c_ho"):
                 test.assertLess(v[name], tol, name)
@@ -432,8 +184,8 @@ class TestClosedLoop(unittest.TestCase):
         params = load_robot("quadrotor").params()
         p_HtB = [0.8, 0.0, -0.3]
         x0 = initial_state(params, p_HtB)
-        cfg = nm.NmpcConfig()
-        self.assertEqual(nm.guard_inflation(10.0, cfg), cfg.unseen_max_inflation)
+        cfg = weights.NmpcConfig()
+        self.assertEqual(weights.guard_inflation(10.0, cfg), cfg.unseen_max_inflation)
         status = HumanFilterStatus(np.zeros(len(HumanFilterStatus._fields)))
         status.initialized = 1.0
         finals = {}
@@ -444,8 +196,8 @@ class TestClosedLoop(unittest.TestCase):
             log = loop.run(2.5)
             d = np.linalg.norm(log["x_r"][:, :2] - log["x_h"][:, :2], axis=1)
             self.assertTrue(np.all(np.isfinite(log["u_r"])))
-            inflation = log["stats"][1:, nm.SOLVE_STATS.index("guard_inflation")]
-            np.testing.assert_allclose(inflation, nm.guard_inflation(unseen, cfg))
+            inflation = log["stats"][1:, nmpc.SOLVE_STATS.index("guard_inflation")]
+            np.testing.assert_allclose(inflation, weights.guard_inflation(unseen, cfg))
             finals[unseen] = d[-1]
             if unseen > 0:  # out of the grown guard within a second
                 self.assertGreater(d[log["t"] >= 1.0].min(),
@@ -464,15 +216,15 @@ class TestClosedLoop(unittest.TestCase):
         log = loop.run(1.0)
         ev = loop.dut.evaluator
         stats = log["stats"][1:]
-        col = nm.SOLVE_STATS.index
-        self.assertTrue(np.all(stats[:, col("status")] == nm.STATUS_SOLVED))
+        col = nmpc.SOLVE_STATS.index
+        self.assertTrue(np.all(stats[:, col("status")] == nmpc.STATUS_SOLVED))
         erg = stats[:, col("cost_ergonomics")]
         self.assertLess(erg[-1], 0.9 * erg[1])  # the object moved to a better place
         frame = ev.receiving_frame(x0)
         c, _ = ev.state_constraints(log["x"], frame, False)
         d_ref = loop.cfg.ergonomics.d_ref
-        self.assertGreater(np.sqrt(c[:, nm.C_DHO].min()), d_ref)  # domain of (18)
-        self.assertGreater(np.sqrt(c[:, nm.C_HR].min()), loop.cfg.guard_distance)
+        self.assertGreater(np.sqrt(c[:, ocp.C_DHO].min()), d_ref)  # domain of (18)
+        self.assertGreater(np.sqrt(c[:, ocp.C_HR].min()), loop.cfg.guard_distance)
         loop.check_bounds(self, log)
 
     def test_reach_keeps_the_chest_markers_in_the_image(self):
@@ -490,17 +242,17 @@ class TestClosedLoop(unittest.TestCase):
         lb = ot.fov_ball_lower_bound(view.radius, *alpha)
         margins, finals = {}, {}
         for on in (False, True):
-            cfg = nm.NmpcConfig()
+            cfg = weights.NmpcConfig()
             self.assertTrue(cfg.phase_weights["REACH"].marker_in_view)
-            weights = dict(cfg.phase_weights)
-            weights["REACH"] = dataclasses.replace(weights["REACH"], marker_in_view=on)
-            cfg = dataclasses.replace(cfg, phase_weights=weights)
+            weight_sets = dict(cfg.phase_weights)
+            weight_sets["REACH"] = dataclasses.replace(weight_sets["REACH"], marker_in_view=on)
+            cfg = dataclasses.replace(cfg, phase_weights=weight_sets)
             x0 = initial_state(params, TARGET)
             loop = ClosedLoop(x0, np.zeros(4), hover_reference(20), phase=Phase.REACH,
                               config=cfg, alpha=alpha)
             log = loop.run(2.0)
-            status = log["stats"][1:, nm.SOLVE_STATS.index("status")]
-            self.assertTrue(np.all(status == nm.STATUS_SOLVED))
+            status = log["stats"][1:, nmpc.SOLVE_STATS.index("status")]
+            self.assertTrue(np.all(status == nmpc.STATUS_SOLVED))
             p_SC, _ = ot.trunk_in_camera(log["x"], params.p_BS, params.R_BS, view.p_HtC)
             margins[on] = np.min(ot.fov_constraints(p_SC, *alpha)[0] - lb)
             finals[on] = ot.trunk_relative_pose(log["x"][-1])[0]
@@ -518,8 +270,8 @@ class TestClosedLoop(unittest.TestCase):
         goal = TARGET + np.array([0.0, 3.0, 0.0])
         peaks = {}
         for open_envelope in (True, False):
-            cfg = (nm.NmpcConfig(tilt_max_deg=90.0, body_rate_max=100.0) if open_envelope
-                   else nm.NmpcConfig())
+            cfg = (weights.NmpcConfig(tilt_max_deg=90.0, body_rate_max=100.0) if open_envelope
+                   else weights.NmpcConfig())
             loop = ClosedLoop(x0, np.zeros(4), hover_reference(20, goal), config=cfg)
             log = loop.run(2.5)
             tilt, rate = ot.tilt_and_rate(log["x_r"])
@@ -528,7 +280,7 @@ class TestClosedLoop(unittest.TestCase):
             self.assertLess(np.linalg.norm(p_HtB[-1] - goal), 0.05)
         print(f"envelope: open {peaks[True][0]:.1f}°, {peaks[True][1]:.2f} rad/s; "
               f"default {peaks[False][0]:.1f}°, {peaks[False][1]:.2f} rad/s")
-        cfg = nm.NmpcConfig()
+        cfg = weights.NmpcConfig()
         self.assertGreater(peaks[True][0], cfg.tilt_max_deg + 5.0)
         self.assertGreater(peaks[True][1], 2 * cfg.body_rate_max)
         self.assertLess(peaks[False][0], cfg.tilt_max_deg + 1.0)
@@ -544,7 +296,7 @@ class TestClosedLoop(unittest.TestCase):
         ref[:, 12] = 1.0  # Ht_ω_B z [rad/s], the planner's sweep rate
         turned = {}
         for fov_constraints in (False, True):
-            cfg = nm.NmpcConfig()
+            cfg = weights.NmpcConfig()
             self.assertFalse(cfg.phase_weights["SEARCH"].fov_constraints)
             cfg.phase_weights["SEARCH"] = dataclasses.replace(
                 cfg.phase_weights["SEARCH"], fov_constraints=fov_constraints)
@@ -575,39 +327,15 @@ class TestClosedLoop(unittest.TestCase):
             log = loop.run(2.0)
             p_HtB = ot.trunk_relative_pose(log["x"])[0]
             errors[tell] = np.linalg.norm(p_HtB - TARGET, axis=1)
-            self.assertEqual(loop.dut.evaluator.object_carried, not tell)
+            carried = log["stats"][:, nmpc.SOLVE_STATS.index("object_carried")]
+            self.assertEqual(carried[-1], float(not tell))
+            self.assertEqual(carried[1], 1.0)  # [0]: before the first update
             self.assertTrue(np.all(np.isfinite(log["u_r"])))
         print(f"release: worst error told {errors[True].max():.3f} m, "
               f"untold {errors[False].max():.3f} m")
         self.assertLess(errors[True].max(), 0.15)
         self.assertLess(errors[True][-20:].max(), 0.03)  # settled again
         self.assertGreater(errors[False].max(), 2 * errors[True].max())
-
-
-class TestGuardInflation(unittest.TestCase):
-    def test_grows_as_a_person_speeding_up_to_a_walk_up_to_its_max(self):
-        cfg = nm.NmpcConfig(unseen_accel=2.0, unseen_speed=1.5, unseen_max_inflation=0.6)
-        self.assertEqual(nm.guard_inflation(0.0, cfg), 0.0)
-        self.assertAlmostEqual(nm.guard_inflation(0.5, cfg), 0.25)  # ½ a t²
-        # Past v/a = 0.75 s (0.5625 m) at v.
-        self.assertAlmostEqual(nm.guard_inflation(0.76, cfg), 0.5625 + 0.015)
-        # Continuous and nondecreasing.
-        t = np.linspace(0.0, 2.0, 2001)
-        g = np.array([nm.guard_inflation(x, cfg) for x in t])
-        self.assertTrue(np.all(np.diff(g) >= 0.0))
-        self.assertLess(np.max(np.diff(g)), 1.5 * 0.001 + 1e-12)
-        self.assertEqual(nm.guard_inflation(5.0, cfg), 0.6)
-        self.assertEqual(nm.guard_inflation(np.inf, cfg), 0.6)  # never seen
-        self.assertEqual(nm.guard_inflation(np.nan, cfg), 0.6)
-        off = nm.NmpcConfig(unseen_max_inflation=0.0)
-        self.assertEqual(nm.guard_inflation(np.inf, off), 0.0)
-        # The bound it moves: (d_g + m_g + inflation)².
-        ev = nm.OcpEvaluator(load_robot("quadrotor").params(), cfg, ALPHA_H, ALPHA_V, "right")
-        lb = ev.constraint_lower_bounds(Phase.APPROACH, 0.3)
-        self.assertAlmostEqual(np.sqrt(lb[nm.C_HR]),
-                               cfg.guard_distance + cfg.guard_margin + 0.3)
-        with self.assertRaisesRegex(ConfigError, "unseen_speed"):
-            nm.NmpcConfig(unseen_speed=-1.0).validate()
 
 
 def hovering_inputs(dut, params):
@@ -623,18 +351,70 @@ def hovering_inputs(dut, params):
     return x0, ctx
 
 
+class TestContext(unittest.TestCase):
+    def test_cloned_context_reproduces_the_next_steps_exactly(self):
+        # REACH from a cold start: OSQP stalls on the ergonomic terms, so the
+        # RTI's QP-solver hold-off is running when the Context is cloned, and
+        # the person takes the object between the clone and the end. A copy
+        # of the Context alone, simulated by its own Simulator after the
+        # first one ran on, must give the same plans bit for bit.
+        params = load_robot("quadrotor").params()
+        x0 = initial_state(params, [0.9, 0.2, -0.2], np.radians(15))
+        loop = ClosedLoop(x0, np.zeros(4), hover_reference(20, [0.9, 0.0, -0.2]),
+                          phase=Phase.REACH, release_at=0.35)
+        # A fixed step: an error-controlled integrator's step-size guess lives
+        # in the Simulator, not the Context.
+        ResetIntegratorFromFlags(loop.simulator, "runge_kutta2", 0.002)
+        loop.simulator.AdvanceTo(0.3)
+        context, dut = loop.simulator.get_context(), loop.dut
+        mode = nmpc.MODE(*dut.GetMyContextFromRoot(context).get_discrete_state(
+            dut._mode_index).value())
+        self.assertGreater(mode.osqp_holdoff, 0)  # the case this test is about
+        clone = context.Clone()
+        loop.simulator.AdvanceTo(0.6)
+        other = Simulator(loop.diagram, clone)
+        ResetIntegratorFromFlags(other, "runge_kutta2", 0.002)
+        other.AdvanceTo(0.6)
+        # The same state, bit for bit; of the statistics, all but the
+        # solve's wall and CPU times, which measure the machine.
+        timing = [nmpc.SOLVE_STATS.index(k) for k in ("solve_time", "cpu_time")]
+        ours, theirs = context, other.get_context()
+        np.testing.assert_array_equal(ours.get_continuous_state_vector().CopyToVector(),
+                                      theirs.get_continuous_state_vector().CopyToVector())
+        for index in (dut._u_index, dut._X_index, dut._U_index, dut._mode_index,
+                      dut._stats_index):
+            a, b = (dut.GetMyContextFromRoot(c).get_discrete_state(index).CopyToVector()
+                    for c in (ours, theirs))
+            if index == dut._stats_index:
+                a[timing] = b[timing] = 0.0
+            np.testing.assert_array_equal(a, b)
+        # Logged after the clone (a new Simulator's initialization publishes
+        # the clone's time once more).
+        for name, sink in loop.logs.items():
+            a, b = (sink.FindLog(c).data()[:, sink.FindLog(c).sample_times() > 0.3 + 1e-9]
+                    for c in (ours, theirs))
+            self.assertEqual(a.shape[1], 30)
+            if name == "stats":
+                a[timing] = b[timing] = 0.0
+            np.testing.assert_array_equal(a, b, name)
+        log = loop.logs["stats"].FindLog(context)
+        carried = log.data()[nmpc.SOLVE_STATS.index("object_carried"),
+                             log.sample_times() > 0.3 + 1e-9]
+        self.assertEqual((carried[0], carried[-1]), (1.0, 0.0))  # the release, after the clone
+
+
 @pytest.mark.slow
 class TestFallbacks(unittest.TestCase):
     def test_failed_solves_shift_then_hover_never_nan(self):
         params = load_robot("quadrotor").params()
-        cfg = nm.NmpcConfig(max_failures=3)
-        dut = nm.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
+        cfg = weights.NmpcConfig(max_failures=3)
+        dut = nmpc.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
         x0, ctx = hovering_inputs(dut, params)
         sim = Simulator(dut, ctx)
         sim.AdvanceTo(0.045)  # updates at 0, 0.01, .., 0.04 done
-        col = nm.SOLVE_STATS.index
+        col = nmpc.SOLVE_STATS.index
         stats = dut.GetOutputPort("solve_stats").Eval(ctx)
-        self.assertEqual(stats[col("status")], nm.STATUS_SOLVED)
+        self.assertEqual(stats[col("status")], nmpc.STATUS_SOLVED)
         plan_U = dut.GetOutputPort("predicted_inputs").Eval(ctx).reshape(20, 4)
         # The person estimate becomes NaN: no solve is possible.
         bad = x0[-4:].copy()
@@ -647,7 +427,7 @@ class TestFallbacks(unittest.TestCase):
             statuses.append(stats[col("status")])
             u.append(dut.GetOutputPort("u_r").Eval(ctx).copy())
             self.assertEqual(stats[col("success")], 0.0)
-        self.assertEqual(statuses, [nm.STATUS_SHIFTED] * 2 + [nm.STATUS_HOVER] * 3)
+        self.assertEqual(statuses, [nmpc.STATUS_SHIFTED] * 2 + [nmpc.STATUS_HOVER] * 3)
         self.assertTrue(np.all(np.isfinite(u)))
         # The first fallback applies the previous plan shifted by one node.
         np.testing.assert_allclose(u[0], plan_U[1])
@@ -660,7 +440,7 @@ class TestFallbacks(unittest.TestCase):
         dut.GetInputPort("x_h").FixValue(ctx, x0[-4:])
         sim.AdvanceTo(0.12)
         stats = dut.GetOutputPort("solve_stats").Eval(ctx)
-        self.assertEqual(stats[col("status")], nm.STATUS_SOLVED)
+        self.assertEqual(stats[col("status")], nmpc.STATUS_SOLVED)
 
     def test_safe_hover_levels_a_tumbling_robot(self):
         """No solve possible (the person's estimate is NaN) while the robot is
@@ -680,7 +460,7 @@ class TestFallbacks(unittest.TestCase):
             b = DiagramBuilder()
             plant = b.AddSystem(GtmrPlant(params))
             if fallback:
-                dut = b.AddSystem(nm.Nmpc(params, nm.NmpcConfig(), alpha_h=ALPHA_H,
+                dut = b.AddSystem(nmpc.Nmpc(params, weights.NmpcConfig(), alpha_h=ALPHA_H,
                                           alpha_v=ALPHA_V, side="right"))
                 for name, v in [("x_h", bad), ("u_h", np.zeros(4)),
                                 ("reference", hover_reference(20).reshape(-1)),
@@ -715,7 +495,7 @@ class TestFallbacks(unittest.TestCase):
         4 rad/s its tilt comes down over the horizon, where holding γ rolls
         the robot on past 90°."""
         params = load_robot("quadrotor").params()
-        ev = nm.OcpEvaluator(params, nm.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
+        ev = ocp.OcpEvaluator(params, weights.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
         x0 = initial_state(params, TARGET)
         for a, b in zip(ev.leveling_guess(x0, np.zeros(4)), ev.hover_guess(x0, np.zeros(4))):
             np.testing.assert_allclose(a, b, atol=1e-9)
@@ -733,30 +513,30 @@ class TestFallbacks(unittest.TestCase):
         reports it (before Drake's UpdateCoefficients, whose failed
         DRAKE_DEMAND on non-finite matrices is a SystemExit in pydrake)."""
         params = load_robot("quadrotor").params()
-        ev = nm.OcpEvaluator(params, nm.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
+        ev = ocp.OcpEvaluator(params, weights.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
         x0 = initial_state(params, TARGET)
-        p = nm.OcpParameters(x0, np.zeros(4), hover_reference(ev.N), Phase.APPROACH)
+        p = ocp.OcpParameters(x0, np.zeros(4), hover_reference(ev.N), Phase.APPROACH)
         X, U = ev.hover_guess(x0, np.zeros(4))
         X[1:, 7:13] = 1e200  # velocities of a diverged plan
-        rti = nm.RtiSolver(ev)
-        r = rti.solve(p, X, U)
+        rti_solver = rti.RtiSolver(ev)
+        r = rti_solver.solve(p, X, U)
         self.assertFalse(r.success)
         self.assertEqual(r.status, "non_finite_linearization")
         # The same solver then solves from a sound guess.
-        self.assertTrue(rti.solve(p, *ev.hover_guess(x0, np.zeros(4))).success)
+        self.assertTrue(rti_solver.solve(p, *ev.hover_guess(x0, np.zeros(4))).success)
 
     def test_injected_failures_follow_their_bursts(self):
         """`inject_failures`: every update inside a burst fails (shifted plan,
         then the safe hover), every other solves; u_r stays finite."""
         params = load_robot("quadrotor").params()
-        cfg = nm.NmpcConfig(max_failures=3, inject_failures=FaultBursts(
+        cfg = weights.NmpcConfig(max_failures=3, inject_failures=FaultBursts(
             rate_hz=4.0, duration_s=[0.02, 0.08], start_after_s=0.05))
-        dut = nm.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right", seed=2)
+        dut = nmpc.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right", seed=2)
         x0, ctx = hovering_inputs(dut, params)
         schedule = BurstSchedule(cfg.inject_failures, 2, STREAM_SOLVER_FAILURE)
         windows = [w for w in schedule.windows() if w[0] < 1.0]
         self.assertGreater(len(windows), 1)
-        col = nm.SOLVE_STATS.index
+        col = nmpc.SOLVE_STATS.index
         sim = Simulator(dut, ctx)
         failed, statuses = [], []
         for k in range(100):
@@ -767,20 +547,20 @@ class TestFallbacks(unittest.TestCase):
             statuses.append(stats[col("status")])
         expected = [schedule.active(0.01 * k) for k in range(100)]
         self.assertEqual(failed, expected)
-        self.assertIn(nm.STATUS_SHIFTED, statuses)
+        self.assertIn(nmpc.STATUS_SHIFTED, statuses)
         # Seed 2 has a burst of 6 updates (0.73-0.78 s): past max_failures.
         longest = max(sum(a <= 0.01 * k < b for k in range(100)) for a, b in windows)
         self.assertGreaterEqual(longest, cfg.max_failures)
-        self.assertIn(nm.STATUS_HOVER, statuses)
+        self.assertIn(nmpc.STATUS_HOVER, statuses)
 
     def test_infeasible_linearization_is_relaxed_not_failed(self):
         params = load_robot("quadrotor").params()
-        cfg = nm.NmpcConfig()
-        ev = nm.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        cfg = weights.NmpcConfig()
+        ev = ocp.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
         # Facing away from the person: the FoV cannot be met within one step.
         x0 = initial_state(params, TARGET, yaw_offset=np.pi)
-        p = nm.OcpParameters(x0, np.zeros(4), hover_reference(20), Phase.APPROACH)
-        r = nm.RtiSolver(ev).solve(p, *ev.hover_guess(x0, np.zeros(4)))
+        p = ocp.OcpParameters(x0, np.zeros(4), hover_reference(20), Phase.APPROACH)
+        r = rti.RtiSolver(ev).solve(p, *ev.hover_guess(x0, np.zeros(4)))
         self.assertTrue(r.success)
         self.assertTrue(r.relaxed)
         self.assertTrue(np.all(np.isfinite(r.U)))

@@ -1,0 +1,512 @@
+"""The OCP of Sec. III, (21)–(23), over a whole horizon: `OcpEvaluator`.
+
+`OcpEvaluator` evaluates the OCP's functions for all nodes at once (numpy,
+analytic Jacobians from `ocp_terms` and the arm's ergonomics): the
+least-squares residuals of (23a), the state constraints (23g)–(23i) with the
+barrier domains and the flight envelope, and the RK4 shooting map (23c).
+The solvers use it: `control.rti.RtiSolver` (one condensed Gauss–Newton QP
+per control sample, the default in the closed loop) and `control.ipopt`
+(full nonlinear solves by IPOPT, for cold starts and reference solutions);
+`control.nmpc.Nmpc` is the LeafSystem that runs them.
+
+The OCP (what both solvers solve)
+---------------------------------
+State x = [x_r, x_h] (10), nx = 17 + n; input u = u_r = γ̇ (2); parameters
+per solve: u_h (5) from the human filter, the motion reference y_m^r at
+every node ((N+1) x 13, F_Ht, layout of `motion_plan.YM_*`), the phase
+(which selects the weight set). Nodes k = 0..N, step h = T/N, RK4.
+
+    min  Σ_k Σ_j ‖y_j,k − y_j,k^r‖²_Wj + Σ_k ‖u_k‖²_Wu                 (23a)
+    s.t. x_0 = x(t)                                                    (23b)
+         x_k+1 = RK4(x_k, u_k; u_h)  (q renormalized, see rk4_step)    (23c)
+         γ_min ≤ γ_k ≤ γ_max,        k = 1..N                          (23e)
+         γ̇_min ≤ u_k ≤ γ̇_max,        k = 0..N−1                        (23f)
+         c_ho,k ≥ (a1 − a2)²,        k = 1..N                          (23g)
+         FoV in product form ≥ 0,    k = 1..N, not in SEARCH           (23h)-(23i)
+         d_hr,k² ≥ (d_g + m_g)²,     k = 1..N        (addition: domain of (11))
+         d_ho,k² ≥ (d_ref + m_ref)², k = 1..N, when the phase weighs y_ho
+                                                      (addition: domain of (18))
+         tilt_k ≤ tilt_max, |ω_k| ≤ ω_max, k = 1..N  (addition: flight envelope)
+
+Node 0 is the measured state: its constraints cannot be changed by any
+input, so they are not imposed (imposing them would make the problem
+infeasible whenever the measurement is slightly outside).
+
+Outputs y = [y_m (13), y_s, y_e (5), y_v] (21), 20 per node: y_m (22a) by
+eqs. (7)–(9) with the reference quaternion's sign chosen closest to the
+prediction (q and −q are the same attitude); y_s (11); y_e (22d) =
+human_arm.ergonomic_outputs of the object in the receiving shoulder frame;
+y_v = 1 − cβ (22c). References of y_s, y_e, y_v are 0 (III-E).
+
+Additions to the paper, documented here: the barrier domain constraints
+above (the paper's cost alone cannot keep a solver's iterates inside
+d_hr > d_g), the flight envelope (`ocp_terms.flight_envelope`: tilt and
+body rates bounded, so the robot never throws itself over chasing a
+reference that a turning person swings by meters), the FoV written as four
+linear inequalities in S_p_Ht
+(`ocp_terms.fov_constraints`) and tightened by `NmpcConfig.fov_margin`, and
+off in SEARCH (`TaskWeights.fov_constraints`: the lost person's estimate is
+stale, and keeping it in view would pin the search sweep to it), and
+small relative-velocity weights in the REACH-like phases (see
+`default_phase_weights`). The motion task's Ht_ω_B is what (8b) computes:
+the relative angular velocity expressed in B (`ocp_terms.trunk_relative_velocity`).
+The model carries the object's weight at its mount until the `Nmpc`
+system's optional `object_grasped` input says the person holds it.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from handover.control import ocp_terms as ot
+from handover.control.weights import TASKS, NmpcConfig, TaskWeights
+from handover.config import require
+from handover.human import arm as human_arm
+from handover.human import body as human_model
+from handover.phases import Phase
+from handover.robot.model import GtmrParams, hover_gamma, leveling_gamma
+from handover.task.motion_plan import YM_Q
+
+NY = 20  # outputs per node: y_m 13, y_s 1, y_e 5, y_v 1 (21)
+Y_M = slice(0, 13)
+Y_S = 13
+Y_E = slice(14, 19)
+Y_V = 19
+NC = 11 + ot.ENVELOPE_ROWS  # per node: FoV 4, c_ho, d_hr², d_ho², marker FoV 4, envelope 7
+C_FOV = slice(0, 4)
+C_HO, C_HR, C_DHO = 4, 5, 6
+C_MFOV = slice(7, 11)  # the chest markers' ball in the FoV (`TaskWeights.marker_in_view`)
+C_ENV = slice(11, 11 + ot.ENVELOPE_ROWS)  # tilt, ±ω_B (`ocp_terms.flight_envelope`)
+
+
+@dataclasses.dataclass
+class OcpParameters:
+    """What changes between solves (the parameters p of (23c)).
+
+    Attributes:
+        x0: the measured controller state x(t) (nx,) (23b).
+        u_h: the human input (4,) of (5) [m/s, rad/s].
+        reference: y_m^r at nodes 0..N, (N+1, 13).
+        phase: selects the weight set.
+        guard_inflation: added to d_g + m_g in the hard guard constraint [m]
+            (`guard_inflation`; 0: the OCP of the paper).
+    """
+
+    x0: np.ndarray
+    u_h: np.ndarray
+    reference: np.ndarray
+    phase: Phase
+    guard_inflation: float = 0.0
+
+
+
+def task_costs(r_y: np.ndarray, r_u: np.ndarray) -> dict[str, float]:
+    """(23a) per task (`TASKS`) from the residuals r_y (K, NY) of the outputs
+    and r_u of the inputs."""
+    terms = {"motion": r_y[:, Y_M], "safety": r_y[:, Y_S], "ergonomics": r_y[:, Y_E],
+             "visibility": r_y[:, Y_V], "u_r": r_u}
+    return {task: float(np.sum(terms[task] ** 2)) for task in TASKS}
+
+
+class OcpEvaluator:
+    """The OCP's functions over a whole horizon, with analytic Jacobians.
+
+    Args:
+        params: the robot (GtmrParams); its p_BS, R_BS place the camera, its
+            p_BO and object_mass the object.
+        config: the NMPC configuration.
+        alpha_h, alpha_v: the camera's horizontal and vertical FoV angles [rad]
+            (take them from `camera.fov_angles`, one source).
+        side: the receiving arm, "right" or "left"; None: from the
+            configuration's `body.receiving_arm` (for "auto", per solve from the
+            robot's side at x(t)).
+        marker_view: the chest markers' ball of `TaskWeights.marker_in_view`
+            (`human_model.chest_marker_view` of the person's model); None:
+            that of the default markers on `config.body`.
+    """
+
+    def __init__(self, params: GtmrParams, config: NmpcConfig, alpha_h: float,
+                 alpha_v: float, side: str | None = None,
+                 marker_view: human_model.MarkerView | None = None):
+        config.validate()
+        if side is not None:
+            require(side in human_arm.SIDES, "side", side, f"one of {human_arm.SIDES}")
+        self.side = side
+        lo = 2 * config.fov_margin
+        require(np.isfinite(alpha_h) and lo < alpha_h < np.pi, "alpha_h", alpha_h,
+                f"in (2 fov_margin = {lo}, π) rad")
+        require(np.isfinite(alpha_v) and lo < alpha_v < np.pi, "alpha_v", alpha_v,
+                f"in (2 fov_margin = {lo}, π) rad")
+        if marker_view is None:
+            marker_view = human_model.chest_marker_view(
+                human_model.HumanModelConfig(body=config.body))
+        p_HtC = np.asarray(marker_view.p_HtC, dtype=float)
+        require(p_HtC.shape == (3,) and np.all(np.isfinite(p_HtC)), "marker_view.p_HtC",
+                marker_view.p_HtC, "a point (3,) in the trunk frame, m")
+        require(np.isfinite(marker_view.radius) and marker_view.radius >= 0,
+                "marker_view.radius", marker_view.radius, "a radius ≥ 0 m")
+        self.marker_view = human_model.MarkerView(p_HtC, float(marker_view.radius))
+        self.params = params
+        self.config = config
+        self.alpha_h = float(alpha_h)
+        self.alpha_v = float(alpha_v)
+        self.layout = ot.StateLayout(params.n)
+        self.N = config.horizon_steps
+        self.h = config.step
+        self.nx = self.layout.nx
+        self.nu = params.n
+        self.arm = config.body.arm()
+        self.c_ho_min = human_arm.c_ho_lower_bound(self.arm)
+        self.gamma_hover = hover_gamma(params)
+        self.normalize = True
+        self._geometry_key = None
+        self._geometry_value = None
+        self._frames = {}  # side -> (p_HtHs, R_HtHs)
+
+    def without_object(self) -> "OcpEvaluator":
+        """The same OCP for the robot after the person took the object: its
+        weight at p_BO is gone from (3c) (object_mass 0)."""
+        return OcpEvaluator(dataclasses.replace(self.params, object_mass=0.0), self.config,
+                            self.alpha_h, self.alpha_v, self.side, self.marker_view)
+
+    # ---- weights and sides ---------------------------------------------------
+
+    def weights(self, phase: Phase) -> TaskWeights:
+        return self.config.phase_weights[Phase(phase).name]
+
+    def receiving_frame(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(p_HtHs, R_HtHs) of the receiving arm, chosen from the robot's
+        position at x0 when the configuration says "auto" (fixed per solve)."""
+        side = self.side
+        if side is None:
+            body = self.config.body
+            p_HtB = (ot.trunk_relative_pose(x0)[0] if body.receiving_arm == "auto"
+                     else None)
+            side = human_arm.receiving_side(body, p_HtB)
+        frame = self._frames.get(side)
+        if frame is None:
+            frame = self._frames[side] = (human_arm.p_HtHs(side, self.config.body),
+                                          human_arm.rotation_HtHs(side))
+        return frame
+
+    # ---- model ---------------------------------------------------------------
+
+    def shoot(self, X: np.ndarray, U: np.ndarray, u_h: np.ndarray, jacobian=True):
+        """F(x_k, u_k) for k = 0..N−1 at once (the RK4 map (23c)).
+
+        Returns:
+            F (N, nx), and with `jacobian` A (N, nx, nx), B (N, nx, n).
+        """
+        return ot.rk4_step(X[:-1], U, u_h, self.h, self.params, self.normalize, jacobian)
+
+    def condense(self, x0: np.ndarray, X_bar: np.ndarray, U_bar: np.ndarray,
+                 u_h: np.ndarray):
+        """The linearized shooting map around (X̄, Ū), states eliminated.
+
+        All N RK4 steps and Jacobians in one batched call; with
+        d_k = F(x̄_k, ū_k) − x̄_k+1 and Δx_0 = 0 (X̄_0 := x0),
+        Δx_k = g_k + G_k Δu, g_k+1 = A_k g_k + d_k, G_k+1 = A_k G_k + [.. B_k ..].
+
+        Returns:
+            X̄ (N+1, nx) with X̄_0 = x0, g (N+1, nx), G (N+1, nx, N·n).
+        """
+        N, n, nx = self.N, self.nu, self.nx
+        X_bar = np.array(X_bar, dtype=float)
+        X_bar[0] = x0
+        F, A, B = self.shoot(X_bar, U_bar, u_h)
+        d = F - X_bar[1:]
+        g = np.zeros((N + 1, nx))
+        G = np.zeros((N + 1, nx, N * n))
+        for k in range(N):
+            g[k + 1] = A[k] @ g[k] + d[k]
+            if k:
+                G[k + 1, :, :k * n] = A[k] @ G[k, :, :k * n]
+            G[k + 1, :, k * n:(k + 1) * n] = B[k]
+        return X_bar, g, G
+
+    def simulate(self, x0: np.ndarray, U: np.ndarray, u_h: np.ndarray) -> np.ndarray:
+        """The states (N+1, nx) from x0 under U (single shooting)."""
+        X = np.empty((U.shape[0] + 1, self.nx))
+        X[0] = x0
+        for k in range(U.shape[0]):
+            X[k + 1] = ot.rk4_step(X[k], U[k], u_h, self.h, self.params, True, False)
+        return X
+
+    # ---- cost ----------------------------------------------------------------
+
+    def _geometry(self, X: np.ndarray, frame):
+        """(S_p_Ht, ∂/∂x), (Hs_p_O, ∂/∂x) and (S_p_C, ∂/∂x) (the chest markers'
+        centre) at the nodes X, shared by the outputs and the constraints
+        (memoized on the last X and frame)."""
+        key = (X.shape, X.tobytes(), frame[0].tobytes())
+        if self._geometry_key != key:
+            self._geometry_value = (
+                ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS),
+                ot.object_in_shoulder(X, self.params.p_BO, *frame),
+                ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS,
+                                   self.marker_view.p_HtC))
+            self._geometry_key = key
+        return self._geometry_value
+
+    def outputs(self, X: np.ndarray, u_h: np.ndarray, frame, jacobian=True,
+                ergonomics=True, guard_inflation: float = 0.0):
+        """y (21) at every node: (K, 20) and ∂y/∂x (K, 20, nx).
+
+        With `ergonomics` False, y_e (whose weights are then all zero) is left
+        at 0 and not evaluated: the inverse kinematics is the costliest term.
+        `guard_inflation` (`OcpParameters`) grows d_g of the barrier (11) as
+        it grows the hard guard constraint, so a robot inside the grown guard
+        is pushed out, not only kept from coming closer.
+        """
+        cfg = self.config
+        K = X.shape[0]
+        y = np.empty((K, NY))
+        J = np.empty((K, NY, self.nx)) if jacobian else None
+        camera, (p_HsO, J_O), _ = self._geometry(X, frame)
+        y_m, J_m = ot.motion_output(X, u_h)
+        y[:, Y_M] = y_m
+        y_s, J_s = ot.safety_output(X, cfg.guard_distance + guard_inflation,
+                                    cfg.epsilon_m, cfg.safety_min_gap)
+        y[:, Y_S] = y_s
+        if ergonomics:
+            y_e, dy_e = human_arm.ergonomic_outputs(p_HsO, self.params.object_mass,
+                                                    self.arm, cfg.ergonomics)
+            y[:, Y_E] = y_e
+        else:
+            y[:, Y_E] = 0.0
+        y_v, J_v, _ = ot.visibility_output(X, self.params.p_BS, self.params.R_BS, camera)
+        y[:, Y_V] = y_v
+        if jacobian:
+            J[:, Y_M] = J_m
+            J[:, Y_S] = J_s
+            J[:, Y_E] = dy_e @ J_O if ergonomics else 0.0
+            J[:, Y_V] = J_v
+        return y, J
+
+    def output_references(self, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """y^r (K, 20): the motion reference (quaternion sign aligned with the
+        prediction) and 0 for y_s, y_e, y_v (III-E)."""
+        ref = np.zeros_like(y)
+        ref[:, Y_M] = reference
+        ref[:, YM_Q] = ot.align_quaternion_reference(reference[:, YM_Q], y[:, YM_Q])
+        return ref
+
+    def residuals(self, X, U, p: OcpParameters, frame, jacobian=True):
+        """The least-squares residuals of (23a): cost = ‖r_y‖² + ‖r_u‖².
+
+        Returns:
+            r_y (N+1, 20) = √W (y − y^r), J_y (N+1, 20, nx), r_u (N, n) = √w_u u,
+            √w_u (scalar).
+        """
+        w = self.weights(p.phase)
+        sw = np.sqrt(w.output_weights())
+        y, J = self.outputs(X, p.u_h, frame, jacobian,
+                            ergonomics=bool(np.any(sw[Y_E] > 0)),
+                            guard_inflation=p.guard_inflation)
+        r_y = sw * (y - self.output_references(y, p.reference))
+        J_y = sw[None, :, None] * J if jacobian else None
+        su = np.sqrt(w.u_r)
+        return r_y, J_y, su * U, su
+
+    def cost(self, X, U, p: OcpParameters, frame=None) -> tuple[float, dict]:
+        """(23a) and its value per task (dict TASKS -> float)."""
+        frame = self.receiving_frame(p.x0) if frame is None else frame
+        r_y, _, r_u, _ = self.residuals(X, U, p, frame, jacobian=False)
+        per = task_costs(r_y, r_u)
+        return sum(per.values()), per
+
+    # ---- constraints -----------------------------------------------------------
+
+    def constraint_lower_bounds(self, phase: Phase, guard_inflation: float = 0.0
+                                ) -> np.ndarray:
+        """lb (NC,) of `state_constraints` c ≥ lb; the FoV rows are −∞ where the
+        phase's `fov_constraints` is off, the marker FoV rows also where its
+        `marker_in_view` is off, the d_ho row unless the phase weighs y_ho; the
+        guard row is (d_g + m_g + guard_inflation)²."""
+        cfg = self.config
+        w = self.weights(phase)
+        lb = np.zeros(NC)
+        if not w.fov_constraints:
+            lb[C_FOV] = -np.inf
+        if w.fov_constraints and w.marker_in_view:
+            lb[C_MFOV] = ot.fov_ball_lower_bound(self.marker_view.radius,
+                                                 *self._fov_angles())
+        else:
+            lb[C_MFOV] = -np.inf
+        lb[C_HO] = self.c_ho_min
+        lb[C_HR] = (cfg.guard_distance + cfg.guard_margin + guard_inflation) ** 2
+        uses_ho = self.weights(phase).ergonomics[3] > 0.0
+        lb[C_DHO] = (cfg.ergonomics.d_ref + cfg.handover_margin) ** 2 if uses_ho \
+            else -np.inf
+        lb[C_ENV] = [np.cos(np.radians(cfg.tilt_max_deg))] + [-cfg.body_rate_max] * 6
+        return lb
+
+    def node_bounds(self, p: OcpParameters) -> tuple[np.ndarray, np.ndarray]:
+        """(lb, ub), each (N, NC + n), of the rows [c(x_k) (NC), γ_k (n)] at
+        nodes k = 1..N: `constraint_lower_bounds` (c has no upper bound) and
+        (23e)."""
+        N, n = self.N, self.nu
+        lb = np.concatenate([np.broadcast_to(self.constraint_lower_bounds(
+            p.phase, p.guard_inflation), (N, NC)),
+            np.broadcast_to(self.params.gamma_min, (N, n))], axis=1)
+        ub = np.concatenate([np.full((N, NC), np.inf),
+                             np.broadcast_to(self.params.gamma_max, (N, n))], axis=1)
+        return lb, ub
+
+    def _fov_angles(self) -> tuple[float, float]:
+        """The OCP's FoV angles: the camera's, less 2 `fov_margin` [rad]."""
+        m = 2 * self.config.fov_margin
+        return self.alpha_h - m, self.alpha_v - m
+
+    def state_constraints(self, X: np.ndarray, frame, jacobian=True):
+        """c(x) (K, NC) ≥ lb at every node, and ∂c/∂x (K, NC, nx).
+
+        Rows: FoV (23h)-(23i) in product form (4), c_ho (23g), d_hr² (domain
+        of (11)), d_ho² (domain of (18)), the chest markers' centre in the FoV
+        (4, the same pyramid), the flight envelope (7). All smooth everywhere.
+        """
+        K = X.shape[0]
+        c = np.empty((K, NC))
+        J = np.empty((K, NC, self.nx)) if jacobian else None
+        (p_SHt, J_S), (p_HsO, J_O), (p_SC, J_C) = self._geometry(X, frame)
+        g, G = ot.fov_constraints(p_SHt, *self._fov_angles())
+        c[:, C_FOV] = g
+        c[:, C_MFOV] = ot.fov_constraints(p_SC, *self._fov_angles())[0]
+        v, dv = human_arm.c_ho(p_HsO)
+        c[:, C_HO] = v
+        d2, J_d2 = ot.planar_distance_squared(X)
+        c[:, C_HR] = d2
+        d, dd = human_arm.handover_distance(p_HsO)
+        c[:, C_DHO] = d * d
+        e, J_e = ot.flight_envelope(X)
+        c[:, C_ENV] = e
+        if jacobian:
+            J[:, C_ENV] = J_e
+            J[:, C_FOV] = G @ J_S
+            J[:, C_MFOV] = G @ J_C
+            J[:, C_HO] = np.einsum("ki,kij->kj", dv, J_O)
+            J[:, C_HR] = J_d2
+            J[:, C_DHO] = np.einsum("ki,kij->kj", 2.0 * d[:, None] * dd, J_O)
+        return c, J
+
+    def violations(self, X: np.ndarray, U: np.ndarray, p: OcpParameters) -> dict:
+        """The largest violation (≥ 0) of each constraint group over nodes 1..N."""
+        frame = self.receiving_frame(p.x0)
+        c, _ = self.state_constraints(X[1:], frame, jacobian=False)
+        lb = self.constraint_lower_bounds(p.phase, p.guard_inflation)
+        G = X[1:, self.layout.gamma]
+        prm = self.params
+        viol = np.maximum(lb - c, 0.0)
+        return {"fov": float(viol[:, C_FOV].max()), "c_ho": float(viol[:, C_HO].max()),
+                "marker_fov": float(viol[:, C_MFOV].max()),
+                "guard": float(viol[:, C_HR].max()), "d_ho": float(viol[:, C_DHO].max()),
+                "tilt": float(viol[:, C_ENV.start].max()),
+                "body_rate": float(viol[:, C_ENV.start + 1:C_ENV.stop].max()),
+                "gamma": float(max(np.max(prm.gamma_min - G), np.max(G - prm.gamma_max),
+                                   0.0)),
+                "gamma_dot": float(max(np.max(prm.gamma_dot_min - U),
+                                       np.max(U - prm.gamma_dot_max), 0.0))}
+
+    def hover_guess(self, x0: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray,
+                                                                   np.ndarray]:
+        """An initial guess: γ held (γ̇ = 0), simulated."""
+        U = np.zeros((self.N, self.nu))
+        X = self.simulate(x0, U, u_h)
+        return X, U
+
+    def level_gamma(self, x_r: np.ndarray) -> np.ndarray:
+        """`gtmr_model.leveling_gamma` with this OCP's model and gains."""
+        cfg = self.config
+        return leveling_gamma(x_r, self.params, natural_frequency=cfg.level_natural_frequency,
+                              damping=cfg.level_damping,
+                              climb_damping=cfg.level_climb_damping)
+
+    def leveling_guess(self, x0: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray,
+                                                                      np.ndarray]:
+        """An initial guess: the safe hover's closed loop, simulated (γ̇ =
+        hover_gain (γ_level − γ) within its bounds, `gtmr_model.leveling_gamma`).
+        From a level hover it is `hover_guess`; from a tilted, turning robot it
+        stays near a hover, where holding γ diverges within the horizon and
+        the first QPs, linearized there, are relaxed far off (a campaign
+        episode then flew into the floor and to 0.30 m of the person)."""
+        lay, prm = self.layout, self.params
+        X = np.empty((self.N + 1, self.nx))
+        U = np.empty((self.N, self.nu))
+        X[0] = x0
+        # The gain over a step h held constant: γ closes 1 − exp(−k h) of its
+        # error, as the continuous loop would (k h = 2 would overshoot).
+        gain = -np.expm1(-self.config.hover_gain * self.h) / self.h
+        for k in range(self.N):
+            x_r = X[k, lay.x_r]
+            U[k] = np.clip(gain * (self.level_gamma(x_r) - x_r[lay.gamma]),
+                           prm.gamma_dot_min, prm.gamma_dot_max)
+            X[k + 1] = ot.rk4_step(X[k], U[k], u_h, self.h, prm, True, False)
+        return X, U
+
+
+
+@dataclasses.dataclass
+class SolveResult:
+    """One solve of the OCP.
+
+    Attributes:
+        success: the solver converged (RTI: the QP was solved, possibly with
+            relaxed state constraints, see `relaxed`).
+        status: a short solver status string.
+        iterations: solver iterations (QP iterations for RTI).
+        X: (N+1, nx) predicted states; U: (N, n) inputs.
+        cost: (23a) at (X, U); cost_terms: per task.
+        solve_time: wall time of the whole step [s].
+        relaxed: RTI only: the QP was infeasible and was re-solved with the
+            state constraints relaxed to what the linearization point allows.
+        relaxation: the index in `rti.RELAXATION_TIERS` of the rows relaxed
+            (0: none).
+        min_margin: the smallest c − lb of the state constraints over nodes
+            1..N (RTI: of the linearized rows at the solution); < 0: violated.
+        osqp_holdoff: RTI only: the solver state for the next step (how many
+            steps Clarabel goes first after OSQP failed); the caller keeps it
+            (`Nmpc` in its discrete state) and passes it back.
+        rows_kept: RTI only: the constraint rows of the QP after screening.
+    """
+
+    success: bool
+    status: str
+    iterations: int
+    X: np.ndarray
+    U: np.ndarray
+    cost: float
+    cost_terms: dict
+    solve_time: float
+    relaxed: bool = False
+    min_margin: float = np.nan
+    relaxation: int = 0
+    osqp_holdoff: int = 0
+    rows_kept: int = 0
+
+
+def shift_plan(X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plan shifted by one node: drop node 0, repeat the last input, and
+    extend the states by linear extrapolation of the last interval.
+
+    The new last node is only a linearization point (the RTI's defect term
+    accounts for the model's value there), so an RK4 step (1.5 ms of the
+    per-step budget) is not spent on it.
+    """
+    U2 = np.concatenate([U[1:], U[-1:]], axis=0)
+    x_last = 2.0 * X[-1] - X[-2]
+    return np.concatenate([X[1:], x_last[None]], axis=0), U2
+
+
+def shift_plan_by(X: np.ndarray, U: np.ndarray, fraction: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The plan advanced by `fraction` of a shooting interval (the control
+    period over h), for warm starts when the control rate is faster than the
+    node spacing: linear interpolation between nodes (fraction = 1 is exactly
+    the one-node `shift_plan`). Quaternions interpolated linearly: this is
+    only a linearization point, and the RK4 map renormalizes."""
+    s = float(np.clip(fraction, 0.0, 1.0))
+    if s == 0.0:
+        return np.array(X), np.array(U)
+    X1, U1 = shift_plan(X, U)
+    return (1.0 - s) * X + s * X1, (1.0 - s) * U + s * U1
+

@@ -1,0 +1,268 @@
+"""The real-time iteration (RTI) of the OCP: one Gauss–Newton SQP step per
+control sample, as a condensed QP solved by Drake's OSQP or Clarabel."""
+
+import logging
+import time
+
+import numpy as np
+from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
+
+from handover.control.ocp import (C_DHO, C_ENV, C_FOV, C_HO, C_MFOV, NC, NY, OcpEvaluator,
+                                  OcpParameters, SolveResult, task_costs)
+
+logger = logging.getLogger(__name__)
+
+#: What an infeasible RTI QP relaxes, in order (`SolveResult.relaxation`):
+#: 1 the FoV rows (the trunk's and the chest markers'), 2 also the flight
+#: envelope, 3 also the arm's domain rows (c_ho (23g), d_ho), 4 every row
+#: (the guard and the rotor bounds included).
+RELAXATION_TIERS = ("none", "fov", "envelope", "arm", "all")
+
+
+class RtiSolver:
+    """Real-time iteration: one Gauss–Newton SQP step per call, as a condensed QP.
+
+    Linearization (multiple-shooting RTI, the scheme of the paper's
+    MATMPC/acados): around a guess (X̄, Ū) (the previous plan shifted, with
+    X̄_0 the measurement), the N RK4 steps and their Jacobians are evaluated
+    in one batched call, giving Δx_k+1 = A_k Δx_k + B_k Δu_k + d_k with
+    d_k = F(x̄_k, ū_k) − x̄_k+1 and Δx_0 = 0. Condensing eliminates the
+    states, Δx_k = g_k + G_k Δu, so the QP is over the N·n inputs only (80
+    for N = 20 and a quadrotor): one dense quadratic cost (the Gauss–Newton
+    Hessian 2(MᵀM + w_u I), M = ∂r/∂u through G: the cost is least squares,
+    so no second derivatives), one dense linear constraint (per node 1..N the
+    NC = 18 state-constraint rows and the n γ rows (23e), linearized), and
+    the γ̇ box (23f). The program is built once; each step updates the three
+    bindings' coefficients and gives the shifted previous inputs as the
+    initial guess (OSQP warm-starts from it; Clarabel ignores it).
+
+    Rows that cannot be active are dropped before each solve
+    (`_necessary_rows`; OSQP's setup grows with every dense row), and the
+    dropped rows are checked at the solution.
+
+    When OSQP fails (its ADMM stalls at max_iter on some ill-conditioned
+    steps, mostly with the ergonomic terms on, or the QP is infeasible) the
+    same QP goes to Clarabel, and Clarabel goes first for the next
+    `OSQP_HOLDOFF_STEPS` steps: that count is solver state, passed in and
+    returned (`SolveResult.osqp_holdoff`), so the caller's Context holds it.
+    An infeasible QP (a linearized constraint cannot be met, e.g. the
+    measurement is already outside the FoV) is solved again with rows relaxed
+    to their values at Δu = 0, tier by tier (`RELAXATION_TIERS`); the last
+    tier relaxes every row and is feasible by construction, and the guard
+    yields only there, so the robot never gives up the guard to keep the
+    person in view.
+
+    The returned X is the QP's linear prediction X̄ + g + G Δu, on which the
+    linearized constraints hold; the next step relinearizes around it.
+
+    Args:
+        evaluator: the OCP's functions.
+    """
+
+    OSQP_HOLDOFF_STEPS = 50
+
+    def __init__(self, evaluator: OcpEvaluator):
+        self.ev = evaluator
+        cfg = evaluator.config
+        N, n = evaluator.N, evaluator.nu
+        self.nz = N * n
+        self.n_rows = N * (NC + n)
+        # The rows `solve` relaxes when the QP is infeasible, tier by tier
+        # (`RELAXATION_TIERS`; each a mask over the n_rows rows).
+        per_node = np.zeros((len(RELAXATION_TIERS) - 1, NC + n), dtype=bool)
+        per_node[:, C_FOV] = per_node[:, C_MFOV] = True
+        per_node[1:, C_ENV] = True
+        per_node[2:, C_HO] = per_node[2:, C_DHO] = True
+        per_node[-1] = True  # "all"
+        self._relaxation_groups = [np.tile(row, N) for row in per_node]
+        self.prog = MathematicalProgram()
+        self.u_vars = self.prog.NewContinuousVariables(self.nz, "u")
+        self.cost = self.prog.AddQuadraticCost(np.eye(self.nz), np.zeros(self.nz),
+                                               self.u_vars, is_convex=True)
+        self.constraint = self.prog.AddLinearConstraint(
+            np.zeros((self.n_rows, self.nz)), np.full(self.n_rows, -np.inf),
+            np.full(self.n_rows, np.inf), self.u_vars)
+        prm = evaluator.params
+        self.u_lb = np.tile(prm.gamma_dot_min, N)
+        self.u_ub = np.tile(prm.gamma_dot_max, N)
+        self.box = self.prog.AddBoundingBoxConstraint(self.u_lb, self.u_ub, self.u_vars)
+        self.options = SolverOptions()
+        tol = cfg.qp_tolerance
+        if cfg.qp_solver == "osqp":
+            self.solver = OsqpSolver()
+            sid = self.solver.solver_id()
+            for k, v in (("eps_abs", tol), ("eps_rel", tol), ("max_iter", 1000), ("polishing", 0),
+                         ("verbose", 0), ("adaptive_rho_interval", 25)):
+                self.options.SetOption(sid, k, v)
+        self.fallback_solver = ClarabelSolver()
+        self.fallback_options = SolverOptions()
+        sid = self.fallback_solver.solver_id()
+        for k, v in (("tol_gap_abs", tol), ("tol_gap_rel", tol), ("tol_feas", tol),
+                     ("max_iter", 100), ("verbose", False)):
+            self.fallback_options.SetOption(sid, k, v)
+        if cfg.qp_solver == "clarabel":
+            self.solver, self.options = self.fallback_solver, self.fallback_options
+
+    def linearize(self, p: OcpParameters, X_bar: np.ndarray, U_bar: np.ndarray):
+        """The condensed dynamics at (X̄, Ū); see `OcpEvaluator.condense`."""
+        return self.ev.condense(p.x0, X_bar, U_bar, p.u_h)
+
+    def solve(self, p: OcpParameters, X_guess: np.ndarray, U_guess: np.ndarray,
+              osqp_holdoff: int = 0) -> SolveResult:
+        """One RTI step from the guess (X̄, Ū); returns the new plan.
+
+        `osqp_holdoff`: steps left in which Clarabel goes first (the previous
+        step's `SolveResult.osqp_holdoff`; 0 for a first step)."""
+        t0 = time.perf_counter()
+        ev = self.ev
+        N, n = ev.N, ev.nu
+        frame = ev.receiving_frame(p.x0)
+        U_bar = np.clip(U_guess, ev.params.gamma_dot_min, ev.params.gamma_dot_max)
+        # A linearization point far off the dynamics (a diverged guess) can
+        # overflow; that is checked below, before anything reaches Drake.
+        with np.errstate(over="ignore", invalid="ignore"):
+            X_bar, g, G = self.linearize(p, X_guess, U_bar)
+            u_bar = U_bar.reshape(-1)
+
+            # Cost: r(ΔU) = r0 + M ΔU over all nodes, in U = Ū + ΔU.
+            r_y, J_y, _, su = ev.residuals(X_bar, U_bar, p, frame)
+            M = (J_y @ G).reshape(-1, self.nz)
+            r0 = (r_y + np.einsum("kij,kj->ki", J_y, g)).reshape(-1)
+            c0 = r0 - M @ u_bar
+            Q = 2.0 * (M.T @ M + su * su * np.eye(self.nz))
+            b = 2.0 * (M.T @ c0)
+
+            # Constraints at nodes 1..N: [c (NC), γ (n)] linearized.
+            c, J_c = ev.state_constraints(X_bar, frame)  # shares the outputs' geometry
+            c, J_c = c[1:], J_c[1:]
+            gam = ev.layout.gamma
+            Gk = G[1:]
+            A_c = (J_c @ Gk)
+            v_c = c + np.einsum("kij,kj->ki", J_c, g[1:])  # value at ΔU = 0
+            A_g = Gk[:, gam, :]
+            v_g = X_bar[1:, gam] + g[1:, gam]
+            A_all = np.concatenate([A_c, A_g], axis=1).reshape(self.n_rows, self.nz)
+            v0 = np.concatenate([v_c, v_g], axis=1).reshape(-1)
+        # Drake's UpdateCoefficients demands finite matrices, and a failed
+        # DRAKE_DEMAND is a SystemExit in Python: it would end the run.
+        if not all(np.all(np.isfinite(a)) for a in (Q, b, c0, A_all, v0)):
+            return SolveResult(False, "non_finite_linearization", 0, X_bar, U_bar, np.nan,
+                               {}, time.perf_counter() - t0, osqp_holdoff=osqp_holdoff)
+        self.cost.evaluator().UpdateCoefficients(Q, b, float(c0 @ c0), is_convex=True)
+        lb, ub = (bound.reshape(-1) for bound in ev.node_bounds(p))
+        offset = v0 - A_all @ u_bar  # row value = offset + A_all U
+        keep = self._necessary_rows(Q, b, u_bar, A_all, v0, lb, ub)
+        A_k, lb_k, ub_k = A_all[keep], (lb - offset)[keep], (ub - offset)[keep]
+        # After OSQP stalled, Clarabel goes first for a while: the steps where
+        # ADMM stalls come in runs (the REACH-like phases).
+        first_fallback = osqp_holdoff > 0
+        holdoff = max(int(osqp_holdoff) - 1, 0)
+        result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=first_fallback)
+        if result is None and not first_fallback:
+            holdoff = self.OSQP_HOLDOFF_STEPS
+        if result is not None and not np.all(keep):
+            # Verify the dropped rows (the screening's premise, Δu = 0
+            # feasible, may not hold; see `_necessary_rows`).
+            rows = offset + A_all @ result[0]
+            tol = 10 * self.ev.config.qp_tolerance
+            if np.any((rows < lb - tol) | (rows > ub + tol)):
+                keep = np.isfinite(lb) | np.isfinite(ub)
+                A_k, lb_k, ub_k = A_all[keep], (lb - offset)[keep], (ub - offset)[keep]
+                result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=first_fallback)
+        if result is None and self.solver is not self.fallback_solver and not first_fallback:
+            # OSQP's ADMM can stall on ill-conditioned steps (max_iter): the
+            # interior-point Clarabel solves the same QP.
+            result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=True)
+        relaxed = result is None
+        relaxation = 0
+        if relaxed:
+            # Relax rows to what Δu = 0 achieves, the person's view first,
+            # then the flight envelope, the arm's domain, then every row
+            # (which is feasible by construction), and solve with the
+            # interior-point Clarabel (robust where OSQP's ADMM converges
+            # slowly, e.g. on nearly active relaxed rows). The guard yields
+            # last: relaxed with the rest, its rows would follow a do-nothing
+            # plan into a person who walks at the robot.
+            for relaxation, group in enumerate(self._relaxation_groups, start=1):
+                lo = np.where(group, np.minimum(lb, v0), lb)
+                hi = np.where(group, np.maximum(ub, v0), ub)
+                result = self._solve_qp(A_all, lo - offset, hi - offset, u_bar,
+                                        fallback=True)
+                if result is not None:
+                    break
+        if result is None:
+            return SolveResult(False, "qp_failed", 0, X_bar, U_bar, np.nan, {},
+                               time.perf_counter() - t0, relaxed, osqp_holdoff=holdoff,
+                               rows_kept=int(np.count_nonzero(keep)))
+        u_new, status, iters = result
+        du = u_new - u_bar
+        X = X_bar + g + G @ du
+        U = u_new.reshape(N, n)
+        # Cost per task from the Gauss-Newton model of the residuals at the new plan.
+        per = task_costs((r0 + M @ du).reshape(N + 1, NY), su * u_new)
+        ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(U)))
+        rows = (offset + A_all @ u_new - lb).reshape(N, NC + n)[:, :NC]
+        margin = float(np.min(rows[np.isfinite(rows)]))
+        return SolveResult(ok, status if ok else "non_finite", iters, X, U,
+                           sum(per.values()), per, time.perf_counter() - t0, relaxed,
+                           margin, relaxation, holdoff,
+                           int(np.count_nonzero(keep)) if not relaxed else self.n_rows)
+
+    def _necessary_rows(self, Q, b, u_bar, A, v0, lb, ub) -> np.ndarray:
+        """The constraint rows that may be active at the QP's solution.
+
+        OSQP's setup cost grows with each dense row (~11 µs a row here), and
+        most rows are far from active. When Δu = 0 is feasible, the optimum
+        Δu* has q(Δu*) ≤ q(0) = 0 for q(Δu) = ½ Δuᵀ Q Δu + gᵀ Δu, g = Q ū + b,
+        so it lies in the ellipsoid ½ (Δu − c)ᵀ Q (Δu − c) ≤ ½ cᵀ Q c,
+        c = −Q⁻¹ g. A row v0 + a Δu ∈ [lb, ub] that holds over the whole
+        ellipsoid (a c ± √(a Q⁻¹ aᵀ) √(cᵀ Q c) inside the bounds) is
+        redundant: the QP without it has the same solution. Rows with both
+        bounds infinite are always dropped; rows violated at Δu = 0 are
+        always kept. When Δu = 0 is not feasible (a constraint active at
+        the previous plan, linearization error) the ellipsoid test is only a
+        good guess, so `solve` checks the dropped rows at the solution and
+        re-solves with every row if one is violated: the QP solution is
+        exact either way (the reduced QP is a relaxation whose solution is
+        feasible for the full one).
+        """
+        finite = np.isfinite(lb) | np.isfinite(ub)
+        violated0 = (v0 < lb) | (v0 > ub)
+        try:
+            L = np.linalg.cholesky(Q)
+        except np.linalg.LinAlgError:
+            return finite
+        g = Q @ u_bar + b
+        L_inv = np.linalg.solve(L, np.eye(len(g)))  # one factorization, 3 uses
+        y = L_inv @ g
+        c = -(L_inv.T @ y)
+        radius = np.sqrt(max(float(y @ y), 0.0))  # √(cᵀ Q c) = |L⁻¹ g|
+        W = L_inv @ A.T  # L⁻¹ aᵀ per column
+        spread = np.sqrt(np.sum(W * W, axis=0)) * radius
+        centre = v0 + A @ c
+        # A small safety factor on the spread for rounding.
+        redundant = (centre - 1.001 * spread >= lb) & (centre + 1.001 * spread <= ub)
+        keep = finite & (~redundant | violated0)
+        if not np.any(keep):
+            keep = np.zeros(len(lb), dtype=bool)
+            keep[np.argmax(finite) if np.any(finite) else 0] = True
+        return keep
+
+    def _solve_qp(self, A, lb, ub, u_guess, fallback=False):
+        """Solves the QP with the given constraint rows; (u, status, iters) or None."""
+        self.constraint.evaluator().UpdateCoefficients(A, lb, ub)
+        solver, options = ((self.fallback_solver, self.fallback_options) if fallback
+                           else (self.solver, self.options))
+        result = solver.Solve(self.prog, u_guess, options)
+        details = result.get_solver_details()
+        if isinstance(solver, OsqpSolver):
+            iters, status = int(details.iter), f"osqp:{details.status_val}"
+        else:
+            iters, status = int(details.iterations), f"clarabel:{details.status}"
+        if not result.is_success():
+            logger.debug("RTI QP failed: %s", status)
+            return None
+        u = result.GetSolution(self.u_vars)
+        if not np.all(np.isfinite(u)):
+            return None
+        return u, status, iters

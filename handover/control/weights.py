@@ -1,0 +1,306 @@
+"""The NMPC's configuration: the weights W_j of (23a) per phase and `NmpcConfig`.
+
+The weight sets say which tasks of Sec. III are on in each phase (III-C);
+`NmpcConfig` holds the OCP's horizon, its constraint parameters and the
+`Nmpc` system's solver and fallback settings; `guard_inflation` grows the
+guard constraint for a person the camera has lost.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from handover.config import require
+from handover.faults import FaultBursts
+from handover.human import arm as human_arm
+from handover.phases import Phase
+
+#: The tasks of (23a), in the order of their cost terms.
+TASKS = ("motion", "safety", "ergonomics", "visibility", "u_r")
+
+
+@dataclasses.dataclass
+class TaskWeights:
+    """Diagonal weights W_j of (23a) for one phase (dimensionless multipliers
+    of the squared outputs; 0 switches a term off).
+
+    Attributes:
+        motion: 13 weights of y_m (22a): Ht_p_B [1/m²] (3), Ht_q_B (4),
+            Ht_v_B [s²/m²] (3), Ht_ω_B [s²/rad²] (3).
+        safety: weight of y_s (11).
+        ergonomics: 5 weights of y_e (22d): τ_h [1/(N m)²] (2), y_z [1/m²], y_ho,
+            y_w [1/m²] (the distance out of the arm's reach, not in the paper:
+            `human_arm.y_w`).
+        visibility: weight of y_v = 1 − cβ (22c).
+        u_r: weight of each γ̇ [s²/N²] (the input regularization of (23a)).
+        fov_constraints: whether the FoV constraints (23h)-(23i) hold in this
+            phase. Off only in SEARCH (not in the paper, whose person is never
+            lost): there the person's pose is a stale prediction, and keeping
+            it in view would confine the search sweep to the camera's own
+            half-angle around the place the person was last seen.
+        marker_in_view: whether the chest markers' ball (`human_model.
+            chest_marker_view`) must be inside the FoV as well (4 more rows
+            of the form (23h)-(23i), not in the paper), where the FoV
+            constraints hold. On in REACH, WAIT and TRANSFER, where the robot
+            is in front of the person and close: the trunk point (the middle
+            of the shoulders) alone let the chest, 0.17 m below it, leave the
+            image while the robot climbed into REACH; the camera then lost
+            the person for 43 % of REACH (the median of 100 episodes).
+    """
+
+    motion: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 13)
+    safety: float = 0.0
+    ergonomics: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 5)
+    visibility: float = 0.0
+    u_r: float = 1e-3
+    fov_constraints: bool = True
+    marker_in_view: bool = False
+
+    def validate(self):
+        require(len(self.motion) == 13 and all(np.isfinite(self.motion))
+                and min(self.motion) >= 0, "motion", self.motion, "13 weights ≥ 0")
+        require(len(self.ergonomics) == 5 and all(np.isfinite(self.ergonomics))
+                and min(self.ergonomics) >= 0, "ergonomics", self.ergonomics,
+                "5 weights ≥ 0 (τ_h (2), y_z, y_ho, y_w)")
+        for name in ("safety", "visibility"):
+            v = getattr(self, name)
+            require(np.isfinite(v) and v >= 0, name, v, "a weight ≥ 0")
+        require(np.isfinite(self.u_r) and self.u_r > 0, "u_r", self.u_r,
+                "a weight > 0 (it makes the QP strictly convex)")
+        require(isinstance(self.fov_constraints, bool), "fov_constraints",
+                self.fov_constraints, "true or false")
+        require(isinstance(self.marker_in_view, bool), "marker_in_view",
+                self.marker_in_view, "true or false")
+
+    def output_weights(self) -> np.ndarray:
+        """The 20 diagonal weights of y (21) in the layout Y_M, Y_S, Y_E, Y_V."""
+        return np.concatenate([self.motion, [self.safety], self.ergonomics,
+                               [self.visibility]]).astype(float)
+
+
+def _approach_weights() -> TaskWeights:
+    return TaskWeights(motion=[30.0, 30.0, 30.0, 2.0, 2.0, 2.0, 2.0,
+                               3.0, 3.0, 3.0, 0.3, 0.3, 0.3],
+                       safety=1.0, visibility=3.0, u_r=2e-4)
+
+
+def _reach_weights() -> TaskWeights:
+    # The motion task is off (III-C, IV-D) for position; small weights on the
+    # relative velocities only damp the robot while the ergonomic terms choose
+    # where it goes (set them to 0 for the paper's exact cost). The attitude
+    # keeps its APPROACH weight (level, camera to the person): the paper flies
+    # a quadrotor, whose attitude its motion fixes; the fully actuated
+    # hexarotor otherwise holds the tool tilted, a rotor at 9.6 N of its 10
+    # (8.1 N with the weight). y_z (16) and y_w (out of reach, not in the
+    # paper) are weighed so that 0.1 m off the arm's plane or out of its
+    # reach costs about what 6 N m of torque saves: without y_w and with y_z
+    # at 20, the hexarotor pitched 17° to carry the tool out of reach and
+    # down toward the arm's rest (the torques are evaluated at the
+    # projection, which that lowers), saturated its rotors and lost the
+    # person from view.
+    return TaskWeights(motion=[0.0] * 3 + [2.0] * 4 + [1.0, 1.0, 1.0, 0.1, 0.1, 0.1],
+                       safety=1.0, ergonomics=[0.05, 0.05, 200.0, 1.0, 200.0],
+                       visibility=3.0, u_r=2e-4, marker_in_view=True)
+
+
+def _hold_weights() -> TaskWeights:
+    # WAIT and TRANSFER: the robot holds the object where REACH brought it
+    # (the planner holds that relative pose), so it never pushes the object
+    # into the hand (III-C); the person's hand comes to it.
+    return dataclasses.replace(_approach_weights(), marker_in_view=True)
+
+
+def _search_weights() -> TaskWeights:
+    # SEARCH: the person is lost, or not yet seen, so their estimate is only
+    # a prediction: no position or attitude task relative to it; brake to a
+    # hover (relative velocities) and follow the planner's yaw sweep (ω_z),
+    # free of the FoV constraints on that prediction.
+    return TaskWeights(motion=[0.0] * 7 + [3.0, 3.0, 3.0, 0.3, 0.3, 1.0],
+                       safety=1.0, visibility=0.0, u_r=2e-4, fov_constraints=False)
+
+
+def default_phase_weights() -> dict[str, TaskWeights]:
+    """One weight set per `Phase` name (III-C): APPROACH motion, safety,
+    visibility; REACH ergonomics, safety, visibility, motion pose off; WAIT
+    and TRANSFER hold the pose REACH reached; RETREAT as APPROACH (the
+    planner's reference moves the robot back); SEARCH velocities and yaw rate
+    only (the person's pose is not known)."""
+    return {"APPROACH": _approach_weights(), "REACH": _reach_weights(),
+            "WAIT": _hold_weights(), "TRANSFER": _hold_weights(),
+            "RETREAT": _approach_weights(), "SEARCH": _search_weights()}
+
+
+@dataclasses.dataclass
+class NmpcConfig:
+    """The NMPC of Sec. III (YAML-loadable; `validate()` via load_config).
+
+    Attributes:
+        horizon_steps: N, shooting intervals.
+        horizon_time: T, the horizon [s]; the RK4 step is T/N.
+        control_period: the update period of the `Nmpc` system [s] (100 Hz).
+        solver: "rti" (one Gauss–Newton SQP step per sample, the default) or
+            "ipopt" (a full nonlinear solve per sample).
+        qp_solver: "clarabel" or "osqp", the QP solver of the RTI.
+        qp_tolerance: QP solver tolerance (OSQP eps_abs/eps_rel; Clarabel
+            tol_gap_abs/rel and tol_feas).
+        guard_distance: d_g of (11) [m].
+        epsilon_m: ε_m of (11) [m].
+        safety_min_gap: below this gap d_hr − d_g, y_s is continued by its
+            tangent (ocp_terms.safety_output) [m].
+        guard_margin: m_g, the hard constraint keeps d_hr ≥ d_g + m_g [m].
+        unseen_accel, unseen_speed, unseen_max_inflation: while the person
+            goes unmeasured, the guard grows by `guard_inflation` (not in the
+            paper): how fast they may speed up [m/s²] and walk [m/s] away from
+            the filter's prediction, and the largest growth [m]. The estimate
+            of a person the camera has lost goes on at the velocity last seen;
+            they may have started walking at the robot since.
+        handover_margin: m_ref, the hard constraint d_ho ≥ d_ref + m_ref when
+            y_ho is weighed [m].
+        tilt_max_deg, body_rate_max: the flight envelope (not in the paper):
+            the body's z axis within tilt_max_deg [deg] of the vertical and
+            every body rate within ±body_rate_max [rad/s] at nodes 1..N.
+        fov_margin: the OCP's FoV half-angles are α/2 − fov_margin [rad]: a
+            tightening (an addition to (23h)-(23i)) that absorbs the RTI's
+            linearization error and the motion between nodes, so the true
+            trunk stays inside the camera's real FoV.
+        phase_weights: `TaskWeights` per `Phase` name; every phase must be present.
+        body: the person's anthropometry (arm of (15)–(17)).
+        ergonomics: the parameters of (15)–(18).
+        ipopt_formulation: "single_shooting" (`IpoptSingleShootingSolver`,
+            preconditioned; converges) or "multiple_shooting" (`IpoptOcpSolver`).
+        ipopt_tol, ipopt_max_iter, ipopt_max_cpu_time [s]: IPOPT's options.
+        max_failures: consecutive failed solves after which the system commands
+            a safe hover: γ̇ = hover_gain (γ_level − γ), clipped to the γ̇
+            bounds, with γ_level of `gtmr_model.leveling_gamma` (levels the
+            robot, stops its rotation and its fall; not in the paper).
+        hover_gain: that gain [1/s]; 40 (25 ms) leaves the attitude loop's
+            phase margin to the rotor lag.
+        level_natural_frequency [rad/s], level_damping, level_climb_damping
+            [1/s]: ω_n, ζ and k_v of `gtmr_model.leveling_gamma`.
+        cold_start: how the `Nmpc` system makes its first plan (and a new one
+            after a safe hover): "rti" (`cold_start_iterations` RTI steps from
+            the hover guess) or "ipopt" (a full IPOPT solve; seconds of wall time).
+        cold_start_iterations: RTI steps of an "rti" cold start.
+        inject_failures: injected solver failures (not in the paper; the
+            robustness family `solver_failures`): an update inside a burst
+            discards its solve as failed, so the failure handling above runs.
+            The default injects nothing.
+    """
+
+    horizon_steps: int = 20
+    horizon_time: float = 1.0
+    control_period: float = 0.01
+    solver: str = "rti"
+    qp_solver: str = "osqp"
+    qp_tolerance: float = 1e-4
+    # d_g < d_ref < r (below (18)) with Winter's arm for 1.75 m (r = 0.68 m).
+    guard_distance: float = 0.45
+    epsilon_m: float = 0.05
+    safety_min_gap: float = 0.02
+    guard_margin: float = 0.03
+    unseen_accel: float = 2.0
+    unseen_speed: float = 1.5
+    unseen_max_inflation: float = 0.6
+    handover_margin: float = 0.02
+    fov_margin: float = 0.03
+    tilt_max_deg: float = 35.0
+    body_rate_max: float = 3.0
+    phase_weights: dict[str, TaskWeights] = dataclasses.field(
+        default_factory=default_phase_weights)
+    body: human_arm.HumanBodyConfig = dataclasses.field(
+        default_factory=human_arm.HumanBodyConfig)
+    ergonomics: human_arm.ErgonomicsConfig = dataclasses.field(
+        default_factory=lambda: human_arm.ErgonomicsConfig(d_ref=0.5))
+    ipopt_formulation: str = "single_shooting"
+    ipopt_tol: float = 1e-6
+    ipopt_max_iter: int = 300
+    ipopt_max_cpu_time: float = 30.0
+    max_failures: int = 5
+    hover_gain: float = 40.0
+    level_natural_frequency: float = 6.0
+    level_damping: float = 0.8
+    level_climb_damping: float = 2.0
+    cold_start: str = "rti"
+    cold_start_iterations: int = 5
+    inject_failures: FaultBursts = dataclasses.field(default_factory=FaultBursts)
+
+    def validate(self):
+        require(isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200,
+                "horizon_steps", self.horizon_steps, "an integer in [2, 200]")
+        require(np.isfinite(self.horizon_time) and self.horizon_time > 0,
+                "horizon_time", self.horizon_time, "> 0 s")
+        require(np.isfinite(self.control_period) and 0 < self.control_period
+                <= self.horizon_time / self.horizon_steps, "control_period",
+                self.control_period, f"in (0, T/N = "
+                f"{self.horizon_time / self.horizon_steps}] s")
+        require(self.solver in ("rti", "ipopt"), "solver", self.solver,
+                "'rti' or 'ipopt'")
+        require(self.qp_solver in ("clarabel", "osqp"), "qp_solver", self.qp_solver,
+                "'clarabel' or 'osqp'")
+        require(0 < self.qp_tolerance < 1e-1, "qp_tolerance", self.qp_tolerance,
+                "in (0, 0.1)")
+        require(np.isfinite(self.fov_margin) and 0 <= self.fov_margin < 0.3,
+                "fov_margin", self.fov_margin, "in [0, 0.3) rad")
+        require(np.isfinite(self.tilt_max_deg) and 5.0 <= self.tilt_max_deg <= 90.0,
+                "tilt_max_deg", self.tilt_max_deg, "in [5, 90] deg")
+        require(np.isfinite(self.body_rate_max) and self.body_rate_max > 0,
+                "body_rate_max", self.body_rate_max, "> 0 rad/s")
+        for name in ("unseen_accel", "unseen_speed"):
+            v = getattr(self, name)
+            require(np.isfinite(v) and v > 0, name, v, "a finite value > 0")
+        require(np.isfinite(self.unseen_max_inflation) and self.unseen_max_inflation >= 0,
+                "unseen_max_inflation", self.unseen_max_inflation, "a distance >= 0 m")
+        for name in ("guard_distance", "epsilon_m", "safety_min_gap", "guard_margin",
+                     "handover_margin", "ipopt_tol", "ipopt_max_cpu_time",
+                     "hover_gain", "level_natural_frequency", "level_damping",
+                     "level_climb_damping"):
+            v = getattr(self, name)
+            require(np.isfinite(v) and v > 0, name, v, "> 0")
+        require(self.ipopt_formulation in ("single_shooting", "multiple_shooting"),
+                "ipopt_formulation", self.ipopt_formulation,
+                "'single_shooting' or 'multiple_shooting'")
+        require(isinstance(self.ipopt_max_iter, int) and self.ipopt_max_iter > 0,
+                "ipopt_max_iter", self.ipopt_max_iter, "an integer > 0")
+        require(self.cold_start in ("rti", "ipopt"), "cold_start", self.cold_start,
+                "'rti' or 'ipopt'")
+        require(isinstance(self.cold_start_iterations, int)
+                and self.cold_start_iterations >= 1, "cold_start_iterations",
+                self.cold_start_iterations, "an integer ≥ 1")
+        require(isinstance(self.max_failures, int) and self.max_failures >= 1,
+                "max_failures", self.max_failures, "an integer ≥ 1")
+        missing = [p.name for p in Phase if p.name not in self.phase_weights]
+        require(not missing, "phase_weights", sorted(self.phase_weights),
+                f"a weight set for every phase (missing {missing})")
+        for name, w in self.phase_weights.items():
+            require(name in Phase.__members__, "phase_weights", name,
+                    f"one of {list(Phase.__members__)}")
+            w.validate()
+        self.body.validate()
+        self.ergonomics.validate()
+        human_arm.validate_handover_distances(self.guard_distance,
+                                              self.ergonomics.d_ref, self.body.arm())
+
+    @property
+    def step(self) -> float:
+        """h = T/N, the shooting interval [s]."""
+        return self.horizon_time / self.horizon_steps
+
+
+def guard_inflation(time_unseen: float, config: NmpcConfig) -> float:
+    """How much the hard guard constraint d_hr ≥ d_g + m_g grows [m] when the
+    person has gone unmeasured for `time_unseen` [s] (not in the paper).
+
+    A person the camera has lost goes on, to the filter, at the velocity it
+    last saw; since then they may have sped up by at most a (unseen_accel)
+    to at most v (unseen_speed) relative to it. So the robot keeps the guard
+    from everywhere they may be: ½ a t² until t = v / a, then
+    v² / (2a) + v (t − v/a), clipped to [0, max]. +inf (never seen) and NaN
+    give the max.
+    """
+    if not np.isfinite(time_unseen):
+        return float(config.unseen_max_inflation)
+    a, v = config.unseen_accel, config.unseen_speed
+    t = max(float(time_unseen), 0.0)
+    growth = 0.5 * a * t * t if t <= v / a else 0.5 * v * v / a + v * (t - v / a)
+    return float(min(growth, config.unseen_max_inflation))
+

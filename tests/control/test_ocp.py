@@ -1,0 +1,101 @@
+"""The OCP's functions over a horizon (control/ocp.py): Jacobians against
+finite differences, costs, constraints."""
+
+import dataclasses
+import unittest
+
+import numpy as np
+
+from handover.control import ocp, weights
+from handover.control import ocp_terms as ot
+from handover.config import ConfigError
+from handover.phases import Phase
+from handover.robot.config import load_robot
+from ocp_cases import ALPHA_H, ALPHA_V, fd_jacobian, hover_reference, initial_state
+
+
+class TestEvaluator(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.params = load_robot("quadrotor").params()
+        cls.cfg = weights.NmpcConfig(horizon_steps=6, horizon_time=0.3)
+        cls.dut = ocp.OcpEvaluator(cls.params, cls.cfg, ALPHA_H, ALPHA_V, side="right")
+
+    def setUp(self):
+        rng = np.random.default_rng(4)
+        self.x0 = initial_state(self.params, [0.9, -0.2, -0.35], 0.2)
+        self.x0[7:13] += rng.normal(scale=0.2, size=6)
+        self.u_h = np.array([0.3, -0.1, 0.0, 0.2])
+        self.U = rng.normal(scale=5.0, size=(6, 4))
+        self.X = self.dut.simulate(self.x0, self.U, self.u_h)
+        self.ref = hover_reference(6, [1.0, 0.1, -0.3])
+
+    def test_residual_jacobian_all_tasks(self):
+        dut = self.dut
+        frame = dut.receiving_frame(self.x0)
+        for phase in (Phase.APPROACH, Phase.REACH):
+            p = ocp.OcpParameters(self.x0, self.u_h, self.ref, phase)
+            _, J, _, _ = dut.residuals(self.X, self.U, p, frame)
+            for k in (0, 3, 6):
+                f = lambda x: dut.residuals(np.vstack([x[None]] * 7), self.U, p, frame,
+                                            False)[0][k]
+                np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
+        # REACH weighs every ergonomic output: their rows are not zero, but
+        # y_w's where the object is in reach (y_w = 0 and flat there).
+        p = ocp.OcpParameters(self.x0, self.u_h, self.ref, Phase.REACH)
+        r, J, _, _ = dut.residuals(self.X, self.U, p, frame)
+        rows = np.abs(J[:, ocp.Y_E]).sum(axis=-1)
+        self.assertTrue(np.all(rows[:, :4] > 0))
+        y_w = r[:, ocp.Y_E][:, 4]
+        np.testing.assert_array_equal(rows[:, 4] > 0, y_w != 0)
+
+    def test_state_constraint_jacobian(self):
+        dut = self.dut
+        frame = dut.receiving_frame(self.x0)
+        c, J = dut.state_constraints(self.X, frame)
+        for k in (1, 4):
+            f = lambda x: dut.state_constraints(x[None], frame, False)[0][0]
+            np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
+
+    def test_marker_rows_hold_only_near_the_person(self):
+        """The chest markers' FoV rows bound c in REACH, WAIT and TRANSFER
+        (the ball's bound of `fov_ball_lower_bound`), are free elsewhere, and
+        are the chest centre's FoV rows (a point 0.17 m below the trunk's)."""
+        dut = self.dut
+        for phase in Phase:
+            lb = dut.constraint_lower_bounds(phase)[ocp.C_MFOV]
+            if phase in (Phase.REACH, Phase.WAIT, Phase.TRANSFER):
+                np.testing.assert_allclose(lb, ot.fov_ball_lower_bound(
+                    dut.marker_view.radius, *dut._fov_angles()))
+                self.assertGreater(lb.min(), 0.1)
+            else:
+                self.assertTrue(np.all(lb == -np.inf), phase)
+        c, _ = dut.state_constraints(self.X, dut.receiving_frame(self.x0), False)
+        p_SC, _ = ot.trunk_in_camera(self.X, self.params.p_BS, self.params.R_BS,
+                                     dut.marker_view.p_HtC)
+        np.testing.assert_allclose(c[:, ocp.C_MFOV],
+                                   ot.fov_constraints(p_SC, *dut._fov_angles())[0])
+        with self.assertRaises(ConfigError) as cm:
+            dataclasses.replace(weights.default_phase_weights()["REACH"],
+                                marker_in_view="yes").validate()
+        self.assertIn("marker_in_view", str(cm.exception))
+
+    def test_condensed_sensitivities_match_simulation(self):
+        dut = self.dut
+        X_bar, g, G = dut.condense(self.x0, self.X, self.U, self.u_h)
+        np.testing.assert_allclose(g, 0.0, atol=1e-12)  # on a simulated trajectory
+        J_fd = fd_jacobian(lambda u: dut.simulate(self.x0, u.reshape(6, 4), self.u_h)
+                           .reshape(-1), self.U.reshape(-1), eps=1e-5)
+        np.testing.assert_allclose(G.reshape(-1, 24), J_fd, atol=1e-6)
+        # Off the trajectory, the defects enter g.
+        X_off = self.X + 0.01
+        _, g2, _ = dut.condense(self.x0, X_off, self.U, self.u_h)
+        self.assertGreater(np.abs(g2).max(), 1e-3)
+
+    def test_cost_per_task_sums(self):
+        p = ocp.OcpParameters(self.x0, self.u_h, self.ref, Phase.APPROACH)
+        total, per = self.dut.cost(self.X, self.U, p)
+        self.assertEqual(set(per), set(weights.TASKS))
+        np.testing.assert_allclose(total, sum(per.values()))
+        self.assertEqual(per["ergonomics"], 0.0)  # off in APPROACH
+        self.assertGreater(per["motion"], 0.0)

@@ -1,0 +1,118 @@
+"""The RTI (control/rti.py) and IPOPT (control/ipopt.py) solvers on the same
+OCP."""
+
+import unittest
+
+import numpy as np
+import pytest
+
+from handover.control import ipopt, ocp, rti, weights
+from handover.phases import Phase
+from handover.robot.config import load_robot
+from ocp_cases import ALPHA_H, ALPHA_V, hover_reference, initial_state
+
+
+@pytest.mark.slow
+class TestSolversAgree(unittest.TestCase):
+    """On a fixed state, RTI iterated to convergence and IPOPT agree."""
+
+    def test_rti_converged_equals_ipopt(self):
+        params = load_robot("quadrotor").params()
+        cfg = weights.NmpcConfig(qp_tolerance=1e-8, ipopt_tol=1e-8)
+        ev = ocp.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
+        u_h = np.array([0.3, 0.0, 0.0, 0.0])
+        p = ocp.OcpParameters(x0, u_h, hover_reference(cfg.horizon_steps), Phase.APPROACH)
+        X, U = ev.hover_guess(x0, u_h)
+        rti_solver = rti.RtiSolver(ev)
+        for _ in range(25):
+            r = rti_solver.solve(p, X, U)
+            self.assertTrue(r.success)
+            self.assertFalse(r.relaxed)
+            step = np.abs(r.U - U).max()
+            X, U = r.X, r.U
+        self.assertLess(step, 1e-3)  # converged
+        # The plan is (near) dynamically consistent at convergence.
+        np.testing.assert_allclose(ev.simulate(x0, U, u_h), X, atol=1e-4)
+        rti_cost = ev.cost(X, U, p)[0]
+        ip = ipopt.IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+        self.assertTrue(ip.success, ip.status)
+        np.testing.assert_allclose(ip.cost, rti_cost, rtol=0.01)
+        for name, v in ev.violations(ip.X, ip.U, p).items():
+            self.assertLess(v, 1e-5, name)
+        for name, v in ev.violations(X, U, p).items():
+            self.assertLess(v, 1e-5, name)
+
+    def test_infeasible_qp_relaxes_the_view_before_the_guard(self):
+        """An infeasible QP relaxes its rows tier by tier (`RELAXATION_TIERS`),
+        nested, the guard and the rotor bounds in the last tier only. Facing
+        90° away from the person, only the FoV is out of reach: the plan
+        relaxes it alone and keeps the guard and the envelope. A person
+        rushing at the robot from 0.6 m at 1.8 m/s leaves no plan outside the
+        guard: every row is relaxed."""
+        params = load_robot("quadrotor").params()
+        ev = ocp.OcpEvaluator(params, weights.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
+        masks = rti.RtiSolver(ev)._relaxation_groups
+        self.assertEqual(len(masks), len(rti.RELAXATION_TIERS) - 1)
+        for inner, outer in zip(masks, masks[1:]):
+            self.assertTrue(np.all(outer[inner]))  # nested
+        per_node = [m.reshape(ev.N, -1) for m in masks]
+        self.assertTrue(np.all(per_node[0][:, ocp.C_FOV]) and np.all(per_node[0][:, ocp.C_MFOV]))
+        for m in per_node[:-1]:
+            self.assertFalse(np.any(m[:, ocp.C_HR]))  # the guard ...
+            self.assertFalse(np.any(m[:, ocp.NC:]))  # ... and γ only in the last
+        self.assertTrue(np.all(masks[-1]))
+        cases = [("fov", [1.3, 0.0, -0.3], np.radians(90.0), [0.0, 0.0, 0.0, 0.0]),
+                 ("all", [0.6, 0.0, -0.3], 0.0, [1.8, 0.0, 0.0, 0.0])]
+        for tier, p_HtB, yaw, u_h in cases:
+            x0 = initial_state(params, p_HtB, yaw)
+            u_h = np.array(u_h)
+            p = ocp.OcpParameters(x0, u_h, hover_reference(ev.N, p_HtB), Phase.APPROACH)
+            r = rti.RtiSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+            self.assertTrue(r.success and r.relaxed, tier)
+            self.assertEqual(rti.RELAXATION_TIERS[r.relaxation], tier)
+            v = ev.violations(r.X, r.U, p)
+            if tier == "fov":
+                self.assertGreater(v["fov"], 1.0)
+                for name in ("guard", "tilt", "body_rate", "gamma", "c_ho"):
+                    self.assertLess(v[name], 1e-6, name)
+            else:
+                self.assertGreater(v["guard"], 0.1)
+
+    def test_row_screening_keeps_the_qp_solution(self):
+        params = load_robot("quadrotor").params()
+        cfg = weights.NmpcConfig(qp_tolerance=1e-8)
+        ev = ocp.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
+        u_h = np.array([0.3, 0.0, 0.0, 0.0])
+        p = ocp.OcpParameters(x0, u_h, hover_reference(20), Phase.APPROACH)
+        screened = rti.RtiSolver(ev)
+        full = rti.RtiSolver(ev)
+        full._necessary_rows = lambda Q, b, u, A, v0, lb, ub: np.isfinite(lb) | np.isfinite(ub)
+        X, U = ev.hover_guess(x0, u_h)
+        kept = []
+        for _ in range(6):
+            r1 = screened.solve(p, X, U)
+            r2 = full.solve(p, X, U)
+            self.assertTrue(r1.success and r2.success)
+            np.testing.assert_allclose(r1.U, r2.U, rtol=1e-5, atol=1e-3)
+            kept.append((r1.rows_kept, r2.rows_kept))
+            X, U = r1.X, r1.U
+        self.assertLess(min(k for k, _ in kept), min(k for _, k in kept))  # rows were dropped
+
+    def test_multiple_shooting_ipopt_matches_single_shooting(self):
+        # Short horizon: Drake's IPOPT (L-BFGS) converges on the multiple-
+        # shooting problem there; at N = 20 it stalls (IpoptSingleShootingSolver).
+        params = load_robot("quadrotor").params()
+        cfg = weights.NmpcConfig(horizon_steps=4, horizon_time=0.2, ipopt_max_iter=400)
+        ev = ocp.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
+        u_h = np.array([0.3, 0.0, 0.0, 0.0])
+        p = ocp.OcpParameters(x0, u_h, hover_reference(4), Phase.APPROACH)
+        ms = ipopt.IpoptOcpSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+        ss = ipopt.IpoptSingleShootingSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+        self.assertTrue(ms.success, ms.status)
+        self.assertTrue(ss.success, ss.status)
+        np.testing.assert_allclose(ms.cost, ss.cost, rtol=1e-4)
+        np.testing.assert_allclose(ms.X[0], x0)  # (23b)
+        np.testing.assert_allclose(ev.simulate(x0, ms.U, u_h), ms.X, atol=1e-6)  # (23c)
