@@ -1,6 +1,8 @@
 """What every subcommand of `handover` shares: one way to fail on bad input,
-checked flag values, an output folder checked before anything runs, and
-Ctrl-C that stops a run at its next step so that its outputs are saved.
+checked flag values, the scenario flags (--scenario_file, --scenario_name,
+--scenario_text, --seed, --duration) and the scenario they name, an output
+folder checked before anything runs, and Ctrl-C that stops a run at its next
+step so that its outputs are saved.
 
 Bad input (an `InputError`, a bad flag) ends a command with one line on
 stderr, `handover <command>: error: ...`, and exit status 2, before any
@@ -10,6 +12,7 @@ command with status 130.
 """
 
 import argparse
+import dataclasses
 import os
 import signal
 import sys
@@ -17,7 +20,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-from handover.config import InputError
+from handover.config import InputError, validate_tree
 
 EXIT_INPUT_ERROR = 2  # argparse's status for a usage error
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
@@ -66,6 +69,55 @@ def port_number(text: str) -> int:
     if value > 65535:
         raise argparse.ArgumentTypeError(f"{value} is invalid: expected a port <= 65535")
     return value
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser, *, seed: bool = True,
+                           duration_help: str = "simulated seconds (default: the "
+                                                "scenario's)"):
+    """--scenario_file, --scenario_name, --scenario_text, --duration and (if
+    `seed`) --seed, read by `load_scenario_from_args`."""
+    parser.add_argument("--scenario_file", default="diagrams/paper.yaml",
+                        help="YAML file of scenarios (default: %(default)s)")
+    parser.add_argument("--scenario_name", default=None,
+                        help="the scenario in the file (default: the file's first)")
+    parser.add_argument("--scenario_text", default=None,
+                        help="YAML overriding fields of the scenario, e.g. "
+                             "'{estimation: {human: ground_truth}}'")
+    if seed:
+        parser.add_argument("--seed", type=int_at_least(0), default=None,
+                            help="the random seed (an integer >= 0)")
+    parser.add_argument("--duration", type=positive_seconds, default=None,
+                        help=duration_help)
+
+
+def load_scenario_from_args(args):
+    """The scenario the flags of `add_scenario_arguments` name, and its name:
+    (Scenario, str).
+
+    Raises:
+        InputError: the file, the name, the text or a flag is bad (naming it).
+    """
+    # Imported here: `handover --help` imports this module, and need not load
+    # the simulation's modules.
+    from handover.sim.scenarios import LoadScenario, scenario_names
+    name = args.scenario_name or scenario_names(args.scenario_file)[0]
+    scenario = LoadScenario(filename=args.scenario_file, scenario_name=name)
+    if args.scenario_text:
+        scenario = LoadScenario(data=args.scenario_text, defaults=scenario,
+                                source="--scenario_text")
+    flags = {}
+    if getattr(args, "seed", None) is not None:
+        flags["random_seed"] = args.seed
+    if getattr(args, "duration", None) is not None:
+        flags["duration"] = args.duration
+    if flags:
+        scenario = dataclasses.replace(scenario, **flags)
+        try:
+            validate_tree(scenario)
+        except InputError as e:
+            raise e.with_source(f"{args.scenario_file}, {name!r} with "
+                                f"{', '.join(flags)} from the command line")
+    return scenario, name
 
 
 def check_output_folder(path: str | Path, flag: str = "--out") -> Path:

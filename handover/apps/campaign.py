@@ -1108,8 +1108,9 @@ def _parse_inject(values) -> dict:
 
 
 def add_arguments(parser: argparse.ArgumentParser):
-    from handover.apps import run as batch
-    batch.add_scenario_arguments(parser, seed=False)
+    cli.add_scenario_arguments(
+        parser, seed=False,
+        duration_help="simulated seconds per episode (default: the scenario's)")
     parser.add_argument("--campaign_file", default="diagrams/campaign.yaml",
                         help="YAML with the randomization ranges (default: %(default)s)")
     parser.add_argument("--campaign_name", default="campaign",
@@ -1128,8 +1129,6 @@ def add_arguments(parser: argparse.ArgumentParser):
                              "(default: default)")
     parser.add_argument("--ablation", action="append", default=None, choices=sorted(ABLATIONS),
                         help="also run every seed with this variant, repeatable")
-    parser.add_argument("--duration", type=cli.positive_seconds, default=None,
-                        help="simulated seconds per episode (default: the scenario's)")
     parser.add_argument("--out", default=None,
                         help="campaign folder (default: out/campaign_<scenario_name>)")
     parser.add_argument("--meshcat", action="store_true",
@@ -1145,10 +1144,9 @@ def add_arguments(parser: argparse.ArgumentParser):
 
 
 def main(args) -> int:
-    from handover.apps import run as batch
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")
-    base, name = batch.load_from_args(args)
+    base, name = cli.load_scenario_from_args(args)
     config = LoadCampaignConfig(filename=args.campaign_file, name=args.campaign_name)
     out = cli.check_output_folder(args.out or f"out/campaign_{name}")
     families = args.family or ["default"]

@@ -76,10 +76,8 @@ def live(*, scenario: Scenario, out_dir: str | Path, port: int | None = None,
 
 
 def add_arguments(parser: argparse.ArgumentParser):
-    batch.add_scenario_arguments(parser)
-    parser.add_argument("--duration", type=cli.positive_seconds, default=None,
-                        help="simulated seconds (default: until Ctrl-C; the scenario's "
-                             "duration is not used live)")
+    cli.add_scenario_arguments(parser, duration_help="simulated seconds (default: until "
+                               "Ctrl-C; the scenario's duration is not used live)")
     parser.add_argument("--port", type=cli.port_number, default=None,
                         help="Meshcat's port on localhost (default: the first free one "
                              "from 7000)")
@@ -92,7 +90,7 @@ def main(args) -> int:
     logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     duration, args.duration = args.duration, None  # None here: until Ctrl-C
-    scenario, name = batch.load_from_args(args)
+    scenario, name = cli.load_scenario_from_args(args)
     out = args.out or f"out/{name}_live"
     cli.check_output_folder(out)
     metrics = live(scenario=live_scenario(scenario, duration), out_dir=out, port=args.port,

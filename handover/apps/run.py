@@ -8,7 +8,6 @@ time series, README), DIR/metrics.json and DIR/figures/.
 """
 
 import argparse
-import dataclasses
 import json
 import logging
 import sys
@@ -24,66 +23,22 @@ from pydrake.systems.framework import EventStatus
 
 from handover import cli
 from handover.apps import figures
-from handover.config import InputError, validate_tree
 from handover.sim.diagram import HandoverDiagram, MakeHandoverDiagram, SetInitialStates
 from handover.sim.metrics import compute_metrics, derived_series
 from handover.phases import Phase
-from handover.sim.scenarios import LoadScenario, Scenario, scenario_names
+from handover.sim.scenarios import Scenario
 from handover.utils import atomic_write_text, atomic_writer
 
 logger = logging.getLogger(__name__)
 
 
-def add_scenario_arguments(parser: argparse.ArgumentParser, seed: bool = True):
-    """--scenario_file, --scenario_name, --scenario_text and (if `seed`) --seed,
-    read by `load_from_args`."""
-    parser.add_argument("--scenario_file", default="diagrams/paper.yaml",
-                        help="YAML file of scenarios (default: %(default)s)")
-    parser.add_argument("--scenario_name", default=None,
-                        help="the scenario in the file (default: the file's first)")
-    parser.add_argument("--scenario_text", default=None,
-                        help="YAML overriding fields of the scenario, e.g. "
-                             "'{estimation: {human: ground_truth}}'")
-    if seed:
-        parser.add_argument("--seed", type=cli.int_at_least(0), default=None,
-                            help="the random seed (an integer >= 0)")
-
-
 def add_arguments(parser: argparse.ArgumentParser):
-    add_scenario_arguments(parser)
-    parser.add_argument("--duration", type=cli.positive_seconds, default=None,
-                        help="simulated seconds (default: the scenario's)")
+    cli.add_scenario_arguments(parser)
     parser.add_argument("--out", default=None,
                         help="output folder (default: out/<scenario_name>)")
     parser.add_argument("--no_meshcat", action="store_true",
                         help="no replay.html (faster)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
-
-
-def load_from_args(args) -> tuple[Scenario, str]:
-    """The scenario the command line names, and its name.
-
-    Raises:
-        InputError: the file, the name, the text or a flag is bad (naming it).
-    """
-    name = args.scenario_name or scenario_names(args.scenario_file)[0]
-    scenario = LoadScenario(filename=args.scenario_file, scenario_name=name)
-    if args.scenario_text:
-        scenario = LoadScenario(data=args.scenario_text, defaults=scenario,
-                                source="--scenario_text")
-    flags = {}
-    if getattr(args, "seed", None) is not None:
-        flags["random_seed"] = args.seed
-    if getattr(args, "duration", None) is not None:
-        flags["duration"] = args.duration
-    if flags:
-        scenario = dataclasses.replace(scenario, **flags)
-        try:
-            validate_tree(scenario)
-        except InputError as e:
-            raise e.with_source(f"{args.scenario_file}, {name!r} with "
-                                f"{', '.join(flags)} from the command line")
-    return scenario, name
 
 
 class _Progress:
@@ -308,7 +263,7 @@ SUMMARY_KEYS = ("success", "interrupted", "sim_time_s", "handover_time_s",
 def main(args) -> int:
     logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    scenario, name = load_from_args(args)
+    scenario, name = cli.load_scenario_from_args(args)
     out = args.out or f"out/{name}"
     cli.check_output_folder(out)
     # The handler first: a Ctrl-C while the Diagram builds still saves a (short) run.

@@ -25,6 +25,7 @@ from unittest import mock
 import numpy as np
 import pytest
 
+from handover import cli
 from handover.apps import campaign
 from handover.apps import campaign_report
 from handover.apps.campaign import (ABLATIONS, CampaignConfig, LoadCampaignConfig, dump_scenario,
@@ -200,11 +201,11 @@ class TestEpisodeScenario(unittest.TestCase):
             self.assertEqual(cmd[:2], ["handover", "run"])
             parser = argparse.ArgumentParser()
             run_module.add_arguments(parser)
-            scenario, name = run_module.load_from_args(parser.parse_args(cmd[2:]))
+            scenario, name = cli.load_scenario_from_args(parser.parse_args(cmd[2:]))
             self.assertEqual(name, "episode_0004")
             self.assertEqual(scenario, dut)
             # The file's one scenario is also the default of `handover run`.
-            scenario, _ = run_module.load_from_args(parser.parse_args(
+            scenario, _ = cli.load_scenario_from_args(parser.parse_args(
                 ["--scenario_file", str(f)]))
             self.assertEqual(scenario, dut)
 
