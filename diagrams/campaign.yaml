@@ -1,4 +1,5 @@
-# The randomization of `handover campaign` (handover/apps/campaign.py, CampaignConfig).
+# The randomization of `handover campaign` (handover/apps/campaign/randomize.py,
+# CampaignConfig).
 # Every episode seed draws, from these ranges, the robot's start, the person's body
 # and walk, the object's mass and (randomize_noise_seed) the sensor noise seed;
 # the families' parameters shape the robustness episodes (--family NAME).

@@ -22,7 +22,7 @@ from handover.config import InputError
 SUBCOMMANDS = {
     "demo": ("handover.apps.gtmr_demo", "the GTMR plant alone, open loop (tutorial 01; Sec. II-A)"),
     "run": ("handover.apps.run", "one handover from a scenario file: replay, log, metrics, figures"),
-    "campaign": ("handover.apps.campaign",
+    "campaign": ("handover.apps.campaign.cli",
                  "many randomized handovers in parallel (local pool or Ray), with a report"),
     "compare": ("handover.apps.compare",
                 "two runs' top views overlaid (Fig. 4) and their key metrics side by side"),

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handover.apps import campaign_report
+from handover.apps.campaign import report
 from handover.sim.meshcat_extras import recorded_tracks
 from handover.utils import models_dir
 
@@ -112,7 +112,7 @@ class TestTutorials(unittest.TestCase):
 
     def test_08_campaign(self):
         folder = self.run_tutorial("08_campaign")
-        rows = campaign_report.load_table(folder / "campaign" / "campaign.csv")
+        rows = report.load_table(folder / "campaign" / "campaign.csv")
         # 2 seeds x (baseline, no_prediction), all run by the pool from a script
         # without a __main__ guard
         self.assertEqual(sorted((r["variant"], r["seed"]) for r in rows),

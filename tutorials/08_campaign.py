@@ -10,8 +10,9 @@
 # One run of the handover proves little: the same weights can hand over from
 # one start and stall from another. A *campaign* runs many episodes, each a
 # pure function of (base scenario, randomization, family, variant, seed)
-# (`handover.apps.campaign.episode_scenario`), in parallel, and writes a table
-# (`campaign.csv`, a row per episode) and a report (`report.html`).
+# (`handover.apps.campaign.randomize.episode_scenario`), in parallel, and
+# writes a table (`campaign.csv`, a row per episode) and a report
+# (`report.html`).
 #
 # This tutorial
 # 1. draws the randomization of `diagrams/campaign.yaml` for many seeds
@@ -42,8 +43,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handover.apps import campaign_report  # noqa: E402
-from handover.apps import campaign
+from handover.apps.campaign import randomize, report, runner  # noqa: E402
 from handover.sim.scenarios import LoadScenario  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
 
@@ -67,8 +67,8 @@ DURATION = 1.5 if SHORT else None  # simulated seconds per episode; None: the sc
 
 # %%
 base = LoadScenario(filename=ROOT / "diagrams" / "paper.yaml", scenario_name="paper")
-config = campaign.LoadCampaignConfig(filename=ROOT / "diagrams" / "campaign.yaml")
-params = [campaign.episode_parameters(campaign.episode_scenario(base, config, seed))
+config = randomize.LoadCampaignConfig(filename=ROOT / "diagrams" / "campaign.yaml")
+params = [randomize.episode_parameters(randomize.episode_scenario(base, config, seed))
           for seed in range(300)]
 
 fig, axes = plt.subplots(1, 3, figsize=(13, 4))
@@ -97,8 +97,8 @@ print("start distances: %.2f-%.2f m" % (min(p["start_distance_m"] for p in param
 # order, so an ablation compares the same episode with one thing changed.
 
 # %%
-with_p = campaign.episode_scenario(base, config, 7)
-without_p = campaign.episode_scenario(base, config, 7, variant="no_prediction")
+with_p = randomize.episode_scenario(base, config, 7)
+without_p = randomize.episode_scenario(base, config, 7, variant="no_prediction")
 assert np.array_equal(with_p.start_p_HtB(), without_p.start_p_HtB())
 assert with_p.predict_human_motion and not without_p.predict_human_motion
 print("seed 7 starts at p_HtB =", np.round(with_p.start_p_HtB(), 3),
@@ -134,8 +134,8 @@ if DURATION is not None:
 # needs no `if __name__ == "__main__":` guard: the workers do not import it.)
 
 # %%
-summary = campaign.run_campaign(base=base, config=near, out_dir=OUT / "campaign",
-                                episodes=SEEDS, ablations=["prediction"], workers=2)
+summary = runner.run_campaign(base=base, config=near, out_dir=OUT / "campaign",
+                              episodes=SEEDS, ablations=["prediction"], workers=2)
 for arm, s in summary["arms"].items():
     lo, hi = s["success_ci95"]
     print(f"{arm}: {s['successes']}/{s['episodes']} handed over (95 % CI [{lo:.2f}, {hi:.2f}]),"
@@ -150,11 +150,11 @@ for name, target in summary["targets"].items():
 #
 # `campaign.csv` has a row per episode: its identity (family, variant, seed),
 # the randomized parameters, every metric of the episode's `metrics.json`,
-# its status and the command that replays it. `campaign_report.load_table`
+# its status and the command that replays it. `report.load_table`
 # reads it back with numbers as numbers.
 
 # %%
-rows = campaign_report.load_table(OUT / "campaign" / "campaign.csv")
+rows = report.load_table(OUT / "campaign" / "campaign.csv")
 print(f"{'variant':>14} {'seed':>4} {'status':>7} {'phase':>8} {'handover':>8} "
       f"{'min d [m]':>9} {'FoV':>5}")
 for r in rows:
@@ -169,7 +169,7 @@ print("replay the first:", rows[0]["replay"])
 # shows a direction, not a statistic; the report's intervals need tens.
 
 # %%
-for entry in campaign_report.paired_ablations(rows):
+for entry in report.paired_ablations(rows):
     print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in entry.items()})
 
 by = {(r["variant"], r["seed"]): r for r in rows}

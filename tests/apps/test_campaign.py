@@ -26,10 +26,12 @@ import numpy as np
 import pytest
 
 from handover import cli
-from handover.apps import campaign
-from handover.apps import campaign_report
-from handover.apps.campaign import (ABLATIONS, CampaignConfig, LoadCampaignConfig, dump_scenario,
-                               episode_parameters, episode_scenario)
+from handover.apps.campaign import cli as campaign_cli
+from handover.apps.campaign import episodes, executor, report, runner, worker
+from handover.apps.campaign.episodes import dump_scenario
+from handover.apps.campaign.randomize import (ABLATIONS, FAMILIES, CampaignConfig,
+                                              LoadCampaignConfig, episode_parameters,
+                                              episode_scenario)
 from handover.config import ConfigError
 from handover.human.walker import HumanProfile
 from handover.sim.scenarios import LoadScenario
@@ -184,7 +186,7 @@ class TestEpisodeScenario(unittest.TestCase):
             episode_scenario(self.base, self.config, 3, family="nope")
 
     def test_scenario_file_round_trip(self):
-        for family in campaign.FAMILIES:
+        for family in FAMILIES:
             for variant in ("baseline", "no_prediction", "no_ergonomics", "ground_truth"):
                 dut = episode_scenario(self.base, self.config, 9, family=family,
                                        variant=variant)
@@ -197,7 +199,7 @@ class TestEpisodeScenario(unittest.TestCase):
         with tempfile.TemporaryDirectory() as tmp:
             f = Path(tmp) / "scenario.yaml"
             f.write_text(dump_scenario(dut, "episode_0004"))
-            cmd = shlex.split(campaign.replay_command(f, "episode_0004", 4, Path(tmp) / "r"))
+            cmd = shlex.split(episodes.replay_command(f, "episode_0004", 4, Path(tmp) / "r"))
             self.assertEqual(cmd[:2], ["handover", "run"])
             parser = argparse.ArgumentParser()
             run_module.add_arguments(parser)
@@ -222,7 +224,7 @@ class TestPlan(unittest.TestCase):
     def test_arms_folders_and_resume_rules(self):
         base = dataclasses.replace(_base(), duration=SHORT)
         with tempfile.TemporaryDirectory() as tmp:
-            dut = campaign.plan_episodes(base, CampaignConfig(), Path(tmp), [3, 4],
+            dut = episodes.plan_episodes(base, CampaignConfig(), Path(tmp), [3, 4],
                                          families=["default", "walk_off"],
                                          ablations=["prediction"], inject={4: "raise"})
             self.assertEqual([(e.family, e.variant, e.seed) for e in dut], [
@@ -236,39 +238,39 @@ class TestPlan(unittest.TestCase):
                 LoadScenario(data=dut[1].scenario_yaml, scenario_name="episode_0004")
             self.assertEqual(dut[1].params["duration_s"], SHORT)
             with self.assertRaisesRegex(ConfigError, "ablation"):
-                campaign.plan_episodes(base, CampaignConfig(), Path(tmp), [3],
+                episodes.plan_episodes(base, CampaignConfig(), Path(tmp), [3],
                                        ablations=["nope"])
             # Resume rules: done = a result and the same scenario file.
             ep.out_dir.mkdir(parents=True)
-            self.assertFalse(campaign._is_done(ep, retry_failed=False))
+            self.assertFalse(episodes._is_done(ep, retry_failed=False))
             (ep.out_dir / "scenario.yaml").write_text(ep.scenario_yaml)
             (ep.out_dir / "result.json").write_text(json.dumps({"status": "failed"}))
-            self.assertTrue(campaign._is_done(ep, retry_failed=False))
-            self.assertFalse(campaign._is_done(ep, retry_failed=True))
+            self.assertTrue(episodes._is_done(ep, retry_failed=False))
+            self.assertFalse(episodes._is_done(ep, retry_failed=True))
             (ep.out_dir / "result.json").write_text(json.dumps({"status": "ok"}))
-            self.assertFalse(campaign._is_done(ep, retry_failed=False))  # no metrics.json
+            self.assertFalse(episodes._is_done(ep, retry_failed=False))  # no metrics.json
             (ep.out_dir / "metrics.json").write_text("{}")
-            self.assertTrue(campaign._is_done(ep, retry_failed=False))
-            self.assertFalse(campaign._scenario_changed(ep))
+            self.assertTrue(episodes._is_done(ep, retry_failed=False))
+            self.assertFalse(episodes._scenario_changed(ep))
             # A file of older code, without a field this code added (it loads
             # the default), holds the same scenario.
             older = "\n".join(line for line in ep.scenario_yaml.splitlines()
                               if "reach_stall_time" not in line)
             self.assertNotEqual(older, ep.scenario_yaml)
             (ep.out_dir / "scenario.yaml").write_text(older)
-            self.assertFalse(campaign._scenario_changed(ep))
-            self.assertTrue(campaign._is_done(ep, retry_failed=False))
+            self.assertFalse(episodes._scenario_changed(ep))
+            self.assertTrue(episodes._is_done(ep, retry_failed=False))
             (ep.out_dir / "scenario.yaml").write_text("not: [a scenario")  # unreadable
-            self.assertTrue(campaign._scenario_changed(ep))
+            self.assertTrue(episodes._scenario_changed(ep))
             (ep.out_dir / "scenario.yaml").write_text(dut[2].scenario_yaml)  # changed
-            self.assertTrue(campaign._scenario_changed(ep))
-            self.assertFalse(campaign._is_done(ep, retry_failed=False))
+            self.assertTrue(episodes._scenario_changed(ep))
+            self.assertFalse(episodes._is_done(ep, retry_failed=False))
 
 
 class TestCodeVersion(unittest.TestCase):
     def test_version_and_commit(self):
         from handover import __version__
-        dut = campaign.code_version()
+        dut = episodes.code_version()
         self.assertTrue(dut.startswith(__version__), dut)
         git = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"],
                              capture_output=True, text=True)
@@ -276,24 +278,24 @@ class TestCodeVersion(unittest.TestCase):
             self.assertTrue(dut.startswith(f"{__version__}+g{git.stdout.strip()[:12]}"), dut)
 
     def test_seed_ranges(self):
-        self.assertEqual(campaign._seed_ranges([5, 0, 2, 1, 7, 8]), "0-2, 5, 7-8")
-        self.assertEqual(campaign._seed_ranges([3]), "3")
+        self.assertEqual(episodes._seed_ranges([5, 0, 2, 1, 7, 8]), "0-2, 5, 7-8")
+        self.assertEqual(episodes._seed_ranges([3]), "3")
 
 
 class TestWilson(unittest.TestCase):
     def test_bounds_solve_the_score_equation(self):
         z = 1.959964
         for k, n in [(0, 10), (5, 10), (10, 10), (19, 20), (95, 100), (1, 3)]:
-            lo, hi = campaign_report.wilson_interval(k, n)
+            lo, hi = report.wilson_interval(k, n)
             # The Wilson bounds are the roots p of (p̂ − p)² = z² p (1 − p) / n.
             ph = k / n
             roots = np.sort(np.roots([1 + z * z / n, -(2 * ph + z * z / n), ph * ph]).real)
             np.testing.assert_allclose([lo, hi], roots, atol=1e-12)
             self.assertTrue(lo <= ph <= hi)
         # k = 0: the upper bound is (z²/n) / (1 + z²/n).
-        np.testing.assert_allclose(campaign_report.wilson_interval(0, 10)[1],
+        np.testing.assert_allclose(report.wilson_interval(0, 10)[1],
                                    (z * z / 10) / (1 + z * z / 10))
-        self.assertEqual(campaign_report.wilson_interval(0, 0), (0.0, 1.0))
+        self.assertEqual(report.wilson_interval(0, 0), (0.0, 1.0))
 
 
 def _row(seed, variant="baseline", status="ok", success=True, d=1.0, g=0.45, viol=0,
@@ -325,12 +327,12 @@ class TestReport(unittest.TestCase):
                                  "cpu_count": 2, "episode_cpu_s": 190.0,
                                  "worker_pids": [11, 12]}]}
         with tempfile.TemporaryDirectory() as tmp:
-            campaign.write_table(rows, Path(tmp) / "campaign.csv")
-            dut = campaign_report.write_report(tmp, info=info)
+            report.write_table(rows, Path(tmp) / "campaign.csv")
+            dut = report.write_report(tmp, info=info)
             arm = dut["arms"]["default/baseline"]
             self.assertEqual((arm["episodes"], arm["successes"], arm["crashed"]), (20, 18, 1))
             np.testing.assert_allclose(arm["success_ci95"],
-                                       campaign_report.wilson_interval(18, 20))
+                                       report.wilson_interval(18, 20))
             self.assertEqual(arm["guard_violation_samples"], 3)
             self.assertEqual(arm["failed_handovers_not_ended_safe"], 1)
             self.assertEqual(arm["episodes_below_floor"], 0)
@@ -365,7 +367,7 @@ class TestNativeTraceback(unittest.TestCase):
         """A process aborting (what glibc's heap checks do) inside
         `native_traceback` writes its stack there; a normal end leaves no file."""
         code = ("import os, sys\nfrom pathlib import Path\n"
-                "from handover.apps.campaign import native_traceback\n"
+                "from handover.apps.campaign.worker import native_traceback\n"
                 "def deep_in_the_episode():\n    os.abort()\n"
                 "with native_traceback(Path(sys.argv[1])):\n"
                 "    if sys.argv[2] == 'abort':\n        deep_in_the_episode()\n")
@@ -374,7 +376,7 @@ class TestNativeTraceback(unittest.TestCase):
                 out = Path(tmp) / mode
                 proc = subprocess.run([sys.executable, "-c", code, str(out), mode],
                                       capture_output=True, text=True, timeout=60)
-                crash = out / campaign.NATIVE_CRASH_FILE
+                crash = out / worker.NATIVE_CRASH_FILE
                 if mode == "ok":
                     self.assertEqual(proc.returncode, 0, proc.stderr)
                     self.assertFalse(crash.exists())
@@ -393,13 +395,13 @@ class TestWorkersSkipTheMainScript(unittest.TestCase):
     SCRIPT = """
 import sys, time
 from pathlib import Path
-from handover.apps import campaign
+from handover.apps.campaign import executor
 with open(sys.argv[1], "a") as f:
     f.write("ran\\n")
 if sys.argv[2] == "campaign":
-    context = campaign.SPAWN_CONTEXT
+    context = executor.SPAWN_CONTEXT
 else:
-    context = campaign.multiprocessing.get_context("spawn")
+    context = executor.multiprocessing.get_context("spawn")
 p = context.Process(target=time.sleep, args=(0.0,))
 p.start()
 p.join()
@@ -423,7 +425,7 @@ sys.exit(p.exitcode)
 
     def test_main_module_is_restored(self):
         main = sys.modules["__main__"]
-        with campaign._main_module_hidden():
+        with executor._main_module_hidden():
             self.assertIsNot(sys.modules["__main__"], main)
             self.assertIsNone(sys.modules["__main__"].__spec__)
         self.assertIs(sys.modules["__main__"], main)
@@ -438,15 +440,15 @@ class TestRealCampaign(unittest.TestCase):
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "c"
             parser = argparse.ArgumentParser()
-            campaign.add_arguments(parser)
+            campaign_cli.add_arguments(parser)
             args = parser.parse_args([
                 "--scenario_file", str(PAPER), "--scenario_name", "paper",
                 "--campaign_file", str(CAMPAIGN), "--episodes", "5", "--workers", "2",
                 "--duration", str(SHORT), "--out", str(out), "--quiet",
                 "--inject_failure", "2", "--inject_failure", "3:exit",
                 "--inject_failure", "4:demand"])
-            self.assertEqual(campaign.main(args), 0)
-            rows = {r["seed"]: r for r in campaign_report.load_table(out / "campaign.csv")}
+            self.assertEqual(campaign_cli.main(args), 0)
+            rows = {r["seed"]: r for r in report.load_table(out / "campaign.csv")}
             self.assertEqual([rows[s]["status"] for s in range(5)],
                              ["ok", "ok", "failed", "crashed", "failed"])
             self.assertIn("duration", rows[2]["error"])
@@ -481,7 +483,7 @@ class TestRealCampaign(unittest.TestCase):
 
             # Every result says which code ran it.
             self.assertEqual({rows[s]["code_version"] for s in range(5)},
-                             {campaign.code_version()})
+                             {episodes.code_version()})
 
             # Resume: nothing runs again, and an episode that other code ran is
             # kept, with one warning naming its seed and that code.
@@ -490,7 +492,7 @@ class TestRealCampaign(unittest.TestCase):
             result0.write_text(json.dumps(old))
             stamp = result0.stat().st_mtime_ns
             with self.assertLogs("handover.apps.campaign", "WARNING") as logs:
-                self.assertEqual(campaign.main(args), 0)
+                self.assertEqual(campaign_cli.main(args), 0)
             (warning,) = [m for m in logs.output if "kept from code" in m]
             self.assertIn("1 episodes kept from code 0.0.9+gdeadbeef0000", warning)
             self.assertIn("seeds 0;", warning)
@@ -515,26 +517,26 @@ class TestWorkerProcesses(unittest.TestCase):
     def test_workers_start_with_one_thread_each(self):
         """The thread limits are in the worker's environment when it starts,
         before pydrake and cv2 load (they read them once)."""
-        user_set = {var: os.environ[var] for var in campaign.WORKER_THREAD_ENV
+        user_set = {var: os.environ[var] for var in worker.WORKER_THREAD_ENV
                     if var in os.environ}
-        with cf.ProcessPoolExecutor(1, mp_context=campaign.SPAWN_CONTEXT,
-                                    initializer=campaign._worker_init) as pool:
+        with cf.ProcessPoolExecutor(1, mp_context=executor.SPAWN_CONTEXT,
+                                    initializer=worker.worker_init) as pool:
             env = pool.submit(_start_environment).result(timeout=300)
-        for var, value in campaign.WORKER_THREAD_ENV.items():
+        for var, value in worker.WORKER_THREAD_ENV.items():
             self.assertEqual(env.get(var), user_set.get(var, value), var)
         # The parent's environment is as it was.
-        self.assertEqual({v: os.environ[v] for v in campaign.WORKER_THREAD_ENV
+        self.assertEqual({v: os.environ[v] for v in worker.WORKER_THREAD_ENV
                           if v in os.environ}, user_set)
 
     def test_a_fresh_process_after_episodes_per_worker(self):
         with tempfile.TemporaryDirectory() as tmp, \
-                mock.patch.object(campaign, "EPISODES_PER_WORKER", 1):
+                mock.patch.object(executor, "EPISODES_PER_WORKER", 1):
             out = Path(tmp) / "c"
-            campaign.run_campaign(base=dataclasses.replace(_base(), duration=SHORT),
-                                  config=CampaignConfig(), out_dir=out, episodes=2,
-                                  workers=1)
+            runner.run_campaign(base=dataclasses.replace(_base(), duration=SHORT),
+                                config=CampaignConfig(), out_dir=out, episodes=2,
+                                workers=1)
             pids = [json.loads((out / f"default/baseline/episode_000{s}"
-                                / campaign.RESULT_FILE).read_text())["pid"] for s in (0, 1)]
+                                / episodes.RESULT_FILE).read_text())["pid"] for s in (0, 1)]
             self.assertNotEqual(pids[0], pids[1])
 
 
@@ -548,7 +550,7 @@ class StopAfterFirstResult:
 
     @property
     def requested(self) -> bool:
-        return any(self._out.glob(f"*/*/*/{campaign.RESULT_FILE}"))
+        return any(self._out.glob(f"*/*/*/{episodes.RESULT_FILE}"))
 
 
 @pytest.mark.slow
@@ -567,10 +569,10 @@ class TestInterruptedCampaign(unittest.TestCase):
             out = Path(tmp) / "c"
             kwargs = dict(base=dataclasses.replace(_base(), duration=SHORT),
                           config=CampaignConfig(), out_dir=out, episodes=2, workers=1)
-            summary = campaign.run_campaign(**kwargs, stop=StopAfterFirstResult(out))
+            summary = runner.run_campaign(**kwargs, stop=StopAfterFirstResult(out))
             self.assertTrue(summary["interrupted"])
             self.assertEqual((summary["episodes_done"], summary["episodes_planned"]), (1, 2))
-            rows = {r["seed"]: r for r in campaign_report.load_table(out / "campaign.csv")}
+            rows = {r["seed"]: r for r in report.load_table(out / "campaign.csv")}
             self.assertEqual([rows[0]["status"], rows[1]["status"]], ["ok", "not_run"])
             self.assertTrue((out / "report.html").is_file())
             # What a kill during episode 1 could leave: its metrics, a temporary
@@ -578,15 +580,15 @@ class TestInterruptedCampaign(unittest.TestCase):
             ep1 = out / "default/baseline/episode_0001"
             (ep1 / "metrics.json").write_text("{}")
             (ep1 / ".result.json.1.0.tmp").write_text('{"status": "ok"')
-            result0 = out / "default/baseline/episode_0000" / campaign.RESULT_FILE
+            result0 = out / "default/baseline/episode_0000" / episodes.RESULT_FILE
             stamp = result0.stat().st_mtime_ns
-            summary = campaign.run_campaign(**kwargs)
+            summary = runner.run_campaign(**kwargs)
             self.assertFalse(summary["interrupted"])
             info = json.loads((out / "campaign.json").read_text())
             self.assertEqual([i["episodes_run"] for i in info["invocations"]], [1, 1])
             self.assertEqual([i["interrupted"] for i in info["invocations"]], [True, False])
             self.assertEqual(result0.stat().st_mtime_ns, stamp)  # not run again
-            rows = campaign_report.load_table(out / "campaign.csv")
+            rows = report.load_table(out / "campaign.csv")
             self.assertEqual([r["status"] for r in rows], ["ok", "ok"])
 
     def test_ctrl_c_in_a_terminal(self):
@@ -600,7 +602,7 @@ class TestInterruptedCampaign(unittest.TestCase):
                                     text=True, start_new_session=True)
             try:
                 deadline = time.monotonic() + 600  # a bound on a stuck run, not a speed
-                while (not any(out.glob(f"*/*/*/{campaign.RESULT_FILE}"))
+                while (not any(out.glob(f"*/*/*/{episodes.RESULT_FILE}"))
                        and proc.poll() is None and time.monotonic() < deadline):
                     time.sleep(0.05)
                 os.killpg(proc.pid, signal.SIGINT)
@@ -611,7 +613,7 @@ class TestInterruptedCampaign(unittest.TestCase):
             self.assertEqual(proc.returncode, 130, err)
             self.assertIn("run the same command again", err)
             self.assertNotIn("Traceback", err)
-            rows = campaign_report.load_table(out / "campaign.csv")
+            rows = report.load_table(out / "campaign.csv")
             done = [r for r in rows if r["status"] == "ok"]
             rest = [r for r in rows if r["status"] == "not_run"]
             self.assertEqual(len(done) + len(rest), 5, [r["status"] for r in rows])
@@ -620,7 +622,7 @@ class TestInterruptedCampaign(unittest.TestCase):
             for r in done:  # the episodes in flight at Ctrl-C finished, whole
                 self.assertTrue((Path(r["out_dir"]) / "metrics.json").is_file())
             for r in rest:
-                self.assertFalse((Path(r["out_dir"]) / campaign.RESULT_FILE).exists())
+                self.assertFalse((Path(r["out_dir"]) / episodes.RESULT_FILE).exists())
             self.assertIn("episode_0000", (out / "report.html").read_text())
             # The same command resumes: it runs only the rest.
             again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
@@ -637,7 +639,7 @@ class TestRayOptional(unittest.TestCase):
         sys.modules["ray"] = None  # `import ray` raises ImportError, as if not installed
         try:
             with self.assertRaisesRegex(RuntimeError, r"pip install 'ray>=2.9'"):
-                campaign.import_ray()
+                executor.import_ray()
         finally:
             if saved == "absent":
                 del sys.modules["ray"]
@@ -649,10 +651,10 @@ class TestRayOptional(unittest.TestCase):
 class TestRayBackend(unittest.TestCase):
     def test_local_ray_instance_runs_the_episode(self):
         with tempfile.TemporaryDirectory() as tmp:
-            summary = campaign.run_campaign(
+            summary = runner.run_campaign(
                 base=dataclasses.replace(_base(), duration=SHORT), config=CampaignConfig(),
                 out_dir=tmp, episodes=1, first_seed=5, workers=1, backend="ray")
-            rows = campaign_report.load_table(Path(tmp) / "campaign.csv")
+            rows = report.load_table(Path(tmp) / "campaign.csv")
             self.assertEqual([(r["seed"], r["status"]) for r in rows], [(5, "ok")])
             np.testing.assert_allclose(rows[0]["sim_time_s"], SHORT, atol=0.02)
             self.assertEqual(summary["targets"]["no_crash"]["value"], 0)

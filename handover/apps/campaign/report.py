@@ -1,14 +1,14 @@
-"""The report of a campaign: report.html with PNG plots, from its table.
+"""A campaign's table (campaign.csv, written and read here) and its report.html.
 
-    python -m handover.apps.campaign_report DIR   # rewrites DIR/report.html from DIR/campaign.csv
+    python -m handover.apps.campaign.report DIR   # rewrites DIR/report.html from DIR/campaign.csv
 
-Per arm (family/variant): the handover success rate with its Wilson score
-interval, guard-distance violations, the distributions of the smallest
-distance, time to handover, torque at transfer, FoV fraction, NMPC time and
-real-time factor; ablations side by side on the same seeds; the worst episodes
-with the command that replays each; and the targets of issue 9 (>= 95 %
-success on the default randomization, 0 guard violations, both cores used),
-computed and printed.
+The report, with PNG plots: per arm (family/variant), the handover success
+rate with its Wilson score interval, guard-distance violations, the
+distributions of the smallest distance, time to handover, torque at transfer,
+FoV fraction, NMPC time and real-time factor; ablations side by side on the
+same seeds; the worst episodes with the command that replays each; and the
+targets of issue 9 (>= 95 % success on the default randomization, 0 guard
+violations, both cores used), computed and printed.
 """
 
 import csv
@@ -20,7 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from handover.utils import atomic_write_text
+from handover.utils import atomic_write_text, atomic_writer
+
+TABLE_FILE = "campaign.csv"
+# What the campaign's invocations recorded (the base, the ranges, each
+# invocation's workers and times).
+INFO_FILE = "campaign.json"
+REPORT_FILE = "report.html"
 
 SUCCESS_TARGET = 0.95
 # "Uses both cores": the episodes' CPU time over the campaign's wall time, as a
@@ -72,10 +78,29 @@ def _parse(value: str):
     return int(f) if f.is_integer() and "." not in value and "e" not in value.lower() else f
 
 
+def write_table(rows: list[dict], path: Path) -> None:
+    """campaign.csv: the union of the rows' columns, in first-seen order; None is
+    an empty cell (`load_table` reads it back as None)."""
+    columns = []
+    for row in rows:
+        columns += [k for k in row if k not in columns]
+    with atomic_writer(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, restval="")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+
+
 def load_table(path: str | Path) -> list[dict]:
     """campaign.csv as typed rows (numbers, booleans, None for empty cells)."""
     with open(path, newline="") as f:
         return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def load_info(out_dir: str | Path) -> dict:
+    """campaign.json's content, {} when there is none."""
+    f = Path(out_dir) / INFO_FILE
+    return json.loads(f.read_text()) if f.is_file() else {}
 
 
 def _arm(row) -> str:
@@ -337,13 +362,12 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
     """
     out_dir = Path(out_dir)
     if rows is None:
-        rows = load_table(out_dir / "campaign.csv")
+        rows = load_table(out_dir / TABLE_FILE)
     else:  # the CSV's view of the rows, so both paths give the same report
         rows = [{k: (_parse(str(v)) if v is not None else None) for k, v in r.items()}
                 for r in rows]
     if info is None:
-        f = out_dir / "campaign.json"
-        info = json.loads(f.read_text()) if f.is_file() else {}
+        info = load_info(out_dir)
     by_arm = {}
     for r in rows:
         by_arm.setdefault(_arm(r), []).append(r)
@@ -425,7 +449,7 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
          _fmt((r.get("error") or "")[:300]), f"<code>{html.escape(r.get('replay') or '')}</code>"]
         for r in worst]))
     parts.append("</body></html>")
-    atomic_write_text(out_dir / "report.html", "\n".join(parts))
+    atomic_write_text(out_dir / REPORT_FILE, "\n".join(parts))
     return {"arms": summary, "targets": tgt, "ablations": ablations,
             "code_versions": versions,
             "worst": [{"arm": _arm(r), "seed": r["seed"], "status": r.get("status"),
