@@ -70,13 +70,13 @@ print(f"workspace annulus: {r_in:.3f} m … {r_out:.3f} m; shoulder width "
 #
 # Choose the object in the *trunk* frame Ht (middle of the shoulders, x
 # forward, y left, z up): 55 cm ahead, in front of the right shoulder,
-# 25 cm below the shoulder line. `shoulder_from_trunk` moves it into the
-# right shoulder's frame Hs.
+# 25 cm below the shoulder line. The receiving arm's `shoulder_from_trunk`
+# moves it into the right shoulder's frame Hs.
 
 # %%
 p_HtO = np.array([0.55, -body.shoulder_width_m() / 2, -0.25])  # m, chosen
 side = "right"
-p_HsO, _ = human_arm.shoulder_from_trunk(p_HtO, side, body)
+p_HsO = human_arm.receiving_arm(body, side).shoulder_from_trunk(p_HtO)
 print("p_HsO =", p_HsO, "(x forward, y up, z off the arm plane)")
 
 p_plane, _ = human_arm.project_to_workspace(p_HsO[:2], arm)

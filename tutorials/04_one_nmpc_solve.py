@@ -38,6 +38,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from handover import frames  # noqa: E402
 from handover.human import ergonomics as human_ergonomics  # noqa: E402
 from handover.control.ipopt import IpoptSingleShootingSolver  # noqa: E402
 from handover.control.ocp import OcpEvaluator, OcpParameters  # noqa: E402
@@ -81,7 +82,7 @@ x_r0 = robot_initial_state(params, x_h0, p_HtB0)  # level hover, camera on the t
 x_r0[3:7] = quat_multiply(quat_from_yaw(np.radians(20.0)), x_r0[3:7])  # turn it 20° away
 x0 = np.concatenate([x_r0, x_h0])
 plan = MotionPlan(approach_waypoints(p_HtB0, PlannerConfig()), 0.0, 0.6)
-reference = plan.reference(h * np.arange(N + 1))  # (N+1, 13), layout motion_plan.YM_*
+reference = plan.reference(h * np.arange(N + 1))  # (N+1, 13), layout frames.YM_*
 print(f"N = {N}, T = {config.horizon_time} s, nx = {x0.size}; "
       f"reference from {reference[0, :3]} to {reference[-1, :3]} (F_Ht, m)")
 
@@ -136,7 +137,7 @@ for phase in ("APPROACH", "REACH"):
 
 # %%
 def relative_path(X):
-    return ot.trunk_relative_pose(X)[0]  # Ht_p_B at every node (7)
+    return frames.trunk_relative_pose(X)[0]  # Ht_p_B at every node (7)
 
 
 def plot_paths(results, path):
@@ -241,8 +242,8 @@ no_erg = dataclasses.replace(
 arm = config.body.arm()
 for label, cfg in (("ergonomics on", config), ("ergonomics off", no_erg)):
     res, ev_r, p_r = solve(cfg, Phase.REACH, x0=x0_front, reference=hold)
-    frame = ev_r.receiving_frame(x0_front)
-    p_HsO = ot.object_in_shoulder(res.X, params.p_BO, *frame)[0]
+    receiving = ev_r.receiving_arm(x0_front)
+    p_HsO = frames.object_in_shoulder(res.X, params.p_BO, *receiving)[0]
     tau = human_ergonomics.torques_at_object(p_HsO, params.object_mass, arm,
                                              config.ergonomics)[0]
     print(f"{label:>15}: object at the last node p_HsO = {p_HsO[-1]}, "

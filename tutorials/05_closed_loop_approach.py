@@ -44,7 +44,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from handover.control import ocp_terms  # noqa: E402
+from handover import frames  # noqa: E402
 from handover.apps import figures
 from handover.rotations import yaw_rotation  # noqa: E402
 from handover.apps.run import run  # noqa: E402
@@ -112,7 +112,7 @@ for label, s in variants.items():
 # The log's `reference` channel holds the planner's y_m^r at every node;
 # its node 0 (first 13 numbers) is the reference of *now*, in F_Ht. The
 # robot's position in F_Ht follows from the true states by eq. (7)
-# (`ocp_terms.trunk_relative_pose`). Their distance is the relative tracking
+# (`frames.trunk_relative_pose`). Their distance is the relative tracking
 # error; the planar distance d_hr of (11) is in the log as `d_hr`.
 # For the top view (Fig. 4) we also put the reference into W with the
 # person's true pose.
@@ -121,7 +121,7 @@ for label, s in variants.items():
 # %%
 def tracking(log):
     x = np.concatenate([log["x_r_true"], log["x_h_true"]], axis=1)
-    p_HtB = ocp_terms.trunk_relative_pose(x)[0]
+    p_HtB = frames.trunk_relative_pose(x)[0]
     p_ref = log["reference"][:, 0:3]
     log["p_W_reference"] = (log["x_h_true"][:, None, 0:3]
                             + np.einsum("kij,kj->ki", yaw_rotation(log["x_h_true"][:, 3]),

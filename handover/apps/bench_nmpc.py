@@ -38,10 +38,10 @@ from pydrake.systems.analysis import Simulator  # noqa: E402
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink  # noqa: E402
 
+from handover import frames  # noqa: E402
 from handover import cli  # noqa: E402
 from handover.control import nmpc  # noqa: E402
 from handover.control.weights import NmpcConfig  # noqa: E402
-from handover.control import ocp_terms as ot  # noqa: E402
 from handover.robot.model import hover_state  # noqa: E402
 from handover.robot.plant import GtmrPlant  # noqa: E402
 from handover.human.walker import HumanWalker  # noqa: E402
@@ -104,7 +104,7 @@ def run_closed_loop(solver: str, steps: int, config: NmpcConfig | None = None) -
     wall = time.perf_counter() - wall
     logs = {k: s.FindLog(ctx).data().T for k, s in sinks.items()}
     x = np.concatenate([logs["x_r"], logs["x_h"]], axis=1)
-    return {"stats": logs["stats"], "p_HtB": ot.trunk_relative_pose(x)[0],
+    return {"stats": logs["stats"], "p_HtB": frames.trunk_relative_pose(x)[0],
             "t": sinks["x_r"].FindLog(ctx).sample_times(), "wall": wall}
 
 

@@ -253,10 +253,10 @@ def write_outputs(session: Session, out_dir: str | Path, wall_time: float, *,
         handover.meshcat_visualizer.PublishRecording()
         atomic_write_text(out_dir / "replay.html", session.meshcat.StaticHtml())
 
-    log = derived_series(handover.recorder.arrays(), handover.run_context)
+    log = derived_series(handover.recorder.arrays(), handover.constants)
     with atomic_writer(out_dir / "log.npz", "wb") as f:
         np.savez_compressed(f, **log)
-    metrics = compute_metrics(log, handover.run_context, wall_time=wall_time)
+    metrics = compute_metrics(log, handover.constants, wall_time=wall_time)
     metrics.update(nmpc_timing(log))
     metrics["scenario_seed"] = scenario.random_seed
     metrics["interrupted"] = bool(interrupted)
@@ -272,7 +272,7 @@ def write_outputs(session: Session, out_dir: str | Path, wall_time: float, *,
         figures.fig3_camera(draw_markers(handover, monitor.frame), fig_dir / "fig3_camera.png",
                             f"onboard camera, {max(monitor._frame_markers, 0)} markers")
     figures.fig4_topview([(log, "")], fig_dir / "fig4_topview.png",
-                         guard_distance=handover.run_context.guard_distance)
+                         guard_distance=handover.constants.guard_distance)
     figures.fig5_human_estimate(log, fig_dir / "fig5_human_estimate.png")
     figures.fig6_torque_map(log, scenario.human.body, handover.params.object_mass,
                             fig_dir / "fig6_torque_map.png")

@@ -68,7 +68,7 @@ class IpoptOcpSolver:
         self.nz = self.z_vars.size
         self._eye = {}
         self._p = None  # the parameters of the current solve
-        self._frame = None
+        self._receiving = None
         self.evaluations = 0
         self.x0_box = prog.AddBoundingBoxConstraint(np.zeros(nx), np.zeros(nx),
                                                     self.X_vars[0])
@@ -126,7 +126,7 @@ class IpoptOcpSolver:
         autodiff = z.dtype == object
         zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
         X, U = self.unpack(zv)
-        r_y, J_y, r_u, su = self.ev.residuals(X, U, self._p, self._frame, autodiff)
+        r_y, J_y, r_u, su = self.ev.residuals(X, U, self._p, self._receiving, autodiff)
         value = np.sum(r_y ** 2) + np.sum(r_u ** 2)
         if not autodiff:
             return value
@@ -160,7 +160,7 @@ class IpoptOcpSolver:
         X, _ = self.unpack(zv)
         ev = self.ev
         N, nx = ev.N, ev.nx
-        c, Jc = ev.state_constraints(X[1:], self._frame, autodiff)
+        c, Jc = ev.state_constraints(X[1:], self._receiving, autodiff)
         if not autodiff:
             return c.reshape(-1)
         J = np.zeros((N, NC, self.nz))
@@ -176,7 +176,7 @@ class IpoptOcpSolver:
         t0 = time.perf_counter()
         ev = self.ev
         self._p = p
-        self._frame = ev.receiving_frame(p.x0)
+        self._receiving = ev.receiving_arm(p.x0)
         self.evaluations = 0
         self.x0_box.evaluator().set_bounds(p.x0, p.x0)
         lb = np.tile(ev.constraint_lower_bounds(p.phase, p.guard_inflation), ev.N)
@@ -195,7 +195,7 @@ class IpoptOcpSolver:
         X, U = self.unpack(z)
         status = result.get_solver_details().ConvertStatusToString()
         ok = bool(result.is_success() and np.all(np.isfinite(z)))
-        cost, per = ev.cost(X, U, p, self._frame) if np.all(np.isfinite(z)) else (np.nan, {})
+        cost, per = ev.cost(X, U, p, self._receiving) if np.all(np.isfinite(z)) else (np.nan, {})
         return SolveResult(ok, f"ipopt:{status}", self.evaluations, X, U, cost, per,
                            time.perf_counter() - t0)
 
@@ -244,7 +244,7 @@ class IpoptSingleShootingSolver:
         self._cache_key = None
         self._cache = None
         self._p = None
-        self._frame = None
+        self._receiving = None
         self._T = np.eye(self.nz)  # u = T w, T = L⁻ᵀ
         self.evaluations = 0
         self.solver = IpoptSolver()
@@ -257,8 +257,8 @@ class IpoptSingleShootingSolver:
         ev, p = self.ev, self._p
         U = (self._T @ w).reshape(ev.N, ev.nu)
         X = ev.simulate(p.x0, U, p.u_h)
-        r_y, _, r_u, _ = ev.residuals(X, U, p, self._frame, jacobian=False)
-        c, _ = ev.state_constraints(X[1:], self._frame, jacobian=False)
+        r_y, _, r_u, _ = ev.residuals(X, U, p, self._receiving, jacobian=False)
+        c, _ = ev.state_constraints(X[1:], self._receiving, jacobian=False)
         cons = np.concatenate([c, X[1:, ev.layout.gamma]], axis=1).reshape(-1)
         return float(np.sum(r_y ** 2) + np.sum(r_u ** 2)), cons
 
@@ -272,11 +272,11 @@ class IpoptSingleShootingSolver:
         U = u.reshape(N, n)
         X = ev.simulate(p.x0, U, p.u_h)
         _, _, G = ev.condense(p.x0, X, U, p.u_h)
-        r_y, J_y, r_u, su = ev.residuals(X, U, p, self._frame)
+        r_y, J_y, r_u, su = ev.residuals(X, U, p, self._receiving)
         value = float(np.sum(r_y ** 2) + np.sum(r_u ** 2))
         M = (J_y @ G).reshape(-1, self.nz)
         grad_u = 2.0 * (M.T @ r_y.reshape(-1)) + 2.0 * su * r_u.reshape(-1)
-        c, J_c = ev.state_constraints(X[1:], self._frame)
+        c, J_c = ev.state_constraints(X[1:], self._receiving)
         gam = ev.layout.gamma
         Gk = G[1:]
         A_c = (J_c @ Gk)
@@ -307,7 +307,7 @@ class IpoptSingleShootingSolver:
         ev = self.ev
         N, n = ev.N, ev.nu
         self._p = p
-        self._frame = ev.receiving_frame(p.x0)
+        self._receiving = ev.receiving_arm(p.x0)
         self.evaluations = 0
         lb, ub = ev.node_bounds(p)
         self.constraint.evaluator().UpdateLowerBound(lb.reshape(-1))
@@ -337,7 +337,7 @@ class IpoptSingleShootingSolver:
         ok = bool(result.is_success() and finite)
         U = (self._T @ w).reshape(N, n) if finite else u0.reshape(N, n)
         X = ev.simulate(p.x0, U, p.u_h)
-        cost, per = ev.cost(X, U, p, self._frame)
+        cost, per = ev.cost(X, U, p, self._receiving)
         status = result.get_solver_details().ConvertStatusToString()
         return SolveResult(ok, f"ipopt:{status}", self.evaluations, X, U, cost, per,
                            time.perf_counter() - t0)

@@ -9,6 +9,7 @@ import time
 import numpy as np
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from handover.frames import YM_SIZE
 from handover.control.ipopt import IpoptOcpSolver, IpoptSingleShootingSolver
 from handover.control.ocp import OcpEvaluator, OcpParameters, SolveResult, shift_plan, shift_plan_by
 from handover.control.rti import RtiSolver
@@ -18,7 +19,7 @@ from handover.human import body as human_model
 from handover.perception.human_filter import HumanFilterStatus
 from handover.phases import Phase
 from handover.robot.model import GtmrParams
-from handover.task.motion_plan import YM_SIZE
+
 
 logger = logging.getLogger(__name__)
 
@@ -72,7 +73,7 @@ class Nmpc(LeafSystem):
     - `x_r` (13 + n): the robot state (1) (estimate or truth).
     - `x_h` (4): the person [p_WHt, ψ] (4); `u_h` (4): their velocity (5).
     - `reference` ((N+1)·13): y_m^r (22a) at the N + 1 nodes, node-major
-      (`motion_plan.YM_*` per node).
+      (`frames.YM_*` per node).
     - `phase` (1): a `Phase` value; selects the weight set.
     - `object_grasped` (1, optional): 1 once the person holds the object
       (e.g. `ObjectTransfer`'s `grasped`): the model then drops the object's
@@ -368,7 +369,7 @@ class Nmpc(LeafSystem):
                 stats[col(f"cost_{task}")] = solved.cost_terms.get(task, 0.0)
             margin = solved.min_margin
             if not np.isfinite(margin):
-                c, _ = ev.state_constraints(solved.X[1:], ev.receiving_frame(p.x0), False)
+                c, _ = ev.state_constraints(solved.X[1:], ev.receiving_arm(p.x0), False)
                 m = c - ev.constraint_lower_bounds(p.phase, p.guard_inflation)
                 margin = float(np.min(m[np.isfinite(m)]))
             stats[col("min_constraint_margin")] = margin

@@ -13,7 +13,7 @@ The OCP (what both solvers solve)
 ---------------------------------
 State x = [x_r, x_h] (10), nx = 17 + n; input u = u_r = γ̇ (2); parameters
 per solve: u_h (5) from the human filter, the motion reference y_m^r at
-every node ((N+1) x 13, F_Ht, layout of `motion_plan.YM_*`), the phase
+every node ((N+1) x 13, F_Ht, layout of `frames.YM_*`), the phase
 (which selects the weight set). Nodes k = 0..N, step h = T/N, RK4.
 
     min  Σ_k Σ_j ‖y_j,k − y_j,k^r‖²_Wj + Σ_k ‖u_k‖²_Wu                 (23a)
@@ -49,7 +49,7 @@ off in SEARCH (`TaskWeights.fov_constraints`: the lost person's estimate is
 stale, and keeping it in view would pin the search sweep to it), and
 small relative-velocity weights in the REACH-like phases (see
 `default_phase_weights`). The motion task's Ht_ω_B is what (8b) computes:
-the relative angular velocity expressed in B (`ocp_terms.trunk_relative_velocity`).
+the relative angular velocity expressed in B (`frames.trunk_relative_velocity`).
 The model carries the object's weight at its mount until the `Nmpc`
 system's optional `object_grasped` input says the person holds it.
 """
@@ -58,6 +58,8 @@ import dataclasses
 
 import numpy as np
 
+from handover import frames
+from handover.frames import YM_Q
 from handover.control import ocp_terms as ot
 from handover.control.weights import TASKS, NmpcConfig, TaskWeights
 from handover.config import require
@@ -66,7 +68,7 @@ from handover.human import ergonomics as human_ergonomics
 from handover.human import body as human_model
 from handover.phases import Phase
 from handover.robot.model import GtmrParams, hover_gamma, leveling_gamma
-from handover.task.motion_plan import YM_Q
+
 
 NY = 20  # outputs per node: y_m 13, y_s 1, y_e 5, y_v 1 (21)
 Y_M = slice(0, 13)
@@ -100,7 +102,6 @@ class OcpParameters:
     guard_inflation: float = 0.0
 
 
-
 def task_costs(r_y: np.ndarray, r_u: np.ndarray) -> dict[str, float]:
     """(23a) per task (`TASKS`) from the residuals r_y (K, NY) of the outputs
     and r_u of the inputs."""
@@ -131,7 +132,7 @@ class OcpEvaluator:
                  marker_view: human_model.MarkerView | None = None):
         config.validate()
         if side is not None:
-            require(side in human_arm.SIDES, "side", side, f"one of {human_arm.SIDES}")
+            require(side in frames.SIDES, "side", side, f"one of {frames.SIDES}")
         self.side = side
         lo = 2 * config.fov_margin
         require(np.isfinite(alpha_h) and lo < alpha_h < np.pi, "alpha_h", alpha_h,
@@ -151,18 +152,18 @@ class OcpEvaluator:
         self.config = config
         self.alpha_h = float(alpha_h)
         self.alpha_v = float(alpha_v)
-        self.layout = ot.StateLayout(params.n)
+        self.layout = frames.StateLayout(params.n)
         self.N = config.horizon_steps
         self.h = config.step
         self.nx = self.layout.nx
         self.nu = params.n
-        self.arm = config.body.arm()
+        self._arms = {s: human_arm.receiving_arm(config.body, s) for s in frames.SIDES}
+        self.arm = self._arms["right"].arm  # both arms are the same
         self.c_ho_min = human_ergonomics.c_ho_lower_bound(self.arm)
         self.gamma_hover = hover_gamma(params)
         self.normalize = True
         self._geometry_key = None
         self._geometry_value = None
-        self._frames = {}  # side -> (p_HtHs, R_HtHs)
 
     def without_object(self) -> "OcpEvaluator":
         """The same OCP for the robot after the person took the object: its
@@ -175,20 +176,16 @@ class OcpEvaluator:
     def weights(self, phase: Phase) -> TaskWeights:
         return self.config.phase_weights[Phase(phase).name]
 
-    def receiving_frame(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(p_HtHs, R_HtHs) of the receiving arm, chosen from the robot's
-        position at x0 when the configuration says "auto" (fixed per solve)."""
+    def receiving_arm(self, x0: np.ndarray) -> human_arm.ReceivingArm:
+        """The receiving arm: this evaluator's side, or for "auto" in the
+        configuration the side the robot is on at x0 (fixed per solve)."""
         side = self.side
         if side is None:
             body = self.config.body
-            p_HtB = (ot.trunk_relative_pose(x0)[0] if body.receiving_arm == "auto"
+            p_HtB = (frames.trunk_relative_pose(x0)[0] if body.receiving_arm == "auto"
                      else None)
             side = human_arm.receiving_side(body, p_HtB)
-        frame = self._frames.get(side)
-        if frame is None:
-            frame = self._frames[side] = (human_arm.p_HtHs(side, self.config.body),
-                                          human_arm.rotation_HtHs(side))
-        return frame
+        return self._arms[side]
 
     # ---- model ---------------------------------------------------------------
 
@@ -235,21 +232,22 @@ class OcpEvaluator:
 
     # ---- cost ----------------------------------------------------------------
 
-    def _geometry(self, X: np.ndarray, frame):
+    def _geometry(self, X: np.ndarray, receiving):
         """(S_p_Ht, ∂/∂x), (Hs_p_O, ∂/∂x) and (S_p_C, ∂/∂x) (the chest markers'
         centre) at the nodes X, shared by the outputs and the constraints
-        (memoized on the last X and frame)."""
-        key = (X.shape, X.tobytes(), frame[0].tobytes())
+        (memoized on the last X and receiving)."""
+        key = (X.shape, X.tobytes(), receiving.side)
         if self._geometry_key != key:
             self._geometry_value = (
-                ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS),
-                ot.object_in_shoulder(X, self.params.p_BO, *frame),
-                ot.trunk_in_camera(X, self.params.p_BS, self.params.R_BS,
+                frames.trunk_in_camera(X, self.params.p_BS, self.params.R_BS),
+                frames.object_in_shoulder(X, self.params.p_BO, receiving.p_HtHs,
+                                          frames.R_HtHs),
+                frames.trunk_in_camera(X, self.params.p_BS, self.params.R_BS,
                                    self.marker_view.p_HtC))
             self._geometry_key = key
         return self._geometry_value
 
-    def outputs(self, X: np.ndarray, u_h: np.ndarray, frame, jacobian=True,
+    def outputs(self, X: np.ndarray, u_h: np.ndarray, receiving, jacobian=True,
                 ergonomics=True, guard_inflation: float = 0.0):
         """y (21) at every node: (K, 20) and ∂y/∂x (K, 20, nx).
 
@@ -263,7 +261,7 @@ class OcpEvaluator:
         K = X.shape[0]
         y = np.empty((K, NY))
         J = np.empty((K, NY, self.nx)) if jacobian else None
-        camera, (p_HsO, J_O), _ = self._geometry(X, frame)
+        camera, (p_HsO, J_O), _ = self._geometry(X, receiving)
         y_m, J_m = ot.motion_output(X, u_h)
         y[:, Y_M] = y_m
         y_s, J_s = ot.safety_output(X, cfg.guard_distance + guard_inflation,
@@ -292,7 +290,7 @@ class OcpEvaluator:
         ref[:, YM_Q] = ot.align_quaternion_reference(reference[:, YM_Q], y[:, YM_Q])
         return ref
 
-    def residuals(self, X, U, p: OcpParameters, frame, jacobian=True):
+    def residuals(self, X, U, p: OcpParameters, receiving, jacobian=True):
         """The least-squares residuals of (23a): cost = ‖r_y‖² + ‖r_u‖².
 
         Returns:
@@ -301,7 +299,7 @@ class OcpEvaluator:
         """
         w = self.weights(p.phase)
         sw = np.sqrt(w.output_weights())
-        y, J = self.outputs(X, p.u_h, frame, jacobian,
+        y, J = self.outputs(X, p.u_h, receiving, jacobian,
                             ergonomics=bool(np.any(sw[Y_E] > 0)),
                             guard_inflation=p.guard_inflation)
         r_y = sw * (y - self.output_references(y, p.reference))
@@ -309,10 +307,10 @@ class OcpEvaluator:
         su = np.sqrt(w.u_r)
         return r_y, J_y, su * U, su
 
-    def cost(self, X, U, p: OcpParameters, frame=None) -> tuple[float, dict]:
+    def cost(self, X, U, p: OcpParameters, receiving=None) -> tuple[float, dict]:
         """(23a) and its value per task (dict TASKS -> float)."""
-        frame = self.receiving_frame(p.x0) if frame is None else frame
-        r_y, _, r_u, _ = self.residuals(X, U, p, frame, jacobian=False)
+        receiving = self.receiving_arm(p.x0) if receiving is None else receiving
+        r_y, _, r_u, _ = self.residuals(X, U, p, receiving, jacobian=False)
         per = task_costs(r_y, r_u)
         return sum(per.values()), per
 
@@ -359,7 +357,7 @@ class OcpEvaluator:
         m = 2 * self.config.fov_margin
         return self.alpha_h - m, self.alpha_v - m
 
-    def state_constraints(self, X: np.ndarray, frame, jacobian=True):
+    def state_constraints(self, X: np.ndarray, receiving, jacobian=True):
         """c(x) (K, NC) ≥ lb at every node, and ∂c/∂x (K, NC, nx).
 
         Rows: FoV (23h)-(23i) in product form (4), c_ho (23g), d_hr² (domain
@@ -369,7 +367,7 @@ class OcpEvaluator:
         K = X.shape[0]
         c = np.empty((K, NC))
         J = np.empty((K, NC, self.nx)) if jacobian else None
-        (p_SHt, J_S), (p_HsO, J_O), (p_SC, J_C) = self._geometry(X, frame)
+        (p_SHt, J_S), (p_HsO, J_O), (p_SC, J_C) = self._geometry(X, receiving)
         g, G = ot.fov_constraints(p_SHt, *self._fov_angles())
         c[:, C_FOV] = g
         c[:, C_MFOV] = ot.fov_constraints(p_SC, *self._fov_angles())[0]
@@ -392,8 +390,8 @@ class OcpEvaluator:
 
     def violations(self, X: np.ndarray, U: np.ndarray, p: OcpParameters) -> dict:
         """The largest violation (≥ 0) of each constraint group over nodes 1..N."""
-        frame = self.receiving_frame(p.x0)
-        c, _ = self.state_constraints(X[1:], frame, jacobian=False)
+        receiving = self.receiving_arm(p.x0)
+        c, _ = self.state_constraints(X[1:], receiving, jacobian=False)
         lb = self.constraint_lower_bounds(p.phase, p.guard_inflation)
         G = X[1:, self.layout.gamma]
         prm = self.params
@@ -443,7 +441,6 @@ class OcpEvaluator:
                            prm.gamma_dot_min, prm.gamma_dot_max)
             X[k + 1] = ot.rk4_step(X[k], U[k], u_h, self.h, prm, True, False)
         return X, U
-
 
 
 @dataclasses.dataclass

@@ -6,182 +6,30 @@ evaluates a whole horizon (N + 1 nodes) in one call. Jacobians are returned
 with respect to the full x, shape (..., m, nx), and every one of them is
 checked against finite differences in tests/control/test_ocp_terms.py.
 
-Layout of x (see `StateLayout`): p_WB 0:3, q_WB 3:7 (w first), v_WB 7:10,
-w_BB 10:13, γ 13:13+n (the robot state of (1), helper module gtmr_model),
-then the human state (4): p_WHt 13+n:16+n, ψ_Ht 16+n.
+Layout of x (`frames.StateLayout`): p_WB 0:3, q_WB 3:7 (w first), v_WB
+7:10, w_BB 10:13, γ 13:13+n (the robot state of (1)), then the human state
+(4): p_WHt 13+n:16+n, ψ_Ht 16+n. The frame transforms these terms are built
+on (B in Ht (7)–(9), Ht in S, O in Hs) are in `handover.frames`.
 
 No Drake system lives here.
 """
 
-import dataclasses
-
 import numpy as np
 
 from handover.config import require
-from handover.rotations import (quat_conjugate, quat_from_yaw, quat_left_matrix,
-                                quat_right_matrix, quat_rotate_jacobian,
-                                quat_rotate_transpose_jacobian, quat_to_rotation,
-                                yaw_rotation, yaw_rotation_derivative)
-
-
-@dataclasses.dataclass(frozen=True)
-class StateLayout:
-    """Named slices of the controller state x = [x_r, x_h] of (10).
-
-    Args:
-        n: the number of actuators (rotors) of the GTMR.
-    """
-
-    n: int
-
-    @property
-    def nx_r(self) -> int:
-        return 13 + self.n
-
-    @property
-    def nx(self) -> int:
-        return 17 + self.n
-
-    P_WB = slice(0, 3)
-    Q_WB = slice(3, 7)
-    V_WB = slice(7, 10)
-    W_BB = slice(10, 13)
-
-    @property
-    def gamma(self) -> slice:
-        return slice(13, 13 + self.n)
-
-    @property
-    def x_r(self) -> slice:
-        return slice(0, 13 + self.n)
-
-    @property
-    def x_h(self) -> slice:
-        return slice(13 + self.n, 17 + self.n)
-
-    @property
-    def p_WHt(self) -> slice:
-        return slice(13 + self.n, 16 + self.n)
-
-    @property
-    def psi(self) -> int:
-        return 16 + self.n
-
-
-def _layout(x: np.ndarray) -> StateLayout:
-    nx = x.shape[-1]
-    if nx < 21:
-        raise ValueError(f"state size {nx} < 21: x = [x_r (13+n, n >= 4), x_h (4)]")
-    return StateLayout(nx - 17)
-
-
-def _zeros_jac(x: np.ndarray, m: int) -> np.ndarray:
-    return np.zeros(x.shape[:-1] + (m, x.shape[-1]))
-
-
-def _mT(R: np.ndarray) -> np.ndarray:
-    return np.swapaxes(R, -1, -2)
-
-
-def _mv(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    # matmul, not einsum: BLAS-backed and ~2x faster on these small batches.
-    M = np.asarray(M)
-    v = np.asarray(v)
-    return (M @ v[..., None])[..., 0]
+from handover.frames import (StateLayout, layout_of, matvec, trunk_in_camera,
+                             trunk_relative_pose, trunk_relative_velocity)
 
 
 # --------------------------------------------------------------------------
 # Motion task in the trunk frame, eqs. (7)-(9).
 # --------------------------------------------------------------------------
 
-def trunk_relative_pose(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                np.ndarray]:
-    """Ht_p_B and Ht_q_B of eq. (7), with their Jacobians w.r.t. x.
-
-    Ht_p_B = R_Htᵀ (p_B − p_Ht) and Ht_R_B = R_Htᵀ R_B, the latter as the
-    quaternion Ht_q_B = q_z(ψ)* ⊗ q_B (R_Ht = R_z(ψ), roll = pitch = 0 (II-C1)).
-
-    Returns:
-        p_HtB (..., 3), J_p (..., 3, nx), q_HtB (..., 4), J_q (..., 4, nx).
-    """
-    x = np.asarray(x, dtype=float)
-    L = _layout(x)
-    psi = x[..., L.psi]
-    Rz = yaw_rotation(psi)
-    dRz = yaw_rotation_derivative(psi)
-    d = x[..., L.P_WB] - x[..., L.p_WHt]
-    p_HtB = _mv(_mT(Rz), d)
-    J_p = _zeros_jac(x, 3)
-    J_p[..., :, L.P_WB] = _mT(Rz)
-    J_p[..., :, L.p_WHt] = -_mT(Rz)
-    J_p[..., :, L.psi] = _mv(_mT(dRz), d)
-
-    q_B = x[..., L.Q_WB]
-    qz_conj = quat_conjugate(quat_from_yaw(psi))
-    q_HtB = _mv(quat_left_matrix(qz_conj), q_B)
-    dqz_conj = np.zeros(psi.shape + (4,))
-    dqz_conj[..., 0] = -0.5 * np.sin(0.5 * psi)
-    dqz_conj[..., 3] = -0.5 * np.cos(0.5 * psi)
-    J_q = _zeros_jac(x, 4)
-    J_q[..., :, L.Q_WB] = quat_left_matrix(qz_conj)
-    J_q[..., :, L.psi] = _mv(quat_right_matrix(q_B), dqz_conj)
-    return p_HtB, J_p, q_HtB, J_q
-
-
-def trunk_relative_velocity(x: np.ndarray, u_h: np.ndarray) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Ht_v_B of eq. (8a) and Ht_ω_B of eqs. (8b), (9), with Jacobians w.r.t. x.
-
-    The trunk's velocities come from the human input of (5): v_Ht = u_h[0:3],
-    ω_Ht = [0, 0, Ω_ψ] with Ω_ψ = u_h[3].
-
-    (8a): Ht_v_B = R_Htᵀ (v_B − v_Ht − S(ω_Ht) R_Ht Ht_p_B).
-    (8b), (9): S(Ht_ω_B) = Ht_R_Bᵀ [S(Ht_ω_W) R_Htᵀ R_B + R_Htᵀ S(ω_B) R_B] with
-    Ht_ω_W = −R_Htᵀ ω_Ht. Expanding, S(Ht_ω_B) = R_Bᵀ S(ω_B − ω_Ht) R_B, so
-    Ht_ω_B = R_Bᵀ (ω_B − ω_Ht) = B_ω_B − R_Bᵀ ω_Ht: the angular velocity of B
-    relative to Ht, *expressed in B* (that is what (8b) computes, whatever its
-    name suggests). With roll = pitch = 0 its z component is ψ̇_B − Ω_ψ, as in
-    the planner's reference. The test checks this form against (8b) literally.
-
-    Returns:
-        v_HtB (..., 3), J_v (..., 3, nx), w_HtB (..., 3), J_w (..., 3, nx).
-        u_h is a parameter: no Jacobian w.r.t. it.
-    """
-    x = np.asarray(x, dtype=float)
-    u_h = np.asarray(u_h, dtype=float)
-    L = _layout(x)
-    psi = x[..., L.psi]
-    Rz = yaw_rotation(psi)
-    dRz = yaw_rotation_derivative(psi)
-    w_Ht = np.zeros(np.broadcast_shapes(psi.shape, u_h.shape[:-1]) + (3,))
-    w_Ht[..., 2] = u_h[..., 3]
-    S_w = np.zeros(w_Ht.shape + (3,))
-    S_w[..., 0, 1] = -w_Ht[..., 2]
-    S_w[..., 1, 0] = w_Ht[..., 2]
-    d = x[..., L.P_WB] - x[..., L.p_WHt]
-    rel = x[..., L.V_WB] - u_h[..., 0:3] - _mv(S_w, d)
-    v_HtB = _mv(_mT(Rz), rel)
-    J_v = _zeros_jac(x, 3)
-    RzT_Sw = _mT(Rz) @ S_w
-    J_v[..., :, L.V_WB] = _mT(Rz)
-    J_v[..., :, L.P_WB] = -RzT_Sw
-    J_v[..., :, L.p_WHt] = RzT_Sw
-    J_v[..., :, L.psi] = _mv(_mT(dRz), rel)
-
-    q_B = x[..., L.Q_WB]
-    R_B = quat_to_rotation(q_B)
-    w_HtB = x[..., L.W_BB] - _mv(_mT(R_B), w_Ht)
-    J_w = _zeros_jac(x, 3)
-    J_w[..., :, L.W_BB] = np.eye(3)
-    J_w[..., :, L.Q_WB] = -quat_rotate_transpose_jacobian(q_B, w_Ht)
-    return v_HtB, J_v, w_HtB, J_w
-
-
 def motion_output(x: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """y_m of eq. (22a) = [Ht_p_B, Ht_q_B, Ht_v_B, Ht_ω_B], eqs. (7)-(9).
 
     Returns:
-        y_m (..., 13) in the layout of motion_plan.YM_*, J (..., 13, nx).
+        y_m (..., 13) in the layout of frames.YM_*, J (..., 13, nx).
     """
     p, Jp, q, Jq = trunk_relative_pose(x)
     v, Jv, w, Jw = trunk_relative_velocity(x, u_h)
@@ -214,7 +62,7 @@ def planar_distance_squared(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d2 (...), J (..., nx).
     """
     x = np.asarray(x, dtype=float)
-    L = _layout(x)
+    L = layout_of(x)
     dxy = x[..., 0:2] - x[..., L.p_WHt][..., 0:2]
     d2 = np.sum(dxy * dxy, axis=-1)
     J = np.zeros(x.shape)
@@ -256,38 +104,6 @@ def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
 # --------------------------------------------------------------------------
 # Visibility: the trunk in the camera frame, (19), (22c).
 # --------------------------------------------------------------------------
-
-def trunk_in_camera(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
-                    p_HtP: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """S_p_Ht = R_BSᵀ (R_WBᵀ (p_Ht − p_B) − p_BS), the trunk seen by the sensor S.
-
-    With `p_HtP`, the same for a point P fixed on the trunk (e.g. the chest
-    markers' centre, `human_model.chest_marker_view`): p_Ht becomes
-    p_Ht + R_z(ψ) Ht_p_P, which also depends on the person's yaw ψ.
-
-    Returns:
-        p_SHt (..., 3) (or p_SP), J (..., 3, nx).
-    """
-    x = np.asarray(x, dtype=float)
-    L = _layout(x)
-    q_B = x[..., L.Q_WB]
-    R_B = quat_to_rotation(q_B)
-    d = x[..., L.p_WHt] - x[..., L.P_WB]
-    if p_HtP is not None:
-        psi = x[..., L.psi]
-        p_HtP = np.asarray(p_HtP, dtype=float)
-        d = d + _mv(yaw_rotation(psi), p_HtP)
-    R_SB = np.asarray(R_BS, dtype=float).T
-    p_SHt = _mv(R_SB, _mv(_mT(R_B), d) - p_BS)
-    J = _zeros_jac(x, 3)
-    A = R_SB @ _mT(R_B)
-    J[..., :, L.p_WHt] = A
-    J[..., :, L.P_WB] = -A
-    J[..., :, L.Q_WB] = R_SB @ quat_rotate_transpose_jacobian(q_B, d)
-    if p_HtP is not None:
-        J[..., :, L.psi] = _mv(A, _mv(yaw_rotation_derivative(psi), p_HtP))
-    return p_SHt, J
-
 
 def visibility_cosine(p_SHt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """cβ, the cosine between S_p_Ht and z_S (III-D); its gradient w.r.t. S_p_Ht.
@@ -339,7 +155,7 @@ def fov_constraints(p_SHt: np.ndarray, alpha_h: float, alpha_v: float) -> tuple[
     th = np.tan(0.5 * alpha_h)
     tv = np.tan(0.5 * alpha_v)
     G = np.array([[-1.0, 0.0, th], [1.0, 0.0, th], [0.0, -1.0, tv], [0.0, 1.0, tv]])
-    return _mv(G, np.asarray(p_SHt, dtype=float)), G
+    return matvec(G, np.asarray(p_SHt, dtype=float)), G
 
 
 def fov_ball_lower_bound(radius: float, alpha_h: float, alpha_v: float) -> np.ndarray:
@@ -405,39 +221,6 @@ def tilt_and_rate(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --------------------------------------------------------------------------
-# Ergonomics: the object in the shoulder frame, (15)-(18).
-# --------------------------------------------------------------------------
-
-def object_in_shoulder(x: np.ndarray, p_BO: np.ndarray, p_HtHs: np.ndarray,
-                       R_HtHs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Hs_p_O, the object in the receiving arm's shoulder frame (III-C1).
-
-    p_WO = p_B + R_WB B_p_O; Ht_p_O = R_Htᵀ (p_WO − p_Ht) ("rototranslations
-    similar to (7)"); Hs_p_O = R_HtHsᵀ (Ht_p_O − Ht_p_Hs).
-
-    Returns:
-        p_HsO (..., 3), J (..., 3, nx).
-    """
-    x = np.asarray(x, dtype=float)
-    L = _layout(x)
-    psi = x[..., L.psi]
-    Rz = yaw_rotation(psi)
-    dRz = yaw_rotation_derivative(psi)
-    q_B = x[..., L.Q_WB]
-    p_BO = np.asarray(p_BO, dtype=float)
-    d = x[..., L.P_WB] + _mv(quat_to_rotation(q_B), p_BO) - x[..., L.p_WHt]
-    R_HsHt = np.asarray(R_HtHs, dtype=float).T
-    p_HsO = _mv(R_HsHt, _mv(_mT(Rz), d) - p_HtHs)
-    A = R_HsHt @ _mT(Rz)
-    J = _zeros_jac(x, 3)
-    J[..., :, L.P_WB] = A
-    J[..., :, L.p_WHt] = -A
-    J[..., :, L.Q_WB] = A @ quat_rotate_jacobian(q_B, p_BO)
-    J[..., :, L.psi] = _mv(R_HsHt @ _mT(dRz), d)
-    return p_HsO, J
-
-
-# --------------------------------------------------------------------------
 # The combined model (10) and its RK4 discretization (23c).
 # --------------------------------------------------------------------------
 
@@ -454,7 +237,7 @@ def combined_dynamics(x: np.ndarray, u: np.ndarray, u_h: np.ndarray,
     """
     from handover.robot.model import gtmr_dynamics
     x = np.asarray(x, dtype=float)
-    L = _layout(x)
+    L = layout_of(x)
     xr_dot = gtmr_dynamics(x[..., L.x_r], u, params)
     batch = np.broadcast_shapes(xr_dot.shape[:-1], np.shape(u_h)[:-1])
     return np.concatenate([np.broadcast_to(xr_dot, batch + (L.nx_r,)),
@@ -469,7 +252,7 @@ def combined_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
     """
     from handover.robot.model import gtmr_dynamics_jacobian
     x = np.asarray(x, dtype=float)
-    L = _layout(x)
+    L = layout_of(x)
     A_r, B_r = gtmr_dynamics_jacobian(x[..., L.x_r], u, params)
     batch = A_r.shape[:-2]
     A = np.zeros(batch + (L.nx, L.nx))
@@ -485,7 +268,7 @@ def normalize_quaternion_block(x: np.ndarray, J: np.ndarray | None = None) -> tu
 
     ∂(q/|q|)/∂q = (I − q̂ q̂ᵀ)/|q|. Used after each RK4 step (see `rk4_step`).
     """
-    L = _layout(x)
+    L = layout_of(x)
     q = x[..., L.Q_WB]
     r = np.linalg.norm(q, axis=-1, keepdims=True)
     qh = q / r

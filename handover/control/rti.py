@@ -116,7 +116,7 @@ class RtiSolver:
         t0 = time.perf_counter()
         ev = self.ev
         N, n = ev.N, ev.nu
-        frame = ev.receiving_frame(p.x0)
+        receiving = ev.receiving_arm(p.x0)
         U_bar = np.clip(U_guess, ev.params.gamma_dot_min, ev.params.gamma_dot_max)
         # A linearization point far off the dynamics (a diverged guess) can
         # overflow; that is checked below, before anything reaches Drake.
@@ -125,7 +125,7 @@ class RtiSolver:
             u_bar = U_bar.reshape(-1)
 
             # Cost: r(ΔU) = r0 + M ΔU over all nodes, in U = Ū + ΔU.
-            r_y, J_y, _, su = ev.residuals(X_bar, U_bar, p, frame)
+            r_y, J_y, _, su = ev.residuals(X_bar, U_bar, p, receiving)
             M = (J_y @ G).reshape(-1, self.nz)
             r0 = (r_y + np.einsum("kij,kj->ki", J_y, g)).reshape(-1)
             c0 = r0 - M @ u_bar
@@ -133,7 +133,7 @@ class RtiSolver:
             b = 2.0 * (M.T @ c0)
 
             # Constraints at nodes 1..N: [c (NC), γ (n)] linearized.
-            c, J_c = ev.state_constraints(X_bar, frame)  # shares the outputs' geometry
+            c, J_c = ev.state_constraints(X_bar, receiving)  # shares the outputs' geometry
             c, J_c = c[1:], J_c[1:]
             gam = ev.layout.gamma
             Gk = G[1:]

@@ -31,6 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from handover import frames
 from handover.config import ConfigError, require
 
 GRAVITY_ACCELERATION = 9.81  # m/s^2, as in DESIGN.md (gravity −9.81 z_W)
@@ -49,14 +50,6 @@ WINTER_UPPER_ARM_MASS = 0.028  # ×M, Table 4.1 "upper arm"
 WINTER_UPPER_ARM_COM = 0.436  # ×segment length from the shoulder, Table 4.1
 WINTER_FOREARM_HAND_MASS = 0.022  # ×M, Table 4.1 "forearm and hand"
 WINTER_FOREARM_HAND_COM = 0.682  # ×(elbow–ulnar styloid length) from the elbow, Table 4.1
-
-SIDES = ("right", "left")
-
-
-def _check_side(side: str) -> None:
-    if side not in SIDES:
-        raise ConfigError("side", side, "'right' or 'left'")
-
 
 @dataclass(frozen=True)
 class ArmParams:
@@ -204,33 +197,38 @@ def receiving_side(body: HumanBodyConfig, p_HtB: np.ndarray | None = None) -> st
     return "left" if float(np.asarray(p_HtB)[1]) > 0.0 else "right"
 
 
-# --- the shoulder frame --------------------------------------------------------
+# --- the receiving arm ---------------------------------------------------------
 
-# R_HtHs: columns are x_Hs = x_Ht, y_Hs = z_Ht, z_Hs = −y_Ht (DESIGN.md), both sides.
-R_HtHs = np.array([[1.0, 0.0, 0.0],
-                   [0.0, 0.0, -1.0],
-                   [0.0, 1.0, 0.0]])
+@dataclass(frozen=True)
+class ReceivingArm:
+    """The arm that takes the object: its side, its segments and its shoulder
+    frame Hs in the trunk frame (`frames.R_HtHs`, `frames.p_HtHs`).
+
+    Built once per run (`receiving_arm`) and passed to each system that reads
+    the object in the shoulder frame (the transfer, the supervisor, metrics).
+    """
+
+    side: str
+    arm: ArmParams
+    p_HtHs: np.ndarray  # [m]
+
+    @property
+    def R_HtHs(self) -> np.ndarray:
+        return frames.R_HtHs
+
+    def shoulder_from_trunk(self, p_HtO: np.ndarray) -> np.ndarray:
+        """Hs_p_O of points Ht_p_O (..., 3) [m]."""
+        return frames.shoulder_from_trunk(p_HtO, self.p_HtHs)
+
+    def trunk_from_shoulder(self, p_HsO: np.ndarray) -> np.ndarray:
+        """Ht_p_O = Ht_p_Hs + R_HtHs Hs_p_O of points (..., 3) [m]."""
+        return self.p_HtHs + np.asarray(p_HsO, dtype=float) @ frames.R_HtHs.T
 
 
-def p_HtHs(side: str, body: HumanBodyConfig) -> np.ndarray:
-    """The shoulder joint in the trunk frame: (0, ±w/2, 0), + for the left arm, m."""
-    _check_side(side)
-    half = 0.5 * body.shoulder_width_m()
-    return np.array([0.0, half if side == "left" else -half, 0.0])
-
-
-def rotation_HtHs(side: str) -> np.ndarray:
-    """R_HtHs (the same for both sides; `side` checked for symmetry of the API)."""
-    _check_side(side)
-    return R_HtHs.copy()
-
-
-def shoulder_from_trunk(p_HtO: np.ndarray, side: str,
-                        body: HumanBodyConfig) -> tuple[np.ndarray, np.ndarray]:
-    """p_HsO = R_HtHsᵀ (p_HtO − p_HtHs); (..., 3) -> (..., 3), and ∂p_HsO/∂p_HtO (3, 3)."""
-    p_HtO = np.asarray(p_HtO, dtype=float)
-    p_HsO = (p_HtO - p_HtHs(side, body)) @ R_HtHs  # row-vector form of R^T v
-    return p_HsO, R_HtHs.T.copy()
+def receiving_arm(body: HumanBodyConfig, side: str) -> ReceivingArm:
+    """The `side` arm of `body` ("right" or "left") as a `ReceivingArm`."""
+    require(side in frames.SIDES, "side", side, f"one of {frames.SIDES}")
+    return ReceivingArm(side, body.arm(), frames.p_HtHs(side, body.shoulder_width_m()))
 
 
 # --- kinematics ---------------------------------------------------------------

@@ -33,6 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
+from handover import frames
 from handover.human import arm as human_arm
 from handover.config import require
 from handover.human.arm import HumanBodyConfig
@@ -468,8 +469,8 @@ def human_sdf(config: HumanModelConfig) -> str:
     out.append(_visual("torso", _pose((0, 0, -0.5 * trunk_h)),
                        _box(d.trunk_depth, d.trunk_width, trunk_h), _SHIRT))
     # Shoulder caps bridge the trunk and the arms.
-    for side in human_arm.SIDES:
-        y = human_arm.p_HtHs(side, config.body)[1]
+    for side in frames.SIDES:
+        y = frames.p_HtHs(side, config.body.shoulder_width_m())[1]
         out.append(_visual(f"{side}_shoulder_cap", _pose((0, y, 0)),
                            f"<sphere><radius>{d.upper_arm_radius * 1.15:.6f}</radius></sphere>",
                            _SHIRT))
@@ -521,10 +522,10 @@ def human_sdf(config: HumanModelConfig) -> str:
     out.append("    </link>\n")
 
     # The arms: shoulder frame Hs = (R_HtHs, p_HtHs), rpy (π/2, 0, 0) (DESIGN.md).
-    rpy_Hs = _rpy_of(RotationMatrix(human_arm.R_HtHs))
-    for side in human_arm.SIDES:
+    rpy_Hs = _rpy_of(RotationMatrix(frames.R_HtHs))
+    for side in frames.SIDES:
         upper, fore = link_name(side, "upper_arm"), link_name(side, "forearm")
-        p = human_arm.p_HtHs(side, config.body)
+        p = frames.p_HtHs(side, config.body.shoulder_width_m())
         out.append(f'    <link name="{upper}">\n'
                    f'      <pose relative_to="trunk">{_pose(p, rpy_Hs)}</pose>\n'
                    + _rod_inertial(arm.m1, arm.c1, arm.a1, d.upper_arm_radius))

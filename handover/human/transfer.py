@@ -17,9 +17,9 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import MatrixGain
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from handover import frames
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
-from handover.control import ocp_terms
 from handover.config import require
 from handover.robot.model import P_WB, Q_WB, GtmrParams, object_weight_O, state_size
 from handover.phases import Phase
@@ -67,7 +67,6 @@ class TransferConfig:
                 "in [0, 0.3] m")
 
 
-
 class ObjectTransfer(LeafSystem):
     """The simulated person's receiving hand and where the object is.
 
@@ -100,22 +99,17 @@ class ObjectTransfer(LeafSystem):
     Args:
         config: the reach.
         robot: the robot's parameters (p_BO, R_BO, object mass).
-        body: the person's body (arm, shoulders).
-        side: the receiving arm, "right" or "left".
+        receiving: the receiving arm (`human_arm.receiving_arm`).
     """
 
     def __init__(self, config: TransferConfig, robot: GtmrParams,
-                 body: human_arm.HumanBodyConfig, side: str):
+                 receiving: human_arm.ReceivingArm):
         super().__init__()
         config.validate()
-        if side not in human_arm.SIDES:
-            raise ValueError(f"side = {side!r}: expected 'right' or 'left'")
         self._config = config
         self._robot = robot
-        self._body = body
-        self._arm = body.arm()
-        self._side = side
-        self._p_HtHs = human_arm.p_HtHs(side, body)
+        self._receiving = receiving
+        self._arm = receiving.arm
         self._rest = np.array([0.0, -self._arm.reach])
         initial = np.zeros(_STATE_SIZE)
         initial[_HAND] = self._rest
@@ -137,7 +131,7 @@ class ObjectTransfer(LeafSystem):
 
     @property
     def side(self) -> str:
-        return self._side
+        return self._receiving.side
 
     def object_in_world(self, x_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """p_WO and R_WO while the object is on the robot."""
@@ -146,14 +140,13 @@ class ObjectTransfer(LeafSystem):
 
     def hand_in_world(self, x_h: np.ndarray, hand: np.ndarray) -> np.ndarray:
         """p_W of the hand at `hand` (x_Hs, y_Hs) in the receiving arm's plane."""
-        p_HtH = self._p_HtHs + human_arm.R_HtHs @ np.array([hand[0], hand[1], 0.0])
-        return x_h[:3] + yaw_rotation(x_h[3]) @ p_HtH
+        p_HtH = self._receiving.trunk_from_shoulder([hand[0], hand[1], 0.0])
+        return frames.trunk_to_world(x_h, p_HtH)
 
     def object_in_shoulder(self, x_r: np.ndarray, x_h: np.ndarray) -> np.ndarray:
         """p_HsO of the object on the robot, in the receiving shoulder frame."""
-        p_HsO, _ = ocp_terms.object_in_shoulder(np.concatenate([x_r, x_h]),
-                                                self._robot.p_BO, self._p_HtHs,
-                                                human_arm.R_HtHs)
+        p_HsO, _ = frames.object_in_shoulder(np.concatenate([x_r, x_h]), self._robot.p_BO,
+                                             self._receiving.p_HtHs, frames.R_HtHs)
         return p_HsO
 
     def hand_goal(self, p_HsO: np.ndarray) -> np.ndarray:
@@ -184,7 +177,7 @@ class ObjectTransfer(LeafSystem):
                 s[_T_GRASP] = context.get_time()
                 hand = p_HsO[:2].copy()
                 logger.info("t = %.2f s: the %s hand took the object", context.get_time(),
-                            self._side)
+                            self._receiving.side)
         else:
             hand = step_toward(hand, self._rest, step)
         s[_HAND] = hand

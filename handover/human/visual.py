@@ -16,6 +16,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from handover.frames import SIDES, world_to_trunk
 from handover.human import arm as human_arm
 from handover.human.body import AddHumanModel, HumanModelConfig, joint_name
 from handover.human.walker import PSI, STATE_SIZE
@@ -56,11 +57,11 @@ class HumanBodyPositions(LeafSystem):
         super().__init__()
         self.plant = plant  # keeps the geometry holder alive with the Diagram
         self._config = config
-        self._arm = config.body.arm()
+        self._arms = {side: human_arm.receiving_arm(config.body, side) for side in SIDES}
         instance = plant.GetModelInstanceByName(config.name)
         self._trunk = plant.GetBodyByName("trunk", instance)
         self._joints = {(side, j): plant.GetJointByName(joint_name(side, j), instance)
-                        for side in human_arm.SIDES for j in ("shoulder", "elbow")}
+                        for side in SIDES for j in ("shoulder", "elbow")}
         self._plant_context = plant.CreateDefaultContext()
         self._state_port = self.DeclareVectorInputPort("state", STATE_SIZE)
         self._target_port = self.DeclareVectorInputPort("hand_target", HAND_TARGET_SIZE)
@@ -82,19 +83,18 @@ class HumanBodyPositions(LeafSystem):
 
     def arm_angles(self, x_h, hand_target=None) -> dict:
         """q_h per side for this state and target (see the class docstring)."""
-        q = {side: HANGING_Q.copy() for side in human_arm.SIDES}
+        q = {side: HANGING_Q.copy() for side in SIDES}
         if hand_target is None or not hand_target[3] > 0.5:
             return q
         p_W = np.asarray(hand_target[:3], dtype=float)
         if not np.all(np.isfinite(p_W)):
             logger.warning("hand target %s is not finite; the arms hang", p_W)
             return q
-        R_WHt = RotationMatrix.MakeZRotation(x_h[PSI]).matrix()
-        p_HtT = R_WHt.T @ (p_W - np.asarray(x_h[:3]))
-        side = human_arm.receiving_side(self._config.body, p_HtT)
-        p_HsT, _ = human_arm.shoulder_from_trunk(p_HtT, side, self._config.body)
-        p_plane, _ = human_arm.project_to_workspace(p_HsT[:2], self._arm)
-        q[side] = human_arm.inverse_kinematics(p_plane, self._arm).q
+        p_HtT = world_to_trunk(x_h, p_W)
+        receiving = self._arms[human_arm.receiving_side(self._config.body, p_HtT)]
+        p_HsT = receiving.shoulder_from_trunk(p_HtT)
+        p_plane, _ = human_arm.project_to_workspace(p_HsT[:2], receiving.arm)
+        q[receiving.side] = human_arm.inverse_kinematics(p_plane, receiving.arm).q
         return q
 
     def _eval(self, context):
@@ -107,7 +107,7 @@ class HumanBodyPositions(LeafSystem):
         ctx = self._plant_context
         self.plant.SetFreeBodyPose(ctx, self._trunk, RigidTransform(
             RotationMatrix.MakeZRotation(x_h[PSI]), x_h[:3]))
-        for side in human_arm.SIDES:
+        for side in SIDES:
             self._joints[(side, "shoulder")].set_angle(ctx, q[side][0])
             self._joints[(side, "elbow")].set_angle(ctx, q[side][1])
         output.SetFromVector(self.plant.GetPositions(ctx))

@@ -37,17 +37,18 @@ from handover.perception.camera import AddRobotCamera, fov_angles
 from handover.robot.model import GtmrParams, hover_state
 from handover.robot.plant import GtmrPlant
 from handover.perception.human_filter import HumanFilter, HumanFilterStatus
+from handover.human.arm import receiving_arm
 from handover.human.body import chest_marker_view
 from handover.human.visual import AddHumanVisual
 from handover.human.walker import HumanWalker, LiveHumanInput, ScriptedHumanInput
 from handover.sim.overlays import AddReplayOverlays
-from handover.sim.metrics import RunContext
+from handover.sim.metrics import RunConstants
 from handover.control.nmpc import Nmpc
 from handover.task.planner import Planner
 from handover.sim.recorder import Recorder
 from handover.robot.estimator import AddRobotStateEstimation, select_estimate
 from handover.robot.config import AddGtmrVisual
-from handover.rotations import yaw_rotation
+from handover.frames import trunk_to_world
 from handover.sim.scenarios import Scenario
 from handover.task.supervisor import PhaseSupervisor
 from handover.human.transfer import AddObjectVisual, ObjectTransfer
@@ -68,7 +69,7 @@ class HandoverDiagram(NamedTuple):
     x_r0: np.ndarray  # the robot's initial state
     x_h0: np.ndarray  # the person's initial state
     recorder: Recorder
-    run_context: RunContext  # constants to read the log with (metrics.py)
+    constants: RunConstants  # to read the log with (metrics.py)
     meshcat_visualizer: MeshcatVisualizer | None
 
     def system(self, name: str):
@@ -79,7 +80,7 @@ class HandoverDiagram(NamedTuple):
 def robot_initial_state(params: GtmrParams, x_h0: np.ndarray,
                         p_HtB0: np.ndarray) -> np.ndarray:
     """A level hover at p_HtB0 from the person, the camera (x_B) facing the trunk."""
-    p_WB = x_h0[:3] + yaw_rotation(x_h0[3]) @ p_HtB0
+    p_WB = trunk_to_world(x_h0, p_HtB0)
     yaw = math.atan2(x_h0[1] - p_WB[1], x_h0[0] - p_WB[0])
     return hover_state(params, p_WB=p_WB, yaw=yaw)
 
@@ -104,8 +105,10 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     robot = scenario.robot.resolved()
     params = robot.params()
     n = params.n
-    side = scenario.receiving_side()
     body = scenario.human.body
+    # The arm that takes the object, once for every system that needs it.
+    receiving = receiving_arm(body, scenario.receiving_side())
+    side = receiving.side
     nmpc_config = scenario.nmpc_config()
     alpha_h, alpha_v = fov_angles(scenario.camera)
 
@@ -129,7 +132,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
 
     # The world's side of the transfer: the object and the person's hand.
     transfer = builder.AddNamedSystem(
-        "transfer", ObjectTransfer(scenario.transfer, params, body, side))
+        "transfer", ObjectTransfer(scenario.transfer, params, receiving))
     builder.Connect(gtmr.GetOutputPort("state"), transfer.GetInputPort("robot_state"))
     builder.Connect(human.GetOutputPort("state"), transfer.GetInputPort("human_state"))
     builder.Connect(transfer.GetOutputPort("object_wrench"),
@@ -173,7 +176,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
 
     # The task: phases, the motion reference, the controller.
     supervisor = builder.AddNamedSystem("supervisor", PhaseSupervisor(
-        scenario.supervisor, scenario.planner, params, body, side,
+        scenario.supervisor, scenario.planner, params, receiving,
         period=nmpc_config.control_period))
     for name, port in [("x_r", x_r), ("x_h", x_h), ("u_h", u_h),
                        ("human_filter_status", status),
@@ -245,12 +248,12 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     diagram = builder.Build()
     diagram.set_name("handover")
     x_r0 = robot_initial_state(params, x_h0, scenario.start_p_HtB())
-    run_context = RunContext(params=params, alpha_h=alpha_h, alpha_v=alpha_v, body=body,
-                             side=side, guard_distance=nmpc_config.guard_distance,
+    constants = RunConstants(params=params, alpha_h=alpha_h, alpha_v=alpha_v,
+                             receiving=receiving, guard_distance=nmpc_config.guard_distance,
                              ergonomics=nmpc_config.ergonomics)
     return HandoverDiagram(diagram=diagram, scenario=scenario, params=params, side=side,
                            x_r0=x_r0, x_h0=x_h0, recorder=recorder,
-                           run_context=run_context, meshcat_visualizer=visualizer)
+                           constants=constants, meshcat_visualizer=visualizer)
 
 
 def SetInitialStates(handover: HandoverDiagram, context) -> None:

@@ -9,29 +9,30 @@ import dataclasses
 
 import numpy as np
 
+from handover import frames
+from handover.frames import YM_P
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.control import ocp_terms
 from handover.robot.model import P_WB, Q_WB, GtmrParams, gamma_slice
-from handover.task.motion_plan import YM_P
+
 from handover.phases import Phase
-from handover.rotations import quat_conjugate, quat_multiply, wrap_angle, yaw_rotation
+from handover.rotations import quat_conjugate, quat_multiply, wrap_angle
 
 
 @dataclasses.dataclass(frozen=True)
-class RunContext:
+class RunConstants:
     """The constants a log is read with (from the scenario)."""
 
     params: GtmrParams
     alpha_h: float  # horizontal FoV [rad]
     alpha_v: float  # vertical FoV [rad]
-    body: human_arm.HumanBodyConfig
-    side: str  # the receiving arm
+    receiving: human_arm.ReceivingArm
     guard_distance: float  # d_g [m]
     ergonomics: human_ergonomics.ErgonomicsConfig
 
 
-def derived_series(log: dict, ctx: RunContext) -> dict:
+def derived_series(log: dict, ctx: RunConstants) -> dict:
     """Adds the series a reader wants but the Diagram does not carry.
 
     From the TRUE states: `c_beta` (cβ, III-D), `in_fov` (1 where (19) holds),
@@ -44,20 +45,18 @@ def derived_series(log: dict, ctx: RunContext) -> dict:
     """
     x = np.concatenate([log["x_r_true"], log["x_h_true"]], axis=1)
     p = ctx.params
-    p_SHt, _ = ocp_terms.trunk_in_camera(x, p.p_BS, p.R_BS)
+    p_SHt, _ = frames.trunk_in_camera(x, p.p_BS, p.R_BS)
     _, _, c_beta = ocp_terms.visibility_output(x, p.p_BS, p.R_BS)
     g, _ = ocp_terms.fov_constraints(p_SHt, ctx.alpha_h, ctx.alpha_v)
     d2, _ = ocp_terms.planar_distance_squared(x)
-    p_HsO, _ = ocp_terms.object_in_shoulder(x, p.p_BO, human_arm.p_HtHs(ctx.side, ctx.body),
-                                            human_arm.R_HtHs)
-    tau, _ = human_ergonomics.torques_at_object(p_HsO, p.object_mass, ctx.body.arm(),
+    p_HsO, _ = frames.object_in_shoulder(x, p.p_BO, ctx.receiving.p_HtHs, frames.R_HtHs)
+    tau, _ = human_ergonomics.torques_at_object(p_HsO, p.object_mass, ctx.receiving.arm,
                                                 ctx.ergonomics)
     out = dict(log)
     if "reference" in log:
         p_ref = log["reference"][:, YM_P]
         x_h_est = log["x_h_est"]
-        out["p_W_reference"] = x_h_est[:, :3] + np.einsum(
-            "kij,kj->ki", yaw_rotation(x_h_est[:, 3]), p_ref)
+        out["p_W_reference"] = frames.trunk_to_world(x_h_est, p_ref)
     out.update(
         c_beta=c_beta, in_fov=np.all(g >= 0.0, axis=1).astype(float), d_hr=np.sqrt(d2),
         p_HsO=p_HsO, tau_h=tau, gamma=log["x_r_true"][:, gamma_slice(p.n)],
@@ -99,7 +98,7 @@ def approach_path_rmse(log: dict) -> float | None:
     if not approach.any():
         return None
     x = np.concatenate([log["x_r_true"], log["x_h_true"]], axis=1)[approach]
-    p_HtB, _, _, _ = ocp_terms.trunk_relative_pose(x)
+    p_HtB, _, _, _ = frames.trunk_relative_pose(x)
     return _rmse(p_HtB - log["reference"][approach][:, YM_P])
 
 
@@ -129,7 +128,7 @@ def bound_violations(values: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     return count, max(worst, 0.0)
 
 
-def compute_metrics(log: dict, ctx: RunContext, *, wall_time: float | None = None) -> dict:
+def compute_metrics(log: dict, ctx: RunConstants, *, wall_time: float | None = None) -> dict:
     """`metrics.json` of a run, from its (derived) log. See the README for fields.
 
     Args:
@@ -146,7 +145,7 @@ def compute_metrics(log: dict, ctx: RunContext, *, wall_time: float | None = Non
                                                 1e-6)
     u_r = log["u_r"]
     rate_count, rate_worst = bound_violations(u_r, p.gamma_dot_min, p.gamma_dot_max, 1e-6)
-    arm = ctx.body.arm()
+    arm = ctx.receiving.arm
     tmap = human_ergonomics.torque_map(arm, p.object_mass, resolution=0.01)
     best = float(np.min(tmap.total[tmap.reachable]))
     x_r_t, x_r_e = log["x_r_true"], log["x_r_est"]

@@ -62,12 +62,13 @@ from pydrake.geometry import (Cylinder, Meshcat, Rgba, Sphere, SurfaceTriangle,
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from handover.frames import YM_P, YM_SIZE, StateLayout, trunk_to_world
 from handover.perception.camera import CameraConfig, fov_angles
 from handover.config import require
 from handover.robot.model import GtmrParams
-from handover.task.motion_plan import YM_P, YM_SIZE
-from handover.control.ocp_terms import StateLayout
-from handover.rotations import quat_to_rotation, yaw_rotation
+
+
+from handover.rotations import quat_to_rotation
 
 logger = logging.getLogger(__name__)
 
@@ -198,7 +199,7 @@ def reference_in_world(reference: np.ndarray, x_h: np.ndarray) -> np.ndarray:
     The inverse of eq. (7)'s Ht_p_B = R_z(ψ)ᵀ (p_WB − p_WHt).
 
     Args:
-        reference: y_m^r, (K, 13) or flat (K * 13,), layout motion_plan.YM_*.
+        reference: y_m^r, (K, 13) or flat (K * 13,), layout frames.YM_*.
         x_h: the person's pose [p_WHt, ψ], (4,) for every node or (K, 4) per node.
 
     Returns:
@@ -206,8 +207,7 @@ def reference_in_world(reference: np.ndarray, x_h: np.ndarray) -> np.ndarray:
     """
     y = np.asarray(reference, dtype=float).reshape(-1, YM_SIZE)
     x_h = np.broadcast_to(np.asarray(x_h, dtype=float), (y.shape[0], _X_H_SIZE))
-    R_WHt = yaw_rotation(x_h[:, 3])
-    return x_h[:, :3] + np.einsum("kij,kj->ki", R_WHt, y[:, YM_P])
+    return trunk_to_world(x_h, y[:, YM_P])
 
 
 def predicted_nodes(predicted: np.ndarray, n: int) -> np.ndarray:
@@ -300,7 +300,7 @@ class ReplayOverlays(LeafSystem):
         - x_h
 
     - `reference`: y_m^r at the N + 1 nodes, flattened node-major
-      ((N + 1) * 13, F_Ht, layout motion_plan.YM_*), the Planner's output.
+      ((N + 1) * 13, F_Ht, layout frames.YM_*), the Planner's output.
     - `predicted_trajectory`: the NMPC's predicted x = [x_r, x_h] at the N + 1
       nodes, flattened node-major ((N + 1) * (17 + n)).
     - `x_r`: the robot state (13 + n): p_WB 0:3, q_WB 3:7 (w first), ...

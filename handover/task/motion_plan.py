@@ -18,14 +18,9 @@ import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
 from handover.config import require
+from handover.frames import YM_P, YM_Q, YM_SIZE, YM_V, YM_W
 from handover.rotations import quat_from_yaw, wrap_angle
 
-# Layout of one node of the motion reference y_m (22a), 13 values.
-YM_P = slice(0, 3)  # Ht_p_B [m]
-YM_Q = slice(3, 7)  # Ht_q_B, w first
-YM_V = slice(7, 10)  # Ht_v_B [m/s]
-YM_W = slice(10, 13)  # Ht_w_B [rad/s]
-YM_SIZE = 13
 
 
 @dataclasses.dataclass

@@ -7,10 +7,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from handover.control import ocp_terms
-from handover.task.motion_plan import (YM_Q, YM_SIZE, MotionPlan, PlannerConfig,
-                                  approach_waypoints, motion_reference,
-                                  retreat_waypoints, search_yaw)
+from handover import frames
+from handover.frames import YM_Q, YM_SIZE
+from handover.task.motion_plan import MotionPlan, PlannerConfig, approach_waypoints, motion_reference, retreat_waypoints, search_yaw
 from handover.phases import Phase
 from handover.rotations import quat_from_yaw, quat_multiply
 
@@ -68,7 +67,7 @@ class Planner(LeafSystem):
         - reference
 
     `reference` is y_m^r of (22a) at the N + 1 nodes t + k T / N, flattened
-    node-major ((N + 1) * 13, layout motion_plan.YM_*).
+    node-major ((N + 1) * 13, layout frames.YM_*).
 
     Args:
         config: the path's parameters.
@@ -105,8 +104,8 @@ class Planner(LeafSystem):
         """(Ht_p_B, Ht_v_B, Ht_q_B) of the robot now."""
         x = np.concatenate([self._x_r_port.Eval(context), self._x_h_port.Eval(context)])
         u_h = self._u_h_port.Eval(context)
-        p_HtB, _, q_HtB, _ = ocp_terms.trunk_relative_pose(x)
-        v_HtB, _, _, _ = ocp_terms.trunk_relative_velocity(x, u_h)
+        p_HtB, _, q_HtB, _ = frames.trunk_relative_pose(x)
+        v_HtB, _, _, _ = frames.trunk_relative_velocity(x, u_h)
         return p_HtB, v_HtB, q_HtB
 
     def _update(self, context, state):

@@ -7,9 +7,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from handover import frames
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
-from handover.control import ocp_terms
 from handover.robot.model import GtmrParams, state_size
 from handover.perception.human_filter import HumanFilterStatus
 from handover.task.motion_plan import PlannerConfig
@@ -57,20 +57,18 @@ class PhaseSupervisor(LeafSystem):
         config: the machine's thresholds.
         planner: the approach point and retreat distance.
         robot: p_BO, for where the object is.
-        body: the person's arm and shoulders.
-        side: the receiving arm.
+        receiving: the receiving arm (`human_arm.receiving_arm`).
         period: update period [s].
     """
 
     def __init__(self, config: SupervisorConfig, planner: PlannerConfig,
-                 robot: GtmrParams, body: human_arm.HumanBodyConfig, side: str, *,
+                 robot: GtmrParams, receiving: human_arm.ReceivingArm, *,
                  period: float = 0.02):
         super().__init__()
         self._logic = PhaseLogic(config)
         self._robot = robot
-        self._body = body
-        self._arm = body.arm()
-        self._side = side
+        self._receiving = receiving
+        self._arm = receiving.arm
         self._p_approach = np.array([planner.approach_distance, 0.0,
                                      planner.approach_height])
         self._retreat_distance = planner.retreat_distance
@@ -97,14 +95,13 @@ class PhaseSupervisor(LeafSystem):
         x_h = self._x_h_port.Eval(context)
         u_h = self._u_h_port.Eval(context)
         x = np.concatenate([x_r, x_h])
-        p_HtB, _, _, _ = ocp_terms.trunk_relative_pose(x)
-        v_HtB, _, _, _ = ocp_terms.trunk_relative_velocity(x, u_h)
+        p_HtB, _, _, _ = frames.trunk_relative_pose(x)
+        v_HtB, _, _, _ = frames.trunk_relative_velocity(x, u_h)
         status = HumanFilterStatus(self._status_port.Eval(context))
         seen = (float(status.time_since_measurement) if status.initialized > 0.5
                 else float("inf"))
-        p_HsO, _ = ocp_terms.object_in_shoulder(
-            x, self._robot.p_BO, human_arm.p_HtHs(self._side, self._body),
-            human_arm.R_HtHs)
+        p_HsO, _ = frames.object_in_shoulder(
+            x, self._robot.p_BO, self._receiving.p_HtHs, frames.R_HtHs)
         # Out of reach in the arm plane (y_w) and off the plane (y_z, (16)).
         y_w = float(human_ergonomics.y_w(p_HsO, self._arm).value)
         in_plane = (abs(human_ergonomics.y_z(p_HsO).value)

@@ -11,13 +11,14 @@ from pathlib import Path
 import matplotlib.image
 import numpy as np
 
+from handover.frames import YM_P, YM_SIZE
 from handover.apps import compare
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.__main__ import main as handover_main
 from handover.robot.model import hover_state
-from handover.sim.metrics import RunContext, compute_metrics, derived_series
-from handover.task.motion_plan import YM_P, YM_SIZE
+from handover.sim.metrics import RunConstants, compute_metrics, derived_series
+
 from handover.phases import Phase
 from handover.robot.config import load_robot
 
@@ -32,9 +33,9 @@ def write_run(folder: Path, radius: float, reference_offset: float):
     `radius`, APPROACH then REACH; in APPROACH the planner's reference is
     `reference_offset` beside it (+y_W), in REACH 1 m off (not counted)."""
     params = load_robot("quadrotor").params()
-    ctx = RunContext(params=params, alpha_h=np.radians(77.0), alpha_v=np.radians(60.0),
-                     body=human_arm.HumanBodyConfig(), side="right", guard_distance=GUARD,
-                     ergonomics=human_ergonomics.ErgonomicsConfig())
+    ctx = RunConstants(params=params, alpha_h=np.radians(77.0), alpha_v=np.radians(60.0),
+                       receiving=human_arm.receiving_arm(human_arm.HumanBodyConfig(), "right"),
+                       guard_distance=GUARD, ergonomics=human_ergonomics.ErgonomicsConfig())
     t = np.linspace(0.0, 4.0, 401)
     theta = np.pi - np.pi * t / 4.0
     x_h = np.tile([0.0, 0.0, 1.4, 0.0], (len(t), 1))

@@ -9,7 +9,7 @@ from handover.apps import figures
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.robot.model import hover_state
-from handover.sim.metrics import RunContext, derived_series
+from handover.sim.metrics import RunConstants, derived_series
 from handover.phases import Phase
 from handover.robot.config import load_robot
 
@@ -36,8 +36,9 @@ class TestFigures(unittest.TestCase):
     def test_every_figure_is_a_picture(self):
         params, raw = _log()
         body = human_arm.HumanBodyConfig()
-        ctx = RunContext(params=params, alpha_h=1.3, alpha_v=1.0, body=body, side="right",
-                         guard_distance=0.6, ergonomics=human_ergonomics.ErgonomicsConfig())
+        ctx = RunConstants(params=params, alpha_h=1.3, alpha_v=1.0,
+                           receiving=human_arm.receiving_arm(body, "right"),
+                           guard_distance=0.6, ergonomics=human_ergonomics.ErgonomicsConfig())
         log = derived_series(raw, ctx)
         with tempfile.TemporaryDirectory() as d:
             d = Path(d)

@@ -9,6 +9,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 import pytest
 
+from handover import frames
 from handover.control import nmpc, ocp, rti, weights
 from handover.control import ocp_terms as ot
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
@@ -120,11 +121,11 @@ class ClosedLoop:
         test.assertTrue(np.all(gamma >= prm.gamma_min - tol) and
                         np.all(gamma <= prm.gamma_max + tol))
         np.testing.assert_array_equal(log["saturation"][:, :2], 0.0)  # never clamped
-        frame = ev.receiving_frame(self.x0)
+        receiving = ev.receiving_arm(self.x0)
         lb = ev.constraint_lower_bounds(Phase.APPROACH)
-        c, _ = ev.state_constraints(log["x"], frame, False)
+        c, _ = ev.state_constraints(log["x"], receiving, False)
         # The true trunk in the camera's real FoV (the OCP uses a tightened one).
-        p_SHt, _ = ot.trunk_in_camera(log["x"], prm.p_BS, prm.R_BS)
+        p_SHt, _ = frames.trunk_in_camera(log["x"], prm.p_BS, prm.R_BS)
         g, _ = ot.fov_constraints(p_SHt, ALPHA_H, ALPHA_V)
         test.assertGreater(np.min(g), 0.0)
         test.assertGreater(np.min(c[:, ocp.C_HO] - lb[ocp.C_HO]), -tol)
@@ -138,7 +139,7 @@ class ClosedLoop:
             v = ev.violations(X, U, p)
             for name in ("gamma", "gamma_dot", "c_ho"):
                 test.assertLess(v[name], tol, name)
-            p_SHt, _ = ot.trunk_in_camera(X[1:], prm.p_BS, prm.R_BS)
+            p_SHt, _ = frames.trunk_in_camera(X[1:], prm.p_BS, prm.R_BS)
             test.assertGreater(np.min(ot.fov_constraints(p_SHt, ALPHA_H, ALPHA_V)[0]), 0.0)
 
 
@@ -153,7 +154,7 @@ class TestClosedLoop(unittest.TestCase):
         x0[3:7] = hover_state(params, yaw=np.pi + np.radians(20.0))[3:7]
         loop = ClosedLoop(x0, np.zeros(4), hover_reference(20))
         log = loop.run(3.0)
-        p_HtB = ot.trunk_relative_pose(log["x"])[0]
+        p_HtB = frames.trunk_relative_pose(log["x"])[0]
         err = np.linalg.norm(p_HtB - TARGET, axis=1)
         yaw = np.degrees(yaw_of_rotation(quat_to_rotation(log["x_r"][:, 3:7])))
         self.assertAlmostEqual(err[0], 0.5, delta=1e-6)
@@ -220,8 +221,8 @@ class TestClosedLoop(unittest.TestCase):
         self.assertTrue(np.all(stats[:, col("status")] == nmpc.STATUS_SOLVED))
         erg = stats[:, col("cost_ergonomics")]
         self.assertLess(erg[-1], 0.9 * erg[1])  # the object moved to a better place
-        frame = ev.receiving_frame(x0)
-        c, _ = ev.state_constraints(log["x"], frame, False)
+        receiving = ev.receiving_arm(x0)
+        c, _ = ev.state_constraints(log["x"], receiving, False)
         d_ref = loop.cfg.ergonomics.d_ref
         self.assertGreater(np.sqrt(c[:, ocp.C_DHO].min()), d_ref)  # domain of (18)
         self.assertGreater(np.sqrt(c[:, ocp.C_HR].min()), loop.cfg.guard_distance)
@@ -253,9 +254,9 @@ class TestClosedLoop(unittest.TestCase):
             log = loop.run(2.0)
             status = log["stats"][1:, nmpc.SOLVE_STATS.index("status")]
             self.assertTrue(np.all(status == nmpc.STATUS_SOLVED))
-            p_SC, _ = ot.trunk_in_camera(log["x"], params.p_BS, params.R_BS, view.p_HtC)
+            p_SC, _ = frames.trunk_in_camera(log["x"], params.p_BS, params.R_BS, view.p_HtC)
             margins[on] = np.min(ot.fov_constraints(p_SC, *alpha)[0] - lb)
-            finals[on] = ot.trunk_relative_pose(log["x"][-1])[0]
+            finals[on] = frames.trunk_relative_pose(log["x"][-1])[0]
         self.assertLess(margins[False], -0.05)  # the chest left the image
         self.assertGreater(margins[True], 0.0)
         self.assertLess(np.linalg.norm(finals[True] - finals[False]), 0.1)
@@ -276,7 +277,7 @@ class TestClosedLoop(unittest.TestCase):
             log = loop.run(2.5)
             tilt, rate = ot.tilt_and_rate(log["x_r"])
             peaks[open_envelope] = (np.degrees(tilt.max()), rate.max())
-            p_HtB = ot.trunk_relative_pose(log["x"])[0]
+            p_HtB = frames.trunk_relative_pose(log["x"])[0]
             self.assertLess(np.linalg.norm(p_HtB[-1] - goal), 0.05)
         print(f"envelope: open {peaks[True][0]:.1f}°, {peaks[True][1]:.2f} rad/s; "
               f"default {peaks[False][0]:.1f}°, {peaks[False][1]:.2f} rad/s")
@@ -304,7 +305,7 @@ class TestClosedLoop(unittest.TestCase):
             log = loop.run(1.5)
             self.assertTrue(np.all(np.isfinite(log["u_r"])))
             # The bearing of the trunk in the camera, from the true states.
-            p_SHt, _ = ot.trunk_in_camera(log["x"], params.p_BS, params.R_BS)
+            p_SHt, _ = frames.trunk_in_camera(log["x"], params.p_BS, params.R_BS)
             turned[fov_constraints] = np.degrees(
                 np.abs(np.arctan2(p_SHt[:, 0], p_SHt[:, 2]))).max()
         half = np.degrees(ALPHA_H) / 2
@@ -325,7 +326,7 @@ class TestClosedLoop(unittest.TestCase):
         for tell in (True, False):
             loop = ClosedLoop(x0, np.zeros(4), hover_reference(20), release_at=0.3, tell=tell)
             log = loop.run(2.0)
-            p_HtB = ot.trunk_relative_pose(log["x"])[0]
+            p_HtB = frames.trunk_relative_pose(log["x"])[0]
             errors[tell] = np.linalg.norm(p_HtB - TARGET, axis=1)
             carried = log["stats"][:, nmpc.SOLVE_STATS.index("object_carried")]
             self.assertEqual(carried[-1], float(not tell))

@@ -6,6 +6,7 @@ import unittest
 
 import numpy as np
 
+from handover import frames
 from handover.control import ocp, weights
 from handover.control import ocp_terms as ot
 from handover.config import ConfigError
@@ -32,18 +33,18 @@ class TestEvaluator(unittest.TestCase):
 
     def test_residual_jacobian_all_tasks(self):
         dut = self.dut
-        frame = dut.receiving_frame(self.x0)
+        receiving = dut.receiving_arm(self.x0)
         for phase in (Phase.APPROACH, Phase.REACH):
             p = ocp.OcpParameters(self.x0, self.u_h, self.ref, phase)
-            _, J, _, _ = dut.residuals(self.X, self.U, p, frame)
+            _, J, _, _ = dut.residuals(self.X, self.U, p, receiving)
             for k in (0, 3, 6):
-                f = lambda x: dut.residuals(np.vstack([x[None]] * 7), self.U, p, frame,
+                f = lambda x: dut.residuals(np.vstack([x[None]] * 7), self.U, p, receiving,
                                             False)[0][k]
                 np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
         # REACH weighs every ergonomic output: their rows are not zero, but
         # y_w's where the object is in reach (y_w = 0 and flat there).
         p = ocp.OcpParameters(self.x0, self.u_h, self.ref, Phase.REACH)
-        r, J, _, _ = dut.residuals(self.X, self.U, p, frame)
+        r, J, _, _ = dut.residuals(self.X, self.U, p, receiving)
         rows = np.abs(J[:, ocp.Y_E]).sum(axis=-1)
         self.assertTrue(np.all(rows[:, :4] > 0))
         y_w = r[:, ocp.Y_E][:, 4]
@@ -51,10 +52,10 @@ class TestEvaluator(unittest.TestCase):
 
     def test_state_constraint_jacobian(self):
         dut = self.dut
-        frame = dut.receiving_frame(self.x0)
-        c, J = dut.state_constraints(self.X, frame)
+        receiving = dut.receiving_arm(self.x0)
+        c, J = dut.state_constraints(self.X, receiving)
         for k in (1, 4):
-            f = lambda x: dut.state_constraints(x[None], frame, False)[0][0]
+            f = lambda x: dut.state_constraints(x[None], receiving, False)[0][0]
             np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
 
     def test_marker_rows_hold_only_near_the_person(self):
@@ -70,8 +71,8 @@ class TestEvaluator(unittest.TestCase):
                 self.assertGreater(lb.min(), 0.1)
             else:
                 self.assertTrue(np.all(lb == -np.inf), phase)
-        c, _ = dut.state_constraints(self.X, dut.receiving_frame(self.x0), False)
-        p_SC, _ = ot.trunk_in_camera(self.X, self.params.p_BS, self.params.R_BS,
+        c, _ = dut.state_constraints(self.X, dut.receiving_arm(self.x0), False)
+        p_SC, _ = frames.trunk_in_camera(self.X, self.params.p_BS, self.params.R_BS,
                                      dut.marker_view.p_HtC)
         np.testing.assert_allclose(c[:, ocp.C_MFOV],
                                    ot.fov_constraints(p_SC, *dut._fov_angles())[0])

@@ -2,6 +2,7 @@ import unittest
 
 import numpy as np
 
+from handover import frames
 from handover.robot import model as gm
 from handover.control import ocp_terms as ot
 from handover import rotations as rot
@@ -12,7 +13,7 @@ NX = 17 + N_ROTORS
 
 def random_states(rng, m, n=N_ROTORS):
     """m random controller states x = [x_r, x_h] (unit quaternions)."""
-    L = ot.StateLayout(n)
+    L = frames.StateLayout(n)
     x = rng.normal(size=(m, L.nx))
     x[:, L.Q_WB] = rot.quat_normalize(x[:, L.Q_WB])
     x[:, L.P_WB] *= 2.0
@@ -52,8 +53,8 @@ class TestMotionOutputs(unittest.TestCase):
         self.u_h = self.rng.normal(size=(5, 4))
 
     def test_relative_pose_matches_definition(self):
-        L = ot.StateLayout(N_ROTORS)
-        p, _, q, _ = ot.trunk_relative_pose(self.x)
+        L = frames.StateLayout(N_ROTORS)
+        p, _, q, _ = frames.trunk_relative_pose(self.x)
         for i in range(5):
             R_Ht = rot.yaw_rotation(self.x[i, L.psi])
             R_B = rot.quat_to_rotation(self.x[i, L.Q_WB])
@@ -65,7 +66,7 @@ class TestMotionOutputs(unittest.TestCase):
     def test_relative_velocity_is_time_derivative_of_relative_pose(self):
         # Independent check of (8a), (8b): move the robot and the person along
         # their velocities for a small dt and difference (7).
-        L = ot.StateLayout(N_ROTORS)
+        L = frames.StateLayout(N_ROTORS)
         dt = 1e-6
         for i in range(5):
             x, u_h = self.x[i], self.u_h[i]
@@ -79,19 +80,19 @@ class TestMotionOutputs(unittest.TestCase):
             xm[L.Q_WB] -= dt * rot.quat_derivative(x[L.Q_WB], x[L.W_BB])
             xm[L.p_WHt] -= dt * u_h[0:3]
             xm[L.psi] -= dt * u_h[3]
-            p2, _, q2, _ = ot.trunk_relative_pose(x2)
-            pm, _, qm, _ = ot.trunk_relative_pose(xm)
-            v, _, w, _ = ot.trunk_relative_velocity(x, u_h)
+            p2, _, q2, _ = frames.trunk_relative_pose(x2)
+            pm, _, qm, _ = frames.trunk_relative_pose(xm)
+            v, _, w, _ = frames.trunk_relative_velocity(x, u_h)
             # (8a) is Ht_v_B = d/dt(Ht_p_B).
             np.testing.assert_allclose(v, (p2 - pm) / (2 * dt), atol=1e-6)
             # (8b): S(w) = Ht_R_Bᵀ d/dt(Ht_R_B).
             Rdot = (rot.quat_to_rotation(q2) - rot.quat_to_rotation(qm)) / (2 * dt)
-            _, _, q, _ = ot.trunk_relative_pose(x)
+            _, _, q, _ = frames.trunk_relative_pose(x)
             S = rot.quat_to_rotation(q).T @ Rdot
             np.testing.assert_allclose(S, rot.skew(w), atol=1e-6)
 
     def test_relative_angular_velocity_matches_eq_8b_literally(self):
-        L = ot.StateLayout(N_ROTORS)
+        L = frames.StateLayout(N_ROTORS)
         for i in range(5):
             x, u_h = self.x[i], self.u_h[i]
             R_Ht = rot.yaw_rotation(x[L.psi])
@@ -101,7 +102,7 @@ class TestMotionOutputs(unittest.TestCase):
             w_B = R_B @ x[L.W_BB]  # world-frame body rate
             S = (R_Ht.T @ R_B).T @ (rot.skew(w_HtW) @ R_Ht.T @ R_B
                                     + R_Ht.T @ (rot.skew(w_B) @ R_B))  # (8b)
-            _, _, w, _ = ot.trunk_relative_velocity(x, u_h)
+            _, _, w, _ = frames.trunk_relative_velocity(x, u_h)
             np.testing.assert_allclose(rot.skew(w), S, atol=1e-12)
 
     def test_motion_output_jacobian(self):
@@ -126,7 +127,7 @@ class TestSafetyAndVisibility(unittest.TestCase):
         self.p_BS = np.array([0.1, 0.0, 0.02])
 
     def test_safety_value_and_jacobian(self):
-        L = ot.StateLayout(N_ROTORS)
+        L = frames.StateLayout(N_ROTORS)
         d_g, eps, gap = 0.6, 0.05, 0.05
         y, J = ot.safety_output(self.x, d_g, eps, gap)
         for i in range(6):
@@ -138,7 +139,7 @@ class TestSafetyAndVisibility(unittest.TestCase):
             np.testing.assert_allclose(J[i], J_fd[0], atol=1e-6)
 
     def test_safety_is_finite_and_increasing_inside_guard(self):
-        L = ot.StateLayout(N_ROTORS)
+        L = frames.StateLayout(N_ROTORS)
         x = np.tile(self.x[0], (5, 1))
         x[:, L.p_WHt] = 0.0
         x[:, 0:3] = np.array([[r, 0.0, 0.0] for r in [0.0, 0.3, 0.6, 0.64, 0.7]])
@@ -159,8 +160,8 @@ class TestSafetyAndVisibility(unittest.TestCase):
             np.testing.assert_allclose(J, J_fd[0], atol=1e-6)
 
     def test_trunk_in_camera_and_cosine(self):
-        L = ot.StateLayout(N_ROTORS)
-        p, J = ot.trunk_in_camera(self.x, self.p_BS, self.R_BS)
+        L = frames.StateLayout(N_ROTORS)
+        p, J = frames.trunk_in_camera(self.x, self.p_BS, self.R_BS)
         yv, Jv, c = ot.visibility_output(self.x, self.p_BS, self.R_BS)
         for i in range(6):
             x = self.x[i]
@@ -172,7 +173,7 @@ class TestSafetyAndVisibility(unittest.TestCase):
             cos = expected @ (R_WS.T @ (R_WS[:, 2])) / np.linalg.norm(expected)
             np.testing.assert_allclose(c[i], cos, atol=1e-12)
             np.testing.assert_allclose(
-                J[i], fd_jacobian(lambda x: ot.trunk_in_camera(x, self.p_BS,
+                J[i], fd_jacobian(lambda x: frames.trunk_in_camera(x, self.p_BS,
                                                                self.R_BS)[0], x),
                 atol=1e-7)
             np.testing.assert_allclose(
@@ -182,9 +183,9 @@ class TestSafetyAndVisibility(unittest.TestCase):
     def test_point_on_trunk_in_camera(self):
         """A point fixed on the trunk (R_z(ψ) Ht_p_P from p_Ht): the hand
         formula, and the Jacobian by finite differences (ψ included)."""
-        L = ot.StateLayout(N_ROTORS)
+        L = frames.StateLayout(N_ROTORS)
         p_HtP = np.array([0.15, -0.05, -0.17])
-        p, J = ot.trunk_in_camera(self.x, self.p_BS, self.R_BS, p_HtP)
+        p, J = frames.trunk_in_camera(self.x, self.p_BS, self.R_BS, p_HtP)
         for i in range(6):
             x = self.x[i]
             R_WB = rot.quat_to_rotation(x[L.Q_WB])
@@ -192,7 +193,7 @@ class TestSafetyAndVisibility(unittest.TestCase):
             p_WP = x[L.p_WHt] + rot.yaw_rotation(x[L.psi]) @ p_HtP
             np.testing.assert_allclose(p[i], R_WS.T @ (p_WP - x[0:3] - R_WB @ self.p_BS),
                                        atol=1e-12)
-            J_fd = fd_jacobian(lambda x: ot.trunk_in_camera(x, self.p_BS, self.R_BS,
+            J_fd = fd_jacobian(lambda x: frames.trunk_in_camera(x, self.p_BS, self.R_BS,
                                                             p_HtP)[0], x)
             np.testing.assert_allclose(J[i], J_fd, atol=1e-7)
             self.assertGreater(np.abs(J[i][:, L.psi]).max(), 1e-3)  # ψ moves the point
@@ -234,11 +235,11 @@ class TestSafetyAndVisibility(unittest.TestCase):
         np.testing.assert_allclose(G @ pts[0], g[0])
 
     def test_object_in_shoulder(self):
-        L = ot.StateLayout(N_ROTORS)
+        L = frames.StateLayout(N_ROTORS)
         p_BO = np.array([0.3, 0.3, -0.05])
         p_HtHs = np.array([0.0, -0.2, 0.0])
         R_HtHs = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-        p, J = ot.object_in_shoulder(self.x, p_BO, p_HtHs, R_HtHs)
+        p, J = frames.object_in_shoulder(self.x, p_BO, p_HtHs, R_HtHs)
         for i in range(6):
             x = self.x[i]
             p_WO = x[0:3] + rot.quat_to_rotation(x[L.Q_WB]) @ p_BO
@@ -246,14 +247,14 @@ class TestSafetyAndVisibility(unittest.TestCase):
             p_WHs = x[L.p_WHt] + rot.yaw_rotation(x[L.psi]) @ p_HtHs
             np.testing.assert_allclose(p[i], R_WHs.T @ (p_WO - p_WHs), atol=1e-12)
             np.testing.assert_allclose(
-                J[i], fd_jacobian(lambda x: ot.object_in_shoulder(
+                J[i], fd_jacobian(lambda x: frames.object_in_shoulder(
                     x, p_BO, p_HtHs, R_HtHs)[0], x), atol=1e-7)
 
 
     def test_flight_envelope(self):
         """c_0 is z_W · z_B of the rotation matrix (an independent formula);
         the rates are ±W_BB; the Jacobian is the finite differences'."""
-        L = ot.StateLayout(N_ROTORS)
+        L = frames.StateLayout(N_ROTORS)
         c, J = ot.flight_envelope(self.x)
         self.assertEqual(c.shape, (len(self.x), ot.ENVELOPE_ROWS))
         for i in range(6):
@@ -283,7 +284,7 @@ class TestModel(unittest.TestCase):
         self.u_h = self.rng.normal(size=(4, 4)) * 0.5
 
     def test_combined_dynamics(self):
-        L = ot.StateLayout(4)
+        L = frames.StateLayout(4)
         xdot = ot.combined_dynamics(self.x, self.u, self.u_h, self.params)
         np.testing.assert_allclose(xdot[:, L.x_r], gm.gtmr_dynamics(
             self.x[:, L.x_r], self.u, self.params))
@@ -312,7 +313,7 @@ class TestModel(unittest.TestCase):
                 np.testing.assert_allclose(B[i], fd_jacobian(f_u, self.u[i]), atol=1e-6)
 
     def test_rk4_is_fourth_order_and_human_is_exact(self):
-        L = ot.StateLayout(4)
+        L = frames.StateLayout(4)
         x0, u, u_h = self.x[0], self.u[0], self.u_h[0]
 
         def integrate(h, steps):
@@ -329,7 +330,7 @@ class TestModel(unittest.TestCase):
                                    atol=1e-12)
 
     def test_rk4_normalization_keeps_unit_quaternion(self):
-        L = ot.StateLayout(4)
+        L = frames.StateLayout(4)
         xn, _, _ = ot.rk4_step(self.x, self.u, self.u_h, 0.05, self.params)
         np.testing.assert_allclose(np.linalg.norm(xn[:, L.Q_WB], axis=-1), 1.0,
                                    atol=1e-14)

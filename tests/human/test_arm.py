@@ -2,6 +2,7 @@ import unittest
 
 import numpy as np
 
+from handover import frames
 from handover.human import arm as ha
 from handover.config import ConfigError, load_config
 from handover.rotations import wrap_angle
@@ -13,7 +14,7 @@ G = 9.81
 def independent_potential(q, arm):
     """U from 3D geometry: link CoMs built with rotation matrices in F_Hs, gravity
     −9.81 z_W rotated into F_Hs through R_HtHs (not the planar formula of the module)."""
-    g_Hs = ha.R_HtHs.T @ np.array([0.0, 0.0, -arm.gravity])
+    g_Hs = frames.R_HtHs.T @ np.array([0.0, 0.0, -arm.gravity])
     U = []
     for q1, q2 in np.reshape(q, (-1, 2)):
         def Rz(a):
@@ -54,14 +55,16 @@ class TestArmParams(unittest.TestCase):
         dut = load_config(ha.HumanBodyConfig, data="height_m: 1.6\nmass_kg: 60.0\n"
                           "receiving_arm: left\n")
         np.testing.assert_allclose(dut.shoulder_width_m(), 0.259 * 1.6)
-        np.testing.assert_allclose(ha.p_HtHs("left", dut), [0, 0.5 * 0.259 * 1.6, 0])
-        np.testing.assert_allclose(ha.p_HtHs("right", dut), [0, -0.5 * 0.259 * 1.6, 0])
+        np.testing.assert_allclose(ha.receiving_arm(dut, "left").p_HtHs,
+                                   [0, 0.5 * 0.259 * 1.6, 0])
+        np.testing.assert_allclose(ha.receiving_arm(dut, "right").p_HtHs,
+                                   [0, -0.5 * 0.259 * 1.6, 0])
         with self.assertRaisesRegex(ConfigError, "receiving_arm = 'up'"):
             load_config(ha.HumanBodyConfig, data="receiving_arm: up\n")
         with self.assertRaisesRegex(ConfigError, "mass_kg"):
             load_config(ha.HumanBodyConfig, data="mass_kg: -3.0\n")
-        with self.assertRaisesRegex(ConfigError, "side"):
-            ha.p_HtHs("middle", dut)
+        with self.assertRaisesRegex(ConfigError, "side = 'middle'"):
+            ha.receiving_arm(dut, "middle")
 
     def test_receiving_side(self):
         body = ha.HumanBodyConfig(receiving_arm="auto")
@@ -70,25 +73,19 @@ class TestArmParams(unittest.TestCase):
         self.assertEqual(ha.receiving_side(ha.HumanBodyConfig(), np.array([1.0, 0.3, 0])),
                          "right")
 
-    def test_shoulder_frame(self):
+    def test_receiving_arm_carries_the_shoulder_frame(self):
         body = ha.HumanBodyConfig()
-        R = ha.rotation_HtHs("right")
-        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-15)
-        np.testing.assert_allclose(np.linalg.det(R), 1.0)
-        np.testing.assert_allclose(R[:, 0], [1, 0, 0])  # x_Hs = x_Ht
-        np.testing.assert_allclose(R[:, 1], [0, 0, 1])  # y_Hs = z_Ht
-        np.testing.assert_allclose(R[:, 2], [0, -1, 0])  # z_Hs = -y_Ht
+        dut = ha.receiving_arm(body, "right")
+        self.assertEqual(dut.arm, body.arm())
         # A point 0.5 m in front of and 0.3 m below the right shoulder.
-        p_HtO = ha.p_HtHs("right", body) + np.array([0.5, 0.0, -0.3])
-        p_HsO, J = ha.shoulder_from_trunk(p_HtO, "right", body)
-        np.testing.assert_allclose(p_HsO, [0.5, -0.3, 0.0], atol=1e-15)
+        p_HtO = dut.p_HtHs + np.array([0.5, 0.0, -0.3])
+        np.testing.assert_allclose(dut.shoulder_from_trunk(p_HtO), [0.5, -0.3, 0.0],
+                                   atol=1e-15)
         # 0.1 m to the person's left of the shoulder is −0.1 along z_Hs.
-        p_HsO, _ = ha.shoulder_from_trunk(ha.p_HtHs("right", body) + [0, 0.1, 0], "right",
-                                          body)
-        np.testing.assert_allclose(p_HsO, [0, 0, -0.1], atol=1e-15)
-        np.testing.assert_allclose(
-            J, numerical_jacobian(lambda p: ha.shoulder_from_trunk(p, "right", body)[0],
-                                  p_HtO), atol=1e-9)
+        np.testing.assert_allclose(dut.shoulder_from_trunk(dut.p_HtHs + [0, 0.1, 0]),
+                                   [0, 0, -0.1], atol=1e-15)
+        np.testing.assert_allclose(dut.trunk_from_shoulder(dut.shoulder_from_trunk(p_HtO)),
+                                   p_HtO, atol=1e-15)
 
 
 class TestKinematics(unittest.TestCase):

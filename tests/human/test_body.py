@@ -12,6 +12,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
+from handover import frames
 from handover.human import arm as human_arm
 from handover.human import body as hm
 from handover.config import ConfigError, load_config
@@ -188,13 +189,13 @@ class TestModelFiles(unittest.TestCase):
         plant.SetFreeBodyPose(ctx, plant.GetBodyByName("trunk"), X_WHt)
         arm = config.body.arm()
         rng = np.random.default_rng(0)
-        for side in human_arm.SIDES:
+        for side in frames.SIDES:
             q = rng.uniform([-2, 0], [2, 2.5])
             plant.GetJointByName(f"{side}_shoulder").set_angle(ctx, q[0])
             plant.GetJointByName(f"{side}_elbow").set_angle(ctx, q[1])
             p_W = plant.GetFrameByName(f"{side}_grasp").CalcPoseInWorld(ctx).translation()
             p_Ht = X_WHt.inverse() @ p_W
-            p_Hs, _ = human_arm.shoulder_from_trunk(p_Ht, side, config.body)
+            p_Hs = human_arm.receiving_arm(config.body, side).shoulder_from_trunk(p_Ht)
             np.testing.assert_allclose(p_Hs[:2], human_arm.forward_kinematics(q, arm),
                                        atol=1e-9)
             np.testing.assert_allclose(p_Hs[2], 0.0, atol=1e-9)
@@ -214,7 +215,7 @@ class TestModelFiles(unittest.TestCase):
         arm = config.body.arm()
         rng = np.random.default_rng(5)
         for _ in range(10):
-            for side in human_arm.SIDES:
+            for side in frames.SIDES:
                 q = rng.uniform(-np.pi, np.pi, 2)
                 shoulder = plant.GetJointByName(f"{side}_shoulder")
                 elbow = plant.GetJointByName(f"{side}_elbow")
@@ -257,12 +258,12 @@ class TestWalkerDrivesBody(unittest.TestCase):
             np.testing.assert_allclose(X.GetAsMatrix4(), X_expected.GetAsMatrix4(), atol=1e-12)
         # Hanging arms: each grasp point straight below its shoulder, a1 + a2 down.
         arm = config.body.arm()
-        for side in human_arm.SIDES:
+        for side in frames.SIDES:
             body = plant.GetBodyByName(f"{side}_forearm")
             X_WF = query.GetPoseInWorld(plant.GetBodyFrameIdOrThrow(body.index()))
             p_W = X_WF @ np.array([arm.a2, 0.0, 0.0])
-            p_shoulder = x_h[:3] + RotationMatrix.MakeZRotation(x_h[3]) @ human_arm.p_HtHs(
-                side, config.body)
+            p_shoulder = x_h[:3] + RotationMatrix.MakeZRotation(x_h[3]) @ frames.p_HtHs(
+                side, config.body.shoulder_width_m())
             np.testing.assert_allclose(p_W, p_shoulder - [0, 0, arm.reach], atol=1e-12)
         self.assertEqual(scene_graph.model_inspector().GetName(plant.get_source_id()),
                          "human_geometry")
@@ -360,8 +361,8 @@ class TestRenderedMarkers(unittest.TestCase):
         self.assertGreater(changed.sum(), 500)
         q = self.visual.positions.arm_angles(np.array([0, 0, self.h, 0.0]), (*p_W, 1.0))
         np.testing.assert_allclose(q["left"], [-np.pi / 2, 0.0])
-        p_Hs, _ = human_arm.shoulder_from_trunk(p_W - [0, 0, self.h], "right",
-                                                self.config.body)
+        p_Hs = human_arm.receiving_arm(self.config.body, "right").shoulder_from_trunk(
+            p_W - [0, 0, self.h])
         np.testing.assert_allclose(
             human_arm.forward_kinematics(q["right"], self.config.body.arm()), p_Hs[:2],
             atol=1e-9)

@@ -5,6 +5,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from handover import frames
 from handover.human import arm as human_arm
 from handover.robot.model import hover_state, object_weight_O
 from handover.phases import Phase
@@ -22,7 +23,7 @@ class TestObjectTransfer(unittest.TestCase):
     def robot_state_with_object_at(self, p_HsO, side="right"):
         """The robot level, facing the person, with its object at p_HsO."""
         R_WHt = yaw_rotation(self.x_h[3])
-        p_HtO = human_arm.p_HtHs(side, self.body) + human_arm.R_HtHs @ p_HsO
+        p_HtO = human_arm.receiving_arm(self.body, side).trunk_from_shoulder(p_HsO)
         yaw = self.x_h[3] + np.pi
         R_WB = yaw_rotation(yaw)
         p_WB = self.x_h[:3] + R_WHt @ p_HtO - R_WB @ self.params.p_BO
@@ -30,8 +31,8 @@ class TestObjectTransfer(unittest.TestCase):
 
     def simulate(self, x_r, phase, duration):
         builder = DiagramBuilder()
-        dut = builder.AddSystem(ObjectTransfer(TransferConfig(), self.params, self.body,
-                                               "right"))
+        dut = builder.AddSystem(ObjectTransfer(TransferConfig(), self.params,
+                                               human_arm.receiving_arm(self.body, "right")))
         for name, value in [("robot_state", x_r), ("human_state", self.x_h),
                             ("phase", [float(phase)])]:
             src = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
@@ -63,7 +64,7 @@ class TestObjectTransfer(unittest.TestCase):
         # The hand is in its arm plane, at the object's in-plane point.
         np.testing.assert_allclose(after["hand_target"][:3],
                                    p_WO_robot - yaw_rotation(self.x_h[3]) @
-                                   human_arm.R_HtHs @ [0, 0, p_HsO[2]], atol=1e-9)
+                                   frames.R_HtHs @ [0, 0, p_HsO[2]], atol=1e-9)
 
     def test_no_grasp_out_of_plane_or_outside_transfer(self):
         _, _, after = self.simulate(self.robot_state_with_object_at(
@@ -74,7 +75,7 @@ class TestObjectTransfer(unittest.TestCase):
         self.assertEqual(after["grasped"][0], 0.0)
         arm = self.body.arm()
         rest_W = self.x_h[:3] + yaw_rotation(self.x_h[3]) @ (
-            human_arm.p_HtHs("right", self.body) + human_arm.R_HtHs @ [0, -arm.reach, 0])
+            frames.p_HtHs("right", self.body.shoulder_width_m()) + frames.R_HtHs @ [0, -arm.reach, 0])
         np.testing.assert_allclose(after["hand_target"][:3], rest_W, atol=1e-12)
 
     def test_the_person_leans_a_few_cm_beyond_the_arm(self):
@@ -90,8 +91,8 @@ class TestObjectTransfer(unittest.TestCase):
             self.assertEqual(after["grasped"][0], taken, f"{beyond} m beyond the reach")
             if not taken:
                 p_W_circle = self.x_h[:3] + yaw_rotation(self.x_h[3]) @ (
-                    human_arm.p_HtHs("right", self.body)
-                    + human_arm.R_HtHs @ [*(arm.reach * direction), 0.0])
+                    frames.p_HtHs("right", self.body.shoulder_width_m())
+                    + frames.R_HtHs @ [*(arm.reach * direction), 0.0])
                 np.testing.assert_allclose(after["hand_target"][:3], p_W_circle, atol=1e-9)
 
     def test_step_toward(self):

@@ -8,7 +8,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.robot.model import hover_state
-from handover.sim.metrics import (RunContext, attitude_error, bound_violations,
+from handover.sim.metrics import (RunConstants, attitude_error, bound_violations,
                               compute_metrics, derived_series)
 from handover.sim.recorder import Recorder
 from handover.robot.config import load_robot
@@ -33,9 +33,11 @@ class TestMetrics(unittest.TestCase):
     def setUp(self):
         self.params = load_robot("quadrotor").params()
         self.body = human_arm.HumanBodyConfig()
-        self.ctx = RunContext(params=self.params, alpha_h=np.radians(77.0),
-                              alpha_v=np.radians(60.0), body=self.body, side="right",
-                              guard_distance=0.6, ergonomics=human_ergonomics.ErgonomicsConfig())
+        self.ctx = RunConstants(params=self.params, alpha_h=np.radians(77.0),
+                                alpha_v=np.radians(60.0),
+                                receiving=human_arm.receiving_arm(self.body, "right"),
+                                guard_distance=0.6,
+                                ergonomics=human_ergonomics.ErgonomicsConfig())
 
     def synthetic_log(self):
         """The person still at the origin; the robot flies in from 3 m to 1 m in

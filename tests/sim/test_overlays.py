@@ -20,12 +20,14 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from handover import frames
+from handover.frames import YM_P, YM_SIZE
 from handover.sim import overlays as ov
 from handover.sim import replay_html as rh
 from handover.control import ocp_terms as ot
 from handover.perception.camera import CameraConfig, camera_matrix, fov_angles
 from handover.config import ConfigError, load_config
-from handover.task.motion_plan import YM_P, YM_SIZE
+
 from handover.robot.config import load_robot
 
 N = 10  # horizon steps of the test runs (K = 11 nodes)
@@ -58,7 +60,7 @@ class TestGeometry(unittest.TestCase):
         x[:, 0:3] = dut
         x[:, 3] = 1.0
         x[:, 13 + n:] = x_h
-        p_HtB = ot.trunk_relative_pose(x)[0]
+        p_HtB = frames.trunk_relative_pose(x)[0]
         np.testing.assert_allclose(p_HtB, reference[:, YM_P], atol=1e-12)
         # One pose for all nodes is the same as that pose repeated.
         np.testing.assert_allclose(ov.reference_in_world(reference, x_h[0]),
@@ -239,7 +241,6 @@ class _RunHarness:
     def _at(values, t, duration):
         v0, v1 = values
         return v0 + (t / duration) * (v1 - v0)
-
 
 
 class TestReplayOverlays(_RunHarness, unittest.TestCase):

@@ -2,6 +2,7 @@ import unittest
 
 import numpy as np
 
+from handover import frames
 from handover.task import motion_plan as mp
 from handover.config import ConfigError, load_config
 from handover.rotations import quat_to_rotation
@@ -52,10 +53,10 @@ class TestMotionPlan(unittest.TestCase):
         plan = mp.MotionPlan(w, t0=0.0, speed=self.config.cruise_speed)
         t = np.linspace(0.0, plan.t_end + 1.0, 300)
         y = plan.reference(t)
-        self.assertEqual(y.shape, (300, mp.YM_SIZE))
-        R = quat_to_rotation(y[:, mp.YM_Q])
+        self.assertEqual(y.shape, (300, frames.YM_SIZE))
+        R = quat_to_rotation(y[:, frames.YM_Q])
         x_B = R[:, :, 0]
-        to_person = -y[:, mp.YM_P] * np.array([1.0, 1.0, 0.0])
+        to_person = -y[:, frames.YM_P] * np.array([1.0, 1.0, 0.0])
         to_person /= np.linalg.norm(to_person, axis=1, keepdims=True)
         np.testing.assert_allclose(x_B, to_person, atol=1e-9)
         # No sign jump in the quaternion from node to node.

@@ -5,7 +5,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from handover.task.motion_plan import YM_SIZE, PlannerConfig, search_yaw
+from handover.frames import YM_SIZE
+from handover.task.motion_plan import PlannerConfig, search_yaw
 from handover.phases import Phase
 from handover.task.planner import Planner
 from handover.rotations import quat_from_yaw, yaw_rotation

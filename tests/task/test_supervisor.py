@@ -31,7 +31,8 @@ class TestPhaseSupervisor(unittest.TestCase):
         status[0], status[1] = initialized, seen_ago
         builder = DiagramBuilder()
         dut = builder.AddSystem(PhaseSupervisor(SupervisorConfig(), self.planner,
-                                                self.params, self.body, "right"))
+                                                self.params,
+                                                human_arm.receiving_arm(self.body, "right")))
         for name, value in [("x_r", x_r), ("x_h", self.x_h), ("u_h", u_h),
                             ("human_filter_status", status), ("grasped", [0.0])]:
             src = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
@@ -73,7 +74,7 @@ class TestPhaseSupervisor(unittest.TestCase):
     def test_object_in_workspace_observed(self):
         # The robot placed so its object is 0.45 m in front of the right shoulder.
         p_HsO = np.array([0.45, -0.15, 0.0])
-        p_HtO = human_arm.p_HtHs("right", self.body) + human_arm.R_HtHs @ p_HsO
+        p_HtO = human_arm.receiving_arm(self.body, "right").trunk_from_shoulder(p_HsO)
         p_HtB = p_HtO - yaw_rotation(np.pi) @ self.params.p_BO
         dut, simulator = self.make(p_HtB=p_HtB)
         obs = dut.observe(dut.GetMyContextFromRoot(simulator.get_context()))
@@ -84,7 +85,7 @@ class TestPhaseSupervisor(unittest.TestCase):
         for extra, expected in [(0.5 * tol, True), (2.0 * tol, False)]:
             direction = np.array([0.6, -0.8, 0.0])
             p_HsO = (r + extra) * direction
-            p_HtO = human_arm.p_HtHs("right", self.body) + human_arm.R_HtHs @ p_HsO
+            p_HtO = human_arm.receiving_arm(self.body, "right").trunk_from_shoulder(p_HsO)
             p_HtB = p_HtO - yaw_rotation(np.pi) @ self.params.p_BO
             dut, simulator = self.make(p_HtB=p_HtB)
             obs = dut.observe(dut.GetMyContextFromRoot(simulator.get_context()))
