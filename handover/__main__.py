@@ -15,7 +15,7 @@ import importlib
 import sys
 
 from handover.cli import (EXIT_INPUT_ERROR, EXIT_INTERRUPTED, ArgumentParser,
-                          debug_requested)
+                          debug_requested, limit_blas_threads)
 from handover.config import InputError
 
 # name -> (module, one-line help)
@@ -35,6 +35,7 @@ SUBCOMMANDS = {
 
 
 def main(argv=None) -> int:
+    limit_blas_threads()
     parser = ArgumentParser(prog="handover", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     name = next((a for a in (sys.argv[1:] if argv is None else argv)

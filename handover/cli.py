@@ -143,3 +143,25 @@ def debug_requested(args) -> bool:
     """Whether input errors should show their traceback (--debug, HANDOVER_DEBUG)."""
     return bool(getattr(args, "debug", False)) or os.environ.get(DEBUG_ENV, "") not in (
         "", "0")
+
+
+BLAS_THREADS_ENV = "HANDOVER_BLAS_THREADS"
+
+
+def limit_blas_threads() -> None:
+    """Limits numpy's BLAS to one thread (or to $HANDOVER_BLAS_THREADS; 0
+    leaves BLAS alone) for this process; the commands call it first.
+
+    Every matrix here is small (the RTI's condensed QP is 80 x 80), so BLAS
+    threads only contend with the simulator, the renderer and each other: on
+    2 cores with a second job running, the RTI step took 41 ms with
+    OpenBLAS's 2 threads and 14 ms with one. A library import does not
+    change a process-wide setting: scripts that simulate call this
+    themselves (the tutorials and the test suite do).
+    """
+    limit = int(os.environ.get(BLAS_THREADS_ENV, "1"))
+    if limit > 0:
+        import numpy  # noqa: F401  (loads its BLAS, which the limit then finds)
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=limit, user_api="blas")

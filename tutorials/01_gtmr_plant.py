@@ -44,6 +44,9 @@ from handover.robot.model import GRAVITY, gtmr_dynamics, hover_gamma, hover_stat
 from handover.robot.plant import GtmrPlant
 from handover.robot.config import load_robot
 from handover.utils import models_dir
+from handover.cli import limit_blas_threads
+
+limit_blas_threads()  # small matrices: one BLAS thread is faster (handover.cli)
 
 # HANDOVER_TUTORIAL_SHORT=1 (the test) flies only the first 2 s of the manoeuvre.
 SHORT = os.environ.get("HANDOVER_TUTORIAL_SHORT") == "1"

@@ -52,6 +52,9 @@ from handover.phases import Phase  # noqa: E402
 from handover.robot.config import load_robot  # noqa: E402
 from handover.rotations import quat_from_yaw, quat_multiply  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
+from handover.cli import limit_blas_threads  # noqa: E402
+
+limit_blas_threads()  # small matrices: one BLAS thread is faster (handover.cli)
 
 SHORT = os.environ.get("HANDOVER_TUTORIAL_SHORT") == "1"
 OUT = Path(os.environ.get("HANDOVER_TUTORIAL_OUT", models_dir().parent / "out" / "tutorials"))

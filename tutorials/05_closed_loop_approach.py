@@ -50,6 +50,9 @@ from handover.rotations import yaw_rotation  # noqa: E402
 from handover.apps.run import run  # noqa: E402
 from handover.sim.scenarios import LoadScenario  # noqa: E402
 from handover.utils import models_dir  # noqa: E402
+from handover.cli import limit_blas_threads  # noqa: E402
+
+limit_blas_threads()  # small matrices: one BLAS thread is faster (handover.cli)
 
 SHORT = os.environ.get("HANDOVER_TUTORIAL_SHORT") == "1"
 OUT = Path(os.environ.get("HANDOVER_TUTORIAL_OUT", models_dir().parent / "out" / "tutorials"))

@@ -161,6 +161,9 @@ def main(args) -> int:
 
 
 if __name__ == "__main__":
+    from handover.cli import limit_blas_threads
+
+    limit_blas_threads()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_arguments(parser)
     sys.exit(main(parser.parse_args()))

@@ -444,4 +444,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    from handover.cli import limit_blas_threads
+
+    limit_blas_threads()
     sys.exit(main())
