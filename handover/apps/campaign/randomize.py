@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from handover.frames import trunk_to_world
 from handover.config import load_config, require
 from handover.faults import FaultBursts
 from handover.human.walker import (HumanMotionSegment, HumanProfile, HumanScript,
@@ -212,10 +213,8 @@ def LoadCampaignConfig(*, filename: str | Path | None = None, data: str | None =
 def _robot_start_in_world(scenario: Scenario) -> np.ndarray:
     """The robot's start p_WB (x, y) from the script's initial pose and p_HtB."""
     script = scenario.human_motion
-    p_HtB = scenario.start_p_HtB()
-    c, s = math.cos(script.initial_yaw), math.sin(script.initial_yaw)
-    return np.asarray(script.initial_position, dtype=float) + np.array(
-        [c * p_HtB[0] - s * p_HtB[1], s * p_HtB[0] + c * p_HtB[1]])
+    x_h = [*script.initial_position, 0.0, script.initial_yaw]
+    return trunk_to_world(x_h, scenario.start_p_HtB())[:2]
 
 
 def _family_noise_x3(scenario, cfg: FamiliesConfig, rng):
