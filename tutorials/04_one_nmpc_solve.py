@@ -246,7 +246,7 @@ arm = config.body.arm()
 for label, cfg in (("ergonomics on", config), ("ergonomics off", no_erg)):
     res, ev_r, p_r = solve(cfg, Phase.REACH, x0=x0_front, reference=hold)
     receiving = ev_r.receiving_arm(x0_front)
-    p_HsO = frames.object_in_shoulder(res.X, params.p_BO, *receiving)[0]
+    p_HsO = frames.object_in_shoulder(res.X, params.p_BO, receiving.p_HtHs, frames.R_HtHs)[0]
     tau = human_ergonomics.torques_at_object(p_HsO, params.object_mass, arm,
                                              config.ergonomics)[0]
     print(f"{label:>15}: object at the last node p_HsO = {p_HsO[-1]}, "
