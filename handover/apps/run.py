@@ -253,7 +253,8 @@ def write_outputs(session: Session, out_dir: str | Path, wall_time: float, *,
         handover.meshcat_visualizer.PublishRecording()
         atomic_write_text(out_dir / "replay.html", session.meshcat.StaticHtml())
 
-    log = derived_series(handover.recorder.arrays(), handover.run_context)
+    log = derived_series(handover.recorder.arrays(session.simulator.get_context()),
+                         handover.run_context)
     with atomic_writer(out_dir / "log.npz", "wb") as f:
         np.savez_compressed(f, **log)
     metrics = compute_metrics(log, handover.run_context, wall_time=wall_time)

@@ -44,7 +44,7 @@ from handover.sim.meshcat_extras import AddReplayOverlays
 from handover.sim.metrics import RunContext
 from handover.control.nmpc import Nmpc
 from handover.task.planner import Planner
-from handover.sim.recorder import Recorder
+from handover.sim.recorder import AddRecorder, Recorder
 from handover.robot.estimator import AddRobotStateEstimation, select_estimate
 from handover.robot.config import AddGtmrVisual
 from handover.rotations import yaw_rotation
@@ -221,10 +221,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
         "reference": planner.GetOutputPort("reference"),
         "human_filter_status": status,
     }
-    recorder = builder.AddNamedSystem("recorder", Recorder(
-        {name: port.size() for name, port in channels.items()}, period=0.01))
-    for name, port in channels.items():
-        builder.Connect(port, recorder.GetInputPort(name))
+    recorder = AddRecorder(builder, channels, period=0.01)
 
     visualizer = None
     if meshcat is not None:

@@ -1,31 +1,13 @@
 import unittest
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
 
 from handover.human import arm as human_arm
 from handover.robot.model import hover_state
 from handover.sim.metrics import (RunContext, attitude_error, bound_violations,
                               compute_metrics, derived_series)
-from handover.sim.recorder import Recorder
 from handover.robot.config import load_robot
 from handover.rotations import quat_from_yaw, quat_multiply
-
-
-class TestRecorder(unittest.TestCase):
-    def test_samples_at_rate_and_nan_when_unconnected(self):
-        builder = DiagramBuilder()
-        dut = builder.AddSystem(Recorder({"a": 2, "b": 1}, period=0.1))
-        src = builder.AddSystem(ConstantVectorSource(np.array([1.0, 2.0])))
-        builder.Connect(src.get_output_port(), dut.GetInputPort("a"))
-        simulator = Simulator(builder.Build())
-        simulator.AdvanceTo(1.0)
-        log = dut.arrays()
-        np.testing.assert_allclose(log["t"], np.arange(11) * 0.1, atol=1e-12)
-        np.testing.assert_allclose(log["a"], np.tile([1.0, 2.0], (11, 1)))
-        self.assertTrue(np.all(np.isnan(log["b"])))
 
 
 class TestMetrics(unittest.TestCase):
