@@ -490,10 +490,11 @@ class LiveHumanInput(LeafSystem):
             for name, top in zip(self.SLIDERS, (c.max_speed, c.max_speed, c.max_yaw_rate)):
                 meshcat.AddSlider(name, -top, top, top / 50.0, 0.0)
             meshcat.AddButton(self.STOP_BUTTON)
-        self._stop_clicks = 0
         # The command in the trunk frame: forward, left (m/s), yaw rate (rad/s),
         # following the page's at most at max_accel, max_yaw_accel.
         self._command_index = self.DeclareDiscreteState(3)
+        # The stop button's clicks already acted on (a new one zeroes the sliders).
+        self._stop_clicks_index = self.DeclareDiscreteState(1)
         self.DeclarePeriodicDiscreteUpdateEvent(c.period, 0.0, self._read_page)
         self._state_port = self.DeclareVectorInputPort("state", STATE_SIZE)
         self._u_port = self.DeclareVectorOutputPort("u_h", STATE_SIZE, self._calc_u)
@@ -511,8 +512,10 @@ class LiveHumanInput(LeafSystem):
             return 0.0
         return np.sign(value) * (abs(value) - dz) / (1.0 - dz)
 
-    def command_from_page(self) -> np.ndarray:
-        """[forward, left, yaw rate] from the gamepad, else the sliders, else zeros."""
+    def command_from_page(self, stop_clicks: int = 0) -> tuple[np.ndarray, int]:
+        """[forward, left, yaw rate] from the gamepad, else the sliders, else
+        zeros; and the stop button's click count. A count other than
+        `stop_clicks` (those already acted on) zeroes the sliders first."""
         c = self._config
         try:
             pad = self._meshcat.GetGamepad()
@@ -520,20 +523,22 @@ class LiveHumanInput(LeafSystem):
                 axes = list(pad.axes)
                 return np.array([-self._stick(axes[1]) * c.max_speed,
                                  -self._stick(axes[0]) * c.max_speed,
-                                 -self._stick(axes[2]) * c.max_yaw_rate])
+                                 -self._stick(axes[2]) * c.max_yaw_rate]), stop_clicks
             if c.sliders:
                 clicks = self._meshcat.GetButtonClicks(self.STOP_BUTTON)
-                if clicks != self._stop_clicks:
-                    self._stop_clicks = clicks
+                if clicks != stop_clicks:
                     for name in self.SLIDERS:
                         self._meshcat.SetSliderValue(name, 0.0)
-                return np.array([self._meshcat.GetSliderValue(n) for n in self.SLIDERS])
+                return (np.array([self._meshcat.GetSliderValue(n) for n in self.SLIDERS]),
+                        clicks)
         except RuntimeError as e:  # a slider deleted by someone else: stand still
             logger.warning("live human input unreadable (%s); standing still", e)
-        return np.zeros(3)
+        return np.zeros(3), stop_clicks
 
     def _read_page(self, context, discrete_state):
-        command = self.command_from_page()
+        seen = int(context.get_discrete_state(self._stop_clicks_index).GetAtIndex(0))
+        command, clicks = self.command_from_page(seen)
+        discrete_state.get_mutable_vector(self._stop_clicks_index).SetAtIndex(0, clicks)
         if not np.all(np.isfinite(command)):
             command = np.zeros(3)
         c = self._config

@@ -5,6 +5,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from clone_check import advance, assert_same
 from handover.human import walker as hw
 from handover.config import ConfigError, load_config
 
@@ -179,6 +180,17 @@ waypoints:
         self.assertIsNone(load_config(hw.HumanScript, data="walk_accel: null\n").walk_accel)
 
 
+def click(meshcat, button: str) -> None:
+    """A click on the page's `button`, the message a browser sends (msgpack of
+    {"type": "button", "name": button}; short strings only)."""
+    def fixstr(text):
+        data = text.encode()
+        assert len(data) < 32
+        return bytes([0xA0 | len(data)]) + data
+    meshcat._InjectWebsocketMessage(bytes([0x82]) + fixstr("type") + fixstr("button")
+                                    + fixstr("name") + fixstr(button))
+
+
 class TestLiveInput(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
@@ -245,6 +257,31 @@ class TestLiveInput(unittest.TestCase):
         self.assertAlmostEqual(left, -0.5, delta=0.02)
         np.testing.assert_allclose(u, [-left * np.sin(0.5), left * np.cos(0.5), 0.0, 0.0],
                                    atol=1e-12)
+
+    def test_the_clicks_acted_on_are_in_the_context(self):
+        """The stop button zeroes the sliders once per click. A cloned Context
+        taken before the click was acted on acts on it too, on the same page."""
+        diagram, live, walker = self._diagram()
+        forward = hw.LiveHumanInput.SLIDERS[0]
+        context = diagram.CreateDefaultContext()
+        Simulator(diagram, context).AdvanceTo(0.1)
+        self.meshcat.SetSliderValue(forward, 0.6)
+        click(self.meshcat, hw.LiveHumanInput.STOP_BUTTON)
+        clone = context.Clone()
+        advance(diagram, context, 0.2)
+        self.assertEqual(self.meshcat.GetSliderValue(forward), 0.0)
+        self.meshcat.SetSliderValue(forward, 0.6)  # the page as the original found it
+        advance(diagram, clone, 0.2)
+        assert_same(self, context, clone,
+                    [live.get_u_output_port(), walker.get_state_output_port()])
+        np.testing.assert_array_equal(live.get_u_output_port().Eval(
+            live.GetMyContextFromRoot(clone)), 0.0)
+        # The click is acted on once: the person walks again.
+        self.meshcat.SetSliderValue(forward, 0.6)
+        advance(diagram, clone, 0.1)
+        self.assertAlmostEqual(self.meshcat.GetSliderValue(forward), 0.6, delta=0.02)
+        self.assertGreater(np.linalg.norm(live.get_u_output_port().Eval(
+            live.GetMyContextFromRoot(clone))), 0.0)
 
     def test_max_accel_validation(self):
         with self.assertRaisesRegex(ConfigError, "max_accel = -1"):
