@@ -11,7 +11,7 @@ import logging
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
@@ -58,10 +58,15 @@ class HumanBodyPositions(LeafSystem):
         self._config = config
         self._arm = config.body.arm()
         instance = plant.GetModelInstanceByName(config.name)
-        self._trunk = plant.GetBodyByName("trunk", instance)
-        self._joints = {(side, j): plant.GetJointByName(joint_name(side, j), instance)
-                        for side in human_arm.SIDES for j in ("shoulder", "elbow")}
-        self._plant_context = plant.CreateDefaultContext()
+        # Where x_h and the arm angles go in the plant's positions, filled in a
+        # vector (no plant Context kept and written here: state outside the Context).
+        trunk = plant.GetBodyByName("trunk", instance)
+        self._trunk_q = slice(trunk.floating_positions_start(),
+                              trunk.floating_positions_start() + 7)  # [q_WHt, p_WHt]
+        self._joint_q = {(side, j): plant.GetJointByName(
+            joint_name(side, j), instance).position_start()
+            for side in human_arm.SIDES for j in ("shoulder", "elbow")}
+        self._default_q = plant.GetPositions(plant.CreateDefaultContext())
         self._state_port = self.DeclareVectorInputPort("state", STATE_SIZE)
         self._target_port = self.DeclareVectorInputPort("hand_target", HAND_TARGET_SIZE)
         self._positions_port = self.DeclareVectorOutputPort(
@@ -104,13 +109,13 @@ class HumanBodyPositions(LeafSystem):
 
     def _calc_positions(self, context, output):
         x_h, q = self._eval(context)
-        ctx = self._plant_context
-        self.plant.SetFreeBodyPose(ctx, self._trunk, RigidTransform(
-            RotationMatrix.MakeZRotation(x_h[PSI]), x_h[:3]))
+        positions = self._default_q.copy()
+        q_WHt = RotationMatrix.MakeZRotation(x_h[PSI]).ToQuaternion().wxyz()
+        positions[self._trunk_q] = np.concatenate([q_WHt, x_h[:3]])
         for side in human_arm.SIDES:
-            self._joints[(side, "shoulder")].set_angle(ctx, q[side][0])
-            self._joints[(side, "elbow")].set_angle(ctx, q[side][1])
-        output.SetFromVector(self.plant.GetPositions(ctx))
+            positions[self._joint_q[(side, "shoulder")]] = q[side][0]
+            positions[self._joint_q[(side, "elbow")]] = q[side][1]
+        output.SetFromVector(positions)
 
     def _calc_angles(self, context, output):
         _, q = self._eval(context)
