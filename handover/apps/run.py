@@ -87,7 +87,13 @@ def load_from_args(args) -> tuple[Scenario, str]:
 
 
 class _Progress:
-    """Prints sim time, real-time factor and phase about once a second."""
+    """Prints sim time, real-time factor and phase about once a second.
+
+    The Simulator's monitor, not a system: it reads the Context and keeps
+    only what the app writes (the wall-clock pace of the progress line, the
+    frame for Fig. 3); nothing in the Diagram reads it, so a cloned Context
+    steps the same without it.
+    """
 
     def __init__(self, handover: HandoverDiagram, enabled: bool):
         self._handover = handover
@@ -99,7 +105,7 @@ class _Progress:
         self._t0 = time.perf_counter()
         self._last = -1.0
         self.frame = None  # the camera frame kept for Fig. 3
-        self._frame_markers = -1
+        self.frame_markers = -1  # the markers seen in it
 
     def __call__(self, root_context):
         now = time.perf_counter()
@@ -127,12 +133,12 @@ class _Progress:
         n_markers = int(m[5]) if m[4] > 0.5 else 0
         phase = Phase.from_value(self._handover.system("supervisor").GetOutputPort(
             "phase").Eval(self._supervisor.GetMyContextFromRoot(root_context))[0])
-        if n_markers > self._frame_markers and (phase == Phase.APPROACH or self.frame is None):
+        if n_markers > self.frame_markers and (phase == Phase.APPROACH or self.frame is None):
             camera = self._handover.system("camera")
             image = camera.color_image_output_port().Eval(
                 camera.GetMyContextFromRoot(root_context))
             self.frame = np.array(image.data[:, :, :3], copy=True)
-            self._frame_markers = n_markers
+            self.frame_markers = n_markers
 
     def finish(self):
         if self._enabled:
@@ -271,7 +277,7 @@ def write_outputs(session: Session, out_dir: str | Path, wall_time: float, *,
         return metrics
     if monitor.frame is not None:
         figures.fig3_camera(draw_markers(handover, monitor.frame), fig_dir / "fig3_camera.png",
-                            f"onboard camera, {max(monitor._frame_markers, 0)} markers")
+                            f"onboard camera, {max(monitor.frame_markers, 0)} markers")
     figures.fig4_topview([(log, "")], fig_dir / "fig4_topview.png",
                          guard_distance=handover.run_context.guard_distance)
     figures.fig5_human_estimate(log, fig_dir / "fig5_human_estimate.png")
