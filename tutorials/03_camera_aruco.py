@@ -32,8 +32,9 @@ from pydrake.geometry import SceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
 from handover.apps import figures
-from handover.perception.aruco import ArucoHumanEstimator, rgba_to_gray
+from handover.perception.aruco import ArucoHumanEstimator
 from handover.perception.camera import AddRobotCamera, CameraConfig, camera_matrix, fov_angles
+from handover.perception.marker_fit import rgba_to_gray
 from handover.robot.model import hover_state
 from handover.perception.human_filter import HumanMeasurement
 from handover.human.body import HumanModelConfig
@@ -121,7 +122,7 @@ def person_in_front(x_r, distance, turned_deg, lateral=0.0):
 # 35° so the camera sees the chest *and* a head marker. Evaluating the
 # sensor's `color_image` port renders with VTK.
 #
-# The estimator's pipeline, step by step (`MarkerTrunkEstimator`, reachable
+# The estimator's pipeline, step by step (`marker_fit.MarkerTrunkEstimator`, reachable
 # as `estimator.pipeline`): `detect` (cv2.aruco + an edge-based corner
 # refinement), then `estimate_from_detections` — per marker the two IPPE
 # planar poses, then a Gauss–Newton fit of the four trunk coordinates to all

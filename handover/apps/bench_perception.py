@@ -32,8 +32,9 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 
 from handover import cli
-from handover.perception.aruco import ArucoEstimatorConfig, MarkerTrunkEstimator, rgba_to_gray
 from handover.perception.camera import AddRobotCamera, CameraConfig
+from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
+                                            rgba_to_gray)
 from handover.robot.model import hover_state
 from handover.human.body import HumanModelConfig
 from handover.human.visual import AddHumanVisual
