@@ -5,7 +5,7 @@ from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 
-from clone_check import assert_same, original_and_clone
+from clone_check import assert_clone_reproduces
 from handover.human import arm as human_arm
 from handover.human.body import HumanModelConfig, joint_name
 from handover.human.visual import AddHumanVisual
@@ -51,10 +51,10 @@ class TestHumanBodyPositions(unittest.TestCase):
                 plant.GetPositions(plant_context))
 
     def test_a_cloned_context_reproduces_the_next_steps(self):
-        original, clone = original_and_clone(
-            self.diagram, self.diagram.CreateDefaultContext(), t_split=4.5, duration=0.5)
-        assert_same(self, original, clone, [self.dut.get_positions_output_port(),
-                                            self.dut.get_arm_angles_output_port()])
+        assert_clone_reproduces(self, self.diagram, self.diagram.CreateDefaultContext(),
+                                t_split=4.5, duration=0.5,
+                                ports=[self.dut.get_positions_output_port(),
+                                       self.dut.get_arm_angles_output_port()])
 
 
 if __name__ == "__main__":

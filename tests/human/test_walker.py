@@ -5,7 +5,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from clone_check import advance, assert_same
+from clone_check import advance, assert_same, assert_same_traces
 from handover.human import walker as hw
 from handover.config import ConfigError, load_config
 
@@ -268,12 +268,12 @@ class TestLiveInput(unittest.TestCase):
         self.meshcat.SetSliderValue(forward, 0.6)
         click(self.meshcat, hw.LiveHumanInput.STOP_BUTTON)
         clone = context.Clone()
-        advance(diagram, context, 0.2)
+        ports = [live.get_u_output_port(), walker.get_state_output_port()]
+        trace = advance(diagram, context, 0.2, ports)
         self.assertEqual(self.meshcat.GetSliderValue(forward), 0.0)
         self.meshcat.SetSliderValue(forward, 0.6)  # the page as the original found it
-        advance(diagram, clone, 0.2)
-        assert_same(self, context, clone,
-                    [live.get_u_output_port(), walker.get_state_output_port()])
+        assert_same_traces(self, trace, advance(diagram, clone, 0.2, ports), ports)
+        assert_same(self, context, clone, ports)
         np.testing.assert_array_equal(live.get_u_output_port().Eval(
             live.GetMyContextFromRoot(clone)), 0.0)
         # The click is acted on once: the person walks again.

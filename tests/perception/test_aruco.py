@@ -12,6 +12,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import ImageRgba8U
 import pytest
 
+from clone_check import assert_clone_reproduces
 from handover.perception.aruco import AddHumanPerception, ArucoHumanEstimator
 from handover.perception.camera import AddRobotCamera, CameraConfig
 from handover.perception.marker_fit import ArucoEstimatorConfig, rgba_to_gray
@@ -229,6 +230,25 @@ class TestInjectedFaults(unittest.TestCase):
         self.assertTrue(set(counts) <= {0, 1, 2, 3}, counts)
         self.assertLess(np.mean(counts), 3.0)
         self.assertGreater(np.mean(counts), 0.0)
+
+
+class TestClonedContext(unittest.TestCase):
+    def test_a_cloned_context_reproduces_the_next_frames(self):
+        """Markers lost at random (each frame's draw from the seed and the
+        frame's index): the original and a clone, advanced alike, measure
+        alike; the rate-limited log, outside the Context, changes nothing."""
+        burst = FaultBursts(rate_hz=100.0, duration_s=[60.0, 60.0], probability=0.5)
+        scene = Scene(CameraConfig(width=320, height=240, marker_loss=burst))
+        x_r = hover_state(scene.params, p_WB=(0.5, -1.0, 1.6), yaw=0.3)
+        scene.pose(x_r, human_in_front(x_r, scene.params, 1.5, np.radians(-30.0),
+                                       lateral=-0.1))
+        with self.assertLogs("handover.perception.aruco", logging.WARNING) as logs:
+            _, clone = assert_clone_reproduces(
+                self, scene.diagram, scene.context, t_split=0.2, duration=0.1,
+                ports=[scene.dut.get_measurement_output_port()])
+        self.assertIn("lost", "".join(logs.output))
+        self.assertAlmostEqual(HumanMeasurement(scene.dut.get_measurement_output_port().Eval(
+            scene.dut.GetMyContextFromRoot(clone))).time, 0.3, places=9)
 
 
 class TestDebugImage(unittest.TestCase):

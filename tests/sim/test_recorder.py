@@ -5,7 +5,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, Integrator
 
-from clone_check import advance, original_and_clone
+from clone_check import advance, assert_clone_reproduces
 from handover.sim.recorder import AddRecorder, Recorder
 
 
@@ -51,8 +51,8 @@ class TestRecorder(unittest.TestCase):
         clone = context.Clone()
         advance(diagram, clone, 0.3)
         self.assertEqual(len(dut.arrays(context)["t"]), 6)  # the original did not move
-        original, clone = original_and_clone(diagram, diagram.CreateDefaultContext(),
-                                             t_split=0.5, duration=0.3)
+        original, clone = assert_clone_reproduces(
+            self, diagram, diagram.CreateDefaultContext(), t_split=0.5, duration=0.3)
         a, b = dut.arrays(original), dut.arrays(clone)
         self.assertEqual(a.keys(), b.keys())
         for key in a:
