@@ -67,8 +67,12 @@ def require(ok: bool, field: str, value: Any, expected: str) -> None:
 def validate_tree(obj: Any, prefix: str = "") -> None:
     """Calls `validate()` on a dataclass and, depth first, on its fields.
 
-    A field's ConfigError is re-raised with the dotted path from the root,
-    so `robot.mass` rather than `mass`.
+    Each `validate()` checks its own node (its fields and the relations
+    between its children, which it may assume valid); this walk checks a
+    tree, every node once. Trees are checked where they enter: at load
+    (`load_config`), and by the builder or system that a script hands a
+    config to. A field's ConfigError is re-raised with the dotted path from
+    the root, so `robot.mass` rather than `mass`.
     """
     if not dataclasses.is_dataclass(obj):
         return

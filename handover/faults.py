@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from handover.config import require
+from handover.config import require, validate_tree
 
 # Streams: independent draws for each kind of fault from one seed.
 STREAM_FRAME_LOSS = 101
@@ -70,7 +70,7 @@ class BurstSchedule:
 
     def __init__(self, config: FaultBursts, seed: int, stream: int,
                  horizon_s: float = 3600.0):
-        config.validate()
+        validate_tree(config)
         self.config = config
         self._seed, self._stream = int(seed), int(stream)
         self.starts: list[float] = []

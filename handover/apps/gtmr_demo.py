@@ -32,7 +32,7 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from handover import cli
-from handover.config import load_config, require
+from handover.config import load_config, require, validate_tree
 from handover.robot.model import (P_WB, Q_WB, GtmrParams, gamma_slice, gtmr_dynamics,
                                  hover_gamma, state_size)
 from handover.robot.plant import GtmrPlant
@@ -166,7 +166,7 @@ def _load_scenario(args) -> GtmrDemoScenario:
                                source="--scenario_text")
     if args.duration is not None:
         scenario = dataclasses.replace(scenario, duration=args.duration)
-        scenario.validate()
+        validate_tree(scenario)
     return scenario
 
 

@@ -62,7 +62,7 @@ from handover import frames
 from handover.frames import YM_Q
 from handover.control import ocp_terms as ot
 from handover.control.weights import TASKS, NmpcConfig, TaskWeights
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.human import body as human_model
@@ -130,7 +130,7 @@ class OcpEvaluator:
     def __init__(self, params: GtmrParams, config: NmpcConfig, alpha_h: float,
                  alpha_v: float, side: str | None = None,
                  marker_view: human_model.MarkerView | None = None):
-        config.validate()
+        validate_tree(config)
         if side is not None:
             require(side in frames.SIDES, "side", side, f"one of {frames.SIDES}")
         self.side = side

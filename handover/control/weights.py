@@ -275,9 +275,6 @@ class NmpcConfig:
         for name, w in self.phase_weights.items():
             require(name in Phase.__members__, "phase_weights", name,
                     f"one of {list(Phase.__members__)}")
-            w.validate()
-        self.body.validate()
-        self.ergonomics.validate()
         human_ergonomics.validate_handover_distances(self.guard_distance,
                                                      self.ergonomics.d_ref, self.body.arm())
 

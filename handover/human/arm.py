@@ -177,7 +177,6 @@ class HumanBodyConfig:
 
     def arm(self) -> ArmParams:
         """Both arms are the same: Winter's arm for this height and mass."""
-        self.validate()
         return arm_params_from_anthropometry(self.height_m, self.mass_kg,
                                              self.grasp_point_fraction)
 

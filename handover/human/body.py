@@ -35,7 +35,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from handover import frames
 from handover.human import arm as human_arm
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.human.arm import HumanBodyConfig
 from handover.utils import PACKAGE_NAME, models_dir
 
@@ -130,8 +130,6 @@ class HumanModelConfig:
     name: str = "human"
 
     def validate(self) -> None:
-        self.body.validate()
-        self.markers.validate()
         require(self.name.isidentifier(), "name", self.name, "an identifier")
         plate = plate_extent(self.markers)
         require(plate < HEAD_DEPTH * self.body.height_m * 1.2, "markers.size",
@@ -456,7 +454,7 @@ def human_sdf(config: HumanModelConfig) -> str:
     centres of mass, so the plant's gravity forces can check `human_arm`; the
     trunk's 1 kg is a placeholder (it is never simulated).
     """
-    config.validate()
+    validate_tree(config)
     d = body_dimensions(config.body)
     arm = config.body.arm()
     H = d.height

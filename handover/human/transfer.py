@@ -20,7 +20,7 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from handover import frames
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.robot.model import P_WB, Q_WB, GtmrParams, object_weight_O, state_size
 from handover.phases import Phase
 from handover.rotations import quat_to_rotation, rotation_to_quat, yaw_rotation
@@ -105,7 +105,7 @@ class ObjectTransfer(LeafSystem):
     def __init__(self, config: TransferConfig, robot: GtmrParams,
                  receiving: human_arm.ReceivingArm):
         super().__init__()
-        config.validate()
+        validate_tree(config)
         self._config = config
         self._robot = robot
         self._receiving = receiving

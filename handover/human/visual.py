@@ -16,6 +16,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from handover.config import validate_tree
 from handover.frames import SIDES, world_to_trunk
 from handover.human import arm as human_arm
 from handover.human.body import AddHumanModel, HumanModelConfig, joint_name
@@ -146,7 +147,7 @@ def AddHumanVisual(builder, scene_graph, config: HumanModelConfig | None = None,
         name: the geometry plant's name, the SceneGraph source name (unique).
     """
     config = config or HumanModelConfig()
-    config.validate()
+    validate_tree(config)
     plant = MultibodyPlant(time_step=0.0)
     plant.set_name(name)
     plant.RegisterAsSourceForSceneGraph(scene_graph)

@@ -19,7 +19,7 @@ from pydrake.common.value import Value
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.rotations import wrap_angle
 from handover.utils import step_toward
 
@@ -255,11 +255,7 @@ class HumanProfile:
     """
 
     def __init__(self, script: HumanScript, z0: float):
-        script.validate()
-        for s in script.segments:
-            s.validate()
-        for w in script.waypoints:
-            w.validate()
+        validate_tree(script)
         self.waypoint_arrivals: list[tuple[float, np.ndarray]] = []
         self._pieces: list[_Piece] = []
         self._t = 0.0
@@ -484,7 +480,7 @@ class LiveHumanInput(LeafSystem):
         super().__init__()
         self._meshcat = meshcat
         self._config = config or LiveInputConfig()
-        self._config.validate()
+        validate_tree(self._config)
         c = self._config
         if c.sliders:
             for name, top in zip(self.SLIDERS, (c.max_speed, c.max_speed, c.max_yaw_rate)):

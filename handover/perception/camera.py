@@ -54,7 +54,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.faults import FaultBursts
 
 #: The SceneGraph renderer every onboard camera uses (registered once).
@@ -203,7 +203,7 @@ def fov_angles(config: CameraConfig) -> tuple[float, float]:
     pyramid that fits inside the image), so "inside (19)" means "in the
     image". Pixel extents are to the outer pixel edges (-0.5 and w - 0.5).
     """
-    config.validate()
+    validate_tree(config)
     fx, fy, cx, cy = intrinsics(config)
     half_x = min(cx + 0.5, config.width - 0.5 - cx)
     half_y = min(cy + 0.5, config.height - 0.5 - cy)
@@ -284,7 +284,7 @@ def AddOnboardCamera(builder: DiagramBuilder, scene_graph: SceneGraph,
     Returns:
         An `OnboardCamera`.
     """
-    config.validate()
+    validate_tree(config)
     renderer = EnsureRenderer(scene_graph)
     clipping = ClippingRange(config.clip_near, config.clip_far)
     core = RenderCameraCore(renderer, camera_info(config), clipping, RigidTransform())

@@ -22,7 +22,7 @@ import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.rotations import wrap_angle
 
 logger = logging.getLogger(__name__)
@@ -245,7 +245,7 @@ class HumanFilter(LeafSystem):
     def __init__(self, config: HumanFilterConfig | None = None):
         super().__init__()
         self._config = config if config is not None else HumanFilterConfig()
-        self._config.validate()
+        validate_tree(self._config)
         self._period = 1.0 / self._config.rate_hz
         self._measurement_port = self.DeclareVectorInputPort(
             "measurement", MEASUREMENT_SIZE)

@@ -43,7 +43,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.sensors import ImageRgba8U
 
 from handover.perception.camera import CameraConfig, camera_matrix
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.human.body import (HumanModelConfig, MarkerPose, aruco_dictionary,
                                   marker_corners_M, marker_table)
 from handover.rotations import (wrap_angle, yaw_of_rotation, yaw_rotation,
@@ -305,9 +305,9 @@ class MarkerTrunkEstimator:
     def __init__(self, human: HumanModelConfig, camera: CameraConfig,
                  config: ArucoEstimatorConfig | None = None):
         self.config = config if config is not None else ArucoEstimatorConfig()
-        self.config.validate()
-        human.validate()
-        camera.validate()
+        validate_tree(self.config)
+        validate_tree(human)
+        validate_tree(camera)
         self.K = camera_matrix(camera)
         self.table: dict[int, MarkerPose] = {row.id: row for row in marker_table(human)}
         dictionary = aruco_dictionary(human.markers.dictionary)

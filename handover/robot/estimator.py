@@ -34,7 +34,7 @@ import numpy as np
 from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
                                        LeafSystem, OutputPort)
 
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, applied_rotor_rate,
                                  gamma_slice, state_size)
 from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, ImuMeasurement,
@@ -222,7 +222,7 @@ class RobotEstimator(LeafSystem):
         super().__init__()
         self._params = params
         self._config = config if config is not None else RobotEstimatorConfig()
-        self._config.validate()
+        validate_tree(self._config)
         n = params.n
         self._n = n
         self._mocap_port = self.DeclareVectorInputPort("mocap", MOCAP_SIZE)

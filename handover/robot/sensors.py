@@ -31,7 +31,7 @@ import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice,
                                  gtmr_dynamics, state_size)
 from handover.rotations import quat_multiply, quat_normalize, quat_to_rotation
@@ -176,7 +176,7 @@ class RobotSensors(LeafSystem):
         super().__init__()
         self._params = params
         self._config = config if config is not None else RobotSensorsConfig()
-        self._config.validate()
+        validate_tree(self._config)
         n = params.n
         self._n = n
         self._state_port = self.DeclareVectorInputPort("state", state_size(n))

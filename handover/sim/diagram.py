@@ -32,6 +32,7 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from handover.config import validate_tree
 from handover.perception.aruco import ArucoHumanEstimator
 from handover.perception.camera import AddRobotCamera, fov_angles
 from handover.robot.model import GtmrParams, hover_state
@@ -97,7 +98,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     Returns:
         A `HandoverDiagram`; set the initial states with `SetInitialStates`.
     """
-    scenario.validate()
+    validate_tree(scenario)
     if scenario.human_input == "live" and meshcat is None:
         raise ValueError("human_input = 'live' needs a Meshcat to read the controls from")
     builder = DiagramBuilder()

@@ -64,7 +64,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from handover.frames import YM_P, YM_SIZE, StateLayout, trunk_to_world
 from handover.perception.camera import CameraConfig, fov_angles
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.robot.model import GtmrParams
 
 
@@ -174,8 +174,6 @@ class ReplayOverlaysConfig:
                 "prefix", self.prefix, "an absolute Meshcat path like '/drake/overlays'")
         require(self.reference_human in ("predicted", "current"), "reference_human",
                 self.reference_human, "'predicted' or 'current'")
-        self.reference.validate()
-        self.prediction.validate()
         require(math.isfinite(self.fov_depth) and 0.0 < self.fov_depth <= 30.0,
                 "fov_depth", self.fov_depth, "a depth in (0, 30] m")
         for name in ("fov_rgba", "fov_edge_rgba", "guard_rgba"):
@@ -336,7 +334,7 @@ class ReplayOverlays(LeafSystem):
                  config: ReplayOverlaysConfig | None = None):
         super().__init__()
         config = config if config is not None else ReplayOverlaysConfig()
-        config.validate()
+        validate_tree(config)
         require(isinstance(horizon_steps, int) and horizon_steps >= 1, "horizon_steps",
                 horizon_steps, "an integer >= 1")
         require(math.isfinite(guard_distance) and guard_distance > 0, "guard_distance",

@@ -32,7 +32,7 @@ near.
 import dataclasses
 import logging
 
-from handover.config import require
+from handover.config import require, validate_tree
 from handover.phases import Phase
 
 logger = logging.getLogger(__name__)
@@ -143,7 +143,7 @@ class PhaseLogic:
     """Steps a `PhaseState` with `Observation`s. See the module docstring."""
 
     def __init__(self, config: SupervisorConfig):
-        config.validate()
+        validate_tree(config)
         self.config = config
 
     def candidate(self, s: PhaseState, o: Observation) -> Phase | None:

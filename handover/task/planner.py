@@ -7,6 +7,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from handover.config import validate_tree
 from handover import frames
 from handover.frames import YM_Q, YM_SIZE
 from handover.task.motion_plan import MotionPlan, PlannerConfig, approach_waypoints, motion_reference, retreat_waypoints, search_yaw
@@ -80,7 +81,7 @@ class Planner(LeafSystem):
     def __init__(self, config: PlannerConfig, *, n_rotors: int, horizon_steps: int,
                  horizon_time: float, period: float = 0.02):
         super().__init__()
-        config.validate()
+        validate_tree(config)
         self._config = config
         self._n = n_rotors
         self._node_dt = horizon_time / horizon_steps

@@ -6,7 +6,7 @@ import unittest
 import numpy as np
 
 from handover.control import ocp, weights
-from handover.config import ConfigError
+from handover.config import ConfigError, validate_tree
 from handover.phases import Phase
 from handover.robot.config import load_robot
 from ocp_cases import ALPHA_H, ALPHA_V
@@ -32,8 +32,8 @@ class TestConfig(unittest.TestCase):
         bad = weights.default_phase_weights()
         bad["APPROACH"].motion = [1.0] * 12
         with self.assertRaises(ConfigError) as cm:
-            weights.NmpcConfig(phase_weights=bad).validate()
-        self.assertIn("motion", str(cm.exception))
+            validate_tree(weights.NmpcConfig(phase_weights=bad))
+        self.assertIn("phase_weights.APPROACH.motion", str(cm.exception))
 
 
 class TestGuardInflation(unittest.TestCase):
