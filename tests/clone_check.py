@@ -12,9 +12,11 @@ def _values(root_context, ports) -> list[np.ndarray]:
             for port in ports]
 
 
-def advance(system, context, duration: float, ports=()) -> list:
+def advance(system, context, duration: float, ports=(), configure=None) -> list:
     """Advances `context` by `duration` in a new Simulator. Initialization
     events are suppressed: they ran when the context's run began.
+    `configure(simulator)`, if given, sets the new Simulator up (e.g. its
+    integrator) before it starts.
 
     Returns:
         [(t, [value of each of `ports`])] after every step: vector output
@@ -27,6 +29,8 @@ def advance(system, context, duration: float, ports=()) -> list:
         return EventStatus.DidNothing()
 
     simulator = Simulator(system, context)
+    if configure is not None:
+        configure(simulator)
     simulator.set_monitor(monitor)
     simulator.Initialize(InitializeParams(suppress_initialization_events=True))
     simulator.AdvanceTo(context.get_time() + duration)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.trajectories import Trajectory
 
 from handover.perception.human_filter import HumanMeasurement
 from handover.config import ConfigError
@@ -215,3 +216,86 @@ class TestScriptedHandover(unittest.TestCase):
         self.assertEqual(m["rotor_force_violations"], 0)
         self.assertEqual(m["rotor_rate_violations"], 0)
         self.assertTrue(np.all(np.isfinite(self.log["u_r"])))
+
+
+def same_value(a, b) -> bool:
+    """Deep equality of state values: numpy arrays bit for bit, objects
+    (a plan in abstract state) by their attributes."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(a, b)
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same_value(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same_value(a[k], b[k]) for k in a)
+    if isinstance(a, Trajectory):
+        times = a.get_segment_times()
+        return times == b.get_segment_times() and all(
+            np.array_equal(a.value(t), b.value(t)) for t in times)
+    if hasattr(a, "__dict__"):
+        return same_value(vars(a), vars(b))
+    return a == b
+
+
+@pytest.mark.slow
+class TestContextHoldsTheRun(unittest.TestCase):
+    def test_a_cloned_context_reproduces_the_whole_handover_diagram(self):
+        # The paper's scenario, camera and ArUco in the loop: advanced 0.6 s,
+        # cloned, and the original and the clone each run 0.3 s more in a
+        # Simulator of their own, the original first. Every system's state
+        # and the signals that close the loop must agree bit for bit, step by
+        # step; only the NMPC's measured solve times may differ.
+        from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+        from clone_check import advance
+        from handover.control.nmpc import SOLVE_STATS
+        from handover.sim.diagram import SetInitialStates
+
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        handover = MakeHandoverDiagram(scenario)
+        diagram, sim = handover.diagram, scenario.simulation
+
+        def configure(simulator):
+            ResetIntegratorFromFlags(simulator, sim.integrator, sim.max_step)
+
+        context = diagram.CreateDefaultContext()
+        SetInitialStates(handover, context)
+        simulator = Simulator(diagram, context)
+        configure(simulator)
+        simulator.AdvanceTo(0.6)
+        clone = context.Clone()
+        ports = [handover.system("nmpc").GetOutputPort("u_r"),
+                 handover.system("aruco_estimator").get_measurement_output_port(),
+                 handover.system("human_filter").get_x_h_output_port(),
+                 handover.system("supervisor").GetOutputPort("phase"),
+                 handover.system("planner").GetOutputPort("reference")]
+        trace = advance(diagram, context, 0.3, ports, configure)
+        trace_clone = advance(diagram, clone, 0.3, ports, configure)
+        self.assertGreater(len(trace), 100)
+        self.assertEqual([t for t, _ in trace], [t for t, _ in trace_clone])
+        for (t, a), (_, b) in zip(trace, trace_clone):
+            for port, value_a, value_b in zip(ports, a, b):
+                np.testing.assert_array_equal(value_a, value_b,
+                                              f"{port.get_name()} at t = {t}")
+        # The camera saw the person in the compared steps (the estimator's
+        # state moved), so the perception loop is part of what is compared.
+        measured = [values[1] for _, values in trace]
+        self.assertTrue(any(np.all(np.isfinite(m)) for m in measured))
+        # The end state of every system, abstract state included.
+        nmpc = handover.system("nmpc")
+        timing = [SOLVE_STATS.index("solve_time"), SOLVE_STATS.index("cpu_time")]
+        for system in diagram.GetSystems():
+            ours, theirs = (system.GetMyContextFromRoot(c) for c in (context, clone))
+            name = system.get_name()
+            np.testing.assert_array_equal(ours.get_continuous_state_vector().CopyToVector(),
+                                          theirs.get_continuous_state_vector().CopyToVector(),
+                                          name)
+            for i in range(ours.num_discrete_state_groups()):
+                a, b = (c.get_discrete_state(i).CopyToVector() for c in (ours, theirs))
+                if system is nmpc and i == nmpc._stats_index:
+                    a[timing] = b[timing] = 0.0
+                np.testing.assert_array_equal(a, b, f"{name}, discrete group {i}")
+            for i in range(ours.num_abstract_states()):
+                self.assertTrue(same_value(ours.get_abstract_state(i).get_value(),
+                                           theirs.get_abstract_state(i).get_value()), name)
