@@ -24,6 +24,14 @@ def models_dir() -> Path:
     return path
 
 
+def diagrams_dir() -> Path:
+    """The folder of the scenario files and diagram scripts, beside models/."""
+    path = models_dir().parent / "diagrams"
+    if not path.is_dir():
+        raise FileNotFoundError(f"diagrams folder not found at {path}: run from a checkout")
+    return path
+
+
 def ConfigureParser(parser: Parser) -> Parser:
     """Registers the `handover` package so `package://handover/...` resolves."""
     package_map = parser.package_map()

@@ -62,7 +62,7 @@ np.set_printoptions(precision=4, suppress=True)
 # rotor whose +z is the thrust axis) plus a YAML file (spin directions, the
 # drag-to-thrust ratio c_i, the thrust limits of eq. 20, the object's mass).
 # `load_robot` reads both; `RobotConfig.params()` computes, for rotor i at
-# p_i with unit axis a_i (`gtmr_model.allocation_matrices`),
+# p_i with unit axis a_i (`robot.model.allocation_matrices`),
 #
 #     G_f[:, i] = a_i,    G_τ[:, i] = p_i × a_i + spin_i c_i a_i.
 #

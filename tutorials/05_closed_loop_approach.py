@@ -49,7 +49,7 @@ from handover.apps import figures
 from handover.rotations import yaw_rotation  # noqa: E402
 from handover.apps.run import run  # noqa: E402
 from handover.sim.scenarios import LoadScenario  # noqa: E402
-from handover.utils import models_dir  # noqa: E402
+from handover.utils import diagrams_dir, models_dir  # noqa: E402
 from handover.cli import limit_blas_threads  # noqa: E402
 
 limit_blas_threads()  # small matrices: one BLAS thread is faster (handover.cli)
@@ -74,7 +74,7 @@ DURATION = 0.3 if SHORT else 2.0  # simulated seconds per run; None: the scenari
 #   prediction from the perception's noise (tutorial 6 runs the real chain).
 
 # %%
-paper = models_dir().parent / "diagrams" / "paper.yaml"
+paper = diagrams_dir() / "paper.yaml"
 base = LoadScenario(filename=paper, scenario_name="approach_only")
 scenario = LoadScenario(data="""
 robot_start: {p_HtB: [-0.5, 2.2, -0.1]}

@@ -52,7 +52,7 @@ from handover.control.nmpc import SOLVE_STATS  # noqa: E402
 from handover.phases import Phase  # noqa: E402
 from handover.apps.run import run  # noqa: E402
 from handover.sim.scenarios import LoadScenario  # noqa: E402
-from handover.utils import models_dir  # noqa: E402
+from handover.utils import diagrams_dir, models_dir  # noqa: E402
 from handover.cli import limit_blas_threads  # noqa: E402
 
 limit_blas_threads()  # small matrices: one BLAS thread is faster (handover.cli)
@@ -71,7 +71,7 @@ DURATION = 0.3 if SHORT else 2.0  # simulated seconds; None: the scenario's (80 
 # progress line (sim time, real-time factor, phase) on stderr.
 
 # %%
-scenario = LoadScenario(filename=models_dir().parent / "diagrams" / "paper.yaml",
+scenario = LoadScenario(filename=diagrams_dir() / "paper.yaml",
                         scenario_name="paper")
 if DURATION is not None:
     scenario = dataclasses.replace(scenario, duration=DURATION)

@@ -43,7 +43,7 @@ from handover.control.nmpc import Nmpc  # noqa: E402
 from handover.phases import Phase  # noqa: E402
 from handover.task.planner import Planner  # noqa: E402
 from handover.sim.scenarios import LoadScenario  # noqa: E402
-from handover.utils import models_dir  # noqa: E402
+from handover.utils import diagrams_dir, models_dir  # noqa: E402
 from handover.cli import limit_blas_threads  # noqa: E402
 
 limit_blas_threads()  # small matrices: one BLAS thread is faster (handover.cli)
@@ -64,7 +64,7 @@ DURATION = 0.3 if SHORT else 2.0  # simulated seconds of the small closed loop
 # keeps the rest. Bad values fail at load time naming the field.
 
 # %%
-paper = models_dir().parent / "diagrams" / "paper.yaml"
+paper = diagrams_dir() / "paper.yaml"
 scenario = LoadScenario(data="""
 robot: {name: hexarotor}
 nmpc:

@@ -11,7 +11,7 @@ The feedforward: the attitude is scripted, R_WB(t) = R_z(ψ(t)) R_y(θ(t)), with
 a pitch doublet (accelerate, brake) for each leg and smooth yaw turns between
 them (legs fly forward: a roll would turn the tool's weight into a yaw moment
 that a quadrotor's drag torques can barely hold); the collective thrust keeps the altitude; the body wrench follows from
-`gtmr_model.gtmr_dynamics` itself (ẋ is affine in γ, so the wrench needed is
+`robot.model.gtmr_dynamics` itself (ẋ is affine in γ, so the wrench needed is
 the wanted acceleration minus ẋ at γ = 0), then γ from the allocation
 [G_f; G_τ] (least squares), and u_r = dγ/dt of a C2 spline through γ.
 
@@ -38,7 +38,7 @@ from handover.robot.model import (P_WB, Q_WB, GtmrParams, gamma_slice, gtmr_dyna
 from handover.robot.plant import GtmrPlant
 from handover.robot.config import AddGtmrVisual, RobotConfig
 from handover.rotations import quat_conjugate, quat_from_yaw, quat_multiply, quat_to_rotation
-from handover.utils import models_dir
+from handover.utils import diagrams_dir
 
 logger = logging.getLogger(__name__)
 
@@ -47,7 +47,7 @@ DEFAULT_SCENARIO_NAME = "gtmr_quadrotor"
 
 def default_scenario_file() -> Path:
     """diagrams/gtmr_demo.yaml of the checkout (beside models/)."""
-    return models_dir().parent / "diagrams" / "gtmr_demo.yaml"
+    return diagrams_dir() / "gtmr_demo.yaml"
 
 
 @dataclasses.dataclass
@@ -55,7 +55,7 @@ class GtmrDemoScenario:
     """The open-loop GTMR demo.
 
     Attributes:
-        robot: the multi-rotor (see robots.RobotConfig).
+        robot: the multi-rotor (see `robot.config.RobotConfig`).
         p_WB_start: where it hovers at the start and end [m].
         heading_start_deg: its initial yaw ψ [deg]; the first leg flies that way.
         hover_time: hover before and after the manoeuvre [s].

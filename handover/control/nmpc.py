@@ -106,7 +106,7 @@ class Nmpc(LeafSystem):
     Context reproduces the next steps exactly.
 
     Args:
-        params: the robot (`robots.RobotConfig.params()`).
+        params: the robot (`robot.config.RobotConfig.params()`).
         config: the NMPC configuration.
         alpha_h, alpha_v: the camera's FoV angles [rad] (`camera.fov_angles`).
         side: the receiving arm (see `OcpEvaluator`).

@@ -414,7 +414,7 @@ class OcpEvaluator:
         return X, U
 
     def level_gamma(self, x_r: np.ndarray) -> np.ndarray:
-        """`gtmr_model.leveling_gamma` with this OCP's model and gains."""
+        """`robot.model.leveling_gamma` with this OCP's model and gains."""
         cfg = self.config
         return leveling_gamma(x_r, self.params, natural_frequency=cfg.level_natural_frequency,
                               damping=cfg.level_damping,
@@ -423,11 +423,10 @@ class OcpEvaluator:
     def leveling_guess(self, x0: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray,
                                                                       np.ndarray]:
         """An initial guess: the safe hover's closed loop, simulated (γ̇ =
-        hover_gain (γ_level − γ) within its bounds, `gtmr_model.leveling_gamma`).
+        hover_gain (γ_level − γ) within its bounds, `robot.model.leveling_gamma`).
         From a level hover it is `hover_guess`; from a tilted, turning robot it
         stays near a hover, where holding γ diverges within the horizon and
-        the first QPs, linearized there, are relaxed far off (a campaign
-        episode then flew into the floor and to 0.30 m of the person)."""
+        the first QPs, linearized there, would be relaxed far off."""
         lay, prm = self.layout, self.params
         X = np.empty((self.N + 1, self.nx))
         U = np.empty((self.N, self.nu))

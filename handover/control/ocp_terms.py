@@ -188,9 +188,9 @@ def flight_envelope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         c_1..3 = W_BB,  c_4..6 = −W_BB       ≥ −ω_max,
 
     the tilt of the body's z axis from the vertical, and the body rates. Near
-    a person the robot must not throw itself over: without them, a person
-    turning at 1.5 rad/s 4.8 m away swings the trunk-frame reference by
-    meters in a second, and the OCP chased it at 60° of tilt and 13 rad/s.
+    a person the robot must not throw itself over: a person turning at
+    1.5 rad/s 4.8 m away swings the trunk-frame reference by meters in a
+    second, which the unbounded OCP chases at any tilt.
     Smooth everywhere (c_0 is exact for a unit quaternion, which RK4 keeps).
 
     Args:
@@ -228,7 +228,7 @@ def combined_dynamics(x: np.ndarray, u: np.ndarray, u_h: np.ndarray,
                       params) -> np.ndarray:
     """ẋ of x = [x_r, x_h], eq. (10): the GTMR (2), (3) and the person (5).
 
-    The robot part is `gtmr_model.gtmr_dynamics` (the object's weight acting);
+    The robot part is `robot.model.gtmr_dynamics` (the object's weight acting);
     the human part is ẋ_h = u_h, a parameter of each solve (from the human
     filter), so the person's future poses are predicted over the horizon.
 

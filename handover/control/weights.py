@@ -43,10 +43,9 @@ class TaskWeights:
             chest_marker_view`) must be inside the FoV as well (4 more rows
             of the form (23h)-(23i), not in the paper), where the FoV
             constraints hold. On in REACH, WAIT and TRANSFER, where the robot
-            is in front of the person and close: the trunk point (the middle
-            of the shoulders) alone let the chest, 0.17 m below it, leave the
-            image while the robot climbed into REACH; the camera then lost
-            the person for 43 % of REACH (the median of 100 episodes).
+            is in front of the person and close: there the trunk point (the
+            middle of the shoulders) alone in view lets the chest markers,
+            0.17 m below it, leave the image as the robot climbs (RESULTS.md).
     """
 
     motion: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 13)
@@ -91,14 +90,11 @@ def _reach_weights() -> TaskWeights:
     # where it goes (set them to 0 for the paper's exact cost). The attitude
     # keeps its APPROACH weight (level, camera to the person): the paper flies
     # a quadrotor, whose attitude its motion fixes; the fully actuated
-    # hexarotor otherwise holds the tool tilted, a rotor at 9.6 N of its 10
-    # (8.1 N with the weight). y_z (16) and y_w (out of reach, not in the
-    # paper) are weighed so that 0.1 m off the arm's plane or out of its
-    # reach costs about what 6 N m of torque saves: without y_w and with y_z
-    # at 20, the hexarotor pitched 17° to carry the tool out of reach and
-    # down toward the arm's rest (the torques are evaluated at the
-    # projection, which that lowers), saturated its rotors and lost the
-    # person from view.
+    # hexarotor would otherwise tilt to hold the tool, near its rotors' limit.
+    # y_z (16) and y_w (out of reach, not in the paper) are weighed so that
+    # 0.1 m off the arm's plane or out of its reach costs about what 6 N m of
+    # torque saves: lighter, the torques (evaluated at the projection onto the
+    # workspace) pull the tool out of reach and down toward the arm's rest.
     return TaskWeights(motion=[0.0] * 3 + [2.0] * 4 + [1.0, 1.0, 1.0, 0.1, 0.1, 0.1],
                        safety=1.0, ergonomics=[0.05, 0.05, 200.0, 1.0, 200.0],
                        visibility=3.0, u_r=2e-4, marker_in_view=True)
@@ -172,12 +168,12 @@ class NmpcConfig:
         ipopt_tol, ipopt_max_iter, ipopt_max_cpu_time [s]: IPOPT's options.
         max_failures: consecutive failed solves after which the system commands
             a safe hover: γ̇ = hover_gain (γ_level − γ), clipped to the γ̇
-            bounds, with γ_level of `gtmr_model.leveling_gamma` (levels the
+            bounds, with γ_level of `robot.model.leveling_gamma` (levels the
             robot, stops its rotation and its fall; not in the paper).
         hover_gain: that gain [1/s]; 40 (25 ms) leaves the attitude loop's
             phase margin to the rotor lag.
         level_natural_frequency [rad/s], level_damping, level_climb_damping
-            [1/s]: ω_n, ζ and k_v of `gtmr_model.leveling_gamma`.
+            [1/s]: ω_n, ζ and k_v of `robot.model.leveling_gamma`.
         cold_start: how the `Nmpc` system makes its first plan (and a new one
             after a safe hover): "rti" (`cold_start_iterations` RTI steps from
             the hover guess) or "ipopt" (a full IPOPT solve; seconds of wall time).

@@ -189,10 +189,9 @@ class HumanScript:
     acceleration of about 1–2 m/s² at 1.2 m/s; 1.5 m/s² and 4 rad/s² stay
     within what the controller assumes of a person it cannot see
     (`NmpcConfig.unseen_accel`, 2 m/s²). The dataclass's default is null
-    (steps); diagrams/paper.yaml ramps them. In a campaign episode with steps, a
-    person standing 0.9 m from the robot was at 1.06 m/s within one 10 ms
-    step, walking at it; the estimate lagged the step, the camera lost them,
-    and the robot came within 0.38 m of them (the guard: 0.45 m).
+    (steps); diagrams/paper.yaml ramps them: a step of the velocity is a
+    person no estimator can follow, who may reach the guard before the
+    filter sees them move (RESULTS.md).
     """
 
     initial_position: list[float] = field(default_factory=lambda: [0.0, 0.0])

@@ -240,7 +240,7 @@ def AddHumanPerception(builder, scene_graph, params: GtmrParams, robot_state,
                        geometry_source_name: str = "robot_geometry") -> dict:
     """Adds the onboard camera, the `ArucoHumanEstimator` and the `HumanFilter`.
 
-    The camera goes on the robot body registered by `robots.AddGtmrVisual`
+    The camera goes on the robot body registered by `robot.config.AddGtmrVisual`
     (source `geometry_source_name`); the estimator reads its image and
     `robot_state` (the robot's ESTIMATED state, e.g. `AddRobotStateEstimation`'s
     "x_r" in "estimated" mode); the filter reads the measurements.

@@ -221,7 +221,7 @@ def find_body_frame_id(scene_graph: SceneGraph, source_name: str,
                        body_name: str = "body") -> FrameId:
     """The SceneGraph frame of body `body_name` registered by source `source_name`.
 
-    E.g. the robot body registered by `robots.AddGtmrVisual` (source
+    E.g. the robot body registered by `robot.config.AddGtmrVisual` (source
     "robot_geometry", frame "<model>::body").
 
     Raises:
@@ -314,7 +314,7 @@ def AddRobotCamera(builder: DiagramBuilder, scene_graph: SceneGraph, params,
                    config: CameraConfig, *, geometry_source_name: str = "robot_geometry",
                    body_name: str = "body", name: str = "onboard_camera",
                    add_sampler: bool = False) -> OnboardCamera:
-    """`AddOnboardCamera` on the robot body registered by `robots.AddGtmrVisual`.
+    """`AddOnboardCamera` on the robot body registered by `robot.config.AddGtmrVisual`.
 
     Args:
         params: the robot's `GtmrParams` (X_BS from its p_BS, R_BS).

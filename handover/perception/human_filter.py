@@ -104,10 +104,9 @@ class HumanFilterConfig:
     #: for `coast_yaw_after_s` (s) it decays with `coast_yaw_rate_tau_s` (s).
     #: A person's turn lasts under a second; extrapolated for longer, it spins
     #: the estimated trunk frame, and a robot holding its pose in that frame
-    #: (WAIT) orbits the stale position. In a campaign episode the orbit
-    #: carried the robot sideways into the path of a person who had turned
-    #: side-on, unseen, and walked at it (0.15 m, the guard 0.45 m); the yaw
-    #: estimate drifts now by at most Ω (after + τ) ≈ 0.2 rad at 0.6 rad/s.
+    #: (WAIT) orbits the stale position, possibly into the path of a person
+    #: it cannot see; coasting, the yaw estimate drifts by at most
+    #: Ω (after + τ) ≈ 0.2 rad at 0.6 rad/s.
     coast_yaw_after_s: float = 0.1
     coast_yaw_rate_tau_s: float = 0.25
     #: Restart from the next measurement after this many consecutive gated

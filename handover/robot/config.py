@@ -10,7 +10,7 @@ One source of truth for each number:
   scenario) holds what an SDF cannot say: the model URL, spin directions,
   drag-to-thrust ratios, thrust and thrust-rate limits, the object's mass.
 
-G_f and G_τ are computed from these by `gtmr_model.allocation_matrices`, never
+G_f and G_τ are computed from these by `robot.model.allocation_matrices`, never
 typed in. The SDF is read with Drake's Parser into a MultibodyPlant (so frame
 poses mean exactly what Drake and the renderer see); before that, the body's
 `<inertial>` block is checked by hand, because Drake's parser replaces an

@@ -184,7 +184,7 @@ class RobotEstimator(LeafSystem):
     reads (the command held since the previous tick), and `state`
     extrapolates it to the reader's time: γ + u_r (t - t_γ). The rate and
     the result are clipped to the rotor bounds (20), as the rotors do
-    (`gtmr_plant`). Limit: exact when u_r has been constant since t_γ, i.e.
+    (`robot.plant`). Limit: exact when u_r has been constant since t_γ, i.e.
     when the command changes only on this filter's ticks (the NMPC at
     100 Hz, offset 0, is on the 500 Hz grid) and the rotors follow it
     (rotor noise aside); otherwise it is off by the command's change times
@@ -207,7 +207,7 @@ class RobotEstimator(LeafSystem):
     - mocap (8), imu (7), rotors (n + 1): the `RobotSensors` outputs.
     - u_r (n): the commanded γ̇ (N/s) the rotors receive, held between the
       controller's ticks (the NMPC's `u_r`). Optional, see above.
-    - state (13 + n): [p_WB, q_WB, v_WB, w_BB, γ], `gtmr_model` layout,
+    - state (13 + n): [p_WB, q_WB, v_WB, w_BB, γ], `robot.model` layout,
       predicted from the last update to the reader's time with the last IMU
       sample (and γ with u_r).
     - covariance (81): the 9x9 covariance of [δp, δv, δθ (in B)], row-major.

@@ -1,6 +1,6 @@
 """The generically-tilted multi-rotor (GTMR) model of the paper, Sec. II-A.
 
-Pure numpy, no Drake system: the plant (`gtmr_plant.GtmrPlant`), the NMPC's
+Pure numpy, no Drake system: the plant (`robot.plant.GtmrPlant`), the NMPC's
 prediction model and the tests all call these functions, so eqs. (1)–(3)
 live here once.
 

@@ -1,6 +1,6 @@
 """GtmrPlant: the multi-rotor of Sec. II-A as a Drake system with continuous state.
 
-The dynamics are `gtmr_model.gtmr_dynamics` (eqs. (2), (3a)–(3c)); this module
+The dynamics are `robot.model.gtmr_dynamics` (eqs. (2), (3a)–(3c)); this module
 only adds what makes the rotors physical and the system wiring.
 
 Physical rotors (controllers must not rely on this; they respect (20) themselves):
@@ -54,15 +54,15 @@ class GtmrPlant(LeafSystem):
     - `object_wrench` (6): [^O f_O, ^O τ_O], the force [N] and moment [N m] on
       the carried object, in O, weight included (3c). Not connected: the
       object's weight acts at its mount.
-    - `state` (13 + n): the continuous state (1); names in `gtmr_model.robot_state_names`.
+    - `state` (13 + n): the continuous state (1); names in `robot.model.robot_state_names`.
     - `pose` (7): [q_WB (unit, w first), p_WB], the generalized positions of a
-      free body, as `robots.AddGtmrVisual`'s pose system takes them.
+      free body, as `robot.config.AddGtmrVisual`'s pose system takes them.
     - `rotor_saturation` (3): [count_low, count_high, worst_excess], see the module doc.
 
-    The default state is a level hover at the origin (`gtmr_model.hover_state`).
+    The default state is a level hover at the origin (`robot.model.hover_state`).
 
     Args:
-        params: the robot (`robots.RobotConfig.params()`).
+        params: the robot (`robot.config.RobotConfig.params()`).
         saturation_period: period of the projection and counting update [s];
             0 disables it (and the projection).
         physical_limits: False applies u_r and γ as they are (for tests of the

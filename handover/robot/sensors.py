@@ -14,7 +14,7 @@ sizes, and no generator state hides outside the Context.
 Accelerometer: it measures the specific force in B, f_B = R_WBᵀ (a_WB + g z_W)
 (the reaction of everything but gravity). `accel_source` chooses how a_WB is
 found:
-- "model": v̇ of `gtmr_model.gtmr_dynamics` at the sampled state (exact for
+- "model": v̇ of `robot.model.gtmr_dynamics` at the sampled state (exact for
   the paper's model (3c) with the object's weight; v̇ does not depend on u_r);
 - "finite_difference": (v(t_k) - v(t_{k-1})) / Δt from the last two samples,
   i.e. the mean acceleration over the IMU period (what a real IMU's
@@ -161,7 +161,7 @@ class RobotSensors(LeafSystem):
         - imu
         - rotors
 
-    - state (13 + n): the true GTMR state (1), `gtmr_model` layout.
+    - state (13 + n): the true GTMR state (1), `robot.model` layout.
     - mocap (8): a `MocapMeasurement` [p_WB, q_WB, time].
     - imu (7): an `ImuMeasurement` [w_BB, f_B, time].
     - rotors (n + 1): a `rotor_measurement_view(n)` [γ (N), time (s)].

@@ -21,8 +21,8 @@ REACH ends when the NMPC has brought the object into the arm's workspace. For a
 short, heavy person the ergonomic optimum of (15)-(18) can settle just outside
 it: the torques (evaluated at the projection onto the workspace) pull the
 object down toward the arm's rest as hard as y_w pulls it in, and the hard
-d_ho ≥ d_ref + m_ref keeps it from coming closer (in the campaigns, people of
-1.60-1.62 m and 90-94 kg hovered ~4 cm out for the whole 25 s timeout). After
+d_ho ≥ d_ref + m_ref keeps it from coming closer (a few cm out, for a person
+of about 1.6 m and 90 kg). After
 `reach_stall_time` in REACH the supervisor therefore accepts an object within
 `reach_stall_tolerance` of the workspace, which a person reaches by leaning
 (not in the paper); WAIT entered that way stays while the object stays that

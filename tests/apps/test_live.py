@@ -20,10 +20,10 @@ from handover.__main__ import main as handover_main
 from handover.human.walker import LiveHumanInput, LiveInputConfig
 from handover.sim.replay_html import recorded_tracks
 from handover.sim.scenarios import LoadScenario
-from handover.utils import models_dir
+from handover.utils import diagrams_dir
 from interrupts import SigintAt
 
-PAPER = models_dir().parent / "diagrams" / "paper.yaml"
+PAPER = diagrams_dir() / "paper.yaml"
 SIGINT_AT = 1.0  # s of simulated time
 
 

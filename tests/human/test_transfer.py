@@ -104,7 +104,6 @@ class TestObjectTransfer(unittest.TestCase):
 class TestObjectVisual(unittest.TestCase):
     def test_object_geometry_follows_the_pose(self):
         from pydrake.geometry import SceneGraph
-        from pydrake.math import RigidTransform
         from handover.human.transfer import AddObjectVisual
         builder = DiagramBuilder()
         scene_graph = builder.AddSystem(SceneGraph())

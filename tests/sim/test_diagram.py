@@ -13,9 +13,9 @@ from handover.perception.human_filter import HumanMeasurement
 from handover.config import ConfigError
 from handover.sim.diagram import SUBSYSTEM_NAMES, MakeHandoverDiagram
 from handover.sim.scenarios import LoadScenario, scenario_names
-from handover.utils import models_dir
+from handover.utils import diagrams_dir
 
-DIAGRAMS = models_dir().parent / "diagrams"
+DIAGRAMS = diagrams_dir()
 PAPER = DIAGRAMS / "paper.yaml"
 
 
