@@ -37,8 +37,9 @@ from handover.perception.camera import fov_angles  # noqa: E402
 from handover.robot.model import state_size  # noqa: E402
 from handover.robot.plant import GtmrPlant  # noqa: E402
 from handover.sim.diagram import MakeHandoverDiagram, robot_initial_state  # noqa: E402
-from handover.human.walker import (HumanMotionSegment, HumanProfile, HumanScript,  # noqa: E402
-                                   HumanWalker, HumanWaypoint, ScriptedHumanInput)
+from handover.human.walker import HumanWalker  # noqa: E402
+from handover.human.script import (HumanMotionSegment, HumanProfile, HumanScript,  # noqa: E402
+                                   HumanWaypoint, ScriptedHumanInput)
 from handover.control.nmpc import Nmpc  # noqa: E402
 from handover.phases import Phase  # noqa: E402
 from handover.task.planner import Planner  # noqa: E402

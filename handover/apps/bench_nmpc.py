@@ -44,7 +44,7 @@ from handover.control import nmpc  # noqa: E402
 from handover.control.weights import NmpcConfig  # noqa: E402
 from handover.robot.model import hover_state  # noqa: E402
 from handover.robot.plant import GtmrPlant  # noqa: E402
-from handover.human.walker import HumanWalker  # noqa: E402
+from handover.human.walker import HumanWalker# noqa: E402
 from handover.task.motion_plan import motion_reference  # noqa: E402
 from handover.phases import Phase  # noqa: E402
 from handover.robot.config import load_robot  # noqa: E402

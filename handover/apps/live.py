@@ -5,7 +5,7 @@
 
 Builds the Diagram of `handover run` with `human_input: live`: the person's
 u_h comes from a gamepad on the Meshcat page, or from the page's sliders
-(`human_walker.LiveHumanInput`). Meshcat is served on localhost (the URL is
+(`human.walker.LiveHumanInput`). Meshcat is served on localhost (the URL is
 printed), the simulator paces itself to real time (target rate 1.0; on a
 machine too slow for that it runs as fast as it can), and the run goes on
 until Ctrl-C, --duration, or the scenario's own end (`stop_when_done`,

@@ -41,7 +41,9 @@ from handover.perception.human_filter import HumanFilter, HumanFilterStatus
 from handover.human.arm import receiving_arm
 from handover.human.body import chest_marker_view
 from handover.human.visual import AddHumanVisual
-from handover.human.walker import HumanWalker, LiveHumanInput, ScriptedHumanInput
+from handover.human.walker import HumanWalker
+from handover.human.script import ScriptedHumanInput
+from handover.human.live_input import LiveHumanInput
 from handover.sim.overlays import AddReplayOverlays
 from handover.sim.metrics import RunConstants
 from handover.control.nmpc import Nmpc

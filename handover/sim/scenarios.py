@@ -18,7 +18,7 @@ from handover.perception.camera import CameraConfig
 from handover.config import ConfigFileError, load_config, parse_yaml, require
 from handover.perception.human_filter import HumanFilterConfig
 from handover.human.body import HumanModelConfig
-from handover.human.walker import HumanScript
+from handover.human.script import HumanScript
 from handover.sim.overlays import ReplayOverlaysConfig
 from handover.task.motion_plan import PlannerConfig
 from handover.control.weights import NmpcConfig

@@ -33,7 +33,7 @@ from handover.apps.campaign.randomize import (ABLATIONS, FAMILIES, CampaignConfi
                                               LoadCampaignConfig, episode_parameters,
                                               episode_scenario)
 from handover.config import ConfigError
-from handover.human.walker import HumanProfile
+from handover.human.script import HumanProfile
 from handover.sim.scenarios import LoadScenario
 
 ROOT = Path(__file__).resolve().parents[2]

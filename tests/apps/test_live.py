@@ -17,7 +17,7 @@ import pytest
 from handover import cli
 from handover.apps import live
 from handover.__main__ import main as handover_main
-from handover.human.walker import LiveHumanInput, LiveInputConfig
+from handover.human.live_input import LiveHumanInput, LiveInputConfig
 from handover.sim.replay_html import recorded_tracks
 from handover.sim.scenarios import LoadScenario
 from handover.utils import diagrams_dir

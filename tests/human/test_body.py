@@ -231,7 +231,8 @@ class TestWalkerDrivesBody(unittest.TestCase):
     def test_scene_graph_poses_follow_the_walker(self):
         from pydrake.systems.analysis import Simulator
 
-        from handover.human.walker import HumanWalker, ScriptedHumanInput, fig4_script
+        from handover.human.walker import HumanWalker
+        from handover.human.script import ScriptedHumanInput, fig4_script
 
         config = hm.HumanModelConfig()
         builder = DiagramBuilder()

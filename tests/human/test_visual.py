@@ -9,7 +9,8 @@ from clone_check import assert_clone_reproduces
 from handover import frames
 from handover.human.body import HumanModelConfig, joint_name
 from handover.human.visual import AddHumanVisual
-from handover.human.walker import HumanWalker, ScriptedHumanInput, fig4_script
+from handover.human.walker import HumanWalker
+from handover.human.script import ScriptedHumanInput, fig4_script
 
 
 class TestHumanBodyPositions(unittest.TestCase):

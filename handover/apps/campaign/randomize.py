@@ -14,8 +14,7 @@ import numpy as np
 from handover.frames import trunk_to_world
 from handover.config import load_config, require
 from handover.faults import FaultBursts
-from handover.human.walker import (HumanMotionSegment, HumanProfile, HumanScript,
-                                   HumanWaypoint)
+from handover.human.script import HumanMotionSegment, HumanProfile, HumanScript, HumanWaypoint
 from handover.sim.scenarios import RobotStartConfig, Scenario
 
 # A constant first word of the campaign's seed sequence, so its draws are not
