@@ -4,6 +4,7 @@ their numbers depend on the machine and its load.
 
     handover bench nmpc [--steps 200] [--ipopt_steps 200] [--qp_solver osqp|clarabel]
     handover bench perception [--frames 60] [--width 640] [--height 480] [--scene full|empty|markers]
+    handover bench loop [--scenario_file F] [--scenario_name N] [--duration 5] [--scenario_text T]
 """
 
 import argparse
@@ -15,6 +16,8 @@ BENCHMARKS = {
              "time per control step of the RTI and IPOPT, closed loop"),
     "perception": ("handover.apps.bench_perception",
                    "time per camera frame: render, ArUco detection, estimate"),
+    "loop": ("handover.apps.bench_loop",
+             "core-seconds per simulated second of each part of the closed loop"),
 }
 
 

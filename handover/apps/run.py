@@ -10,6 +10,8 @@ time series, README), DIR/metrics.json and DIR/figures/.
 import argparse
 import json
 import logging
+import math
+import resource
 import sys
 import time
 from pathlib import Path
@@ -61,10 +63,27 @@ class _Progress:
         self._last = -1.0
         self.frame = None  # the camera frame kept for Fig. 3
         self.frame_markers = -1  # the markers seen in it
+        # What the monitor reads changes only at the supervisor's and the
+        # camera's updates: it looks after a step that followed one of them,
+        # not after every integration step.
+        self._periods = (handover.scenario.nmpc.control_period,
+                         1.0 / handover.scenario.camera.rate_hz)
+        self._next_update = 0.0  # the first update not yet looked at
+
+    def _updated_since_last_look(self, t: float) -> bool:
+        """Whether an update of the supervisor or the camera ran before t that
+        the monitor has not seen (an update at t itself runs at the start of
+        the next step, and is seen after it)."""
+        if t <= self._next_update + 1e-9:
+            return False
+        self._next_update = min(math.ceil(t / p - 1e-9) * p for p in self._periods)
+        return True
 
     def __call__(self, root_context):
-        now = time.perf_counter()
         t = root_context.get_time()
+        if not self._updated_since_last_look(t):
+            return EventStatus.DidNothing()
+        now = time.perf_counter()
         sup_context = self._supervisor.GetMyContextFromRoot(root_context)
         state = self._supervisor.phase_state(sup_context)
         self._keep_frame(root_context)
@@ -158,11 +177,26 @@ def build_session(scenario: Scenario, meshcat: Meshcat | None, progress: bool) -
     return Session(handover, simulator, monitor, meshcat)
 
 
+class Timing(NamedTuple):
+    """What a simulation cost: wall-clock seconds, and CPU seconds of the
+    process (every thread) and of the child processes it waited for."""
+
+    wall_s: float
+    cpu_s: float
+
+
+def process_cpu_seconds() -> float:
+    """CPU seconds of this process and its finished children, user + system."""
+    own, children = (resource.getrusage(who) for who in
+                     (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None = None,
-             set_transforms_while_recording: bool = False) -> float:
+             set_transforms_while_recording: bool = False) -> Timing:
     """Records (if there is a viewer) and simulates to `duration`, until the
     monitor ends the run, or until `stop` is requested (at the next step).
-    Returns the wall-clock seconds it took.
+    Returns what it cost.
 
     Args:
         stop: a Ctrl-C handler (`cli.StopRequest`) the run checks every step.
@@ -183,17 +217,17 @@ def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None 
     if visualizer is not None:
         visualizer.StartRecording(
             set_transforms_while_recording=set_transforms_while_recording)
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), process_cpu_seconds()
     session.simulator.Initialize()
     try:
         session.simulator.AdvanceTo(duration)
     finally:
-        wall = time.perf_counter() - wall0
+        timing = Timing(time.perf_counter() - wall0, process_cpu_seconds() - cpu0)
         session.monitor.finish()
-    return wall
+    return timing
 
 
-def write_outputs(session: Session, out_dir: str | Path, wall_time: float, *,
+def write_outputs(session: Session, out_dir: str | Path, timing: Timing, *,
                   interrupted: bool = False) -> dict:
     """Writes replay.html (if recorded), log.npz, metrics.json and figures/ of
     a simulated session to `out_dir`. Returns the metrics.
@@ -218,7 +252,10 @@ def write_outputs(session: Session, out_dir: str | Path, wall_time: float, *,
                          handover.constants)
     with atomic_writer(out_dir / "log.npz", "wb") as f:
         np.savez_compressed(f, **log)
-    metrics = compute_metrics(log, handover.constants, wall_time=wall_time)
+    metrics = compute_metrics(log, handover.constants, wall_time=timing.wall_s)
+    sim_time = session.simulator.get_context().get_time()
+    metrics["cpu_s_per_sim_s"] = timing.cpu_s / sim_time if sim_time > 0 else None
+    metrics["render_engine"] = handover.render_engine
     metrics.update(nmpc_timing(log))
     metrics["scenario_seed"] = scenario.random_seed
     metrics["interrupted"] = bool(interrupted)
@@ -257,9 +294,9 @@ def run(*, scenario: Scenario, out_dir: str | Path, meshcat: bool | None = None,
     """
     use_meshcat = scenario.visualization.meshcat if meshcat is None else meshcat
     session = build_session(scenario, Meshcat() if use_meshcat else None, progress)
-    wall = simulate(session, scenario.duration, stop=stop)
+    timing = simulate(session, scenario.duration, stop=stop)
     interrupted = stop is not None and stop.requested
-    return write_outputs(session, out_dir, wall, interrupted=interrupted)
+    return write_outputs(session, out_dir, timing, interrupted=interrupted)
 
 
 SUMMARY_KEYS = ("success", "interrupted", "sim_time_s", "handover_time_s",

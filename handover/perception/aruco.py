@@ -160,6 +160,10 @@ class ArucoHumanEstimator(LeafSystem):
         q = q / np.linalg.norm(q)
         return RigidTransform(Quaternion(q), np.asarray(robot_state[P_WB])) @ self._X_BS
 
+    def _frame(self, context) -> ImageRgba8U:
+        """The camera's frame at this time (rendered when the port is evaluated)."""
+        return self._image_port.Eval(context)
+
     def _measure(self, context):
         """(HumanMeasurement vector, gray frame or None, estimate or None)."""
         t = context.get_time()
@@ -179,7 +183,7 @@ class ArucoHumanEstimator(LeafSystem):
                           "lost at t=%.3f s (injected); a blank frame", t)
                 gray = np.zeros((self._camera.height, self._camera.width), np.uint8)
             else:
-                gray = rgba_to_gray(self._image_port.Eval(context))
+                gray = rgba_to_gray(self._frame(context))
             found = self._pipeline.detect(gray)
             lost = self._marker_loss.faulty_subset(t, k, found)
             if lost:
@@ -217,7 +221,7 @@ class ArucoHumanEstimator(LeafSystem):
         image = ImageRgba8U(self._camera.width, self._camera.height)
         try:
             rgb = np.ascontiguousarray(
-                np.asarray(self._image_port.Eval(context).data)[:, :, :3])
+                np.asarray(self._frame(context).data)[:, :, :3])
             if estimate is not None:
                 corners = [c.reshape(1, 4, 2).astype(np.float32) for c in estimate.corners]
                 ids = np.array(estimate.ids[:len(corners)], dtype=np.int32).reshape(-1, 1)

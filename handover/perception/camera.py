@@ -217,6 +217,12 @@ def EnsureRenderer(scene_graph: SceneGraph, name: str = RENDERER_NAME) -> str:
     return name
 
 
+def renderer_type(scene_graph: SceneGraph, name: str = RENDERER_NAME) -> str:
+    """The class of the render engine `name`, e.g. "RenderEngineVtk" (for the
+    log and metrics.json: which renderer made the frames)."""
+    return scene_graph.GetRendererTypeName(name).rsplit("::", 1)[-1]
+
+
 def find_body_frame_id(scene_graph: SceneGraph, source_name: str,
                        body_name: str = "body") -> FrameId:
     """The SceneGraph frame of body `body_name` registered by source `source_name`.

@@ -34,7 +34,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from handover.config import validate_tree
 from handover.perception.aruco import ArucoHumanEstimator
-from handover.perception.camera import AddRobotCamera, fov_angles
+from handover.perception.camera import AddRobotCamera, fov_angles, renderer_type
 from handover.robot.model import GtmrParams, hover_state
 from handover.robot.plant import GtmrPlant
 from handover.perception.human_filter import HumanFilter, HumanFilterStatus
@@ -73,6 +73,7 @@ class HandoverDiagram(NamedTuple):
     x_h0: np.ndarray  # the person's initial state
     recorder: Recorder
     constants: RunConstants  # to read the log with (metrics.py)
+    render_engine: str  # the camera's, e.g. "RenderEngineVtk"
     meshcat_visualizer: MeshcatVisualizer | None
 
     def system(self, name: str):
@@ -251,9 +252,12 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     constants = RunConstants(params=params, alpha_h=alpha_h, alpha_v=alpha_v,
                              receiving=receiving, guard_distance=nmpc_config.guard_distance,
                              ergonomics=nmpc_config.ergonomics)
+    engine = renderer_type(scene_graph)
+    logger.info("camera frames rendered by %s", engine)
     return HandoverDiagram(diagram=diagram, scenario=scenario, params=params, side=side,
                            x_r0=x_r0, x_h0=x_h0, recorder=recorder,
-                           constants=constants, meshcat_visualizer=visualizer)
+                           constants=constants, render_engine=engine,
+                           meshcat_visualizer=visualizer)
 
 
 def SetInitialStates(handover: HandoverDiagram, context) -> None:

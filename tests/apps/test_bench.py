@@ -1,9 +1,11 @@
-"""`handover bench`: both benchmarks run through the command and end with
-their JSON line (a few steps and frames; their timings are not checked)."""
+"""`handover bench`: the benchmarks run through the command and end with
+their JSON line (a few steps and frames; their timings are not checked), and
+the loop benchmark's accounting of CPU time by part."""
 
 import contextlib
 import io
 import json
+import time
 import unittest
 
 from handover.__main__ import main as handover_main
@@ -29,6 +31,35 @@ class TestBench(unittest.TestCase):
         self.assertEqual((result["frames"], result["resolution"]), (2, [640, 480]))
         self.assertEqual(result["valid_fraction"], 1.0)  # the person is in front
         self.assertLess(result["position_error_cm_median"], 5.0)
+
+    def test_loop(self):
+        from handover.perception.aruco import ArucoHumanEstimator
+        frame = ArucoHumanEstimator._frame
+        result = run_bench("loop", "--duration", "0.1")
+        self.assertIs(ArucoHumanEstimator._frame, frame)  # the wrappers are gone
+        self.assertEqual(result["render_engine"], "RenderEngineVtk")
+        parts = result["parts_cpu_s_per_sim_s"]
+        self.assertGreater(parts["render"], 0.0)  # 6 frames rendered
+        self.assertGreater(parts["nmpc"], 0.0)
+        self.assertTrue(all(v >= 0.0 for v in parts.values()), parts)
+        self.assertAlmostEqual(sum(parts.values()), result["cpu_s_per_sim_s"], delta=1e-3)
+
+    def test_part_timer_charges_each_part_its_exclusive_time(self):
+        from handover.apps.bench_loop import PartTimer
+
+        def spin(seconds):
+            t0 = time.thread_time()
+            while time.thread_time() - t0 < seconds:
+                pass
+
+        timer = PartTimer(all_threads=())
+        inner = timer.wrap("inner", lambda: spin(0.02))
+        outer = timer.wrap("outer", lambda: (spin(0.03), inner()))
+        outer()
+        self.assertEqual(timer.calls, {"outer": 1, "inner": 1})
+        self.assertGreaterEqual(timer.totals["inner"], 0.02)
+        self.assertGreaterEqual(timer.totals["outer"], 0.03)
+        self.assertLess(timer.totals["outer"], 0.03 + 0.015)  # inner's time not in it
 
     def test_bad_flag_is_an_input_error(self):
         err = io.StringIO()

@@ -1,0 +1,177 @@
+"""Benchmark: where a simulated second of the whole closed loop goes.
+
+    handover bench loop [--scenario_file diagrams/paper.yaml] [--duration 5] [--scenario_text ...]
+
+Builds the scenario's Diagram (no Meshcat), simulates `--duration` seconds as
+`handover run` does, and charges the CPU time of each Python callback to the
+part of Fig. 2 its system belongs to: the camera's render (the time spent
+evaluating the frame the ArUco estimator reads, every thread of the process,
+as Mesa renders on several), the ArUco detection and the trunk estimate, the
+NMPC, the plant, the robot's sensors and estimator, the person's filter, the
+task (planner, supervisor, transfer), the person (walker, input, visual),
+the run's monitor; what is left of the process's CPU time is Drake's own C++
+(integrator, event dispatch, scene graph, log sinks). Time is exclusive: a
+callback's nested callbacks of another part count for that part.
+
+Prints a table of core-seconds per simulated second (and the share of the
+whole), the render engine, the wall time and the real-time factor, and ends
+with one line of JSON. The wrappers cost a few µs per callback; the numbers
+depend on the machine and its load; this is not a test.
+"""
+
+import argparse
+import functools
+import inspect
+import json
+import resource
+import sys
+import time
+
+from handover import cli
+
+
+def _process_cpu() -> float:
+    """CPU seconds of this process, every thread (user + system): one
+    getrusage call (a few µs), where time.process_time reads every thread."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+class PartTimer:
+    """Exclusive CPU time per part: a stack of the callbacks running, each
+    charged its own time, less the time of the nested callbacks it called.
+
+    Thread CPU time for every part but those named in `all_threads`, whose
+    callees run on other threads too (the renderer): those are charged the
+    process's CPU time. Both clocks are read at every call, so a nested
+    callback is taken off its caller in the caller's own clock.
+    """
+
+    def __init__(self, all_threads=("render",)):
+        self.totals: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+        self._all_threads = set(all_threads)
+        self._stack: list[list] = []  # [part, thread0, process0, children (thread, process)]
+        self._originals: list[tuple] = []  # (owner, name, value) to restore
+
+    def wrap(self, part: str, function):
+        all_threads = part in self._all_threads
+
+        @functools.wraps(function)
+        def timed(*args, **kwargs):
+            self._stack.append([part, time.thread_time(), _process_cpu(), 0.0, 0.0])
+            try:
+                return function(*args, **kwargs)
+            finally:
+                _, thread0, process0, child_thread, child_process = self._stack.pop()
+                thread, process = time.thread_time() - thread0, _process_cpu() - process0
+                own = process - child_process if all_threads else thread - child_thread
+                self.totals[part] = self.totals.get(part, 0.0) + own
+                self.calls[part] = self.calls.get(part, 0) + 1
+                if self._stack:
+                    self._stack[-1][3] += thread
+                    self._stack[-1][4] += process
+        return timed
+
+    def instrument(self, part: str, owner, names=None) -> None:
+        """Wraps the functions of `owner` (a class or a module) in place: its
+        own methods, or those `names`; `restore` undoes it."""
+        for name, value in list(vars(owner).items()):
+            if names is not None and name not in names:
+                continue
+            if names is None and (name.startswith("__") or not inspect.isfunction(value)):
+                continue
+            self._originals.append((owner, name, value))
+            setattr(owner, name, self.wrap(part, value))
+
+    def restore(self) -> None:
+        """Puts back every function `instrument` wrapped."""
+        for owner, name, value in reversed(self._originals):
+            setattr(owner, name, value)
+        self._originals.clear()
+
+
+def instrument(timer: PartTimer) -> None:
+    """Wraps the callbacks of every Python system of the Diagram, by part."""
+    from handover.apps import run
+    from handover.control.nmpc import Nmpc
+    from handover.human.live_input import LiveHumanInput
+    from handover.human.script import ScriptedHumanInput
+    from handover.human.transfer import ObjectTransfer
+    from handover.human.visual import HumanBodyPositions
+    from handover.human.walker import HumanWalker
+    from handover.perception import aruco
+    from handover.perception.human_filter import HumanFilter
+    from handover.perception.marker_fit import MarkerTrunkEstimator
+    from handover.robot.estimator import RobotEstimator
+    from handover.robot.plant import GtmrPlant
+    from handover.robot.sensors import RobotSensors
+    from handover.task.planner import Planner
+    from handover.task.supervisor import PhaseSupervisor
+
+    timer.instrument("render", aruco.ArucoHumanEstimator, ["_frame"])
+    timer.instrument("detect", MarkerTrunkEstimator, ["detect"])
+    timer.instrument("detect", aruco, ["rgba_to_gray"])
+    timer.instrument("estimate", MarkerTrunkEstimator, ["estimate_from_detections"])
+    timer.instrument("estimate", aruco.ArucoHumanEstimator,
+                           ["_measure", "_discrete_update", "_unrestricted_update"])
+    timer.instrument("nmpc", Nmpc)
+    timer.instrument("plant", GtmrPlant)
+    timer.instrument("robot sensors + estimator", RobotSensors)
+    timer.instrument("robot sensors + estimator", RobotEstimator)
+    timer.instrument("person's filter", HumanFilter)
+    for cls in (Planner, PhaseSupervisor, ObjectTransfer):
+        timer.instrument("task", cls)
+    for cls in (HumanWalker, ScriptedHumanInput, LiveHumanInput, HumanBodyPositions):
+        timer.instrument("person", cls)
+    timer.instrument("monitor", run._Progress, ["__call__"])
+
+
+PARTS = ("render", "detect", "estimate", "nmpc", "plant", "robot sensors + estimator",
+         "person's filter", "task", "person", "monitor")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    cli.add_scenario_arguments(parser, duration_help="simulated seconds (default: 5)")
+
+
+def main(args) -> int:
+    from handover.apps.run import build_session, simulate
+
+    scenario, name = cli.load_scenario_from_args(args)
+    if args.duration is None:
+        scenario.duration = 5.0
+    timer = PartTimer()
+    instrument(timer)
+    try:
+        session = build_session(scenario, meshcat=None, progress=False)
+        wall, cpu = simulate(session, scenario.duration)
+    finally:
+        timer.restore()
+    sim_time = session.simulator.get_context().get_time()
+    engine = session.handover.render_engine
+    per = {part: timer.totals.get(part, 0.0) / sim_time for part in PARTS}
+    per["Drake's C++ and the rest"] = max(cpu / sim_time - sum(per.values()), 0.0)
+    total = cpu / sim_time
+    print(f"{name}: {sim_time:.2f} s simulated in {wall:.1f} s wall, {cpu:.1f} CPU-s "
+          f"({cpu / wall:.2f} cores); render engine {engine}")
+    print(f"{'part':<28} {'core-s / sim-s':>14} {'share':>7} {'calls / sim-s':>14}")
+    for part, value in per.items():
+        calls = timer.calls.get(part, 0) / sim_time
+        print(f"{part:<28} {value:14.3f} {100 * value / total:6.1f}% "
+              f"{calls:14.0f}" if part in timer.calls else
+              f"{part:<28} {value:14.3f} {100 * value / total:6.1f}%")
+    print(f"{'all':<28} {total:14.3f}  real-time factor {sim_time / wall:.2f}")
+    print(json.dumps({"scenario": name, "sim_time_s": sim_time, "wall_time_s": wall,
+                      "cpu_s_per_sim_s": total, "real_time_factor": sim_time / wall,
+                      "render_engine": engine,
+                      "parts_cpu_s_per_sim_s": {k: round(v, 4) for k, v in per.items()}}))
+    return 0
+
+
+if __name__ == "__main__":
+    cli.limit_blas_threads()
+    parser = argparse.ArgumentParser(prog="python -m handover.apps.bench_loop",
+                                     description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    sys.exit(main(parser.parse_args()))
