@@ -142,14 +142,24 @@ def summarize(name: str, log: dict) -> dict:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--steps", type=cli.int_at_least(1), default=200,
+    # At least 2 steps: the first, a cold start, is not timed with the rest.
+    parser.add_argument("--steps", type=cli.int_at_least(2), default=200,
                         help="control steps of the RTI run (default 200)")
-    parser.add_argument("--ipopt_steps", type=cli.int_at_least(0), default=200,
+    parser.add_argument("--ipopt_steps", type=_zero_or_at_least_2, default=200,
                         help="control steps of the IPOPT run (default 200; 0 skips it)")
     parser.add_argument("--qp_solver", choices=("osqp", "clarabel"), default=None,
                         help="the RTI's QP solver (default: NmpcConfig's)")
     parser.add_argument("--qp_tolerance", type=float, default=None,
                         help="the RTI's QP tolerance (default: NmpcConfig's)")
+
+
+def _zero_or_at_least_2(text: str) -> int:
+    """An argparse `type`: 0 (skip the run) or an integer >= 2."""
+    value = cli.int_at_least(0)(text)
+    if value == 1:
+        raise argparse.ArgumentTypeError("1 is invalid: expected 0 (no IPOPT run) or an "
+                                         "integer >= 2 (the first step is a cold start)")
+    return value
 
 
 def main(args) -> int:

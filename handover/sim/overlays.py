@@ -463,6 +463,8 @@ class ReplayOverlays(LeafSystem):
         X = predicted_nodes(self._predicted_port.Eval(context), self._n)
         if not self._finite(overlay, X, "predicted_trajectory", log):
             return None
+        if not np.any(X):  # the Nmpc's state before its first solve: nothing to draw
+            return None
         # A real prediction has unit q_WB at every node (the RK4 renormalizes);
         # anything else (e.g. zeros before the first solve) is no prediction.
         norms = np.linalg.norm(X[:, self._layout.Q_WB], axis=1)

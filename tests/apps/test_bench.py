@@ -67,6 +67,12 @@ class TestBench(unittest.TestCase):
             handover_main(["bench", "nmpc", "--steps", "0"])
         self.assertEqual(e.exception.code, 2)
         self.assertIn("--steps", err.getvalue())
+        for flag in ("--steps", "--ipopt_steps"):  # the first step is a cold start
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err), self.assertRaises(SystemExit) as e:
+                handover_main(["bench", "nmpc", flag, "1"])
+            self.assertEqual(e.exception.code, 2)
+            self.assertIn(f"{flag}: 1 is invalid", err.getvalue())
 
 
 if __name__ == "__main__":

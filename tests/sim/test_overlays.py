@@ -420,10 +420,9 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
         dut.get_predicted_trajectory_input_port().FixValue(context,
                                                            np.zeros(K * (17 + self.n)))
         self.meshcat.StartRecording(FPS)
-        with self.assertLogs(ov.logger, "WARNING") as logs:
+        # All zeros is the Nmpc's state before its first solve: hidden, silently.
+        with self.assertNoLogs(ov.logger, "WARNING"):
             simulator.AdvanceTo(0.5)
-        self.assertEqual(len(logs.records), 1)
-        self.assertIn(ov.PREDICTION, logs.output[0])
         self.meshcat.StopRecording()
         self.meshcat.PublishRecording()
         html = self.meshcat.StaticHtml()
