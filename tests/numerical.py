@@ -12,3 +12,9 @@ def numerical_jacobian(f, x, h=1e-6):
         dx[i] = h
         cols.append((np.asarray(f(x + dx)) - np.asarray(f(x - dx))) / (2 * h))
     return np.stack(cols, axis=-1)
+
+
+def fd_jacobian(f, x, h=1e-6):
+    """`numerical_jacobian` of f at one point x (n,), its output flattened:
+    (m, n) for any output shape, (1, n) for a scalar."""
+    return numerical_jacobian(lambda x: np.atleast_1d(f(x)).reshape(-1), x, h)

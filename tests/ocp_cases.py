@@ -12,14 +12,6 @@ SHOULDER_HEIGHT = 1.43  # m, the trunk frame's height in these tests
 TARGET = np.array([1.3, 0.0, -0.3])  # Ht_p_B of the hover reference [m]
 
 
-def fd_jacobian(f, x, eps=1e-6):
-    y0 = np.atleast_1d(f(x))
-    J = np.zeros((y0.size, x.size))
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = eps
-        J[:, i] = (np.atleast_1d(f(x + e)) - np.atleast_1d(f(x - e))).reshape(-1) / (2 * eps)
-    return J
 
 
 def hover_reference(N, p_HtB=TARGET):

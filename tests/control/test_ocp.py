@@ -12,7 +12,8 @@ from handover.control import ocp_terms as ot
 from handover.config import ConfigError
 from handover.phases import Phase
 from handover.robot.config import load_robot
-from ocp_cases import ALPHA_H, ALPHA_V, fd_jacobian, hover_reference, initial_state
+from numerical import fd_jacobian
+from ocp_cases import ALPHA_H, ALPHA_V, hover_reference, initial_state
 
 
 class TestEvaluator(unittest.TestCase):
@@ -86,7 +87,7 @@ class TestEvaluator(unittest.TestCase):
         X_bar, g, G = dut.condense(self.x0, self.X, self.U, self.u_h)
         np.testing.assert_allclose(g, 0.0, atol=1e-12)  # on a simulated trajectory
         J_fd = fd_jacobian(lambda u: dut.simulate(self.x0, u.reshape(6, 4), self.u_h)
-                           .reshape(-1), self.U.reshape(-1), eps=1e-5)
+                           .reshape(-1), self.U.reshape(-1), h=1e-5)
         np.testing.assert_allclose(G.reshape(-1, 24), J_fd, atol=1e-6)
         # Off the trajectory, the defects enter g.
         X_off = self.X + 0.01

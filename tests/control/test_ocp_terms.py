@@ -6,6 +6,7 @@ from handover import frames
 from handover.robot import model as gm
 from handover.control import ocp_terms as ot
 from handover import rotations as rot
+from numerical import fd_jacobian
 
 N_ROTORS = 4
 NX = 17 + N_ROTORS
@@ -35,15 +36,6 @@ def quadrotor_params(object_mass=0.25):
         p_BO=np.array([0.35, 0.0, -0.06]), object_mass=object_mass)
 
 
-def fd_jacobian(f, x, eps=1e-6):
-    """Central differences of f (R^nx -> R^m or scalar) at one point x."""
-    y0 = np.atleast_1d(f(x))
-    J = np.zeros((y0.size, x.size))
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = eps
-        J[:, i] = (np.atleast_1d(f(x + e)) - np.atleast_1d(f(x - e))) / (2 * eps)
-    return J
 
 
 class TestMotionOutputs(unittest.TestCase):
