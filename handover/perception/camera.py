@@ -66,6 +66,45 @@ DRAKE_RENDER_PIXEL_OFFSET = 0.5
 
 
 @dataclasses.dataclass
+class CropConfig:
+    """Rendering only the part of the frame that can hold the markers (not in
+    the paper; `perception.roi_camera`). The frame keeps its size, intrinsics
+    and rate; outside the region it is the renderer's background colour.
+
+    Attributes:
+        enabled: crop (false: the full-frame `RgbdSensor`, the reference).
+        margin_px: added around the projected markers on every side (pixels).
+        position_sigma_m: the person's position uncertainty assumed while
+            tracking (m); projected, it widens the region.
+        unseen_speed: how fast that uncertainty grows while the person goes
+            unmeasured (m/s).
+        max_unseen_s: unmeasured for longer than this, the full frame (s).
+        quantum_px: the region's width and height are multiples of this
+            (pixels): the renderer reallocates when the size changes.
+        full_fraction: a region this large a fraction of the frame is
+            rendered as the full frame.
+    """
+
+    enabled: bool = False
+    margin_px: float = 24.0
+    position_sigma_m: float = 0.10
+    unseen_speed: float = 1.5
+    max_unseen_s: float = 0.5
+    quantum_px: int = 64
+    full_fraction: float = 0.6
+
+    def validate(self):
+        require(isinstance(self.enabled, bool), "enabled", self.enabled, "true or false")
+        for name in ("margin_px", "position_sigma_m", "unseen_speed", "max_unseen_s"):
+            value = getattr(self, name)
+            require(math.isfinite(value) and value >= 0, name, value, "a finite value >= 0")
+        require(isinstance(self.quantum_px, int) and 8 <= self.quantum_px <= 256,
+                "quantum_px", self.quantum_px, "an integer in [8, 256] (pixels)")
+        require(math.isfinite(self.full_fraction) and 0 < self.full_fraction <= 1,
+                "full_fraction", self.full_fraction, "a fraction in (0, 1]")
+
+
+@dataclasses.dataclass
 class CameraConfig:
     """The onboard camera: image size, intrinsics, clipping, rate.
 
@@ -104,6 +143,8 @@ class CameraConfig:
     #: ... and markers lost in bursts (occluded, blurred: each detected marker
     #: of a frame in a burst is dropped with the burst's probability).
     marker_loss: FaultBursts = dataclasses.field(default_factory=FaultBursts)
+    #: Render only the region that can hold the markers (`CropConfig`).
+    crop: CropConfig = dataclasses.field(default_factory=CropConfig)
 
     def validate(self):
         for name in ("width", "height"):
@@ -133,6 +174,8 @@ class CameraConfig:
                 self.rate_hz, "a rate > 0 Hz")
         require(isinstance(self.supersample, int) and 1 <= self.supersample <= 4,
                 "supersample", self.supersample, "an integer in [1, 4]")
+        require(not self.crop.enabled or self.supersample == 1, "crop.enabled",
+                self.crop.enabled, "false with supersample > 1 (cropping renders at 1x)")
 
 
 def intrinsics(config: CameraConfig) -> tuple[float, float, float, float]:

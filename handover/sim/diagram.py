@@ -34,7 +34,9 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from handover.config import validate_tree
 from handover.perception.aruco import ArucoHumanEstimator
-from handover.perception.camera import AddRobotCamera, fov_angles, renderer_type
+from handover.perception.camera import (AddRobotCamera, EnsureRenderer, find_body_frame_id,
+                                        fov_angles, renderer_type)
+from handover.perception.roi_camera import RoiCamera
 from handover.robot.model import GtmrParams, hover_state
 from handover.robot.plant import GtmrPlant
 from handover.perception.human_filter import HumanFilter, HumanFilterStatus
@@ -154,13 +156,23 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     x_r = robot_est["x_r"]
 
     # ... and the person through its camera (II-B, IV-B).
-    camera = AddRobotCamera(builder, scene_graph, params, scenario.camera, name="camera")
+    if scenario.camera.crop.enabled:  # only the markers' region of each frame
+        EnsureRenderer(scene_graph)
+        camera = builder.AddNamedSystem("camera", RoiCamera(
+            params, scenario.camera, scenario.human,
+            find_body_frame_id(scene_graph, "robot_geometry")))
+        builder.Connect(scene_graph.get_query_output_port(),
+                        camera.GetInputPort("geometry_query"))
+        camera_image = camera.color_image_output_port()
+    else:  # Drake's RgbdSensor, the reference
+        camera_image = AddRobotCamera(builder, scene_graph, params, scenario.camera,
+                                      name="camera").color_image
     aruco = builder.AddNamedSystem(
         "aruco_estimator", ArucoHumanEstimator(
             params, scenario.camera, scenario.human,
             # On the true person the frames would be rendered for nothing.
             enabled=est.human == "estimated", seed=scenario.random_seed))
-    builder.Connect(camera.color_image, aruco.get_color_image_input_port())
+    builder.Connect(camera_image, aruco.get_color_image_input_port())
     builder.Connect(robot_est["estimator"].get_state_output_port(),
                     aruco.get_robot_state_input_port())
     human_filter = builder.AddNamedSystem("human_filter", HumanFilter(est.human_filter))
@@ -177,6 +189,11 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
                                         ConstantVectorSource(seen)).get_output_port()
     else:
         status = human_filter.get_status_output_port()
+    if scenario.camera.crop.enabled:
+        for name, port in [("x_r", robot_est["estimator"].get_state_output_port()),
+                           ("x_h", human_filter.get_x_h_output_port()),
+                           ("human_status", human_filter.get_status_output_port())]:
+            builder.Connect(port, camera.GetInputPort(name))
 
     # The task: phases, the motion reference, the controller.
     supervisor = builder.AddNamedSystem("supervisor", PhaseSupervisor(

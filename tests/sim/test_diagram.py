@@ -302,3 +302,33 @@ class TestContextHoldsTheRun(unittest.TestCase):
             for i in range(ours.num_abstract_states()):
                 self.assertTrue(same_value(ours.get_abstract_state(i).get_value(),
                                            theirs.get_abstract_state(i).get_value()), name)
+
+
+@pytest.mark.slow
+class TestCroppedCamera(unittest.TestCase):
+    def test_the_paper_scenario_runs_on_the_cropping_camera(self):
+        # The same loop with `camera.crop` on: the estimator measures the
+        # person from the cropped frames, and the regions are crops.
+        from pydrake.systems.framework import EventStatus
+
+        from handover.apps.run import build_session
+
+        scenario = LoadScenario(data="{camera: {crop: {enabled: true}}, duration: 3.0}",
+                                defaults=LoadScenario(filename=PAPER, scenario_name="paper"))
+        session = build_session(scenario, meshcat=None, progress=False)
+        camera = session.handover.system("camera")
+        aruco = session.handover.system("aruco_estimator")
+        areas, valid = [], []
+
+        def monitor(root_context):
+            region = camera.get_region_output_port().Eval(
+                camera.GetMyContextFromRoot(root_context))
+            areas.append(region[2] * region[3])
+            valid.append(aruco.get_measurement_output_port().Eval(
+                aruco.GetMyContextFromRoot(root_context))[4] > 0.5)
+            return EventStatus.DidNothing()
+
+        session.simulator.set_monitor(monitor)
+        session.simulator.AdvanceTo(scenario.duration)
+        self.assertGreater(np.mean(valid), 0.5)
+        self.assertLess(np.median(areas), 0.5 * 640 * 480)

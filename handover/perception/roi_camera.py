@@ -1,0 +1,190 @@
+"""A camera that renders only the region of the frame that can hold the
+markers (not in the paper): `RoiCamera`, beside Drake's `RgbdSensor`, which
+stays the reference (`CameraConfig.crop.enabled: false`).
+
+The renderer's cost grows with the pixels it renders, and the markers fill
+a small part of the frame. From the robot's and the person's estimates at
+the frame's time, `marker_region` projects every marker corner of the
+person's body into the image, widens the box by the person's position
+uncertainty and a margin, and adds the principal point (a camera's
+principal point must lie inside its image); the box is rendered through a
+`ColorRenderCamera` whose intrinsics are the full camera's shifted by the
+box's corner, so its pixels are the full frame's pixels there. The frame
+the estimator gets keeps the full size; outside the box it is the
+renderer's background colour. When the person is not tracked (never seen,
+or unmeasured for `max_unseen_s`) or the box would be most of the frame,
+the full frame is rendered.
+
+`marker_region` rounds the box's size up to multiples of `quantum_px`,
+because VTK reallocates whenever the size changes.
+"""
+
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue, Value
+from pydrake.geometry import (ClippingRange, ColorRenderCamera, FrameId, QueryObject,
+                              RenderCameraCore, RenderEngineVtkParams)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import CameraInfo, ImageRgba8U
+
+from handover.config import validate_tree
+from handover.frames import trunk_to_world
+from handover.human.body import HumanModelConfig, marker_corners_M, marker_table
+from handover.perception.camera import (DRAKE_RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
+                                        intrinsics)
+from handover.perception.human_filter import HumanFilterStatus
+from handover.robot.model import P_WB, Q_WB, GtmrParams, state_size
+
+#: The background where nothing is rendered: the VTK engine's clear colour.
+BACKGROUND_RGBA = np.append(np.round(255 * np.asarray(
+    RenderEngineVtkParams().default_clear_color)), 255).astype(np.uint8)
+
+
+def marker_points_Ht(human: HumanModelConfig) -> np.ndarray:
+    """Every marker corner of the person's body in the trunk frame, (K, 3) [m]."""
+    return np.concatenate([row.X_HtM.multiply(marker_corners_M(row.size).T).T
+                           for row in marker_table(human)])
+
+
+def marker_region(camera: CameraConfig, X_WS: RigidTransform, x_h: np.ndarray,
+                  points_Ht: np.ndarray, spread_m: float) -> tuple[int, int, int, int] | None:
+    """The region (x0, y0, w, h) of the image (pixels) that holds `points_Ht`
+    of a person at x_h, seen by the camera at X_WS, each point known to
+    `spread_m`; None: render the full frame (a point behind the camera, or a
+    region of at least `crop.full_fraction` of the frame).
+
+    The region holds the principal point, its size is a multiple of
+    `crop.quantum_px`, and it lies inside the image.
+    """
+    crop = camera.crop
+    fx, fy, cx, cy = intrinsics(camera)
+    p_S = X_WS.inverse().multiply(trunk_to_world(x_h, points_Ht).T).T
+    z = p_S[:, 2]
+    if not (np.all(np.isfinite(p_S)) and np.all(z > camera.clip_near)):
+        return None
+    u, v = fx * p_S[:, 0] / z + cx, fy * p_S[:, 1] / z + cy
+    pad_u = crop.margin_px + fx * spread_m / z.min()
+    pad_v = crop.margin_px + fy * spread_m / z.min()
+    # Pixel edges: pixel i spans [i - 0.5, i + 0.5].
+    lo_u, hi_u = min(u.min() - pad_u, cx - 1.0), max(u.max() + pad_u, cx + 1.0)
+    lo_v, hi_v = min(v.min() - pad_v, cy - 1.0), max(v.max() + pad_v, cy + 1.0)
+    region = []
+    for lo, hi, size in ((lo_u, hi_u, camera.width), (lo_v, hi_v, camera.height)):
+        lo, hi = max(lo, -0.5), min(hi, size - 0.5)
+        if hi <= lo:
+            return None
+        extent = min(crop.quantum_px * math.ceil((hi - lo) / crop.quantum_px), size)
+        start = int(round(0.5 * (lo + hi) - 0.5 * extent))
+        region += [min(max(start, 0), size - extent), extent]
+    x0, w, y0, h = region
+    if w * h >= crop.full_fraction * camera.width * camera.height:
+        return None
+    return x0, y0, w, h
+
+
+class RoiCamera(LeafSystem):
+    """The onboard camera rendering only the markers' region of each frame.
+
+    .. pydrake_system::
+
+        name: RoiCamera
+        input_ports:
+        - geometry_query
+        - x_r
+        - x_h
+        - human_status
+        output_ports:
+        - color_image
+        - region
+
+    - `geometry_query`: SceneGraph's query object (what is rendered).
+    - `x_r` (13 + n): the robot's state estimate; `x_h` (4), `human_status`
+      (5): the person's filter's estimate and status, which place the region.
+    - `color_image`: the full-size frame, rendered inside the region.
+    - `region` (4): [x0, y0, w, h] of the region rendered (pixels); the
+      whole frame when the full frame was rendered.
+
+    Args:
+        params: the robot (its camera pose X_BS from p_BS, R_BS).
+        camera: the camera (size, intrinsics, clipping, `crop`).
+        human: the person's model (its markers).
+        parent_frame_id: the robot body's SceneGraph frame.
+        renderer: the render engine's name in SceneGraph.
+    """
+
+    def __init__(self, params: GtmrParams, camera: CameraConfig, human: HumanModelConfig,
+                 parent_frame_id: FrameId, renderer: str = RENDERER_NAME):
+        super().__init__()
+        validate_tree(camera)
+        validate_tree(human)
+        self._camera = camera
+        self._parent = parent_frame_id
+        self._renderer = renderer
+        self._X_BS = RigidTransform(RotationMatrix(np.asarray(params.R_BS)),
+                                    np.asarray(params.p_BS))
+        self._points_Ht = marker_points_Ht(human)
+        self._query_port = self.DeclareAbstractInputPort(
+            "geometry_query", AbstractValue.Make(QueryObject()))
+        self._x_r_port = self.DeclareVectorInputPort("x_r", state_size(params.n))
+        self._x_h_port = self.DeclareVectorInputPort("x_h", 4)
+        self._status_port = self.DeclareVectorInputPort(
+            "human_status", len(HumanFilterStatus._fields))
+        self._image_port = self.DeclareAbstractOutputPort(
+            "color_image", lambda: Value(ImageRgba8U(camera.width, camera.height)),
+            self._calc_image)
+        self._region_port = self.DeclareVectorOutputPort("region", 4, self._calc_region)
+
+    def color_image_output_port(self):
+        return self._image_port
+
+    def get_region_output_port(self):
+        return self._region_port
+
+    @property
+    def X_BS(self) -> RigidTransform:
+        return self._X_BS
+
+    def region(self, context) -> tuple[int, int, int, int]:
+        """The region this frame renders: the markers' or the whole frame."""
+        cam, crop = self._camera, self._camera.crop
+        status = HumanFilterStatus(self._status_port.Eval(context))
+        full = (0, 0, cam.width, cam.height)
+        unseen = float(status.time_since_measurement)
+        if status.initialized < 0.5 or not unseen <= crop.max_unseen_s:
+            return full
+        x_r = self._x_r_port.Eval(context)
+        q = np.asarray(x_r[Q_WB], dtype=float)
+        if not (np.all(np.isfinite(x_r)) and np.linalg.norm(q) > 0.5):
+            return full
+        X_WS = RigidTransform(Quaternion(q / np.linalg.norm(q)), x_r[P_WB]) @ self._X_BS
+        spread = crop.position_sigma_m + crop.unseen_speed * unseen
+        found = marker_region(cam, X_WS, self._x_h_port.Eval(context), self._points_Ht,
+                              spread)
+        return full if found is None else found
+
+    def _render_camera(self, x0: int, y0: int, w: int, h: int) -> ColorRenderCamera:
+        """The camera whose image is the full frame's pixels [y0, y0 + h) x [x0, x0 + w)."""
+        cam = self._camera
+        fx, fy, cx, cy = intrinsics(cam)
+        info = CameraInfo(w, h, fx, fy, cx - x0 + DRAKE_RENDER_PIXEL_OFFSET,
+                          cy - y0 + DRAKE_RENDER_PIXEL_OFFSET)
+        core = RenderCameraCore(self._renderer, info,
+                                ClippingRange(cam.clip_near, cam.clip_far), RigidTransform())
+        return ColorRenderCamera(core, False)
+
+    def _calc_image(self, context, output):
+        x0, y0, w, h = self.region(context)
+        query = self._query_port.Eval(context)
+        image = query.RenderColorImage(self._render_camera(x0, y0, w, h), self._parent,
+                                       self._X_BS)
+        frame = output.get_mutable_value()
+        data = frame.mutable_data
+        if (w, h) != (self._camera.width, self._camera.height):
+            data[:] = BACKGROUND_RGBA
+        data[y0:y0 + h, x0:x0 + w] = np.asarray(image.data)
+
+    def _calc_region(self, context, output):
+        output.SetFromVector(np.asarray(self.region(context), dtype=float))

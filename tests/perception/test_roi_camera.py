@@ -1,0 +1,144 @@
+"""The cropping camera (perception/roi_camera.py): its region holds every
+marker, and its frames give the same detections and estimates as Drake's
+RgbdSensor on the same scenes."""
+
+import unittest
+
+import numpy as np
+from pydrake.geometry import SceneGraph
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import DiagramBuilder
+
+from handover.human.body import HumanModelConfig
+from handover.human.visual import AddHumanVisual
+from handover.perception.camera import (AddRobotCamera, CameraConfig, CropConfig,
+                                        find_body_frame_id, intrinsics)
+from handover.perception.human_filter import HumanFilterStatus
+from handover.perception.marker_fit import MarkerTrunkEstimator, rgba_to_gray
+from handover.perception.roi_camera import RoiCamera, marker_points_Ht, marker_region
+from handover.robot.config import AddGtmrVisual, load_robot
+from handover.robot.model import hover_state
+from handover.rotations import wrap_angle
+
+CROP = CameraConfig(crop=CropConfig(enabled=True))
+
+
+def person_ahead(X_WS: RigidTransform, distance: float, lateral: float, yaw: float):
+    """x_h of a person `distance` ahead of the camera, facing it turned by `yaw`."""
+    p = X_WS.translation()
+    return np.array([p[0] + distance, p[1] + lateral, p[2] + 0.2, wrap_angle(np.pi + yaw)])
+
+
+class TestMarkerRegion(unittest.TestCase):
+    def setUp(self):
+        self.points = marker_points_Ht(HumanModelConfig())
+        self.X_WS = RigidTransform(RotationMatrix.MakeYRotation(np.pi / 2)
+                                   @ RotationMatrix.MakeZRotation(-np.pi / 2), [0, 0, 1.6])
+
+    def test_the_region_holds_every_marker_and_the_principal_point(self):
+        fx, fy, cx, cy = intrinsics(CROP)
+        rng = np.random.default_rng(4)
+        for _ in range(50):
+            x_h = person_ahead(self.X_WS, rng.uniform(1.5, 4.0), rng.uniform(-0.6, 0.6),
+                               rng.uniform(-1.0, 1.0))
+            region = marker_region(CROP, self.X_WS, x_h, self.points, 0.1)
+            self.assertIsNotNone(region)
+            x0, y0, w, h = region
+            self.assertTrue(0 <= x0 and x0 + w <= CROP.width and 0 <= y0
+                            and y0 + h <= CROP.height, region)
+            for extent, full in ((w, CROP.width), (h, CROP.height)):
+                self.assertTrue(extent % CROP.crop.quantum_px == 0 or extent == full)
+            p_S = self.X_WS.inverse().multiply(
+                (x_h[:3] + (RotationMatrix.MakeZRotation(x_h[3]).matrix()
+                            @ self.points.T).T).T).T
+            u, v = fx * p_S[:, 0] / p_S[:, 2] + cx, fy * p_S[:, 1] / p_S[:, 2] + cy
+            inside_u = (u >= x0 - 0.5) & (u <= x0 + w - 0.5)
+            inside_v = (v >= y0 - 0.5) & (v <= y0 + h - 0.5)
+            # Every marker corner that is in the image is in the region.
+            in_image = (u >= -0.5) & (u <= CROP.width - 0.5) & (v >= -0.5) & (
+                v <= CROP.height - 0.5)
+            self.assertTrue(np.all((inside_u & inside_v) | ~in_image))
+            self.assertTrue(x0 < cx < x0 + w - 1 and y0 < cy < y0 + h - 1)
+
+    def test_full_frame_when_near_or_behind(self):
+        near = person_ahead(self.X_WS, 0.6, 0.0, 0.0)  # fills most of the frame
+        self.assertIsNone(marker_region(CROP, self.X_WS, near, self.points, 0.1))
+        behind = person_ahead(self.X_WS, -2.0, 0.0, 0.0)
+        self.assertIsNone(marker_region(CROP, self.X_WS, behind, self.points, 0.1))
+
+
+class TestRoiCameraAgainstRgbdSensor(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        robot = load_robot("quadrotor")
+        cls.params = params = robot.params()
+        human = HumanModelConfig()
+        builder = DiagramBuilder()
+        scene_graph = builder.AddSystem(SceneGraph())
+        robot_pose = AddGtmrVisual(builder, scene_graph, robot)
+        visual = AddHumanVisual(builder, scene_graph, human)
+        cls.sensor = AddRobotCamera(builder, scene_graph, params, CameraConfig())
+        cls.dut = builder.AddSystem(RoiCamera(params, CROP, human, find_body_frame_id(
+            scene_graph, "robot_geometry")))
+        builder.Connect(scene_graph.get_query_output_port(),
+                        cls.dut.GetInputPort("geometry_query"))
+        for name, port in [("robot_pose", robot_pose.get_input_port()),
+                           ("human_state", visual.state_input),
+                           ("hand_target", visual.hand_target_input)]:
+            builder.ExportInput(port, name)
+        for name in ("x_r", "x_h", "human_status"):
+            builder.ExportInput(cls.dut.GetInputPort(name), f"roi_{name}")
+        cls.diagram = builder.Build()
+        cls.context = cls.diagram.CreateDefaultContext()
+        cls.x_r = hover_state(params, p_WB=(0.0, 0.0, 1.6), yaw=0.0)
+        cls.X_WS = RigidTransform(RotationMatrix(), cls.x_r[0:3]) @ cls.sensor.X_BS
+        cls.pipeline = MarkerTrunkEstimator(human, CameraConfig())
+
+    def frames(self, x_h, tracked=True):
+        ctx, d = self.context, self.diagram
+        d.GetInputPort("robot_pose").FixValue(ctx, np.concatenate([self.x_r[3:7],
+                                                                  self.x_r[0:3]]))
+        d.GetInputPort("hand_target").FixValue(ctx, np.zeros(4))
+        d.GetInputPort("human_state").FixValue(ctx, x_h)
+        d.GetInputPort("roi_x_r").FixValue(ctx, self.x_r)
+        d.GetInputPort("roi_x_h").FixValue(ctx, x_h)
+        status = np.zeros(len(HumanFilterStatus._fields))
+        status[0] = 1.0 if tracked else 0.0
+        d.GetInputPort("roi_human_status").FixValue(ctx, status)
+        reference = self.sensor.color_image.Eval(
+            self.sensor.sensor.GetMyContextFromRoot(ctx))
+        dut_ctx = self.dut.GetMyContextFromRoot(ctx)
+        image = self.dut.color_image_output_port().Eval(dut_ctx)
+        region = self.dut.get_region_output_port().Eval(dut_ctx)
+        return np.array(reference.data), np.array(image.data), region
+
+    def test_same_detections_and_estimates_as_the_full_frame(self):
+        rng = np.random.default_rng(7)
+        cropped = 0
+        for _ in range(8):
+            x_h = person_ahead(self.X_WS, rng.uniform(1.2, 4.0), rng.uniform(-0.3, 0.3),
+                               np.radians(rng.uniform(-60, 60)))
+            reference, image, region = self.frames(x_h)
+            cropped += region[2] * region[3] < CROP.width * CROP.height
+            found_ref = self.pipeline.detect(rgba_to_gray(reference))
+            found = self.pipeline.detect(rgba_to_gray(image))
+            self.assertEqual(sorted(found), sorted(found_ref))
+            for i in found:
+                np.testing.assert_allclose(found[i], found_ref[i], atol=0.05)
+            a = self.pipeline.estimate_from_detections(found_ref, self.X_WS)
+            b = self.pipeline.estimate_from_detections(found, self.X_WS)
+            self.assertEqual(a is None, b is None)
+            if a is not None:
+                np.testing.assert_allclose(b.p_WHt, a.p_WHt, atol=1e-3)
+                self.assertLess(abs(wrap_angle(b.psi - a.psi)), 1e-3)
+        self.assertGreaterEqual(cropped, 6)  # the crop was used, not the full frame
+
+    def test_a_person_not_tracked_gets_the_full_frame(self):
+        x_h = person_ahead(self.X_WS, 2.5, 0.1, 0.3)
+        reference, image, region = self.frames(x_h, tracked=False)
+        np.testing.assert_array_equal(region, [0, 0, CROP.width, CROP.height])
+        np.testing.assert_array_equal(image, reference)
+
+
+if __name__ == "__main__":
+    unittest.main()
