@@ -71,6 +71,7 @@ class ArucoHumanEstimator(LeafSystem):
         input_ports:
         - color_image
         - robot_state
+        - region (optional)
         output_ports:
         - measurement
         - debug_image
@@ -78,6 +79,9 @@ class ArucoHumanEstimator(LeafSystem):
     - color_image: ImageRgba8U, the onboard camera's (`camera.AddRobotCamera`).
     - robot_state (13 + n): the robot's ESTIMATED state (`RobotEstimator`),
       only p_WB and q_WB are read.
+    - region (4, optional): [x0, y0, w, h] of the frame the camera rendered
+      (`RoiCamera`); the markers are searched there only. Not connected: the
+      whole frame.
     - measurement (14): `human_filter.HumanMeasurement` [p_WHt, ψ, valid,
       n_markers, time, sigma_position, sigma_yaw, alt_valid, alt p_WHt, alt ψ];
       valid = 0 when no marker gave a measurement; the sigmas are the fit's
@@ -117,6 +121,7 @@ class ArucoHumanEstimator(LeafSystem):
         self._image_port = self.DeclareAbstractInputPort(
             "color_image", AbstractValue.Make(ImageRgba8U(camera.width, camera.height)))
         self._state_port = self.DeclareVectorInputPort("robot_state", state_size(params.n))
+        self._region_port = self.DeclareVectorInputPort("region", 4)
         initial = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
         initial.time = -np.inf
         self._measurement_index = self.DeclareDiscreteState(initial[:])
@@ -184,7 +189,9 @@ class ArucoHumanEstimator(LeafSystem):
                 gray = np.zeros((self._camera.height, self._camera.width), np.uint8)
             else:
                 gray = rgba_to_gray(self._frame(context))
-            found = self._pipeline.detect(gray)
+            region = (self._region_port.Eval(context)
+                      if self._region_port.HasValue(context) else None)
+            found = self._pipeline.detect(gray, region)
             lost = self._marker_loss.faulty_subset(t, k, found)
             if lost:
                 self._log(logging.WARNING, "marker_loss", "ArucoHumanEstimator: markers "

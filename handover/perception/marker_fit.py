@@ -316,8 +316,15 @@ class MarkerTrunkEstimator:
         params.cornerRefinementMethod = _CV_REFINEMENT[self.config.corner_refinement]
         self.detector = cv2.aruco.ArucoDetector(dictionary, params)
 
-    def detect(self, gray: np.ndarray) -> dict[int, np.ndarray]:
-        """Marker id -> refined corners (4, 2), for the table's markers only."""
+    def detect(self, gray: np.ndarray, region: tuple[int, int, int, int] | None = None
+               ) -> dict[int, np.ndarray]:
+        """Marker id -> refined corners (4, 2) in the frame's pixels, for the
+        table's markers only. With `region` (x0, y0, w, h), only that part of
+        the frame is searched (where `RoiCamera` rendered)."""
+        if region is not None:
+            x0, y0, w, h = (int(v) for v in region)
+            found = self.detect(np.ascontiguousarray(gray[y0:y0 + h, x0:x0 + w]))
+            return {i: c + (x0, y0) for i, c in found.items()}
         corners, ids, _ = self.detector.detectMarkers(gray)
         found = {}
         if ids is None:

@@ -194,6 +194,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
                            ("x_h", human_filter.get_x_h_output_port()),
                            ("human_status", human_filter.get_status_output_port())]:
             builder.Connect(port, camera.GetInputPort(name))
+        builder.Connect(camera.get_region_output_port(), aruco.GetInputPort("region"))
 
     # The task: phases, the motion reference, the controller.
     supervisor = builder.AddNamedSystem("supervisor", PhaseSupervisor(

@@ -121,7 +121,8 @@ class TestRoiCameraAgainstRgbdSensor(unittest.TestCase):
             reference, image, region = self.frames(x_h)
             cropped += region[2] * region[3] < CROP.width * CROP.height
             found_ref = self.pipeline.detect(rgba_to_gray(reference))
-            found = self.pipeline.detect(rgba_to_gray(image))
+            # Searched in the region only, as the estimator does.
+            found = self.pipeline.detect(rgba_to_gray(image), tuple(region))
             self.assertEqual(sorted(found), sorted(found_ref))
             for i in found:
                 np.testing.assert_allclose(found[i], found_ref[i], atol=0.05)
