@@ -11,8 +11,10 @@ y_M up as seen by someone looking at the marker, z_M out of the face towards
 that viewer. The corners, in OpenCV's detection order (top-left, top-right,
 bottom-right, bottom-left), are `marker_corners_M(size)`.
 
-Where the markers are: one on the chest, one on the back, and one on each side
-of a head band (a flat plate over each ear). The side markers sit on the head,
+Where the markers are: two on the chest and two on the back, each pair on a
+shallow V (`MarkerConfig.v_angle_deg`: one flat marker seen face-on has a
+mirror pose the image cannot rule out), and one on each side of a head band
+(a flat plate over each ear). The side markers sit on the head,
 not on the trunk's flanks, because the hanging arms cover the flanks from the
 side: with the plates on the head, every camera yaw around the person sees a
 marker within 45° of its normal (tested numerically and by rendering).
