@@ -40,6 +40,7 @@ both are used).
 """
 
 import dataclasses
+import logging
 import math
 from typing import Optional
 
@@ -47,22 +48,31 @@ import cv2
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange,
-                              DepthRenderCamera, FrameId, MakeRenderEngineVtk,
-                              RenderCameraCore, RenderEngineVtkParams, SceneGraph)
+                              DepthRenderCamera, FrameId, MakeRenderEngineGl,
+                              MakeRenderEngineVtk, RenderCameraCore, RenderEngineGlParams,
+                              RenderEngineVtkParams, SceneGraph)
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
-from handover.config import require, validate_tree
+from handover.config import ConfigError, require, validate_tree
 from handover.faults import FaultBursts
 
 #: The SceneGraph renderer every onboard camera uses (registered once).
-RENDERER_NAME = "handover_vtk"
+logger = logging.getLogger(__name__)
+
+RENDERER_NAME = "handover_camera"
 
 #: What to add to OpenCV's principal point to get the CameraInfo whose VTK
 #: rendering has that principal point (pixels); see the module docstring.
 DRAKE_RENDER_PIXEL_OFFSET = 0.5
+#: The same per render engine (`renderer_type`): RenderEngineGl renders with
+#: VTK's offset (the rendered-plate check of tests/perception/test_camera.py
+#: holds to ±0.05 px at 1x on both).
+RENDER_PIXEL_OFFSET = {"RenderEngineVtk": DRAKE_RENDER_PIXEL_OFFSET,
+                       "RenderEngineGl": DRAKE_RENDER_PIXEL_OFFSET}
+RENDERERS = ("vtk", "gl", "auto")
 
 
 @dataclasses.dataclass
@@ -145,6 +155,11 @@ class CameraConfig:
     marker_loss: FaultBursts = dataclasses.field(default_factory=FaultBursts)
     #: Render only the region that can hold the markers (`CropConfig`).
     crop: CropConfig = dataclasses.field(default_factory=CropConfig)
+    #: The render engine: "vtk" (RenderEngineVtk, renders headless), "gl"
+    #: (RenderEngineGl, needs an X display, e.g. Xvfb: ~5x cheaper a frame),
+    #: or "auto" (GL when a display opens, else VTK; the log and
+    #: metrics.json say which).
+    renderer: str = "vtk"
 
     def validate(self):
         for name in ("width", "height"):
@@ -174,6 +189,7 @@ class CameraConfig:
                 self.rate_hz, "a rate > 0 Hz")
         require(isinstance(self.supersample, int) and 1 <= self.supersample <= 4,
                 "supersample", self.supersample, "an integer in [1, 4]")
+        require(self.renderer in RENDERERS, "renderer", self.renderer, f"one of {RENDERERS}")
         require(not self.crop.enabled or self.supersample == 1, "crop.enabled",
                 self.crop.enabled, "false with supersample > 1 (cropping renders at 1x)")
 
@@ -192,20 +208,20 @@ def camera_matrix(config: CameraConfig) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
-def camera_info(config: CameraConfig) -> CameraInfo:
+def camera_info(config: CameraConfig, engine: str = "RenderEngineVtk") -> CameraInfo:
     """The CameraInfo of the RENDER: its image, once block-averaged by
     `supersample` (k), has the intrinsics `camera_matrix`.
 
     Low-resolution pixel i covers render pixels k i … k i + k - 1, centred at
     k i + (k - 1)/2: so f_render = k f and c_render = k c + (k - 1)/2; then
-    the principal point is shifted by `DRAKE_RENDER_PIXEL_OFFSET` (see the
-    module docstring).
+    the principal point is shifted by the render `engine`'s
+    `RENDER_PIXEL_OFFSET` (see the module docstring).
     """
+    offset = RENDER_PIXEL_OFFSET[engine]
     k = config.supersample
     fx, fy, cx, cy = intrinsics(config)
     return CameraInfo(k * config.width, k * config.height, k * fx, k * fy,
-                      k * cx + 0.5 * (k - 1) + DRAKE_RENDER_PIXEL_OFFSET,
-                      k * cy + 0.5 * (k - 1) + DRAKE_RENDER_PIXEL_OFFSET)
+                      k * cx + 0.5 * (k - 1) + offset, k * cy + 0.5 * (k - 1) + offset)
 
 
 class ImageDownsampler(LeafSystem):
@@ -253,10 +269,28 @@ def fov_angles(config: CameraConfig) -> tuple[float, float]:
     return 2.0 * math.atan(half_x / fx), 2.0 * math.atan(half_y / fy)
 
 
-def EnsureRenderer(scene_graph: SceneGraph, name: str = RENDERER_NAME) -> str:
-    """Adds a RenderEngineVtk (default parameters) named `name` unless present."""
-    if not scene_graph.HasRenderer(name):
-        scene_graph.AddRenderer(name, MakeRenderEngineVtk(RenderEngineVtkParams()))
+def EnsureRenderer(scene_graph: SceneGraph, name: str = RENDERER_NAME,
+                   kind: str = "vtk") -> str:
+    """Adds the render engine `name` unless present: `kind` "vtk"
+    (RenderEngineVtk), "gl" (RenderEngineGl, needs an X display) or "auto"
+    (GL if a display opens, else VTK). Returns `name`.
+
+    Raises:
+        ConfigError: `kind` "gl" and no display could be opened.
+    """
+    if scene_graph.HasRenderer(name):
+        return name
+    require(kind in RENDERERS, "renderer", kind, f"one of {RENDERERS}")
+    if kind in ("gl", "auto"):
+        try:
+            scene_graph.AddRenderer(name, MakeRenderEngineGl(RenderEngineGlParams()))
+            return name
+        except RuntimeError as e:
+            if kind == "gl":
+                raise ConfigError("camera.renderer", kind,
+                                  f"a display for RenderEngineGl ({e})") from None
+            logger.info("no display for RenderEngineGl (%s): RenderEngineVtk renders", e)
+    scene_graph.AddRenderer(name, MakeRenderEngineVtk(RenderEngineVtkParams()))
     return name
 
 
@@ -334,9 +368,10 @@ def AddOnboardCamera(builder: DiagramBuilder, scene_graph: SceneGraph,
         An `OnboardCamera`.
     """
     validate_tree(config)
-    renderer = EnsureRenderer(scene_graph)
+    renderer = EnsureRenderer(scene_graph, kind=config.renderer)
     clipping = ClippingRange(config.clip_near, config.clip_far)
-    core = RenderCameraCore(renderer, camera_info(config), clipping, RigidTransform())
+    core = RenderCameraCore(renderer, camera_info(config, renderer_type(scene_graph, renderer)),
+                            clipping, RigidTransform())
     color = ColorRenderCamera(core, show_window=False)
     depth = DepthRenderCamera(core, DepthRange(config.clip_near * 1.01,
                                                config.clip_far * 0.99))

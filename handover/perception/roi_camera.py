@@ -33,7 +33,7 @@ from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 from handover.config import validate_tree
 from handover.frames import trunk_to_world
 from handover.human.body import HumanModelConfig, marker_corners_M, marker_table
-from handover.perception.camera import (DRAKE_RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
+from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
                                         intrinsics)
 from handover.perception.human_filter import HumanFilterStatus
 from handover.robot.model import P_WB, Q_WB, GtmrParams, state_size
@@ -112,12 +112,15 @@ class RoiCamera(LeafSystem):
         camera: the camera (size, intrinsics, clipping, `crop`).
         human: the person's model (its markers).
         parent_frame_id: the robot body's SceneGraph frame.
+        engine: that engine's type (`camera.renderer_type`).
         renderer: the render engine's name in SceneGraph.
     """
 
     def __init__(self, params: GtmrParams, camera: CameraConfig, human: HumanModelConfig,
-                 parent_frame_id: FrameId, renderer: str = RENDERER_NAME):
+                 parent_frame_id: FrameId, engine: str = "RenderEngineVtk",
+                 renderer: str = RENDERER_NAME):
         super().__init__()
+        self._offset = RENDER_PIXEL_OFFSET[engine]
         validate_tree(camera)
         validate_tree(human)
         self._camera = camera
@@ -169,8 +172,7 @@ class RoiCamera(LeafSystem):
         """The camera whose image is the full frame's pixels [y0, y0 + h) x [x0, x0 + w)."""
         cam = self._camera
         fx, fy, cx, cy = intrinsics(cam)
-        info = CameraInfo(w, h, fx, fy, cx - x0 + DRAKE_RENDER_PIXEL_OFFSET,
-                          cy - y0 + DRAKE_RENDER_PIXEL_OFFSET)
+        info = CameraInfo(w, h, fx, fy, cx - x0 + self._offset, cy - y0 + self._offset)
         core = RenderCameraCore(self._renderer, info,
                                 ClippingRange(cam.clip_near, cam.clip_far), RigidTransform())
         return ColorRenderCamera(core, False)

@@ -157,10 +157,11 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
 
     # ... and the person through its camera (II-B, IV-B).
     if scenario.camera.crop.enabled:  # only the markers' region of each frame
-        EnsureRenderer(scene_graph)
+        EnsureRenderer(scene_graph, kind=scenario.camera.renderer)
         camera = builder.AddNamedSystem("camera", RoiCamera(
             params, scenario.camera, scenario.human,
-            find_body_frame_id(scene_graph, "robot_geometry")))
+            find_body_frame_id(scene_graph, "robot_geometry"),
+            engine=renderer_type(scene_graph)))
         builder.Connect(scene_graph.get_query_output_port(),
                         camera.GetInputPort("geometry_query"))
         camera_image = camera.color_image_output_port()

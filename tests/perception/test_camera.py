@@ -1,5 +1,12 @@
+import json
 import math
+import os
+import shutil
+import subprocess
+import sys
+import time
 import unittest
+from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import (Box, GeometryInstance, PerceptionProperties, RenderLabel, Rgba,
@@ -150,3 +157,82 @@ class TestOnboardCamera(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+GL_CHECK = r"""
+import json, sys
+import numpy as np
+from pydrake.geometry import SceneGraph
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import DiagramBuilder
+from handover.human.body import HumanModelConfig
+from handover.human.visual import AddHumanVisual
+from handover.perception.camera import AddRobotCamera, CameraConfig, renderer_type
+from handover.perception.marker_fit import MarkerTrunkEstimator, rgba_to_gray
+from handover.robot.config import AddGtmrVisual, load_robot
+from handover.robot.model import hover_state
+
+robot = load_robot("quadrotor"); params = robot.params(); human = HumanModelConfig()
+camera = CameraConfig(renderer=sys.argv[1])
+b = DiagramBuilder(); sg = b.AddSystem(SceneGraph())
+pose = AddGtmrVisual(b, sg, robot); visual = AddHumanVisual(b, sg, human)
+onboard = AddRobotCamera(b, sg, params, camera)
+for name, port in [("pose", pose.get_input_port()), ("x_h", visual.state_input),
+                   ("hand", visual.hand_target_input)]:
+    b.ExportInput(port, name)
+d = b.Build(); ctx = d.CreateDefaultContext()
+x_r = hover_state(params, p_WB=(0.0, 0.0, 1.6), yaw=0.0)
+d.GetInputPort("pose").FixValue(ctx, np.concatenate([x_r[3:7], x_r[0:3]]))
+d.GetInputPort("hand").FixValue(ctx, np.zeros(4))
+X_WS = RigidTransform(RotationMatrix(), x_r[0:3]) @ onboard.X_BS
+p = X_WS.translation()
+pipeline = MarkerTrunkEstimator(human, camera)
+errors = []
+for distance, yaw in [(1.5, 0.0), (2.5, 0.5), (3.0, -0.6)]:
+    x_h = np.array([p[0] + distance, p[1], p[2] + 0.2, np.pi + yaw])
+    d.GetInputPort("x_h").FixValue(ctx, x_h)
+    image = onboard.color_image.Eval(onboard.sensor.GetMyContextFromRoot(ctx))
+    estimate = pipeline.estimate_from_detections(pipeline.detect(rgba_to_gray(image)), X_WS)
+    errors.append(None if estimate is None else float(np.linalg.norm(estimate.p_WHt - x_h[:3])))
+print(json.dumps({"engine": renderer_type(sg), "errors": errors}))
+"""
+
+
+def run_gl_check(renderer: str, env: dict) -> subprocess.CompletedProcess:
+    """GL_CHECK in a process of its own: VTK and GL engines in one process
+    can fail on an X server, and a failed GL set-up must not touch this one."""
+    return subprocess.run([sys.executable, "-c", GL_CHECK, renderer], env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+class TestRenderEngineGl(unittest.TestCase):
+    def test_gl_without_a_display_is_a_clear_error_and_auto_falls_back(self):
+        env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+        failed = run_gl_check("gl", env)
+        self.assertNotEqual(failed.returncode, 0)
+        self.assertIn("camera.renderer = 'gl' is invalid: expected a display", failed.stderr)
+        auto = run_gl_check("auto", env)
+        self.assertEqual(auto.returncode, 0, auto.stderr[-2000:])
+        self.assertEqual(json.loads(auto.stdout.splitlines()[-1])["engine"],
+                         "RenderEngineVtk")
+
+    @unittest.skipUnless(shutil.which("Xvfb"), "needs Xvfb for a virtual display (optional)")
+    def test_gl_on_a_virtual_display_measures_the_person(self):
+        number = 90 + os.getpid() % 9
+        xvfb = subprocess.Popen(["Xvfb", f":{number}", "-screen", "0", "800x600x24"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            socket = Path(f"/tmp/.X11-unix/X{number}")
+            for _ in range(600):  # until the server listens (at most a minute)
+                if socket.exists() or xvfb.poll() is not None:
+                    break
+                time.sleep(0.1)
+            self.assertTrue(socket.exists(), "Xvfb did not start")
+            done = run_gl_check("auto", dict(os.environ, DISPLAY=f":{number}"))
+        finally:
+            xvfb.terminate()
+            xvfb.wait()
+        self.assertEqual(done.returncode, 0, done.stderr[-2000:])
+        result = json.loads(done.stdout.splitlines()[-1])
+        self.assertEqual(result["engine"], "RenderEngineGl")
+        self.assertTrue(all(e is not None and e < 0.03 for e in result["errors"]), result)
