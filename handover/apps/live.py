@@ -75,6 +75,17 @@ def live(*, scenario: Scenario, out_dir: str | Path, port: int | None = None,
         return finish(start(scenario, port, progress), out_dir, stop)
 
 
+def pace_message(real_time_factor: float | None) -> str:
+    """Whether the run kept pace with the wall clock, in one line."""
+    if real_time_factor is None or not math.isfinite(real_time_factor):
+        return "the run's pace is unknown (it did not advance)"
+    if real_time_factor >= 0.95 * REALTIME_RATE:
+        return f"kept pace with the wall clock (real-time factor {real_time_factor:.2f})"
+    return (f"ran behind the wall clock: real-time factor {real_time_factor:.2f}, one "
+            f"simulated second took {1.0 / max(real_time_factor, 1e-9):.1f} s "
+            f"(where the time goes: handover bench loop)")
+
+
 def add_arguments(parser: argparse.ArgumentParser):
     cli.add_scenario_arguments(parser, duration_help="simulated seconds (default: until "
                                "Ctrl-C; the scenario's duration is not used live)")
@@ -98,5 +109,6 @@ def main(args) -> int:
     keys = ("success", "min_planar_distance_m", "guard_distance_m", "fov_fraction",
             "sim_time_s", "real_time_factor")
     print(json.dumps({k: metrics.get(k) for k in keys}))
+    print(pace_message(metrics.get("real_time_factor")))
     print(f"wrote {out}/replay.html, log.npz, metrics.json, figures/")
     return 0

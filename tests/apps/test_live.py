@@ -27,6 +27,16 @@ PAPER = diagrams_dir() / "paper.yaml"
 SIGINT_AT = 1.0  # s of simulated time
 
 
+class TestPace(unittest.TestCase):
+    def test_the_pace_in_one_line(self):
+        self.assertIn("kept pace", live.pace_message(1.0))
+        self.assertIn("kept pace", live.pace_message(0.97))
+        behind = live.pace_message(0.25)
+        self.assertIn("ran behind the wall clock: real-time factor 0.25", behind)
+        self.assertIn("one simulated second took 4.0 s", behind)
+        self.assertIn("unknown", live.pace_message(None))
+
+
 @pytest.mark.slow
 class TestLive(unittest.TestCase):
     def setUp(self):
@@ -48,6 +58,8 @@ class TestLive(unittest.TestCase):
             self.assertTrue((self.out / name).is_file(), name)
         m = json.loads((self.out / "metrics.json").read_text())
         self.assertAlmostEqual(m["sim_time_s"], 0.5, places=6)
+        # It says whether it kept pace, as its metrics measured.
+        self.assertIn(live.pace_message(m["real_time_factor"]), stdout.getvalue())
         # The replay holds the recording: the robot's body moves in it as in the log.
         tracks = recorded_tracks((self.out / "replay.html").read_text())
         body = [p for p in tracks.tracks if p.endswith("quadrotor/body")]
