@@ -5,8 +5,8 @@
 Builds the scenario's Diagram (no Meshcat), simulates `--duration` seconds as
 `handover run` does, and charges the CPU time of each Python callback to the
 part of Fig. 2 its system belongs to: the camera's render (the time spent
-evaluating the frame the ArUco estimator reads, every thread of the process,
-as Mesa renders on several), the ArUco detection and the trunk estimate, the
+evaluating the frame the ArUco estimator reads, on every thread of the
+process, as Mesa may render on several), the ArUco detection and the trunk estimate, the
 NMPC, the plant, the robot's sensors and estimator, the person's filter, the
 task (planner, supervisor, transfer), the person (walker, input, visual),
 the run's monitor; what is left of the process's CPU time is Drake's own C++
@@ -15,8 +15,9 @@ callback's nested callbacks of another part count for that part.
 
 Prints a table of core-seconds per simulated second (and the share of the
 whole), the render engine, the wall time and the real-time factor, and ends
-with one line of JSON. The wrappers cost a few µs per callback; the numbers
-depend on the machine and its load; this is not a test.
+with one line of JSON. The wrappers read two clocks twice per callback
+(~10 µs, about 0.1-0.2 core-s per simulated second, inside the parts); the
+numbers depend on the machine and its load; this is not a test.
 """
 
 import argparse
@@ -31,8 +32,7 @@ from handover import cli
 
 
 def _process_cpu() -> float:
-    """CPU seconds of this process, every thread (user + system): one
-    getrusage call (a few µs), where time.process_time reads every thread."""
+    """CPU seconds of this process, every thread (user + system)."""
     usage = resource.getrusage(resource.RUSAGE_SELF)
     return usage.ru_utime + usage.ru_stime
 
