@@ -3,6 +3,7 @@ files written whole or not at all."""
 
 import contextlib
 import os
+import resource
 import uuid
 from pathlib import Path
 
@@ -22,6 +23,14 @@ def models_dir() -> Path:
             f"models folder not found at {path}: install the package in editable "
             "mode from a checkout (`pip install -e .`, as `make` does)")
     return path
+
+
+def process_cpu_seconds(children: bool = True) -> float:
+    """CPU seconds of this process, every thread, user + system; with
+    `children`, also of its child processes that have finished."""
+    whos = (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN) if children else (
+        resource.RUSAGE_SELF,)
+    return sum(u.ru_utime + u.ru_stime for u in map(resource.getrusage, whos))
 
 
 def diagrams_dir() -> Path:

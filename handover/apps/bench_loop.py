@@ -24,17 +24,11 @@ import argparse
 import functools
 import inspect
 import json
-import resource
 import sys
 import time
 
 from handover import cli
-
-
-def _process_cpu() -> float:
-    """CPU seconds of this process, every thread (user + system)."""
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
+from handover.utils import process_cpu_seconds
 
 
 class PartTimer:
@@ -59,12 +53,12 @@ class PartTimer:
 
         @functools.wraps(function)
         def timed(*args, **kwargs):
-            self._stack.append([part, time.thread_time(), _process_cpu(), 0.0, 0.0])
+            self._stack.append([part, time.thread_time(), process_cpu_seconds(children=False), 0.0, 0.0])
             try:
                 return function(*args, **kwargs)
             finally:
                 _, thread0, process0, child_thread, child_process = self._stack.pop()
-                thread, process = time.thread_time() - thread0, _process_cpu() - process0
+                thread, process = time.thread_time() - thread0, process_cpu_seconds(children=False) - process0
                 own = process - child_process if all_threads else thread - child_thread
                 self.totals[part] = self.totals.get(part, 0.0) + own
                 self.calls[part] = self.calls.get(part, 0) + 1

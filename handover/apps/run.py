@@ -11,7 +11,6 @@ import argparse
 import json
 import logging
 import math
-import resource
 import sys
 import time
 from pathlib import Path
@@ -29,7 +28,7 @@ from handover.sim.diagram import HandoverDiagram, MakeHandoverDiagram, SetInitia
 from handover.sim.metrics import compute_metrics, derived_series
 from handover.phases import Phase
 from handover.sim.scenarios import Scenario
-from handover.utils import atomic_write_text, atomic_writer
+from handover.utils import atomic_write_text, atomic_writer, process_cpu_seconds
 
 logger = logging.getLogger(__name__)
 
@@ -183,13 +182,6 @@ class Timing(NamedTuple):
 
     wall_s: float
     cpu_s: float
-
-
-def process_cpu_seconds() -> float:
-    """CPU seconds of this process and its finished children, user + system."""
-    own, children = (resource.getrusage(who) for who in
-                     (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None = None,

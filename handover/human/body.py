@@ -244,6 +244,11 @@ class MarkerPose(NamedTuple):
     size: float  # side of the black square, m
 
 
+def marker_corners_Ht(row: MarkerPose) -> np.ndarray:
+    """A marker's corners in the trunk frame, OpenCV's order; (4, 3), m."""
+    return row.X_HtM.multiply(marker_corners_M(row.size).T).T
+
+
 def _R_from_normal(n_Ht: np.ndarray, roll: float = 0.0) -> RotationMatrix:
     """R_HtM for a marker facing n (z_M = n), upright (y_M = z_Ht, x_M = y_M × z_M)
     then turned by `roll` (rad) about z_M."""

@@ -17,17 +17,16 @@ import time
 
 import cv2
 import numpy as np
-from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
-from handover.perception.camera import CameraConfig
+from handover.perception.camera import CameraConfig, camera_in_world
 from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
                                             rgba_to_gray)
 from handover.faults import STREAM_FRAME_LOSS, STREAM_MARKER_LOSS, BurstSchedule
-from handover.robot.model import P_WB, Q_WB, GtmrParams, state_size
+from handover.robot.model import Q_WB, GtmrParams, state_size
 from handover.perception.human_filter import MEASUREMENT_SIZE, HumanMeasurement
 from handover.human.body import HumanModelConfig
 
@@ -161,9 +160,7 @@ class ArucoHumanEstimator(LeafSystem):
 
     def X_WS(self, robot_state: np.ndarray) -> RigidTransform:
         """The camera pose from a robot state (13 + n)."""
-        q = np.asarray(robot_state[Q_WB], dtype=float)
-        q = q / np.linalg.norm(q)
-        return RigidTransform(Quaternion(q), np.asarray(robot_state[P_WB])) @ self._X_BS
+        return camera_in_world(robot_state, self._X_BS)
 
     def _frame(self, context) -> ImageRgba8U:
         """The camera's frame at this time (rendered when the port is evaluated)."""

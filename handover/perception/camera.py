@@ -46,6 +46,7 @@ from typing import Optional
 
 import cv2
 import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import Value
 from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange,
                               DepthRenderCamera, FrameId, MakeRenderEngineGl,
@@ -298,6 +299,13 @@ def renderer_type(scene_graph: SceneGraph, name: str = RENDERER_NAME) -> str:
     """The class of the render engine `name`, e.g. "RenderEngineVtk" (for the
     log and metrics.json: which renderer made the frames)."""
     return scene_graph.GetRendererTypeName(name).rsplit("::", 1)[-1]
+
+
+def camera_in_world(robot_state: np.ndarray, X_BS: RigidTransform) -> RigidTransform:
+    """X_WS = X_WB X_BS from a robot state (p_WB, q_WB w first; q normalized)."""
+    q = np.asarray(robot_state[3:7], dtype=float)
+    q = q / np.linalg.norm(q)
+    return RigidTransform(Quaternion(q), np.asarray(robot_state[0:3])) @ X_BS
 
 
 def find_body_frame_id(scene_graph: SceneGraph, source_name: str,

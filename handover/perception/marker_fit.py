@@ -45,7 +45,7 @@ from pydrake.systems.sensors import ImageRgba8U
 from handover.perception.camera import CameraConfig, camera_matrix
 from handover.config import require, validate_tree
 from handover.human.body import (HumanModelConfig, MarkerPose, aruco_dictionary,
-                                  marker_corners_M, marker_table)
+                                  marker_corners_Ht, marker_corners_M, marker_table)
 from handover.rotations import (wrap_angle, yaw_of_rotation, yaw_rotation,
                                 yaw_rotation_derivative)
 
@@ -410,7 +410,7 @@ class MarkerTrunkEstimator:
         for marker_id, (corners, candidates) in markers.items():
             row = self.table[marker_id]
             used.append(marker_id)
-            points_Ht.append(row.X_HtM.multiply(marker_corners_M(row.size).T).T)
+            points_Ht.append(marker_corners_Ht(row))
             uv.append(corners)
             starts += [np.concatenate([c[0], [c[1]]]) for c in candidates]
             best.append(candidates[0])

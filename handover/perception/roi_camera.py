@@ -26,17 +26,16 @@ from pydrake.common.value import AbstractValue, Value
 from pydrake.geometry import (ClippingRange, ColorRenderCamera, FrameId, QueryObject,
                               RenderCameraCore, RenderEngineVtkParams)
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.common.eigen_geometry import Quaternion
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
 from handover.config import validate_tree
 from handover.frames import trunk_to_world
-from handover.human.body import HumanModelConfig, marker_corners_M, marker_table
+from handover.human.body import HumanModelConfig, marker_corners_Ht, marker_table
 from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
-                                        intrinsics)
+                                        camera_in_world, intrinsics)
 from handover.perception.human_filter import HumanFilterStatus
-from handover.robot.model import P_WB, Q_WB, GtmrParams, state_size
+from handover.robot.model import Q_WB, GtmrParams, state_size
 
 #: The background where nothing is rendered: the VTK engine's clear colour.
 BACKGROUND_RGBA = np.append(np.round(255 * np.asarray(
@@ -45,8 +44,7 @@ BACKGROUND_RGBA = np.append(np.round(255 * np.asarray(
 
 def marker_points_Ht(human: HumanModelConfig) -> np.ndarray:
     """Every marker corner of the person's body in the trunk frame, (K, 3) [m]."""
-    return np.concatenate([row.X_HtM.multiply(marker_corners_M(row.size).T).T
-                           for row in marker_table(human)])
+    return np.concatenate([marker_corners_Ht(row) for row in marker_table(human)])
 
 
 def marker_region(camera: CameraConfig, X_WS: RigidTransform, x_h: np.ndarray,
@@ -162,7 +160,7 @@ class RoiCamera(LeafSystem):
         q = np.asarray(x_r[Q_WB], dtype=float)
         if not (np.all(np.isfinite(x_r)) and np.linalg.norm(q) > 0.5):
             return full
-        X_WS = RigidTransform(Quaternion(q / np.linalg.norm(q)), x_r[P_WB]) @ self._X_BS
+        X_WS = camera_in_world(x_r, self._X_BS)
         spread = crop.position_sigma_m + crop.unseen_speed * unseen
         found = marker_region(cam, X_WS, self._x_h_port.Eval(context), self._points_Ht,
                               spread)
@@ -178,7 +176,9 @@ class RoiCamera(LeafSystem):
         return ColorRenderCamera(core, False)
 
     def _calc_image(self, context, output):
-        x0, y0, w, h = self.region(context)
+        # The region port's value is cached: the estimator reading it too
+        # does not project the markers again.
+        x0, y0, w, h = (int(v) for v in self._region_port.Eval(context))
         query = self._query_port.Eval(context)
         image = query.RenderColorImage(self._render_camera(x0, y0, w, h), self._parent,
                                        self._X_BS)
