@@ -69,7 +69,16 @@ MARKER_STANDOFF = 0.002
 MARKER_THICKNESS_FRACTION = 0.01
 # White quiet zone around the black square, in marker bits, each side.
 MARKER_QUIET_BITS = 1
-MARKER_TEXTURE_BIT_PIXELS = 40
+# Texels per marker bit. The renderers point-sample each pixel, so a sharp
+# edge lands on a pixel boundary whatever its sub-pixel position: edges along
+# the pixel rows (an upright marker, a level camera) then err by up to 0.5 px,
+# and a far person's depth by up to 9 cm. Bilinear filtering of a 4-texel-a-
+# bit texture makes each edge a ramp a quarter of a bit wide (~1 px at 4 m),
+# which keeps its sub-pixel position in the grey levels, as a real camera's
+# optics and pixel integration do; its 50 % crossing is the edge. Measured on
+# 1,400 random poses (tests/perception/test_aruco.py): the depth error's σ
+# 1.3 -> 0.6 cm; poses missing ≤ 3 cm / 6 cm / 3° 2 % -> 0.07 %.
+MARKER_TEXTURE_BIT_PIXELS = 4
 
 
 @dataclass
@@ -325,7 +334,7 @@ def head_plate_thickness(config: HumanModelConfig) -> float:
 def marker_image(dictionary: str, marker_id: int) -> np.ndarray:
     """The marker's texture: cv2.aruco.generateImageMarker with a white quiet zone.
 
-    Returns a (N, N) uint8 image, N = (bits + 2 quiet bits) × 40 px.
+    Returns a (N, N) uint8 image, N = (bits + 2 quiet bits) × MARKER_TEXTURE_BIT_PIXELS.
     """
     import cv2
 

@@ -82,6 +82,11 @@ class ArucoEstimatorConfig:
     #: fit, see the module docstring), or OpenCV's "subpix", "contour",
     #: "apriltag", "none".
     corner_refinement: str = "edges"
+    #: Pixels per marker bit in the detector's perspective-removed sample of
+    #: a candidate (OpenCV's `perspectiveRemovePixelPerCell`, default 4). 8
+    #: decodes the head's side plates, seen obliquely at 3.5–4 m, that 4
+    #: misses (tests/perception/test_aruco.py, random poses).
+    pixels_per_cell: int = 8
     #: Markers whose mean side is shorter than this (pixels) are ignored:
     #: their pose is mostly noise.
     min_marker_side_px: float = 8.0
@@ -118,6 +123,8 @@ class ArucoEstimatorConfig:
                      "log_period_s", "ambiguity_chi2", "alternative_chi2"):
             value = getattr(self, name)
             require(math.isfinite(value) and value > 0, name, value, "a finite number > 0")
+        require(isinstance(self.pixels_per_cell, int) and 2 <= self.pixels_per_cell <= 32,
+                "pixels_per_cell", self.pixels_per_cell, "an integer in [2, 32]")
         require(isinstance(self.fit_iterations, int) and 1 <= self.fit_iterations <= 100,
                 "fit_iterations", self.fit_iterations, "an integer in [1, 100]")
 
@@ -314,6 +321,7 @@ class MarkerTrunkEstimator:
         self._bits = dictionary.markerSize + 2
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = _CV_REFINEMENT[self.config.corner_refinement]
+        params.perspectiveRemovePixelPerCell = self.config.pixels_per_cell
         self.detector = cv2.aruco.ArucoDetector(dictionary, params)
 
     def detect(self, gray: np.ndarray, region: tuple[int, int, int, int] | None = None

@@ -121,6 +121,34 @@ class TestArucoEstimator(unittest.TestCase):
             self.assertLessEqual(e_p, bound, f"{distance} m, {yaw_deg}°")
             self.assertLessEqual(e_psi, 3.0, f"{distance} m, {yaw_deg}°")
 
+    def test_random_poses(self):
+        """Poses drawn at random over the whole range (issue 20): distance
+        1-4 m, relative yaw ±60°, lateral offset up to 0.3 of the distance
+        (the person anywhere across the frame), shoulders ±0.2 m off the
+        camera's height, the robot at any yaw: trunk position ≤ 3 cm within
+        3 m and ≤ 6 cm to 4 m, yaw ≤ 3°, at every pose."""
+        scene = self.scene
+        rng = np.random.default_rng(2026)
+        misses = []
+        for _ in range(100):
+            distance = rng.uniform(1.0, 4.0)
+            yaw_deg = rng.uniform(-60.0, 60.0)
+            lateral = rng.uniform(-0.3, 0.3) * distance
+            x_r = hover_state(scene.params, p_WB=(0.5, -1.0, 1.6), yaw=rng.uniform(-np.pi, np.pi))
+            x_h = human_in_front(x_r, scene.params, distance, np.radians(yaw_deg), lateral)
+            x_h[2] += rng.uniform(-0.2, 0.2)
+            scene.pose(x_r, x_h)
+            m = scene.measure()
+            where = f"{distance:.2f} m, {yaw_deg:+.0f}°, lateral {lateral:+.2f} m"
+            if m.valid != 1.0:
+                misses.append(f"{where}: no measurement")
+                continue
+            e_p = np.linalg.norm(np.array(m[0:3]) - x_h[0:3])
+            e_psi = np.degrees(abs(wrap_angle(m.psi - x_h[3])))
+            if e_p > (0.03 if distance <= 3.0 else 0.06) or e_psi > 3.0:
+                misses.append(f"{where}: {100 * e_p:.1f} cm, {e_psi:.1f}°")
+        self.assertEqual(misses, [])
+
     def test_badly_fitting_marker_is_dropped(self):
         # 2 m, turned 30°: both chest plates and the head's side plate are
         # seen. Shift the head marker's corners by 6 px (as a partial
