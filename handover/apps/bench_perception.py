@@ -32,7 +32,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 
 from handover import cli
-from handover.perception.camera import AddRobotCamera, CameraConfig
+from handover.perception.camera import AddRobotCamera, CameraConfig, CropConfig
 from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
                                             rgba_to_gray)
 from handover.robot.model import hover_state
@@ -129,8 +129,9 @@ def run(*, frames: int, camera: CameraConfig, robot_name: str = "quadrotor",
 
 
 def main(args) -> int:
+    # Drake's full-frame RgbdSensor (AddRobotCamera): no crop.
     camera = CameraConfig(width=args.width, height=args.height, fov_y_deg=args.fov_y_deg,
-                          supersample=args.supersample)
+                          supersample=args.supersample, crop=CropConfig(enabled=False))
     config = ArucoEstimatorConfig(corner_refinement=args.corner_refinement)
     result = run(frames=args.frames, camera=camera, robot_name=args.robot, config=config,
                  scene=args.scene)

@@ -59,6 +59,7 @@ from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
 from handover.config import ConfigError, require, validate_tree
 from handover.faults import FaultBursts
+from handover.perception.low_poly import UseLowPolyPerception
 
 #: The SceneGraph renderer every onboard camera uses (registered once).
 logger = logging.getLogger(__name__)
@@ -83,7 +84,8 @@ class CropConfig:
     and rate; outside the region it is the renderer's background colour.
 
     Attributes:
-        enabled: crop (false: the full-frame `RgbdSensor`, the reference).
+        enabled: crop (the default); false: Drake's full-frame `RgbdSensor`,
+            the reference (`camera: {crop: {enabled: false}}`).
         margin_px: added around the projected markers on every side (pixels).
         position_sigma_m: the person's position uncertainty assumed while
             tracking (m); projected, it widens the region.
@@ -96,7 +98,7 @@ class CropConfig:
             rendered as the full frame.
     """
 
-    enabled: bool = False
+    enabled: bool = True
     margin_px: float = 24.0
     position_sigma_m: float = 0.10
     unseen_speed: float = 1.5
@@ -161,6 +163,11 @@ class CameraConfig:
     #: or "auto" (GL when a display opens, else VTK; the log and
     #: metrics.json say which).
     renderer: str = "vtk"
+    #: Give the renderers low-poly meshes of the curved shapes (spheres,
+    #: ellipsoids, cylinders) registered before the camera
+    #: (`perception.low_poly`): a cropped frame of the person renders in ~30 %
+    #: less time; Meshcat still draws Drake's shapes.
+    low_poly_geometry: bool = True
 
     def validate(self):
         for name in ("width", "height"):
@@ -190,6 +197,8 @@ class CameraConfig:
                 self.rate_hz, "a rate > 0 Hz")
         require(isinstance(self.supersample, int) and 1 <= self.supersample <= 4,
                 "supersample", self.supersample, "an integer in [1, 4]")
+        require(isinstance(self.low_poly_geometry, bool), "low_poly_geometry",
+                self.low_poly_geometry, "true or false")
         require(self.renderer in RENDERERS, "renderer", self.renderer, f"one of {RENDERERS}")
         require(not self.crop.enabled or self.supersample == 1, "crop.enabled",
                 self.crop.enabled, "false with supersample > 1 (cropping renders at 1x)")
@@ -360,6 +369,8 @@ def AddOnboardCamera(builder: DiagramBuilder, scene_graph: SceneGraph,
     The color camera's frame is S (z forward, x right, y down: Drake's and
     OpenCV's convention, the robot's S frame); the depth camera shares it
     (RgbdSensor requires one; its range is the clipping range, shrunk by 1%).
+    With `config.low_poly_geometry`, the curved shapes registered so far are
+    given to the renderers as low-poly meshes (`perception.low_poly`).
 
     Args:
         builder: the diagram builder holding `scene_graph`.
@@ -376,6 +387,8 @@ def AddOnboardCamera(builder: DiagramBuilder, scene_graph: SceneGraph,
         An `OnboardCamera`.
     """
     validate_tree(config)
+    if config.low_poly_geometry:
+        UseLowPolyPerception(scene_graph)
     renderer = EnsureRenderer(scene_graph, kind=config.renderer)
     clipping = ClippingRange(config.clip_near, config.clip_far)
     core = RenderCameraCore(renderer, camera_info(config, renderer_type(scene_graph, renderer)),

@@ -57,6 +57,7 @@ from handover.frames import trunk_to_world
 from handover.sim.scenarios import Scenario
 from handover.task.supervisor import PhaseSupervisor
 from handover.human.transfer import AddObjectVisual, ObjectTransfer
+from handover.perception.low_poly import UseLowPolyPerception
 
 logger = logging.getLogger(__name__)
 
@@ -157,6 +158,8 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
 
     # ... and the person through its camera (II-B, IV-B).
     if scenario.camera.crop.enabled:  # only the markers' region of each frame
+        if scenario.camera.low_poly_geometry:
+            UseLowPolyPerception(scene_graph)
         EnsureRenderer(scene_graph, kind=scenario.camera.renderer)
         camera = builder.AddNamedSystem("camera", RoiCamera(
             params, scenario.camera, scenario.human,

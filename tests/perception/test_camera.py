@@ -16,7 +16,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from handover.perception.camera import (RENDERER_NAME, AddRobotCamera, CameraConfig,
-                             camera_matrix, fov_angles, intrinsics)
+                                        CropConfig, camera_matrix, fov_angles, intrinsics)
 from handover.config import ConfigError
 from handover.robot.config import AddGtmrVisual, load_robot
 from handover.rotations import quat_from_yaw
@@ -86,7 +86,8 @@ class TestOnboardCamera(unittest.TestCase):
         yaw, p_WB = 0.4, np.array([1.0, 2.0, 1.5])
         pose = builder.AddSystem(ConstantVectorSource(np.concatenate([quat_from_yaw(yaw), p_WB])))
         builder.Connect(pose.get_output_port(), to_pose.get_input_port())
-        config = CameraConfig(width=320, height=240, fov_y_deg=60.0, supersample=supersample)
+        config = CameraConfig(width=320, height=240, fov_y_deg=60.0, supersample=supersample,
+                              crop=CropConfig(enabled=False))
         dut = AddRobotCamera(builder, scene_graph, params, config, add_sampler=True)
         X_WS = RigidTransform(RotationMatrix.MakeZRotation(yaw), p_WB) @ dut.X_BS
         rng = np.random.default_rng(4)
