@@ -186,20 +186,16 @@ def refine_corners_edges(gray: np.ndarray, corners: np.ndarray, bits: int) -> np
         k3 = max(1, len(offsets) // 3)
         dark = prof[:, :k3].mean(axis=1)
         bright = prof[:, -k3:].mean(axis=1)
-        half = 0.5 * (dark + bright)
-        edge_pts = []
-        for k in np.nonzero(bright - dark > 20.0)[0]:
-            p = prof[k]
-            # First dark-to-bright crossing of the half level, outward.
-            up = np.nonzero((p[:-1] <= half[k]) & (p[1:] > half[k]))[0]
-            if len(up) == 0:
-                continue
-            j = up[0]
-            o = offsets[j] + (half[k] - p[j]) / (p[j + 1] - p[j]) * (offsets[j + 1] - offsets[j])
-            edge_pts.append(pts[k] + o * n)
-        if len(edge_pts) < 3:
+        half = (0.5 * (dark + bright))[:, None]
+        # Each profile's first dark-to-bright crossing of the half level, outward.
+        up = (prof[:, :-1] <= half) & (prof[:, 1:] > half)
+        usable = np.nonzero((bright - dark > 20.0) & up.any(axis=1))[0]
+        if len(usable) < 3:
             return c
-        E = np.array(edge_pts)
+        j = up[usable].argmax(axis=1)
+        p0, p1 = prof[usable, j], prof[usable, j + 1]
+        o = offsets[j] + (half[usable, 0] - p0) / (p1 - p0) * (offsets[j + 1] - offsets[j])
+        E = pts[usable] + o[:, None] * n
         m = E.mean(axis=0)
         direction = np.linalg.svd(E - m)[2][0]
         normal = np.array([-direction[1], direction[0]])

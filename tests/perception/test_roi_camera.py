@@ -15,7 +15,8 @@ from handover.perception.camera import (AddRobotCamera, CameraConfig, CropConfig
                                         find_body_frame_id, intrinsics)
 from handover.perception.human_filter import HumanFilterStatus
 from handover.perception.marker_fit import MarkerTrunkEstimator, rgba_to_gray
-from handover.perception.roi_camera import RoiCamera, marker_points_Ht, marker_region
+from handover.perception.roi_camera import (BACKGROUND_RGBA, RoiCamera, marker_points_Ht,
+                                            marker_region)
 from handover.robot.config import AddGtmrVisual, load_robot
 from handover.robot.model import hover_state
 from handover.rotations import wrap_angle
@@ -120,6 +121,10 @@ class TestRoiCameraAgainstRgbdSensor(unittest.TestCase):
                                np.radians(rng.uniform(-60, 60)))
             reference, image, region = self.frames(x_h)
             cropped += region[2] * region[3] < CROP.width * CROP.height
+            x0, y0, w, h = (int(v) for v in region)
+            outside = np.ones(image.shape[:2], dtype=bool)
+            outside[y0:y0 + h, x0:x0 + w] = False
+            self.assertTrue(np.all(image[outside] == BACKGROUND_RGBA))  # the clear colour
             found_ref = self.pipeline.detect(rgba_to_gray(reference))
             # Searched in the region only, as the estimator does.
             found = self.pipeline.detect(rgba_to_gray(image), tuple(region))
