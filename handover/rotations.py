@@ -4,9 +4,80 @@ Conventions (DESIGN.md): Hamilton quaternions stored w first, `q = [w, x, y, z]`
 `quat_to_rotation(q_WB)` is `R_WB`, mapping vectors in B to W. Every function
 takes arrays of shape (..., k) and broadcasts over the leading axes, so the
 NMPC evaluates a whole horizon in one call. No Drake system lives here.
+
+The products a single state calls most (R(q), p ⊗ q, a × b) are compiled
+row kernels (`handover.jit`); their wrappers here broadcast and reshape.
 """
 
 import numpy as np
+
+from handover.jit import kernel
+
+
+def _rows(*arrays, sizes):
+    """The arrays broadcast over their leading axes, each as contiguous rows
+    (-1, size); and the batch shape."""
+    arrays = [np.asarray(a, dtype=float) for a in arrays]
+    shapes = [a.shape[:-1] for a in arrays]
+    batch = shapes[0] if all(s == shapes[0] for s in shapes) else np.broadcast_shapes(*shapes)
+    rows = []
+    for a, k in zip(arrays, sizes):
+        if a.shape[:-1] != batch:
+            a = np.broadcast_to(a, batch + (k,))
+        rows.append(np.ascontiguousarray(a).reshape(-1, k))
+    return rows, batch
+
+
+@kernel
+def cross_into(a, b, out):
+    """out = a × b for 3-vectors (the kernel of `cross`)."""
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@kernel
+def quat_multiply_into(p, q, out):
+    """out = p ⊗ q, Hamilton, w first (the kernel of `quat_multiply`)."""
+    pw, px, py, pz = p[0], p[1], p[2], p[3]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    out[0] = pw * qw - px * qx - py * qy - pz * qz
+    out[1] = pw * qx + px * qw + py * qz - pz * qy
+    out[2] = pw * qy - px * qz + py * qw + pz * qx
+    out[3] = pw * qz + px * qy - py * qx + pz * qw
+
+
+@kernel
+def quat_to_rotation_into(q, R):
+    """R = R(q), the polynomial form (the kernel of `quat_to_rotation`)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1 - 2 * (y * y + z * z)
+    R[0, 1] = 2 * (x * y - w * z)
+    R[0, 2] = 2 * (x * z + w * y)
+    R[1, 0] = 2 * (x * y + w * z)
+    R[1, 1] = 1 - 2 * (x * x + z * z)
+    R[1, 2] = 2 * (y * z - w * x)
+    R[2, 0] = 2 * (x * z - w * y)
+    R[2, 1] = 2 * (y * z + w * x)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@kernel
+def _cross_rows(a, b, out):
+    for i in range(a.shape[0]):
+        cross_into(a[i], b[i], out[i])
+
+
+@kernel
+def _quat_multiply_rows(p, q, out):
+    for i in range(p.shape[0]):
+        quat_multiply_into(p[i], q[i], out[i])
+
+
+@kernel
+def _quat_to_rotation_rows(q, R):
+    for i in range(q.shape[0]):
+        quat_to_rotation_into(q[i], R[i])
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -22,27 +93,34 @@ def skew(v: np.ndarray) -> np.ndarray:
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a × b over the last axis, broadcast; (..., 3) x (..., 3) -> (..., 3).
 
-    Written out because np.cross costs tens of microseconds per call on the
-    small arrays of a single state, and the plant and filters call it at
+    Compiled (`cross_into`): np.cross costs tens of microseconds per call on
+    the small arrays of a single state, and the plant and filters call it at
     every derivative evaluation.
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+    if a.ndim == 1 and b.ndim == 1:  # one pair: the kernel alone
+        out = np.empty(3)
+        cross_into(a, b, out)
+        return out
+    (a, b), batch = _rows(a, b, sizes=(3, 3))
+    out = np.empty((a.shape[0], 3))
+    _cross_rows(a, b, out)
+    return out.reshape(batch + (3,))
 
 
 def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product p ⊗ q, w first; (..., 4) x (..., 4) -> (..., 4)."""
     p = np.asarray(p, dtype=float)
     q = np.asarray(q, dtype=float)
-    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([pw * qw - px * qx - py * qy - pz * qz,
-                     pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx,
-                     pw * qz + px * qy - py * qx + pz * qw], axis=-1)
+    if p.ndim == 1 and q.ndim == 1:
+        out = np.empty(4)
+        quat_multiply_into(p, q, out)
+        return out
+    (p, q), batch = _rows(p, q, sizes=(4, 4))
+    out = np.empty((p.shape[0], 4))
+    _quat_multiply_rows(p, q, out)
+    return out.reshape(batch + (4,))
 
 
 def quat_left_matrix(p: np.ndarray) -> np.ndarray:
@@ -84,22 +162,19 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 def quat_to_rotation(q: np.ndarray) -> np.ndarray:
     """R(q) for unit q; (..., 4) -> (..., 3, 3).
 
-    The polynomial form below equals the rotation matrix only for |q| = 1;
-    its derivatives (see `quat_rotate_jacobian`) are those of this polynomial.
+    The polynomial form (`quat_to_rotation_into`) equals the rotation matrix
+    only for |q| = 1; its derivatives (see `quat_rotate_jacobian`) are those
+    of this polynomial.
     """
     q = np.asarray(q, dtype=float)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    R[..., 0, 1] = 2 * (x * y - w * z)
-    R[..., 0, 2] = 2 * (x * z + w * y)
-    R[..., 1, 0] = 2 * (x * y + w * z)
-    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    R[..., 1, 2] = 2 * (y * z - w * x)
-    R[..., 2, 0] = 2 * (x * z - w * y)
-    R[..., 2, 1] = 2 * (y * z + w * x)
-    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
+    if q.ndim == 1:
+        R = np.empty((3, 3))
+        quat_to_rotation_into(q, R)
+        return R
+    (q,), batch = _rows(q, sizes=(4,))
+    R = np.empty((q.shape[0], 3, 3))
+    _quat_to_rotation_rows(q, R)
+    return R.reshape(batch + (3, 3))
 
 
 def rotation_to_quat(R: np.ndarray) -> np.ndarray:

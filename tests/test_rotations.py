@@ -78,3 +78,25 @@ class TestRotations(unittest.TestCase):
         a, b = self.rng.normal(size=(2, 5, 3))
         np.testing.assert_allclose(rot.cross(a, b), np.cross(a, b), atol=1e-14)
         np.testing.assert_allclose(rot.cross(a[0], b), np.cross(a[0], b), atol=1e-14)
+
+    def test_compiled_kernels_broadcast_like_numpy(self):
+        """The compiled products (one state, rows, broadcast, strided views)
+        give what numpy's broadcasting would, exactly row by row."""
+        q = _random_quats(self.rng, 12).reshape(3, 4, 4)
+        p = _random_quats(self.rng, 1)[0]
+        a, b = self.rng.normal(size=(2, 3, 4, 3))
+        for i in range(3):
+            for j in range(4):
+                np.testing.assert_array_equal(rot.quat_multiply(p, q)[i, j],
+                                              rot.quat_multiply(p, q[i, j]))
+                np.testing.assert_array_equal(rot.quat_to_rotation(q)[i, j],
+                                              rot.quat_to_rotation(q[i, j]))
+                np.testing.assert_array_equal(rot.cross(a[i, j], b)[i, j],
+                                              rot.cross(a[i, j], b[i, j]))
+        self.assertEqual(rot.quat_multiply(q[:, :1], q).shape, (3, 4, 4))
+        strided = np.asarray(q[:, ::2, :])  # a non-contiguous view
+        np.testing.assert_array_equal(rot.quat_to_rotation(strided),
+                                      rot.quat_to_rotation(strided.copy()))
+        self.assertEqual(rot.quat_to_rotation([1, 0, 0, 0]).tolist(), np.eye(3).tolist())
+        with self.assertRaises(ValueError):
+            rot.cross(a[:, :2], b)  # (3, 2) and (3, 4) do not broadcast

@@ -23,12 +23,15 @@ derivative, so finite differences agree with it everywhere.
 import dataclasses
 import functools
 
+from typing import NamedTuple
+
 import numpy as np
 
-from handover.rotations import (cross, quat_derivative, quat_left_matrix,
+from handover.jit import kernel
+from handover.rotations import (cross, cross_into, quat_left_matrix, quat_multiply_into,
                                 quat_right_matrix, quat_rotate_jacobian,
-                                quat_rotate_transpose_jacobian, quat_to_rotation, skew,
-                                yaw_of_rotation, yaw_rotation)
+                                quat_rotate_transpose_jacobian, quat_to_rotation,
+                                quat_to_rotation_into, skew, yaw_of_rotation, yaw_rotation)
 
 # Named slices of the state (1).
 P_WB = slice(0, 3)
@@ -70,6 +73,17 @@ def robot_state_view(n: int):
     """A `namedview` class of the state (1) for n rotors (x.p_WB_x, x.gamma_0, …)."""
     from pydrake.common.containers import namedview  # a plain helper, no system
     return namedview(f"GtmrState{n}", robot_state_names(n))
+
+
+class KernelConstants(NamedTuple):
+    """A robot's constants as the compiled dynamics read them (contiguous)."""
+    J: np.ndarray
+    J_inv: np.ndarray
+    G_f: np.ndarray
+    G_tau: np.ndarray
+    weight_W: np.ndarray  # the object's weight in W, [0, 0, -m_o g] [N]
+    R_BO: np.ndarray
+    p_BO: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -131,6 +145,12 @@ class GtmrParams:
                 raise ValueError(f"GtmrParams.{name} has shape "
                                  f"{getattr(self, name).shape}, expected {shape}")
         object.__setattr__(self, "_inertia_inv", np.linalg.inv(self.inertia))
+        # What the compiled dynamics read, as contiguous arrays, made once.
+        object.__setattr__(self, "_kernel_constants", KernelConstants(
+            J=np.ascontiguousarray(self.inertia), J_inv=np.ascontiguousarray(self._inertia_inv),
+            G_f=np.ascontiguousarray(self.G_f), G_tau=np.ascontiguousarray(self.G_tau),
+            weight_W=np.array([0.0, 0.0, -self.object_mass * self.gravity]),
+            R_BO=np.ascontiguousarray(self.R_BO), p_BO=np.ascontiguousarray(self.p_BO)))
 
     @property
     def n(self) -> int:
@@ -141,6 +161,11 @@ class GtmrParams:
     def inertia_inv(self) -> np.ndarray:
         """J⁻¹ (3x3), computed once."""
         return self._inertia_inv
+
+    @property
+    def kernel_constants(self) -> "KernelConstants":
+        """The arrays the compiled dynamics read (contiguous), made once."""
+        return self._kernel_constants
 
     @property
     def allocation(self) -> np.ndarray:
@@ -224,21 +249,110 @@ def _rotate_transpose(R: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.einsum("...ji,...j->...i", R, v)
 
 
+@kernel
+def _matvec_into(M, v, out):
+    """out = M v (M (r, c), v (c,))."""
+    for i in range(M.shape[0]):
+        s = 0.0
+        for j in range(M.shape[1]):
+            s += M[i, j] * v[j]
+        out[i] = s
+
+
+@kernel
+def _object_wrench_into(R_WB, weight, f_O_O, tau_O_O, weight_W, R_BO, p_BO, f_W, tau_B):
+    """The last term of (3c) for one state (see `object_wrench_B`): with
+    `weight`, ^O f_O is the object's weight and f_W = weight_W exactly; else
+    f_B = ^B R_O ^O f_O, f_W = R_WB f_B and τ_B adds ^B R_O ^O τ_O."""
+    f_B = np.empty(3)
+    if weight:
+        for i in range(3):
+            f_W[i] = weight_W[i]
+            f_B[i] = R_WB[0, i] * weight_W[0] + R_WB[1, i] * weight_W[1] + R_WB[2, i] * weight_W[2]
+    else:
+        _matvec_into(R_BO, f_O_O, f_B)
+        _matvec_into(R_WB, f_B, f_W)
+    cross_into(p_BO, f_B, tau_B)
+    if not weight:
+        tau = np.empty(3)
+        _matvec_into(R_BO, tau_O_O, tau)
+        for i in range(3):
+            tau_B[i] += tau[i]
+
+
+@kernel
+def _object_wrench_rows(R_WB, weight, f_O_O, tau_O_O, weight_W, R_BO, p_BO, f_W, tau_B):
+    for r in range(R_WB.shape[0]):
+        _object_wrench_into(R_WB[r], weight, f_O_O[r], tau_O_O[r], weight_W, R_BO, p_BO,
+                            f_W[r], tau_B[r])
+
+
+#: The kernels' wrench rows when the object's weight acts (not read).
+_NO_WRENCH = np.zeros((1, 3))
+
+
+def _wrench_rows(params, f_O_O, tau_O_O, batch):
+    """(weight?, ^O f_O rows, ^O τ_O rows, batch) for the kernels."""
+    if f_O_O is None:
+        return True, _NO_WRENCH, _NO_WRENCH, batch
+    tau = np.zeros(3) if tau_O_O is None else tau_O_O
+    f, tau = np.asarray(f_O_O, dtype=float), np.asarray(tau, dtype=float)
+    batch = np.broadcast_shapes(batch, f.shape[:-1], tau.shape[:-1])
+    return (False,
+            np.ascontiguousarray(np.broadcast_to(f, batch + (3,)).reshape(-1, 3)),
+            np.ascontiguousarray(np.broadcast_to(tau, batch + (3,)).reshape(-1, 3)), batch)
+
+
 def _object_wrench(R_WB, params, f_O_O, tau_O_O):
     """`object_wrench_B` with R_WB = R(q) already computed (the one implementation)."""
-    batch = R_WB.shape[:-2]
-    if f_O_O is None:
-        weight_W = _weight_W(params)
-        f_W = np.broadcast_to(weight_W, batch + (3,))
-        f_B = _rotate_transpose(R_WB, weight_W)
-    else:
-        f_B = np.asarray(f_O_O, dtype=float) @ params.R_BO.T  # R_BO f, row vectors
-        f_W = _rotate(R_WB, f_B)
-    tau_B = cross(params.p_BO, f_B)
-    if tau_O_O is not None:
-        tau_B = tau_B + np.asarray(tau_O_O, dtype=float) @ params.R_BO.T
-    batch = np.broadcast_shapes(batch, f_W.shape[:-1], tau_B.shape[:-1])
-    return np.broadcast_to(f_W, batch + (3,)), np.broadcast_to(tau_B, batch + (3,))
+    R_WB = np.asarray(R_WB, dtype=float)
+    weight, f, tau, batch = _wrench_rows(params, f_O_O, tau_O_O, R_WB.shape[:-2])
+    R = np.ascontiguousarray(np.broadcast_to(R_WB, batch + (3, 3)).reshape(-1, 3, 3))
+    rows = R.shape[0]
+    if weight:
+        f = tau = np.zeros((rows, 3))
+    f_W, tau_B = np.empty((rows, 3)), np.empty((rows, 3))
+    k = params.kernel_constants
+    _object_wrench_rows(R, weight, f, tau, k.weight_W, k.R_BO, k.p_BO, f_W, tau_B)
+    return f_W.reshape(batch + (3,)), tau_B.reshape(batch + (3,))
+
+
+@kernel
+def _gtmr_dynamics_rows(x, u, weight, f_O_O, tau_O_O, mass, gravity, J, J_inv, G_f, G_tau,
+                        weight_W, R_BO, p_BO, xdot):
+    """`gtmr_dynamics` row by row: x (N, 13 + n), u (N, n), the object's
+    wrench rows (N or 1, 3) unless `weight`; writes xdot (N, 13 + n)."""
+    n = u.shape[1]
+    R = np.empty((3, 3))
+    f_W, tau_obj_B = np.empty(3), np.empty(3)
+    w_quat, q_dot = np.zeros(4), np.empty(4)
+    thrust_B, thrust_W, Jw, w_x_Jw, torque = (np.empty(3), np.empty(3), np.empty(3),
+                                              np.empty(3), np.empty(3))
+    for r in range(x.shape[0]):
+        q, w, gamma = x[r, 3:7], x[r, 10:13], x[r, 13:13 + n]
+        quat_to_rotation_into(q, R)
+        k = 0 if weight else r
+        _object_wrench_into(R, weight, f_O_O[k], tau_O_O[k], weight_W, R_BO, p_BO, f_W,
+                            tau_obj_B)
+        _matvec_into(G_f, gamma, thrust_B)
+        _matvec_into(R, thrust_B, thrust_W)
+        _matvec_into(J, w, Jw)
+        cross_into(w, Jw, w_x_Jw)
+        _matvec_into(G_tau, gamma, torque)
+        for i in range(3):
+            torque[i] = -w_x_Jw[i] + torque[i] + tau_obj_B[i]
+        w_quat[1], w_quat[2], w_quat[3] = w[0], w[1], w[2]
+        quat_multiply_into(q, w_quat, q_dot)
+        for i in range(3):
+            xdot[r, i] = x[r, 7 + i]
+        for i in range(4):
+            xdot[r, 3 + i] = 0.5 * q_dot[i]
+        for i in range(3):
+            xdot[r, 7 + i] = (thrust_W[i] + f_W[i]) / mass
+        xdot[r, 9] = -gravity + xdot[r, 9]
+        _matvec_into(J_inv, torque, xdot[r, 10:13])
+        for i in range(n):
+            xdot[r, 13 + i] = u[r, i]
 
 
 def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
@@ -251,7 +365,9 @@ def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
         J ω̇ = -ω × J ω + G_τ γ + S(^B p_O) ^B R_O ^O f_O + ^B R_O ^O τ_O.
 
     m is the robot's mass without the object; the object's weight enters only
-    through the last term (see `object_wrench_B`).
+    through the last term (see `object_wrench_B`). Compiled row by row
+    (`_gtmr_dynamics_rows`): the plant calls it on one state a thousand
+    times per simulated second, the NMPC on its horizon's stages.
 
     Args:
         x: state (1), (..., 13 + n).
@@ -265,21 +381,31 @@ def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     n = params.n
-    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-    x = np.broadcast_to(x, batch + (state_size(n),))
-    q, v, w, gamma = x[..., Q_WB], x[..., V_WB], x[..., W_BB], x[..., gamma_slice(n)]
-    R_WB = quat_to_rotation(q)
-    f_obj_W, tau_obj_B = _object_wrench(R_WB, params, f_O_O, tau_O_O)
-    thrust_W = _rotate(R_WB, gamma @ params.G_f.T)
-    Jw = w @ params.inertia.T
-    torque_B = -cross(w, Jw) + gamma @ params.G_tau.T + tau_obj_B
-    xdot = np.empty(batch + (state_size(n),))
-    xdot[..., P_WB] = v
-    xdot[..., Q_WB] = quat_derivative(q, w)
-    xdot[..., V_WB] = -params.gravity * Z_W + (thrust_W + f_obj_W) / params.mass
-    xdot[..., W_BB] = torque_B @ params.inertia_inv.T
-    xdot[..., gamma_slice(n)] = u
-    return xdot
+    nx = state_size(n)
+    k = params.kernel_constants
+    if (x.ndim == 1 and u.ndim == 1 and (f_O_O is None or np.ndim(f_O_O) == 1)
+            and (tau_O_O is None or np.ndim(tau_O_O) == 1)):  # the plant's call: one row
+        weight = f_O_O is None
+        f = _NO_WRENCH if weight else np.asarray(f_O_O, dtype=float).reshape(1, 3)
+        tau = _NO_WRENCH if tau_O_O is None else np.asarray(tau_O_O, dtype=float).reshape(1, 3)
+        xdot = np.empty((1, nx))
+        _gtmr_dynamics_rows(x.reshape(1, nx), u.reshape(1, n), weight, f, tau,
+                            params.mass, params.gravity, k.J, k.J_inv, k.G_f, k.G_tau,
+                            k.weight_W, k.R_BO, k.p_BO, xdot)
+        return xdot[0]
+    batch = x.shape[:-1] if x.shape[:-1] == u.shape[:-1] else np.broadcast_shapes(
+        x.shape[:-1], u.shape[:-1])
+    weight, f, tau, batch = _wrench_rows(params, f_O_O, tau_O_O, batch)
+    if x.shape[:-1] != batch:
+        x = np.broadcast_to(x, batch + (nx,))
+    if u.shape[:-1] != batch:
+        u = np.broadcast_to(u, batch + (n,))
+    x = np.ascontiguousarray(x).reshape(-1, nx)
+    u = np.ascontiguousarray(u).reshape(-1, n)
+    xdot = np.empty((x.shape[0], nx))
+    _gtmr_dynamics_rows(x, u, weight, f, tau, params.mass, params.gravity, k.J, k.J_inv,
+                        k.G_f, k.G_tau, k.weight_W, k.R_BO, k.p_BO, xdot)
+    return xdot.reshape(batch + (nx,))
 
 
 def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,

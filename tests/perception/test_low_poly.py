@@ -6,7 +6,7 @@ import unittest
 
 import numpy as np
 from pydrake.geometry import (Box, ClippingRange, ColorRenderCamera, Cylinder, Ellipsoid,
-                              GeometryInstance, IllustrationProperties,
+                              GeometryInstance,
                               MakePhongIllustrationProperties, MakeRenderEngineVtk,
                               PerceptionProperties, RenderCameraCore, RenderEngineVtkParams,
                               Rgba, Role, SceneGraph, Sphere)

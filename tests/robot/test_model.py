@@ -215,6 +215,20 @@ class TestDynamics(unittest.TestCase):
         # One u broadcast over a batch of states.
         np.testing.assert_allclose(gm.gtmr_dynamics(x, u[0, 0], params)[2, 3],
                                    gm.gtmr_dynamics(x[2, 3], u[0, 0], params))
+        # A wrench per state, or one for all; the one-state path is the same kernel.
+        f, tau = self.rng.normal(size=(2, 3, 4, 3))
+        xdot = gm.gtmr_dynamics(x, u, params, f, tau)
+        one_f = gm.gtmr_dynamics(x, u, params, f[1, 2])
+        for i in range(3):
+            for j in range(4):
+                np.testing.assert_array_equal(
+                    xdot[i, j], gm.gtmr_dynamics(x[i, j], u[i, j], params, f[i, j], tau[i, j]))
+                np.testing.assert_array_equal(
+                    one_f[i, j], gm.gtmr_dynamics(x[i, j], u[i, j], params, f[1, 2]))
+        # A strided view of states is read as its values.
+        np.testing.assert_array_equal(gm.gtmr_dynamics(x[:, ::2], u[:, ::2], params),
+                                      gm.gtmr_dynamics(x[:, ::2].copy(), u[:, ::2].copy(),
+                                                       params))
 
     def test_jacobian_matches_finite_differences(self):
         for params in (_x_quadrotor(), _tilted_hexarotor()):
