@@ -9,6 +9,8 @@ The products a single state calls most (R(q), p ⊗ q, a × b) are compiled
 row kernels (`handover.jit`); their wrappers here broadcast and reshape.
 """
 
+import math
+
 import numpy as np
 
 from handover.jit import kernel
@@ -60,6 +62,23 @@ def quat_to_rotation_into(q, R):
     R[2, 0] = 2 * (x * z - w * y)
     R[2, 1] = 2 * (y * z + w * x)
     R[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@kernel
+def rotation_vector_to_quat_into(theta, out):
+    """out = exp(θ/2), the unit quaternion of a rotation vector θ (rad), w
+    first (the kernel of `rotation_vector_to_quat`)."""
+    angle = math.sqrt(theta[0] * theta[0] + theta[1] * theta[1] + theta[2] * theta[2])
+    if angle < 1e-12:  # [1, θ/2] normalized: exact to second order
+        norm = math.sqrt(1.0 + 0.25 * angle * angle)
+        out[0] = 1.0 / norm
+        for i in range(3):
+            out[1 + i] = 0.5 * theta[i] / norm
+        return
+    s = math.sin(0.5 * angle) / angle
+    out[0] = math.cos(0.5 * angle)
+    for i in range(3):
+        out[1 + i] = s * theta[i]
 
 
 @kernel
@@ -143,6 +162,13 @@ def quat_right_matrix(q: np.ndarray) -> np.ndarray:
     M[..., 1:, 0] = q[..., 1:]
     M[..., 1:, 1:] = q[..., 0, None, None] * np.eye(3) - skew(q[..., 1:])
     return M
+
+
+def rotation_vector_to_quat(theta: np.ndarray) -> np.ndarray:
+    """exp(θ/2) as a unit quaternion (w first), for a rotation vector θ (3,) [rad]."""
+    out = np.empty(4)
+    rotation_vector_to_quat_into(np.asarray(theta, dtype=float), out)
+    return out
 
 
 def quat_conjugate(q: np.ndarray) -> np.ndarray:

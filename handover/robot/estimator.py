@@ -37,10 +37,13 @@ from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
 from handover.config import require, validate_tree
 from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, applied_rotor_rate,
                                  gamma_slice, state_size)
+from handover.jit import kernel
 from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, ImuMeasurement,
                                     MocapMeasurement, RobotSensors, RobotSensorsConfig,
-                                    rotation_vector_to_quat, rotor_measurement_size)
-from handover.rotations import quat_conjugate, quat_multiply, quat_to_rotation, skew
+                                    rotor_measurement_size)
+from handover.rotations import (quat_conjugate, quat_multiply, quat_multiply_into,
+                                quat_to_rotation_into, rotation_vector_to_quat,
+                                rotation_vector_to_quat_into, skew)
 
 logger = logging.getLogger(__name__)
 
@@ -103,31 +106,85 @@ def quat_log_B(q: np.ndarray) -> np.ndarray:
     return 2.0 * math.atan2(s, q[0]) * q[1:] / s
 
 
+@kernel
+def _eskf_propagate_into(p, v, q, P, w_BB, f_B, dt, gravity, gyro_sigma, accel_sigma,
+                         p_out, v_out, q_out, P_out):
+    """`eskf_propagate`, compiled: writes p_out, v_out, q_out, P_out."""
+    R = np.empty((3, 3))
+    quat_to_rotation_into(q, R)
+    a = np.empty(3)
+    for i in range(3):
+        a[i] = R[i, 0] * f_B[0] + R[i, 1] * f_B[1] + R[i, 2] * f_B[2]
+    a[2] -= gravity
+    for i in range(3):
+        p_out[i] = p[i] + v[i] * dt + 0.5 * a[i] * dt * dt
+        v_out[i] = v[i] + a[i] * dt
+    theta = np.empty(3)
+    for i in range(3):
+        theta[i] = w_BB[i] * dt
+    dq = np.empty(4)
+    rotation_vector_to_quat_into(theta, dq)
+    quat_multiply_into(q, dq, q_out)
+    norm = math.sqrt(q_out[0] ** 2 + q_out[1] ** 2 + q_out[2] ** 2 + q_out[3] ** 2)
+    for i in range(4):
+        q_out[i] /= norm
+    # F = I + [δp += δv dt; δv += -R S(f) δθ dt; δθ <- R(dq)ᵀ δθ].
+    F = np.eye(9)
+    for i in range(3):
+        F[i, 3 + i] = dt
+    S = np.zeros((3, 3))  # S(f_B)
+    S[0, 1], S[0, 2], S[1, 2] = -f_B[2], f_B[1], -f_B[0]
+    S[1, 0], S[2, 0], S[2, 1] = f_B[2], -f_B[1], f_B[0]
+    for i in range(3):
+        for j in range(3):
+            F[3 + i, 6 + j] = -(R[i, 0] * S[0, j] + R[i, 1] * S[1, j] + R[i, 2] * S[2, j]) * dt
+    R_dq = np.empty((3, 3))
+    quat_to_rotation_into(dq, R_dq)
+    for i in range(3):
+        for j in range(3):
+            F[6 + i, 6 + j] = R_dq[j, i]
+    FP = np.zeros((9, 9))
+    for i in range(9):
+        for k in range(9):
+            if F[i, k] != 0.0:
+                for j in range(9):
+                    FP[i, j] += F[i, k] * P[k, j]
+    for i in range(9):
+        for j in range(9):
+            s = 0.0
+            for k in range(9):
+                s += FP[i, k] * F[j, k]
+            P_out[i, j] = s
+    q_v, q_th = (accel_sigma * dt) ** 2, (gyro_sigma * dt) ** 2
+    for i in range(3):
+        P_out[3 + i, 3 + i] += q_v
+        P_out[6 + i, 6 + i] += q_th
+    for i in range(9):
+        for j in range(i + 1, 9):
+            m = 0.5 * (P_out[i, j] + P_out[j, i])
+            P_out[i, j] = m
+            P_out[j, i] = m
+
+
 def eskf_propagate(p, v, q, P, w_BB, f_B, dt, gravity, gyro_sigma, accel_sigma):
     """One IMU step of the error-state filter (Solà 2017, eqs. 260 and 269).
 
     The per-sample noise σ of a sensor sampled every dt is white noise of
     spectral density σ² dt, so over dt it adds (σ dt)² to the velocity
-    (accelerometer) and attitude (gyro) error variances.
+    (accelerometer) and attitude (gyro) error variances. Compiled
+    (`_eskf_propagate_into`): the filter runs it at 500 Hz and every reader
+    of its state once more.
 
     Returns:
         (p, v, q, P) at t + dt.
     """
-    R = quat_to_rotation(q)
-    a = R @ f_B - np.array([0.0, 0.0, gravity])
-    p = p + v * dt + 0.5 * a * dt * dt
-    v = v + a * dt
-    q = quat_multiply(q, rotation_vector_to_quat(w_BB * dt))
-    q = q / np.linalg.norm(q)
-    F = np.eye(ERROR_SIZE)
-    F[_DP, _DV] = dt * np.eye(3)
-    F[_DV, _DTH] = -R @ skew(f_B) * dt
-    F[_DTH, _DTH] = quat_to_rotation(rotation_vector_to_quat(w_BB * dt)).T
-    Q = np.zeros((ERROR_SIZE, ERROR_SIZE))
-    Q[_DV, _DV] = (accel_sigma * dt) ** 2 * np.eye(3)
-    Q[_DTH, _DTH] = (gyro_sigma * dt) ** 2 * np.eye(3)
-    P = F @ P @ F.T + Q
-    return p, v, q, 0.5 * (P + P.T)
+    out = np.empty(3), np.empty(3), np.empty(4), np.empty((ERROR_SIZE, ERROR_SIZE))
+    f64 = np.float64
+    _eskf_propagate_into(np.asarray(p, f64), np.asarray(v, f64), np.asarray(q, f64),
+                         np.ascontiguousarray(P, f64), np.asarray(w_BB, f64),
+                         np.asarray(f_B, f64), float(dt), float(gravity), float(gyro_sigma),
+                         float(accel_sigma), *out)
+    return out
 
 
 def eskf_mocap_update(p, v, q, P, p_meas, q_meas, sigma_position, sigma_attitude):

@@ -34,7 +34,8 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from handover.config import require, validate_tree
 from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice,
                                  gtmr_dynamics, state_size)
-from handover.rotations import quat_multiply, quat_normalize, quat_to_rotation
+from handover.rotations import (quat_multiply, quat_normalize, quat_to_rotation,
+                                rotation_vector_to_quat)
 
 #: mocap output: p_WB (m), q_WB (w first; same hemisphere as the true q), and
 #: the sample time (s).
@@ -126,15 +127,6 @@ class RobotSensorsConfig:
 def noise_generator(seed: int, sensor: int, k: int) -> np.random.Generator:
     """The generator of sample k of `sensor`: a function of its arguments only."""
     return np.random.default_rng((seed, sensor, k))
-
-
-def rotation_vector_to_quat(theta: np.ndarray) -> np.ndarray:
-    """exp(θ/2) as a unit quaternion (w first), for a rotation vector θ (rad)."""
-    theta = np.asarray(theta, dtype=float)
-    angle = np.linalg.norm(theta)
-    if angle < 1e-12:
-        return quat_normalize(np.concatenate([[1.0], 0.5 * theta]))
-    return np.concatenate([[np.cos(0.5 * angle)], np.sin(0.5 * angle) * theta / angle])
 
 
 def specific_force_B(q_WB: np.ndarray, a_WB: np.ndarray, gravity: float) -> np.ndarray:

@@ -276,6 +276,55 @@ class TestRobotEstimator(unittest.TestCase):
         np.testing.assert_allclose(quat_log_B(q), theta, atol=1e-12)
         np.testing.assert_allclose(quat_log_B(-q), theta, atol=1e-12)
 
+    def test_propagation_against_kinematics_and_finite_differences(self):
+        """One IMU step: the nominal state is constant-acceleration kinematics
+        and q ⊗ exp(ω dt) (Drake's AngleAxis); the covariance is F P Fᵀ + Q
+        with F the finite-difference Jacobian of that map in the error state
+        (δp, δv, δθ; q_true = q ⊗ exp(δθ)), to first order in dt as Solà's,
+        and Q the noise (σ dt)²."""
+        from pydrake.common.eigen_geometry import AngleAxis, Quaternion
+        from handover.robot.estimator import eskf_propagate
+        from handover.rotations import quat_to_rotation, rotation_vector_to_quat
+        rng = np.random.default_rng(4)
+        p, v = rng.normal(size=3), rng.normal(size=3)
+        q = quat_multiply([1.0, 0.0, 0.0, 0.0], rng.normal(size=4))
+        q /= np.linalg.norm(q)
+        A = rng.normal(size=(9, 9))
+        P = A @ A.T
+        w, f = np.array([0.4, -0.7, 1.1]), np.array([0.3, -0.2, 9.6])
+        dt, g, s_g, s_a = 0.002, 9.81, 0.02, 0.1
+        p1, v1, q1, P1 = eskf_propagate(p, v, q, P, w, f, dt, g, s_g, s_a)
+        a = quat_to_rotation(q) @ f - [0.0, 0.0, g]
+        np.testing.assert_allclose(p1, p + v * dt + 0.5 * a * dt**2, atol=1e-15)
+        np.testing.assert_allclose(v1, v + a * dt, atol=1e-15)
+        step = AngleAxis(np.linalg.norm(w) * dt, w / np.linalg.norm(w)).quaternion().wxyz()
+        np.testing.assert_allclose(q1, (Quaternion(q).multiply(Quaternion(step))).wxyz(),
+                                   atol=1e-15)
+        np.testing.assert_allclose(rotation_vector_to_quat(w * dt), step, atol=1e-15)
+
+        def nominal(dx):
+            q_true = quat_multiply(q, rotation_vector_to_quat(dx[6:9]))
+            return eskf_propagate(p + dx[0:3], v + dx[3:6], q_true, P, w, f, dt, g, 0, 0)[:3]
+
+        h = 1e-6
+        F = np.empty((9, 9))
+        for k in range(9):
+            cols = []
+            for sign in (1.0, -1.0):
+                pk, vk, qk = nominal(sign * h * np.eye(9)[k])
+                cols.append(np.concatenate([pk - p1, vk - v1,
+                                            quat_log_B(quat_multiply(quat_conjugate(q1), qk))]))
+            F[:, k] = (cols[0] - cols[1]) / (2 * h)
+        # Solà's F (eq. 269) leaves out δp's second-order term in δθ, the
+        # block −½ R S(f) dt² of the exact Jacobian:
+        R = quat_to_rotation(q)
+        S_f = np.array([[0, -f[2], f[1]], [f[2], 0, -f[0]], [-f[1], f[0], 0]])
+        np.testing.assert_allclose(F[0:3, 6:9], -0.5 * R @ S_f * dt**2, atol=1e-9)
+        F[0:3, 6:9] = 0.0
+        Q = np.diag([0.0] * 3 + [(s_a * dt) ** 2] * 3 + [(s_g * dt) ** 2] * 3)
+        np.testing.assert_allclose(P1, F @ P @ F.T + Q, atol=1e-8 * np.abs(P).max())
+        np.testing.assert_array_equal(P1, P1.T)
+
     def test_config_error(self):
         with self.assertRaises(ConfigError) as cm:
             RobotEstimator(load_robot("quadrotor").params(),
