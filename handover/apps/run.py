@@ -24,7 +24,8 @@ from pydrake.systems.framework import EventStatus
 
 from handover import cli
 from handover.apps import figures
-from handover.sim.diagram import HandoverDiagram, MakeHandoverDiagram, SetInitialStates
+from handover.sim.diagram import (HandoverDiagram, MakeHandoverDiagram, SetInitialStates,
+                                  run_constants)
 from handover.sim.metrics import compute_metrics, derived_series
 from handover.phases import Phase
 from handover.sim.scenarios import Scenario
@@ -217,6 +218,24 @@ def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None 
         timing = Timing(time.perf_counter() - wall0, process_cpu_seconds() - cpu0)
         session.monitor.finish()
     return timing
+
+
+def recompute_metrics(out_dir: str | Path, scenario) -> dict:
+    """metrics.json of a finished run written again from its log.npz (with
+    the derived series derived again) and its scenario, running nothing: a
+    metric added or fixed since the run is then in it. The keys the log
+    cannot give (wall time, CPU, render engine, seed, interrupted) are kept.
+    Returns the metrics."""
+    out_dir = Path(out_dir)
+    old = json.loads((out_dir / "metrics.json").read_text())
+    ctx = run_constants(scenario)
+    with np.load(out_dir / "log.npz") as saved:
+        log = derived_series({k: saved[k] for k in saved.files}, ctx)
+    metrics = dict(old)
+    metrics.update(compute_metrics(log, ctx, wall_time=old.get("wall_time_s")))
+    metrics.update(nmpc_timing(log))
+    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    return metrics
 
 
 def write_outputs(session: Session, out_dir: str | Path, timing: Timing, *,

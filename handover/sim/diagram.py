@@ -92,6 +92,19 @@ def robot_initial_state(params: GtmrParams, x_h0: np.ndarray,
     return hover_state(params, p_WB=p_WB, yaw=yaw)
 
 
+def run_constants(scenario: Scenario) -> RunConstants:
+    """The constants a run's log is read with (`sim.metrics`), from its
+    scenario alone: the robot, the camera's FoV, the receiving arm, the guard
+    and the ergonomics (the same the Diagram's systems get)."""
+    nmpc_config = scenario.nmpc_config()
+    alpha_h, alpha_v = fov_angles(scenario.camera)
+    return RunConstants(params=scenario.robot.resolved().params(), alpha_h=alpha_h,
+                        alpha_v=alpha_v,
+                        receiving=receiving_arm(scenario.human.body, scenario.receiving_side()),
+                        guard_distance=nmpc_config.guard_distance,
+                        ergonomics=nmpc_config.ergonomics)
+
+
 def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
                         ) -> HandoverDiagram:
     """Builds the whole handover for `scenario`.
@@ -110,14 +123,15 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     builder = DiagramBuilder()
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
     robot = scenario.robot.resolved()
-    params = robot.params()
+    constants = run_constants(scenario)
+    params = constants.params
     n = params.n
     body = scenario.human.body
     # The arm that takes the object, once for every system that needs it.
-    receiving = receiving_arm(body, scenario.receiving_side())
+    receiving = constants.receiving
     side = receiving.side
     nmpc_config = scenario.nmpc_config()
-    alpha_h, alpha_v = fov_angles(scenario.camera)
+    alpha_h, alpha_v = constants.alpha_h, constants.alpha_v
 
     # The robot and its geometry.
     gtmr = builder.AddNamedSystem("gtmr", GtmrPlant(params))
@@ -271,9 +285,6 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     diagram = builder.Build()
     diagram.set_name("handover")
     x_r0 = robot_initial_state(params, x_h0, scenario.start_p_HtB())
-    constants = RunConstants(params=params, alpha_h=alpha_h, alpha_v=alpha_v,
-                             receiving=receiving, guard_distance=nmpc_config.guard_distance,
-                             ergonomics=nmpc_config.ergonomics)
     engine = renderer_type(scene_graph)
     logger.info("camera frames rendered by %s", engine)
     return HandoverDiagram(diagram=diagram, scenario=scenario, params=params, side=side,

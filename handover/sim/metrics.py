@@ -36,7 +36,8 @@ def derived_series(log: dict, ctx: RunConstants) -> dict:
     """Adds the series a reader wants but the Diagram does not carry.
 
     From the TRUE states: `c_beta` (cβ, III-D), `in_fov` (1 where (19) holds),
-    `d_hr` (the planar distance of (11) [m]), `p_HsO` (the object in the
+    `d_hr` (the planar distance of (11) [m]), `d_camera` (|S_p_Ht|, the
+    camera's distance to the trunk [m]), `p_HsO` (the object in the
     receiving shoulder frame [m]) and `tau_h` (the receiving arm's joint
     torques to hold the object there, (15) [N m]); `gamma` (the rotor forces
     [N]), `p_WO` (the object [m]) and `p_W_reference` (node 0 of the
@@ -59,6 +60,7 @@ def derived_series(log: dict, ctx: RunConstants) -> dict:
         out["p_W_reference"] = frames.trunk_to_world(x_h_est, p_ref)
     out.update(
         c_beta=c_beta, in_fov=np.all(g >= 0.0, axis=1).astype(float), d_hr=np.sqrt(d2),
+        d_camera=np.linalg.norm(p_SHt, axis=1),
         p_HsO=p_HsO, tau_h=tau, gamma=log["x_r_true"][:, gamma_slice(p.n)],
         p_WO=log["object_pose"][:, :3])
     return out
@@ -100,6 +102,41 @@ def approach_path_rmse(log: dict) -> float | None:
     x = np.concatenate([log["x_r_true"], log["x_h_true"]], axis=1)[approach]
     p_HtB, _, _, _ = frames.trunk_relative_pose(x)
     return _rmse(p_HtB - log["reference"][approach][:, YM_P])
+
+
+#: Edges of the bins of the camera's distance to the trunk for the person's
+#: estimate error (Fig. 5) [m].
+DISTANCE_BIN_EDGES_M = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0)
+
+
+def estimate_error_by_distance(log: dict, edges=DISTANCE_BIN_EDGES_M) -> dict:
+    """Fig. 5 against the distance: the person's estimate (the filter's x_h,
+    what the NMPC reads) against the truth, binned by the true distance from
+    the camera to the trunk (`d_camera` of `derived_series`), over the
+    samples since the filter's first measurement. The paper: far away the
+    markers are harder to detect precisely, and the estimate is worse.
+
+    Returns:
+        {"edges_m": the bin edges, "count": samples per bin,
+        "position_rmse_m", "yaw_rmse_deg": per bin, None where a bin is
+        empty}; the lists are flat, so a campaign's table gets a column per
+        bin, and bins pool exactly (count x rmse² is each bin's sum of squares).
+    """
+    edges = np.asarray(edges, dtype=float)
+    seen = (log["human_filter_status"][:, 0] > 0.5 if "human_filter_status" in log
+            else np.ones(len(log["t"]), dtype=bool))
+    d = log["d_camera"][seen]
+    e_p = log["x_h_est"][seen, :3] - log["x_h_true"][seen, :3]
+    e_psi = wrap_angle(log["x_h_est"][seen, 3] - log["x_h_true"][seen, 3])
+    which = np.digitize(d, edges) - 1  # bin i holds edges[i] <= d < edges[i + 1]
+    count, rmse_p, rmse_psi = [], [], []
+    for i in range(len(edges) - 1):
+        rows = which == i
+        count.append(int(rows.sum()))
+        rmse_p.append(_rmse(e_p[rows]) if rows.any() else None)
+        rmse_psi.append(float(np.degrees(_rmse(e_psi[rows]))) if rows.any() else None)
+    return {"edges_m": edges.tolist(), "count": count, "position_rmse_m": rmse_p,
+            "yaw_rmse_deg": rmse_psi}
 
 
 def attitude_error(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
@@ -183,6 +220,7 @@ def compute_metrics(log: dict, ctx: RunConstants, *, wall_time: float | None = N
         "best_sum_abs_tau_in_workspace_Nm": best,
         "rmse_human_position_m": _rmse(x_h_e[:, :3] - x_h_t[:, :3]),
         "rmse_human_yaw_deg": float(np.degrees(_rmse(wrap_angle(x_h_e[:, 3] - x_h_t[:, 3])))),
+        "human_error_by_distance": estimate_error_by_distance(log),
         "rmse_robot_position_m": _rmse(x_r_e[:, P_WB] - x_r_t[:, P_WB]),
         "rmse_robot_attitude_deg": float(np.degrees(_rmse(
             attitude_error(x_r_e[:, Q_WB], x_r_t[:, Q_WB])))),

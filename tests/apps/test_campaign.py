@@ -32,7 +32,7 @@ from handover.apps.campaign.episodes import dump_scenario
 from handover.apps.campaign.randomize import (ABLATIONS, FAMILIES, CampaignConfig,
                                               LoadCampaignConfig, episode_parameters,
                                               episode_scenario)
-from handover.config import ConfigError
+from handover.config import ConfigError, InputError
 from handover.human.script import HumanProfile
 from handover.sim.scenarios import LoadScenario
 
@@ -362,6 +362,30 @@ class TestReport(unittest.TestCase):
                           dut["images"])
 
 
+    def test_error_by_distance_pools_the_episodes(self):
+        """Two episodes: bin 0 has 10 samples at 2 cm and 30 at 4 cm, pooled
+        √((10·4 + 30·16)/40) cm; bin 1 only the first episode's; bin 2 none."""
+        rows = [_row(0), _row(1), _row(2, status="crashed")]
+        for r, counts, errs in ((rows[0], (10, 5, 0), (0.02, 0.01, None)),
+                                (rows[1], (30, 0, 0), (0.04, None, None))):
+            metric = {"edges_m": [1.0, 2.0, 3.0, 4.0], "count": list(counts),
+                      "position_rmse_m": list(errs),
+                      "yaw_rmse_deg": [None if e is None else 100 * e for e in errs]}
+            episodes._flatten(report.ERROR_BY_DISTANCE, metric, r)
+        self.assertIn("human_error_by_distance_count_2", rows[0])
+        with tempfile.TemporaryDirectory() as tmp:
+            report.write_table(rows, Path(tmp) / "campaign.csv")
+            dut = report.write_report(tmp, info={})
+        bins = dut["error_by_distance"]
+        self.assertEqual([(b["from_m"], b["to_m"], b["samples"], b["episodes"]) for b in bins],
+                         [(1.0, 2.0, 40, 2), (2.0, 3.0, 5, 1), (3.0, 4.0, 0, 0)])
+        self.assertAlmostEqual(bins[0]["position_rmse_m"],
+                               np.sqrt((10 * 0.02**2 + 30 * 0.04**2) / 40), places=12)
+        self.assertAlmostEqual(bins[1]["yaw_rmse_deg"], 1.0, places=12)
+        self.assertIsNone(bins[2]["position_rmse_m"])
+        self.assertIn("plots/error_by_distance.png", dut["images"])
+
+
 class TestNativeTraceback(unittest.TestCase):
     def test_a_fatal_signal_leaves_the_python_stack_in_the_episode_folder(self):
         """A process aborting (what glibc's heap checks do) inside
@@ -469,8 +493,9 @@ class TestRealCampaign(unittest.TestCase):
                                  .read_text())
             np.testing.assert_allclose(rows[0]["min_planar_distance_m"],
                                        metrics["min_planar_distance_m"])
-            for key in metrics:
-                self.assertTrue(key in rows[0] or f"{key}_0" in rows[0], key)
+            for key in metrics:  # lists and dicts are a column per item
+                self.assertTrue(key in rows[0] or any(c.startswith(f"{key}_") for c in rows[0]),
+                                key)
             np.testing.assert_allclose(rows[0]["sim_time_s"], SHORT, atol=0.02)
             # The saved scenario is the one that ran, and the replay command loads it.
             saved = LoadScenario(filename=out / "default/baseline/episode_0001/scenario.yaml",
@@ -502,6 +527,25 @@ class TestRealCampaign(unittest.TestCase):
             page = (out / "report.html").read_text()
             self.assertIn("0.0.9+gdeadbeef0000 (1 episodes)", page)
             self.assertIn("more than one version of the code", page)
+
+            # A metric missing from an episode (added since it ran) comes back
+            # from its log with --report_only --recompute_metrics; alone, the
+            # flag is an error that names it.
+            metrics_file = out / "default/baseline/episode_0001/metrics.json"
+            stale = json.loads(metrics_file.read_text())
+            del stale["human_error_by_distance"]
+            metrics_file.write_text(json.dumps(stale))
+            rewrite = parser.parse_args(args_list := [
+                "--scenario_file", str(PAPER), "--scenario_name", "paper",
+                "--campaign_file", str(CAMPAIGN), "--episodes", "5", "--duration", str(SHORT),
+                "--out", str(out), "--quiet", "--report_only", "--recompute_metrics"])
+            self.assertEqual(campaign_cli.main(rewrite), 0)
+            again = {r["seed"]: r for r in report.load_table(out / "campaign.csv")}
+            self.assertEqual(again[1]["human_error_by_distance_count_0"],
+                             rows[1]["human_error_by_distance_count_0"])
+            with self.assertRaisesRegex(InputError, "--recompute_metrics"):
+                campaign_cli.main(parser.parse_args(
+                    [a for a in args_list if a != "--report_only"]))
 
 
 def _start_environment() -> dict:

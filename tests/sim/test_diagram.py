@@ -99,6 +99,7 @@ class TestShortRun(unittest.TestCase):
         scenario = LoadScenario(filename=PAPER, scenario_name="paper",
                                 defaults=None)
         scenario.duration = 1.0
+        cls.scenario = scenario
         cls.metrics = run(scenario=scenario, out_dir=cls.out, meshcat=True, progress=False)
 
     @classmethod
@@ -142,6 +143,23 @@ class TestShortRun(unittest.TestCase):
         if m["plant_clamp_count"] == 0:
             np.testing.assert_allclose(log["x_r_est"][:, 13:], log["x_r_true"][:, 13:],
                                        atol=1e-6)
+
+    def test_metrics_derived_again_from_the_log(self):
+        """`recompute_metrics` on a copy of the run's folder, metrics.json
+        stripped of a metric and one changed: it writes the run's own metrics
+        again, every key equal."""
+        import shutil
+        from handover.apps.run import recompute_metrics
+        original = json.loads((self.out / "metrics.json").read_text())
+        with tempfile.TemporaryDirectory() as tmp:
+            shutil.copy(self.out / "log.npz", tmp)
+            stale = dict(original)
+            del stale["human_error_by_distance"]
+            stale["min_planar_distance_m"] = -1.0
+            (Path(tmp) / "metrics.json").write_text(json.dumps(stale))
+            again = recompute_metrics(tmp, self.scenario)
+            self.assertEqual(json.loads((Path(tmp) / "metrics.json").read_text()), again)
+        self.assertEqual(again, original)
 
     def test_replay_has_the_recording(self):
         from handover.sim.replay_html import recorded_tracks

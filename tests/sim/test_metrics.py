@@ -5,8 +5,8 @@ import numpy as np
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.robot.model import hover_state
-from handover.sim.metrics import (RunConstants, attitude_error, bound_violations,
-                              compute_metrics, derived_series)
+from handover.sim.metrics import (DISTANCE_BIN_EDGES_M, RunConstants, attitude_error,
+                                  bound_violations, compute_metrics, derived_series)
 from handover.robot.config import load_robot
 from handover.rotations import quat_from_yaw, quat_multiply
 
@@ -94,6 +94,43 @@ class TestMetrics(unittest.TestCase):
         self.assertAlmostEqual(m["max_tilt_deg"], 20.0, places=6)
         self.assertEqual(m["max_body_rate_rad_s"], 2.0)
         self.assertAlmostEqual(m["min_height_m"], -0.3, places=12)
+
+    def test_estimate_error_by_distance(self):
+        """Fig. 5 binned: errors of 1 cm while the camera is within 2 m of the
+        trunk, 3 cm (and 4°) beyond; unseen samples do not count."""
+        raw = self.synthetic_log()
+        T = len(raw["t"])
+        # The camera's distance to the trunk by hand (B faces -x_W: R_WB = R_z(π)).
+        p_WS = raw["x_r_true"][:, 0:3] + np.array([-1.0, -1.0, 1.0]) * self.params.p_BS
+        d = np.linalg.norm(raw["x_h_true"][:, 0:3] - p_WS, axis=1)
+        far = d >= 2.0
+        raw["x_h_est"] = raw["x_h_true"].copy()
+        raw["x_h_est"][:, 1] = np.where(far, 0.03, 0.01)
+        raw["x_h_est"][:, 3] = np.where(far, np.radians(4.0), 0.0)
+        status = np.zeros((T, 5))
+        status[:, 0] = 1.0
+        status[:10, 0] = 0.0  # not yet measured: 1 cm of 3 m-far error left out
+        raw["x_h_est"][:10, 1] = 1.0
+        raw["human_filter_status"] = status
+        log = derived_series(raw, self.ctx)
+        np.testing.assert_allclose(log["d_camera"], d, atol=1e-12)
+        m = compute_metrics(log, self.ctx)["human_error_by_distance"]
+        edges = np.array(m["edges_m"])
+        self.assertEqual(m["edges_m"], list(DISTANCE_BIN_EDGES_M))
+        for i, n in enumerate(m["count"]):
+            inside = (d[10:] >= edges[i]) & (d[10:] < edges[i + 1])
+            self.assertEqual(n, int(inside.sum()))
+            if n == 0:
+                self.assertIsNone(m["position_rmse_m"][i])
+                continue
+            lo_far, hi_far = edges[i] >= 2.0, edges[i + 1] <= 2.0
+            if lo_far:
+                self.assertAlmostEqual(m["position_rmse_m"][i], 0.03, places=12)
+                self.assertAlmostEqual(m["yaw_rmse_deg"][i], 4.0, places=9)
+            elif hi_far:
+                self.assertAlmostEqual(m["position_rmse_m"][i], 0.01, places=12)
+                self.assertAlmostEqual(m["yaw_rmse_deg"][i], 0.0, places=12)
+        self.assertEqual(sum(m["count"]), int(np.sum((d[10:] >= edges[0]) & (d[10:] < edges[-1]))))
 
     def test_an_empty_log_has_metrics(self):
         # A live run stopped before its first sample (Ctrl-C on a loaded machine).

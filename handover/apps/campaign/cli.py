@@ -3,7 +3,7 @@
     handover campaign --scenario_file diagrams/paper.yaml [--scenario_name paper]
                       --episodes 100 [--workers N] [--backend local|ray] [--address A]
                       [--family NAME ...] [--ablation prediction|ergonomics|perception ...]
-                      [--out DIR] [--report_only]
+                      [--out DIR] [--report_only [--recompute_metrics]]
 
 The flags of the scenario are `handover run`'s (`handover.cli.add_scenario_arguments`).
 `--inject_failure` is the test hook of the package's docstring
@@ -64,6 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser):
                         help="re-run episodes recorded as failed")
     parser.add_argument("--report_only", action="store_true",
                         help="only rewrite campaign.csv and report.html from DIR")
+    parser.add_argument("--recompute_metrics", action="store_true",
+                        help="with --report_only: first derive each episode's metrics.json "
+                             "again from its log.npz (metrics added since it ran)")
     parser.add_argument("--inject_failure", action="append", default=None,
                         metavar="SEED[:raise|exit|demand]",
                         help="test hook: make this seed's episode fail (see the "
@@ -79,6 +82,9 @@ def main(args) -> int:
     out = cli.check_output_folder(args.out or f"out/campaign_{name}")
     families = args.family or ["default"]
     inject = _parse_inject(args.inject_failure)
+    if args.recompute_metrics and not args.report_only:
+        raise InputError("--recompute_metrics: only with --report_only (a run computes "
+                         "its episodes' metrics itself)")
     if args.report_only:
         if not (out / INFO_FILE).is_file():
             raise InputError(f"--out {str(out)!r}: no campaign there (no {INFO_FILE}); "
@@ -86,7 +92,7 @@ def main(args) -> int:
         summary = rewrite_report(base=base, config=config, out_dir=out,
                                  episodes=args.episodes, first_seed=args.first_seed,
                                  families=families, ablations=args.ablation or [],
-                                 inject_failure=inject)
+                                 inject_failure=inject, recompute=args.recompute_metrics)
     else:
         with cli.StopRequest("no new episodes; the ones in flight finish and are kept "
                              "(Ctrl-C again to drop them now)") as stop:

@@ -223,9 +223,13 @@ def _seed_ranges(seeds) -> str:
 
 
 def _flatten(prefix: str, value, out: dict) -> None:
+    """A metric as table columns: lists by index, dicts by key (`a_b_0`)."""
     if isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
             _flatten(f"{prefix}_{i}", v, out)
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _flatten(f"{prefix}_{k}", v, out)
     else:
         out[prefix] = value
 

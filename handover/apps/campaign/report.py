@@ -142,6 +142,63 @@ def summarize_arm(rows: list[dict]) -> dict:
     return out
 
 
+ERROR_BY_DISTANCE = "human_error_by_distance"
+
+
+def pooled_error_by_distance(rows: list[dict]) -> list[dict]:
+    """Fig. 5 over a campaign's completed episodes: per bin of the camera's
+    distance to the trunk, the samples and the RMS position and yaw error of
+    the person's estimate, pooled exactly (each episode's bin weighs by its
+    samples: Σ n rmse² / Σ n), and how many episodes reached the bin. Empty
+    if the episodes lack the metric."""
+    ran = [r for r in rows if r.get("status") == "ok"]
+    out = []
+    i = 0
+    while ran and f"{ERROR_BY_DISTANCE}_count_{i}" in ran[0]:
+        n_total, sse_p, sse_psi, episodes = 0, 0.0, 0.0, 0
+        for r in ran:
+            n = r.get(f"{ERROR_BY_DISTANCE}_count_{i}") or 0
+            e_p = r.get(f"{ERROR_BY_DISTANCE}_position_rmse_m_{i}")
+            e_psi = r.get(f"{ERROR_BY_DISTANCE}_yaw_rmse_deg_{i}")
+            if n and isinstance(e_p, (int, float)) and isinstance(e_psi, (int, float)):
+                n_total += n
+                sse_p += n * e_p**2
+                sse_psi += n * e_psi**2
+                episodes += 1
+        out.append({"from_m": ran[0].get(f"{ERROR_BY_DISTANCE}_edges_m_{i}"),
+                    "to_m": ran[0].get(f"{ERROR_BY_DISTANCE}_edges_m_{i + 1}"),
+                    "samples": n_total, "episodes": episodes,
+                    "position_rmse_m": math.sqrt(sse_p / n_total) if n_total else None,
+                    "yaw_rmse_deg": math.sqrt(sse_psi / n_total) if n_total else None})
+        i += 1
+    return out
+
+
+def _plot_error_by_distance(bins: list[dict], path: Path) -> bool:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    bins = [b for b in bins if b["samples"]]
+    if not bins:
+        return False
+    centre = [0.5 * (b["from_m"] + b["to_m"]) for b in bins]
+    fig, ax = plt.subplots(figsize=(5.5, 3.2))
+    ax.plot(centre, [100 * b["position_rmse_m"] for b in bins], "o-", label="position [cm]")
+    ax.plot(centre, [b["yaw_rmse_deg"] for b in bins], "s--", label="yaw [deg]")
+    for c, b in zip(centre, bins):
+        ax.annotate(f"{b['samples']}", (c, 100 * b["position_rmse_m"]), fontsize=6,
+                    textcoords="offset points", xytext=(0, 4), ha="center")
+    ax.set_xlabel("camera's distance to the trunk [m] (samples per bin marked)")
+    ax.set_ylabel("RMS error of the estimate")
+    ax.set_title("Fig. 5 over the campaign: the person's estimate against distance",
+                 fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
 def _below_floor(row) -> bool:
     """The robot went below the floor (z = 0) at some time: it fell."""
     h = row.get("min_height_m")
@@ -375,6 +432,9 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
     tgt = targets(rows, info)
     ablations = paired_ablations(rows)
     worst = worst_episodes(rows)
+    # The estimate against distance, of the default arm (else the first).
+    first = next((a for a in by_arm if a == "default/baseline"), next(iter(by_arm), None))
+    error_bins = pooled_error_by_distance(by_arm.get(first, []))
 
     plots = out_dir / "plots"
     plots.mkdir(exist_ok=True)
@@ -438,6 +498,20 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
         parts.append(_table(["family", "variant"] + akeys, [
             [html.escape(a["family"]), html.escape(a["variant"])] + [_fmt(a[k]) for k in akeys]
             for a in ablations]))
+    if any(b["samples"] for b in error_bins):
+        parts.append(f"<h2>The person's estimate against distance ({html.escape(first)})</h2>")
+        parts.append("<p>Fig. 5's claim: far from the person the markers are harder to "
+                     "detect precisely and the estimate is worse. RMS error of the "
+                     "filter's estimate, pooled over the episodes' samples since the "
+                     "first measurement, by the camera's true distance to the trunk.</p>")
+        parts.append(_table(["distance [m]", "samples", "episodes", "position RMS [cm]",
+                             "yaw RMS [deg]"], [
+            [f"{b['from_m']:g}-{b['to_m']:g}", _fmt(b["samples"]), _fmt(b["episodes"]),
+             _fmt(100 * b["position_rmse_m"]) if b["samples"] else "–",
+             _fmt(b["yaw_rmse_deg"]) if b["samples"] else "–"] for b in error_bins]))
+        if _plot_error_by_distance(error_bins, out_dir / "plots" / "error_by_distance.png"):
+            images.append(("the person's estimate against distance (Fig. 5)",
+                           "plots/error_by_distance.png"))
     parts.append("<h2>Plots</h2>")
     parts += [f"<figure><img src='{src}' alt='{html.escape(t)}'><figcaption>"
               f"{html.escape(t)}</figcaption></figure>" for t, src in images]
@@ -451,7 +525,7 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
     parts.append("</body></html>")
     atomic_write_text(out_dir / REPORT_FILE, "\n".join(parts))
     return {"arms": summary, "targets": tgt, "ablations": ablations,
-            "code_versions": versions,
+            "code_versions": versions, "error_by_distance": error_bins,
             "worst": [{"arm": _arm(r), "seed": r["seed"], "status": r.get("status"),
                        "replay": r.get("replay")} for r in worst],
             "images": [src for _, src in images]}

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from handover.config import require
-from handover.sim.scenarios import Scenario
+from handover.sim.scenarios import LoadScenario, Scenario
 from handover.apps.campaign import report
 from handover.apps.campaign.episodes import (Episode, pending, plan_episodes, table_rows,
                                              write_json)
@@ -125,11 +125,23 @@ def write_outputs(out_dir: Path, plan: list[Episode], info: dict) -> dict:
 
 def rewrite_report(*, base: Scenario, config: CampaignConfig, out_dir: str | Path,
                    episodes: int, first_seed: int = 0, families=("default",), ablations=(),
-                   inject_failure: dict | None = None) -> dict:
+                   inject_failure: dict | None = None, recompute: bool = False) -> dict:
     """campaign.csv and report.html of the campaign in `out_dir` written again
     from its episode folders and campaign.json, running nothing. The arguments
-    name the episodes as `run_campaign`'s do. Returns the report's summary."""
+    name the episodes as `run_campaign`'s do. With `recompute`, each finished
+    episode's metrics.json is first derived again from its log.npz
+    (`run.recompute_metrics`): a metric added since the campaign ran is then
+    in the report. Returns the report's summary."""
+    from handover.apps.run import recompute_metrics
+
     out_dir = Path(out_dir)
     seeds = range(first_seed, first_seed + episodes)
     plan = plan_episodes(base, config, out_dir, seeds, families, ablations, inject_failure)
+    if recompute:
+        done = [ep for ep in plan if (ep.out_dir / "log.npz").is_file()
+                and (ep.out_dir / "metrics.json").is_file()]
+        for ep in done:
+            recompute_metrics(ep.out_dir, LoadScenario(data=ep.scenario_yaml,
+                                                       scenario_name=ep.scenario_name))
+        logger.info("metrics derived again from the logs of %d episodes", len(done))
     return write_outputs(out_dir, plan, report.load_info(out_dir))
