@@ -180,13 +180,17 @@ def fig5_human_estimate(log: dict, path: Path) -> Path:
 
 
 def fig6_torque_map(log: dict, body: human_arm.HumanBodyConfig, object_mass: float,
-                    path: Path, phases=(Phase.REACH, Phase.WAIT, Phase.TRANSFER)) -> Path:
+                    path: Path, phases=(Phase.REACH, Phase.WAIT, Phase.TRANSFER),
+                    optimum=None) -> Path:
     """Fig. 6: the object's path over Σ|τ_h| in the receiving arm's plane.
 
     The colour map is `human_ergonomics.torque_map` (the torques of (15) at each
     point, the workspace's outside shown projected); the path is the object's
     (x_Hs, y_Hs) during the given phases: the last stretch of them from the
     square to the triangle, earlier ones (a REACH left for APPROACH) dashed.
+    `optimum`, (p_HsO [m], Σ|τ_h| [N m]) or None, is marked with a star: the
+    least torque the OCP's constraints allow at the transfer
+    (`metrics.constrained_torque_optimum`).
     """
     arm = body.arm()
     r = arm.reach
@@ -214,6 +218,11 @@ def fig6_torque_map(log: dict, body: human_arm.HumanBodyConfig, object_mass: flo
         ax.plot(p[:, 0], p[:, 1], color="#ff4d4d", lw=1.8, label="object p_O")
         ax.plot(p[0, 0], p[0, 1], "s", color="#ff4d4d", ms=7)
         ax.plot(p[-1, 0], p[-1, 1], "^", color="#ff4d4d", ms=8)
+        ax.legend(loc="upper right", fontsize=8)
+    if optimum is not None:
+        (x_opt, y_opt, *_), value = optimum
+        ax.plot(x_opt, y_opt, "*", color="white", mec="black", ms=13,
+                label=f"constrained optimum, {value:.1f} N m")
         ax.legend(loc="upper right", fontsize=8)
     ax.plot(0, 0, "wo", ms=6)
     ax.set_aspect("equal")

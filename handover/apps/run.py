@@ -284,8 +284,10 @@ def write_outputs(session: Session, out_dir: str | Path, timing: Timing, *,
     figures.fig4_topview([(log, "")], fig_dir / "fig4_topview.png",
                          guard_distance=handover.constants.guard_distance)
     figures.fig5_human_estimate(log, fig_dir / "fig5_human_estimate.png")
+    optimum = (None if metrics["constrained_best_p_HsO_m"] is None else
+               (metrics["constrained_best_p_HsO_m"], metrics["constrained_best_sum_abs_tau_Nm"]))
     figures.fig6_torque_map(log, scenario.human.body, handover.params.object_mass,
-                            fig_dir / "fig6_torque_map.png")
+                            fig_dir / "fig6_torque_map.png", optimum=optimum)
     figures.fig7_visibility(log, fig_dir / "fig7_visibility.png")
     return metrics
 

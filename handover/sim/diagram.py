@@ -102,7 +102,10 @@ def run_constants(scenario: Scenario) -> RunConstants:
                         alpha_v=alpha_v,
                         receiving=receiving_arm(scenario.human.body, scenario.receiving_side()),
                         guard_distance=nmpc_config.guard_distance,
-                        ergonomics=nmpc_config.ergonomics)
+                        ergonomics=nmpc_config.ergonomics,
+                        guard_margin=nmpc_config.guard_margin,
+                        handover_margin=nmpc_config.handover_margin,
+                        fov_margin=nmpc_config.fov_margin)
 
 
 def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None

@@ -14,10 +14,10 @@ from handover.frames import YM_P
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.control import ocp_terms
-from handover.robot.model import P_WB, Q_WB, GtmrParams, gamma_slice
+from handover.robot.model import P_WB, Q_WB, GtmrParams, gamma_slice, state_size
 
 from handover.phases import Phase
-from handover.rotations import quat_conjugate, quat_multiply, wrap_angle
+from handover.rotations import quat_conjugate, quat_multiply, wrap_angle, yaw_rotation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +30,11 @@ class RunConstants:
     receiving: human_arm.ReceivingArm
     guard_distance: float  # d_g [m]
     ergonomics: human_ergonomics.ErgonomicsConfig
+    # The OCP's hard margins (`NmpcConfig`): d_hr ≥ d_g + guard_margin,
+    # d_ho ≥ d_ref + handover_margin, FoV half-angles α/2 − fov_margin.
+    guard_margin: float = 0.0
+    handover_margin: float = 0.0
+    fov_margin: float = 0.0
 
 
 def derived_series(log: dict, ctx: RunConstants) -> dict:
@@ -139,6 +144,83 @@ def estimate_error_by_distance(log: dict, edges=DISTANCE_BIN_EDGES_M) -> dict:
             "yaw_rmse_deg": rmse_psi}
 
 
+@dataclasses.dataclass(frozen=True)
+class TorqueOptimum:
+    """The least Σ|τ_h| the OCP's constraints allow (`constrained_torque_optimum`)."""
+
+    sum_abs_tau_Nm: float
+    p_HsO: np.ndarray  # the tool there, in the receiving shoulder frame [m]
+    yaw_WB: float  # a yaw of the level robot that puts it there [rad]
+
+
+def constrained_torque_optimum(x_h: np.ndarray, ctx: RunConstants, resolution: float = 0.005,
+                               yaw_steps: int = 72) -> TorqueOptimum | None:
+    """Fig. 6 against the right reference: the smallest Σ|τ_h| (15) over the
+    tool positions the OCP lets the robot reach for the person at x_h, and
+    where. The arm at rest is not one of them.
+
+    Candidates: the points of the arm plane (z_Hs = 0, where the hand takes
+    the tool) on a `resolution` grid, in the front workspace with (23g)
+    (c_ho ≥ (a1 − a2)²) and the domain of (18) (d_ho ≥ d_ref +
+    handover_margin). A candidate is allowed if a level robot at some yaw of
+    `yaw_steps` (its tool at the candidate, so its body at p_WO − R_z p_BO)
+    keeps the guard's domain (d_hr ≥ d_g + guard_margin, (11)) and sees the
+    trunk inside the OCP's FoV ((19), half-angles α/2 − fov_margin). The
+    torques are `human_ergonomics.torques_at_object`'s, as for the achieved
+    torque (`derived_series`). Level: a hovering multi-rotor holds its tool
+    still only level (a tilted-rotor one could tilt; not searched).
+
+    Returns:
+        The optimum (the least Σ|τ_h| among the allowed candidates), or None
+        if no candidate is allowed.
+    """
+    p = ctx.params
+    arm, erg = ctx.receiving.arm, ctx.ergonomics
+    x_min = erg.d_ref + ctx.handover_margin
+    r_in, r_out = human_arm.workspace_radii(arm)
+    xs = np.arange(max(x_min, 0.0), r_out + 0.5 * resolution, resolution)
+    ys = np.arange(-r_out, r_out + 0.5 * resolution, resolution)
+    if len(xs) == 0:
+        return None
+    P = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    P = P[human_arm.in_front_workspace(P, arm)
+          & (P[:, 0] ** 2 + P[:, 1] ** 2 >= human_ergonomics.c_ho_lower_bound(arm))]
+    if len(P) == 0:
+        return None
+    p_HsO = np.column_stack([P, np.zeros(len(P))])
+    total = np.abs(human_ergonomics.torques_at_object(p_HsO, p.object_mass, arm,
+                                                      erg).value).sum(axis=-1)
+    order = np.argsort(total, kind="stable")
+    yaws = 2.0 * np.pi * np.arange(yaw_steps) / yaw_steps
+    q_WB = np.column_stack([np.cos(yaws / 2), np.zeros((yaw_steps, 2)), np.sin(yaws / 2)])
+    R_WB = yaw_rotation(yaws)
+    x_h = np.asarray(x_h, dtype=float)
+    half_h = ctx.alpha_h - 2 * ctx.fov_margin
+    half_v = ctx.alpha_v - 2 * ctx.fov_margin
+    d_min = ctx.guard_distance + ctx.guard_margin
+    nx_r = state_size(p.n)
+    for start in range(0, len(order), 256):  # the cheapest first, a block at a time
+        block = order[start:start + 256]
+        p_HtO = ctx.receiving.trunk_from_shoulder(p_HsO[block])
+        p_WO = frames.trunk_to_world(x_h, p_HtO)  # (b, 3)
+        p_WB = p_WO[:, None, :] - np.einsum("yij,j->yi", R_WB, p.p_BO)[None, :, :]
+        x = np.zeros(p_WB.shape[:2] + (nx_r + 4,))
+        x[..., P_WB] = p_WB
+        x[..., Q_WB] = q_WB
+        x[..., nx_r:] = x_h
+        d2, _ = ocp_terms.planar_distance_squared(x)
+        p_SHt, _ = frames.trunk_in_camera(x, p.p_BS, p.R_BS)
+        g, _ = ocp_terms.fov_constraints(p_SHt, half_h, half_v)
+        ok = (d2 >= d_min ** 2) & np.all(g >= 0.0, axis=-1)
+        hit = np.nonzero(ok.any(axis=1))[0]
+        if len(hit):
+            i = hit[0]
+            k = block[i]
+            return TorqueOptimum(float(total[k]), p_HsO[k].copy(),
+                                 float(yaws[np.argmax(ok[i])]))
+    return None
+
+
 def attitude_error(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
     """The angle of the rotation between two attitudes [rad], (..., 4) -> (...)."""
     dq = quat_multiply(quat_conjugate(q_a), q_b)
@@ -185,6 +267,9 @@ def compute_metrics(log: dict, ctx: RunConstants, *, wall_time: float | None = N
     arm = ctx.receiving.arm
     tmap = human_ergonomics.torque_map(arm, p.object_mass, resolution=0.01)
     best = float(np.min(tmap.total[tmap.reachable]))
+    optimum = (constrained_torque_optimum(log["x_h_true"][i_grasp], ctx)
+               if i_grasp is not None else None)
+    achieved = float(np.abs(log["tau_h"][i_grasp]).sum()) if i_grasp is not None else None
     x_r_t, x_r_e = log["x_r_true"], log["x_r_est"]
     tilt, rate = ocp_terms.tilt_and_rate(x_r_t)
     # The person's estimate counts from the filter's first measurement on.
@@ -215,9 +300,14 @@ def compute_metrics(log: dict, ctx: RunConstants, *, wall_time: float | None = N
         "approach_path_rmse_m": approach_path_rmse(log),
         "tau_h_at_transfer_Nm": log["tau_h"][i_grasp].tolist() if i_grasp is not None
         else None,
-        "sum_abs_tau_at_transfer_Nm": float(np.abs(log["tau_h"][i_grasp]).sum())
-        if i_grasp is not None else None,
+        "sum_abs_tau_at_transfer_Nm": achieved,
         "best_sum_abs_tau_in_workspace_Nm": best,
+        # The reference Fig. 6's claim is measured against: the least torque
+        # the OCP's constraints allow for the person as they stood.
+        "constrained_best_sum_abs_tau_Nm": optimum.sum_abs_tau_Nm if optimum else None,
+        "constrained_best_p_HsO_m": optimum.p_HsO.tolist() if optimum else None,
+        "tau_gap_to_constrained_Nm": achieved - optimum.sum_abs_tau_Nm
+        if optimum and achieved is not None else None,
         "rmse_human_position_m": _rmse(x_h_e[:, :3] - x_h_t[:, :3]),
         "rmse_human_yaw_deg": float(np.degrees(_rmse(wrap_angle(x_h_e[:, 3] - x_h_t[:, 3])))),
         "human_error_by_distance": estimate_error_by_distance(log),

@@ -46,7 +46,8 @@ class TestFigures(unittest.TestCase):
                 figures.fig3_camera(np.zeros((48, 64, 3), np.uint8), d / "fig3.png"),
                 figures.fig4_topview([(log, "a"), (log, "b")], d / "fig4.png"),
                 figures.fig5_human_estimate(log, d / "fig5.png"),
-                figures.fig6_torque_map(log, body, params.object_mass, d / "fig6.png"),
+                figures.fig6_torque_map(log, body, params.object_mass, d / "fig6.png",
+                                        optimum=([0.5, -0.25, 0.0], 12.0)),
                 figures.fig7_visibility(log, d / "fig7.png"),
             ]
             for p in paths:

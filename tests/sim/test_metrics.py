@@ -132,6 +132,41 @@ class TestMetrics(unittest.TestCase):
                 self.assertAlmostEqual(m["yaw_rmse_deg"][i], 0.0, places=12)
         self.assertEqual(sum(m["count"]), int(np.sum((d[10:] >= edges[0]) & (d[10:] < edges[-1]))))
 
+    def test_constrained_torque_optimum_by_hand(self):
+        """A nearly massless arm (a1 = 0.4, a2 = 0.3 m) holding 1 kg: τ_s = m g x
+        and τ_e = m g (x − x_elbow), so Σ|τ_h| ≥ m g x, equal where the
+        forearm is vertical. With d_ho ≥ x_min = 0.35 m the least allowed is
+        m g x_min, with the elbow at (x_min, ±√(a1² − x_min²)) and the tool a2
+        above or below it (a grid point within a step of one of the four). A guard the tool cannot keep leaves nothing."""
+        import dataclasses
+        from handover.sim.metrics import constrained_torque_optimum
+        arm = human_arm.ArmParams(a1=0.4, a2=0.3, m1=1e-9, m2=1e-9, c1=0.0, c2=0.0)
+        params = dataclasses.replace(self.params, object_mass=1.0, p_BO=np.zeros(3))
+        receiving = human_arm.ReceivingArm(side="right", arm=arm,
+                                           p_HtHs=np.array([0.0, -0.2, 0.0]))
+        erg = human_ergonomics.ErgonomicsConfig(d_ref=0.33)
+        ctx = RunConstants(params=params, alpha_h=np.radians(170.0),
+                           alpha_v=np.radians(170.0), receiving=receiving,
+                           guard_distance=0.05, ergonomics=erg, handover_margin=0.02)
+        x_h = np.array([1.0, 2.0, 1.4, 0.7])
+        opt = constrained_torque_optimum(x_h, ctx, resolution=0.0025)
+        g = arm.gravity
+        self.assertAlmostEqual(opt.p_HsO[0], 0.35, places=12)
+        self.assertLess(opt.sum_abs_tau_Nm - g * 0.35, 0.01 * g)  # within the grid's step
+        self.assertGreaterEqual(opt.sum_abs_tau_Nm, g * 0.35 - 1e-9)
+        y_elbow = np.sqrt(0.4**2 - 0.35**2)
+        vertical = [s1 * y_elbow + s2 * 0.3 for s1 in (-1, 1) for s2 in (-1, 1)]
+        self.assertLess(min(abs(opt.p_HsO[1] - y) for y in vertical), 0.01, opt.p_HsO)
+        # The tool's planar distance to the trunk axis is at most |p_HtHs| +
+        # reach: a guard beyond it allows no point.
+        far = dataclasses.replace(ctx, guard_distance=1.0)
+        self.assertIsNone(constrained_torque_optimum(x_h, far))
+        # The level robot at the yaw found has its camera on the trunk.
+        fov = dataclasses.replace(ctx, alpha_h=np.radians(40.0), alpha_v=np.radians(40.0))
+        narrow = constrained_torque_optimum(x_h, fov)
+        self.assertIsNotNone(narrow)
+        self.assertGreaterEqual(narrow.sum_abs_tau_Nm, opt.sum_abs_tau_Nm - 1e-9)
+
     def test_an_empty_log_has_metrics(self):
         # A live run stopped before its first sample (Ctrl-C on a loaded machine).
         raw = {k: v[:0] for k, v in self.synthetic_log().items()}

@@ -38,6 +38,8 @@ DISTRIBUTIONS = {
     "min_planar_distance_m": ("smallest planar distance d_hr", "m"),
     "handover_time_s": ("time to handover", "s"),
     "sum_abs_tau_at_transfer_Nm": ("sum |tau_h| at transfer", "N m"),
+    "constrained_best_sum_abs_tau_Nm": ("least sum |tau_h| the constraints allow", "N m"),
+    "tau_gap_to_constrained_Nm": ("sum |tau_h| at transfer - that least", "N m"),
     "fov_fraction": ("fraction of time in the FoV", ""),
     "unseen_fraction_near": ("fraction of REACH-TRANSFER unseen", ""),
     "approach_path_rmse_m": ("RMS error to the planned path in APPROACH", "m"),
