@@ -24,7 +24,8 @@ from pydrake.systems.framework import EventStatus
 
 from handover import cli
 from handover.apps import figures
-from handover.sim.diagram import HandoverDiagram, MakeHandoverDiagram, SetInitialStates
+from handover.sim.diagram import (HandoverDiagram, MakeHandoverDiagram, SetInitialStates,
+                                  run_constants)
 from handover.sim.metrics import compute_metrics, derived_series
 from handover.phases import Phase
 from handover.sim.scenarios import Scenario
@@ -219,6 +220,24 @@ def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None 
     return timing
 
 
+def recompute_metrics(out_dir: str | Path, scenario) -> dict:
+    """metrics.json of a finished run written again from its log.npz (with
+    the derived series derived again) and its scenario, running nothing: a
+    metric added or fixed since the run is then in it. The keys the log
+    cannot give (wall time, CPU, render engine, seed, interrupted) are kept.
+    Returns the metrics."""
+    out_dir = Path(out_dir)
+    old = json.loads((out_dir / "metrics.json").read_text())
+    ctx = run_constants(scenario)
+    with np.load(out_dir / "log.npz") as saved:
+        log = derived_series({k: saved[k] for k in saved.files}, ctx)
+    metrics = dict(old)
+    metrics.update(compute_metrics(log, ctx, wall_time=old.get("wall_time_s")))
+    metrics.update(nmpc_timing(log))
+    atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
 def write_outputs(session: Session, out_dir: str | Path, timing: Timing, *,
                   interrupted: bool = False) -> dict:
     """Writes replay.html (if recorded), log.npz, metrics.json and figures/ of
@@ -265,8 +284,10 @@ def write_outputs(session: Session, out_dir: str | Path, timing: Timing, *,
     figures.fig4_topview([(log, "")], fig_dir / "fig4_topview.png",
                          guard_distance=handover.constants.guard_distance)
     figures.fig5_human_estimate(log, fig_dir / "fig5_human_estimate.png")
+    optimum = (None if metrics["constrained_best_p_HsO_m"] is None else
+               (metrics["constrained_best_p_HsO_m"], metrics["constrained_best_sum_abs_tau_Nm"]))
     figures.fig6_torque_map(log, scenario.human.body, handover.params.object_mass,
-                            fig_dir / "fig6_torque_map.png")
+                            fig_dir / "fig6_torque_map.png", optimum=optimum)
     figures.fig7_visibility(log, fig_dir / "fig7_visibility.png")
     return metrics
 
