@@ -82,6 +82,37 @@ def rotation_vector_to_quat_into(theta, out):
 
 
 @kernel
+def quat_rotate_jacobian_into(q, v, J):
+    """J = ∂(R(q) v)/∂q (3, 4) of the polynomial R(q) (the kernel of
+    `quat_rotate_jacobian`): ∂/∂w = 2 u × v, ∂/∂u = -4 v uᵀ - 2w S(v) +
+    2 (u·v) I + 2 u vᵀ, q = [w, u]."""
+    w = q[0]
+    u0, u1, u2 = q[1], q[2], q[3]
+    J[0, 0] = 2.0 * (u1 * v[2] - u2 * v[1])
+    J[1, 0] = 2.0 * (u2 * v[0] - u0 * v[2])
+    J[2, 0] = 2.0 * (u0 * v[1] - u1 * v[0])
+    uv = u0 * v[0] + u1 * v[1] + u2 * v[2]
+    u = (u0, u1, u2)
+    for i in range(3):
+        for j in range(3):
+            J[i, 1 + j] = -4.0 * v[i] * u[j] + 2.0 * u[i] * v[j]
+        J[i, 1 + i] += 2.0 * uv
+    # -2w S(v): S(v)[i, j] = -ε_ijk v_k.
+    J[0, 2] += 2.0 * w * v[2]
+    J[0, 3] -= 2.0 * w * v[1]
+    J[1, 1] -= 2.0 * w * v[2]
+    J[1, 3] += 2.0 * w * v[0]
+    J[2, 1] += 2.0 * w * v[1]
+    J[2, 2] -= 2.0 * w * v[0]
+
+
+@kernel
+def _quat_rotate_jacobian_rows(q, v, J):
+    for i in range(q.shape[0]):
+        quat_rotate_jacobian_into(q[i], v[i], J[i])
+
+
+@kernel
 def _cross_rows(a, b, out):
     for i in range(a.shape[0]):
         cross_into(a[i], b[i], out[i])
@@ -246,22 +277,13 @@ def quat_rotate_jacobian(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """∂(R(q) v)/∂q of the polynomial R(q); (..., 4), (..., 3) -> (..., 3, 4).
 
     With q = [w, u]: R v = (1 - 2|u|²) v + 2w (u × v) + 2 u (u·v), so
-    ∂/∂w = 2 u × v and ∂/∂u = -4 v uᵀ - 2w S(v) + 2 (u·v) I + 2 u vᵀ.
+    ∂/∂w = 2 u × v and ∂/∂u = -4 v uᵀ - 2w S(v) + 2 (u·v) I + 2 u vᵀ
+    (`quat_rotate_jacobian_into`).
     """
-    q = np.asarray(q, dtype=float)
-    v = np.asarray(v, dtype=float)
-    batch = np.broadcast_shapes(q.shape[:-1], v.shape[:-1])
-    q = np.broadcast_to(q, batch + (4,))
-    v = np.broadcast_to(v, batch + (3,))
-    w, u = q[..., 0], q[..., 1:]
-    J = np.empty(batch + (3, 4))
-    J[..., :, 0] = 2.0 * cross(u, v)
-    uv = np.sum(u * v, axis=-1)
-    J[..., :, 1:] = (-4.0 * v[..., :, None] * u[..., None, :]
-                     - 2.0 * w[..., None, None] * skew(v)
-                     + 2.0 * uv[..., None, None] * np.eye(3)
-                     + 2.0 * u[..., :, None] * v[..., None, :])
-    return J
+    (q, v), batch = _rows(q, v, sizes=(4, 3))
+    J = np.empty((q.shape[0], 3, 4))
+    _quat_rotate_jacobian_rows(q, v, J)
+    return J.reshape(batch + (3, 4))
 
 
 def quat_rotate_transpose_jacobian(q: np.ndarray, v: np.ndarray) -> np.ndarray:

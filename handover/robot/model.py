@@ -28,10 +28,9 @@ from typing import NamedTuple
 import numpy as np
 
 from handover.jit import kernel
-from handover.rotations import (cross, cross_into, quat_left_matrix, quat_multiply_into,
-                                quat_right_matrix, quat_rotate_jacobian,
-                                quat_rotate_transpose_jacobian, quat_to_rotation,
-                                quat_to_rotation_into, skew, yaw_of_rotation, yaw_rotation)
+from handover.rotations import (cross, cross_into, quat_multiply_into, quat_rotate_jacobian_into,
+                                quat_to_rotation, quat_to_rotation_into, yaw_of_rotation,
+                                yaw_rotation)
 
 # Named slices of the state (1).
 P_WB = slice(0, 3)
@@ -408,6 +407,89 @@ def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
     return xdot.reshape(batch + (nx,))
 
 
+@kernel
+def _gtmr_jacobian_rows(x, n, mass, J, J_inv, G_f, G_tau, weight_W, p_BO, A, B):
+    """`gtmr_dynamics_jacobian` row by row: x (N, 13 + n); writes A (N, nx,
+    nx) and B (N, nx, n), zero outside the blocks set here."""
+    R = np.empty((3, 3))
+    thrust_B, Jw = np.empty(3), np.empty(3)
+    dthrust = np.empty((3, 4))
+    q_conj, dweight = np.empty(4), np.empty((3, 4))
+    S_pO = np.zeros((3, 3))
+    S_pO[0, 1], S_pO[0, 2], S_pO[1, 2] = -p_BO[2], p_BO[1], -p_BO[0]
+    S_pO[1, 0], S_pO[2, 0], S_pO[2, 1] = p_BO[2], -p_BO[1], p_BO[0]
+    M = np.empty((3, 3))
+    for r in range(x.shape[0]):
+        q, w, gamma = x[r, 3:7], x[r, 10:13], x[r, 13:13 + n]
+        Ar = A[r]
+        for i in range(3):
+            Ar[i, 7 + i] = 1.0
+        # q̇ = ½ q ⊗ [0; ω]: ∂/∂q = ½ Rm([0; ω]), ∂/∂ω = ½ L(q)[:, 1:].
+        wx, wy, wz = w[0], w[1], w[2]
+        Ar[3, 4], Ar[3, 5], Ar[3, 6] = -0.5 * wx, -0.5 * wy, -0.5 * wz
+        Ar[4, 3], Ar[5, 3], Ar[6, 3] = 0.5 * wx, 0.5 * wy, 0.5 * wz
+        Ar[4, 5], Ar[4, 6] = 0.5 * wz, -0.5 * wy
+        Ar[5, 4], Ar[5, 6] = -0.5 * wz, 0.5 * wx
+        Ar[6, 4], Ar[6, 5] = 0.5 * wy, -0.5 * wx
+        qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+        Ar[3, 10], Ar[3, 11], Ar[3, 12] = -0.5 * qx, -0.5 * qy, -0.5 * qz
+        Ar[4, 10], Ar[4, 11], Ar[4, 12] = 0.5 * qw, -0.5 * qz, 0.5 * qy
+        Ar[5, 10], Ar[5, 11], Ar[5, 12] = 0.5 * qz, 0.5 * qw, -0.5 * qx
+        Ar[6, 10], Ar[6, 11], Ar[6, 12] = -0.5 * qy, 0.5 * qx, 0.5 * qw
+        # v̇: ∂/∂q = ∂(R(q) G_f γ)/∂q / m, ∂/∂γ = R(q) G_f / m.
+        _matvec_into(G_f, gamma, thrust_B)
+        quat_rotate_jacobian_into(q, thrust_B, dthrust)
+        quat_to_rotation_into(q, R)
+        for i in range(3):
+            for j in range(4):
+                Ar[7 + i, 3 + j] = dthrust[i, j] / mass
+            for k in range(n):
+                s = 0.0
+                for j in range(3):
+                    s += R[i, j] * G_f[j, k]
+                Ar[7 + i, 13 + k] = s / mass
+        # ω̇: ∂/∂ω = J⁻¹ (S(Jω) − S(ω) J).
+        _matvec_into(J, w, Jw)
+        for j in range(3):  # M = S(Jω) − S(ω) J, column by column
+            e0, e1, e2 = J[0, j], J[1, j], J[2, j]
+            M[0, j] = -(wy * e2 - wz * e1)
+            M[1, j] = -(wz * e0 - wx * e2)
+            M[2, j] = -(wx * e1 - wy * e0)
+        M[0, 1] += -Jw[2]
+        M[0, 2] += Jw[1]
+        M[1, 0] += Jw[2]
+        M[1, 2] += -Jw[0]
+        M[2, 0] += -Jw[1]
+        M[2, 1] += Jw[0]
+        for i in range(3):
+            for j in range(3):
+                Ar[10 + i, 10 + j] = (J_inv[i, 0] * M[0, j] + J_inv[i, 1] * M[1, j]
+                                      + J_inv[i, 2] * M[2, j])
+        # ∂ω̇/∂q = J⁻¹ S(p_BO) ∂(R(q)ᵀ weight_W)/∂q; R(q)ᵀ v = R(q*) v, and the
+        # conjugate flips the vector part's columns.
+        q_conj[0], q_conj[1], q_conj[2], q_conj[3] = qw, -qx, -qy, -qz
+        quat_rotate_jacobian_into(q_conj, weight_W, dweight)
+        for i in range(3):
+            for j in range(1, 4):
+                dweight[i, j] = -dweight[i, j]
+        for i in range(3):
+            for j in range(4):
+                s = 0.0
+                for k in range(3):
+                    t = 0.0
+                    for m in range(3):
+                        t += S_pO[k, m] * dweight[m, j]
+                    s += J_inv[i, k] * t
+                Ar[10 + i, 3 + j] = s
+            for k in range(n):
+                s = 0.0
+                for j in range(3):
+                    s += J_inv[i, j] * G_tau[j, k]
+                Ar[10 + i, 13 + k] = s
+        for k in range(n):
+            B[r, 13 + k, k] = 1.0
+
+
 def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
                            params: GtmrParams) -> tuple[np.ndarray, np.ndarray]:
     """A = ∂ẋ/∂x and B = ∂ẋ/∂u of `gtmr_dynamics` with the object's weight.
@@ -417,6 +499,7 @@ def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
         ∂v̇/∂q = (1/m) ∂(R(q) G_f γ)/∂q, ∂v̇/∂γ = (1/m) R(q) G_f,
         ∂ω̇/∂ω = J⁻¹ (S(Jω) - S(ω) J),
         ∂ω̇/∂q = J⁻¹ S(^B p_O) ∂(R(q)ᵀ (-m_o g z_W))/∂q, ∂ω̇/∂γ = J⁻¹ G_τ.
+    Compiled row by row (`_gtmr_jacobian_rows`).
 
     Args:
         x: (..., 13 + n); u: (..., n) (ẋ is affine in u, so only its batch shape matters).
@@ -429,26 +512,15 @@ def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
     n = params.n
     nx = state_size(n)
     batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-    x = np.broadcast_to(x, batch + (nx,))
-    q, w, gamma = x[..., Q_WB], x[..., W_BB], x[..., gamma_slice(n)]
-    G = gamma_slice(n)
-    J, J_inv = params.inertia, params.inertia_inv
-    A = np.zeros(batch + (nx, nx))
-    A[..., P_WB, V_WB] = np.eye(3)
-    w_quat = np.concatenate([np.zeros(batch + (1,)), w], axis=-1)
-    A[..., Q_WB, Q_WB] = 0.5 * quat_right_matrix(w_quat)
-    A[..., Q_WB, W_BB] = 0.5 * quat_left_matrix(q)[..., :, 1:]
-    A[..., V_WB, Q_WB] = quat_rotate_jacobian(q, gamma @ params.G_f.T) / params.mass
-    A[..., V_WB, G] = quat_to_rotation(q) @ params.G_f / params.mass
-    Jw = w @ J.T
-    A[..., W_BB, W_BB] = J_inv @ (skew(Jw) - skew(w) @ J)
-    dweight_B_dq = quat_rotate_transpose_jacobian(q, np.broadcast_to(_weight_W(params),
-                                                                      batch + (3,)))
-    A[..., W_BB, Q_WB] = J_inv @ skew(params.p_BO) @ dweight_B_dq
-    A[..., W_BB, G] = J_inv @ params.G_tau
-    B = np.zeros(batch + (nx, n))
-    B[..., G, :] = np.eye(n)
-    return A, B
+    if x.shape[:-1] != batch:
+        x = np.broadcast_to(x, batch + (nx,))
+    rows = np.ascontiguousarray(x).reshape(-1, nx)
+    A = np.zeros((rows.shape[0], nx, nx))
+    B = np.zeros((rows.shape[0], nx, n))
+    k = params.kernel_constants
+    _gtmr_jacobian_rows(rows, n, params.mass, k.J, k.J_inv, k.G_f, k.G_tau, k.weight_W,
+                        k.p_BO, A, B)
+    return A.reshape(batch + (nx, nx)), B.reshape(batch + (nx, n))
 
 
 def applied_rotor_rate(gamma: np.ndarray, u: np.ndarray, params: GtmrParams) -> np.ndarray:
