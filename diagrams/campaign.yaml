@@ -36,6 +36,16 @@ campaign:
     walk_off_distance: [6.0, 10.0]
     walk_off_speed: [1.0, 1.5]
     walk_off_spread_deg: 60.0
+    # walk_approach: the person keeps walking and turning while the robot
+    # approaches (IV-C, Fig. 4); the paper's walks are 0.5 m/s
+    walk_approach:
+      waypoints: [2, 4]
+      step_distance: [1.0, 2.0]
+      area_radius: 2.5
+      speed: [0.3, 0.6]
+      wait: [0.0, 1.5]
+      turn_rate: [0.8, 1.5]
+      final_yaw_deg: [-60.0, 60.0]
     # marker_dropouts: bursts of lost frames and of lost markers (faults.FaultBursts)
     frame_loss: {rate_hz: 0.2, duration_s: [0.1, 0.5], probability: 0.8}
     marker_loss: {rate_hz: 0.3, duration_s: [0.2, 1.0], probability: 0.5}

@@ -221,6 +221,15 @@ def constrained_torque_optimum(x_h: np.ndarray, ctx: RunConstants, resolution: f
     return None
 
 
+def reach_time(log: dict) -> float | None:
+    """When the robot first reached the person: the time of the first REACH
+    sample [s]; None if it never did."""
+    if "phase" not in log:
+        return None
+    reach = np.flatnonzero(log["phase"][:, 0] == float(Phase.REACH))
+    return float(log["t"][reach[0]]) if len(reach) else None
+
+
 def attitude_error(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
     """The angle of the rotation between two attitudes [rad], (..., 4) -> (...)."""
     dq = quat_multiply(quat_conjugate(q_a), q_b)
@@ -298,6 +307,7 @@ def compute_metrics(log: dict, ctx: RunConstants, *, wall_time: float | None = N
         "mean_c_beta": float(np.mean(log["c_beta"])) if len(t) else None,
         "unseen_fraction_near": unseen_fraction_near(log),
         "approach_path_rmse_m": approach_path_rmse(log),
+        "reach_time_s": reach_time(log),
         "tau_h_at_transfer_Nm": log["tau_h"][i_grasp].tolist() if i_grasp is not None
         else None,
         "sum_abs_tau_at_transfer_Nm": achieved,

@@ -169,6 +169,35 @@ class TestEpisodeScenario(unittest.TestCase):
         stand, rotate = turn.human_motion.segments
         self.assertTrue(cfg.turn_away_time[0] <= stand.duration <= cfg.turn_away_time[1])
 
+        # walk_approach: the default draw's start and the robot's, then 2-4
+        # walks in the family's ranges; on 20 seeds the person is walking a
+        # good part of the first 15 s, the time the robot is on its way.
+        ranges = cfg.walk_approach
+        moving = []
+        for seed in range(20):
+            plain = episode_scenario(self.base, self.config, seed)
+            walk = episode_scenario(self.base, self.config, seed, family="walk_approach")
+            script = walk.human_motion
+            self.assertEqual(script.initial_position, plain.human_motion.initial_position)
+            self.assertEqual(script.initial_yaw, plain.human_motion.initial_yaw)
+            self.assertEqual(walk.robot_start, plain.robot_start)
+            self.assertTrue(2 <= len(script.waypoints) <= 4)
+            previous = np.array(script.initial_position)
+            for w in script.waypoints:
+                self.assertTrue(ranges.speed[0] <= w.speed <= ranges.speed[1])
+                self.assertTrue(ranges.wait[0] <= w.wait <= ranges.wait[1])
+                step = np.linalg.norm(np.array(w.position) - previous)
+                self.assertLessEqual(step, ranges.step_distance[1] + 1e-9)
+                self.assertLessEqual(np.linalg.norm(np.array(w.position)
+                                                    - script.initial_position),
+                                     ranges.area_radius + 1e-9)
+                previous = np.array(w.position)
+            profile = HumanProfile(script, 1.4)
+            t = np.arange(0.0, 15.0, 0.1)
+            speed = np.array([np.linalg.norm(profile.u_h(ti)[0:2]) for ti in t])
+            moving.append(np.mean(speed > 0.1))
+        self.assertGreater(np.median(moving), 0.4, moving)
+
         drop = episode_scenario(self.base, self.config, 3, family="marker_dropouts")
         self.assertEqual(drop.camera.frame_loss, cfg.frame_loss)
         self.assertEqual(drop.camera.marker_loss, cfg.marker_loss)
@@ -361,6 +390,27 @@ class TestReport(unittest.TestCase):
             self.assertIn("plots/paired_default_no_prediction_min_planar_distance_m.png",
                           dut["images"])
 
+
+    def test_paired_difference_stats_by_hand(self):
+        # Every seed up by 1: the mean and the whole interval are 1; 6 of 6
+        # up has the sign test's p = 2 / 2^6.
+        st = report.paired_difference_stats([1.0] * 6)
+        self.assertEqual((st["n"], st["mean"], st["ci95"], st["median"]), (6, 1.0, [1.0, 1.0], 1.0))
+        self.assertEqual((st["positive"], st["negative"]), (6, 0))
+        self.assertAlmostEqual(st["sign_p"], 2.0 / 64.0, places=15)
+        # 7 up, 3 down, 2 ties: p = 2 Σ_{i<=3} C(10, i) / 2^10.
+        d = [1.0, 2.0, 0.5, 3.0, 1.0, 2.0, 1.5, -1.0, -0.5, -2.0, 0.0, 0.0]
+        st = report.paired_difference_stats(d)
+        self.assertAlmostEqual(st["sign_p"], 2 * (1 + 10 + 45 + 120) / 1024, places=15)
+        self.assertAlmostEqual(st["mean"], np.mean(d), places=15)
+        lo, hi = st["ci95"]
+        self.assertLess(lo, st["mean"])
+        self.assertGreater(hi, st["mean"])
+        # The interval is that of the mean: about ±1.96 s/√n for these 12.
+        half = 1.96 * np.std(d) / np.sqrt(len(d))
+        self.assertAlmostEqual(hi - lo, 2 * half, delta=0.25 * half)
+        self.assertEqual(report.paired_difference_stats(d), st)  # the same every time
+        self.assertIsNone(report.paired_difference_stats([])["mean"])
 
     def test_error_by_distance_pools_the_episodes(self):
         """Two episodes: bin 0 has 10 samples at 2 cm and 30 at 4 cm, pooled

@@ -191,6 +191,16 @@ class TestMetrics(unittest.TestCase):
         self.assertIsNone(unseen_fraction_near(log))
         self.assertIsNone(unseen_fraction_near({"phase": phase}))
 
+    def test_reach_time(self):
+        from handover.phases import Phase
+        from handover.sim.metrics import reach_time
+        t = np.arange(0.0, 1.0, 0.01)
+        phase = np.full((len(t), 1), float(Phase.APPROACH))
+        self.assertIsNone(reach_time({"t": t, "phase": phase}))
+        phase[37:] = float(Phase.REACH)
+        phase[60:] = float(Phase.WAIT)
+        self.assertAlmostEqual(reach_time({"t": t, "phase": phase}), 0.37, places=12)
+
     def test_approach_path_rmse(self):
         """Ht_p_B against the reference's node 0, over APPROACH only, in the
         person's TRUE frame."""

@@ -141,6 +141,14 @@ class FamiliesConfig:
     walk_off_distance: list[float] = dataclasses.field(default_factory=lambda: [6.0, 10.0])
     walk_off_speed: list[float] = dataclasses.field(default_factory=lambda: [1.0, 1.5])
     walk_off_spread_deg: float = 60.0
+    #: "walk_approach": the walks and turns the person makes from the start
+    #: on, while the robot is on its way (IV-C's case for prediction); the
+    #: initial pose (and so the robot's start) stays the default draw's. The
+    #: paper's walks are 0.5 m/s (diagrams/paper.yaml).
+    walk_approach: HumanMotionRanges = dataclasses.field(
+        default_factory=lambda: HumanMotionRanges(
+            waypoints=[2, 4], step_distance=[1.0, 2.0], area_radius=2.5, speed=[0.3, 0.6],
+            wait=[0.0, 1.5], turn_rate=[0.8, 1.5], final_yaw_deg=[-60.0, 60.0]))
     frame_loss: FaultBursts = dataclasses.field(default_factory=lambda: FaultBursts(
         rate_hz=0.2, duration_s=[0.1, 0.5], probability=0.8))
     marker_loss: FaultBursts = dataclasses.field(default_factory=lambda: FaultBursts(
@@ -267,6 +275,14 @@ def _family_walk_off(scenario, cfg: FamiliesConfig, rng):
             wait=_uniform(rng, cfg.walk_off_delay), face_direction=True, final_yaw=None)]))
 
 
+def _family_walk_approach(scenario, cfg: FamiliesConfig, rng):
+    script = scenario.human_motion
+    yaw0 = math.degrees(script.initial_yaw)
+    ranges = dataclasses.replace(cfg.walk_approach, initial_yaw_deg=[yaw0, yaw0])
+    walks = dataclasses.replace(ranges.sample(rng, script), initial_yaw=script.initial_yaw)
+    return dataclasses.replace(scenario, human_motion=walks)
+
+
 def _family_marker_dropouts(scenario, cfg: FamiliesConfig, rng):
     camera = dataclasses.replace(scenario.camera, frame_loss=copy.deepcopy(cfg.frame_loss),
                                  marker_loss=copy.deepcopy(cfg.marker_loss))
@@ -295,6 +311,9 @@ FAMILIES = {
                         _family_walk_into),
     "turn_away": Family("the person turns away (90-180 deg) mid-approach", _family_turn_away),
     "walk_off": Family("the person walks off, away from the robot", _family_walk_off),
+    "walk_approach": Family("the person walks and turns while the robot approaches "
+                            "(2-4 walks of 1-2 m at 0.3-0.6 m/s, short waits)",
+                            _family_walk_approach),
     "marker_dropouts": Family("camera frames and markers lost in bursts",
                               _family_marker_dropouts),
     "solver_failures": Family("NMPC solves failing in bursts (injected)",

@@ -262,9 +262,42 @@ def targets(rows: list[dict], info: dict | None) -> dict:
     return out
 
 
+#: Resamples of the bootstrap interval of a paired mean difference.
+BOOTSTRAP_RESAMPLES = 10_000
+#: The metrics an ablation is compared on, seed by seed.
+PAIRED_METRICS = ("min_planar_distance_m", "approach_path_rmse_m", "reach_time_s",
+                  "handover_time_s", "sum_abs_tau_at_transfer_Nm", "fov_fraction",
+                  "rmse_human_position_m")
+
+
+def paired_difference_stats(d, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> dict:
+    """A paired test of the differences d (variant − baseline, one per seed):
+    their mean with a 95 % bootstrap percentile interval (`resamples`
+    resamples of the seeds, a fixed `seed`: the same table every time), the
+    median, how many are above and below 0, and the exact two-sided sign
+    test's p (ties dropped): the chance of a split at least this uneven if
+    the variant made no difference."""
+    d = np.asarray([x for x in d if math.isfinite(x)], dtype=float)
+    n = len(d)
+    positive, negative = int(np.sum(d > 0)), int(np.sum(d < 0))
+    if n == 0:
+        return {"n": 0, "mean": None, "ci95": None, "median": None, "positive": 0,
+                "negative": 0, "sign_p": None}
+    means = d[np.random.default_rng(seed).integers(0, n, (resamples, n))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    m, k = positive + negative, min(positive, negative)
+    sign_p = (min(1.0, 2.0 * sum(math.comb(m, i) for i in range(k + 1)) / 2.0**m)
+              if m else 1.0)
+    return {"n": n, "mean": float(np.mean(d)), "ci95": [float(lo), float(hi)],
+            "median": float(np.median(d)), "positive": positive, "negative": negative,
+            "sign_p": sign_p}
+
+
 def paired_ablations(rows: list[dict]) -> list[dict]:
     """Each variant against its family's baseline on the seeds both completed:
-    successes of each, and the mean paired difference (variant − baseline)."""
+    successes of each, and per metric of `PAIRED_METRICS` the paired test of
+    the differences (variant − baseline; `paired_difference_stats`, under
+    "paired") and its mean (`mean_diff_<metric>`)."""
     out = []
     by = {}
     for r in rows:
@@ -277,13 +310,15 @@ def paired_ablations(rows: list[dict]) -> list[dict]:
                        and base[s].get("status") == "ok")
         entry = {"family": family, "variant": variant, "paired_seeds": len(seeds),
                  "successes_baseline": sum(1 for s in seeds if base[s].get("success") is True),
-                 "successes_variant": sum(1 for s in seeds if runs[s].get("success") is True)}
-        for key in ("min_planar_distance_m", "approach_path_rmse_m", "handover_time_s",
-                    "sum_abs_tau_at_transfer_Nm", "fov_fraction", "rmse_human_position_m"):
+                 "successes_variant": sum(1 for s in seeds if runs[s].get("success") is True),
+                 "paired": {}}
+        for key in PAIRED_METRICS:
             d = [runs[s][key] - base[s][key] for s in seeds
                  if isinstance(runs[s].get(key), (int, float))
                  and isinstance(base[s].get(key), (int, float))]
-            entry[f"mean_diff_{key}"] = float(np.mean(d)) if d else None
+            stats = paired_difference_stats(d)
+            entry["paired"][key] = stats
+            entry[f"mean_diff_{key}"] = stats["mean"]
         out.append(entry)
     return out
 
@@ -496,10 +531,19 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
         for a, s in summary.items() for k in DISTRIBUTIONS]))
     if ablations:
         parts.append("<h2>Ablations (same seeds, variant − baseline)</h2>")
-        akeys = [k for k in ablations[0] if k not in ("family", "variant")]
-        parts.append(_table(["family", "variant"] + akeys, [
-            [html.escape(a["family"]), html.escape(a["variant"])] + [_fmt(a[k]) for k in akeys]
-            for a in ablations]))
+        parts.append("<p>A paired test per metric: the differences seed by seed, their "
+                     "mean with a 95 % bootstrap interval, the median, how many seeds "
+                     "went up and down, and the sign test's two-sided p.</p>")
+        for a in ablations:
+            parts.append(f"<h3>{html.escape(a['family'])}: {html.escape(a['variant'])} "
+                         f"against baseline, {a['paired_seeds']} paired seeds "
+                         f"(handed over: baseline {a['successes_baseline']}, variant "
+                         f"{a['successes_variant']})</h3>")
+            parts.append(_table(["metric", "n", "mean diff", "95 % CI", "median diff",
+                                 "up / down", "sign test p"], [
+                [html.escape(k), _fmt(st["n"]), _fmt(st["mean"]), _fmt(st["ci95"]),
+                 _fmt(st["median"]), f"{st['positive']} / {st['negative']}",
+                 _fmt(st["sign_p"])] for k, st in a["paired"].items()]))
     if any(b["samples"] for b in error_bins):
         parts.append(f"<h2>The person's estimate against distance ({html.escape(first)})</h2>")
         parts.append("<p>Fig. 5's claim: far from the person the markers are harder to "
