@@ -30,6 +30,20 @@ def _rows(*arrays, sizes):
     return rows, batch
 
 
+def _apply(one, rows, arrays, sizes, out_shape):
+    """A compiled kernel over inputs broadcast on their leading axes: `one`
+    on single vectors (no reshaping: the plant's case), `rows` on stacks."""
+    arrays = [np.asarray(a, dtype=float) for a in arrays]
+    if all(a.ndim == 1 for a in arrays):
+        out = np.empty(out_shape)
+        one(*arrays, out)
+        return out
+    stacked, batch = _rows(*arrays, sizes=sizes)
+    out = np.empty((stacked[0].shape[0],) + out_shape)
+    rows(*stacked, out)
+    return out.reshape(batch + out_shape)
+
+
 @kernel
 def cross_into(a, b, out):
     """out = a × b for 3-vectors (the kernel of `cross`)."""
@@ -147,30 +161,12 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     the small arrays of a single state, and the plant and filters call it at
     every derivative evaluation.
     """
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    if a.ndim == 1 and b.ndim == 1:  # one pair: the kernel alone
-        out = np.empty(3)
-        cross_into(a, b, out)
-        return out
-    (a, b), batch = _rows(a, b, sizes=(3, 3))
-    out = np.empty((a.shape[0], 3))
-    _cross_rows(a, b, out)
-    return out.reshape(batch + (3,))
+    return _apply(cross_into, _cross_rows, (a, b), (3, 3), (3,))
 
 
 def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product p ⊗ q, w first; (..., 4) x (..., 4) -> (..., 4)."""
-    p = np.asarray(p, dtype=float)
-    q = np.asarray(q, dtype=float)
-    if p.ndim == 1 and q.ndim == 1:
-        out = np.empty(4)
-        quat_multiply_into(p, q, out)
-        return out
-    (p, q), batch = _rows(p, q, sizes=(4, 4))
-    out = np.empty((p.shape[0], 4))
-    _quat_multiply_rows(p, q, out)
-    return out.reshape(batch + (4,))
+    return _apply(quat_multiply_into, _quat_multiply_rows, (p, q), (4, 4), (4,))
 
 
 def quat_left_matrix(p: np.ndarray) -> np.ndarray:
@@ -223,15 +219,7 @@ def quat_to_rotation(q: np.ndarray) -> np.ndarray:
     only for |q| = 1; its derivatives (see `quat_rotate_jacobian`) are those
     of this polynomial.
     """
-    q = np.asarray(q, dtype=float)
-    if q.ndim == 1:
-        R = np.empty((3, 3))
-        quat_to_rotation_into(q, R)
-        return R
-    (q,), batch = _rows(q, sizes=(4,))
-    R = np.empty((q.shape[0], 3, 3))
-    _quat_to_rotation_rows(q, R)
-    return R.reshape(batch + (3, 3))
+    return _apply(quat_to_rotation_into, _quat_to_rotation_rows, (q,), (4,), (3, 3))
 
 
 def rotation_to_quat(R: np.ndarray) -> np.ndarray:
@@ -280,10 +268,7 @@ def quat_rotate_jacobian(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     ∂/∂w = 2 u × v and ∂/∂u = -4 v uᵀ - 2w S(v) + 2 (u·v) I + 2 u vᵀ
     (`quat_rotate_jacobian_into`).
     """
-    (q, v), batch = _rows(q, v, sizes=(4, 3))
-    J = np.empty((q.shape[0], 3, 4))
-    _quat_rotate_jacobian_rows(q, v, J)
-    return J.reshape(batch + (3, 4))
+    return _apply(quat_rotate_jacobian_into, _quat_rotate_jacobian_rows, (q, v), (4, 3), (3, 4))
 
 
 def quat_rotate_transpose_jacobian(q: np.ndarray, v: np.ndarray) -> np.ndarray:
