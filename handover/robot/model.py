@@ -22,7 +22,6 @@ derivative, so finite differences agree with it everywhere.
 
 import dataclasses
 import functools
-
 from typing import NamedTuple
 
 import numpy as np
@@ -236,11 +235,6 @@ def object_wrench_B(q_WB: np.ndarray, params: GtmrParams, f_O_O: np.ndarray | No
 
 def _weight_W(params: GtmrParams) -> np.ndarray:
     return np.array([0.0, 0.0, -params.object_mass * params.gravity])
-
-
-def _rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R v for stacks: (..., 3, 3), (..., 3) -> (..., 3)."""
-    return np.einsum("...ij,...j->...i", R, v)
 
 
 def _rotate_transpose(R: np.ndarray, v: np.ndarray) -> np.ndarray:
