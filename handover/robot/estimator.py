@@ -35,9 +35,9 @@ from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
                                        LeafSystem, OutputPort)
 
 from handover.config import require, validate_tree
+from handover.jit import kernel
 from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, applied_rotor_rate,
                                  gamma_slice, state_size)
-from handover.jit import kernel
 from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, ImuMeasurement,
                                     MocapMeasurement, RobotSensors, RobotSensorsConfig,
                                     rotor_measurement_size)
