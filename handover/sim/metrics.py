@@ -118,8 +118,10 @@ def estimate_error_by_distance(log: dict, edges=DISTANCE_BIN_EDGES_M) -> dict:
     """Fig. 5 against the distance: the person's estimate (the filter's x_h,
     what the NMPC reads) against the truth, binned by the true distance from
     the camera to the trunk (`d_camera` of `derived_series`), over the
-    samples since the filter's first measurement. The paper: far away the
-    markers are harder to detect precisely, and the estimate is worse.
+    samples at which the camera measures the person (the filter's last
+    measurement at most `UNSEEN_AFTER_S` old: a coasting filter's error says
+    nothing of the markers' detection). The paper: far away the markers are
+    harder to detect precisely, and the estimate is worse.
 
     Returns:
         {"edges_m": the bin edges, "count": samples per bin,
@@ -128,8 +130,11 @@ def estimate_error_by_distance(log: dict, edges=DISTANCE_BIN_EDGES_M) -> dict:
         bin, and bins pool exactly (count x rmse² is each bin's sum of squares).
     """
     edges = np.asarray(edges, dtype=float)
-    seen = (log["human_filter_status"][:, 0] > 0.5 if "human_filter_status" in log
-            else np.ones(len(log["t"]), dtype=bool))
+    if "human_filter_status" in log:
+        status = log["human_filter_status"]
+        seen = (status[:, 0] > 0.5) & (status[:, 1] <= UNSEEN_AFTER_S)
+    else:
+        seen = np.ones(len(log["t"]), dtype=bool)
     d = log["d_camera"][seen]
     e_p = log["x_h_est"][seen, :3] - log["x_h_true"][seen, :3]
     e_psi = wrap_angle(log["x_h_est"][seen, 3] - log["x_h_true"][seen, 3])

@@ -97,7 +97,8 @@ class TestMetrics(unittest.TestCase):
 
     def test_estimate_error_by_distance(self):
         """Fig. 5 binned: errors of 1 cm while the camera is within 2 m of the
-        trunk, 3 cm (and 4°) beyond; unseen samples do not count."""
+        trunk, 3 cm (and 4°) beyond; samples before the first measurement and
+        while the filter coasts do not count."""
         raw = self.synthetic_log()
         T = len(raw["t"])
         # The camera's distance to the trunk by hand (B faces -x_W: R_WB = R_z(π)).
@@ -109,8 +110,9 @@ class TestMetrics(unittest.TestCase):
         raw["x_h_est"][:, 3] = np.where(far, np.radians(4.0), 0.0)
         status = np.zeros((T, 5))
         status[:, 0] = 1.0
-        status[:10, 0] = 0.0  # not yet measured: 1 cm of 3 m-far error left out
-        raw["x_h_est"][:10, 1] = 1.0
+        status[:10, 0] = 0.0  # not yet measured: left out
+        status[10:20, 1] = 0.5  # coasting, unmeasured for 0.5 s: left out
+        raw["x_h_est"][:20, 1] = 1.0
         raw["human_filter_status"] = status
         log = derived_series(raw, self.ctx)
         np.testing.assert_allclose(log["d_camera"], d, atol=1e-12)
@@ -118,7 +120,7 @@ class TestMetrics(unittest.TestCase):
         edges = np.array(m["edges_m"])
         self.assertEqual(m["edges_m"], list(DISTANCE_BIN_EDGES_M))
         for i, n in enumerate(m["count"]):
-            inside = (d[10:] >= edges[i]) & (d[10:] < edges[i + 1])
+            inside = (d[20:] >= edges[i]) & (d[20:] < edges[i + 1])
             self.assertEqual(n, int(inside.sum()))
             if n == 0:
                 self.assertIsNone(m["position_rmse_m"][i])
@@ -130,7 +132,8 @@ class TestMetrics(unittest.TestCase):
             elif hi_far:
                 self.assertAlmostEqual(m["position_rmse_m"][i], 0.01, places=12)
                 self.assertAlmostEqual(m["yaw_rmse_deg"][i], 0.0, places=12)
-        self.assertEqual(sum(m["count"]), int(np.sum((d[10:] >= edges[0]) & (d[10:] < edges[-1]))))
+        binned = (d[20:] >= edges[0]) & (d[20:] < edges[-1])
+        self.assertEqual(sum(m["count"]), int(np.sum(binned)))
 
     def test_constrained_torque_optimum_by_hand(self):
         """A nearly massless arm (a1 = 0.4, a2 = 0.3 m) holding 1 kg: τ_s = m g x

@@ -548,8 +548,9 @@ def write_report(out_dir: str | Path, *, rows: list[dict] | None = None,
         parts.append(f"<h2>The person's estimate against distance ({html.escape(first)})</h2>")
         parts.append("<p>Fig. 5's claim: far from the person the markers are harder to "
                      "detect precisely and the estimate is worse. RMS error of the "
-                     "filter's estimate, pooled over the episodes' samples since the "
-                     "first measurement, by the camera's true distance to the trunk.</p>")
+                     "filter's estimate, pooled over the episodes' samples at which the "
+                     "camera measures the person, by the camera's true distance to the "
+                     "trunk.</p>")
         parts.append(_table(["distance [m]", "samples", "episodes", "position RMS [cm]",
                              "yaw RMS [deg]"], [
             [f"{b['from_m']:g}-{b['to_m']:g}", _fmt(b["samples"]), _fmt(b["episodes"]),
