@@ -220,6 +220,14 @@ def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None 
     return timing
 
 
+def log_metrics(log: dict, ctx, wall_time: float | None) -> dict:
+    """Every metric a run's (derived) log gives: `compute_metrics` and the
+    NMPC's timing; a run and `recompute_metrics` both write these."""
+    metrics = compute_metrics(log, ctx, wall_time=wall_time)
+    metrics.update(nmpc_timing(log))
+    return metrics
+
+
 def recompute_metrics(out_dir: str | Path, scenario) -> dict:
     """metrics.json of a finished run written again from its log.npz (with
     the derived series derived again) and its scenario, running nothing: a
@@ -232,8 +240,7 @@ def recompute_metrics(out_dir: str | Path, scenario) -> dict:
     with np.load(out_dir / "log.npz") as saved:
         log = derived_series({k: saved[k] for k in saved.files}, ctx)
     metrics = dict(old)
-    metrics.update(compute_metrics(log, ctx, wall_time=old.get("wall_time_s")))
-    metrics.update(nmpc_timing(log))
+    metrics.update(log_metrics(log, ctx, old.get("wall_time_s")))
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics
 
@@ -263,11 +270,10 @@ def write_outputs(session: Session, out_dir: str | Path, timing: Timing, *,
                          handover.constants)
     with atomic_writer(out_dir / "log.npz", "wb") as f:
         np.savez_compressed(f, **log)
-    metrics = compute_metrics(log, handover.constants, wall_time=timing.wall_s)
+    metrics = log_metrics(log, handover.constants, timing.wall_s)
     sim_time = session.simulator.get_context().get_time()
     metrics["cpu_s_per_sim_s"] = timing.cpu_s / sim_time if sim_time > 0 else None
     metrics["render_engine"] = handover.render_engine
-    metrics.update(nmpc_timing(log))
     metrics["scenario_seed"] = scenario.random_seed
     metrics["interrupted"] = bool(interrupted)
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2) + "\n")
