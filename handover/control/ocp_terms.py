@@ -262,33 +262,15 @@ def combined_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
     return A, B
 
 
-def normalize_quaternion_block(x: np.ndarray, J: np.ndarray | None = None) -> tuple[
-        np.ndarray, np.ndarray | None]:
-    """x with q_WB/|q_WB|, and J premultiplied by that map's Jacobian.
-
-    ∂(q/|q|)/∂q = (I − q̂ q̂ᵀ)/|q|. Used after each RK4 step (see `rk4_step`).
-    """
-    L = layout_of(x)
-    q = x[..., L.Q_WB]
-    r = np.linalg.norm(q, axis=-1, keepdims=True)
-    qh = q / r
-    out = np.array(x)
-    out[..., L.Q_WB] = qh
-    if J is None:
-        return out, None
-    P = (np.eye(4) - qh[..., :, None] * qh[..., None, :]) / r[..., None]
-    J = np.array(J)
-    J[..., L.Q_WB, :] = P @ J[..., L.Q_WB, :]
-    return out, J
-
-
 def rk4_step(x: np.ndarray, u: np.ndarray, u_h: np.ndarray, h: float, params,
              normalize: bool = True, jacobian: bool = True):
     """One explicit 4th-order Runge–Kutta step of (10), the map f of (23c).
 
     u_r and u_h are held over the step. The Jacobians are propagated through
     the four stages analytically (∂k_i/∂x = A(x_i) ∂x_i/∂x, ...), not by
-    differencing.
+    differencing. Compiled row by row (`robot.model.rk4_rows`, on the row
+    kernels of `gtmr_dynamics` and its Jacobian): the NMPC steps its whole
+    horizon at every solve.
 
     Quaternion drift: with `normalize` (the default in the OCP) q_WB is
     renormalized at the end of each step and the Jacobian includes that
@@ -305,48 +287,23 @@ def rk4_step(x: np.ndarray, u: np.ndarray, u_h: np.ndarray, h: float, params,
         x_next (..., nx), and if `jacobian`: A_d = ∂x_next/∂x (..., nx, nx),
         B_d = ∂x_next/∂u (..., nx, n).
     """
+    from handover.robot.model import rk4_rows
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
+    u_h = np.asarray(u_h, dtype=float)
+    L = layout_of(x)
+    n, nx = L.n, L.nx
+    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], u_h.shape[:-1])
+    rows = [np.ascontiguousarray(np.broadcast_to(a, batch + (a.shape[-1],))).reshape(
+        -1, a.shape[-1]) for a in (x, u, u_h)]
+    count = rows[0].shape[0]
+    x_next = np.empty((count, nx))
+    A_d = np.zeros((count, nx, nx) if jacobian else (1, 1, 1))
+    B_d = np.zeros((count, nx, n) if jacobian else (1, 1, 1))
+    k = params.kernel_constants
+    rk4_rows(*rows, float(h), bool(normalize), n, params.mass, params.gravity, k.J, k.J_inv,
+             k.G_f, k.G_tau, k.weight_W, k.R_BO, k.p_BO, x_next, A_d, B_d, bool(jacobian))
+    x_next = x_next.reshape(batch + (nx,))
     if not jacobian:
-        k1 = combined_dynamics(x, u, u_h, params)
-        k2 = combined_dynamics(x + 0.5 * h * k1, u, u_h, params)
-        k3 = combined_dynamics(x + 0.5 * h * k2, u, u_h, params)
-        k4 = combined_dynamics(x + h * k3, u, u_h, params)
-        x_next = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return normalize_quaternion_block(x_next)[0] if normalize else x_next
-    nx = x.shape[-1]
-    eye = np.eye(nx)
-    # The four stages first (each needs the previous one), then the four
-    # Jacobians in ONE batched call at the stacked stage points: the cost of
-    # these numpy functions is per call, not per row.
-    k1 = combined_dynamics(x, u, u_h, params)
-    x2 = x + 0.5 * h * k1
-    k2 = combined_dynamics(x2, u, u_h, params)
-    x3 = x + 0.5 * h * k2
-    k3 = combined_dynamics(x3, u, u_h, params)
-    x4 = x + h * k3
-    k4 = combined_dynamics(x4, u, u_h, params)
-    k_sum = k1 + 2.0 * k2 + 2.0 * k3 + k4
-    stages = np.stack(np.broadcast_arrays(x, x2, x3, x4))
-    A_s, B_s = combined_dynamics_jacobian(stages, np.broadcast_to(u, stages.shape[:-1]
-                                                                  + u.shape[-1:]), params)
-    dk_dx = A_s[0]
-    dk_du = B_s[0]
-    dk_dx_sum = dk_dx
-    dk_du_sum = dk_du
-    for i, (c_in, c_out) in enumerate(((0.5, 2.0), (0.5, 2.0), (1.0, 1.0)), start=1):
-        dxi_dx = eye + c_in * h * dk_dx
-        dxi_du = c_in * h * dk_du
-        dk_dx = A_s[i] @ dxi_dx
-        dk_du = A_s[i] @ dxi_du + B_s[i]
-        dk_dx_sum = dk_dx_sum + c_out * dk_dx
-        dk_du_sum = dk_du_sum + c_out * dk_du
-    x_next = x + (h / 6.0) * k_sum
-    A_d = eye + (h / 6.0) * dk_dx_sum
-    B_d = (h / 6.0) * dk_du_sum
-    if normalize:
-        nxt = x_next.shape[-1]
-        J = np.concatenate([A_d, B_d], axis=-1)
-        x_next, J = normalize_quaternion_block(x_next, J)
-        A_d, B_d = J[..., :nxt], J[..., nxt:]
-    return x_next, A_d, B_d
+        return x_next
+    return x_next, A_d.reshape(batch + (nx, nx)), B_d.reshape(batch + (nx, n))
