@@ -14,11 +14,15 @@ on (B in Ht (7)–(9), Ht in S, O in Hs) are in `handover.frames`.
 No Drake system lives here.
 """
 
+import math
+
 import numpy as np
 
 from handover.config import require
 from handover.frames import (StateLayout, layout_of, matvec, trunk_in_camera,
                              trunk_relative_pose, trunk_relative_velocity)
+from handover.jit import kernel
+from handover.robot.model import NO_WRENCH, gtmr_dynamics_rows, gtmr_jacobian_rows
 
 
 # --------------------------------------------------------------------------
@@ -262,13 +266,127 @@ def combined_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
     return A, B
 
 
+@kernel
+def rk4_rows(x, u, u_h, h, normalize, n, mass, gravity, J, J_inv, G_f, G_tau, weight_W, R_BO,
+             p_BO, x_next, A_d, B_d, jacobian):
+    """One RK4 step of x = [x_r, x_h] (x_r by (3c) with the object's weight,
+    ẋ_h = u_h held), row by row, with its Jacobians propagated through the
+    four stages (∂k_i/∂x = A(x_i) ∂x_i/∂x) and, with `normalize`, q_WB
+    projected onto |q| = 1 at the end (its Jacobian (I − q̂ q̂ᵀ)/|q|
+    applied): the kernel of `control.ocp_terms.rk4_step`, which documents it.
+
+    x (N, 17 + n), u (N, n), u_h (N, 4); writes x_next (N, 17 + n) and, with
+    `jacobian`, A_d (N, nx, nx) and B_d (N, nx, n), which must be zero on
+    entry.
+    """
+    nr = 13 + n
+    nx = nr + 4
+    k = np.empty((4, 1, nr))
+    xs = np.empty((4, 1, nr))
+    A = np.zeros((4, 1, nr, nr))
+    Bs = np.zeros((4, 1, nr, n))
+    coef_in = (0.0, 0.5, 0.5, 1.0)
+    coef_out = (1.0, 2.0, 2.0, 1.0)
+    dx_dx = np.empty((nr, nr))
+    dx_du = np.empty((nr, n))
+    dk_dx = np.empty((nr, nr))
+    dk_du = np.empty((nr, n))
+    sum_dx = np.empty((nr, nr))
+    sum_du = np.empty((nr, n))
+    for r in range(x.shape[0]):
+        ur = u[r:r + 1]
+        for i in range(4):
+            for j in range(nr):
+                xs[i, 0, j] = x[r, j] + (coef_in[i] * h * k[i - 1, 0, j] if i else 0.0)
+            gtmr_dynamics_rows(xs[i], ur, True, NO_WRENCH, NO_WRENCH, mass, gravity,
+                                J, J_inv, G_f, G_tau, weight_W, R_BO, p_BO, k[i])
+        for j in range(nr):
+            x_next[r, j] = x[r, j] + (h / 6.0) * (k[0, 0, j] + 2.0 * k[1, 0, j]
+                                                 + 2.0 * k[2, 0, j] + k[3, 0, j])
+        for j in range(4):  # ẋ_h = u_h at every stage
+            uj = u_h[r, j]
+            x_next[r, nr + j] = x[r, nr + j] + (h / 6.0) * (uj + 2.0 * uj + 2.0 * uj + uj)
+        if jacobian:
+            for i in range(4):
+                A[i, 0, :, :] = 0.0
+                Bs[i, 0, :, :] = 0.0
+                gtmr_jacobian_rows(xs[i], n, mass, J, J_inv, G_f, G_tau, weight_W, p_BO,
+                                    A[i], Bs[i])
+            dk_dx[:, :] = A[0, 0]
+            dk_du[:, :] = Bs[0, 0]
+            sum_dx[:, :] = dk_dx
+            sum_du[:, :] = dk_du
+            for i in range(1, 4):
+                c = coef_in[i] * h
+                for a in range(nr):
+                    for b in range(nr):
+                        dx_dx[a, b] = c * dk_dx[a, b] + (1.0 if a == b else 0.0)
+                    for b in range(n):
+                        dx_du[a, b] = c * dk_du[a, b]
+                Ai = A[i, 0]
+                # A(x) is sparse (p on v; q on q, ω; v on q, γ; ω on q, ω, γ):
+                # only its nonzeros multiply.
+                for a in range(nr):
+                    for b in range(nr):
+                        dk_dx[a, b] = 0.0
+                    for b in range(n):
+                        dk_du[a, b] = Bs[i, 0, a, b]
+                    for m in range(nr):
+                        am = Ai[a, m]
+                        if am != 0.0:
+                            for b in range(nr):
+                                dk_dx[a, b] += am * dx_dx[m, b]
+                            for b in range(n):
+                                dk_du[a, b] += am * dx_du[m, b]
+                for a in range(nr):
+                    for b in range(nr):
+                        sum_dx[a, b] += coef_out[i] * dk_dx[a, b]
+                    for b in range(n):
+                        sum_du[a, b] += coef_out[i] * dk_du[a, b]
+            for a in range(nx):
+                A_d[r, a, a] = 1.0
+            for a in range(nr):
+                for b in range(nr):
+                    A_d[r, a, b] += (h / 6.0) * sum_dx[a, b]
+                for b in range(n):
+                    B_d[r, a, b] = (h / 6.0) * sum_du[a, b]
+        if normalize:
+            q = x_next[r, 3:7]
+            norm = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+            qh = np.empty(4)
+            for j in range(4):
+                qh[j] = q[j] / norm
+            if jacobian:
+                # Rows of q: P J with P = (I − q̂ q̂ᵀ)/|q|.
+                rows_A = np.empty((4, nx))
+                rows_B = np.empty((4, n))
+                for a in range(4):
+                    for b in range(nx):
+                        s = A_d[r, 3 + a, b]
+                        for m in range(4):
+                            s -= qh[a] * qh[m] * A_d[r, 3 + m, b]
+                        rows_A[a, b] = s / norm
+                    for b in range(n):
+                        s = B_d[r, 3 + a, b]
+                        for m in range(4):
+                            s -= qh[a] * qh[m] * B_d[r, 3 + m, b]
+                        rows_B[a, b] = s / norm
+                for a in range(4):
+                    for b in range(nx):
+                        A_d[r, 3 + a, b] = rows_A[a, b]
+                    for b in range(n):
+                        B_d[r, 3 + a, b] = rows_B[a, b]
+            for j in range(4):
+                x_next[r, 3 + j] = qh[j]
+
+
 def rk4_step(x: np.ndarray, u: np.ndarray, u_h: np.ndarray, h: float, params,
              normalize: bool = True, jacobian: bool = True):
     """One explicit 4th-order Runge–Kutta step of (10), the map f of (23c).
 
     u_r and u_h are held over the step. The Jacobians are propagated through
     the four stages analytically (∂k_i/∂x = A(x_i) ∂x_i/∂x, ...), not by
-    differencing. Compiled row by row (`robot.model.rk4_rows`, on the row
+    differencing. Compiled row by row (`rk4_rows`, on the row
     kernels of `gtmr_dynamics` and its Jacobian): the NMPC steps its whole
     horizon at every solve.
 
@@ -287,7 +405,6 @@ def rk4_step(x: np.ndarray, u: np.ndarray, u_h: np.ndarray, h: float, params,
         x_next (..., nx), and if `jacobian`: A_d = ∂x_next/∂x (..., nx, nx),
         B_d = ∂x_next/∂u (..., nx, n).
     """
-    from handover.robot.model import rk4_rows
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     u_h = np.asarray(u_h, dtype=float)

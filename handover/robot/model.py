@@ -22,7 +22,6 @@ derivative, so finite differences agree with it everywhere.
 
 import dataclasses
 import functools
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -282,13 +281,13 @@ def _object_wrench_rows(R_WB, weight, f_O_O, tau_O_O, weight_W, R_BO, p_BO, f_W,
 
 
 #: The kernels' wrench rows when the object's weight acts (not read).
-_NO_WRENCH = np.zeros((1, 3))
+NO_WRENCH = np.zeros((1, 3))
 
 
 def _wrench_rows(params, f_O_O, tau_O_O, batch):
     """(weight?, ^O f_O rows, ^O τ_O rows, batch) for the kernels."""
     if f_O_O is None:
-        return True, _NO_WRENCH, _NO_WRENCH, batch
+        return True, NO_WRENCH, NO_WRENCH, batch
     tau = np.zeros(3) if tau_O_O is None else tau_O_O
     f, tau = np.asarray(f_O_O, dtype=float), np.asarray(tau, dtype=float)
     batch = np.broadcast_shapes(batch, f.shape[:-1], tau.shape[:-1])
@@ -312,7 +311,7 @@ def _object_wrench(R_WB, params, f_O_O, tau_O_O):
 
 
 @kernel
-def _gtmr_dynamics_rows(x, u, weight, f_O_O, tau_O_O, mass, gravity, J, J_inv, G_f, G_tau,
+def gtmr_dynamics_rows(x, u, weight, f_O_O, tau_O_O, mass, gravity, J, J_inv, G_f, G_tau,
                         weight_W, R_BO, p_BO, xdot):
     """`gtmr_dynamics` row by row: x (N, 13 + n), u (N, n), the object's
     wrench rows (N or 1, 3) unless `weight`; writes xdot (N, 13 + n)."""
@@ -360,7 +359,7 @@ def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
 
     m is the robot's mass without the object; the object's weight enters only
     through the last term (see `object_wrench_B`). Compiled row by row
-    (`_gtmr_dynamics_rows`): the plant calls it on one state a thousand
+    (`gtmr_dynamics_rows`): the plant calls it on one state a thousand
     times per simulated second, the NMPC on its horizon's stages.
 
     Args:
@@ -380,10 +379,10 @@ def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
     if (x.ndim == 1 and u.ndim == 1 and (f_O_O is None or np.ndim(f_O_O) == 1)
             and (tau_O_O is None or np.ndim(tau_O_O) == 1)):  # the plant's call: one row
         weight = f_O_O is None
-        f = _NO_WRENCH if weight else np.asarray(f_O_O, dtype=float).reshape(1, 3)
-        tau = _NO_WRENCH if tau_O_O is None else np.asarray(tau_O_O, dtype=float).reshape(1, 3)
+        f = NO_WRENCH if weight else np.asarray(f_O_O, dtype=float).reshape(1, 3)
+        tau = NO_WRENCH if tau_O_O is None else np.asarray(tau_O_O, dtype=float).reshape(1, 3)
         xdot = np.empty((1, nx))
-        _gtmr_dynamics_rows(x.reshape(1, nx), u.reshape(1, n), weight, f, tau,
+        gtmr_dynamics_rows(x.reshape(1, nx), u.reshape(1, n), weight, f, tau,
                             params.mass, params.gravity, k.J, k.J_inv, k.G_f, k.G_tau,
                             k.weight_W, k.R_BO, k.p_BO, xdot)
         return xdot[0]
@@ -397,13 +396,13 @@ def gtmr_dynamics(x: np.ndarray, u: np.ndarray, params: GtmrParams,
     x = np.ascontiguousarray(x).reshape(-1, nx)
     u = np.ascontiguousarray(u).reshape(-1, n)
     xdot = np.empty((x.shape[0], nx))
-    _gtmr_dynamics_rows(x, u, weight, f, tau, params.mass, params.gravity, k.J, k.J_inv,
+    gtmr_dynamics_rows(x, u, weight, f, tau, params.mass, params.gravity, k.J, k.J_inv,
                         k.G_f, k.G_tau, k.weight_W, k.R_BO, k.p_BO, xdot)
     return xdot.reshape(batch + (nx,))
 
 
 @kernel
-def _gtmr_jacobian_rows(x, n, mass, J, J_inv, G_f, G_tau, weight_W, p_BO, A, B):
+def gtmr_jacobian_rows(x, n, mass, J, J_inv, G_f, G_tau, weight_W, p_BO, A, B):
     """`gtmr_dynamics_jacobian` row by row: x (N, 13 + n); writes A (N, nx,
     nx) and B (N, nx, n), zero outside the blocks set here."""
     R = np.empty((3, 3))
@@ -485,120 +484,6 @@ def _gtmr_jacobian_rows(x, n, mass, J, J_inv, G_f, G_tau, weight_W, p_BO, A, B):
             B[r, 13 + k, k] = 1.0
 
 
-@kernel
-def rk4_rows(x, u, u_h, h, normalize, n, mass, gravity, J, J_inv, G_f, G_tau, weight_W, R_BO,
-             p_BO, x_next, A_d, B_d, jacobian):
-    """One RK4 step of x = [x_r, x_h] (x_r by (3c) with the object's weight,
-    ẋ_h = u_h held), row by row, with its Jacobians propagated through the
-    four stages (∂k_i/∂x = A(x_i) ∂x_i/∂x) and, with `normalize`, q_WB
-    projected onto |q| = 1 at the end (its Jacobian (I − q̂ q̂ᵀ)/|q|
-    applied): the kernel of `control.ocp_terms.rk4_step`, which documents it.
-
-    x (N, 17 + n), u (N, n), u_h (N, 4); writes x_next (N, 17 + n) and, with
-    `jacobian`, A_d (N, nx, nx) and B_d (N, nx, n), which must be zero on
-    entry.
-    """
-    nr = 13 + n
-    nx = nr + 4
-    k = np.empty((4, 1, nr))
-    xs = np.empty((4, 1, nr))
-    A = np.zeros((4, 1, nr, nr))
-    Bs = np.zeros((4, 1, nr, n))
-    coef_in = (0.0, 0.5, 0.5, 1.0)
-    coef_out = (1.0, 2.0, 2.0, 1.0)
-    dx_dx = np.empty((nr, nr))
-    dx_du = np.empty((nr, n))
-    dk_dx = np.empty((nr, nr))
-    dk_du = np.empty((nr, n))
-    sum_dx = np.empty((nr, nr))
-    sum_du = np.empty((nr, n))
-    for r in range(x.shape[0]):
-        ur = u[r:r + 1]
-        for i in range(4):
-            for j in range(nr):
-                xs[i, 0, j] = x[r, j] + (coef_in[i] * h * k[i - 1, 0, j] if i else 0.0)
-            _gtmr_dynamics_rows(xs[i], ur, True, _NO_WRENCH, _NO_WRENCH, mass, gravity,
-                                J, J_inv, G_f, G_tau, weight_W, R_BO, p_BO, k[i])
-        for j in range(nr):
-            x_next[r, j] = x[r, j] + (h / 6.0) * (k[0, 0, j] + 2.0 * k[1, 0, j]
-                                                 + 2.0 * k[2, 0, j] + k[3, 0, j])
-        for j in range(4):  # ẋ_h = u_h at every stage
-            uj = u_h[r, j]
-            x_next[r, nr + j] = x[r, nr + j] + (h / 6.0) * (uj + 2.0 * uj + 2.0 * uj + uj)
-        if jacobian:
-            for i in range(4):
-                A[i, 0, :, :] = 0.0
-                Bs[i, 0, :, :] = 0.0
-                _gtmr_jacobian_rows(xs[i], n, mass, J, J_inv, G_f, G_tau, weight_W, p_BO,
-                                    A[i], Bs[i])
-            dk_dx[:, :] = A[0, 0]
-            dk_du[:, :] = Bs[0, 0]
-            sum_dx[:, :] = dk_dx
-            sum_du[:, :] = dk_du
-            for i in range(1, 4):
-                c = coef_in[i] * h
-                for a in range(nr):
-                    for b in range(nr):
-                        dx_dx[a, b] = c * dk_dx[a, b] + (1.0 if a == b else 0.0)
-                    for b in range(n):
-                        dx_du[a, b] = c * dk_du[a, b]
-                Ai = A[i, 0]
-                # A(x) is sparse (p on v; q on q, ω; v on q, γ; ω on q, ω, γ):
-                # only its nonzeros multiply.
-                for a in range(nr):
-                    for b in range(nr):
-                        dk_dx[a, b] = 0.0
-                    for b in range(n):
-                        dk_du[a, b] = Bs[i, 0, a, b]
-                    for m in range(nr):
-                        am = Ai[a, m]
-                        if am != 0.0:
-                            for b in range(nr):
-                                dk_dx[a, b] += am * dx_dx[m, b]
-                            for b in range(n):
-                                dk_du[a, b] += am * dx_du[m, b]
-                for a in range(nr):
-                    for b in range(nr):
-                        sum_dx[a, b] += coef_out[i] * dk_dx[a, b]
-                    for b in range(n):
-                        sum_du[a, b] += coef_out[i] * dk_du[a, b]
-            for a in range(nx):
-                A_d[r, a, a] = 1.0
-            for a in range(nr):
-                for b in range(nr):
-                    A_d[r, a, b] += (h / 6.0) * sum_dx[a, b]
-                for b in range(n):
-                    B_d[r, a, b] = (h / 6.0) * sum_du[a, b]
-        if normalize:
-            q = x_next[r, 3:7]
-            norm = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-            qh = np.empty(4)
-            for j in range(4):
-                qh[j] = q[j] / norm
-            if jacobian:
-                # Rows of q: P J with P = (I − q̂ q̂ᵀ)/|q|.
-                rows_A = np.empty((4, nx))
-                rows_B = np.empty((4, n))
-                for a in range(4):
-                    for b in range(nx):
-                        s = A_d[r, 3 + a, b]
-                        for m in range(4):
-                            s -= qh[a] * qh[m] * A_d[r, 3 + m, b]
-                        rows_A[a, b] = s / norm
-                    for b in range(n):
-                        s = B_d[r, 3 + a, b]
-                        for m in range(4):
-                            s -= qh[a] * qh[m] * B_d[r, 3 + m, b]
-                        rows_B[a, b] = s / norm
-                for a in range(4):
-                    for b in range(nx):
-                        A_d[r, 3 + a, b] = rows_A[a, b]
-                    for b in range(n):
-                        B_d[r, 3 + a, b] = rows_B[a, b]
-            for j in range(4):
-                x_next[r, 3 + j] = qh[j]
-
-
 def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
                            params: GtmrParams) -> tuple[np.ndarray, np.ndarray]:
     """A = ∂ẋ/∂x and B = ∂ẋ/∂u of `gtmr_dynamics` with the object's weight.
@@ -608,7 +493,7 @@ def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
         ∂v̇/∂q = (1/m) ∂(R(q) G_f γ)/∂q, ∂v̇/∂γ = (1/m) R(q) G_f,
         ∂ω̇/∂ω = J⁻¹ (S(Jω) - S(ω) J),
         ∂ω̇/∂q = J⁻¹ S(^B p_O) ∂(R(q)ᵀ (-m_o g z_W))/∂q, ∂ω̇/∂γ = J⁻¹ G_τ.
-    Compiled row by row (`_gtmr_jacobian_rows`).
+    Compiled row by row (`gtmr_jacobian_rows`).
 
     Args:
         x: (..., 13 + n); u: (..., n) (ẋ is affine in u, so only its batch shape matters).
@@ -627,7 +512,7 @@ def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
     A = np.zeros((rows.shape[0], nx, nx))
     B = np.zeros((rows.shape[0], nx, n))
     k = params.kernel_constants
-    _gtmr_jacobian_rows(rows, n, params.mass, k.J, k.J_inv, k.G_f, k.G_tau, k.weight_W,
+    gtmr_jacobian_rows(rows, n, params.mass, k.J, k.J_inv, k.G_f, k.G_tau, k.weight_W,
                         k.p_BO, A, B)
     return A.reshape(batch + (nx, nx)), B.reshape(batch + (nx, n))
 
