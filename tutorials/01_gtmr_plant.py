@@ -40,7 +40,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from handover.config import load_config
 from handover.apps.gtmr_demo import GtmrDemoScenario, default_scenario_file, run
-from handover.robot.model import GRAVITY, gtmr_dynamics, hover_gamma, hover_state
+from handover.robot.model import (GRAVITY, gtmr_dynamics, hover_gamma, hover_state,
+                                  rotor_rate_bounds)
 from handover.robot.plant import GtmrPlant
 from handover.robot.config import load_robot
 from handover.utils import models_dir
@@ -97,6 +98,9 @@ print("hover thrusts γ [N]:", gamma)
 print(f"Σ γ = {gamma.sum():.4f} N; (m + m_o) g = "
       f"{(params.mass + params.object_mass) * GRAVITY:.4f} N")
 print("bounds (20a):", params.gamma_min, "…", params.gamma_max)
+# The thrust-rate bounds (20b) follow the motor model (γ = c_f ω², ω̇ bounded):
+# they grow with √γ, so at hover they differ per rotor.
+print("rate bounds (20b) at hover [N/s]:", *rotor_rate_bounds(gamma, params))
 x_hover = hover_state(params, p_WB=(0.0, 0.0, 1.5))
 xdot = gtmr_dynamics(x_hover, np.zeros(params.n), params)
 print("max |ẋ| at hover with u_r = 0:", np.abs(xdot).max())

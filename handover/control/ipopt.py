@@ -46,8 +46,9 @@ class IpoptOcpSolver:
     analytic gradient; the dynamics (23c) are ONE vector constraint over all
     of z with its analytic Jacobian (declared sparse: each block row touches
     x_k, u_k, x_k+1 only); the state constraints (23g)-(23i) and the barrier
-    domains are one more vector constraint; (23b), (23e), (23f) are bounding
-    boxes updated with `set_bounds`. Drake gives IPOPT no Hessian, so it runs
+    domains are one more vector constraint, and the rotor rates (23f) at γ_k
+    (`OcpEvaluator.rotor_rate_rows`) one more; (23b), (23e) and (23f)'s
+    envelope (at full thrust) are bounding boxes. Drake gives IPOPT no Hessian, so it runs
     limited-memory quasi-Newton: tol, max_iter and max_cpu_time come from the
     configuration, and every solve gets an initial guess.
 
@@ -88,6 +89,10 @@ class IpoptOcpSolver:
                                         np.full(N * NC, np.inf), self.z_vars,
                                         description="state_constraints")
         self.state.evaluator().SetGradientSparsityPattern(self._state_pattern())
+        self.rates = prog.AddConstraint(self._rate_constraints, np.tile(prm.gamma_dot_min, N),
+                                        np.tile(prm.gamma_dot_max, N), self.z_vars,
+                                        description="rotor_rates")
+        self.rates.evaluator().SetGradientSparsityPattern(self._rate_pattern())
         self.solver = IpoptSolver()
         self.options = _ipopt_options(self.solver, cfg)
 
@@ -119,6 +124,12 @@ class IpoptOcpSolver:
         ev = self.ev
         return [(k * NC + r, self._x_index(k + 1, j)) for k in range(ev.N)
                 for r in range(NC) for j in range(ev.nx)]
+
+    def _rate_pattern(self):
+        ev = self.ev
+        gam = range(ev.nx)[ev.layout.gamma]
+        return [(k * ev.nu + i, index) for k in range(ev.N) for i in range(ev.nu)
+                for index in (self._x_index(k, gam[i]), self._u_index(k, i))]
 
     # ---- the functions IPOPT calls ------------------------------------------
 
@@ -168,6 +179,22 @@ class IpoptOcpSolver:
             J[k, :, (k + 1) * nx:(k + 2) * nx] = Jc[k]
         return _autodiff_output(z, c.reshape(-1), J.reshape(N * NC, self.nz), self._eye)
 
+    def _rate_constraints(self, z):
+        autodiff = z.dtype == object
+        zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
+        X, U = self.unpack(zv)
+        ev = self.ev
+        N, n = ev.N, ev.nu
+        r, dr_du, dr_dg = ev.rotor_rate_rows(X, U)
+        if not autodiff:
+            return r.reshape(-1)
+        J = np.zeros((N, n, self.nz))
+        gam = np.arange(ev.nx)[ev.layout.gamma]
+        for k in range(N):
+            J[k, np.arange(n), [self._x_index(k, i) for i in gam]] = dr_dg[k]
+            J[k, np.arange(n), [self._u_index(k, j) for j in range(n)]] = dr_du[k]
+        return _autodiff_output(z, r.reshape(-1), J.reshape(N * n, self.nz), self._eye)
+
     # ---- solve ---------------------------------------------------------------
 
     def solve(self, p: OcpParameters, X_guess: np.ndarray, U_guess: np.ndarray
@@ -205,8 +232,9 @@ class IpoptSingleShootingSolver:
 
     Decision variables: the N·n inputs only; the states are the RK4
     simulation from x(t) (so (23b), (23c) hold exactly at every iterate). One
-    cost (23a) and one vector constraint (per node 1..N the NC = 18
-    state-constraint rows and γ (23e)) with analytic gradients through the sensitivities G of
+    cost (23a) and one vector constraint (the rows of
+    `OcpEvaluator.node_bounds`: per node 1..N the NC = 18 state-constraint
+    rows and γ (23e), and the rotor rates (23f) at γ_k) with analytic gradients through the sensitivities G of
     `OcpEvaluator.condense`, evaluated once per iterate and cached (IPOPT
     asks for the cost and the constraints at the same point).
 
@@ -215,8 +243,9 @@ class IpoptSingleShootingSolver:
     inputs move the whole trajectory, the last ones almost nothing; the
     Gauss–Newton Hessian spans ~8 decades). So IPOPT works on w = Lᵀ u, with
     L Lᵀ the Gauss–Newton Hessian 2(MᵀM + w_u I) at the initial guess; in w
-    the Hessian starts as the identity. The γ̇ box (23f) becomes the linear
-    constraint γ̇_min ≤ L⁻ᵀ w ≤ γ̇_max. The OCP is unchanged.
+    the Hessian starts as the identity. The γ̇ box at full thrust (the
+    envelope of (23f)) becomes the linear constraint γ̇_min ≤ L⁻ᵀ w ≤ γ̇_max.
+    The OCP is unchanged.
 
     Why it exists beside `IpoptOcpSolver`: the multiple-shooting problem
     (521 variables, 420 equality constraints for N = 20) gets its cost within
@@ -235,7 +264,7 @@ class IpoptSingleShootingSolver:
         prm = ev.params
         self.box = prog.AddLinearConstraint(np.eye(self.nz), np.tile(prm.gamma_dot_min, N),
                                             np.tile(prm.gamma_dot_max, N), self.w_vars)
-        self.rows = N * (NC + n)
+        self.rows = N * (NC + 2 * n)
         self.cost = prog.AddCost(self._cost, self.w_vars, description="ocp_cost")
         self.constraint = prog.AddConstraint(
             self._constraints, np.zeros(self.rows), np.full(self.rows, np.inf),
@@ -259,7 +288,8 @@ class IpoptSingleShootingSolver:
         X = ev.simulate(p.x0, U, p.u_h)
         r_y, _, r_u, _ = ev.residuals(X, U, p, self._receiving, jacobian=False)
         c, _ = ev.state_constraints(X[1:], self._receiving, jacobian=False)
-        cons = np.concatenate([c, X[1:, ev.layout.gamma]], axis=1).reshape(-1)
+        r, _, _ = ev.rotor_rate_rows(X, U)
+        cons = np.concatenate([c, X[1:, ev.layout.gamma], r], axis=1).reshape(-1)
         return float(np.sum(r_y ** 2) + np.sum(r_u ** 2)), cons
 
     def _evaluate(self, w: np.ndarray):
@@ -280,8 +310,9 @@ class IpoptSingleShootingSolver:
         gam = ev.layout.gamma
         Gk = G[1:]
         A_c = (J_c @ Gk)
-        cons = np.concatenate([c, X[1:, gam]], axis=1).reshape(-1)
-        J_cons = np.concatenate([A_c, Gk[:, gam, :]], axis=1).reshape(self.rows, -1)
+        r, A_r = ev.condensed_rotor_rate_rows(X, U, G)
+        cons = np.concatenate([c, X[1:, gam], r], axis=1).reshape(-1)
+        J_cons = np.concatenate([A_c, Gk[:, gam, :], A_r], axis=1).reshape(self.rows, -1)
         self._cache_key = key
         self._cache = (X, U, value, grad_u @ self._T, cons, J_cons @ self._T, M, su)
         return self._cache

@@ -18,7 +18,7 @@ from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule
 from handover.human import body as human_model
 from handover.perception.human_filter import HumanFilterStatus
 from handover.phases import Phase
-from handover.robot.model import GtmrParams
+from handover.robot.model import GtmrParams, held_rotor_rate_bounds, rotor_rate_bounds
 
 
 logger = logging.getLogger(__name__)
@@ -346,7 +346,7 @@ class Nmpc(LeafSystem):
         else:
             gamma = target = ev.gamma_hover
         return np.clip(self.config.hover_gain * (target - gamma),
-                       ev.params.gamma_dot_min, ev.params.gamma_dot_max)
+                       *rotor_rate_bounds(gamma, ev.params))
 
     def _stats(self, ev: OcpEvaluator, solved: SolveResult | None, p, status: int,
                failures: int, carried: bool, cpu_time: float) -> np.ndarray:
@@ -377,21 +377,24 @@ class Nmpc(LeafSystem):
 
     def _within_rotor_limits(self, ev: OcpEvaluator, u_r: np.ndarray, x_r: np.ndarray
                              ) -> np.ndarray:
-        """u_r projected onto (23f), and onto what keeps γ in (23e) while it is
-        held for one control period, from the γ in x_r.
+        """u_r projected onto (23f) and (23e) all through its hold of one
+        control period, from the γ in x_r.
 
-        The QP meets its bounds only to its tolerance (~1e-4 in u) and the
-        plan's γ is a linear prediction: this final clip keeps the true
-        rotors inside [γ_min, γ_max] (the plant's clamp is for commands that
-        ask for more, not for the controller to rely on). Where the two
-        intervals do not meet (γ already outside, e.g. a bad estimate), (23f)
-        wins.
+        The QP meets its bounds only to its tolerance (~1e-4 in u), the plan's
+        γ is a linear prediction, and (23f) binds at the nodes while a held
+        command moves γ, and with it the bounds (20b): this final clip keeps
+        the true rotors inside [γ̇_min(γ), γ̇_max(γ)] and [γ_min, γ_max] over
+        the hold (`robot.model.held_rotor_rate_bounds`; the plant's clamp is
+        for commands that ask for more, not for the controller to rely on).
+        Where the two intervals do not meet (γ already outside, e.g. a bad
+        estimate), (23f) wins. Without a finite γ, the rate bounds at γ_min
+        (the narrowest).
         """
         prm = ev.params
-        lo, hi = np.asarray(prm.gamma_dot_min, float), np.asarray(prm.gamma_dot_max, float)
+        dt = self.config.control_period
         gamma = x_r[ev.layout.gamma] if np.all(np.isfinite(x_r)) else None
+        lo, hi = held_rotor_rate_bounds(prm.gamma_min if gamma is None else gamma, dt, prm)
         if gamma is not None:
-            dt = self.config.control_period
             margin = 1e-6 * (np.asarray(prm.gamma_max) - np.asarray(prm.gamma_min))
             lo_g = (np.asarray(prm.gamma_min) + margin - gamma) / dt
             hi_g = (np.asarray(prm.gamma_max) - margin - gamma) / dt

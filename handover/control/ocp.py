@@ -67,7 +67,8 @@ from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.human import body as human_model
 from handover.phases import Phase
-from handover.robot.model import GtmrParams, hover_gamma, leveling_gamma
+from handover.robot.model import (GtmrParams, hover_gamma, leveling_gamma, rotor_rate_bounds,
+                                  rotor_rate_scale)
 
 
 NY = 20  # outputs per node: y_m 13, y_s 1, y_e 5, y_v 1 (21)
@@ -341,16 +342,48 @@ class OcpEvaluator:
         return lb
 
     def node_bounds(self, p: OcpParameters) -> tuple[np.ndarray, np.ndarray]:
-        """(lb, ub), each (N, NC + n), of the rows [c(x_k) (NC), γ_k (n)] at
-        nodes k = 1..N: `constraint_lower_bounds` (c has no upper bound) and
-        (23e)."""
+        """(lb, ub), each (N, NC + 2n), of the rows of block k = 0..N−1:
+        [c(x_k+1) (NC), γ_k+1 (n), r_k (n)]: `constraint_lower_bounds` (c has
+        no upper bound), (23e) at nodes 1..N, and (23f) at nodes 0..N−1 as
+        `rotor_rate_rows`."""
         N, n = self.N, self.nu
+        prm = self.params
         lb = np.concatenate([np.broadcast_to(self.constraint_lower_bounds(
             p.phase, p.guard_inflation), (N, NC)),
-            np.broadcast_to(self.params.gamma_min, (N, n))], axis=1)
+            np.broadcast_to(prm.gamma_min, (N, n)),
+            np.broadcast_to(prm.gamma_dot_min, (N, n))], axis=1)
         ub = np.concatenate([np.full((N, NC), np.inf),
-                             np.broadcast_to(self.params.gamma_max, (N, n))], axis=1)
+                             np.broadcast_to(prm.gamma_max, (N, n)),
+                             np.broadcast_to(prm.gamma_dot_max, (N, n))], axis=1)
         return lb, ub
+
+    def rotor_rate_rows(self, X: np.ndarray, U: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(23f), γ̇_min(γ_k) ≤ u_k ≤ γ̇_max(γ_k) at nodes k = 0..N−1, as
+        r_k = u_k / s(γ_k) ∈ [γ̇_min, γ̇_max] (the bounds at γ_max; s from
+        `robot.model.rotor_rate_scale`: for the motor model √(γ/γ_max), so the
+        rows are the bounds (20b) exactly, divided by s > 0).
+
+        Returns:
+            (r (N, n) [N/s], ∂r/∂u (N, n) [the diagonal], ∂r/∂γ (N, n)).
+        """
+        s, dlns = rotor_rate_scale(X[:-1, self.layout.gamma], self.params)
+        r = U / s
+        return r, 1.0 / s, -r * dlns
+
+    def condensed_rotor_rate_rows(self, X: np.ndarray, U: np.ndarray, G: np.ndarray,
+                                  g: np.ndarray | None = None
+                                  ) -> tuple[np.ndarray, np.ndarray]:
+        """`rotor_rate_rows` linearized in U = Ū + ΔU through the condensed
+        states x_k = x̄_k + g_k + G_k ΔU (`condense`; Δx_0 = 0, so node 0's
+        rows are exact): (value at ΔU = 0 (N, n), ∂r/∂U (N, n, N·n))."""
+        N, n = self.N, self.nu
+        gam = self.layout.gamma
+        r, dr_du, dr_dg = self.rotor_rate_rows(X, U)
+        A = dr_dg[:, :, None] * G[:-1, gam, :]
+        nodes = np.arange(N)
+        A.reshape(N, n, N, n)[nodes, :, nodes, :] += np.eye(n) * dr_du[:, :, None]
+        return (r if g is None else r + dr_dg * g[:-1, gam]), A
 
     def _fov_angles(self) -> tuple[float, float]:
         """The OCP's FoV angles: the camera's, less 2 `fov_margin` [rad]."""
@@ -389,13 +422,15 @@ class OcpEvaluator:
         return c, J
 
     def violations(self, X: np.ndarray, U: np.ndarray, p: OcpParameters) -> dict:
-        """The largest violation (≥ 0) of each constraint group over nodes 1..N."""
+        """The largest violation (≥ 0) of each constraint group over nodes 1..N
+        (the rotor rates (23f), [N/s], over nodes 0..N−1)."""
         receiving = self.receiving_arm(p.x0)
         c, _ = self.state_constraints(X[1:], receiving, jacobian=False)
         lb = self.constraint_lower_bounds(p.phase, p.guard_inflation)
         G = X[1:, self.layout.gamma]
         prm = self.params
         viol = np.maximum(lb - c, 0.0)
+        rate_lo, rate_hi = rotor_rate_bounds(X[:-1, self.layout.gamma], prm)
         return {"fov": float(viol[:, C_FOV].max()), "c_ho": float(viol[:, C_HO].max()),
                 "marker_fov": float(viol[:, C_MFOV].max()),
                 "guard": float(viol[:, C_HR].max()), "d_ho": float(viol[:, C_DHO].max()),
@@ -403,8 +438,7 @@ class OcpEvaluator:
                 "body_rate": float(viol[:, C_ENV.start + 1:C_ENV.stop].max()),
                 "gamma": float(max(np.max(prm.gamma_min - G), np.max(G - prm.gamma_max),
                                    0.0)),
-                "gamma_dot": float(max(np.max(prm.gamma_dot_min - U),
-                                       np.max(U - prm.gamma_dot_max), 0.0))}
+                "gamma_dot": float(max(np.max(rate_lo - U), np.max(U - rate_hi), 0.0))}
 
     def hover_guess(self, x0: np.ndarray, u_h: np.ndarray) -> tuple[np.ndarray,
                                                                    np.ndarray]:
@@ -437,7 +471,7 @@ class OcpEvaluator:
         for k in range(self.N):
             x_r = X[k, lay.x_r]
             U[k] = np.clip(gain * (self.level_gamma(x_r) - x_r[lay.gamma]),
-                           prm.gamma_dot_min, prm.gamma_dot_max)
+                           *rotor_rate_bounds(x_r[lay.gamma], prm))
             X[k + 1] = ot.rk4_step(X[k], U[k], u_h, self.h, prm, True, False)
         return X, U
 

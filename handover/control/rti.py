@@ -30,9 +30,11 @@ class RtiSolver:
     states, Δx_k = g_k + G_k Δu, so the QP is over the N·n inputs only (80
     for N = 20 and a quadrotor): one dense quadratic cost (the Gauss–Newton
     Hessian 2(MᵀM + w_u I), M = ∂r/∂u through G: the cost is least squares,
-    so no second derivatives), one dense linear constraint (per node 1..N the
-    NC = 18 state-constraint rows and the n γ rows (23e), linearized), and
-    the γ̇ box (23f). The program is built once; each step updates the three
+    so no second derivatives), one dense linear constraint (per block k =
+    0..N−1 the NC = 18 state-constraint rows and the n γ rows (23e) of node
+    k+1, and the n rotor-rate rows (23f) of u_k, which depend on γ_k
+    (`OcpEvaluator.rotor_rate_rows`), all linearized), and the γ̇ box at full
+    thrust, the widest (23f) allows. The program is built once; each step updates the three
     bindings' coefficients and gives the shifted previous inputs as the
     initial guess (OSQP warm-starts from it; Clarabel ignores it).
 
@@ -66,10 +68,11 @@ class RtiSolver:
         cfg = evaluator.config
         N, n = evaluator.N, evaluator.nu
         self.nz = N * n
-        self.n_rows = N * (NC + n)
+        self.block = NC + 2 * n  # rows per block, `OcpEvaluator.node_bounds`
+        self.n_rows = N * self.block
         # The rows `solve` relaxes when the QP is infeasible, tier by tier
         # (`RELAXATION_TIERS`; each a mask over the n_rows rows).
-        per_node = np.zeros((len(RELAXATION_TIERS) - 1, NC + n), dtype=bool)
+        per_node = np.zeros((len(RELAXATION_TIERS) - 1, self.block), dtype=bool)
         per_node[:, C_FOV] = per_node[:, C_MFOV] = True
         per_node[1:, C_ENV] = True
         per_node[2:, C_HO] = per_node[2:, C_DHO] = True
@@ -132,7 +135,7 @@ class RtiSolver:
             Q = 2.0 * (M.T @ M + su * su * np.eye(self.nz))
             b = 2.0 * (M.T @ c0)
 
-            # Constraints at nodes 1..N: [c (NC), γ (n)] linearized.
+            # Blocks k = 0..N−1: [c(x_k+1) (NC), γ_k+1 (n), r_k (n)] linearized.
             c, J_c = ev.state_constraints(X_bar, receiving)  # shares the outputs' geometry
             c, J_c = c[1:], J_c[1:]
             gam = ev.layout.gamma
@@ -141,8 +144,9 @@ class RtiSolver:
             v_c = c + np.einsum("kij,kj->ki", J_c, g[1:])  # value at ΔU = 0
             A_g = Gk[:, gam, :]
             v_g = X_bar[1:, gam] + g[1:, gam]
-            A_all = np.concatenate([A_c, A_g], axis=1).reshape(self.n_rows, self.nz)
-            v0 = np.concatenate([v_c, v_g], axis=1).reshape(-1)
+            v_r, A_r = ev.condensed_rotor_rate_rows(X_bar, U_bar, G, g)
+            A_all = np.concatenate([A_c, A_g, A_r], axis=1).reshape(self.n_rows, self.nz)
+            v0 = np.concatenate([v_c, v_g, v_r], axis=1).reshape(-1)
         # Drake's UpdateCoefficients demands finite matrices, and a failed
         # DRAKE_DEMAND is a SystemExit in Python: it would end the run.
         if not all(np.all(np.isfinite(a)) for a in (Q, b, c0, A_all, v0)):
@@ -201,7 +205,7 @@ class RtiSolver:
         # Cost per task from the Gauss-Newton model of the residuals at the new plan.
         per = task_costs((r0 + M @ du).reshape(N + 1, NY), su * u_new)
         ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(U)))
-        rows = (offset + A_all @ u_new - lb).reshape(N, NC + n)[:, :NC]
+        rows = (offset + A_all @ u_new - lb).reshape(N, self.block)[:, :NC]
         margin = float(np.min(rows[np.isfinite(rows)]))
         return SolveResult(ok, status if ok else "non_finite", iters, X, U,
                            sum(per.values()), per, time.perf_counter() - t0, relaxed,

@@ -8,7 +8,8 @@ One source of truth for each number:
   at the tip of the stick, and the visual geometry;
 - the YAML robot configuration (`models/robots/<name>.yaml`, or inline in a
   scenario) holds what an SDF cannot say: the model URL, spin directions,
-  drag-to-thrust ratios, thrust and thrust-rate limits, the object's mass.
+  drag-to-thrust ratios, the rotors' limits (a motor model or constant
+  bounds, `RobotConfig.rotor_model`), the object's mass.
 
 G_f and G_τ are computed from these by `robot.model.allocation_matrices`, never
 typed in. The SDF is read with Drake's Parser into a MultibodyPlant (so frame
@@ -42,8 +43,14 @@ CAMERA_FRAME = "camera"
 OBJECT_FRAME = "object"
 MIN_ROTORS = 4  # n ≥ 4, Sec. II-A.
 
-_PER_ROTOR_FIELDS = ("spin", "drag_to_thrust", "gamma_min", "gamma_max", "gamma_dot_min",
-                     "gamma_dot_max")
+#: Per-rotor lists, by the rotor model (`RobotConfig.rotor_model`) they belong to.
+_COMMON_FIELDS = ("spin", "drag_to_thrust")
+_LIMIT_FIELDS = {
+    "motor": ("thrust_coefficient", "omega_min", "omega_max", "omega_dot_min",
+              "omega_dot_max"),
+    "constant": ("gamma_min", "gamma_max", "gamma_dot_min", "gamma_dot_max"),
+}
+ROTOR_MODELS = tuple(_LIMIT_FIELDS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,24 +95,50 @@ class RobotConfig:
         spin: ±1 per rotor: +1 for a propeller turning clockwise seen from
             above, whose reaction moment on the body is along +thrust axis.
         drag_to_thrust: c_i, drag moment over thrust per rotor [m].
-        gamma_min, gamma_max: thrust bounds per rotor [N], (20a).
-        gamma_dot_min, gamma_dot_max: thrust-rate bounds per rotor [N/s], (20b).
+        rotor_model: how the rotors' limits (20) are given:
+            "motor" (the default; the model of the paper's ref. [12], Bicego
+            et al. 2020): γ = c_f ω², ω ∈ [ω_min, ω_max] gives (20a) and
+            ω̇ ∈ [ω̇_min, ω̇_max] gives the thrust-rate bounds (20b) as
+            functions of γ, 2 √(c_f γ) ω̇ (`robot.model.rotor_rate_bounds`);
+            "constant": the thrust and thrust-rate bounds as numbers
+            (gamma_min … gamma_dot_max), the same at every γ.
+        thrust_coefficient: c_f per rotor [N/(rad/s)^2] ("motor").
+        omega_min, omega_max: propeller speed bounds per rotor [rad/s]
+            ("motor"; ω_min > 0, an idling motor).
+        omega_dot_min, omega_dot_max: the motor's angular-acceleration
+            bounds per rotor [rad/s^2], spin-down (< 0) and spin-up (> 0)
+            ("motor").
+        gamma_min, gamma_max: thrust bounds per rotor [N], (20a) ("constant";
+            with "motor" they follow from ω and must be left out).
+        gamma_dot_min, gamma_dot_max: thrust-rate bounds per rotor [N/s],
+            (20b) ("constant"; likewise).
         object_mass: the carried object, m_o [kg]; 0.25 in the paper.
     """
     name: str = "quadrotor"
     model: str | None = None
     spin: list[float] | None = None
     drag_to_thrust: list[float] | None = None
+    rotor_model: str | None = None
+    thrust_coefficient: list[float] | None = None
+    omega_min: list[float] | None = None
+    omega_max: list[float] | None = None
+    omega_dot_min: list[float] | None = None
+    omega_dot_max: list[float] | None = None
     gamma_min: list[float] | None = None
     gamma_max: list[float] | None = None
     gamma_dot_min: list[float] | None = None
     gamma_dot_max: list[float] | None = None
     object_mass: float | None = None
 
+    def _needed(self) -> list[str]:
+        """The fields this configuration's rotor model needs."""
+        limits = _LIMIT_FIELDS.get(self.rotor_model, ())
+        return ["model", "rotor_model", *_COMMON_FIELDS, *limits, "object_mass"]
+
     def resolved(self) -> "RobotConfig":
         """This configuration with every omitted field taken from `name`'s preset."""
-        missing = [f.name for f in dataclasses.fields(self) if getattr(self, f.name) is None]
-        if not missing:
+        missing = [f for f in self._needed() if getattr(self, f) is None]
+        if self.rotor_model is not None and not missing:
             return self
         preset_file = models_dir() / "robots" / f"{self.name}.yaml"
         require(preset_file.is_file(), "name", self.name,
@@ -121,8 +154,12 @@ class RobotConfig:
         cfg = self.resolved()
         model = cfg.read_model()
         n = model.n
-        for name in _PER_ROTOR_FIELDS:
+        require(cfg.rotor_model in ROTOR_MODELS, "rotor_model", cfg.rotor_model,
+                f"one of {ROTOR_MODELS}")
+        for name in cfg._needed()[2:-1]:
             value = getattr(cfg, name)
+            require(value is not None, name, value,
+                    f"a list of {n} numbers (rotor_model: {cfg.rotor_model})")
             require(len(value) == n, name, value,
                     f"{n} entries, one per rotor frame of {cfg.model}")
             require(all(np.isfinite(value)), name, value, "finite numbers")
@@ -130,11 +167,26 @@ class RobotConfig:
             require(s in (1.0, -1.0), f"spin[{i}]", s, "+1 or -1")
         for i, c in enumerate(cfg.drag_to_thrust):
             require(c >= 0.0, f"drag_to_thrust[{i}]", c, "a ratio >= 0 [m]")
-        for i, (lo, hi) in enumerate(zip(cfg.gamma_min, cfg.gamma_max)):
-            require(lo <= hi, f"gamma_min[{i}]", lo, f"<= gamma_max[{i}] = {hi} [N]")
-        for i, (lo, hi) in enumerate(zip(cfg.gamma_dot_min, cfg.gamma_dot_max)):
-            require(lo < 0.0, f"gamma_dot_min[{i}]", lo, "< 0 [N/s]")
-            require(hi > 0.0, f"gamma_dot_max[{i}]", hi, "> 0 [N/s]")
+        if cfg.rotor_model == "motor":
+            for name in _LIMIT_FIELDS["constant"]:
+                require(getattr(cfg, name) is None, name, getattr(cfg, name),
+                        "left out with rotor_model: motor (it follows from c_f and ω; "
+                        "or set rotor_model: constant)")
+            for i, c in enumerate(cfg.thrust_coefficient):
+                require(c > 0.0, f"thrust_coefficient[{i}]", c, "> 0 [N/(rad/s)^2]")
+            for i, (lo, hi) in enumerate(zip(cfg.omega_min, cfg.omega_max)):
+                require(lo > 0.0, f"omega_min[{i}]", lo,
+                        "> 0 [rad/s] (an idling motor; at ω = 0 no thrust rate is possible)")
+                require(lo <= hi, f"omega_min[{i}]", lo, f"<= omega_max[{i}] = {hi} [rad/s]")
+            for i, (lo, hi) in enumerate(zip(cfg.omega_dot_min, cfg.omega_dot_max)):
+                require(lo < 0.0, f"omega_dot_min[{i}]", lo, "< 0 [rad/s^2] (spin-down)")
+                require(hi > 0.0, f"omega_dot_max[{i}]", hi, "> 0 [rad/s^2] (spin-up)")
+        else:
+            for i, (lo, hi) in enumerate(zip(cfg.gamma_min, cfg.gamma_max)):
+                require(lo <= hi, f"gamma_min[{i}]", lo, f"<= gamma_max[{i}] = {hi} [N]")
+            for i, (lo, hi) in enumerate(zip(cfg.gamma_dot_min, cfg.gamma_dot_max)):
+                require(lo < 0.0, f"gamma_dot_min[{i}]", lo, "< 0 [N/s]")
+                require(hi > 0.0, f"gamma_dot_max[{i}]", hi, "> 0 [N/s]")
         require(np.isfinite(cfg.object_mass) and cfg.object_mass >= 0.0, "object_mass",
                 cfg.object_mass, "a mass >= 0 [kg]")
         # The robot must be able to carry its tool: level hover inside the thrust bounds.
@@ -143,10 +195,12 @@ class RobotConfig:
             gamma = hover_gamma(params)
         except ValueError as e:
             raise ConfigError("model", cfg.model, f"a rotor layout that can hover ({e})")
+        bound = "omega_max" if cfg.rotor_model == "motor" else "gamma_max"
         for i, g in enumerate(gamma):
-            require(cfg.gamma_min[i] <= g <= cfg.gamma_max[i], f"gamma_max[{i}]",
-                    cfg.gamma_max[i], f"room for the hover thrust {g:.3f} N (object included) "
-                    f"within [gamma_min, gamma_max]")
+            require(params.gamma_min[i] <= g <= params.gamma_max[i], f"{bound}[{i}]",
+                    getattr(cfg, bound)[i], f"room for the hover thrust {g:.3f} N (object "
+                    f"included) within [gamma_min, gamma_max] = [{params.gamma_min[i]:.3f}, "
+                    f"{params.gamma_max[i]:.3f}] N")
 
     @property
     def n(self) -> int:
@@ -174,11 +228,30 @@ class RobotConfig:
                                          cfg.drag_to_thrust)
         return GtmrParams(
             mass=model.mass, inertia=model.inertia, G_f=G_f, G_tau=G_tau,
-            gamma_min=np.array(cfg.gamma_min), gamma_max=np.array(cfg.gamma_max),
-            gamma_dot_min=np.array(cfg.gamma_dot_min),
-            gamma_dot_max=np.array(cfg.gamma_dot_max),
+            **rotor_limits(cfg),
             p_BO=model.p_BO, R_BO=model.R_BO, object_mass=cfg.object_mass,
             p_BS=model.p_BS, R_BS=model.R_BS)
+
+
+def rotor_limits(cfg: RobotConfig) -> dict:
+    """The `GtmrParams` fields of the rotors' limits (20) from a resolved
+    configuration: γ_min, γ_max, γ̇_min, γ̇_max (at γ_max) and the rate model.
+
+    "motor": γ = c_f ω² gives γ_min = c_f ω_min², γ_max = c_f ω_max², and
+    γ̇ = 2 c_f ω ω̇ at ω_max gives the rate bounds at full thrust,
+    2 c_f ω_max ω̇_min and 2 c_f ω_max ω̇_max (`robot.model.rotor_rate_bounds`
+    scales them by √(γ/γ_max)).
+    """
+    if cfg.rotor_model == "constant":
+        return dict(gamma_min=np.array(cfg.gamma_min), gamma_max=np.array(cfg.gamma_max),
+                    gamma_dot_min=np.array(cfg.gamma_dot_min),
+                    gamma_dot_max=np.array(cfg.gamma_dot_max), rotor_rate_model="constant")
+    c_f = np.array(cfg.thrust_coefficient)
+    w_min, w_max = np.array(cfg.omega_min), np.array(cfg.omega_max)
+    return dict(gamma_min=c_f * w_min ** 2, gamma_max=c_f * w_max ** 2,
+                gamma_dot_min=2.0 * c_f * w_max * np.array(cfg.omega_dot_min),
+                gamma_dot_max=2.0 * c_f * w_max * np.array(cfg.omega_dot_max),
+                rotor_rate_model="motor")
 
 
 def known_robots() -> list[str]:

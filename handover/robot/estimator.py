@@ -36,7 +36,7 @@ from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
 
 from handover.config import require, validate_tree
 from handover.jit import kernel
-from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, applied_rotor_rate,
+from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, held_thrust,
                                  gamma_slice, state_size)
 from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, ImuMeasurement,
                                     MocapMeasurement, RobotSensors, RobotSensorsConfig,
@@ -446,9 +446,7 @@ class RobotEstimator(LeafSystem):
 
     def _advance_gamma(self, gamma, u_r, dt):
         """γ after dt (s) of command u_r, eq. (2), as the rotors apply it (20)."""
-        p = self._params
-        rate = applied_rotor_rate(gamma, u_r, p)
-        return np.clip(gamma + rate * dt, p.gamma_min, p.gamma_max)
+        return held_thrust(gamma, u_r, dt, self._params)
 
     def _calc_covariance(self, context, output: BasicVector):
         output.SetFromVector(context.get_discrete_state(self._index).get_value()[self._s["P"]])

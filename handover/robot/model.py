@@ -40,6 +40,8 @@ RIGID_BODY_SIZE = 13
 
 GRAVITY = 9.81  # m/s^2, standard gravity rounded as in the paper's models.
 Z_W = np.array([0.0, 0.0, 1.0])
+#: How the thrust-rate bounds (20b) depend on the thrust (`rotor_rate_scale`).
+ROTOR_RATE_MODELS = ("constant", "motor")
 
 #: Names of the 13 rigid-body entries of the state (1); γ names follow.
 STATE_NAMES = (["p_WB_x", "p_WB_y", "p_WB_z", "q_WB_w", "q_WB_x", "q_WB_y", "q_WB_z",
@@ -97,7 +99,13 @@ class GtmrParams:
         G_f: force allocation matrix (3 x n), thrusts [N] -> force in B [N].
         G_tau: moment allocation matrix (3 x n), thrusts [N] -> moment in B [N m].
         gamma_min, gamma_max: thrust bounds (n,) [N], (20a).
-        gamma_dot_min, gamma_dot_max: thrust-rate bounds (n,) [N/s], (20b).
+        gamma_dot_min, gamma_dot_max: thrust-rate bounds (n,) [N/s], (20b),
+            at full thrust γ_max (the widest); `rotor_rate_bounds` gives them
+            at any γ.
+        rotor_rate_model: how the thrust-rate bounds (20b) depend on γ:
+            "constant" (everywhere [γ̇_min, γ̇_max]) or "motor" (γ = c_f ω²
+            with the motor's ω̇ bounded, so the bounds scale as √(γ/γ_max);
+            the model of the paper's ref. [12]). See `rotor_rate_bounds`.
         p_BO: position of the object frame O in B (3,) [m].
         R_BO: orientation of O in B (3x3).
         object_mass: m_o, the carried object [kg]; its weight acts through the
@@ -115,6 +123,7 @@ class GtmrParams:
     gamma_max: np.ndarray
     gamma_dot_min: np.ndarray
     gamma_dot_max: np.ndarray
+    rotor_rate_model: str = "constant"
     p_BO: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     R_BO: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))
     object_mass: float = 0.0
@@ -142,6 +151,9 @@ class GtmrParams:
             if getattr(self, name).shape != shape:
                 raise ValueError(f"GtmrParams.{name} has shape "
                                  f"{getattr(self, name).shape}, expected {shape}")
+        if self.rotor_rate_model not in ROTOR_RATE_MODELS:
+            raise ValueError(f"GtmrParams.rotor_rate_model is {self.rotor_rate_model!r}, "
+                             f"expected one of {ROTOR_RATE_MODELS}")
         object.__setattr__(self, "_inertia_inv", np.linalg.inv(self.inertia))
         # What the compiled dynamics read, as contiguous arrays, made once.
         object.__setattr__(self, "_kernel_constants", KernelConstants(
@@ -517,12 +529,99 @@ def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
     return A.reshape(batch + (nx, nx)), B.reshape(batch + (nx, n))
 
 
+def rotor_rate_scale(gamma: np.ndarray, params: GtmrParams
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """s(γ), the thrust-rate bounds (20b) at γ over those at γ_max, and
+    d(ln s)/dγ [1/N]; (..., n) each.
+
+    "motor" (the paper's ref. [12], Bicego et al. 2020): γ = c_f ω² and the
+    motor's ω̇ ∈ [ω̇_down, ω̇_up], so γ̇ = 2 c_f ω ω̇ = 2 √(c_f γ) ω̇ and the
+    bounds are √(γ/γ_max) times those at γ_max. "constant": s = 1. γ is
+    taken inside [γ_min, γ_max] (the plant keeps it there; a linear
+    prediction may step out), where d(ln s)/dγ is 0.
+    """
+    gamma = np.asarray(gamma, dtype=float)
+    if params.rotor_rate_model == "constant":
+        return np.ones_like(gamma), np.zeros_like(gamma)
+    g = np.clip(gamma, params.gamma_min, params.gamma_max)
+    inside = (gamma > params.gamma_min) & (gamma < params.gamma_max)
+    return np.sqrt(g / params.gamma_max), np.where(inside, 0.5 / g, 0.0)
+
+
+def rotor_rate_bounds(gamma: np.ndarray, params: GtmrParams
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """(γ̇_min(γ), γ̇_max(γ)) [N/s], the thrust-rate bounds (20b) at thrusts γ
+    (..., n): `GtmrParams.gamma_dot_min/max` times `rotor_rate_scale`."""
+    s, _ = rotor_rate_scale(gamma, params)
+    return params.gamma_dot_min * s, params.gamma_dot_max * s
+
+
+def held_rotor_rate_bounds(gamma: np.ndarray, dt: float, params: GtmrParams
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """The commands u [N/s] that meet (20b) all through a hold of dt [s] from
+    thrusts γ, (lo, hi) (..., n).
+
+    Held, u moves γ linearly, γ + u t. The bounds grow with γ (s(γ) is
+    increasing), so a rising command is bound at the start, u ≤ γ̇_max(γ),
+    and a falling one at the end, u ≥ γ̇_min(γ + u dt). For "motor",
+    γ̇_min(γ') = L √(γ'/γ_max) with L < 0 gives u² ≤ c (γ + u dt), c = L²/γ_max,
+    whose smaller root is the bound. A controller that commands inside these
+    never meets the plant's clip (20b).
+    """
+    lo, hi = rotor_rate_bounds(gamma, params)
+    if params.rotor_rate_model == "constant" or dt <= 0.0:
+        return lo, hi
+    g = np.clip(np.asarray(gamma, dtype=float), params.gamma_min, params.gamma_max)
+    c = params.gamma_dot_min ** 2 / params.gamma_max
+    lo = 0.5 * (c * dt - np.sqrt((c * dt) ** 2 + 4.0 * c * g))
+    return lo, hi
+
+
+def held_thrust(gamma: np.ndarray, u: np.ndarray, dt: float, params: GtmrParams
+                ) -> np.ndarray:
+    """γ after a command u [N/s] held for dt [s] from thrusts γ [N], as the
+    rotors apply it (eq. (2) with the limits (20), `applied_rotor_rate`),
+    in closed form; (..., n).
+
+    "constant": γ + clip(u) dt. "motor": where u is outside the bounds
+    (20b), the motor is at its ω̇ bound, so ω, i.e. √γ, moves linearly:
+    d√γ/dt = B / (2 √γ_max) for the bound B (γ̇_min or γ̇_max at γ_max).
+    Rising, the bound grows with γ: a saturated command desaturates once
+    γ̇_max(γ) = u, an unsaturated one stays so. Falling, the bound shrinks:
+    an unsaturated command saturates once γ̇_min(γ) = u, a saturated one
+    stays so. Monotone in time, so (20a) is a clamp of the end value.
+    """
+    p = params
+    g0 = np.clip(np.asarray(gamma, dtype=float), p.gamma_min, p.gamma_max)
+    u = np.asarray(u, dtype=float)
+    if p.rotor_rate_model == "constant":
+        rate = np.clip(u, p.gamma_dot_min, p.gamma_dot_max)
+        return np.clip(g0 + rate * dt, p.gamma_min, p.gamma_max)
+    root_max = np.sqrt(p.gamma_max)
+    up, down = p.gamma_dot_max / (2.0 * root_max), p.gamma_dot_min / (2.0 * root_max)
+    r0 = np.sqrt(g0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # Rising: saturated until √γ = u / (2 up) (γ̇_max(γ) = u), linear after.
+        r_free = u / (2.0 * up)
+        t_sat = np.where(u > 2.0 * up * r0, (r_free - r0) / up, 0.0)
+        rising = np.where(dt <= t_sat, (r0 + up * dt) ** 2,
+                          np.maximum(r0, r_free) ** 2 + u * (dt - t_sat))
+        # Falling: linear until √γ = u / (2 down) (γ̇_min(γ) = u), saturated after.
+        r_sat = u / (2.0 * down)
+        t_free = np.where(u >= 2.0 * down * r0, (r0 ** 2 - r_sat ** 2) / -u, 0.0)
+        falling = np.where(dt <= t_free, r0 ** 2 + u * dt,
+                           (np.minimum(r0, r_sat) + down * (dt - t_free)).clip(0.0) ** 2)
+    g = np.where(u >= 0.0, rising, falling)
+    return np.clip(g, p.gamma_min, p.gamma_max)
+
+
 def applied_rotor_rate(gamma: np.ndarray, u: np.ndarray, params: GtmrParams) -> np.ndarray:
     """The thrust rate physical rotors apply for the command u = γ̇ at thrusts γ
-    [N/s]: u inside [γ̇_min, γ̇_max], and none that pushes γ past [γ_min, γ_max]
-    (the limits (20)); (..., n)."""
+    [N/s]: u inside [γ̇_min(γ), γ̇_max(γ)] (20b, `rotor_rate_bounds`), and none
+    that pushes γ past [γ_min, γ_max] (20a); (..., n)."""
     p = params
-    rate = np.clip(u, p.gamma_dot_min, p.gamma_dot_max)
+    lo, hi = rotor_rate_bounds(gamma, p)
+    rate = np.clip(u, lo, hi)
     rate = np.where((gamma >= p.gamma_max) & (rate > 0.0), 0.0, rate)
     return np.where((gamma <= p.gamma_min) & (rate < 0.0), 0.0, rate)
 

@@ -14,7 +14,8 @@ from handover.frames import YM_P
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.control import ocp_terms
-from handover.robot.model import P_WB, Q_WB, GtmrParams, gamma_slice, state_size
+from handover.robot.model import (P_WB, Q_WB, GtmrParams, gamma_slice, rotor_rate_bounds,
+                                  state_size)
 
 from handover.phases import Phase
 from handover.rotations import quat_conjugate, quat_multiply, wrap_angle, yaw_rotation
@@ -277,7 +278,8 @@ def compute_metrics(log: dict, ctx: RunConstants, *, wall_time: float | None = N
     gamma_count, gamma_worst = bound_violations(log["gamma"], p.gamma_min, p.gamma_max,
                                                 1e-6)
     u_r = log["u_r"]
-    rate_count, rate_worst = bound_violations(u_r, p.gamma_dot_min, p.gamma_dot_max, 1e-6)
+    # (20b) at each sample's true thrusts.
+    rate_count, rate_worst = bound_violations(u_r, *rotor_rate_bounds(log["gamma"], p), 1e-6)
     arm = ctx.receiving.arm
     tmap = human_ergonomics.torque_map(arm, p.object_mass, resolution=0.01)
     best = float(np.min(tmap.total[tmap.reachable]))

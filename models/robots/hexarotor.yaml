@@ -9,11 +9,19 @@ model: package://handover/robots/hexarotor.sdf
 spin: [1, -1, 1, -1, 1, -1]
 # Drag moment / thrust [m], c_tau / c_f; 0.01-0.02 m is typical of 9-10 inch propellers.
 drag_to_thrust: [0.016, 0.016, 0.016, 0.016, 0.016, 0.016]
-# Thrust bounds [N], (20a): idle 0.2 N; 10 N max (thrust-to-weight ~2.4 with the tool, tilt included).
-gamma_min: [0.2, 0.2, 0.2, 0.2, 0.2, 0.2]
-gamma_max: [10.0, 10.0, 10.0, 10.0, 10.0, 10.0]
-# Thrust-rate bounds [N/s], (20b): ~0.16 s from idle to full thrust.
-gamma_dot_min: [-60.0, -60.0, -60.0, -60.0, -60.0, -60.0]
-gamma_dot_max: [60.0, 60.0, 60.0, 60.0, 60.0, 60.0]
+# The rotors' limits (20) from a motor model, the paper's ref. [12] (Bicego et al., JIRS
+# 2020): thrust gamma = c_f omega^2 with the propeller speed omega bounded (20a), and the
+# motor's angular acceleration bounded, so the thrust rate 2 sqrt(c_f gamma) omega_dot is
+# bounded by functions of gamma (20b). Numbers assumed, typical of 9-inch propellers.
+rotor_model: motor
+# c_f [N/(rad/s)^2].
+thrust_coefficient: [1.0e-5, 1.0e-5, 1.0e-5, 1.0e-5, 1.0e-5, 1.0e-5]
+# Idle and full speed [rad/s]: thrust 0.196 N to 10.0 N.
+omega_min: [140.0, 140.0, 140.0, 140.0, 140.0, 140.0]
+omega_max: [1000.0, 1000.0, 1000.0, 1000.0, 1000.0, 1000.0]
+# Spin-down and spin-up [rad/s^2]: at the mean thrust of a level hover with the tool
+# the thrust rate is about +-60 N/s, the constant bound these robots had before.
+omega_dot_min: [-4700.0, -4700.0, -4700.0, -4700.0, -4700.0, -4700.0]
+omega_dot_max: [4700.0, 4700.0, 4700.0, 4700.0, 4700.0, 4700.0]
 # The carried tool [kg]: 250 g, as the paper's Sec. IV-B.
 object_mass: 0.25

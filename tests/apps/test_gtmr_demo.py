@@ -9,7 +9,7 @@ import numpy as np
 from handover.config import ConfigError, load_config
 from handover.apps.gtmr_demo import (GtmrDemoScenario, attitude_profile, default_scenario_file,
                                 feedforward_thrusts, run)
-from handover.robot.model import hover_gamma
+from handover.robot.model import hover_gamma, rotor_rate_bounds
 from handover.rotations import quat_to_rotation, yaw_of_rotation
 
 
@@ -30,8 +30,8 @@ class TestScenarios(unittest.TestCase):
     def test_bad_scenario(self):
         with self.assertRaisesRegex(ConfigError, r"tilt_max_deg = 60\.0"):
             load_config(GtmrDemoScenario, data="tilt_max_deg: 60.0\n")
-        with self.assertRaisesRegex(ConfigError, r"robot\.gamma_min\[0\]"):
-            load_config(GtmrDemoScenario, data="robot: {gamma_min: [9, 0.2, 0.2, 0.2]}\n")
+        with self.assertRaisesRegex(ConfigError, r"robot\.omega_min\[0\]"):
+            load_config(GtmrDemoScenario, data="robot: {omega_min: [900, 125, 125, 125]}\n")
 
 
 class TestFeedforward(unittest.TestCase):
@@ -57,7 +57,8 @@ class TestFeedforward(unittest.TestCase):
             self.assertTrue(np.all(gamma > params.gamma_min) and np.all(gamma < params.gamma_max))
             u_r = dut.derivative(1)
             u = np.array([u_r.value(ti).ravel() for ti in t])
-            self.assertTrue(np.all(u > params.gamma_dot_min) and np.all(u < params.gamma_dot_max))
+            lo, hi = rotor_rate_bounds(gamma, params)  # (20b) at the planned γ
+            self.assertTrue(np.all(u > lo) and np.all(u < hi))
 
 
 class TestRun(unittest.TestCase):

@@ -13,7 +13,8 @@ from handover import frames
 from handover.control import nmpc, ocp, rti, weights
 from handover.control import ocp_terms as ot
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
-from handover.robot.model import hover_state, object_weight_O
+from handover.robot.model import (held_rotor_rate_bounds, hover_state, object_weight_O,
+                                  rotor_rate_bounds)
 from handover.robot.plant import GtmrPlant
 from handover.perception.human_filter import HumanFilterStatus
 from handover.human.walker import HumanWalker
@@ -115,9 +116,10 @@ class ClosedLoop:
         test.assertTrue(np.all(status == nmpc.STATUS_SOLVED), np.unique(status))
         test.assertTrue(np.all(np.isfinite(log["u_r"])))
         # The applied γ̇ and the true γ.
-        test.assertTrue(np.all(log["u_r"] >= prm.gamma_dot_min - tol))
-        test.assertTrue(np.all(log["u_r"] <= prm.gamma_dot_max + tol))
         gamma = log["x_r"][:, 13:]
+        rate_lo, rate_hi = rotor_rate_bounds(gamma, prm)  # (20b) at the true γ
+        test.assertTrue(np.all(log["u_r"] >= rate_lo - tol))
+        test.assertTrue(np.all(log["u_r"] <= rate_hi + tol))
         test.assertTrue(np.all(gamma >= prm.gamma_min - tol) and
                         np.all(gamma <= prm.gamma_max + tol))
         np.testing.assert_array_equal(log["saturation"][:, :2], 0.0)  # never clamped
@@ -435,7 +437,7 @@ class TestFallbacks(unittest.TestCase):
         # The hover command drives γ toward hover thrust within the γ̇ bounds.
         ev = dut.evaluator
         expected = np.clip(cfg.hover_gain * (ev.gamma_hover - x0[13:17]),
-                           params.gamma_dot_min, params.gamma_dot_max)
+                           *held_rotor_rate_bounds(x0[13:17], cfg.control_period, params))
         np.testing.assert_allclose(u[-1], expected)
         # Good inputs again: it recovers with a fresh cold start.
         dut.GetInputPort("x_h").FixValue(ctx, x0[-4:])

@@ -12,6 +12,7 @@ from handover.control import ocp_terms as ot
 from handover.config import ConfigError
 from handover.phases import Phase
 from handover.robot.config import load_robot
+from handover.robot.model import rotor_rate_bounds
 from numerical import fd_jacobian
 from ocp_cases import ALPHA_H, ALPHA_V, hover_reference, initial_state
 
@@ -93,6 +94,29 @@ class TestEvaluator(unittest.TestCase):
         X_off = self.X + 0.01
         _, g2, _ = dut.condense(self.x0, X_off, self.U, self.u_h)
         self.assertGreater(np.abs(g2).max(), 1e-3)
+
+    def test_rotor_rate_rows_are_the_bounds_and_their_derivatives(self):
+        """(23f): r_k = u_k / s(γ_k) within [γ̇_min, γ̇_max] is γ̇_min(γ_k) ≤ u_k ≤
+        γ̇_max(γ_k); through the condensed states, ∂r/∂U by finite differences
+        of the simulation (what the RTI and IPOPT's single shooting use)."""
+        dut, prm = self.dut, self.params
+        gam = dut.layout.gamma
+        r, _, _ = dut.rotor_rate_rows(self.X, self.U)
+        lo, hi = rotor_rate_bounds(self.X[:-1, gam], prm)
+        np.testing.assert_allclose(r, self.U * prm.gamma_dot_max / hi, rtol=1e-12)
+        inside = (r >= prm.gamma_dot_min) & (r <= prm.gamma_dot_max)
+        np.testing.assert_array_equal(inside, (self.U >= lo) & (self.U <= hi))
+        _, _, G = dut.condense(self.x0, self.X, self.U, self.u_h)
+        v, A = dut.condensed_rotor_rate_rows(self.X, self.U, G)
+        np.testing.assert_allclose(v, r)
+
+        def rows(u):
+            U = u.reshape(6, 4)
+            return dut.rotor_rate_rows(dut.simulate(self.x0, U, self.u_h), U)[0].reshape(-1)
+
+        np.testing.assert_allclose(A.reshape(24, 24), fd_jacobian(rows, self.U.reshape(-1),
+                                                                  h=1e-5), atol=1e-6)
+        self.assertGreater(np.abs(np.tril(A.reshape(24, 24), -4)).max(), 1e-3)  # γ_k's part
 
     def test_cost_per_task_sums(self):
         p = ocp.OcpParameters(self.x0, self.u_h, self.ref, Phase.APPROACH)

@@ -5,10 +5,13 @@ import unittest
 
 import numpy as np
 import pytest
+from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 
 from handover.control import ipopt, ocp, rti, weights
 from handover.phases import Phase
 from handover.robot.config import load_robot
+from handover.robot.model import rotor_rate_bounds
+from numerical import fd_jacobian
 from ocp_cases import ALPHA_H, ALPHA_V, hover_reference, initial_state
 
 
@@ -99,6 +102,52 @@ class TestSolversAgree(unittest.TestCase):
             kept.append((r1.rows_kept, r2.rows_kept))
             X, U = r1.X, r1.U
         self.assertLess(min(k for k, _ in kept), min(k for _, k in kept))  # rows were dropped
+
+    def test_rotor_rate_bounds_hold_at_every_node(self):
+        """(23f) with the motor model's γ-dependent bounds: from thrusts far
+        below hover (1 N; the robot falls), the rotors spin up as fast as
+        their motors allow at their γ, below the envelope at full thrust and
+        below the old constant 60 N/s; the converged RTI plan meets the bound
+        at every node, node 0 (exact in the QP) at every iterate."""
+        params = load_robot("quadrotor").params()
+        cfg = weights.NmpcConfig(qp_tolerance=1e-8)
+        ev = ocp.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        gam = ev.layout.gamma
+        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
+        x0[gam] = 1.0
+        u_h = np.zeros(4)
+        p = ocp.OcpParameters(x0, u_h, hover_reference(cfg.horizon_steps), Phase.APPROACH)
+        X, U = ev.hover_guess(x0, u_h)
+        solver = rti.RtiSolver(ev)
+        lo0, hi0 = rotor_rate_bounds(x0[gam], params)
+        for _ in range(25):
+            r = solver.solve(p, X, U)
+            self.assertTrue(r.success)
+            self.assertTrue(np.all(r.U[0] <= hi0 + 1e-6) and np.all(r.U[0] >= lo0 - 1e-6))
+            step = np.abs(r.U - U).max()
+            X, U = r.X, r.U
+        self.assertLess(step, 1e-3)
+        self.assertFalse(r.relaxed)
+        lo, hi = rotor_rate_bounds(X[:-1, gam], params)
+        self.assertLess(ev.violations(X, U, p)["gamma_dot"], 1e-5)
+        self.assertGreater(np.max(U / hi), 0.999)  # active
+        self.assertLess(U.max(), 55.0)  # the bound at γ, not 60 N/s nor the envelope
+        self.assertLess(U.max(), 0.7 * params.gamma_dot_max.min())
+
+    def test_multiple_shooting_rate_rows_jacobian(self):
+        params = load_robot("quadrotor").params()
+        cfg = weights.NmpcConfig(horizon_steps=4, horizon_time=0.2)
+        ev = ocp.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
+        dut = ipopt.IpoptOcpSolver(ev)
+        rng = np.random.default_rng(5)
+        x0 = initial_state(params, [1.8, 0.5, -0.25], 0.2)
+        U = rng.normal(scale=10.0, size=(4, 4))
+        z = np.concatenate([ev.simulate(x0, U, np.zeros(4)).reshape(-1), U.reshape(-1)])
+        J = ExtractGradient(dut._rate_constraints(InitializeAutoDiff(z)))
+        np.testing.assert_allclose(J, fd_jacobian(dut._rate_constraints, z, h=1e-6), atol=1e-6)
+        pattern = np.zeros_like(J, dtype=bool)
+        pattern[tuple(np.array(dut._rate_pattern()).T)] = True
+        self.assertFalse(np.any(J[~pattern]))
 
     def test_multiple_shooting_ipopt_matches_single_shooting(self):
         # Short horizon: Drake's IPOPT (L-BFGS) converges on the multiple-

@@ -245,18 +245,22 @@ class TestRobotEstimator(unittest.TestCase):
         dut.GetInputPort("imu").FixValue(context, [0.0, 0.0, 0.0, 0.0, 0.0, 9.81, 0.0])
         gamma_0 = np.array([3.0, 7.5, 0.5, 4.0])
         dut.GetInputPort("rotors").FixValue(context, np.concatenate([gamma_0, [0.0]]))
-        u = np.array([20.0, 20.0, -20.0, 100.0])   # N/s; rate bound 60 N/s
+        u = np.array([20.0, 20.0, -20.0, 100.0])   # N/s
         dut.get_u_r_input_port().FixValue(context, u)
         simulator = Simulator(dut, context)
         simulator.AdvanceTo(0.05)
         self.assertEqual(dut.get_initialized_output_port().Eval(context)[0], 1.0)
         gamma = dut.get_state_output_port().Eval(context)[gamma_slice(4)]
-        # By hand: 3 + 20·0.05; 7.5 + 1 clipped at 8; 0.5 - 1 clipped at 0.2;
-        # 4 + 60·0.05 (the rate clipped).
-        np.testing.assert_allclose(gamma, [4.0, 8.0, 0.2, 7.0], atol=1e-12)
-        np.testing.assert_array_equal(params.gamma_max, 8.0)
-        np.testing.assert_array_equal(params.gamma_min, 0.2)
-        np.testing.assert_array_equal(params.gamma_dot_max, 60.0)
+        # By hand, from the quadrotor's motor (c_f = 1.25e-5 N/(rad/s)², ω in
+        # [125, 800] rad/s, ω̇ ≤ 4500 rad/s²): 3 + 20·0.05 (20 N/s is inside
+        # the bound at 3 N, 2 √(c_f 3) 4500 = 55 N/s); 7.5 + 1 clipped at
+        # c_f 800² = 8; 0.5 - 1 clipped at c_f 125²; and 100 N/s is beyond the
+        # bound at 4 N (63.6 N/s) all through, so the motor spins up at
+        # 4500 rad/s² from √(4 / c_f): γ = c_f (ω_0 + 4500·0.05)².
+        c_f = 1.25e-5
+        w = np.sqrt(4.0 / c_f) + 4500.0 * 0.05
+        np.testing.assert_allclose(gamma, [4.0, 8.0, c_f * 125.0 ** 2, c_f * w ** 2],
+                                   rtol=1e-12)
 
     def test_set_initial_estimate(self):
         params = load_robot("quadrotor").params()

@@ -117,7 +117,7 @@ class TestDerivatives(unittest.TestCase):
             x = self.rng.normal(size=gm.state_size(params.n))
             x[gm.Q_WB] = quat_normalize(x[gm.Q_WB])
             x[gm.gamma_slice(params.n)] = self.rng.uniform(1.0, 5.0, params.n)
-            u = self.rng.uniform(-50.0, 50.0, params.n)
+            u = self.rng.uniform(-25.0, 25.0, params.n)  # inside (20b) at γ ≥ 1 N
             dut.set_state(context, x)
             dut.get_u_r_input_port().FixValue(context, u)
             np.testing.assert_allclose(dut.EvalTimeDerivatives(context).CopyToVector(),
@@ -279,13 +279,14 @@ class TestPhysicalRotors(unittest.TestCase):
         return params, dut, context
 
     def test_thrust_stays_in_bounds_and_clamps_are_counted(self):
-        # Rotor 0 pushed up at 40 N/s from 7 N: hits 8 N after 0.025 s, then held.
-        # Rotor 1 pulled down at 100 N/s: rate-limited to 60 N/s, reaches 0.2 N
-        # after 0.03 s from 2 N, then held. Rotors 2, 3 unchanged.
+        # Rotor 0 pushed up at 40 N/s from 7 N (inside (20b) there, 84 N/s):
+        # hits 8 N after 0.025 s, then held. Rotor 1 pulled down at 100 N/s
+        # from 2 N: beyond the bound (45 N/s at 2 N), so the motor spins down
+        # at its limit to γ_min, then held. Rotors 2, 3 unchanged.
         u = np.array([40.0, -100.0, 0.0, 0.0])
         params, dut, context = self._run(u, [7.0, 2.0, 3.0, 3.0])
         gamma = dut.get_state(context)[gm.gamma_slice(4)]
-        np.testing.assert_allclose(gamma, [8.0, 0.2, 3.0, 3.0], atol=1e-12)
+        np.testing.assert_allclose(gamma, [8.0, params.gamma_min[1], 3.0, 3.0], atol=1e-12)
         low, high, worst = dut.get_rotor_saturation_output_port().Eval(context)
         # 250 samples at 500 Hz (t = 0, 0.002, …, 0.498): rotor 1 is clamped in every
         # one (rate limit, then bound) -> 250 low; rotor 0 from t = 0.025 s on -> ~238 high.
@@ -296,10 +297,47 @@ class TestPhysicalRotors(unittest.TestCase):
     def test_rate_within_limits_is_applied_exactly(self):
         params = load_robot("quadrotor").params()
         dut = GtmrPlant(params)
-        np.testing.assert_allclose(dut.applied_rate(np.full(4, 3.0), [59.0, -59.0, 61.0, -61.0]),
-                                   [59.0, -59.0, 60.0, -60.0])
-        np.testing.assert_allclose(dut.applied_rate(np.array([8.0, 0.2, 8.0, 0.2]),
-                                                    [1.0, -1.0, -1.0, 1.0]), [0, 0, -1.0, 1.0])
+        # The quadrotor's motor at 3 N: 2 √(c_f 3 N) 4500 rad/s², c_f = 1.25e-5.
+        bound = 2.0 * np.sqrt(1.25e-5 * 3.0) * 4500.0
+        np.testing.assert_allclose(dut.applied_rate(np.full(4, 3.0), [54.0, -54.0, 56.0, -56.0]),
+                                   [54.0, -54.0, bound, -bound], rtol=1e-12)
+        self.assertTrue(54.0 < bound < 56.0)
+        # At a thrust bound only the way back in.
+        at_bounds = np.array([params.gamma_max[0], params.gamma_min[1], params.gamma_max[2],
+                              params.gamma_min[3]])
+        np.testing.assert_allclose(dut.applied_rate(at_bounds, [1.0, -1.0, -1.0, 1.0]),
+                                   [0, 0, -1.0, 1.0])
+
+    def test_saturating_manoeuvre_never_exceeds_the_rate_bounds(self):
+        # Full up, full down, beyond (20b) all the time: the thrust follows the
+        # motor's ω̇ limit, √γ linear in time, never faster than γ̇(γ).
+        params = load_robot("quadrotor").params()
+        dut = GtmrPlant(params)
+        context = dut.CreateDefaultContext()
+        x = gm.hover_state(params)
+        gamma0 = np.array([0.5, 2.0, 4.0, 7.5])
+        x[gm.gamma_slice(4)] = gamma0
+        dut.set_state(context, x)
+        simulator = Simulator(dut, context)
+        period, t, expected = 0.002, 0.0, gamma0
+        for u in ([300.0, 300.0, -300.0, -300.0], [-300.0, 300.0, 300.0, -300.0]):
+            dut.get_u_r_input_port().FixValue(context, u)
+            previous = dut.get_state(context)[gm.gamma_slice(4)].copy()
+            for _ in range(40):
+                t += period
+                simulator.AdvanceTo(t)
+                gamma = dut.get_state(context)[gm.gamma_slice(4)].copy()
+                rate = (gamma - previous) / period
+                # γ is monotone over the step: its bounds are widest at its ends.
+                lo = np.minimum(*(gm.rotor_rate_bounds(g, params)[0] for g in (gamma, previous)))
+                hi = np.maximum(*(gm.rotor_rate_bounds(g, params)[1] for g in (gamma, previous)))
+                self.assertTrue(np.all(rate <= hi + 1e-6) and np.all(rate >= lo - 1e-6),
+                                (t, rate, lo, hi))
+                previous = gamma
+            expected = gm.held_thrust(expected, np.array(u), 40 * period, params)
+            # The closed form against the integrator (its error, ~1e-5).
+            np.testing.assert_allclose(gamma, expected, rtol=1e-4)
+        self.assertTrue(np.all(gamma >= params.gamma_min) and np.all(gamma <= params.gamma_max))
 
     def test_no_clamp_no_count(self):
         params, dut, context = self._run(np.array([5.0, -5.0, 5.0, -5.0]),

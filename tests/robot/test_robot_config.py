@@ -19,6 +19,14 @@ from handover.utils import models_dir
 QUAD_SDF = models_dir() / "robots" / "quadrotor.sdf"
 
 
+def constant(**lists):
+    """YAML of the quadrotor with constant rotor bounds (20), the model kind
+    beside the motor's; `lists` replace entries."""
+    fields = dict(gamma_min=[0.2] * 4, gamma_max=[8] * 4, gamma_dot_min=[-60] * 4,
+                  gamma_dot_max=[60] * 4) | lists
+    return "rotor_model: constant\n" + "".join(f"{k}: {v}\n" for k, v in fields.items())
+
+
 class TestShippedRobots(unittest.TestCase):
     def test_quadrotor_allocation_by_hand(self):
         dut = load_robot("quadrotor").params()
@@ -116,8 +124,30 @@ class TestBadConfiguration(unittest.TestCase):
         with self.assertRaisesRegex(ConfigError, r"<inertia>.*'ixy': 0\.05"):
             self._load(f"model: {path}\n")
 
-    def test_gamma_min_above_gamma_max(self):
-        self.assert_error("gamma_min: [0.2, 9.0, 0.2, 0.2]\n", "gamma_min[1]", 9.0)
+    def test_limits_out_of_order(self):
+        self.assert_error("omega_min: [125, 900, 125, 125]\n", "omega_min[1]", 900.0)
+        self.assert_error("omega_min: [125, 0, 125, 125]\n", "omega_min[1]", 0.0)
+        self.assert_error("thrust_coefficient: [1.25e-5, 0, 1.25e-5, 1.25e-5]\n",
+                          "thrust_coefficient[1]", 0.0)
+        self.assert_error(constant(gamma_min=[0.2, 9.0, 0.2, 0.2]), "gamma_min[1]", 9.0)
+
+    def test_rotor_models(self):
+        self.assert_error("rotor_model: propeller\n", "rotor_model", "propeller")
+        # With the motor model γ's bounds follow from ω: one source for each number.
+        self.assert_error("gamma_max: [8, 8, 8, 8]\n", "gamma_max", [8.0] * 4)
+        # Constant bounds need all four lists.
+        self.assert_error("rotor_model: constant\n", "gamma_min", None)
+        dut = self._load(constant()).params()
+        self.assertEqual(dut.rotor_rate_model, "constant")
+        np.testing.assert_array_equal(dut.gamma_dot_max, 60.0)
+        np.testing.assert_array_equal(dut.gamma_min, 0.2)
+        # The shipped motor model: (20a) and (20b) at γ_max from c_f, ω and ω̇.
+        dut = load_robot("quadrotor").params()
+        self.assertEqual(dut.rotor_rate_model, "motor")
+        np.testing.assert_allclose(dut.gamma_min, 1.25e-5 * 125.0 ** 2)
+        np.testing.assert_allclose(dut.gamma_max, 1.25e-5 * 800.0 ** 2)
+        np.testing.assert_allclose(dut.gamma_dot_max, 2 * 1.25e-5 * 800.0 * 4500.0)
+        np.testing.assert_allclose(dut.gamma_dot_min, -2 * 1.25e-5 * 800.0 * 4500.0)
 
     def test_missing_model_file(self):
         for url in ("package://handover/robots/nope.sdf", str(self.tmp / "nope.sdf")):
@@ -125,18 +155,23 @@ class TestBadConfiguration(unittest.TestCase):
 
     def test_per_rotor_lists_of_wrong_length(self):
         self.assert_error("spin: [1, -1, 1]\n", "spin", [1.0, -1.0, 1.0])
-        self.assert_error("gamma_dot_max: [60.0]\n", "gamma_dot_max", [60.0])
+        self.assert_error("omega_dot_max: [4500.0]\n", "omega_dot_max", [4500.0])
 
     def test_bad_spin_and_limits(self):
         self.assert_error("spin: [1, -1, 2, -1]\n", "spin[2]", 2.0)
-        self.assert_error("gamma_dot_min: [-60, 1, -60, -60]\n", "gamma_dot_min[1]", 1.0)
+        self.assert_error("omega_dot_min: [-4500, 1, -4500, -4500]\n", "omega_dot_min[1]", 1.0)
+        self.assert_error(constant(gamma_dot_min=[-60, 1, -60, -60]), "gamma_dot_min[1]",
+                          1.0)
         self.assert_error("object_mass: -0.25\n", "object_mass", -0.25)
         self.assert_error("drag_to_thrust: [0.016, -0.01, 0.016, 0.016]\n",
                           "drag_to_thrust[1]", -0.01)
 
     def test_cannot_carry_the_tool(self):
-        # Hover needs 4.88 N on the front rotors with the 0.25 kg tool.
-        self.assert_error("gamma_max: [4.0, 8.0, 8.0, 8.0]\n", "gamma_max[0]", 4.0)
+        # Hover needs 4.88 N on the front rotors with the 0.25 kg tool;
+        # c_f 560² = 3.92 N.
+        self.assert_error("omega_max: [560, 800, 800, 800]\n", "omega_max[0]", 560.0)
+        self.assert_error(constant(gamma_max=[4, 8, 8, 8]),
+                          "gamma_max[0]", 4.0)
 
     def test_unknown_robot(self):
         with self.assertRaisesRegex(FileNotFoundError, "'nope'.*quadrotor"):
