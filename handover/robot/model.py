@@ -84,6 +84,10 @@ class KernelConstants(NamedTuple):
     weight_W: np.ndarray  # the object's weight in W, [0, 0, -m_o g] [N]
     R_BO: np.ndarray
     p_BO: np.ndarray
+    # The rotors' limits (20): [γ_min, γ_max, γ̇_min, γ̇_max] (4, n), and
+    # whether the rate bounds follow the motor model (`rotor_rate_scale`).
+    rotor_limits: np.ndarray
+    motor: bool
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -160,7 +164,10 @@ class GtmrParams:
             J=np.ascontiguousarray(self.inertia), J_inv=np.ascontiguousarray(self._inertia_inv),
             G_f=np.ascontiguousarray(self.G_f), G_tau=np.ascontiguousarray(self.G_tau),
             weight_W=np.array([0.0, 0.0, -self.object_mass * self.gravity]),
-            R_BO=np.ascontiguousarray(self.R_BO), p_BO=np.ascontiguousarray(self.p_BO)))
+            R_BO=np.ascontiguousarray(self.R_BO), p_BO=np.ascontiguousarray(self.p_BO),
+            rotor_limits=np.array([self.gamma_min, self.gamma_max, self.gamma_dot_min,
+                                   self.gamma_dot_max]),
+            motor=self.rotor_rate_model == "motor"))
 
     @property
     def n(self) -> int:
@@ -552,8 +559,11 @@ def rotor_rate_bounds(gamma: np.ndarray, params: GtmrParams
                       ) -> tuple[np.ndarray, np.ndarray]:
     """(γ̇_min(γ), γ̇_max(γ)) [N/s], the thrust-rate bounds (20b) at thrusts γ
     (..., n): `GtmrParams.gamma_dot_min/max` times `rotor_rate_scale`."""
-    s, _ = rotor_rate_scale(gamma, params)
-    return params.gamma_dot_min * s, params.gamma_dot_max * s
+    rows, batch = _rotor_rows(params, gamma)
+    lo, hi = np.empty_like(rows[0]), np.empty_like(rows[0])
+    k = params.kernel_constants
+    _rotor_rate_bounds_rows(rows[0], k.rotor_limits, k.motor, lo, hi)
+    return lo.reshape(batch), hi.reshape(batch)
 
 
 def held_rotor_rate_bounds(gamma: np.ndarray, dt: float, params: GtmrParams
@@ -591,39 +601,96 @@ def held_thrust(gamma: np.ndarray, u: np.ndarray, dt: float, params: GtmrParams
     an unsaturated command saturates once γ̇_min(γ) = u, a saturated one
     stays so. Monotone in time, so (20a) is a clamp of the end value.
     """
-    p = params
-    g0 = np.clip(np.asarray(gamma, dtype=float), p.gamma_min, p.gamma_max)
-    u = np.asarray(u, dtype=float)
-    if p.rotor_rate_model == "constant":
-        rate = np.clip(u, p.gamma_dot_min, p.gamma_dot_max)
-        return np.clip(g0 + rate * dt, p.gamma_min, p.gamma_max)
-    root_max = np.sqrt(p.gamma_max)
-    up, down = p.gamma_dot_max / (2.0 * root_max), p.gamma_dot_min / (2.0 * root_max)
-    r0 = np.sqrt(g0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # Rising: saturated until √γ = u / (2 up) (γ̇_max(γ) = u), linear after.
-        r_free = u / (2.0 * up)
-        t_sat = np.where(u > 2.0 * up * r0, (r_free - r0) / up, 0.0)
-        rising = np.where(dt <= t_sat, (r0 + up * dt) ** 2,
-                          np.maximum(r0, r_free) ** 2 + u * (dt - t_sat))
-        # Falling: linear until √γ = u / (2 down) (γ̇_min(γ) = u), saturated after.
-        r_sat = u / (2.0 * down)
-        t_free = np.where(u >= 2.0 * down * r0, (r0 ** 2 - r_sat ** 2) / -u, 0.0)
-        falling = np.where(dt <= t_free, r0 ** 2 + u * dt,
-                           (np.minimum(r0, r_sat) + down * (dt - t_free)).clip(0.0) ** 2)
-    g = np.where(u >= 0.0, rising, falling)
-    return np.clip(g, p.gamma_min, p.gamma_max)
+    rows, batch = _rotor_rows(params, gamma, u)
+    out = np.empty_like(rows[0])
+    k = params.kernel_constants
+    _held_thrust_rows(rows[0], rows[1], float(dt), k.rotor_limits, k.motor, out)
+    return out.reshape(batch)
 
 
 def applied_rotor_rate(gamma: np.ndarray, u: np.ndarray, params: GtmrParams) -> np.ndarray:
     """The thrust rate physical rotors apply for the command u = γ̇ at thrusts γ
     [N/s]: u inside [γ̇_min(γ), γ̇_max(γ)] (20b, `rotor_rate_bounds`), and none
     that pushes γ past [γ_min, γ_max] (20a); (..., n)."""
-    p = params
-    lo, hi = rotor_rate_bounds(gamma, p)
-    rate = np.clip(u, lo, hi)
-    rate = np.where((gamma >= p.gamma_max) & (rate > 0.0), 0.0, rate)
-    return np.where((gamma <= p.gamma_min) & (rate < 0.0), 0.0, rate)
+    rows, batch = _rotor_rows(params, gamma, u)
+    out = np.empty_like(rows[0])
+    k = params.kernel_constants
+    _applied_rotor_rate_rows(rows[0], rows[1], k.rotor_limits, k.motor, out)
+    return out.reshape(batch)
+
+
+def _rotor_rows(params: GtmrParams, *arrays):
+    """The arrays (..., n) broadcast to one shape, as contiguous (-1, n) rows;
+    and that shape."""
+    arrays = [np.asarray(a, dtype=float) for a in arrays]
+    n = params.n
+    if all(a.shape == (n,) for a in arrays):  # one state: the plant's, the estimator's
+        return [a.reshape(1, n) for a in arrays], (n,)
+    shape = np.broadcast_shapes(*(a.shape for a in arrays), (n,))
+    rows = [np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1, params.n)
+            for a in arrays]
+    return rows, shape
+
+
+@kernel
+def _rate_scale(g, g_min, g_max, motor):
+    """s(γ) of `rotor_rate_scale` for one rotor."""
+    if not motor:
+        return 1.0
+    return np.sqrt(min(max(g, g_min), g_max) / g_max)
+
+
+@kernel
+def _rotor_rate_bounds_rows(gamma, limits, motor, lo, hi):
+    for i in range(gamma.shape[0]):
+        for j in range(gamma.shape[1]):
+            s = _rate_scale(gamma[i, j], limits[0, j], limits[1, j], motor)
+            lo[i, j] = limits[2, j] * s
+            hi[i, j] = limits[3, j] * s
+
+
+@kernel
+def _applied_rotor_rate_rows(gamma, u, limits, motor, out):
+    for i in range(gamma.shape[0]):
+        for j in range(gamma.shape[1]):
+            g = gamma[i, j]
+            s = _rate_scale(g, limits[0, j], limits[1, j], motor)
+            rate = min(max(u[i, j], limits[2, j] * s), limits[3, j] * s)
+            if (g >= limits[1, j] and rate > 0.0) or (g <= limits[0, j] and rate < 0.0):
+                rate = 0.0
+            out[i, j] = rate
+
+
+@kernel
+def _held_thrust_rows(gamma, u, dt, limits, motor, out):
+    for i in range(gamma.shape[0]):
+        for j in range(gamma.shape[1]):
+            g_min, g_max, d_min, d_max = limits[0, j], limits[1, j], limits[2, j], limits[3, j]
+            g0 = min(max(gamma[i, j], g_min), g_max)
+            c = u[i, j]
+            if not motor:
+                g = g0 + min(max(c, d_min), d_max) * dt
+            else:
+                root_max = np.sqrt(g_max)
+                up, down = d_max / (2.0 * root_max), d_min / (2.0 * root_max)
+                r0 = np.sqrt(g0)
+                if c >= 0.0:
+                    # Saturated until √γ = c / (2 up), where γ̇_max(γ) = c; linear after.
+                    r_free = c / (2.0 * up)
+                    t_sat = (r_free - r0) / up if r_free > r0 else 0.0
+                    if dt <= t_sat:
+                        g = (r0 + up * dt) ** 2
+                    else:
+                        g = max(r0, r_free) ** 2 + c * (dt - t_sat)
+                else:
+                    # Linear until √γ = c / (2 down), where γ̇_min(γ) = c; saturated after.
+                    r_sat = c / (2.0 * down)
+                    t_free = (g0 - r_sat ** 2) / -c if r_sat <= r0 else 0.0
+                    if dt <= t_free:
+                        g = g0 + c * dt
+                    else:
+                        g = max(min(r0, r_sat) + down * (dt - t_free), 0.0) ** 2
+            out[i, j] = min(max(g, g_min), g_max)
 
 
 def hover_gamma(params: GtmrParams) -> np.ndarray:
