@@ -21,7 +21,7 @@ from handover import frames
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.config import require, validate_tree
-from handover.robot.model import P_WB, Q_WB, GtmrParams, object_weight_O, state_size
+from handover.robot.model import P_WB, Q_WB, GtmrParams, state_size
 from handover.phases import Phase
 from handover.rotations import quat_to_rotation, rotation_to_quat, yaw_rotation
 from handover.utils import ConfigureParser, step_toward
@@ -84,17 +84,15 @@ class ObjectTransfer(LeafSystem):
         - human_state
         - phase
         output_ports:
-        - object_wrench
         - hand_target
         - object_pose
         - grasped
 
     - robot_state (13 + n), human_state (4): the TRUE states (this is the world).
-    - object_wrench (6): [^O f_O, ^O τ_O] for the plant's (3c): the object's
-      weight while on the robot, zero once grasped.
     - hand_target (4): [p_W of the hand, valid = 1], for the human's geometry.
     - object_pose (7): [p_WO (3), q_WO (4)].
-    - grasped (1): 1 once the hand holds the object.
+    - grasped (1): 1 once the hand holds the object (to the plant's
+      `object_grasped`: the object's weight leaves the robot then).
 
     Args:
         config: the reach.
@@ -120,8 +118,6 @@ class ObjectTransfer(LeafSystem):
         self._phase_port = self.DeclareVectorInputPort("phase", 1)
         self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._update)
         ticket = {self.xd_ticket(), self.all_input_ports_ticket()}
-        self.DeclareVectorOutputPort("object_wrench", 6, self._calc_wrench,
-                                     prerequisites_of_calc=ticket)
         self.DeclareVectorOutputPort("hand_target", 4, self._calc_hand_target,
                                      prerequisites_of_calc=ticket)
         self.DeclareVectorOutputPort("object_pose", 7, self._calc_object_pose,
@@ -185,12 +181,6 @@ class ObjectTransfer(LeafSystem):
 
     def _state(self, context) -> np.ndarray:
         return context.get_discrete_state(self._state_index).get_value()
-
-    def _calc_wrench(self, context, output: BasicVector):
-        wrench = np.zeros(6)
-        if self._state(context)[_ATTACHED] < 0.5:
-            wrench[:3] = object_weight_O(self._robot_port.Eval(context)[Q_WB], self._robot)
-        output.SetFromVector(wrench)
 
     def _calc_hand_target(self, context, output: BasicVector):
         p_W = self.hand_in_world(self._human_port.Eval(context), self._state(context)[_HAND])

@@ -34,6 +34,7 @@ SATURATION_NAMES = ["count_low", "count_high", "worst_excess"]
 # A command is "clamped" when it differs from the applied rate by more than this [N/s]:
 # round-off only, so a command sitting exactly on a limit is not counted.
 _CLAMP_TOLERANCE = 1e-9
+_NO_OBJECT_WRENCH = (np.zeros(3), np.zeros(3))  # (^O f_O, ^O τ_O) of a held object
 
 
 class GtmrPlant(LeafSystem):
@@ -45,6 +46,7 @@ class GtmrPlant(LeafSystem):
         input_ports:
         - u_r
         - object_wrench (optional)
+        - object_grasped (optional)
         output_ports:
         - state
         - pose
@@ -53,7 +55,14 @@ class GtmrPlant(LeafSystem):
     - `u_r` (n): the commanded thrust rates γ̇ [N/s].
     - `object_wrench` (6): [^O f_O, ^O τ_O], the force [N] and moment [N m] on
       the carried object, in O, weight included (3c). Not connected: the
-      object's weight acts at its mount.
+      object's weight acts at its mount, unless `object_grasped` says another
+      holds it.
+    - `object_grasped` (1): 1 when someone else holds the object (its weight
+      leaves the robot: no wrench from O), else 0; not connected: 0. The
+      person's hand says so (`human.transfer.ObjectTransfer`'s `grasped`):
+      a flag of its discrete state, so Drake caches it between the hand's
+      updates, where a wrench in O would be computed again at each
+      derivative (it turns with the robot).
     - `state` (13 + n): the continuous state (1); names in `robot.model.robot_state_names`.
     - `pose` (7): [q_WB (unit, w first), p_WB], the generalized positions of a
       free body, as `robot.config.AddGtmrVisual`'s pose system takes them.
@@ -82,6 +91,7 @@ class GtmrPlant(LeafSystem):
         self._saturation_index = self.DeclareDiscreteState(len(SATURATION_NAMES))
         self._u_port = self.DeclareVectorInputPort("u_r", n)
         self._wrench_port = self.DeclareVectorInputPort("object_wrench", 6)
+        self._grasped_port = self.DeclareVectorInputPort("object_grasped", 1)
         self._state_port = self.DeclareStateOutputPort("state", self._state_index)
         self._pose_port = self.DeclareVectorOutputPort(
             "pose", 7, self._calc_pose, prerequisites_of_calc={self.xc_ticket()})
@@ -103,6 +113,9 @@ class GtmrPlant(LeafSystem):
 
     def get_u_r_input_port(self):
         return self._u_port
+
+    def get_object_grasped_input_port(self):
+        return self._grasped_port
 
     def get_object_wrench_input_port(self):
         return self._wrench_port
@@ -132,10 +145,12 @@ class GtmrPlant(LeafSystem):
         return applied_rotor_rate(gamma, u, self._params)
 
     def _object_wrench(self, context):
-        if not self._wrench_port.HasValue(context):
-            return None, None  # the object's weight, in gtmr_dynamics
-        wrench = self._wrench_port.Eval(context)
-        return wrench[:3], wrench[3:]
+        if self._wrench_port.HasValue(context):
+            wrench = self._wrench_port.Eval(context)
+            return wrench[:3], wrench[3:]
+        if self._grasped_port.HasValue(context) and self._grasped_port.Eval(context)[0] > 0.5:
+            return _NO_OBJECT_WRENCH
+        return None, None  # the object's weight, in gtmr_dynamics
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         x = context.get_continuous_state_vector().CopyToVector()

@@ -159,8 +159,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
         "transfer", ObjectTransfer(scenario.transfer, params, receiving))
     builder.Connect(gtmr.GetOutputPort("state"), transfer.GetInputPort("robot_state"))
     builder.Connect(human.GetOutputPort("state"), transfer.GetInputPort("human_state"))
-    builder.Connect(transfer.GetOutputPort("object_wrench"),
-                    gtmr.GetInputPort("object_wrench"))
+    builder.Connect(transfer.GetOutputPort("grasped"), gtmr.GetInputPort("object_grasped"))
     builder.Connect(transfer.GetOutputPort("hand_target"), human_visual.hand_target_input)
     AddObjectVisual(builder, scene_graph, transfer.GetOutputPort("object_pose"))
 

@@ -7,7 +7,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from handover import frames
 from handover.human import arm as human_arm
-from handover.robot.model import hover_state, object_weight_O
+from handover.robot.model import hover_state
 from handover.phases import Phase
 from handover.robot.config import load_robot
 from handover.rotations import quat_from_yaw, yaw_rotation
@@ -40,26 +40,21 @@ class TestObjectTransfer(unittest.TestCase):
         simulator = Simulator(builder.Build())
         context = dut.GetMyContextFromRoot(simulator.get_mutable_context())
         out = lambda name: dut.GetOutputPort(name).Eval(context).copy()
-        before = {name: out(name) for name in ("object_wrench", "grasped")}
+        before = {name: out(name) for name in ("grasped", "object_pose")}
         simulator.AdvanceTo(duration)
-        after = {name: out(name) for name in ("object_wrench", "grasped", "hand_target",
-                                              "object_pose")}
+        after = {name: out(name) for name in ("grasped", "hand_target", "object_pose")}
         return dut, before, after
 
     def test_hand_takes_the_object(self):
         p_HsO = np.array([0.45, -0.1, 0.02])  # in reach, 2 cm off the arm plane
         x_r = self.robot_state_with_object_at(p_HsO)
         dut, before, after = self.simulate(x_r, Phase.TRANSFER, 3.0)
-        # Before: the weight acts on the robot (the plant's default (3c) term).
-        np.testing.assert_allclose(before["object_wrench"][:3],
-                                   object_weight_O(x_r[3:7], self.params), atol=1e-12)
-        np.testing.assert_allclose(np.linalg.norm(before["object_wrench"][:3]),
-                                   self.params.object_mass * 9.81, rtol=1e-12)
-        self.assertEqual(before["grasped"][0], 0.0)
-        # After: in the hand, the weight gone from the robot.
-        self.assertEqual(after["grasped"][0], 1.0)
-        np.testing.assert_allclose(after["object_wrench"], 0.0)
+        # Before: on the robot (its weight acts there: the plant's default
+        # (3c) term); after: in the hand (to the plant's object_grasped).
         p_WO_robot, _ = dut.object_in_world(x_r)
+        np.testing.assert_allclose(before["object_pose"][:3], p_WO_robot, atol=1e-12)
+        self.assertEqual(before["grasped"][0], 0.0)
+        self.assertEqual(after["grasped"][0], 1.0)
         np.testing.assert_allclose(after["object_pose"][:3], after["hand_target"][:3])
         # The hand is in its arm plane, at the object's in-plane point.
         np.testing.assert_allclose(after["hand_target"][:3],

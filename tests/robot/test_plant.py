@@ -137,6 +137,22 @@ class TestDerivatives(unittest.TestCase):
         xdot = dut.EvalTimeDerivatives(context).CopyToVector()
         np.testing.assert_allclose(xdot[gm.V_WB], [0, 0, 0.25 * 9.81 / 1.2], atol=1e-12)
 
+    def test_a_grasped_object_leaves_the_robot(self):
+        # At the hover thrust with the tool (level): at rest while carried; held by
+        # another, its 0.25 kg weight gone, the robot accelerates up by m_o g / m
+        # (and pitches: the thrusts balanced the tool's moment too).
+        params = load_robot("quadrotor").params()
+        dut = GtmrPlant(params)
+        context = dut.CreateDefaultContext()
+        dut.get_u_r_input_port().FixValue(context, np.zeros(4))
+        for grasped, a_z in ((0.0, 0.0), (1.0, 0.25 * 9.81 / 1.2)):
+            dut.get_object_grasped_input_port().FixValue(context, [grasped])
+            xdot = dut.EvalTimeDerivatives(context).CopyToVector()
+            np.testing.assert_allclose(xdot[gm.V_WB], [0, 0, a_z], atol=1e-12)
+        x = dut.get_state(context)
+        np.testing.assert_allclose(xdot, gm.gtmr_dynamics(x, np.zeros(4), params, np.zeros(3),
+                                                          np.zeros(3)), atol=1e-12)
+
 
 @pytest.mark.slow
 class TestAgainstMultibodyPlant(unittest.TestCase):
