@@ -174,10 +174,16 @@ class MotionPlan:
         if self._spline is None:
             return (np.tile(self.waypoints[0], (len(t), 1)), np.zeros((len(t), 3)))
         tc = np.clip(t, self.t0, self.t_end)
-        p = np.stack([self._spline.value(ti)[:, 0] for ti in tc])
-        v = np.stack([self._spline_dot.value(ti)[:, 0] for ti in tc])
+        p = self._spline.vector_values(tc).T
+        v = self._spline_dot.vector_values(tc).T
         v[(t < self.t0) | (t > self.t_end)] = 0.0
         return p, v
+
+    def __deepcopy__(self, memo):
+        # A plan never changes after it is made (a new plan replaces it), so
+        # copies share it: Drake copies the Planner's abstract state, which
+        # holds one, at each of its updates.
+        return self
 
     def reference(self, t: np.ndarray) -> np.ndarray:
         """y_m^r (22a) at the times t: (m,) -> (m, 13), see `motion_reference`."""
