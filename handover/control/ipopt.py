@@ -109,6 +109,12 @@ class IpoptOcpSolver:
         nX = (ev.N + 1) * ev.nx
         return z[:nX].reshape(ev.N + 1, ev.nx), z[nX:].reshape(ev.N, ev.nu)
 
+    def _values(self, z) -> tuple[bool, np.ndarray, np.ndarray]:
+        """(whether IPOPT asks for gradients (AutoDiffXd z), X, U) at z."""
+        autodiff = z.dtype == object
+        zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
+        return (autodiff, *self.unpack(zv))
+
     def _dynamics_pattern(self):
         ev = self.ev
         pattern = []
@@ -134,9 +140,7 @@ class IpoptOcpSolver:
     # ---- the functions IPOPT calls ------------------------------------------
 
     def _cost(self, z):
-        autodiff = z.dtype == object
-        zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
-        X, U = self.unpack(zv)
+        autodiff, X, U = self._values(z)
         r_y, J_y, r_u, su = self.ev.residuals(X, U, self._p, self._receiving, autodiff)
         value = np.sum(r_y ** 2) + np.sum(r_u ** 2)
         if not autodiff:
@@ -147,9 +151,7 @@ class IpoptOcpSolver:
         return _autodiff_output(z, np.array([value]), grad[None, :], self._eye).reshape(-1)[0]
 
     def _dynamics(self, z):
-        autodiff = z.dtype == object
-        zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
-        X, U = self.unpack(zv)
+        autodiff, X, U = self._values(z)
         ev = self.ev
         N, nx, n = ev.N, ev.nx, ev.nu
         if not autodiff:
@@ -166,9 +168,7 @@ class IpoptOcpSolver:
         return _autodiff_output(z, value, J.reshape(N * nx, self.nz), self._eye)
 
     def _state_constraints(self, z):
-        autodiff = z.dtype == object
-        zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
-        X, _ = self.unpack(zv)
+        autodiff, X, _ = self._values(z)
         ev = self.ev
         N, nx = ev.N, ev.nx
         c, Jc = ev.state_constraints(X[1:], self._receiving, autodiff)
@@ -180,9 +180,7 @@ class IpoptOcpSolver:
         return _autodiff_output(z, c.reshape(-1), J.reshape(N * NC, self.nz), self._eye)
 
     def _rate_constraints(self, z):
-        autodiff = z.dtype == object
-        zv = ExtractValue(z).reshape(-1) if autodiff else np.asarray(z, dtype=float)
-        X, U = self.unpack(zv)
+        autodiff, X, U = self._values(z)
         ev = self.ev
         N, n = ev.N, ev.nu
         r, dr_du, dr_dg = ev.rotor_rate_rows(X, U)
