@@ -110,6 +110,27 @@ def approach_path_rmse(log: dict) -> float | None:
     return _rmse(p_HtB - log["reference"][approach][:, YM_P])
 
 
+#: A jump of the reference's position from one log sample to the next that
+#: only a new plan makes [m]: a plan moves its point at most at the cruise
+#: speed (~5 mm a 10 ms sample), and a replan starts at the robot, more than
+#: `PlannerConfig.replan_distance` (1 m) from the old point.
+REPLAN_JUMP_M = 0.25
+
+
+def approach_replans(log: dict) -> int | None:
+    """How often APPROACH planned its path again because the robot fell too
+    far behind it (`task.planner.Planner`'s replanning, `replan_distance`):
+    the other face of `approach_path_rmse`, which each replan resets. Counted
+    from the reference: jumps of its position by more than `REPLAN_JUMP_M`
+    between consecutive APPROACH samples. None without a reference."""
+    if "reference" not in log or "phase" not in log:
+        return None
+    approach = log["phase"][:, 0] == float(Phase.APPROACH)
+    both = approach[1:] & approach[:-1]
+    step = np.linalg.norm(np.diff(log["reference"][:, YM_P], axis=0), axis=1)
+    return int(np.count_nonzero(both & (step > REPLAN_JUMP_M)))
+
+
 #: Edges of the bins of the camera's distance to the trunk for the person's
 #: estimate error (Fig. 5) [m].
 DISTANCE_BIN_EDGES_M = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0)
@@ -314,6 +335,7 @@ def compute_metrics(log: dict, ctx: RunConstants, *, wall_time: float | None = N
         "mean_c_beta": float(np.mean(log["c_beta"])) if len(t) else None,
         "unseen_fraction_near": unseen_fraction_near(log),
         "approach_path_rmse_m": approach_path_rmse(log),
+        "approach_replans": approach_replans(log),
         "reach_time_s": reach_time(log),
         "tau_h_at_transfer_Nm": log["tau_h"][i_grasp].tolist() if i_grasp is not None
         else None,

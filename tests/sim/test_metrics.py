@@ -231,6 +231,28 @@ class TestMetrics(unittest.TestCase):
         del raw["reference"]
         self.assertIsNone(approach_path_rmse(raw))
 
+    def test_approach_replans(self):
+        """Jumps of the reference past `REPLAN_JUMP_M` within APPROACH: the
+        plan's own motion (5 mm a sample) is not one, a jump at a phase change
+        is not one."""
+        from handover.sim.metrics import REPLAN_JUMP_M, approach_replans
+        from handover.phases import Phase
+
+        T = 300
+        reference = np.zeros((T, 13 * 3))
+        reference[:, 0] = 3.0 - 0.005 * np.arange(T)  # cruising at 0.5 m/s
+        reference[100:, 1] += 1.1  # two replans: the robot 1.1 m off, then 0.3 m
+        reference[180:, 1] -= 0.3
+        reference[250:, 2] += 2.0  # at APPROACH -> REACH
+        phase = np.full((T, 1), float(Phase.APPROACH))
+        phase[250:] = float(Phase.REACH)
+        log = {"reference": reference, "phase": phase}
+        self.assertEqual(approach_replans(log), 2)
+        self.assertGreater(0.3, REPLAN_JUMP_M)
+        phase[:] = float(Phase.SEARCH)
+        self.assertEqual(approach_replans(log), 0)
+        self.assertIsNone(approach_replans({"phase": phase}))
+
     def test_bound_violations_and_attitude_error(self):
         v = np.array([[0.0, 1.0], [2.5, 0.0], [0.0, -1.2]])
         count, worst = bound_violations(v, np.array([-1.0, -1.0]), np.array([2.0, 2.0]), 1e-9)

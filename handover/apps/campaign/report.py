@@ -265,7 +265,8 @@ def targets(rows: list[dict], info: dict | None) -> dict:
 #: Resamples of the bootstrap interval of a paired mean difference.
 BOOTSTRAP_RESAMPLES = 10_000
 #: The metrics an ablation is compared on, seed by seed.
-PAIRED_METRICS = ("min_planar_distance_m", "approach_path_rmse_m", "reach_time_s",
+PAIRED_METRICS = ("min_planar_distance_m", "approach_path_rmse_m", "approach_replans",
+                  "reach_time_s",
                   "handover_time_s", "sum_abs_tau_at_transfer_Nm", "fov_fraction",
                   "rmse_human_position_m")
 
