@@ -40,8 +40,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from handover.config import load_config
 from handover.apps.gtmr_demo import GtmrDemoScenario, default_scenario_file, run
-from handover.robot.model import (GRAVITY, gtmr_dynamics, hover_gamma, hover_state,
-                                  rotor_rate_bounds)
+from handover.robot.model import GRAVITY, gtmr_dynamics, hover_gamma, hover_state
+from handover.robot.rotors import rotor_rate_bounds
 from handover.robot.plant import GtmrPlant
 from handover.robot.config import load_robot
 from handover.utils import models_dir

@@ -18,7 +18,8 @@ from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule
 from handover.human import body as human_model
 from handover.perception.human_filter import HumanFilterStatus
 from handover.phases import Phase
-from handover.robot.model import GtmrParams, held_rotor_rate_bounds, rotor_rate_bounds
+from handover.robot.model import GtmrParams
+from handover.robot.rotors import held_rotor_rate_bounds, rotor_rate_bounds
 
 
 logger = logging.getLogger(__name__)
@@ -384,7 +385,7 @@ class Nmpc(LeafSystem):
         γ is a linear prediction, and (23f) binds at the nodes while a held
         command moves γ, and with it the bounds (20b): this final clip keeps
         the true rotors inside [γ̇_min(γ), γ̇_max(γ)] and [γ_min, γ_max] over
-        the hold (`robot.model.held_rotor_rate_bounds`; the plant's clamp is
+        the hold (`robot.rotors.held_rotor_rate_bounds`; the plant's clamp is
         for commands that ask for more, not for the controller to rely on).
         Where the two intervals do not meet (γ already outside, e.g. a bad
         estimate), (23f) wins. Without a finite γ, the rate bounds at γ_min

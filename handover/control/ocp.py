@@ -67,8 +67,8 @@ from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.human import body as human_model
 from handover.phases import Phase
-from handover.robot.model import (GtmrParams, hover_gamma, leveling_gamma, rotor_rate_bounds,
-                                  rotor_rate_scale)
+from handover.robot.model import GtmrParams, hover_gamma, leveling_gamma
+from handover.robot.rotors import rotor_rate_bounds, rotor_rate_scale
 
 
 NY = 20  # outputs per node: y_m 13, y_s 1, y_e 5, y_v 1 (21)
@@ -361,7 +361,7 @@ class OcpEvaluator:
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(23f), γ̇_min(γ_k) ≤ u_k ≤ γ̇_max(γ_k) at nodes k = 0..N−1, as
         r_k = u_k / s(γ_k) ∈ [γ̇_min, γ̇_max] (the bounds at γ_max; s from
-        `robot.model.rotor_rate_scale`: for the motor model √(γ/γ_max), so the
+        `robot.rotors.rotor_rate_scale`: for the motor model √(γ/γ_max), so the
         rows are the bounds (20b) exactly, divided by s > 0).
 
         Returns:

@@ -99,7 +99,7 @@ class RobotConfig:
             "motor" (the default; the model of the paper's ref. [12], Bicego
             et al. 2020): γ = c_f ω², ω ∈ [ω_min, ω_max] gives (20a) and
             ω̇ ∈ [ω̇_min, ω̇_max] gives the thrust-rate bounds (20b) as
-            functions of γ, 2 √(c_f γ) ω̇ (`robot.model.rotor_rate_bounds`);
+            functions of γ, 2 √(c_f γ) ω̇ (`robot.rotors.rotor_rate_bounds`);
             "constant": the thrust and thrust-rate bounds as numbers
             (gamma_min … gamma_dot_max), the same at every γ.
         thrust_coefficient: c_f per rotor [N/(rad/s)^2] ("motor").
@@ -239,7 +239,7 @@ def rotor_limits(cfg: RobotConfig) -> dict:
 
     "motor": γ = c_f ω² gives γ_min = c_f ω_min², γ_max = c_f ω_max², and
     γ̇ = 2 c_f ω ω̇ at ω_max gives the rate bounds at full thrust,
-    2 c_f ω_max ω̇_min and 2 c_f ω_max ω̇_max (`robot.model.rotor_rate_bounds`
+    2 c_f ω_max ω̇_min and 2 c_f ω_max ω̇_max (`robot.rotors.rotor_rate_bounds`
     scales them by √(γ/γ_max)).
     """
     if cfg.rotor_model == "constant":

@@ -36,8 +36,8 @@ from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
 
 from handover.config import require, validate_tree
 from handover.jit import kernel
-from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, held_thrust,
-                                 gamma_slice, state_size)
+from handover.robot.model import P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice, state_size
+from handover.robot.rotors import held_thrust
 from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, ImuMeasurement,
                                     MocapMeasurement, RobotSensors, RobotSensorsConfig,
                                     rotor_measurement_size)

@@ -40,7 +40,7 @@ RIGID_BODY_SIZE = 13
 
 GRAVITY = 9.81  # m/s^2, standard gravity rounded as in the paper's models.
 Z_W = np.array([0.0, 0.0, 1.0])
-#: How the thrust-rate bounds (20b) depend on the thrust (`rotor_rate_scale`).
+#: How the thrust-rate bounds (20b) depend on the thrust (`robot.rotors.rotor_rate_scale`).
 ROTOR_RATE_MODELS = ("constant", "motor")
 
 #: Names of the 13 rigid-body entries of the state (1); γ names follow.
@@ -85,7 +85,7 @@ class KernelConstants(NamedTuple):
     R_BO: np.ndarray
     p_BO: np.ndarray
     # The rotors' limits (20): [γ_min, γ_max, γ̇_min, γ̇_max] (4, n), and
-    # whether the rate bounds follow the motor model (`rotor_rate_scale`).
+    # whether the rate bounds follow the motor model (`robot.rotors.rotor_rate_scale`).
     rotor_limits: np.ndarray
     motor: bool
 
@@ -104,12 +104,12 @@ class GtmrParams:
         G_tau: moment allocation matrix (3 x n), thrusts [N] -> moment in B [N m].
         gamma_min, gamma_max: thrust bounds (n,) [N], (20a).
         gamma_dot_min, gamma_dot_max: thrust-rate bounds (n,) [N/s], (20b),
-            at full thrust γ_max (the widest); `rotor_rate_bounds` gives them
+            at full thrust γ_max (the widest); `robot.rotors.rotor_rate_bounds` gives them
             at any γ.
         rotor_rate_model: how the thrust-rate bounds (20b) depend on γ:
             "constant" (everywhere [γ̇_min, γ̇_max]) or "motor" (γ = c_f ω²
             with the motor's ω̇ bounded, so the bounds scale as √(γ/γ_max);
-            the model of the paper's ref. [12]). See `rotor_rate_bounds`.
+            the model of the paper's ref. [12]). See `robot.rotors`.
         p_BO: position of the object frame O in B (3,) [m].
         R_BO: orientation of O in B (3x3).
         object_mass: m_o, the carried object [kg]; its weight acts through the
@@ -534,163 +534,6 @@ def gtmr_dynamics_jacobian(x: np.ndarray, u: np.ndarray,
     gtmr_jacobian_rows(rows, n, params.mass, k.J, k.J_inv, k.G_f, k.G_tau, k.weight_W,
                         k.p_BO, A, B)
     return A.reshape(batch + (nx, nx)), B.reshape(batch + (nx, n))
-
-
-def rotor_rate_scale(gamma: np.ndarray, params: GtmrParams
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """s(γ), the thrust-rate bounds (20b) at γ over those at γ_max, and
-    d(ln s)/dγ [1/N]; (..., n) each.
-
-    "motor" (the paper's ref. [12], Bicego et al. 2020): γ = c_f ω² and the
-    motor's ω̇ ∈ [ω̇_down, ω̇_up], so γ̇ = 2 c_f ω ω̇ = 2 √(c_f γ) ω̇ and the
-    bounds are √(γ/γ_max) times those at γ_max. "constant": s = 1. γ is
-    taken inside [γ_min, γ_max] (the plant keeps it there; a linear
-    prediction may step out), where d(ln s)/dγ is 0.
-    """
-    gamma = np.asarray(gamma, dtype=float)
-    if params.rotor_rate_model == "constant":
-        return np.ones_like(gamma), np.zeros_like(gamma)
-    g = np.clip(gamma, params.gamma_min, params.gamma_max)
-    inside = (gamma > params.gamma_min) & (gamma < params.gamma_max)
-    return np.sqrt(g / params.gamma_max), np.where(inside, 0.5 / g, 0.0)
-
-
-def rotor_rate_bounds(gamma: np.ndarray, params: GtmrParams
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """(γ̇_min(γ), γ̇_max(γ)) [N/s], the thrust-rate bounds (20b) at thrusts γ
-    (..., n): `GtmrParams.gamma_dot_min/max` times `rotor_rate_scale`."""
-    rows, batch = _rotor_rows(params, gamma)
-    lo, hi = np.empty_like(rows[0]), np.empty_like(rows[0])
-    k = params.kernel_constants
-    _rotor_rate_bounds_rows(rows[0], k.rotor_limits, k.motor, lo, hi)
-    return lo.reshape(batch), hi.reshape(batch)
-
-
-def held_rotor_rate_bounds(gamma: np.ndarray, dt: float, params: GtmrParams
-                           ) -> tuple[np.ndarray, np.ndarray]:
-    """The commands u [N/s] that meet (20b) all through a hold of dt [s] from
-    thrusts γ, (lo, hi) (..., n).
-
-    Held, u moves γ linearly, γ + u t. The bounds grow with γ (s(γ) is
-    increasing), so a rising command is bound at the start, u ≤ γ̇_max(γ),
-    and a falling one at the end, u ≥ γ̇_min(γ + u dt). For "motor",
-    γ̇_min(γ') = L √(γ'/γ_max) with L < 0 gives u² ≤ c (γ + u dt), c = L²/γ_max,
-    whose smaller root is the bound. A controller that commands inside these
-    never meets the plant's clip (20b).
-    """
-    lo, hi = rotor_rate_bounds(gamma, params)
-    if params.rotor_rate_model == "constant" or dt <= 0.0:
-        return lo, hi
-    g = np.clip(np.asarray(gamma, dtype=float), params.gamma_min, params.gamma_max)
-    c = params.gamma_dot_min ** 2 / params.gamma_max
-    lo = 0.5 * (c * dt - np.sqrt((c * dt) ** 2 + 4.0 * c * g))
-    return lo, hi
-
-
-def held_thrust(gamma: np.ndarray, u: np.ndarray, dt: float, params: GtmrParams
-                ) -> np.ndarray:
-    """γ after a command u [N/s] held for dt [s] from thrusts γ [N], as the
-    rotors apply it (eq. (2) with the limits (20), `applied_rotor_rate`),
-    in closed form; (..., n).
-
-    "constant": γ + clip(u) dt. "motor": where u is outside the bounds
-    (20b), the motor is at its ω̇ bound, so ω, i.e. √γ, moves linearly:
-    d√γ/dt = B / (2 √γ_max) for the bound B (γ̇_min or γ̇_max at γ_max).
-    Rising, the bound grows with γ: a saturated command desaturates once
-    γ̇_max(γ) = u, an unsaturated one stays so. Falling, the bound shrinks:
-    an unsaturated command saturates once γ̇_min(γ) = u, a saturated one
-    stays so. Monotone in time, so (20a) is a clamp of the end value.
-    """
-    rows, batch = _rotor_rows(params, gamma, u)
-    out = np.empty_like(rows[0])
-    k = params.kernel_constants
-    _held_thrust_rows(rows[0], rows[1], float(dt), k.rotor_limits, k.motor, out)
-    return out.reshape(batch)
-
-
-def applied_rotor_rate(gamma: np.ndarray, u: np.ndarray, params: GtmrParams) -> np.ndarray:
-    """The thrust rate physical rotors apply for the command u = γ̇ at thrusts γ
-    [N/s]: u inside [γ̇_min(γ), γ̇_max(γ)] (20b, `rotor_rate_bounds`), and none
-    that pushes γ past [γ_min, γ_max] (20a); (..., n)."""
-    rows, batch = _rotor_rows(params, gamma, u)
-    out = np.empty_like(rows[0])
-    k = params.kernel_constants
-    _applied_rotor_rate_rows(rows[0], rows[1], k.rotor_limits, k.motor, out)
-    return out.reshape(batch)
-
-
-def _rotor_rows(params: GtmrParams, *arrays):
-    """The arrays (..., n) broadcast to one shape, as contiguous (-1, n) rows;
-    and that shape."""
-    arrays = [np.asarray(a, dtype=float) for a in arrays]
-    n = params.n
-    if all(a.shape == (n,) for a in arrays):  # one state: the plant's, the estimator's
-        return [a.reshape(1, n) for a in arrays], (n,)
-    shape = np.broadcast_shapes(*(a.shape for a in arrays), (n,))
-    rows = [np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1, params.n)
-            for a in arrays]
-    return rows, shape
-
-
-@kernel
-def _rate_scale(g, g_min, g_max, motor):
-    """s(γ) of `rotor_rate_scale` for one rotor."""
-    if not motor:
-        return 1.0
-    return np.sqrt(min(max(g, g_min), g_max) / g_max)
-
-
-@kernel
-def _rotor_rate_bounds_rows(gamma, limits, motor, lo, hi):
-    for i in range(gamma.shape[0]):
-        for j in range(gamma.shape[1]):
-            s = _rate_scale(gamma[i, j], limits[0, j], limits[1, j], motor)
-            lo[i, j] = limits[2, j] * s
-            hi[i, j] = limits[3, j] * s
-
-
-@kernel
-def _applied_rotor_rate_rows(gamma, u, limits, motor, out):
-    for i in range(gamma.shape[0]):
-        for j in range(gamma.shape[1]):
-            g = gamma[i, j]
-            s = _rate_scale(g, limits[0, j], limits[1, j], motor)
-            rate = min(max(u[i, j], limits[2, j] * s), limits[3, j] * s)
-            if (g >= limits[1, j] and rate > 0.0) or (g <= limits[0, j] and rate < 0.0):
-                rate = 0.0
-            out[i, j] = rate
-
-
-@kernel
-def _held_thrust_rows(gamma, u, dt, limits, motor, out):
-    for i in range(gamma.shape[0]):
-        for j in range(gamma.shape[1]):
-            g_min, g_max, d_min, d_max = limits[0, j], limits[1, j], limits[2, j], limits[3, j]
-            g0 = min(max(gamma[i, j], g_min), g_max)
-            c = u[i, j]
-            if not motor:
-                g = g0 + min(max(c, d_min), d_max) * dt
-            else:
-                root_max = np.sqrt(g_max)
-                up, down = d_max / (2.0 * root_max), d_min / (2.0 * root_max)
-                r0 = np.sqrt(g0)
-                if c >= 0.0:
-                    # Saturated until √γ = c / (2 up), where γ̇_max(γ) = c; linear after.
-                    r_free = c / (2.0 * up)
-                    t_sat = (r_free - r0) / up if r_free > r0 else 0.0
-                    if dt <= t_sat:
-                        g = (r0 + up * dt) ** 2
-                    else:
-                        g = max(r0, r_free) ** 2 + c * (dt - t_sat)
-                else:
-                    # Linear until √γ = c / (2 down), where γ̇_min(γ) = c; saturated after.
-                    r_sat = c / (2.0 * down)
-                    t_free = (g0 - r_sat ** 2) / -c if r_sat <= r0 else 0.0
-                    if dt <= t_free:
-                        g = g0 + c * dt
-                    else:
-                        g = max(min(r0, r_sat) + down * (dt - t_free), 0.0) ** 2
-            out[i, j] = min(max(g, g_min), g_max)
 
 
 def hover_gamma(params: GtmrParams) -> np.ndarray:

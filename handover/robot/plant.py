@@ -25,8 +25,9 @@ import logging
 import numpy as np
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from handover.robot.model import (P_WB, Q_WB, GtmrParams, applied_rotor_rate, gamma_slice,
-                                 gtmr_dynamics, hover_state, robot_state_view)
+from handover.robot.model import (P_WB, Q_WB, GtmrParams, gamma_slice, gtmr_dynamics,
+                                  hover_state, robot_state_view)
+from handover.robot.rotors import applied_rotor_rate
 
 logger = logging.getLogger(__name__)
 

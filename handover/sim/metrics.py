@@ -14,8 +14,8 @@ from handover.frames import YM_P
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.control import ocp_terms
-from handover.robot.model import (P_WB, Q_WB, GtmrParams, gamma_slice, rotor_rate_bounds,
-                                  state_size)
+from handover.robot.model import P_WB, Q_WB, GtmrParams, gamma_slice, state_size
+from handover.robot.rotors import rotor_rate_bounds
 
 from handover.phases import Phase
 from handover.rotations import quat_conjugate, quat_multiply, wrap_angle, yaw_rotation

@@ -9,7 +9,8 @@ import numpy as np
 from handover.config import ConfigError, load_config
 from handover.apps.gtmr_demo import (GtmrDemoScenario, attitude_profile, default_scenario_file,
                                 feedforward_thrusts, run)
-from handover.robot.model import hover_gamma, rotor_rate_bounds
+from handover.robot.model import hover_gamma
+from handover.robot.rotors import rotor_rate_bounds
 from handover.rotations import quat_to_rotation, yaw_of_rotation
 
 

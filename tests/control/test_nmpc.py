@@ -13,8 +13,8 @@ from handover import frames
 from handover.control import nmpc, ocp, rti, weights
 from handover.control import ocp_terms as ot
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
-from handover.robot.model import (held_rotor_rate_bounds, hover_state, object_weight_O,
-                                  rotor_rate_bounds)
+from handover.robot.model import hover_state, object_weight_O
+from handover.robot.rotors import held_rotor_rate_bounds, rotor_rate_bounds
 from handover.robot.plant import GtmrPlant
 from handover.perception.human_filter import HumanFilterStatus
 from handover.human.walker import HumanWalker

@@ -12,7 +12,7 @@ from handover.control import ocp_terms as ot
 from handover.config import ConfigError
 from handover.phases import Phase
 from handover.robot.config import load_robot
-from handover.robot.model import rotor_rate_bounds
+from handover.robot.rotors import rotor_rate_bounds
 from numerical import fd_jacobian
 from ocp_cases import ALPHA_H, ALPHA_V, hover_reference, initial_state
 

@@ -10,7 +10,7 @@ from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 from handover.control import ipopt, ocp, rti, weights
 from handover.phases import Phase
 from handover.robot.config import load_robot
-from handover.robot.model import rotor_rate_bounds
+from handover.robot.rotors import rotor_rate_bounds
 from numerical import fd_jacobian
 from ocp_cases import ALPHA_H, ALPHA_V, hover_reference, initial_state
 

@@ -11,9 +11,9 @@ from pydrake.math import RigidTransform, RotationMatrix
 from handover.config import ConfigError
 from handover.human.body import HumanModelConfig, marker_corners_M, marker_table
 from handover.perception.camera import CameraConfig, camera_matrix
-from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
-                                            fit_trunk, refine_corners_edges,
-                                            trunk_reprojection)
+from handover.perception.marker_corners import refine_corners_edges
+from handover.perception.marker_fit import ArucoEstimatorConfig, MarkerTrunkEstimator
+from handover.perception.trunk_fit import fit_trunk, trunk_reprojection
 
 
 class TestMarkerFit(unittest.TestCase):

@@ -14,6 +14,7 @@ from pydrake.systems.primitives import LogVectorOutput
 import pytest
 
 from handover.robot import model as gm
+from handover.robot import rotors
 from handover.robot.plant import GtmrPlant
 from handover.robot.config import load_robot
 from handover.rotations import quat_conjugate, quat_multiply, quat_normalize, quat_to_rotation
@@ -345,12 +346,12 @@ class TestPhysicalRotors(unittest.TestCase):
                 gamma = dut.get_state(context)[gm.gamma_slice(4)].copy()
                 rate = (gamma - previous) / period
                 # γ is monotone over the step: its bounds are widest at its ends.
-                lo = np.minimum(*(gm.rotor_rate_bounds(g, params)[0] for g in (gamma, previous)))
-                hi = np.maximum(*(gm.rotor_rate_bounds(g, params)[1] for g in (gamma, previous)))
+                lo = np.minimum(*(rotors.rotor_rate_bounds(g, params)[0] for g in (gamma, previous)))
+                hi = np.maximum(*(rotors.rotor_rate_bounds(g, params)[1] for g in (gamma, previous)))
                 self.assertTrue(np.all(rate <= hi + 1e-6) and np.all(rate >= lo - 1e-6),
                                 (t, rate, lo, hi))
                 previous = gamma
-            expected = gm.held_thrust(expected, np.array(u), 40 * period, params)
+            expected = rotors.held_thrust(expected, np.array(u), 40 * period, params)
             # The closed form against the integrator (its error, ~1e-5).
             np.testing.assert_allclose(gamma, expected, rtol=1e-4)
         self.assertTrue(np.all(gamma >= params.gamma_min) and np.all(gamma <= params.gamma_max))
