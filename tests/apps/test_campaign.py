@@ -634,6 +634,37 @@ class TestWorkerProcesses(unittest.TestCase):
             self.assertNotEqual(pids[0], pids[1])
 
 
+class _PoolBrokenAtSecondSubmit:
+    """A process pool whose worker died between a wait and the next submit:
+    the first task completes, the second `submit` raises BrokenProcessPool
+    (the race a fast machine hits in test_pool_failures_and_resume)."""
+
+    def __init__(self, *args, **kwargs):
+        self.submitted = 0
+
+    def submit(self, fn, task):
+        self.submitted += 1
+        if self.submitted > 1:
+            raise cf.process.BrokenProcessPool("a child process terminated abruptly")
+        future = cf.Future()
+        future.set_result({"seed": task["seed"]})
+        return future
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+class TestPoolPass(unittest.TestCase):
+    def test_a_pool_broken_at_submit_loses_no_task(self):
+        tasks = [{"family": "default", "variant": "baseline", "seed": s} for s in range(3)]
+        results = []
+        with mock.patch.object(executor.cf, "ProcessPoolExecutor", _PoolBrokenAtSecondSubmit):
+            suspects, unsubmitted = executor._pool_pass(tasks, 1, results.append)
+        self.assertEqual(results, [{"seed": 0}])
+        self.assertEqual(suspects, [])  # nothing was in flight when it broke
+        self.assertEqual([t["seed"] for t in unsubmitted], [1, 2])  # run by the next pool
+
+
 class StopAfterFirstResult:
     """A Ctrl-C handler's stand-in whose request comes when the campaign's
     first result is recorded (not after some seconds: the machine's speed

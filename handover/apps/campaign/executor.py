@@ -116,22 +116,32 @@ def _pool_pass(tasks: list[dict], workers: int, on_result, stop=None) -> tuple[l
     budget = workers * EPISODES_PER_WORKER
     try:
         while queue or inflight:
+            broken = False
             while (queue and len(inflight) < workers and not suspects and not stopping()
                    and budget > 0):
                 task = queue.pop(0)
-                inflight[pool.submit(run_episode, task)] = task
+                try:
+                    future = pool.submit(run_episode, task)
+                except cf.process.BrokenProcessPool:
+                    # A worker died since the last wait (a race on a fast
+                    # machine): this task never started.
+                    queue.insert(0, task)
+                    broken = True
+                    break
+                inflight[future] = task
                 budget -= 1
             if not inflight:
                 break
-            # A timeout, so that a Ctrl-C stops scheduling within a second.
-            done, _ = cf.wait(inflight, timeout=0.5, return_when=cf.FIRST_COMPLETED)
-            for future in done:
-                task = inflight.pop(future)
-                try:
-                    on_result(future.result())
-                except cf.process.BrokenProcessPool:
-                    suspects.append(task)
-            if suspects:  # the pool is broken: collect the rest of the flight
+            if not broken:
+                # A timeout, so that a Ctrl-C stops scheduling within a second.
+                done, _ = cf.wait(inflight, timeout=0.5, return_when=cf.FIRST_COMPLETED)
+                for future in done:
+                    task = inflight.pop(future)
+                    try:
+                        on_result(future.result())
+                    except cf.process.BrokenProcessPool:
+                        suspects.append(task)
+            if suspects or broken:  # the pool is broken: collect the rest of the flight
                 for future, task in inflight.items():
                     try:
                         on_result(future.result())
