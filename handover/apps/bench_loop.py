@@ -14,8 +14,10 @@ the run's monitor; what is left of the process's CPU time is Drake's own C++
 callback's nested callbacks of another part count for that part.
 
 Prints a table of core-seconds per simulated second (and the share of the
-whole), the render engine, the wall time and the real-time factor, and ends
-with one line of JSON. The wrappers read two clocks twice per callback
+whole), the render engine, the share of the frames' pixels the camera
+rendered (`RoiCamera`'s regions; 100 % for the full-frame `RgbdSensor`: a
+figure that does not depend on the machine's load), the wall time and the
+real-time factor, and ends with one line of JSON. The wrappers read two clocks twice per callback
 (~10 µs, about 0.1-0.2 core-s per simulated second, inside the parts); the
 numbers depend on the machine and its load; this is not a test.
 """
@@ -85,6 +87,40 @@ class PartTimer:
         self._originals.clear()
 
 
+class PixelCounter:
+    """The pixels `RoiCamera` renders, against the full frames' (its
+    `_render_camera` is called once per frame with the region's size)."""
+
+    def __init__(self):
+        self.rendered = 0
+        self.frames = 0
+        self._full = 0
+        self._original = None
+
+    def install(self) -> None:
+        from handover.perception.roi_camera import RoiCamera
+
+        original = self._original = RoiCamera._render_camera
+
+        @functools.wraps(original)
+        def counted(camera, x0, y0, w, h):
+            self.rendered += w * h
+            self.frames += 1
+            self._full += camera._camera.width * camera._camera.height
+            return original(camera, x0, y0, w, h)
+        RoiCamera._render_camera = counted
+
+    def restore(self) -> None:
+        from handover.perception.roi_camera import RoiCamera
+
+        if self._original is not None:
+            RoiCamera._render_camera = self._original
+
+    def fraction(self) -> float | None:
+        """Rendered over full-frame pixels; None: no `RoiCamera` frame."""
+        return self.rendered / self._full if self._full else None
+
+
 def instrument(timer: PartTimer) -> None:
     """Wraps the callbacks of every Python system of the Diagram, by part."""
     from handover.apps import run
@@ -137,11 +173,14 @@ def main(args) -> int:
         scenario.duration = 5.0
     timer = PartTimer()
     instrument(timer)
+    pixels = PixelCounter()
+    pixels.install()
     try:
         session = build_session(scenario, meshcat=None, progress=False)
         wall, cpu = simulate(session, scenario.duration)
     finally:
         timer.restore()
+        pixels.restore()
     sim_time = session.simulator.get_context().get_time()
     engine = session.handover.render_engine
     per = {part: timer.totals.get(part, 0.0) / sim_time for part in PARTS}
@@ -156,9 +195,12 @@ def main(args) -> int:
               f"{calls:14.0f}" if part in timer.calls else
               f"{part:<28} {value:14.3f} {100 * value / total:6.1f}%")
     print(f"{'all':<28} {total:14.3f}  real-time factor {sim_time / wall:.2f}")
+    share = pixels.fraction()
+    share = 1.0 if share is None else share  # the full-frame RgbdSensor
+    print(f"the camera rendered {100 * share:.1f} % of its frames' pixels")
     print(json.dumps({"scenario": name, "sim_time_s": sim_time, "wall_time_s": wall,
                       "cpu_s_per_sim_s": total, "real_time_factor": sim_time / wall,
-                      "render_engine": engine,
+                      "render_engine": engine, "rendered_pixel_fraction": share,
                       "parts_cpu_s_per_sim_s": {k: round(v, 4) for k, v in per.items()}}))
     return 0
 

@@ -86,31 +86,47 @@ class CropConfig:
     Attributes:
         enabled: crop (the default); false: Drake's full-frame `RgbdSensor`,
             the reference (`camera: {crop: {enabled: false}}`).
-        margin_px: added around the projected markers on every side (pixels).
+        margin_px: added around the projected markers on every side (pixels);
+            it also keeps the border of the region, where VTK's anti-aliasing
+            differs from the full frame, off the markers.
         position_sigma_m: the person's position uncertainty assumed while
-            tracking (m); projected, it widens the region.
+            tracking (m); projected, it widens the region. The filter tracks
+            to ~1 cm within 3 m and ~5 cm at 5 m (Fig. 5).
         unseen_speed: how fast that uncertainty grows while the person goes
             unmeasured (m/s).
         max_unseen_s: unmeasured for longer than this, the full frame (s).
+        facing_min_cos: a marker whose normal makes an angle with the line
+            of sight whose cosine is below this (about 84° for 0.1) is left
+            out of the region: ArUco cannot decode it, and the markers on the
+            sides of the head and on the back would otherwise stretch the
+            region over most of the frame.
+        unseen_turn_rate: how fast the person's yaw may have turned while
+            unmeasured (rad/s): it widens that angle, so a marker that turned
+            towards the camera is still in the region.
         quantum_px: the region's width and height are multiples of this
-            (pixels): the renderer reallocates when the size changes.
+            (pixels): fewer distinct sizes for the renderer to allocate.
         full_fraction: a region this large a fraction of the frame is
             rendered as the full frame.
     """
 
     enabled: bool = True
-    margin_px: float = 24.0
-    position_sigma_m: float = 0.10
+    margin_px: float = 12.0
+    position_sigma_m: float = 0.03
     unseen_speed: float = 1.5
     max_unseen_s: float = 0.5
-    quantum_px: int = 64
-    full_fraction: float = 0.6
+    facing_min_cos: float = 0.1
+    unseen_turn_rate: float = 2.0
+    quantum_px: int = 32
+    full_fraction: float = 1.0
 
     def validate(self):
         require(isinstance(self.enabled, bool), "enabled", self.enabled, "true or false")
-        for name in ("margin_px", "position_sigma_m", "unseen_speed", "max_unseen_s"):
+        for name in ("margin_px", "position_sigma_m", "unseen_speed", "max_unseen_s",
+                     "unseen_turn_rate"):
             value = getattr(self, name)
             require(math.isfinite(value) and value >= 0, name, value, "a finite value >= 0")
+        require(math.isfinite(self.facing_min_cos) and -1 <= self.facing_min_cos < 1,
+                "facing_min_cos", self.facing_min_cos, "a cosine in [-1, 1) (-1: every marker)")
         require(isinstance(self.quantum_px, int) and 8 <= self.quantum_px <= 256,
                 "quantum_px", self.quantum_px, "an integer in [8, 256] (pixels)")
         require(math.isfinite(self.full_fraction) and 0 < self.full_fraction <= 1,

@@ -4,8 +4,9 @@ stays the reference (`CameraConfig.crop.enabled: false`).
 
 The renderer's cost grows with the pixels it renders, and the markers fill
 a small part of the frame. From the robot's and the person's estimates at
-the frame's time, `marker_region` projects every marker corner of the
-person's body into the image, widens the box by the person's position
+the frame's time, `facing_marker_points` keeps the markers that face the
+camera (a marker seen edge-on or from behind cannot be decoded), and
+`marker_region` projects their corners into the image, widens the box by the person's position
 uncertainty and a margin, and adds the principal point (a camera's
 principal point must lie inside its image); the box is rendered through a
 `ColorRenderCamera` whose intrinsics are the full camera's shifted by the
@@ -48,17 +49,45 @@ def marker_points_Ht(human: HumanModelConfig) -> np.ndarray:
     return np.concatenate([marker_corners_Ht(row) for row in marker_table(human)])
 
 
+def marker_faces_Ht(human: HumanModelConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Every marker's corners (M, 4, 3) and normal z_M (M, 3) in the trunk frame."""
+    rows = marker_table(human)
+    return (np.stack([marker_corners_Ht(row) for row in rows]),
+            np.stack([row.X_HtM.rotation().matrix()[:, 2] for row in rows]))
+
+
+def facing_marker_points(x_h: np.ndarray, p_WS: np.ndarray, corners_Ht: np.ndarray,
+                         normals_Ht: np.ndarray, min_cos: float,
+                         widen: float = 0.0) -> np.ndarray:
+    """The corners (K, 3) in the trunk frame of the markers of a person at x_h
+    that face a camera at p_WS: the cosine of the angle between a marker's
+    normal and its line of sight to the camera at least `min_cos`, the angle
+    limit first widened by `widen` (rad; an unmeasured person may have
+    turned). (0, 3) when none does."""
+    limit = math.acos(float(np.clip(min_cos, -1.0, 1.0))) + widen
+    if limit >= math.pi:
+        return corners_Ht.reshape(-1, 3)
+    centres_W = trunk_to_world(x_h, corners_Ht.mean(axis=1))
+    sight = np.asarray(p_WS, dtype=float) - centres_W
+    normals_W = trunk_to_world(np.array([0.0, 0.0, 0.0, x_h[3]]), normals_Ht)
+    cos = np.sum(normals_W * sight, axis=1) / np.maximum(np.linalg.norm(sight, axis=1),
+                                                         1e-9)
+    return corners_Ht[cos >= math.cos(limit)].reshape(-1, 3)
+
+
 def marker_region(camera: CameraConfig, X_WS: RigidTransform, x_h: np.ndarray,
                   points_Ht: np.ndarray, spread_m: float) -> tuple[int, int, int, int] | None:
     """The region (x0, y0, w, h) of the image (pixels) that holds `points_Ht`
     of a person at x_h, seen by the camera at X_WS, each point known to
-    `spread_m`; None: render the full frame (a point behind the camera, or a
-    region of at least `crop.full_fraction` of the frame).
+    `spread_m`; None: render the full frame (no point, a point behind the
+    camera, or a region of at least `crop.full_fraction` of the frame).
 
     The region holds the principal point, its size is a multiple of
     `crop.quantum_px`, and it lies inside the image.
     """
     crop = camera.crop
+    if len(points_Ht) == 0:
+        return None
     fx, fy, cx, cy = intrinsics(camera)
     p_S = X_WS.inverse().multiply(trunk_to_world(x_h, points_Ht).T).T
     z = p_S[:, 2]
@@ -127,7 +156,7 @@ class RoiCamera(LeafSystem):
         self._renderer = renderer
         self._X_BS = RigidTransform(RotationMatrix(np.asarray(params.R_BS)),
                                     np.asarray(params.p_BS))
-        self._points_Ht = marker_points_Ht(human)
+        self._corners_Ht, self._normals_Ht = marker_faces_Ht(human)
         self._query_port = self.DeclareAbstractInputPort(
             "geometry_query", AbstractValue.Make(QueryObject()))
         self._x_r_port = self.DeclareVectorInputPort("x_r", state_size(params.n))
@@ -163,8 +192,11 @@ class RoiCamera(LeafSystem):
             return full
         X_WS = camera_in_world(x_r, self._X_BS)
         spread = crop.position_sigma_m + crop.unseen_speed * unseen
-        found = marker_region(cam, X_WS, self._x_h_port.Eval(context), self._points_Ht,
-                              spread)
+        x_h = self._x_h_port.Eval(context)
+        points = facing_marker_points(x_h, X_WS.translation(), self._corners_Ht,
+                                      self._normals_Ht, crop.facing_min_cos,
+                                      crop.unseen_turn_rate * unseen)
+        found = marker_region(cam, X_WS, x_h, points, spread)
         return full if found is None else found
 
     def _render_camera(self, x0: int, y0: int, w: int, h: int) -> ColorRenderCamera:

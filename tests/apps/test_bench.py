@@ -34,10 +34,15 @@ class TestBench(unittest.TestCase):
 
     def test_loop(self):
         from handover.perception.aruco import ArucoHumanEstimator
-        frame = ArucoHumanEstimator._frame
+        from handover.perception.roi_camera import RoiCamera
+        frame, render = ArucoHumanEstimator._frame, RoiCamera._render_camera
         result = run_bench("loop", "--duration", "0.1")
         self.assertIs(ArucoHumanEstimator._frame, frame)  # the wrappers are gone
+        self.assertIs(RoiCamera._render_camera, render)
         self.assertEqual(result["render_engine"], "RenderEngineVtk")
+        # The first frame is whole (the filter has no person yet), the next
+        # ones are cropped around the markers.
+        self.assertTrue(0.0 < result["rendered_pixel_fraction"] < 1.0, result)
         parts = result["parts_cpu_s_per_sim_s"]
         self.assertGreater(parts["render"], 0.0)  # 6 frames rendered
         self.assertGreater(parts["nmpc"], 0.0)

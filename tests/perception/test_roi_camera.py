@@ -1,5 +1,5 @@
 """The cropping camera (perception/roi_camera.py): its region holds every
-marker, and its frames give the same detections and estimates as Drake's
+marker that faces the camera, and its frames give the same detections and estimates as Drake's
 RgbdSensor on the same scenes."""
 
 import unittest
@@ -9,14 +9,14 @@ from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 
-from handover.human.body import HumanModelConfig
+from handover.human.body import HumanModelConfig, marker_table
 from handover.human.visual import AddHumanVisual
 from handover.perception.camera import (AddRobotCamera, CameraConfig, CropConfig,
                                         find_body_frame_id, intrinsics)
 from handover.perception.human_filter import HumanFilterStatus
 from handover.perception.marker_fit import MarkerTrunkEstimator, rgba_to_gray
-from handover.perception.roi_camera import (BACKGROUND_RGBA, RoiCamera, marker_points_Ht,
-                                            marker_region)
+from handover.perception.roi_camera import (BACKGROUND_RGBA, RoiCamera, facing_marker_points,
+                                            marker_faces_Ht, marker_points_Ht, marker_region)
 from handover.robot.config import AddGtmrVisual, load_robot
 from handover.robot.model import hover_state
 from handover.rotations import wrap_angle
@@ -63,9 +63,45 @@ class TestMarkerRegion(unittest.TestCase):
 
     def test_full_frame_when_near_or_behind(self):
         near = person_ahead(self.X_WS, 0.6, 0.0, 0.0)  # fills most of the frame
-        self.assertIsNone(marker_region(CROP, self.X_WS, near, self.points, 0.1))
+        x0, y0, w, h = marker_region(CROP, self.X_WS, near, self.points, 0.1)
+        self.assertGreater(w * h, 0.6 * CROP.width * CROP.height)
+        most = CameraConfig(crop=CropConfig(full_fraction=0.6))
+        self.assertIsNone(marker_region(most, self.X_WS, near, self.points, 0.1))
         behind = person_ahead(self.X_WS, -2.0, 0.0, 0.0)
         self.assertIsNone(marker_region(CROP, self.X_WS, behind, self.points, 0.1))
+        self.assertIsNone(marker_region(CROP, self.X_WS, near, np.zeros((0, 3)), 0.1))
+
+    def test_only_the_markers_facing_the_camera(self):
+        human = HumanModelConfig()
+        corners, normals = marker_faces_Ht(human)
+        faces = [row.face for row in marker_table(human)]
+        p_WS = self.X_WS.translation()
+
+        def kept(x_h, widen=0.0):
+            points = facing_marker_points(x_h, p_WS, corners, normals, 0.1, widen)
+            return {face for face, c in zip(faces, corners)
+                    if any(np.allclose(c[0], p) for p in points)}
+
+        # Facing the camera: the chest plates; the ears' plates are edge-on.
+        self.assertEqual(kept(person_ahead(self.X_WS, 2.5, 0.0, 0.0)),
+                         {"chest_left", "chest_right"})
+        # Turned 90° to the right (yaw -90°), the person shows the camera the
+        # left side of the head.
+        turned = kept(person_ahead(self.X_WS, 2.5, 0.0, -np.pi / 2))
+        self.assertIn("left", turned)
+        self.assertNotIn("right", turned)
+        # Seen from behind, the back.
+        self.assertEqual(kept(person_ahead(self.X_WS, 2.5, 0.0, np.pi)) & {
+            "chest_left", "chest_right"}, set())
+        # Unmeasured long enough to have turned anywhere: every marker.
+        self.assertEqual(kept(person_ahead(self.X_WS, 2.5, 0.0, 0.0), widen=np.pi),
+                         set(faces))
+        # The region of the facing markers is smaller than that of all of them.
+        x_h = person_ahead(self.X_WS, 2.0, 0.3, 0.2)
+        facing = facing_marker_points(x_h, p_WS, corners, normals, 0.1)
+        _, _, w1, h1 = marker_region(CROP, self.X_WS, x_h, facing, 0.03)
+        _, _, w2, h2 = marker_region(CROP, self.X_WS, x_h, self.points, 0.03)
+        self.assertLess(w1 * h1, w2 * h2)
 
 
 class TestRoiCameraAgainstRgbdSensor(unittest.TestCase):
@@ -116,9 +152,11 @@ class TestRoiCameraAgainstRgbdSensor(unittest.TestCase):
     def test_same_detections_and_estimates_as_the_full_frame(self):
         rng = np.random.default_rng(7)
         cropped = 0
-        for _ in range(8):
+        # Up to ±85°: the markers the crop leaves out as facing away (beyond
+        # ~84°) are not detected in the full frame either.
+        for _ in range(10):
             x_h = person_ahead(self.X_WS, rng.uniform(1.2, 4.0), rng.uniform(-0.3, 0.3),
-                               np.radians(rng.uniform(-60, 60)))
+                               np.radians(rng.uniform(-85, 85)))
             reference, image, region = self.frames(x_h)
             cropped += region[2] * region[3] < CROP.width * CROP.height
             x0, y0, w, h = (int(v) for v in region)
@@ -137,7 +175,7 @@ class TestRoiCameraAgainstRgbdSensor(unittest.TestCase):
             if a is not None:
                 np.testing.assert_allclose(b.p_WHt, a.p_WHt, atol=1e-3)
                 self.assertLess(abs(wrap_angle(b.psi - a.psi)), 1e-3)
-        self.assertGreaterEqual(cropped, 6)  # the crop was used, not the full frame
+        self.assertGreaterEqual(cropped, 8)  # the crop was used, not the full frame
 
     def test_a_person_not_tracked_gets_the_full_frame(self):
         x_h = person_ahead(self.X_WS, 2.5, 0.1, 0.3)
