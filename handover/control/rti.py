@@ -40,7 +40,8 @@ class RtiSolver:
 
     Rows that cannot be active are dropped before each solve
     (`_necessary_rows`; OSQP's setup grows with every dense row), and the
-    dropped rows are checked at the solution.
+    dropped rows are checked at the solution: those it violates are added and
+    the QP solved again (`_solve_rows`), so the solution is the full QP's.
 
     When OSQP fails (its ADMM stalls at max_iter on some ill-conditioned
     steps, mostly with the ergonomic terms on, or the QP is infeasible) the
@@ -62,6 +63,11 @@ class RtiSolver:
     """
 
     OSQP_HOLDOFF_STEPS = 50
+    #: More rows than this left by the ellipsoid test: start from the likely
+    #: active ones (`_necessary_rows`).
+    MAX_SCREENED_ROWS = 40
+    #: Rounds of constraint generation before the QP takes every row (`_solve_rows`).
+    MAX_ROW_ROUNDS = 6
 
     def __init__(self, evaluator: OcpEvaluator):
         self.ev = evaluator
@@ -156,27 +162,19 @@ class RtiSolver:
         lb, ub = (bound.reshape(-1) for bound in ev.node_bounds(p))
         offset = v0 - A_all @ u_bar  # row value = offset + A_all U
         keep = self._necessary_rows(Q, b, u_bar, A_all, v0, lb, ub)
-        A_k, lb_k, ub_k = A_all[keep], (lb - offset)[keep], (ub - offset)[keep]
         # After OSQP stalled, Clarabel goes first for a while: the steps where
         # ADMM stalls come in runs (the REACH-like phases).
         first_fallback = osqp_holdoff > 0
         holdoff = max(int(osqp_holdoff) - 1, 0)
-        result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=first_fallback)
+        result, keep = self._solve_rows(A_all, lb - offset, ub - offset, keep, u_bar,
+                                        fallback=first_fallback)
         if result is None and not first_fallback:
             holdoff = self.OSQP_HOLDOFF_STEPS
-        if result is not None and not np.all(keep):
-            # Verify the dropped rows (the screening's premise, Δu = 0
-            # feasible, may not hold; see `_necessary_rows`).
-            rows = offset + A_all @ result[0]
-            tol = 10 * self.ev.config.qp_tolerance
-            if np.any((rows < lb - tol) | (rows > ub + tol)):
-                keep = np.isfinite(lb) | np.isfinite(ub)
-                A_k, lb_k, ub_k = A_all[keep], (lb - offset)[keep], (ub - offset)[keep]
-                result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=first_fallback)
         if result is None and self.solver is not self.fallback_solver and not first_fallback:
             # OSQP's ADMM can stall on ill-conditioned steps (max_iter): the
             # interior-point Clarabel solves the same QP.
-            result = self._solve_qp(A_k, lb_k, ub_k, u_bar, fallback=True)
+            result, keep = self._solve_rows(A_all, lb - offset, ub - offset, keep, u_bar,
+                                            fallback=True)
         relaxed = result is None
         relaxation = 0
         if relaxed:
@@ -212,6 +210,36 @@ class RtiSolver:
                            margin, relaxation, holdoff,
                            int(np.count_nonzero(keep)) if not relaxed else self.n_rows)
 
+    def _solve_rows(self, A, lo, hi, keep, u_guess, fallback=False):
+        """The QP over the rows `keep` of lo ≤ A U ≤ hi, with the dropped rows
+        its solution violates added, until it violates none: constraint
+        generation. A QP over fewer rows is a relaxation of the full one, so
+        a solution that meets every row is the full QP's. After
+        `MAX_ROW_ROUNDS` rounds, every finite row.
+
+        Returns:
+            ((u, status, iterations summed over the rounds) or None, the rows
+            of the last QP).
+        """
+        finite = np.isfinite(lo) | np.isfinite(hi)
+        tol = 10 * self.ev.config.qp_tolerance
+        iterations = 0
+        for _ in range(self.MAX_ROW_ROUNDS):
+            result = self._solve_qp(A[keep], lo[keep], hi[keep], u_guess, fallback)
+            if result is None:
+                return None, keep
+            iterations += result[2]
+            rows = A @ result[0]
+            violated = finite & ~keep & ((rows < lo - tol) | (rows > hi + tol))
+            if not np.any(violated):
+                return (result[0], result[1], iterations), keep
+            keep = keep | violated
+            u_guess = result[0]
+        result = self._solve_qp(A[finite], lo[finite], hi[finite], u_guess, fallback)
+        if result is None:
+            return None, finite
+        return (result[0], result[1], iterations + result[2]), finite
+
     def _necessary_rows(self, Q, b, u_bar, A, v0, lb, ub) -> np.ndarray:
         """The constraint rows that may be active at the QP's solution.
 
@@ -229,6 +257,11 @@ class RtiSolver:
         re-solves with every row if one is violated: the QP solution is
         exact either way (the reduced QP is a relaxation whose solution is
         feasible for the full one).
+
+        When the unconstrained optimum Δu = c is far (a large ellipsoid), the
+        test keeps most rows (~300 of 520, where a dense QP costs 5-15 ms):
+        then only the rows c or Δu = 0 violate are kept, and constraint
+        generation (`_solve_rows`) adds the others that bind.
         """
         finite = np.isfinite(lb) | np.isfinite(ub)
         violated0 = (v0 < lb) | (v0 > ub)
@@ -247,6 +280,8 @@ class RtiSolver:
         # A small safety factor on the spread for rounding.
         redundant = (centre - 1.001 * spread >= lb) & (centre + 1.001 * spread <= ub)
         keep = finite & (~redundant | violated0)
+        if np.count_nonzero(keep) > self.MAX_SCREENED_ROWS:
+            keep = finite & (violated0 | (centre < lb) | (centre > ub))
         if not np.any(keep):
             keep = np.zeros(len(lb), dtype=bool)
             keep[np.argmax(finite) if np.any(finite) else 0] = True

@@ -103,6 +103,36 @@ class TestSolversAgree(unittest.TestCase):
             X, U = r1.X, r1.U
         self.assertLess(min(k for k, _ in kept), min(k for _, k in kept))  # rows were dropped
 
+    def test_constraint_generation_gives_the_full_qps_solution(self):
+        """`_solve_rows` from a working set that misses the binding rows: it
+        adds them until its solution meets every row, and that is the
+        solution of the QP over all rows (a least-distance QP, min |u − u*|²
+        over random half-spaces, half of which u* violates)."""
+        params = load_robot("quadrotor").params()
+        ev = ocp.OcpEvaluator(params, weights.NmpcConfig(qp_tolerance=1e-8), ALPHA_H,
+                              ALPHA_V, side="right")
+        rng = np.random.default_rng(3)
+        for _ in range(3):
+            solver = rti.RtiSolver(ev)
+            nz = solver.nz
+            target = rng.uniform(-40.0, 40.0, nz)
+            solver.cost.evaluator().UpdateCoefficients(2.0 * np.eye(nz), -2.0 * target,
+                                                       float(target @ target),
+                                                       is_convex=True)
+            A = rng.normal(size=(60, nz))
+            lo = np.full(60, -np.inf)
+            hi = A @ target + rng.uniform(-40.0, 40.0, 60)  # u* violates half the rows
+            lo[::7], hi[::7] = -np.inf, np.inf  # rows no solution needs
+            keep = np.zeros(60, dtype=bool)
+            keep[1] = True
+            (u, _, iters), used = solver._solve_rows(A, lo, hi, keep, np.zeros(nz))
+            (u_full, _, _), _ = solver._solve_rows(A, lo, hi, np.isfinite(hi), np.zeros(nz))
+            np.testing.assert_allclose(u, u_full, atol=1e-4)
+            self.assertTrue(np.all(A @ u <= hi + 1e-5))
+            # Rows were added, and the QP never needed every row.
+            self.assertTrue(1 < np.count_nonzero(used) < np.count_nonzero(np.isfinite(hi)))
+            self.assertFalse(np.any(used[::7]))  # never the rows without bounds
+
     def test_rotor_rate_bounds_hold_at_every_node(self):
         """(23f) with the motor model's γ-dependent bounds: from thrusts far
         below hover (1 N; the robot falls), the rotors spin up as fast as
