@@ -17,16 +17,22 @@ evaluates a horizon in one call, and return their Jacobians w.r.t. x (checked
 against finite differences in tests/test_frames.py and
 tests/control/test_ocp_terms.py). The motion output y_m (22a) is B's pose and
 twist in Ht, laid out by `YM_*`.
+
+The four transforms of the robot and the person (`trunk_relative_pose`,
+`trunk_relative_velocity`, `trunk_in_camera`, `object_in_shoulder`) run on
+one node in the supervisor and the planner and on 21 in the NMPC, a few
+hundred times per simulated second: each is one compiled row kernel
+(`handover.jit`) behind its numpy wrapper, which handles the batch axes.
 """
 
 import dataclasses
+import math
 
 import numpy as np
 
-from handover.rotations import (quat_conjugate, quat_from_yaw, quat_left_matrix,
-                                quat_right_matrix, quat_rotate_jacobian,
-                                quat_rotate_transpose_jacobian, quat_to_rotation,
-                                yaw_rotation, yaw_rotation_derivative)
+from handover.jit import kernel
+from handover.rotations import (quat_rotate_jacobian_into, quat_to_rotation_into,
+                                yaw_rotation)
 
 # Layout of one node of the motion output y_m (22a), 13 values.
 YM_P = slice(0, 3)  # Ht_p_B [m]
@@ -95,11 +101,6 @@ def layout_of(x: np.ndarray) -> StateLayout:
     return StateLayout(nx - 17)
 
 
-def zero_jacobian(x: np.ndarray, m: int) -> np.ndarray:
-    """Zeros (..., m, nx) for the Jacobian of m outputs w.r.t. x."""
-    return np.zeros(x.shape[:-1] + (m, x.shape[-1]))
-
-
 def transpose(R: np.ndarray) -> np.ndarray:
     """Rᵀ of each matrix of a batch (..., 3, 3)."""
     return np.swapaxes(R, -1, -2)
@@ -117,38 +118,114 @@ def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
 # B in Ht, eqs. (7)-(9); Ht in S, (19); O in Hs (III-C1).
 # --------------------------------------------------------------------------
 
+def _rows_of(x: np.ndarray, *params: np.ndarray):
+    """x (..., nx) and parameters (..., m) broadcast on their batch axes, as
+    contiguous rows (K, nx), (K, m)...; and the batch shape."""
+    x = np.asarray(x, dtype=float)
+    params = [np.asarray(p, dtype=float) for p in params]
+    batch = np.broadcast_shapes(x.shape[:-1], *(p.shape[:-1] for p in params))
+    rows = [np.ascontiguousarray(np.broadcast_to(a, batch + a.shape[-1:]).reshape(
+        -1, a.shape[-1])) for a in (x, *params)]
+    return rows, batch
+
+
+@kernel
+def _trunk_relative_pose_rows(X, h, p, Jp, q, Jq):
+    """The kernel of `trunk_relative_pose`; h: where x_h starts in x. The
+    Jacobians come in zeroed."""
+    for k in range(X.shape[0]):
+        x = X[k]
+        psi = x[h + 3]
+        c, s = math.cos(psi), math.sin(psi)
+        d0, d1, d2 = x[0] - x[h], x[1] - x[h + 1], x[2] - x[h + 2]
+        # R_z(ψ)ᵀ d and its derivatives.
+        p[k, 0] = c * d0 + s * d1
+        p[k, 1] = -s * d0 + c * d1
+        p[k, 2] = d2
+        Jp[k, 0, 0], Jp[k, 0, 1], Jp[k, 1, 0], Jp[k, 1, 1], Jp[k, 2, 2] = c, s, -s, c, 1.0
+        Jp[k, 0, h], Jp[k, 0, h + 1], Jp[k, 1, h], Jp[k, 1, h + 1] = -c, -s, s, -c
+        Jp[k, 2, h + 2] = -1.0
+        Jp[k, 0, h + 3] = -s * d0 + c * d1
+        Jp[k, 1, h + 3] = -c * d0 - s * d1
+        # q_z(ψ)* ⊗ q_B: q_z(ψ)* = [cos ψ/2, 0, 0, −sin ψ/2], as its left matrix.
+        ch, sh = math.cos(0.5 * psi), math.sin(0.5 * psi)
+        w, a, b, z = x[3], x[4], x[5], x[6]
+        q[k, 0] = ch * w + sh * z
+        q[k, 1] = ch * a + sh * b
+        q[k, 2] = -sh * a + ch * b
+        q[k, 3] = -sh * w + ch * z
+        Jq[k, 0, 3], Jq[k, 0, 6], Jq[k, 1, 4], Jq[k, 1, 5] = ch, sh, ch, sh
+        Jq[k, 2, 4], Jq[k, 2, 5], Jq[k, 3, 3], Jq[k, 3, 6] = -sh, ch, -sh, ch
+        # ∂/∂ψ = (dq_z*/dψ) ⊗ q_B, dq_z*/dψ = [−sin(ψ/2)/2, 0, 0, −cos(ψ/2)/2].
+        e0, e3 = -0.5 * sh, -0.5 * ch
+        Jq[k, 0, h + 3] = w * e0 - z * e3
+        Jq[k, 1, h + 3] = a * e0 - b * e3
+        Jq[k, 2, h + 3] = b * e0 + a * e3
+        Jq[k, 3, h + 3] = z * e0 + w * e3
+
+
 def trunk_relative_pose(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                 np.ndarray]:
     """Ht_p_B and Ht_q_B of eq. (7), with their Jacobians w.r.t. x.
 
     Ht_p_B = R_Htᵀ (p_B − p_Ht) and Ht_R_B = R_Htᵀ R_B, the latter as the
     quaternion Ht_q_B = q_z(ψ)* ⊗ q_B (R_Ht = R_z(ψ), roll = pitch = 0 (II-C1)).
+    (Compiled: `_trunk_relative_pose_rows`.)
 
     Returns:
         p_HtB (..., 3), J_p (..., 3, nx), q_HtB (..., 4), J_q (..., 4, nx).
     """
-    x = np.asarray(x, dtype=float)
-    L = layout_of(x)
-    psi = x[..., L.psi]
-    Rz = yaw_rotation(psi)
-    dRz = yaw_rotation_derivative(psi)
-    d = x[..., L.P_WB] - x[..., L.p_WHt]
-    p_HtB = matvec(transpose(Rz), d)
-    J_p = zero_jacobian(x, 3)
-    J_p[..., :, L.P_WB] = transpose(Rz)
-    J_p[..., :, L.p_WHt] = -transpose(Rz)
-    J_p[..., :, L.psi] = matvec(transpose(dRz), d)
+    (X,), batch = _rows_of(x)
+    K, nx = X.shape
+    p, q = np.empty((K, 3)), np.empty((K, 4))
+    J_p, J_q = np.zeros((K, 3, nx)), np.zeros((K, 4, nx))
+    _trunk_relative_pose_rows(X, layout_of(X).psi - 3, p, J_p, q, J_q)
+    return (p.reshape(batch + (3,)), J_p.reshape(batch + (3, nx)),
+            q.reshape(batch + (4,)), J_q.reshape(batch + (4, nx)))
 
-    q_B = x[..., L.Q_WB]
-    qz_conj = quat_conjugate(quat_from_yaw(psi))
-    q_HtB = matvec(quat_left_matrix(qz_conj), q_B)
-    dqz_conj = np.zeros(psi.shape + (4,))
-    dqz_conj[..., 0] = -0.5 * np.sin(0.5 * psi)
-    dqz_conj[..., 3] = -0.5 * np.cos(0.5 * psi)
-    J_q = zero_jacobian(x, 4)
-    J_q[..., :, L.Q_WB] = quat_left_matrix(qz_conj)
-    J_q[..., :, L.psi] = matvec(quat_right_matrix(q_B), dqz_conj)
-    return p_HtB, J_p, q_HtB, J_q
+
+@kernel
+def _trunk_relative_velocity_rows(X, U, h, v, Jv, w_out, Jw):
+    """The kernel of `trunk_relative_velocity`; U: the rows of u_h. The
+    Jacobians come in zeroed."""
+    R = np.empty((3, 3))
+    J = np.empty((3, 4))
+    q_conj = np.empty(4)
+    w_Ht = np.zeros(3)
+    for k in range(X.shape[0]):
+        x, u = X[k], U[k]
+        psi = x[h + 3]
+        c, s = math.cos(psi), math.sin(psi)
+        om = u[3]
+        d0, d1 = x[0] - x[h], x[1] - x[h + 1]
+        # rel = v_B − v_Ht − S(ω_Ht) d, S(ω_Ht) d = (−Ω d1, Ω d0, 0).
+        r0 = x[7] - u[0] - (-om * d1)
+        r1 = x[8] - u[1] - om * d0
+        r2 = x[9] - u[2]
+        v[k, 0] = c * r0 + s * r1
+        v[k, 1] = -s * r0 + c * r1
+        v[k, 2] = r2
+        Jv[k, 0, 7], Jv[k, 0, 8], Jv[k, 1, 7], Jv[k, 1, 8], Jv[k, 2, 9] = c, s, -s, c, 1.0
+        # R_zᵀ S(ω_Ht) = [[s Ω, −c Ω, 0], [c Ω, s Ω, 0], 0]: −it for p_B, +it for p_Ht.
+        Jv[k, 0, 0], Jv[k, 0, 1] = -(s * om), -(-c * om)
+        Jv[k, 1, 0], Jv[k, 1, 1] = -(c * om), -(s * om)
+        Jv[k, 0, h], Jv[k, 0, h + 1] = s * om, -c * om
+        Jv[k, 1, h], Jv[k, 1, h + 1] = c * om, s * om
+        Jv[k, 0, h + 3] = -s * r0 + c * r1
+        Jv[k, 1, h + 3] = -c * r0 - s * r1
+        # Ht_ω_B = B_ω_B − R_Bᵀ ω_Ht; R_Bᵀ [0, 0, Ω] is Ω times R_B's last row.
+        quat_to_rotation_into(x[3:7], R)
+        for i in range(3):
+            w_out[k, i] = x[10 + i] - R[2, i] * om
+            Jw[k, i, 10 + i] = 1.0
+        # −∂(R(q)ᵀ ω_Ht)/∂q: ∂(R(q*) ω)/∂q* with its vector columns negated.
+        q_conj[0], q_conj[1], q_conj[2], q_conj[3] = x[3], -x[4], -x[5], -x[6]
+        w_Ht[2] = om
+        quat_rotate_jacobian_into(q_conj, w_Ht, J)
+        for i in range(3):
+            Jw[k, i, 3] = -J[i, 0]
+            for j in range(1, 4):
+                Jw[k, i, 3 + j] = J[i, j]
 
 
 def trunk_relative_velocity(x: np.ndarray, u_h: np.ndarray) -> tuple[
@@ -165,39 +242,66 @@ def trunk_relative_velocity(x: np.ndarray, u_h: np.ndarray) -> tuple[
     relative to Ht, *expressed in B* (that is what (8b) computes, whatever its
     name suggests). With roll = pitch = 0 its z component is ψ̇_B − Ω_ψ, as in
     the planner's reference. The test checks this form against (8b) literally.
+    (Compiled: `_trunk_relative_velocity_rows`.)
 
     Returns:
         v_HtB (..., 3), J_v (..., 3, nx), w_HtB (..., 3), J_w (..., 3, nx).
         u_h is a parameter: no Jacobian w.r.t. it.
     """
-    x = np.asarray(x, dtype=float)
-    u_h = np.asarray(u_h, dtype=float)
-    L = layout_of(x)
-    psi = x[..., L.psi]
-    Rz = yaw_rotation(psi)
-    dRz = yaw_rotation_derivative(psi)
-    w_Ht = np.zeros(np.broadcast_shapes(psi.shape, u_h.shape[:-1]) + (3,))
-    w_Ht[..., 2] = u_h[..., 3]
-    S_w = np.zeros(w_Ht.shape + (3,))
-    S_w[..., 0, 1] = -w_Ht[..., 2]
-    S_w[..., 1, 0] = w_Ht[..., 2]
-    d = x[..., L.P_WB] - x[..., L.p_WHt]
-    rel = x[..., L.V_WB] - u_h[..., 0:3] - matvec(S_w, d)
-    v_HtB = matvec(transpose(Rz), rel)
-    J_v = zero_jacobian(x, 3)
-    RzT_Sw = transpose(Rz) @ S_w
-    J_v[..., :, L.V_WB] = transpose(Rz)
-    J_v[..., :, L.P_WB] = -RzT_Sw
-    J_v[..., :, L.p_WHt] = RzT_Sw
-    J_v[..., :, L.psi] = matvec(transpose(dRz), rel)
+    (X, U), batch = _rows_of(x, u_h)
+    K, nx = X.shape
+    v, w = np.empty((K, 3)), np.empty((K, 3))
+    J_v, J_w = np.zeros((K, 3, nx)), np.zeros((K, 3, nx))
+    _trunk_relative_velocity_rows(X, U, layout_of(X).psi - 3, v, J_v, w, J_w)
+    return (v.reshape(batch + (3,)), J_v.reshape(batch + (3, nx)),
+            w.reshape(batch + (3,)), J_w.reshape(batch + (3, nx)))
 
-    q_B = x[..., L.Q_WB]
-    R_B = quat_to_rotation(q_B)
-    w_HtB = x[..., L.W_BB] - matvec(transpose(R_B), w_Ht)
-    J_w = zero_jacobian(x, 3)
-    J_w[..., :, L.W_BB] = np.eye(3)
-    J_w[..., :, L.Q_WB] = -quat_rotate_transpose_jacobian(q_B, w_Ht)
-    return v_HtB, J_v, w_HtB, J_w
+
+@kernel
+def _trunk_in_camera_rows(X, h, p_BS, R_SB, p_HtP, with_point, p, J):
+    """The kernel of `trunk_in_camera` (`with_point`: p_HtP is used). J
+    comes in zeroed."""
+    R = np.empty((3, 3))
+    A = np.empty((3, 3))
+    JR = np.empty((3, 4))
+    q_conj = np.empty(4)
+    d = np.empty(3)
+    e = np.empty(3)
+    for k in range(X.shape[0]):
+        x = X[k]
+        psi = x[h + 3]
+        c, s = math.cos(psi), math.sin(psi)
+        for i in range(3):
+            d[i] = x[h + i] - x[i]
+        if with_point:
+            d[0] += c * p_HtP[0] - s * p_HtP[1]
+            d[1] += s * p_HtP[0] + c * p_HtP[1]
+            d[2] += p_HtP[2]
+        quat_to_rotation_into(x[3:7], R)
+        # e = R_Bᵀ d − p_BS; A = R_SB R_Bᵀ.
+        for i in range(3):
+            e[i] = R[0, i] * d[0] + R[1, i] * d[1] + R[2, i] * d[2] - p_BS[i]
+        for i in range(3):
+            p[k, i] = R_SB[i, 0] * e[0] + R_SB[i, 1] * e[1] + R_SB[i, 2] * e[2]
+            for j in range(3):
+                A[i, j] = R_SB[i, 0] * R[j, 0] + R_SB[i, 1] * R[j, 1] + R_SB[i, 2] * R[j, 2]
+                J[k, i, h + j] = A[i, j]
+                J[k, i, j] = -A[i, j]
+        # R_SB ∂(R(q)ᵀ d)/∂q, the latter ∂(R(q*) d)/∂q* with its vector columns negated.
+        q_conj[0], q_conj[1], q_conj[2], q_conj[3] = x[3], -x[4], -x[5], -x[6]
+        quat_rotate_jacobian_into(q_conj, d, JR)
+        for j in range(1, 4):
+            for i in range(3):
+                JR[i, j] = -JR[i, j]
+        for i in range(3):
+            for j in range(4):
+                J[k, i, 3 + j] = (R_SB[i, 0] * JR[0, j] + R_SB[i, 1] * JR[1, j]
+                                  + R_SB[i, 2] * JR[2, j])
+        if with_point:
+            # A (dR_z/dψ) Ht_p_P.
+            g0, g1 = -s * p_HtP[0] - c * p_HtP[1], c * p_HtP[0] - s * p_HtP[1]
+            for i in range(3):
+                J[k, i, h + 3] = A[i, 0] * g0 + A[i, 1] * g1
 
 
 def trunk_in_camera(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
@@ -207,29 +311,54 @@ def trunk_in_camera(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
     With `p_HtP`, the same for a point P fixed on the trunk (e.g. the chest
     markers' centre, `human_model.chest_marker_view`): p_Ht becomes
     p_Ht + R_z(ψ) Ht_p_P, which also depends on the person's yaw ψ.
+    (Compiled: `_trunk_in_camera_rows`.)
 
     Returns:
         p_SHt (..., 3) (or p_SP), J (..., 3, nx).
     """
-    x = np.asarray(x, dtype=float)
-    L = layout_of(x)
-    q_B = x[..., L.Q_WB]
-    R_B = quat_to_rotation(q_B)
-    d = x[..., L.p_WHt] - x[..., L.P_WB]
-    if p_HtP is not None:
-        psi = x[..., L.psi]
-        p_HtP = np.asarray(p_HtP, dtype=float)
-        d = d + matvec(yaw_rotation(psi), p_HtP)
-    R_SB = np.asarray(R_BS, dtype=float).T
-    p_SHt = matvec(R_SB, matvec(transpose(R_B), d) - p_BS)
-    J = zero_jacobian(x, 3)
-    A = R_SB @ transpose(R_B)
-    J[..., :, L.p_WHt] = A
-    J[..., :, L.P_WB] = -A
-    J[..., :, L.Q_WB] = R_SB @ quat_rotate_transpose_jacobian(q_B, d)
-    if p_HtP is not None:
-        J[..., :, L.psi] = matvec(A, matvec(yaw_rotation_derivative(psi), p_HtP))
-    return p_SHt, J
+    (X,), batch = _rows_of(x)
+    K, nx = X.shape
+    p, J = np.empty((K, 3)), np.zeros((K, 3, nx))
+    point = np.zeros(3) if p_HtP is None else np.asarray(p_HtP, dtype=float)
+    _trunk_in_camera_rows(X, layout_of(X).psi - 3, np.asarray(p_BS, dtype=float),
+                          np.ascontiguousarray(np.asarray(R_BS, dtype=float).T), point,
+                          p_HtP is not None, p, J)
+    return p.reshape(batch + (3,)), J.reshape(batch + (3, nx))
+
+
+@kernel
+def _object_in_shoulder_rows(X, h, p_BO, p_HtHs, R_HsHt, p, J):
+    """The kernel of `object_in_shoulder`. J comes in zeroed."""
+    R = np.empty((3, 3))
+    A = np.empty((3, 3))
+    JR = np.empty((3, 4))
+    d = np.empty(3)
+    e = np.empty(3)
+    for k in range(X.shape[0]):
+        x = X[k]
+        psi = x[h + 3]
+        c, s = math.cos(psi), math.sin(psi)
+        quat_to_rotation_into(x[3:7], R)
+        for i in range(3):
+            d[i] = x[i] + (R[i, 0] * p_BO[0] + R[i, 1] * p_BO[1] + R[i, 2] * p_BO[2]) - x[h + i]
+        # e = R_z(ψ)ᵀ d − Ht_p_Hs; A = R_HsHt R_z(ψ)ᵀ.
+        e[0] = c * d[0] + s * d[1] - p_HtHs[0]
+        e[1] = -s * d[0] + c * d[1] - p_HtHs[1]
+        e[2] = d[2] - p_HtHs[2]
+        # dR_zᵀ/dψ d = (−s d0 + c d1, −c d0 − s d1, 0).
+        f0, f1 = -s * d[0] + c * d[1], -c * d[0] - s * d[1]
+        quat_rotate_jacobian_into(x[3:7], p_BO, JR)
+        for i in range(3):
+            p[k, i] = R_HsHt[i, 0] * e[0] + R_HsHt[i, 1] * e[1] + R_HsHt[i, 2] * e[2]
+            A[i, 0] = R_HsHt[i, 0] * c - R_HsHt[i, 1] * s
+            A[i, 1] = R_HsHt[i, 0] * s + R_HsHt[i, 1] * c
+            A[i, 2] = R_HsHt[i, 2]
+            for j in range(3):
+                J[k, i, j] = A[i, j]
+                J[k, i, h + j] = -A[i, j]
+            for j in range(4):
+                J[k, i, 3 + j] = A[i, 0] * JR[0, j] + A[i, 1] * JR[1, j] + A[i, 2] * JR[2, j]
+            J[k, i, h + 3] = R_HsHt[i, 0] * f0 + R_HsHt[i, 1] * f1
 
 
 def object_in_shoulder(x: np.ndarray, p_BO: np.ndarray, p_HtHs: np.ndarray,
@@ -238,27 +367,18 @@ def object_in_shoulder(x: np.ndarray, p_BO: np.ndarray, p_HtHs: np.ndarray,
 
     p_WO = p_B + R_WB B_p_O; Ht_p_O = R_Htᵀ (p_WO − p_Ht) ("rototranslations
     similar to (7)"); Hs_p_O = R_HtHsᵀ (Ht_p_O − Ht_p_Hs).
+    (Compiled: `_object_in_shoulder_rows`.)
 
     Returns:
         p_HsO (..., 3), J (..., 3, nx).
     """
-    x = np.asarray(x, dtype=float)
-    L = layout_of(x)
-    psi = x[..., L.psi]
-    Rz = yaw_rotation(psi)
-    dRz = yaw_rotation_derivative(psi)
-    q_B = x[..., L.Q_WB]
-    p_BO = np.asarray(p_BO, dtype=float)
-    d = x[..., L.P_WB] + matvec(quat_to_rotation(q_B), p_BO) - x[..., L.p_WHt]
-    R_HsHt = np.asarray(R_HtHs, dtype=float).T
-    p_HsO = matvec(R_HsHt, matvec(transpose(Rz), d) - p_HtHs)
-    A = R_HsHt @ transpose(Rz)
-    J = zero_jacobian(x, 3)
-    J[..., :, L.P_WB] = A
-    J[..., :, L.p_WHt] = -A
-    J[..., :, L.Q_WB] = A @ quat_rotate_jacobian(q_B, p_BO)
-    J[..., :, L.psi] = matvec(R_HsHt @ transpose(dRz), d)
-    return p_HsO, J
+    (X,), batch = _rows_of(x)
+    K, nx = X.shape
+    p, J = np.empty((K, 3)), np.zeros((K, 3, nx))
+    _object_in_shoulder_rows(X, layout_of(X).psi - 3, np.asarray(p_BO, dtype=float),
+                             np.asarray(p_HtHs, dtype=float),
+                             np.ascontiguousarray(np.asarray(R_HtHs, dtype=float).T), p, J)
+    return p.reshape(batch + (3,)), J.reshape(batch + (3, nx))
 
 
 # --------------------------------------------------------------------------

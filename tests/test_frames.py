@@ -48,5 +48,28 @@ class TestShoulderFrame(unittest.TestCase):
             atol=1e-15)
 
 
+class TestBatches(unittest.TestCase):
+    def test_any_batch_shape_row_by_row(self):
+        """The compiled transforms on a (2, 3, nx) batch, u_h broadcast from
+        (2, 1, 4), give each row's own result, with the batch's shape."""
+        rng = np.random.default_rng(5)
+        x = rng.normal(size=(2, 3, 21))
+        x[..., 3:7] /= np.linalg.norm(x[..., 3:7], axis=-1, keepdims=True)
+        u_h = rng.normal(size=(2, 1, 4))
+        p_BS, R_BS = rng.normal(size=3), RotationMatrix.MakeXRotation(0.3).matrix()
+        p_HtP = rng.normal(size=3)
+        calls = [lambda x, u: frames.trunk_relative_pose(x),
+                 lambda x, u: frames.trunk_relative_velocity(x, u),
+                 lambda x, u: frames.trunk_in_camera(x, p_BS, R_BS, p_HtP),
+                 lambda x, u: frames.object_in_shoulder(x, p_BS, p_HtP, frames.R_HtHs)]
+        for call in calls:
+            batch = call(x, u_h)
+            for i in range(2):
+                for j in range(3):
+                    for whole, row in zip(batch, call(x[i, j], u_h[i, 0])):
+                        self.assertEqual(whole.shape[:2], (2, 3))
+                        np.testing.assert_array_equal(whole[i, j], row)
+
+
 if __name__ == "__main__":
     unittest.main()
