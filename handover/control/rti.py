@@ -62,7 +62,10 @@ class RtiSolver:
         evaluator: the OCP's functions.
     """
 
-    OSQP_HOLDOFF_STEPS = 50
+    #: Measured on 34 s of `paper` with the true person: 50 steps gave 8.5 ms
+    #: a step on average (6 stalls, 885 Clarabel QPs), 10 gave 7.4 ms (12
+    #: stalls, 438), 0 gave 7.6 ms (101 stalls): the stalls come in short runs.
+    OSQP_HOLDOFF_STEPS = 10
     #: More rows than this left by the ellipsoid test: start from the likely
     #: active ones (`_necessary_rows`).
     MAX_SCREENED_ROWS = 40
