@@ -165,6 +165,8 @@ class OcpEvaluator:
         self.normalize = True
         self._geometry_key = None
         self._geometry_value = None
+        self._bounds_key = None
+        self._bounds_value = None
 
     def without_object(self) -> "OcpEvaluator":
         """The same OCP for the robot after the person took the object: its
@@ -346,16 +348,22 @@ class OcpEvaluator:
         [c(x_k+1) (NC), γ_k+1 (n), r_k (n)]: `constraint_lower_bounds` (c has
         no upper bound), (23e) at nodes 1..N, and (23f) at nodes 0..N−1 as
         `rotor_rate_rows`."""
-        N, n = self.N, self.nu
-        prm = self.params
-        lb = np.concatenate([np.broadcast_to(self.constraint_lower_bounds(
-            p.phase, p.guard_inflation), (N, NC)),
-            np.broadcast_to(prm.gamma_min, (N, n)),
-            np.broadcast_to(prm.gamma_dot_min, (N, n))], axis=1)
-        ub = np.concatenate([np.full((N, NC), np.inf),
-                             np.broadcast_to(prm.gamma_max, (N, n)),
-                             np.broadcast_to(prm.gamma_dot_max, (N, n))], axis=1)
-        return lb, ub
+        # They change only with the phase and the guard's inflation: kept for
+        # the last pair, read-only (the RTI asks at every step).
+        key = (Phase(p.phase), float(p.guard_inflation))
+        if self._bounds_key != key:
+            N, n = self.N, self.nu
+            prm = self.params
+            lb = np.concatenate([np.broadcast_to(self.constraint_lower_bounds(
+                p.phase, p.guard_inflation), (N, NC)),
+                np.broadcast_to(prm.gamma_min, (N, n)),
+                np.broadcast_to(prm.gamma_dot_min, (N, n))], axis=1)
+            ub = np.concatenate([np.full((N, NC), np.inf),
+                                 np.broadcast_to(prm.gamma_max, (N, n)),
+                                 np.broadcast_to(prm.gamma_dot_max, (N, n))], axis=1)
+            lb.flags.writeable = ub.flags.writeable = False
+            self._bounds_key, self._bounds_value = key, (lb, ub)
+        return self._bounds_value
 
     def rotor_rate_rows(self, X: np.ndarray, U: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

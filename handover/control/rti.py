@@ -77,6 +77,7 @@ class RtiSolver:
         cfg = evaluator.config
         N, n = evaluator.N, evaluator.nu
         self.nz = N * n
+        self._diagonal = np.diag_indices(self.nz)
         self.block = NC + 2 * n  # rows per block, `OcpEvaluator.node_bounds`
         self.n_rows = N * self.block
         # The rows `solve` relaxes when the QP is infeasible, tier by tier
@@ -141,7 +142,9 @@ class RtiSolver:
             M = (J_y @ G).reshape(-1, self.nz)
             r0 = (r_y + np.einsum("kij,kj->ki", J_y, g)).reshape(-1)
             c0 = r0 - M @ u_bar
-            Q = 2.0 * (M.T @ M + su * su * np.eye(self.nz))
+            Q = M.T @ M
+            Q[self._diagonal] += su * su
+            Q *= 2.0
             b = 2.0 * (M.T @ c0)
 
             # Blocks k = 0..N−1: [c(x_k+1) (NC), γ_k+1 (n), r_k (n)] linearized.
