@@ -31,8 +31,8 @@ import math
 import numpy as np
 
 from handover.jit import kernel
-from handover.rotations import (quat_rotate_jacobian_into, quat_to_rotation_into,
-                                yaw_rotation)
+from handover.rotations import (broadcast_rows, quat_rotate_jacobian_into,
+                                quat_to_rotation_into, yaw_rotation)
 
 # Layout of one node of the motion output y_m (22a), 13 values.
 YM_P = slice(0, 3)  # Ht_p_B [m]
@@ -118,17 +118,6 @@ def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
 # B in Ht, eqs. (7)-(9); Ht in S, (19); O in Hs (III-C1).
 # --------------------------------------------------------------------------
 
-def _rows_of(x: np.ndarray, *params: np.ndarray):
-    """x (..., nx) and parameters (..., m) broadcast on their batch axes, as
-    contiguous rows (K, nx), (K, m)...; and the batch shape."""
-    x = np.asarray(x, dtype=float)
-    params = [np.asarray(p, dtype=float) for p in params]
-    batch = np.broadcast_shapes(x.shape[:-1], *(p.shape[:-1] for p in params))
-    rows = [np.ascontiguousarray(np.broadcast_to(a, batch + a.shape[-1:]).reshape(
-        -1, a.shape[-1])) for a in (x, *params)]
-    return rows, batch
-
-
 @kernel
 def _trunk_relative_pose_rows(X, h, p, Jp, q, Jq):
     """The kernel of `trunk_relative_pose`; h: where x_h starts in x. The
@@ -175,7 +164,7 @@ def trunk_relative_pose(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     Returns:
         p_HtB (..., 3), J_p (..., 3, nx), q_HtB (..., 4), J_q (..., 4, nx).
     """
-    (X,), batch = _rows_of(x)
+    (X,), batch = broadcast_rows(x, sizes=(np.shape(x)[-1],))
     K, nx = X.shape
     p, q = np.empty((K, 3)), np.empty((K, 4))
     J_p, J_q = np.zeros((K, 3, nx)), np.zeros((K, 4, nx))
@@ -248,7 +237,7 @@ def trunk_relative_velocity(x: np.ndarray, u_h: np.ndarray) -> tuple[
         v_HtB (..., 3), J_v (..., 3, nx), w_HtB (..., 3), J_w (..., 3, nx).
         u_h is a parameter: no Jacobian w.r.t. it.
     """
-    (X, U), batch = _rows_of(x, u_h)
+    (X, U), batch = broadcast_rows(x, u_h, sizes=(np.shape(x)[-1], 4))
     K, nx = X.shape
     v, w = np.empty((K, 3)), np.empty((K, 3))
     J_v, J_w = np.zeros((K, 3, nx)), np.zeros((K, 3, nx))
@@ -316,7 +305,7 @@ def trunk_in_camera(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
     Returns:
         p_SHt (..., 3) (or p_SP), J (..., 3, nx).
     """
-    (X,), batch = _rows_of(x)
+    (X,), batch = broadcast_rows(x, sizes=(np.shape(x)[-1],))
     K, nx = X.shape
     p, J = np.empty((K, 3)), np.zeros((K, 3, nx))
     point = np.zeros(3) if p_HtP is None else np.asarray(p_HtP, dtype=float)
@@ -372,7 +361,7 @@ def object_in_shoulder(x: np.ndarray, p_BO: np.ndarray, p_HtHs: np.ndarray,
     Returns:
         p_HsO (..., 3), J (..., 3, nx).
     """
-    (X,), batch = _rows_of(x)
+    (X,), batch = broadcast_rows(x, sizes=(np.shape(x)[-1],))
     K, nx = X.shape
     p, J = np.empty((K, 3)), np.zeros((K, 3, nx))
     _object_in_shoulder_rows(X, layout_of(X).psi - 3, np.asarray(p_BO, dtype=float),

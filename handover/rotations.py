@@ -16,7 +16,7 @@ import numpy as np
 from handover.jit import kernel
 
 
-def _rows(*arrays, sizes):
+def broadcast_rows(*arrays, sizes):
     """The arrays broadcast over their leading axes, each as contiguous rows
     (-1, size); and the batch shape."""
     arrays = [np.asarray(a, dtype=float) for a in arrays]
@@ -38,7 +38,7 @@ def _apply(one, rows, arrays, sizes, out_shape):
         out = np.empty(out_shape)
         one(*arrays, out)
         return out
-    stacked, batch = _rows(*arrays, sizes=sizes)
+    stacked, batch = broadcast_rows(*arrays, sizes=sizes)
     out = np.empty((stacked[0].shape[0],) + out_shape)
     rows(*stacked, out)
     return out.reshape(batch + out_shape)

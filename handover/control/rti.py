@@ -172,14 +172,15 @@ class RtiSolver:
         # ADMM stalls come in runs (the REACH-like phases).
         first_fallback = osqp_holdoff > 0
         holdoff = max(int(osqp_holdoff) - 1, 0)
-        result, keep = self._solve_rows(A_all, lb - offset, ub - offset, keep, u_bar,
+        rows_lo, rows_hi = lb - offset, ub - offset  # the bounds on A_all U
+        result, keep = self._solve_rows(A_all, rows_lo, rows_hi, keep, u_bar,
                                         fallback=first_fallback)
         if result is None and not first_fallback:
             holdoff = self.OSQP_HOLDOFF_STEPS
         if result is None and self.solver is not self.fallback_solver and not first_fallback:
             # OSQP's ADMM can stall on ill-conditioned steps (max_iter): the
             # interior-point Clarabel solves the same QP.
-            result, keep = self._solve_rows(A_all, lb - offset, ub - offset, keep, u_bar,
+            result, keep = self._solve_rows(A_all, rows_lo, rows_hi, keep, u_bar,
                                             fallback=True)
         relaxed = result is None
         relaxation = 0

@@ -32,6 +32,7 @@ from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
 from handover.config import validate_tree
 from handover.frames import trunk_to_world
+from handover.rotations import yaw_rotation
 from handover.human.body import HumanModelConfig, marker_corners_Ht, marker_table
 from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
                                         camera_in_world, intrinsics)
@@ -69,7 +70,7 @@ def facing_marker_points(x_h: np.ndarray, p_WS: np.ndarray, corners_Ht: np.ndarr
         return corners_Ht.reshape(-1, 3)
     centres_W = trunk_to_world(x_h, corners_Ht.mean(axis=1))
     sight = np.asarray(p_WS, dtype=float) - centres_W
-    normals_W = trunk_to_world(np.array([0.0, 0.0, 0.0, x_h[3]]), normals_Ht)
+    normals_W = normals_Ht @ yaw_rotation(x_h[3]).T
     cos = np.sum(normals_W * sight, axis=1) / np.maximum(np.linalg.norm(sight, axis=1),
                                                          1e-9)
     return corners_Ht[cos >= math.cos(limit)].reshape(-1, 3)
