@@ -27,6 +27,7 @@ from handover.apps import figures
 from handover.sim.diagram import (HandoverDiagram, MakeHandoverDiagram, SetInitialStates,
                                   run_constants)
 from handover.sim.metrics import compute_metrics, derived_series
+from handover.perception.marker_fit import MarkerTrunkEstimator
 from handover.phases import Phase
 from handover.sim.scenarios import Scenario
 from handover.utils import atomic_write_text, atomic_writer, process_cpu_seconds
@@ -102,16 +103,27 @@ class _Progress:
 
     def _keep_frame(self, root_context):
         """Keeps the first frame that sees the most markers (at least two) in APPROACH."""
-        aruco = self._handover.system("aruco_estimator")
-        m = aruco.get_measurement_output_port().Eval(aruco.GetMyContextFromRoot(root_context))
+        pipeline = self._handover.perception()
+        if pipeline is not None:  # the frame before's: reading it does not wait
+            m = pipeline.get_delivered_measurement_output_port().Eval(
+                pipeline.GetMyContextFromRoot(root_context))
+        else:
+            aruco = self._handover.system("aruco_estimator")
+            m = aruco.get_measurement_output_port().Eval(
+                aruco.GetMyContextFromRoot(root_context))
         n_markers = int(m[5]) if m[4] > 0.5 else 0
         phase = Phase.from_value(self._handover.system("supervisor").GetOutputPort(
             "phase").Eval(self._supervisor.GetMyContextFromRoot(root_context))[0])
         if n_markers > self.frame_markers and (phase == Phase.APPROACH or self.frame is None):
-            camera = self._handover.system("camera")
-            image = camera.color_image_output_port().Eval(
-                camera.GetMyContextFromRoot(root_context))
-            self.frame = np.array(image.data[:, :, :3], copy=True)
+            if pipeline is not None:
+                rgb = pipeline.delivered_image(pipeline.GetMyContextFromRoot(root_context))
+                if rgb is None:
+                    return
+            else:
+                camera = self._handover.system("camera")
+                rgb = np.asarray(camera.color_image_output_port().Eval(
+                    camera.GetMyContextFromRoot(root_context)).data)[:, :, :3]
+            self.frame = np.array(rgb, copy=True)
             self.frame_markers = n_markers
 
     def finish(self):
@@ -121,7 +133,8 @@ class _Progress:
 
 def draw_markers(handover: HandoverDiagram, rgb: np.ndarray) -> np.ndarray:
     """The frame with the markers OpenCV detects in it drawn (Fig. 3)."""
-    pipeline = handover.system("aruco_estimator").pipeline
+    scenario = handover.scenario
+    pipeline = MarkerTrunkEstimator(scenario.human, scenario.camera)
     corners = pipeline.detect(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
     out = np.ascontiguousarray(rgb.copy())
     if corners:
@@ -179,7 +192,8 @@ def build_session(scenario: Scenario, meshcat: Meshcat | None, progress: bool) -
 
 class Timing(NamedTuple):
     """What a simulation cost: wall-clock seconds, and CPU seconds of the
-    process (every thread) and of the child processes it waited for."""
+    process (every thread), of the child processes it waited for, and of the
+    perception worker."""
 
     wall_s: float
     cpu_s: float
@@ -210,12 +224,17 @@ def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None 
     if visualizer is not None:
         visualizer.StartRecording(
             set_transforms_while_recording=set_transforms_while_recording)
-    wall0, cpu0 = time.perf_counter(), process_cpu_seconds()
+    pipeline = session.handover.perception()
+
+    def cpu_seconds():  # the perception worker's included
+        return process_cpu_seconds() + (pipeline.cpu_seconds() if pipeline else 0.0)
+
+    wall0, cpu0 = time.perf_counter(), cpu_seconds()
     session.simulator.Initialize()
     try:
         session.simulator.AdvanceTo(duration)
     finally:
-        timing = Timing(time.perf_counter() - wall0, process_cpu_seconds() - cpu0)
+        timing = Timing(time.perf_counter() - wall0, cpu_seconds() - cpu0)
         session.monitor.finish()
     return timing
 

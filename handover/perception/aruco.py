@@ -168,51 +168,11 @@ class ArucoHumanEstimator(LeafSystem):
 
     def _measure(self, context):
         """(HumanMeasurement vector, gray frame or None, estimate or None)."""
-        t = context.get_time()
-        m = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
-        m.time = t
-        gray, estimate = None, None
-        try:
-            state = self._state_port.Eval(context)
-            if not (np.all(np.isfinite(state)) and np.linalg.norm(state[Q_WB]) > 0.5):
-                self._log(logging.WARNING, "state", "ArucoHumanEstimator: no valid robot "
-                          "pose at t=%.3f s; no measurement", t)
-                return m[:], gray, estimate
-            k = int(round(t * self._camera.rate_hz))  # the frame's index
-            if self._frame_loss.faulty(t, k):
-                # A lost frame: nothing rendered, a blank image to the detector.
-                self._log(logging.WARNING, "frame_loss", "ArucoHumanEstimator: frame "
-                          "lost at t=%.3f s (injected); a blank frame", t)
-                gray = np.zeros((self._camera.height, self._camera.width), np.uint8)
-            else:
-                gray = rgba_to_gray(self._frame(context))
-            region = (self._region_port.Eval(context)
-                      if self._region_port.HasValue(context) else None)
-            found = self._pipeline.detect(gray, region)
-            lost = self._marker_loss.faulty_subset(t, k, found)
-            if lost:
-                self._log(logging.WARNING, "marker_loss", "ArucoHumanEstimator: markers "
-                          "%s lost at t=%.3f s (injected)", sorted(lost), t)
-                found = {i: c for i, c in found.items() if i not in lost}
-            estimate = self._pipeline.estimate_from_detections(found, self.X_WS(state))
-        except (cv2.error, np.linalg.LinAlgError, ValueError) as e:
-            self._log(logging.WARNING, "error", "ArucoHumanEstimator: frame at t=%.3f s "
-                      "failed (%s); no measurement", t, e)
-            estimate = None
-        if estimate is None:
-            self._log(logging.DEBUG, "none", "ArucoHumanEstimator: no marker measurement "
-                      "at t=%.3f s", t)
-        else:
-            m[0:3] = estimate.p_WHt
-            m.psi = estimate.psi
-            m.valid = 1.0
-            m.n_markers = estimate.n_markers
-            m.sigma_position = estimate.sigma_position
-            m.sigma_yaw = estimate.sigma_yaw
-            if estimate.alternative is not None:
-                m.alt_valid = 1.0
-                m[-4:] = estimate.alternative
-        return m[:], gray, estimate
+        region = (self._region_port.Eval(context)
+                  if self._region_port.HasValue(context) else None)
+        return measure_frame(self._pipeline, self._frame_loss, self._marker_loss, self._log,
+                             context.get_time(), self._state_port.Eval(context), self._X_BS,
+                             lambda: self._frame(context), region)
 
     def _discrete_update(self, context, discrete_state):
         m, _, _ = self._measure(context)
@@ -289,3 +249,73 @@ def AddHumanPerception(builder, scene_graph, params: GtmrParams, robot_state,
     u_h = select_estimate(source, ground_truth=true_u_h or human_filter.get_u_h_output_port(),
                           estimated=human_filter.get_u_h_output_port())
     return dict(camera=onboard, estimator=estimator, filter=human_filter, x_h=x_h, u_h=u_h)
+
+
+def measure_frame(pipeline: MarkerTrunkEstimator, frame_loss: BurstSchedule,
+                  marker_loss: BurstSchedule, log, t: float, robot_state: np.ndarray,
+                  X_BS: RigidTransform, frame, region=None):
+    """One camera frame's measurement (Sec. IV-B): the frame taken at t from
+    `frame()` (called only when the frame is not lost), detected (inside
+    `region` when given), the injected faults applied, and the trunk
+    estimated with the camera pose X_WS = X_WB(robot_state) X_BS.
+
+    `ArucoHumanEstimator` and the perception pipeline
+    (`perception.pipeline`) measure every frame through this one function.
+
+    Args:
+        pipeline: detection and estimation.
+        frame_loss, marker_loss: the injected faults' schedules.
+        log: log(level, kind, message, *args), e.g. a `_RateLimitedLog`.
+        t: the frame's time (s); its index is round(t · rate_hz).
+        robot_state (13 + n): the robot's estimated state.
+        X_BS: the camera's mount on the robot body.
+        frame: () -> ImageRgba8U, the rendered frame.
+        region: [x0, y0, w, h] the camera rendered, or None (the whole frame).
+
+    Returns:
+        (HumanMeasurement vector, gray frame or None, estimate or None); a
+        frame that fails gives valid = 0, never an exception.
+    """
+    camera = pipeline.camera
+    m = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
+    m.time = t
+    gray, estimate = None, None
+    try:
+        state = robot_state
+        if not (np.all(np.isfinite(state)) and np.linalg.norm(state[Q_WB]) > 0.5):
+            log(logging.WARNING, "state", "ArucoHumanEstimator: no valid robot "
+                "pose at t=%.3f s; no measurement", t)
+            return m[:], gray, estimate
+        k = int(round(t * camera.rate_hz))  # the frame's index
+        if frame_loss.faulty(t, k):
+            # A lost frame: nothing rendered, a blank image to the detector.
+            log(logging.WARNING, "frame_loss", "ArucoHumanEstimator: frame "
+                "lost at t=%.3f s (injected); a blank frame", t)
+            gray = np.zeros((camera.height, camera.width), np.uint8)
+        else:
+            gray = rgba_to_gray(frame())
+        found = pipeline.detect(gray, region)
+        lost = marker_loss.faulty_subset(t, k, found)
+        if lost:
+            log(logging.WARNING, "marker_loss", "ArucoHumanEstimator: markers "
+                "%s lost at t=%.3f s (injected)", sorted(lost), t)
+            found = {i: c for i, c in found.items() if i not in lost}
+        estimate = pipeline.estimate_from_detections(found, camera_in_world(state, X_BS))
+    except (cv2.error, np.linalg.LinAlgError, ValueError) as e:
+        log(logging.WARNING, "error", "ArucoHumanEstimator: frame at t=%.3f s "
+            "failed (%s); no measurement", t, e)
+        estimate = None
+    if estimate is None:
+        log(logging.DEBUG, "none", "ArucoHumanEstimator: no marker measurement "
+            "at t=%.3f s", t)
+    else:
+        m[0:3] = estimate.p_WHt
+        m.psi = estimate.psi
+        m.valid = 1.0
+        m.n_markers = estimate.n_markers
+        m.sigma_position = estimate.sigma_position
+        m.sigma_yaw = estimate.sigma_yaw
+        if estimate.alternative is not None:
+            m.alt_valid = 1.0
+            m[-4:] = estimate.alternative
+    return m[:], gray, estimate

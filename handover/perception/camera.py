@@ -75,6 +75,8 @@ DRAKE_RENDER_PIXEL_OFFSET = 0.5
 RENDER_PIXEL_OFFSET = {"RenderEngineVtk": DRAKE_RENDER_PIXEL_OFFSET,
                        "RenderEngineGl": DRAKE_RENDER_PIXEL_OFFSET}
 RENDERERS = ("vtk", "gl", "auto")
+#: Where the frames are measured (`CameraConfig.pipeline`).
+PIPELINES = ("none", "main", "worker")
 
 
 @dataclasses.dataclass
@@ -184,6 +186,13 @@ class CameraConfig:
     #: (`perception.low_poly`): a cropped frame of the person renders in ~30 %
     #: less time; Meshcat still draws Drake's shapes.
     low_poly_geometry: bool = True
+    #: Where the cropped frames are rendered, detected and estimated: "none"
+    #: (the default): the `RoiCamera` and the `ArucoHumanEstimator`, each
+    #: frame at its tick; "main" or "worker": the `PerceptionPipeline`
+    #: (`perception.pipeline`), each frame from its request, in this process
+    #: or in a worker process beside the run (the same log as "main").
+    #: Drake's RgbdSensor (crop disabled) always measures at its tick.
+    pipeline: str = "none"
 
     def validate(self):
         for name in ("width", "height"):
@@ -216,6 +225,7 @@ class CameraConfig:
         require(isinstance(self.low_poly_geometry, bool), "low_poly_geometry",
                 self.low_poly_geometry, "true or false")
         require(self.renderer in RENDERERS, "renderer", self.renderer, f"one of {RENDERERS}")
+        require(self.pipeline in PIPELINES, "pipeline", self.pipeline, f"one of {PIPELINES}")
         require(not self.crop.enabled or self.supersample == 1, "crop.enabled",
                 self.crop.enabled, "false with supersample > 1 (cropping renders at 1x)")
 

@@ -153,6 +153,7 @@ class MarkerTrunkEstimator:
         validate_tree(self.config)
         validate_tree(human)
         validate_tree(camera)
+        self.camera = camera
         self.K = camera_matrix(camera)
         self.table: dict[int, MarkerPose] = {row.id: row for row in marker_table(human)}
         dictionary = aruco_dictionary(human.markers.dictionary)

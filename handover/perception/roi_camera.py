@@ -181,47 +181,80 @@ class RoiCamera(LeafSystem):
 
     def region(self, context) -> tuple[int, int, int, int]:
         """The region this frame renders: the markers' or the whole frame."""
-        cam, crop = self._camera, self._camera.crop
-        status = HumanFilterStatus(self._status_port.Eval(context))
-        full = (0, 0, cam.width, cam.height)
-        unseen = float(status.time_since_measurement)
-        if status.initialized < 0.5 or not unseen <= crop.max_unseen_s:
-            return full
-        x_r = self._x_r_port.Eval(context)
-        q = np.asarray(x_r[Q_WB], dtype=float)
-        if not (np.all(np.isfinite(x_r)) and np.linalg.norm(q) > 0.5):
-            return full
-        X_WS = camera_in_world(x_r, self._X_BS)
-        spread = crop.position_sigma_m + crop.unseen_speed * unseen
-        x_h = self._x_h_port.Eval(context)
-        points = facing_marker_points(x_h, X_WS.translation(), self._corners_Ht,
-                                      self._normals_Ht, crop.facing_min_cos,
-                                      crop.unseen_turn_rate * unseen)
-        found = marker_region(cam, X_WS, x_h, points, spread)
-        return full if found is None else found
-
-    def _render_camera(self, x0: int, y0: int, w: int, h: int) -> ColorRenderCamera:
-        """The camera whose image is the full frame's pixels [y0, y0 + h) x [x0, x0 + w)."""
-        cam = self._camera
-        fx, fy, cx, cy = intrinsics(cam)
-        info = CameraInfo(w, h, fx, fy, cx - x0 + self._offset, cy - y0 + self._offset)
-        core = RenderCameraCore(self._renderer, info,
-                                ClippingRange(cam.clip_near, cam.clip_far), RigidTransform())
-        return ColorRenderCamera(core, False)
+        return frame_region(self._camera, self._X_BS, self._corners_Ht, self._normals_Ht,
+                            self._x_r_port.Eval(context), self._x_h_port.Eval(context),
+                            self._status_port.Eval(context))
 
     def _calc_image(self, context, output):
         # The region port's value is cached: the estimator reading it too
         # does not project the markers again.
-        x0, y0, w, h = (int(v) for v in self._region_port.Eval(context))
-        query = self._query_port.Eval(context)
-        image = query.RenderColorImage(self._render_camera(x0, y0, w, h), self._parent,
-                                       self._X_BS)
-        frame = output.get_mutable_value()
-        data = frame.mutable_data
-        if (w, h) != (self._camera.width, self._camera.height):
-            # One 32-bit word a pixel: ~50x faster than broadcasting 4 bytes.
-            data.view(np.uint32).fill(_BACKGROUND_WORD)
-        data[y0:y0 + h, x0:x0 + w] = np.asarray(image.data)
+        region = [int(v) for v in self._region_port.Eval(context)]
+        render_region(self._query_port.Eval(context), self._camera, self._renderer,
+                      self._offset, self._parent, self._X_BS, region,
+                      output.get_mutable_value())
 
     def _calc_region(self, context, output):
         output.SetFromVector(np.asarray(self.region(context), dtype=float))
+
+
+def frame_region(camera: CameraConfig, X_BS: RigidTransform, corners_Ht: np.ndarray,
+                 normals_Ht: np.ndarray, x_r: np.ndarray, x_h: np.ndarray,
+                 status: np.ndarray) -> tuple[int, int, int, int]:
+    """The region (x0, y0, w, h) a frame renders, from the estimates at its
+    time: the facing markers' (`facing_marker_points`, `marker_region`), or
+    the whole frame when the person is not tracked (never seen, or unmeasured
+    for `crop.max_unseen_s`) or the robot's pose is not valid.
+
+    Args:
+        camera: the camera (size, intrinsics, `crop`).
+        X_BS: the camera's mount on the robot body.
+        corners_Ht, normals_Ht: the markers' corners and normals in the trunk
+            frame (`marker_faces_Ht`).
+        x_r (13 + n): the robot's state estimate.
+        x_h (4): the person's estimate; status: its `HumanFilterStatus` vector.
+    """
+    crop = camera.crop
+    status = HumanFilterStatus(status)
+    full = (0, 0, camera.width, camera.height)
+    unseen = float(status.time_since_measurement)
+    if status.initialized < 0.5 or not unseen <= crop.max_unseen_s:
+        return full
+    q = np.asarray(x_r[Q_WB], dtype=float)
+    if not (np.all(np.isfinite(x_r)) and np.linalg.norm(q) > 0.5):
+        return full
+    X_WS = camera_in_world(x_r, X_BS)
+    spread = crop.position_sigma_m + crop.unseen_speed * unseen
+    points = facing_marker_points(x_h, X_WS.translation(), corners_Ht, normals_Ht,
+                                  crop.facing_min_cos, crop.unseen_turn_rate * unseen)
+    found = marker_region(camera, X_WS, x_h, points, spread)
+    return full if found is None else found
+
+
+def region_render_camera(camera: CameraConfig, renderer: str, offset: float,
+                         region) -> ColorRenderCamera:
+    """The render camera whose image is the full frame's pixels
+    [y0, y0 + h) x [x0, x0 + w) of `region` (x0, y0, w, h); `offset`: the
+    engine's `RENDER_PIXEL_OFFSET`."""
+    x0, y0, w, h = region
+    fx, fy, cx, cy = intrinsics(camera)
+    info = CameraInfo(w, h, fx, fy, cx - x0 + offset, cy - y0 + offset)
+    core = RenderCameraCore(renderer, info, ClippingRange(camera.clip_near, camera.clip_far),
+                            RigidTransform())
+    return ColorRenderCamera(core, False)
+
+
+def render_region(query: QueryObject, camera: CameraConfig, renderer: str, offset: float,
+                  parent_frame_id: FrameId, X_PS: RigidTransform, region,
+                  frame: ImageRgba8U) -> None:
+    """Renders `region` (x0, y0, w, h) of the camera mounted at X_PS on
+    `parent_frame_id` into `frame` (full size); the rest of `frame` is the
+    background colour. `RoiCamera` and the perception pipeline's replica
+    (`perception.pipeline`) render through this one function."""
+    x0, y0, w, h = region
+    image = query.RenderColorImage(region_render_camera(camera, renderer, offset, region),
+                                   parent_frame_id, X_PS)
+    data = frame.mutable_data
+    if (w, h) != (camera.width, camera.height):
+        # One 32-bit word a pixel: ~50x faster than broadcasting 4 bytes.
+        data.view(np.uint32).fill(_BACKGROUND_WORD)
+    data[y0:y0 + h, x0:x0 + w] = np.asarray(image.data)

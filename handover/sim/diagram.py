@@ -36,6 +36,7 @@ from handover.config import validate_tree
 from handover.perception.aruco import ArucoHumanEstimator
 from handover.perception.camera import (AddRobotCamera, EnsureRenderer, find_body_frame_id,
                                         fov_angles, renderer_type)
+from handover.perception.pipeline import PerceptionPipeline
 from handover.perception.roi_camera import RoiCamera
 from handover.robot.model import GtmrParams, hover_state
 from handover.robot.plant import GtmrPlant
@@ -61,6 +62,9 @@ from handover.perception.low_poly import UseLowPolyPerception
 
 logger = logging.getLogger(__name__)
 
+#: The named subsystems of the default Diagram; with `camera.pipeline` "main"
+#: or "worker", "perception" (a `PerceptionPipeline`) in place of "camera"
+#: and "aruco_estimator".
 SUBSYSTEM_NAMES = ("gtmr", "human", "camera", "aruco_estimator", "human_filter",
                    "robot_sensors", "robot_estimator", "planner", "supervisor", "nmpc")
 
@@ -82,6 +86,18 @@ class HandoverDiagram(NamedTuple):
     def system(self, name: str):
         """The subsystem named `name` (see SUBSYSTEM_NAMES)."""
         return self.diagram.GetSubsystemByName(name)
+
+    def perception(self):
+        """The `PerceptionPipeline` ("perception"), or None: the camera and
+        the `ArucoHumanEstimator` ("camera", "aruco_estimator") measure."""
+        return (self.system("perception") if self.diagram.HasSubsystemNamed("perception")
+                else None)
+
+    def close(self) -> None:
+        """Stops the perception worker, if any (it also stops at exit)."""
+        pipeline = self.perception()
+        if pipeline is not None:
+            pipeline.close()
 
 
 def robot_initial_state(params: GtmrParams, x_h0: np.ndarray,
@@ -173,31 +189,43 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     x_r = robot_est["x_r"]
 
     # ... and the person through its camera (II-B, IV-B).
-    if scenario.camera.crop.enabled:  # only the markers' region of each frame
-        if scenario.camera.low_poly_geometry:
-            UseLowPolyPerception(scene_graph)
-        EnsureRenderer(scene_graph, kind=scenario.camera.renderer)
-        camera = builder.AddNamedSystem("camera", RoiCamera(
-            params, scenario.camera, scenario.human,
-            find_body_frame_id(scene_graph, "robot_geometry"),
-            engine=renderer_type(scene_graph)))
+    measuring = est.human == "estimated"  # on the true person, frames for nothing
+    camera_frame = find_body_frame_id(scene_graph, "robot_geometry")
+    pipeline = None
+    if scenario.camera.crop.enabled and scenario.camera.low_poly_geometry:
+        UseLowPolyPerception(scene_graph)
+    if scenario.camera.crop.enabled and scenario.camera.pipeline != "none":
+        # The camera and the estimator as one system, each frame measured
+        # from its request (in this process or a worker).
+        pipeline = builder.AddNamedSystem("perception", PerceptionPipeline(
+            params, scenario.camera, scenario.human, scene_graph, camera_frame,
+            enabled=measuring, seed=scenario.random_seed))
         builder.Connect(scene_graph.get_query_output_port(),
-                        camera.GetInputPort("geometry_query"))
-        camera_image = camera.color_image_output_port()
-    else:  # Drake's RgbdSensor, the reference
-        camera_image = AddRobotCamera(builder, scene_graph, params, scenario.camera,
-                                      name="camera").color_image
-    aruco = builder.AddNamedSystem(
-        "aruco_estimator", ArucoHumanEstimator(
-            params, scenario.camera, scenario.human,
-            # On the true person the frames would be rendered for nothing.
-            enabled=est.human == "estimated", seed=scenario.random_seed))
-    builder.Connect(camera_image, aruco.get_color_image_input_port())
-    builder.Connect(robot_est["estimator"].get_state_output_port(),
-                    aruco.get_robot_state_input_port())
+                        pipeline.GetInputPort("geometry_query"))
+        measurement = pipeline.get_measurement_output_port()
+    else:
+        if scenario.camera.crop.enabled:  # only the markers' region of each frame
+            EnsureRenderer(scene_graph, kind=scenario.camera.renderer)
+            camera = builder.AddNamedSystem("camera", RoiCamera(
+                params, scenario.camera, scenario.human, camera_frame,
+                engine=renderer_type(scene_graph)))
+            builder.Connect(scene_graph.get_query_output_port(),
+                            camera.GetInputPort("geometry_query"))
+            camera_image = camera.color_image_output_port()
+        else:  # Drake's RgbdSensor, the reference
+            camera_image = AddRobotCamera(builder, scene_graph, params, scenario.camera,
+                                          name="camera").color_image
+        aruco = builder.AddNamedSystem(
+            "aruco_estimator", ArucoHumanEstimator(
+                params, scenario.camera, scenario.human, enabled=measuring,
+                seed=scenario.random_seed))
+        builder.Connect(camera_image, aruco.get_color_image_input_port())
+        builder.Connect(robot_est["estimator"].get_state_output_port(),
+                        aruco.get_robot_state_input_port())
+        measurement = aruco.get_measurement_output_port()
+        engine = renderer_type(scene_graph)
     human_filter = builder.AddNamedSystem("human_filter", HumanFilter(est.human_filter))
-    builder.Connect(aruco.get_measurement_output_port(),
-                    human_filter.get_measurement_input_port())
+    builder.Connect(measurement, human_filter.get_measurement_input_port())
     x_h = select_estimate(est.human, ground_truth=human.GetOutputPort("state"),
                           estimated=human_filter.get_x_h_output_port())
     u_h = select_estimate(est.human, ground_truth=human.GetOutputPort("velocity"),
@@ -209,10 +237,14 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
                                         ConstantVectorSource(seen)).get_output_port()
     else:
         status = human_filter.get_status_output_port()
-    if scenario.camera.crop.enabled:
-        for name, port in [("x_r", robot_est["estimator"].get_state_output_port()),
-                           ("x_h", human_filter.get_x_h_output_port()),
-                           ("human_status", human_filter.get_status_output_port())]:
+    crop_inputs = [("x_r", robot_est["estimator"].get_state_output_port()),
+                   ("x_h", human_filter.get_x_h_output_port()),
+                   ("human_status", human_filter.get_status_output_port())]
+    if pipeline is not None:
+        for name, port in crop_inputs:
+            builder.Connect(port, pipeline.GetInputPort(name))
+    elif scenario.camera.crop.enabled:
+        for name, port in crop_inputs:
             builder.Connect(port, camera.GetInputPort(name))
         builder.Connect(camera.get_region_output_port(), aruco.GetInputPort("region"))
 
@@ -260,7 +292,7 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
         "u_r": nmpc.GetOutputPort("u_r"), "phase": supervisor.GetOutputPort("phase"),
         "object_pose": transfer.GetOutputPort("object_pose"),
         "grasped": transfer.GetOutputPort("grasped"),
-        "measurement": aruco.get_measurement_output_port(),
+        "measurement": measurement,
         "nmpc_stats": nmpc.GetOutputPort("solve_stats"),
         "saturation": gtmr.GetOutputPort("rotor_saturation"),
         "reference": planner.GetOutputPort("reference"),
@@ -287,7 +319,8 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     diagram = builder.Build()
     diagram.set_name("handover")
     x_r0 = robot_initial_state(params, x_h0, scenario.start_p_HtB())
-    engine = renderer_type(scene_graph)
+    if pipeline is not None:  # a worker's engine: known once it started
+        engine = pipeline.render_engine if measuring else "none"
     logger.info("camera frames rendered by %s", engine)
     return HandoverDiagram(diagram=diagram, scenario=scenario, params=params, side=side,
                            x_r0=x_r0, x_h0=x_h0, recorder=recorder,

@@ -1,0 +1,222 @@
+"""The pipelined camera (perception/pipeline.py, perception/worker.py): the
+replica renders the SceneGraph's frames, the pipeline measures what the
+RoiCamera and the ArucoHumanEstimator measure, a frame's measurement is
+read at the next tick, and a run's log is the same whether the frames are
+measured in this process or in the worker, also when the worker dies."""
+
+import dataclasses
+import os
+import pickle
+import signal
+import unittest
+
+import numpy as np
+import pytest
+from pydrake.systems.framework import EventStatus
+from pydrake.systems.sensors import ImageRgba8U
+
+from handover.config import ConfigError
+from handover.perception.camera import CameraConfig, find_body_frame_id
+from handover.perception.human_filter import HumanMeasurement
+from handover.perception.pipeline import (FrameMeasurer, PerceptionPipeline, SceneReplica,
+                                          perception_scene_spec, pose_from_row, pose_to_row)
+from handover.perception.marker_fit import ArucoEstimatorConfig
+from handover.perception.roi_camera import BACKGROUND_RGBA
+from handover.control.nmpc import SOLVE_STATS
+from handover.config import validate_tree
+from handover.sim.scenarios import LoadScenario
+from handover.utils import diagrams_dir
+
+PAPER = diagrams_dir() / "paper.yaml"
+
+
+def paper(pipeline: str, duration: float):
+    scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+    scenario.camera = dataclasses.replace(scenario.camera, pipeline=pipeline)
+    scenario.duration = duration
+    return scenario
+
+
+def run_log(scenario, during=None):
+    """The log of `scenario` run to its duration; `during(session, t)` is
+    called at each monitor step."""
+    from handover.apps.run import build_session
+
+    session = build_session(scenario, meshcat=None, progress=False)
+    try:
+        if during is not None:
+            def monitor(root_context):
+                during(session, root_context)
+                return EventStatus.DidNothing()
+            session.simulator.set_monitor(monitor)
+        session.simulator.Initialize()
+        session.simulator.AdvanceTo(scenario.duration)
+        return session.handover.recorder.arrays(session.simulator.get_context())
+    finally:
+        session.handover.close()
+
+
+def assert_same_log(test, a: dict, b: dict):
+    """Every channel bit for bit; of the NMPC's statistics, all but its
+    measured times."""
+    test.assertEqual(a.keys(), b.keys())
+    timing = [SOLVE_STATS.index("solve_time"), SOLVE_STATS.index("cpu_time")]
+    for name in a:
+        x, y = np.array(a[name]), np.array(b[name])
+        if name == "nmpc_stats":
+            x[:, timing] = y[:, timing] = 0.0
+        np.testing.assert_array_equal(x, y, name)
+
+
+class TestConfig(unittest.TestCase):
+    def test_an_unknown_pipeline_names_the_field(self):
+        with self.assertRaises(ConfigError) as caught:
+            validate_tree(CameraConfig(pipeline="gpu"))
+        self.assertIn("pipeline", str(caught.exception))
+        self.assertIn("gpu", str(caught.exception))
+
+    def test_poses_travel_exactly(self):
+        rng = np.random.default_rng(0)
+        from pydrake.math import RigidTransform, RotationMatrix
+        from pydrake.common.eigen_geometry import Quaternion
+        q = rng.normal(size=4)
+        X = RigidTransform(RotationMatrix(Quaternion(q / np.linalg.norm(q))), rng.normal(size=3))
+        Y = pose_from_row(pose_to_row(X))
+        np.testing.assert_array_equal(X.GetAsMatrix34(), Y.GetAsMatrix34())
+
+
+@pytest.mark.slow
+class TestReplicaAndPipeline(unittest.TestCase):
+    """On the paper scenario's own SceneGraph, stepped along a run."""
+
+    def setUp(self):
+        cls = self  # a session of its own: each test steps it forward
+        from handover.apps.run import build_session
+        cls.scenario = paper("none", 2.0)
+        cls.session = build_session(cls.scenario, meshcat=None, progress=False)
+        handover = cls.session.handover
+        cls.scene_graph = handover.diagram.GetSubsystemByName("scene_graph")
+        cls.camera = handover.system("camera")
+        cls.aruco = handover.system("aruco_estimator")
+        cls.camera_frame = find_body_frame_id(cls.scene_graph, "robot_geometry")
+        cls.spec, cls.frame_ids = perception_scene_spec(cls.scene_graph, cls.camera_frame)
+        cls.session.simulator.Initialize()
+
+    def scene_at(self, t: float):
+        """The RoiCamera's frame, its region, the frames' poses and the
+        estimator's inputs at time t of the run."""
+        self.session.simulator.AdvanceTo(t)
+        root = self.session.simulator.get_context()
+        ctx = self.camera.GetMyContextFromRoot(root)
+        image = np.array(self.camera.color_image_output_port().Eval(ctx).data)
+        region = [int(v) for v in self.camera.get_region_output_port().Eval(ctx)]
+        query = self.camera.GetInputPort("geometry_query").Eval(ctx)
+        poses = np.array([pose_to_row(query.GetPoseInWorld(f)) for f in self.frame_ids])
+        x_r = self.aruco.get_robot_state_input_port().Eval(
+            self.aruco.GetMyContextFromRoot(root))
+        return image, region, poses, np.array(x_r)
+
+    def test_the_spec_pickles_and_the_replica_renders_the_scene(self):
+        spec = pickle.loads(pickle.dumps(self.spec))
+        self.assertEqual(spec.frames, self.spec.frames)
+        replica = SceneReplica(spec, self.scenario.camera, "vtk")
+        camera = self.scenario.camera
+        for t in (0.4, 1.0, 1.6):
+            image, region, poses, _ = self.scene_at(t)
+            out = ImageRgba8U(camera.width, camera.height)
+            replica.render(poses, self.camera.X_BS, region, out)
+            differ = np.abs(image.astype(int) - np.array(out.data).astype(int)).max(axis=2) > 0
+            # The same pixels but where interpenetrating surfaces meet: those
+            # go to the surface drawn first, and the SceneGraph's engine draws
+            # in its own order (a few pixels of the forearm's crease).
+            self.assertLess(np.count_nonzero(differ), 40, t)
+            drawn = np.any(np.array(out.data) != BACKGROUND_RGBA, axis=2)
+            self.assertGreater(np.count_nonzero(drawn), 2000, t)  # the person, not a blank
+
+    def test_the_pipeline_measures_what_the_estimator_measures(self):
+        measurer = FrameMeasurer(PerceptionPipeline(
+            self.session.handover.params, self.scenario.camera, self.scenario.human,
+            self.scene_graph, self.camera_frame, enabled=False).setup)
+        layout = measurer.layout
+        measured = 0
+        for t in (0.5, 0.9, 1.3, 1.7):
+            _, region, poses, x_r = self.scene_at(t)
+            request = layout.empty()
+            request[0], request[1] = t, 1.0
+            request[layout.x_r], request[layout.region] = x_r, region
+            request[layout.poses] = poses.ravel()
+            ours_vector, _ = measurer.measure(request)
+            theirs_vector, _, _ = self.aruco._measure(self.aruco.GetMyContextFromRoot(
+                self.session.simulator.get_context()))
+            ours, theirs = HumanMeasurement(ours_vector), HumanMeasurement(theirs_vector)
+            self.assertEqual(ours.valid, theirs.valid, t)
+            self.assertEqual(ours.n_markers, theirs.n_markers, t)
+            self.assertEqual(ours.time, theirs.time)
+            if ours.valid:
+                measured += 1
+                np.testing.assert_allclose(ours_vector[:4], theirs_vector[:4], atol=2e-4)
+        self.assertGreaterEqual(measured, 3)
+
+
+@pytest.mark.slow
+class TestPipelinedRuns(unittest.TestCase):
+    def test_a_frame_is_read_at_the_next_tick(self):
+        # The filter gets frame k's measurement at tick k + 1 (the
+        # ArucoHumanEstimator's timing); the pipeline's state keeps frame k - 1's.
+        seen = []
+
+        def during(session, root):
+            pipeline = session.handover.perception()
+            ctx = pipeline.GetMyContextFromRoot(root)
+            t = root.get_time()
+            now = HumanMeasurement(pipeline.get_measurement_output_port().Eval(ctx))
+            before = HumanMeasurement(pipeline.get_delivered_measurement_output_port().Eval(ctx))
+            seen.append((t, float(now.time), float(before.time)))
+
+        run_log(paper("main", 0.3), during)
+        period = 1.0 / 60.0
+        for t, now, before in seen:
+            if t > 2 * period:
+                self.assertLessEqual(now, t + 1e-12)
+                self.assertGreater(now, t - period - 1e-9)
+                self.assertAlmostEqual(before, now - period, places=9)
+
+    def test_the_worker_gives_the_same_log_as_this_process(self):
+        in_process = run_log(paper("main", 0.8))
+        in_worker = run_log(paper("worker", 0.8))
+        assert_same_log(self, in_process, in_worker)
+        valid = in_process["measurement"][:, 4] > 0.5
+        self.assertGreater(np.mean(valid), 0.4)
+
+    def test_a_dead_worker_is_replaced_by_this_process(self):
+        # The worker is killed mid-run: the run goes on, says so, and its log is
+        # the same as if the frames had been measured here from the start.
+        killed = []
+
+        def during(session, root):
+            if root.get_time() > 0.4 and not killed:
+                measurer = session.handover.perception()._measurer
+                os.kill(measurer._process.pid, signal.SIGKILL)
+                killed.append(root.get_time())
+
+        with self.assertLogs("handover.perception.worker", level="ERROR") as logs:
+            in_worker = run_log(paper("worker", 0.8), during)
+        self.assertTrue(killed)
+        self.assertIn("measuring the frames in this process", "\n".join(logs.output))
+        assert_same_log(self, run_log(paper("main", 0.8)), in_worker)
+
+    def test_debug_images_need_the_estimator(self):
+        scenario = paper("main", 0.1)
+        from handover.sim.diagram import MakeHandoverDiagram
+        handover = MakeHandoverDiagram(scenario)
+        with self.assertRaises(ValueError) as caught:
+            PerceptionPipeline(handover.params, scenario.camera, scenario.human,
+                               handover.diagram.GetSubsystemByName("scene_graph"),
+                               find_body_frame_id(handover.diagram.GetSubsystemByName(
+                                   "scene_graph"), "robot_geometry"),
+                               aruco=ArucoEstimatorConfig(debug_image=True))
+        self.assertIn("debug_image", str(caught.exception))
+
+
+if __name__ == "__main__":
+    unittest.main()
