@@ -204,7 +204,7 @@ class TestRunInterrupt(unittest.TestCase):
     def tearDown(self):
         self.tmp.cleanup()
 
-    def run_with_sigint_at(self, t: float, times: int):
+    def run_with_sigint_at(self, t: float, times: int, *extra):
         build = batch.build_session
 
         def build_with_sigint(*args, **kwargs):
@@ -213,7 +213,7 @@ class TestRunInterrupt(unittest.TestCase):
 
         with mock.patch.object(batch, "build_session", side_effect=build_with_sigint):
             return run_cli("run", "--scenario_file", PAPER, "--scenario_name", "paper",
-                           "--duration", "30", "--quiet", "--out", self.out)
+                           "--duration", "30", "--quiet", "--out", self.out, *extra)
 
     def test_ctrl_c_saves_and_says_interrupted(self):
         rc, out, err = self.run_with_sigint_at(0.3, times=1)
@@ -231,6 +231,14 @@ class TestRunInterrupt(unittest.TestCase):
         self.assertTrue(json.loads(out.splitlines()[0])["interrupted"])
         self.assertEqual([p.name for p in self.out.glob(".*.tmp")], [])
 
+    def test_ctrl_c_with_the_perception_worker_saves_and_stops_it(self):
+        rc, _, err = self.run_with_sigint_at(0.3, 1, "--no_meshcat", "--scenario_text",
+                                             "{camera: {pipeline: worker}}")
+        self.assertEqual(rc, cli.EXIT_INTERRUPTED, err)
+        self.assertNotIn("Traceback", err)
+        self.assertTrue(json.loads((self.out / "metrics.json").read_text())["interrupted"])
+        self.assertEqual(perception_workers(), [])
+
     def test_second_ctrl_c_aborts_at_once(self):
         rc, _, err = self.run_with_sigint_at(0.1, times=2)
         self.assertEqual(rc, cli.EXIT_INTERRUPTED)
@@ -244,6 +252,24 @@ class TestRunInterrupt(unittest.TestCase):
                              "--out", self.out)
         self.assertEqual(rc, 0, err)
         self.assertFalse(json.loads((self.out / "metrics.json").read_text())["interrupted"])
+
+
+def perception_workers() -> list[int]:
+    """The pids of this process's children that are perception workers."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if not entry.name.isdigit():
+                continue
+            stat = (entry / "stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            state = stat.rsplit(")", 1)[1].split()[0]
+            cmdline = (entry / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == os.getpid() and state != "Z" and b"handover.perception.worker" in cmdline:
+            found.append(int(entry.name))
+    return found
 
 
 class TestAtomicWrite(unittest.TestCase):

@@ -6,7 +6,9 @@ Builds the scenario's Diagram (no Meshcat), simulates `--duration` seconds as
 `handover run` does, and charges the CPU time of each Python callback to the
 part of Fig. 2 its system belongs to: the camera's render (the time spent
 evaluating the frame the ArUco estimator reads, on every thread of the
-process, as Mesa may render on several), the ArUco detection and the trunk estimate, the
+process, as Mesa may render on several), the ArUco detection and the trunk
+estimate, the `PerceptionPipeline`'s requests and, with `camera.pipeline:
+worker`, the worker process's CPU time (render, detect and estimate there), the
 NMPC, the plant, the robot's sensors and estimator, the person's filter, the
 task (planner, supervisor, transfer), the person (walker, input, visual),
 the run's monitor; what is left of the process's CPU time is Drake's own C++
@@ -88,36 +90,52 @@ class PartTimer:
 
 
 class PixelCounter:
-    """The pixels `RoiCamera` renders, against the full frames' (its
-    `_render_camera` is called once per frame with the region's size)."""
+    """The pixels the cropping cameras render, against the full frames':
+    `RoiCamera`'s (through `roi_camera.region_render_camera`, once per frame)
+    and the `PerceptionPipeline`'s (the region of each frame's request,
+    wherever it is measured)."""
 
     def __init__(self):
         self.rendered = 0
         self.frames = 0
         self._full = 0
-        self._original = None
+        self._originals = []
+
+    def _count(self, camera, region):
+        self.rendered += int(region[2]) * int(region[3])
+        self.frames += 1
+        self._full += camera.width * camera.height
 
     def install(self) -> None:
-        from handover.perception.roi_camera import RoiCamera
+        from handover.perception import pipeline, roi_camera
 
-        original = self._original = RoiCamera._render_camera
+        original = roi_camera.region_render_camera
 
         @functools.wraps(original)
-        def counted(camera, x0, y0, w, h):
-            self.rendered += w * h
-            self.frames += 1
-            self._full += camera._camera.width * camera._camera.height
-            return original(camera, x0, y0, w, h)
-        RoiCamera._render_camera = counted
+        def counted(camera, renderer, offset, region):
+            self._count(camera, region)
+            return original(camera, renderer, offset, region)
+
+        make_request = pipeline.PerceptionPipeline._make_request
+
+        @functools.wraps(make_request)
+        def counted_request(system, context):
+            request = make_request(system, context)
+            self._count(system._camera, request[system.layout.region])
+            return request
+
+        self._originals = [(roi_camera, "region_render_camera", original),
+                           (pipeline.PerceptionPipeline, "_make_request", make_request)]
+        roi_camera.region_render_camera = counted
+        pipeline.PerceptionPipeline._make_request = counted_request
 
     def restore(self) -> None:
-        from handover.perception.roi_camera import RoiCamera
-
-        if self._original is not None:
-            RoiCamera._render_camera = self._original
+        for owner, name, value in self._originals:
+            setattr(owner, name, value)
+        self._originals = []
 
     def fraction(self) -> float | None:
-        """Rendered over full-frame pixels; None: no `RoiCamera` frame."""
+        """Rendered over full-frame pixels; None: no cropped frame."""
         return self.rendered / self._full if self._full else None
 
 
@@ -130,7 +148,7 @@ def instrument(timer: PartTimer) -> None:
     from handover.human.transfer import ObjectTransfer
     from handover.human.visual import HumanBodyPositions
     from handover.human.walker import HumanWalker
-    from handover.perception import aruco
+    from handover.perception import aruco, pipeline
     from handover.perception.human_filter import HumanFilter
     from handover.perception.marker_fit import MarkerTrunkEstimator
     from handover.robot.estimator import RobotEstimator
@@ -140,6 +158,9 @@ def instrument(timer: PartTimer) -> None:
     from handover.task.supervisor import PhaseSupervisor
 
     timer.instrument("render", aruco.ArucoHumanEstimator, ["_frame"])
+    timer.instrument("render", pipeline.SceneReplica, ["render"])
+    timer.instrument("estimate", pipeline.FrameMeasurer, ["measure"])
+    timer.instrument("camera requests", pipeline.PerceptionPipeline)
     timer.instrument("detect", MarkerTrunkEstimator, ["detect"])
     timer.instrument("detect", aruco, ["rgba_to_gray"])
     timer.instrument("estimate", MarkerTrunkEstimator, ["estimate_from_detections"])
@@ -157,8 +178,8 @@ def instrument(timer: PartTimer) -> None:
     timer.instrument("monitor", run._Progress, ["__call__"])
 
 
-PARTS = ("render", "detect", "estimate", "nmpc", "plant", "robot sensors + estimator",
-         "person's filter", "task", "person", "monitor")
+PARTS = ("render", "detect", "estimate", "camera requests", "perception worker", "nmpc",
+         "plant", "robot sensors + estimator", "person's filter", "task", "person", "monitor")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -175,12 +196,19 @@ def main(args) -> int:
     instrument(timer)
     pixels = PixelCounter()
     pixels.install()
+    session = None
     try:
         session = build_session(scenario, meshcat=None, progress=False)
-        wall, cpu = simulate(session, scenario.duration)
+        pipeline = session.handover.perception()
+        worker0 = pipeline.cpu_seconds() if pipeline is not None else 0.0
+        wall, cpu = simulate(session, scenario.duration)  # the worker's CPU included
+        if pipeline is not None:
+            timer.totals["perception worker"] = pipeline.cpu_seconds() - worker0
     finally:
         timer.restore()
         pixels.restore()
+        if session is not None:
+            session.handover.close()
     sim_time = session.simulator.get_context().get_time()
     engine = session.handover.render_engine
     per = {part: timer.totals.get(part, 0.0) / sim_time for part in PARTS}

@@ -61,9 +61,12 @@ def finish(session: batch.Session, out_dir: str | Path, stop: cli.StopRequest) -
     """Simulates a `start`ed session until `stop` is requested or its scenario
     ends, then writes its outputs to `out_dir`. Returns the metrics."""
     # Live: the page shows the run as it happens, and records it too.
-    timing = batch.simulate(session, session.handover.scenario.duration, stop=stop,
-                          set_transforms_while_recording=True)
-    return batch.write_outputs(session, out_dir, timing, interrupted=stop.requested)
+    try:
+        timing = batch.simulate(session, session.handover.scenario.duration, stop=stop,
+                                set_transforms_while_recording=True)
+        return batch.write_outputs(session, out_dir, timing, interrupted=stop.requested)
+    finally:
+        session.handover.close()
 
 
 def live(*, scenario: Scenario, out_dir: str | Path, port: int | None = None,

@@ -332,9 +332,12 @@ def run(*, scenario: Scenario, out_dir: str | Path, meshcat: bool | None = None,
     """
     use_meshcat = scenario.visualization.meshcat if meshcat is None else meshcat
     session = build_session(scenario, Meshcat() if use_meshcat else None, progress)
-    timing = simulate(session, scenario.duration, stop=stop)
-    interrupted = stop is not None and stop.requested
-    return write_outputs(session, out_dir, timing, interrupted=interrupted)
+    try:
+        timing = simulate(session, scenario.duration, stop=stop)
+        interrupted = stop is not None and stop.requested
+        return write_outputs(session, out_dir, timing, interrupted=interrupted)
+    finally:
+        session.handover.close()
 
 
 SUMMARY_KEYS = ("success", "interrupted", "sim_time_s", "handover_time_s",
