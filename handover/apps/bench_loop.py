@@ -226,9 +226,14 @@ def main(args) -> int:
     share = pixels.fraction()
     share = 1.0 if share is None else share  # the full-frame RgbdSensor
     print(f"the camera rendered {100 * share:.1f} % of its frames' pixels")
+    waited_s, waits = pipeline.waited() if pipeline is not None else (0.0, 0)
+    if pipeline is not None and pipeline.measurer_kind == "worker":
+        print(f"waited for the perception worker {waited_s / sim_time:.3f} s per simulated s "
+              f"({waits} of {pixels.frames} frames)")
     print(json.dumps({"scenario": name, "sim_time_s": sim_time, "wall_time_s": wall,
                       "cpu_s_per_sim_s": total, "real_time_factor": sim_time / wall,
                       "render_engine": engine, "rendered_pixel_fraction": share,
+                      "worker_wait_s_per_sim_s": waited_s / sim_time,
                       "parts_cpu_s_per_sim_s": {k: round(v, 4) for k, v in per.items()}}))
     return 0
 

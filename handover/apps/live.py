@@ -33,8 +33,13 @@ REALTIME_RATE = 1.0  # sim seconds per wall-clock second the simulator aims at
 
 def live_scenario(scenario: Scenario, duration: float | None) -> Scenario:
     """`scenario` with the person on the page's controls, lasting `duration`
-    seconds (None: until stopped)."""
-    return dataclasses.replace(scenario, human_input="live",
+    seconds (None: until stopped), its cropped frames measured in the
+    perception worker unless it says where (`camera.pipeline` other than
+    "none"): live, the wall clock matters more than matching a batch run."""
+    camera = scenario.camera
+    if camera.crop.enabled and camera.pipeline == "none":
+        camera = dataclasses.replace(camera, pipeline="worker")
+    return dataclasses.replace(scenario, human_input="live", camera=camera,
                                duration=math.inf if duration is None else duration)
 
 

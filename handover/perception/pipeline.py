@@ -316,6 +316,10 @@ class InProcessMeasurer:
         """CPU time spent outside this process (none)."""
         return 0.0
 
+    #: Wall time spent waiting for another process's results, and how often.
+    wait_s = 0.0
+    waits = 0
+
     def close(self) -> None:
         pass
 
@@ -451,6 +455,12 @@ class PerceptionPipeline(LeafSystem):
     def cpu_seconds(self) -> float:
         """CPU seconds the measurer spent in other processes."""
         return self._measurer.cpu_seconds() if self._measurer is not None else 0.0
+
+    def waited(self) -> tuple[float, int]:
+        """(wall seconds, times) this process waited for the worker's results."""
+        if self._measurer is None:
+            return 0.0, 0
+        return self._measurer.wait_s, self._measurer.waits
 
     def close(self) -> None:
         """Stops the worker, if any (also at exit)."""

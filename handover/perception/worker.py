@@ -99,6 +99,8 @@ class WorkerMeasurer:
         self._in_flight = collections.deque()  # keys sent, not yet answered
         self._results = collections.OrderedDict()
         self._images = {}
+        self.wait_s = 0.0  # wall time spent waiting for results
+        self.waits = 0  # results that were not there when read
         # A run that ends without closing the pipeline still stops the worker
         # (a finalizer also runs at exit).
         self._finalizer = weakref.finalize(self, _stop, self._connection, self._process)
@@ -133,8 +135,13 @@ class WorkerMeasurer:
             return self._results[key]
         if self._fallback is None and key not in self._in_flight:
             self.submit(request)
-        while self._fallback is None and key not in self._results:
-            self._receive()
+        self._drain()
+        if self._fallback is None and key not in self._results:
+            self.waits += 1
+            start = time.perf_counter()
+            while self._fallback is None and key not in self._results:
+                self._receive()
+            self.wait_s += time.perf_counter() - start
         if key in self._results:
             return self._results[key]
         return self._fallback.result(request)
@@ -164,6 +171,14 @@ class WorkerMeasurer:
     def _wait_ready(self):
         while self._engine is None and self._fallback is None:
             self._receive()
+
+    def _drain(self):
+        """Takes every message already there, without waiting."""
+        try:
+            while self._fallback is None and self._connection.poll(0):
+                self._receive()
+        except OSError:
+            pass  # the next wait finds out
 
     def _receive(self):
         """One message from the worker, or the fallback when none comes."""
