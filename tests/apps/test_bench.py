@@ -33,12 +33,12 @@ class TestBench(unittest.TestCase):
         self.assertLess(result["position_error_cm_median"], 5.0)
 
     def test_loop(self):
+        from handover.perception import roi_camera
         from handover.perception.aruco import ArucoHumanEstimator
-        from handover.perception.roi_camera import RoiCamera
-        frame, render = ArucoHumanEstimator._frame, RoiCamera._render_camera
+        frame, render = ArucoHumanEstimator._frame, roi_camera.region_render_camera
         result = run_bench("loop", "--duration", "0.1")
         self.assertIs(ArucoHumanEstimator._frame, frame)  # the wrappers are gone
-        self.assertIs(RoiCamera._render_camera, render)
+        self.assertIs(roi_camera.region_render_camera, render)
         self.assertEqual(result["render_engine"], "RenderEngineVtk")
         # The first frame is whole (the filter has no person yet), the next
         # ones are cropped around the markers.
@@ -47,6 +47,18 @@ class TestBench(unittest.TestCase):
         self.assertGreater(parts["render"], 0.0)  # 6 frames rendered
         self.assertGreater(parts["nmpc"], 0.0)
         self.assertTrue(all(v >= 0.0 for v in parts.values()), parts)
+        self.assertAlmostEqual(sum(parts.values()), result["cpu_s_per_sim_s"], delta=1e-3)
+
+    def test_loop_with_the_perception_worker(self):
+        # The worker's CPU time is a part of its own, and in the whole.
+        result = run_bench("loop", "--duration", "0.2", "--scenario_text",
+                           "{camera: {pipeline: worker}}")
+        parts = result["parts_cpu_s_per_sim_s"]
+        self.assertGreater(parts["perception worker"], 0.0)
+        self.assertEqual(parts["render"], 0.0)  # nothing rendered in this process
+        self.assertGreater(parts["camera requests"], 0.0)
+        self.assertTrue(0.0 < result["rendered_pixel_fraction"] < 1.0, result)
+        self.assertGreaterEqual(result["worker_wait_s_per_sim_s"], 0.0)
         self.assertAlmostEqual(sum(parts.values()), result["cpu_s_per_sim_s"], delta=1e-3)
 
     def test_part_timer_charges_each_part_its_exclusive_time(self):
