@@ -200,6 +200,8 @@ def main(args) -> int:
     try:
         session = build_session(scenario, meshcat=None, progress=False)
         pipeline = session.handover.perception()
+        if pipeline is not None:
+            pipeline.start()  # the worker's start-up is not the loop's
         worker0 = pipeline.cpu_seconds() if pipeline is not None else 0.0
         wall, cpu = simulate(session, scenario.duration)  # the worker's CPU included
         if pipeline is not None:

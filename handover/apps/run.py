@@ -225,6 +225,8 @@ def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None 
         visualizer.StartRecording(
             set_transforms_while_recording=set_transforms_while_recording)
     pipeline = session.handover.perception()
+    if pipeline is not None:
+        pipeline.start()  # the worker's start-up is not the run's
 
     def cpu_seconds():  # the perception worker's included
         return process_cpu_seconds() + (pipeline.cpu_seconds() if pipeline else 0.0)

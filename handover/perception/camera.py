@@ -186,13 +186,13 @@ class CameraConfig:
     #: (`perception.low_poly`): a cropped frame of the person renders in ~30 %
     #: less time; Meshcat still draws Drake's shapes.
     low_poly_geometry: bool = True
-    #: Where the cropped frames are rendered, detected and estimated: "none"
-    #: (the default): the `RoiCamera` and the `ArucoHumanEstimator`, each
-    #: frame at its tick; "main" or "worker": the `PerceptionPipeline`
-    #: (`perception.pipeline`), each frame from its request, in this process
-    #: or in a worker process beside the run (the same log as "main").
-    #: Drake's RgbdSensor (crop disabled) always measures at its tick.
-    pipeline: str = "none"
+    #: Where the cropped frames are rendered, detected and estimated, by the
+    #: `PerceptionPipeline` (`perception.pipeline`) from each frame's request:
+    #: "worker" (the default; a worker process beside the run, this process
+    #: with fewer than 2 cores) or "main" (this process; the same log bit for
+    #: bit); "none": the `RoiCamera` and the `ArucoHumanEstimator`, each frame
+    #: at its tick. Drake's RgbdSensor (crop disabled) measures at its tick.
+    pipeline: str = "worker"
 
     def validate(self):
         for name in ("width", "height"):

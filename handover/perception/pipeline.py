@@ -29,6 +29,7 @@ is read, in frame order, so the log is the same too.
 import collections
 import dataclasses
 import logging
+import os
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -303,6 +304,9 @@ class InProcessMeasurer:
         self._measurer = FrameMeasurer(setup)
         self.engine = self._measurer.engine
 
+    def start(self) -> None:
+        """Nothing to start."""
+
     def submit(self, request: np.ndarray) -> None:
         """Nothing to do ahead: `result` measures."""
 
@@ -322,6 +326,14 @@ class InProcessMeasurer:
 
     def close(self) -> None:
         pass
+
+
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 # -- the system ------------------------------------------------------------
@@ -398,12 +410,18 @@ class PerceptionPipeline(LeafSystem):
         self.enabled = bool(enabled)
         self.measurer_kind = measurer
         self._measurer = None
+        if self.enabled and measurer == "worker" and usable_cores() < 2:
+            logger.info("PerceptionPipeline: %d core usable: the frames are measured in "
+                        "this process", usable_cores())
+            measurer = self.measurer_kind = "main"
         if self.enabled:
             if measurer == "worker":
                 from handover.perception.worker import WorkerMeasurer
                 self._measurer = WorkerMeasurer(self.setup)
             else:
                 self._measurer = InProcessMeasurer(self.setup)
+                logger.info("camera frames rendered by %s, measured in this process",
+                            self._measurer.engine)
 
         self._query_port = self.DeclareAbstractInputPort(
             "geometry_query", AbstractValue.Make(QueryObject()))
@@ -461,6 +479,12 @@ class PerceptionPipeline(LeafSystem):
         if self._measurer is None:
             return 0.0, 0
         return self._measurer.wait_s, self._measurer.waits
+
+    def start(self) -> None:
+        """Starts the worker, if any, and waits until it is ready (else the
+        first frame does: a Diagram that is never run starts none)."""
+        if self._measurer is not None:
+            self._measurer.start()
 
     def close(self) -> None:
         """Stops the worker, if any (also at exit)."""

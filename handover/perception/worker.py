@@ -77,6 +77,19 @@ class WorkerMeasurer:
 
     def __init__(self, setup):
         self._setup = setup
+        self._process = None  # started at the first request: a Diagram never run costs none
+        self._connection = None
+        self._finalizer = None
+        self._engine = None
+        self._cpu = 0.0
+        self._fallback = None
+        self._in_flight = collections.deque()  # keys sent, not yet answered
+        self._results = collections.OrderedDict()
+        self._images = {}
+        self.wait_s = 0.0  # wall time spent waiting for results
+        self.waits = 0  # results that were not there when read
+
+    def _start(self):
         ours, theirs = socket.socketpair()
         env = dict(os.environ)
         # The worker imports this very package, wherever it was imported from.
@@ -89,27 +102,26 @@ class WorkerMeasurer:
             start_new_session=True)
         theirs.close()
         self._connection = Connection(ours.detach())
-        try:
-            self._connection.send(setup)
-        except OSError:
-            pass  # the worker is gone: the first wait gives up on it
-        self._engine = None
-        self._cpu = 0.0
-        self._fallback = None
-        self._in_flight = collections.deque()  # keys sent, not yet answered
-        self._results = collections.OrderedDict()
-        self._images = {}
-        self.wait_s = 0.0  # wall time spent waiting for results
-        self.waits = 0  # results that were not there when read
         # A run that ends without closing the pipeline still stops the worker
         # (a finalizer also runs at exit).
         self._finalizer = weakref.finalize(self, _stop, self._connection, self._process)
+        try:
+            self._connection.send(self._setup)
+        except OSError:
+            pass  # the worker is gone: the first wait gives up on it
 
     # -- what the pipeline calls ----------------------------------------------
+    def start(self) -> None:
+        """Starts the worker and waits until it is ready (else the first
+        request starts it)."""
+        if self._process is None and self._fallback is None:
+            self._start()
+        self._wait_ready()
+
     @property
     def engine(self) -> str:
-        """The worker's render engine (waits for its start)."""
-        self._wait_ready()
+        """The worker's render engine (starts it, and waits for it)."""
+        self.start()
         if self._fallback is not None:
             return self._fallback.engine
         return self._engine
@@ -118,6 +130,8 @@ class WorkerMeasurer:
         """Sends a request to the worker, which starts on it at once."""
         if self._fallback is not None:
             return
+        if self._process is None:
+            self._start()
         key = request.tobytes()
         if key in self._results or key in self._in_flight:
             return
@@ -150,6 +164,8 @@ class WorkerMeasurer:
         """The RGB frame measured at time t, if the worker still keeps it."""
         if self._fallback is not None:
             return self._fallback.image(t)
+        if self._process is None:
+            return None
         try:
             self._connection.send(("image", t))
         except (OSError, ValueError) as e:
@@ -165,7 +181,8 @@ class WorkerMeasurer:
 
     def close(self) -> None:
         """Stops the worker (waits up to 5 s, then terminates it)."""
-        self._finalizer()
+        if self._finalizer is not None:
+            self._finalizer()
 
     # -- internals ------------------------------------------------------------
     def _wait_ready(self):
@@ -219,7 +236,8 @@ class WorkerMeasurer:
         logger.error("perception worker: %s; measuring the frames in this process "
                      "from now on (the same results, slower)", why)
         self._in_flight.clear()
-        self._finalizer()
+        if self._finalizer is not None:
+            self._finalizer()
         self._fallback = InProcessMeasurer(self._setup)
         if self._engine is None:
             self._engine = self._fallback.engine

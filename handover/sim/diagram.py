@@ -62,11 +62,11 @@ from handover.perception.low_poly import UseLowPolyPerception
 
 logger = logging.getLogger(__name__)
 
-#: The named subsystems of the default Diagram; with `camera.pipeline` "main"
-#: or "worker", "perception" (a `PerceptionPipeline`) in place of "camera"
-#: and "aruco_estimator".
-SUBSYSTEM_NAMES = ("gtmr", "human", "camera", "aruco_estimator", "human_filter",
-                   "robot_sensors", "robot_estimator", "planner", "supervisor", "nmpc")
+#: The named subsystems of the default Diagram; with `camera.pipeline: none`
+#: (or the full-frame camera), "camera" and "aruco_estimator" in place of
+#: "perception" (a `PerceptionPipeline`).
+SUBSYSTEM_NAMES = ("gtmr", "human", "perception", "human_filter", "robot_sensors",
+                   "robot_estimator", "planner", "supervisor", "nmpc")
 
 
 class HandoverDiagram(NamedTuple):
@@ -80,12 +80,21 @@ class HandoverDiagram(NamedTuple):
     x_h0: np.ndarray  # the person's initial state
     recorder: Recorder
     constants: RunConstants  # to read the log with (metrics.py)
-    render_engine: str  # the camera's, e.g. "RenderEngineVtk"
+    camera_engine: str | None  # the camera's render engine; None: the pipeline's
     meshcat_visualizer: MeshcatVisualizer | None
 
     def system(self, name: str):
         """The subsystem named `name` (see SUBSYSTEM_NAMES)."""
         return self.diagram.GetSubsystemByName(name)
+
+    @property
+    def render_engine(self) -> str:
+        """The render engine of the camera's frames, e.g. "RenderEngineVtk";
+        "none" when nothing is rendered (the true person). A worker's is known
+        once it has started (this waits for it)."""
+        if self.camera_engine is not None:
+            return self.camera_engine
+        return self.perception().render_engine
 
     def perception(self):
         """The `PerceptionPipeline` ("perception"), or None: the camera and
@@ -319,12 +328,13 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     diagram = builder.Build()
     diagram.set_name("handover")
     x_r0 = robot_initial_state(params, x_h0, scenario.start_p_HtB())
-    if pipeline is not None:  # a worker's engine: known once it started
-        engine = pipeline.render_engine if measuring else "none"
-    logger.info("camera frames rendered by %s", engine)
+    if pipeline is None:
+        logger.info("camera frames rendered by %s", engine)
+    else:  # the worker says its engine when it has started
+        engine = None if measuring else "none"
     return HandoverDiagram(diagram=diagram, scenario=scenario, params=params, side=side,
                            x_r0=x_r0, x_h0=x_h0, recorder=recorder,
-                           constants=constants, render_engine=engine,
+                           constants=constants, camera_engine=engine,
                            meshcat_visualizer=visualizer)
 
 

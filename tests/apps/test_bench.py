@@ -36,7 +36,8 @@ class TestBench(unittest.TestCase):
         from handover.perception import roi_camera
         from handover.perception.aruco import ArucoHumanEstimator
         frame, render = ArucoHumanEstimator._frame, roi_camera.region_render_camera
-        result = run_bench("loop", "--duration", "0.1")
+        result = run_bench("loop", "--duration", "0.1", "--scenario_text",
+                           "{camera: {pipeline: main}}")
         self.assertIs(ArucoHumanEstimator._frame, frame)  # the wrappers are gone
         self.assertIs(roi_camera.region_render_camera, render)
         self.assertEqual(result["render_engine"], "RenderEngineVtk")

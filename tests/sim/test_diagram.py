@@ -50,25 +50,45 @@ class TestScenarios(unittest.TestCase):
 
 
 class TestDiagram(unittest.TestCase):
+    def connections(self, handover):
+        return {
+            (out_sys.get_name(), out_sys.get_output_port(out_i).get_name(),
+             in_sys.get_name(), in_sys.get_input_port(in_i).get_name())
+            for (in_sys, in_i), (out_sys, out_i) in handover.diagram.connection_map().items()}
+
     def test_builds_with_the_named_subsystems(self):
         scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        scenario.camera.pipeline = "main"  # no worker for a Diagram never run
         handover = MakeHandoverDiagram(scenario)
         for name in SUBSYSTEM_NAMES:
             self.assertTrue(handover.diagram.HasSubsystemNamed(name), name)
         n = handover.params.n
         self.assertEqual(handover.system("gtmr").GetInputPort("u_r").size(), n)
         self.assertEqual(handover.system("nmpc").GetOutputPort("u_r").size(), n)
-        # The NMPC drives the plant; the ArUco estimator reads the camera.
-        connections = {
-            (out_sys.get_name(), out_sys.get_output_port(out_i).get_name(),
-             in_sys.get_name(), in_sys.get_input_port(in_i).get_name())
-            for (in_sys, in_i), (out_sys, out_i) in handover.diagram.connection_map().items()}
+        # The NMPC drives the plant; the camera's pipeline feeds the person's filter.
+        connections = self.connections(handover)
         self.assertIn(("nmpc", "u_r", "gtmr", "u_r"), connections)
-        self.assertIn(("camera", "color_image", "aruco_estimator", "color_image"), connections)
-        self.assertIn(("aruco_estimator", "measurement", "human_filter", "measurement"),
+        self.assertIn(("scene_graph", "query", "perception", "geometry_query"), connections)
+        self.assertIn(("perception", "measurement", "human_filter", "measurement"),
                       connections)
         self.assertIn(("transfer", "grasped", "nmpc", "object_grasped"), connections)
         self.assertIn(("nmpc", "u_r", "robot_estimator", "u_r"), connections)
+        pipeline = handover.perception()
+        self.assertTrue(pipeline.enabled)
+        self.assertEqual(handover.render_engine, "RenderEngineVtk")
+        self.assertAlmostEqual(
+            pipeline.GetUniquePeriodicDiscreteUpdateAttribute().period_sec(),
+            1.0 / scenario.camera.rate_hz)
+
+    def test_the_camera_and_the_estimator_as_two_systems(self):
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        scenario.camera.pipeline = "none"
+        handover = MakeHandoverDiagram(scenario)
+        self.assertIsNone(handover.perception())
+        connections = self.connections(handover)
+        self.assertIn(("camera", "color_image", "aruco_estimator", "color_image"), connections)
+        self.assertIn(("aruco_estimator", "measurement", "human_filter", "measurement"),
+                      connections)
         aruco = handover.system("aruco_estimator")
         self.assertTrue(aruco.enabled)
         self.assertAlmostEqual(aruco.GetUniquePeriodicDiscreteUpdateAttribute().period_sec(),
@@ -76,15 +96,22 @@ class TestDiagram(unittest.TestCase):
 
     def test_true_person_samples_no_camera(self):
         # The controller on the true person: the camera is never sampled (no
-        # periodic event), so nothing is rendered for nothing.
+        # periodic event), so nothing is rendered for nothing, and no worker starts.
         scenario = LoadScenario(filename=PAPER, scenario_name="paper")
         scenario.estimation.human = "ground_truth"
+        handover = MakeHandoverDiagram(scenario)
+        pipeline = handover.perception()
+        self.assertFalse(pipeline.enabled)
+        self.assertIsNone(pipeline._measurer)
+        self.assertEqual(handover.render_engine, "none")
+        self.assertIsNone(pipeline.GetUniquePeriodicDiscreteUpdateAttribute())
+        context = pipeline.CreateDefaultContext()
+        m = HumanMeasurement(pipeline.get_measurement_output_port().Eval(context))
+        self.assertEqual(m.valid, 0.0)
+        scenario.camera.pipeline = "none"
         aruco = MakeHandoverDiagram(scenario).system("aruco_estimator")
         self.assertFalse(aruco.enabled)
         self.assertIsNone(aruco.GetUniquePeriodicDiscreteUpdateAttribute())
-        context = aruco.CreateDefaultContext()
-        m = HumanMeasurement(aruco.get_measurement_output_port().Eval(context))
-        self.assertEqual(m.valid, 0.0)
 
 
 @pytest.mark.slow
@@ -274,6 +301,7 @@ class TestContextHoldsTheRun(unittest.TestCase):
         from handover.sim.diagram import SetInitialStates
 
         scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        scenario.camera.pipeline = "main"  # a worker would give the same
         handover = MakeHandoverDiagram(scenario)
         diagram, sim = handover.diagram, scenario.simulation
 
@@ -287,7 +315,7 @@ class TestContextHoldsTheRun(unittest.TestCase):
         simulator.AdvanceTo(0.6)
         clone = context.Clone()
         ports = [handover.system("nmpc").GetOutputPort("u_r"),
-                 handover.system("aruco_estimator").get_measurement_output_port(),
+                 handover.perception().get_measurement_output_port(),
                  handover.system("human_filter").get_x_h_output_port(),
                  handover.system("supervisor").GetOutputPort("phase"),
                  handover.system("planner").GetOutputPort("reference")]
@@ -334,16 +362,14 @@ class TestCroppedCamera(unittest.TestCase):
         scenario = LoadScenario(data="{camera: {crop: {enabled: true}}, duration: 3.0}",
                                 defaults=LoadScenario(filename=PAPER, scenario_name="paper"))
         session = build_session(scenario, meshcat=None, progress=False)
-        camera = session.handover.system("camera")
-        aruco = session.handover.system("aruco_estimator")
+        pipeline = session.handover.perception()
         areas, valid = [], []
 
         def monitor(root_context):
-            region = camera.get_region_output_port().Eval(
-                camera.GetMyContextFromRoot(root_context))
+            context = pipeline.GetMyContextFromRoot(root_context)
+            region = pipeline.get_region_output_port().Eval(context)
             areas.append(region[2] * region[3])
-            valid.append(aruco.get_measurement_output_port().Eval(
-                aruco.GetMyContextFromRoot(root_context))[4] > 0.5)
+            valid.append(pipeline.get_measurement_output_port().Eval(context)[4] > 0.5)
             return EventStatus.DidNothing()
 
         session.simulator.set_monitor(monitor)

@@ -382,6 +382,10 @@ def episode_scenario(base: Scenario, config: CampaignConfig, seed: int, *,
     scenario = fam.transform(scenario, config.families, rng)
     if variants[variant] is not None:
         scenario = variants[variant](scenario)
+    if scenario.camera.pipeline == "worker":
+        # The pool's episodes already take the cores; the log is the same.
+        scenario = dataclasses.replace(scenario, camera=dataclasses.replace(
+            scenario.camera, pipeline="main"))
     return scenario
 
 
