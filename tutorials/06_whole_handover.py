@@ -146,7 +146,7 @@ for key, value in saved.items():
 # 13 + n), `x_h_true`, `x_h_est` ([p_Ht, ψ], (4)), `u_h_true`, `u_h_est`
 # ((5)), `u_r` (the command γ̇), `phase` (a `Phase` value), `object_pose`
 # ([p_WO, q_WO]), `grasped`, `measurement` (the ArUco estimator's
-# `HumanMeasurement`), `nmpc_stats` (columns `nmpc.SOLVE_STATS`),
+# `HumanMeasurement`, as the person's filter last received it), `nmpc_stats` (columns `nmpc.SOLVE_STATS`),
 # `saturation` (the plant's clamp counters), `reference` (y_m^r at the
 # N + 1 nodes, node-major). Derived from the true states
 # (`metrics.derived_series`): `c_beta`, `in_fov`, `d_hr`, `p_HsO` (the object

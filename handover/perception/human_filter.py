@@ -229,6 +229,7 @@ class HumanFilter(LeafSystem):
         - u_h
         - covariance
         - status
+        - received_measurement
 
     - measurement (14): a `HumanMeasurement` [p_WHt (3), ψ, valid, n_markers,
       time, sigma_position, sigma_yaw, alt_valid, alt p_WHt (3), alt ψ].
@@ -236,6 +237,10 @@ class HumanFilter(LeafSystem):
     - u_h (4): [v_WHt (m/s), Ω (rad/s)].
     - covariance (64): the 8x8 covariance of [x_h, u_h], row-major.
     - status (5): a `HumanFilterStatus`.
+    - received_measurement (14): the measurement read at the last tick (its
+      `time` says which frame; "none yet" before the first), kept in the
+      state: what a log of the camera records without making the camera's
+      measurer hurry.
 
     Args:
         config: the `HumanFilterConfig` (validated here).
@@ -254,6 +259,9 @@ class HumanFilter(LeafSystem):
         book.t_last_accepted = -np.inf
         book.t_last_stamp = -np.inf
         self._state_index = self.DeclareDiscreteState(initial)
+        none_yet = HumanMeasurement(np.zeros(MEASUREMENT_SIZE))
+        none_yet.time = -np.inf
+        self._received_index = self.DeclareDiscreteState(none_yet[:])
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self._period, offset_sec=0.0, update=self._update)
         self._x_h_port = self.DeclareVectorOutputPort(
@@ -266,6 +274,8 @@ class HumanFilter(LeafSystem):
         self._status_port = self.DeclareVectorOutputPort(
             "status", len(HumanFilterStatus._fields), self._calc_status,
             prerequisites_of_calc={self.xd_ticket()})
+        self._received_port = self.DeclareStateOutputPort(
+            "received_measurement", self._received_index)
 
     @property
     def config(self) -> HumanFilterConfig:
@@ -286,6 +296,9 @@ class HumanFilter(LeafSystem):
     def get_status_output_port(self):
         return self._status_port
 
+    def get_received_measurement_output_port(self):
+        return self._received_port
+
     # -- update ---------------------------------------------------------------
     def _restart(self, z: np.ndarray, t: float):
         x = np.zeros(STATE_SIZE)
@@ -302,6 +315,7 @@ class HumanFilter(LeafSystem):
         m = None
         if self._measurement_port.HasValue(context):
             m = HumanMeasurement(self._measurement_port.Eval(context))
+            discrete_state.get_mutable_vector(self._received_index).set_value(m[:])
         fresh = (m is not None and m.valid > 0.5 and m.time > book.t_last_stamp
                  and np.all(np.isfinite(m[:4])))
         if fresh:

@@ -301,7 +301,9 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
         "u_r": nmpc.GetOutputPort("u_r"), "phase": supervisor.GetOutputPort("phase"),
         "object_pose": transfer.GetOutputPort("object_pose"),
         "grasped": transfer.GetOutputPort("grasped"),
-        "measurement": measurement,
+        # What the filter received: reading the camera's measurement at a
+        # camera tick would make the perception worker's frame due at once.
+        "measurement": human_filter.get_received_measurement_output_port(),
         "nmpc_stats": nmpc.GetOutputPort("solve_stats"),
         "saturation": gtmr.GetOutputPort("rotor_saturation"),
         "reference": planner.GetOutputPort("reference"),
