@@ -232,12 +232,13 @@ class TestRunInterrupt(unittest.TestCase):
         self.assertEqual([p.name for p in self.out.glob(".*.tmp")], [])
 
     def test_ctrl_c_with_the_perception_worker_saves_and_stops_it(self):
+        before = set(perception_workers())  # other tests' sessions not yet collected
         rc, _, err = self.run_with_sigint_at(0.3, 1, "--no_meshcat", "--scenario_text",
                                              "{camera: {pipeline: worker}}")
         self.assertEqual(rc, cli.EXIT_INTERRUPTED, err)
         self.assertNotIn("Traceback", err)
         self.assertTrue(json.loads((self.out / "metrics.json").read_text())["interrupted"])
-        self.assertEqual(perception_workers(), [])
+        self.assertEqual(set(perception_workers()) - before, set())
 
     def test_second_ctrl_c_aborts_at_once(self):
         rc, _, err = self.run_with_sigint_at(0.1, times=2)
