@@ -26,7 +26,6 @@ The measurer's log messages travel with the result and are logged when it
 is read, in frame order, so the log is the same too.
 """
 
-import collections
 import dataclasses
 import logging
 import os
@@ -260,8 +259,12 @@ class FrameMeasurer:
         self.estimator = MarkerTrunkEstimator(setup.human, camera, setup.aruco)
         self._frame_loss = BurstSchedule(camera.frame_loss, setup.seed, STREAM_FRAME_LOSS)
         self._marker_loss = BurstSchedule(camera.marker_loss, setup.seed, STREAM_MARKER_LOSS)
-        self._frame = ImageRgba8U(camera.width, camera.height)
-        self._images = collections.OrderedDict()
+        # The frames are rendered in turn into a few buffers, which keep the
+        # last ones for `image` with no copy per frame.
+        self._frames = [ImageRgba8U(camera.width, camera.height)
+                        for _ in range(self.KEPT_IMAGES)]
+        self._next = 0
+        self._images = {}  # frame time -> its buffer's index
 
     @property
     def engine(self) -> str:
@@ -276,25 +279,26 @@ class FrameMeasurer:
         region = [int(v) for v in request[layout.region]]
         poses = request[layout.poses].reshape(-1, 12)
         X_PS = self.setup.X_BS
-        rendered = []
 
         def frame():
-            self.replica.render(poses, X_PS, region, self._frame)
-            rendered.append(True)
-            return self._frame
+            index = self._next
+            self._next = (index + 1) % self.KEPT_IMAGES
+            self._images = {key: i for key, i in self._images.items() if i != index}
+            self.replica.render(poses, X_PS, region, self._frames[index])
+            self._images[t] = index
+            return self._frames[index]
 
         records = _Records()
         m, _, _ = measure_frame(self.estimator, self._frame_loss, self._marker_loss, records,
                                 t, request[layout.x_r], X_PS, frame, region)
-        if rendered:
-            self._images[t] = np.array(self._frame.data[:, :, :3], copy=True)
-            while len(self._images) > self.KEPT_IMAGES:
-                self._images.popitem(last=False)
         return np.asarray(m), records.items
 
     def image(self, t: float) -> np.ndarray | None:
         """The RGB frame rendered for the request at time t, if still kept."""
-        return self._images.get(t)
+        index = self._images.get(t)
+        if index is None:
+            return None
+        return np.array(self._frames[index].data[:, :, :3], copy=True)
 
 
 class InProcessMeasurer:
