@@ -79,9 +79,10 @@ class Nmpc(LeafSystem):
     - `object_grasped` (1, optional): 1 once the person holds the object
       (e.g. `ObjectTransfer`'s `grasped`): the model then drops the object's
       weight from (3c). Not connected: the robot carries it.
-    - `human_status` (5, optional): `HumanFilter`'s status; its
-      time_since_measurement (how long the person has gone unmeasured [s])
-      grows the hard guard constraint by `guard_inflation`. Not connected:
+    - `human_status` (9, optional): `HumanFilter`'s status; its
+      time_since_measurement (how long the person has gone unmeasured [s]),
+      the estimate's drift since and the velocity then grow the hard guard
+      constraint by `guard_inflation`. Not connected:
       it never grows.
     - `u_r` (n): γ̇ [N/s], held between updates (discrete state).
     - `predicted_trajectory` ((N+1)·nx): the plan's states x = [x_r, x_h],
@@ -318,7 +319,9 @@ class Nmpc(LeafSystem):
         inflation = 0.0
         if self._unseen_port.HasValue(context):
             status = HumanFilterStatus(self._unseen_port.Eval(context))
-            inflation = guard_inflation(float(status.time_since_measurement), self.config)
+            inflation = guard_inflation(float(status.time_since_measurement), self.config,
+                                        (status.drift_x, status.drift_y),
+                                        (status.v_seen_x, status.v_seen_y))
         return OcpParameters(x0, u_h, reference, phase, inflation)
 
     def _plan(self, t: float, carried: bool, p: OcpParameters, mode: "MODE", X_prev,

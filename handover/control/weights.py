@@ -147,10 +147,11 @@ class NmpcConfig:
         guard_margin: m_g, the hard constraint keeps d_hr ≥ d_g + m_g [m].
         unseen_accel, unseen_speed, unseen_max_inflation: while the person
             goes unmeasured, the guard grows by `guard_inflation` (not in the
-            paper): how fast they may speed up [m/s²] and walk [m/s] away from
-            the filter's prediction, and the largest growth [m]. The estimate
-            of a person the camera has lost goes on at the velocity last seen;
-            they may have started walking at the robot since.
+            paper): how fast they may speed up or brake [m/s²] and walk [m/s]
+            away from the filter's prediction, and the largest growth of the
+            walked-on hypothesis [m]. The estimate of a person the camera has
+            lost goes on at the velocity last seen, then coasts to a stop; they
+            may have started walking at the robot, or stopped, since.
         handover_margin: m_ref, the hard constraint d_ho ≥ d_ref + m_ref when
             y_ho is weighed [m].
         tilt_max_deg, body_rate_max: the flight envelope (not in the paper):
@@ -280,21 +281,50 @@ class NmpcConfig:
         return self.horizon_time / self.horizon_steps
 
 
-def guard_inflation(time_unseen: float, config: NmpcConfig) -> float:
+def guard_inflation(time_unseen: float, config: NmpcConfig, drift=(0.0, 0.0),
+                    v_seen=(0.0, 0.0)) -> float:
     """How much the hard guard constraint d_hr ≥ d_g + m_g grows [m] when the
     person has gone unmeasured for `time_unseen` [s] (not in the paper).
 
-    A person the camera has lost goes on, to the filter, at the velocity it
-    last saw; since then they may have sped up by at most a (unseen_accel)
-    to at most v (unseen_speed) relative to it. So the robot keeps the guard
-    from everywhere they may be: ½ a t² until t = v / a, then
-    v² / (2a) + v (t − v/a), clipped to [0, max]. +inf (never seen) and NaN
-    give the max.
+    The robot keeps the guard from two hypotheses about the unseen person,
+    both relative to the filter's estimate, which has drifted by `drift`
+    (horizontal, [m]) since the last accepted measurement, when the velocity
+    was `v_seen` [m/s] (`HumanFilterStatus` drift_*, v_seen_*):
+
+    - walked on: at v_seen, give or take a speed-up by at most a
+      (unseen_accel) to at most v (unseen_speed) relative to it, which
+      reaches g(t) = ½ a t² until t = v / a, then v² / (2a) + v (t − v/a):
+      within g of v_seen t, itself ‖v_seen t − drift‖ from the estimate.
+      This one is capped at unseen_max_inflation: a person out of view for
+      long may be anywhere, and the robot does not flee without bound;
+    - stopped: braked at a from v_seen, so ‖v_seen‖ t_b − ½ a t_b² along it,
+      t_b = min(t, ‖v_seen‖ / a). The filter's coasting estimate drifts on
+      after the person stops (up to ~1.5 ‖v_seen‖, `HumanFilterConfig`
+      coast_*), so this distance is not capped: the guard covers a person
+      who stopped, however far the estimate went.
+
+    The inflation is the larger of the two. A person braking more gently, or
+    not at all, is between them on a segment, inside the grown guard (a disc
+    is convex). While the estimate walks on (no coasting yet), the stopped
+    hypothesis is within g and the inflation is min(g, max). +inf (never
+    seen) and NaN give the max.
     """
-    if not np.isfinite(time_unseen):
+    t = float(time_unseen)
+    drift = np.asarray(drift, dtype=float)
+    v_seen = np.asarray(v_seen, dtype=float)
+    if not (np.isfinite(t) and np.all(np.isfinite(drift)) and np.all(np.isfinite(v_seen))):
         return float(config.unseen_max_inflation)
     a, v = config.unseen_accel, config.unseen_speed
-    t = max(float(time_unseen), 0.0)
+    t = max(t, 0.0)
     growth = 0.5 * a * t * t if t <= v / a else 0.5 * v * v / a + v * (t - v / a)
-    return float(min(growth, config.unseen_max_inflation))
+    walked_on = min(growth + float(np.linalg.norm(v_seen * t - drift)),
+                    config.unseen_max_inflation)
+    speed = float(np.linalg.norm(v_seen))
+    if speed > 0.0 and a > 0.0:
+        t_b = min(t, speed / a)
+        p_stop = v_seen / speed * (speed * t_b - 0.5 * a * t_b * t_b)
+    else:
+        p_stop = np.zeros(2)
+    stopped = float(np.linalg.norm(p_stop - drift))
+    return float(max(walked_on, stopped))
 

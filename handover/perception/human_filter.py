@@ -42,10 +42,15 @@ MEASUREMENT_SIZE = len(HumanMeasurement._fields)
 
 #: The `status` output: initialized (0/1); time since the last accepted
 #: measurement (s, +inf before the first); consecutive and total rejected
-#: measurements (gated out); the last normalized innovation squared (NIS).
+#: measurements (gated out); the last normalized innovation squared (NIS);
+#: the horizontal drift of the p_WHt estimate since the last accepted
+#: measurement (m), and the horizontal velocity estimated right after it
+#: (m/s): where a person who walked on, or stopped, may be relative to a
+#: coasting estimate (`control.weights.guard_inflation`). Zero before the first.
 HumanFilterStatus = namedview(
     "HumanFilterStatus", ["initialized", "time_since_measurement",
-                          "consecutive_rejections", "total_rejections", "last_nis"])
+                          "consecutive_rejections", "total_rejections", "last_nis",
+                          "drift_x", "drift_y", "v_seen_x", "v_seen_y"])
 
 STATE_SIZE = 8  # [p (3), ψ, v (3), Ω]
 P_SLICE = slice(0, 3)
@@ -203,8 +208,16 @@ _P = slice(STATE_SIZE, STATE_SIZE + STATE_SIZE**2)
 _BOOK = STATE_SIZE + STATE_SIZE**2
 _Book = namedview("_Book", ["t_state", "t_last_accepted", "t_last_stamp",
                             "initialized", "consecutive_rejections",
-                            "total_rejections", "last_nis"])
+                            "total_rejections", "last_nis",
+                            "p_seen_x", "p_seen_y", "v_seen_x", "v_seen_y"])
 _DISCRETE_SIZE = _BOOK + len(_Book._fields)
+
+
+def _remember_seen(book, x: np.ndarray):
+    """Keeps the horizontal position and velocity right after an accepted
+    measurement, from which the status tells how far a coasting estimate drifted."""
+    book.p_seen_x, book.p_seen_y = x[0], x[1]
+    book.v_seen_x, book.v_seen_y = x[4], x[5]
 
 
 class HumanFilter(LeafSystem):
@@ -236,7 +249,7 @@ class HumanFilter(LeafSystem):
     - x_h (4): [p_WHt (m), ψ (rad, unwrapped)].
     - u_h (4): [v_WHt (m/s), Ω (rad/s)].
     - covariance (64): the 8x8 covariance of [x_h, u_h], row-major.
-    - status (5): a `HumanFilterStatus`.
+    - status (9): a `HumanFilterStatus`.
     - received_measurement (14): the measurement read at the last tick (its
       `time` says which frame; "none yet" before the first), kept in the
       state: what a log of the camera records without making the camera's
@@ -341,6 +354,7 @@ class HumanFilter(LeafSystem):
                 book.t_last_accepted = t_meas
                 book.consecutive_rejections = 0
                 book.last_nis = 0.0
+                _remember_seen(book, x)
             else:
                 x, P = kf_predict(x, P, t_meas - book.t_state, cfg)
                 R = measurement_covariance(cfg, m.sigma_position, m.sigma_yaw)
@@ -359,6 +373,7 @@ class HumanFilter(LeafSystem):
                     x, P = kf_update(x, P, nu, S)
                     book.t_last_accepted = t_meas
                     book.consecutive_rejections = 0
+                    _remember_seen(book, x)
                 else:
                     book.consecutive_rejections += 1
                     book.total_rejections += 1
@@ -402,7 +417,7 @@ class HumanFilter(LeafSystem):
         output.SetFromVector(P.ravel())
 
     def _calc_status(self, context, output: BasicVector):
-        _, _, book = self._predicted(context)
+        x, _, book = self._predicted(context)
         status = HumanFilterStatus(np.zeros(len(HumanFilterStatus._fields)))
         status.initialized = book.initialized
         status.time_since_measurement = (
@@ -411,4 +426,8 @@ class HumanFilter(LeafSystem):
         status.consecutive_rejections = book.consecutive_rejections
         status.total_rejections = book.total_rejections
         status.last_nis = book.last_nis
+        if book.initialized:
+            status.drift_x = x[0] - book.p_seen_x
+            status.drift_y = x[1] - book.p_seen_y
+            status.v_seen_x, status.v_seen_y = book.v_seen_x, book.v_seen_y
         output.SetFromVector(status[:])

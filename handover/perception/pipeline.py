@@ -362,7 +362,7 @@ class PerceptionPipeline(LeafSystem):
     - `geometry_query`: SceneGraph's query object: the world poses of the
       frames the camera can see, at the tick.
     - `x_r` (13 + n): the robot's state estimate (the camera pose of the
-      estimate and of the crop); `x_h` (4), `human_status` (5): the person's
+      estimate and of the crop); `x_h` (4), `human_status` (9): the person's
       filter's, which place the crop (`roi_camera.frame_region`).
     - `measurement` (14): the `HumanMeasurement` of the last frame requested
       (the same as `ArucoHumanEstimator`'s): reading it waits for the
