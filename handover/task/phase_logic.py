@@ -138,6 +138,13 @@ class PhaseState:
     # workspace: it stays while the object stays near.
     leaning: bool = False
 
+    def __deepcopy__(self, memo):
+        # Drake copies the Supervisor's abstract state at each of its updates;
+        # every field but the history is immutable, and the history's entries
+        # are tuples: a new list of them is a deep copy, ~20x cheaper than
+        # the generic one.
+        return dataclasses.replace(self, history=list(self.history))
+
 
 class PhaseLogic:
     """Steps a `PhaseState` with `Observation`s. See the module docstring."""

@@ -30,6 +30,13 @@ class _PlanState:
     # When the current SEARCH began [s] (the time origin of `search_yaw`).
     search_t0: float = 0.0
 
+    def __deepcopy__(self, memo):
+        # Drake copies this abstract state at each update: the plan is never
+        # changed once made (`MotionPlan.__deepcopy__`), the rest are numbers
+        # but for the held attitude, copied.
+        return dataclasses.replace(self, hold_q_HtB=None if self.hold_q_HtB is None
+                                   else np.array(self.hold_q_HtB))
+
 
 class Planner(LeafSystem):
     """Samples a relative motion plan at every shooting node of the NMPC.

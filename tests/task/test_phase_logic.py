@@ -1,3 +1,4 @@
+import copy
 import dataclasses
 import unittest
 
@@ -12,6 +13,20 @@ def _far(t):
     return Observation(t=t, distance_to_approach_point=3.0, relative_speed=0.6,
                        human_speed=0.0, time_since_seen=0.0,
                        object_in_workspace=False, grasped=False)
+
+
+class TestPhaseState(unittest.TestCase):
+    def test_a_copy_is_equal_and_independent(self):
+        """Drake copies the state at each update (deepcopy): the copy must not
+        share the history it appends to."""
+        s = PhaseState(phase=Phase.REACH, entered_at=2.0, history=[(2.0, Phase.APPROACH,
+                                                                    Phase.REACH)])
+        c = copy.deepcopy(s)
+        self.assertEqual(c, s)
+        c.history.append((3.0, Phase.REACH, Phase.WAIT))
+        c.phase = Phase.WAIT
+        self.assertEqual(len(s.history), 1)
+        self.assertEqual(s.phase, Phase.REACH)
 
 
 class TestPhaseLogic(unittest.TestCase):

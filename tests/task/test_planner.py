@@ -1,3 +1,4 @@
+import copy
 import unittest
 
 import numpy as np
@@ -8,7 +9,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 from handover.frames import YM_SIZE
 from handover.task.motion_plan import PlannerConfig, search_yaw
 from handover.phases import Phase
-from handover.task.planner import Planner
+from handover.task.planner import Planner, _PlanState
+from handover.task.motion_plan import MotionPlan
 from handover.rotations import quat_from_yaw, yaw_rotation
 
 N, T, n = 10, 1.0, 4
@@ -20,6 +22,17 @@ def _robot_state(p_WB, yaw):
     x[3:7] = quat_from_yaw(yaw)
     return x
 
+
+
+class TestPlanState(unittest.TestCase):
+    def test_a_copy_shares_the_plan_and_not_the_held_attitude(self):
+        plan = MotionPlan(np.array([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0]]), 0.0, 0.5)
+        s = _PlanState(plan=plan, phase=Phase.WAIT, hold_q_HtB=np.array([1.0, 0, 0, 0]))
+        c = copy.deepcopy(s)
+        self.assertIs(c.plan, plan)  # immutable, shared
+        c.hold_q_HtB[0] = 0.0
+        self.assertEqual(s.hold_q_HtB[0], 1.0)
+        self.assertEqual((c.phase, c.replans, c.search_t0), (s.phase, s.replans, s.search_t0))
 
 class TestPlanner(unittest.TestCase):
     def make(self, x_r, x_h, u_h=np.zeros(4), phase=Phase.APPROACH):
