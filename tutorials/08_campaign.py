@@ -28,9 +28,10 @@
 #     .venv/bin/handover campaign --scenario_file diagrams/paper.yaml --episodes 100 \
 #         --workers 2 --ablation prediction --out out/campaign
 #
-# **Time.** An 80 s episode takes about 4 wall minutes on one core here, so
-# the full mode of this tutorial (4 seeds × 2 arms, 2 workers) takes about
-# 15 minutes; the short mode (the test suite's) simulates 1.5 s per episode.
+# **Time.** An episode (it ends after the retreat, ~40 s simulated) takes
+# about 2 wall minutes on one core here, so the full mode of this tutorial
+# (4 seeds × 2 arms, 2 workers) took 7.6 minutes (2026-12-18); the short mode
+# (the test suite's) simulates 1.5 s per episode.
 
 # %%
 import dataclasses
