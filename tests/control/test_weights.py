@@ -4,6 +4,7 @@ import dataclasses
 import unittest
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
 
 from handover.control import ocp, weights
 from handover.config import ConfigError, validate_tree
@@ -46,7 +47,6 @@ def _lost_walker(stop: bool, duration: float = 2.8, rate_hz: float = 60.0):
     after the loss."""
     filt = HumanFilter()
     context = filt.CreateDefaultContext()
-    from pydrake.systems.analysis import Simulator
     simulator = Simulator(filt, context)
     t_lost, v, a = 2.0, 1.0, 2.0
 
