@@ -8,7 +8,7 @@ drawn uniformly from `duration_s`; inside a burst each sample (a frame, a
 marker, a solve) is faulty with probability `probability`.
 
 Everything is a pure function of (seed, stream, time or sample index), like
-the sensors' noise (`robot_sensors.noise_generator`): the burst windows are
+the sensors' noise (`robot.sensors.sensor_noise`): the burst windows are
 drawn once from the seed (`BurstSchedule`), and the per-sample draw of
 sample k from `np.random.default_rng((seed, stream, k))`. So a system that
 injects faults keeps no random state in its Context, and a run repeats exactly.

@@ -4,9 +4,10 @@ One system, `RobotSensors`, samples the true GTMR state at three rates and
 adds Gaussian noise with the paper's figures (defaults of
 `RobotSensorsConfig`, each with its source).
 
-Repeatability: the noise of sample k of sensor s is drawn from
-`numpy.random.default_rng((random_seed, s, k))`, a generator seeded by the
-configuration's seed, the sensor and the sample index only. The outputs are
+Repeatability: the noise of sample k of sensor s is row k mod B of a block
+of standard normals drawn from `numpy.random.default_rng((random_seed, s,
+k // B))` (`sensor_noise`), a generator seeded by the configuration's seed,
+the sensor and the sample's block only. The outputs are
 therefore a pure function of (seed, time, true state): two runs with the same
 seed give identical measurements, whatever the contexts, simulators or step
 sizes, and no generator state hides outside the Context.
@@ -124,9 +125,27 @@ class RobotSensorsConfig:
                 self.accel_source, f"one of {ACCEL_SOURCES}")
 
 
-def noise_generator(seed: int, sensor: int, k: int) -> np.random.Generator:
-    """The generator of sample k of `sensor`: a function of its arguments only."""
-    return np.random.default_rng((seed, sensor, k))
+#: Samples per block of `sensor_noise` (~1 s of the IMU).
+NOISE_BLOCK = 512
+
+
+@functools.lru_cache(maxsize=16)
+def _noise_block(seed: int, sensor: int, block: int, size: int) -> np.ndarray:
+    rows = np.random.default_rng((seed, sensor, block)).standard_normal((NOISE_BLOCK, size))
+    rows.flags.writeable = False
+    return rows
+
+
+def sensor_noise(seed: int, sensor: int, k: int, size: int) -> np.ndarray:
+    """`size` standard normals for sample k of `sensor`: a function of its
+    arguments only (row k mod `NOISE_BLOCK` of the block k // NOISE_BLOCK).
+
+    A generator per block, not per sample: seeding one costs ~70 µs, which at
+    the IMU's 500 Hz was a tenth of the sensors' time; the blocks met last are
+    kept (a memo of a pure function, not state).
+    """
+    block, row = divmod(int(k), NOISE_BLOCK)
+    return _noise_block(int(seed), int(sensor), block, int(size))[row]
 
 
 def specific_force_B(q_WB: np.ndarray, a_WB: np.ndarray, gravity: float) -> np.ndarray:
@@ -219,11 +238,11 @@ class RobotSensors(LeafSystem):
         cfg = self._config
         t = context.get_time()
         x = self._state_port.Eval(context)
-        rng = noise_generator(cfg.random_seed, _MOCAP, self._index(t, cfg.mocap_rate_hz))
+        z = sensor_noise(cfg.random_seed, _MOCAP, self._index(t, cfg.mocap_rate_hz), 6)
         m = MocapMeasurement(np.zeros(MOCAP_SIZE))
-        m[0:3] = x[P_WB] + cfg.mocap_sigma_position * rng.standard_normal(3)
+        m[0:3] = x[P_WB] + cfg.mocap_sigma_position * z[0:3]
         q = x[Q_WB] / np.linalg.norm(x[Q_WB])
-        dtheta_B = cfg.mocap_sigma_attitude * rng.standard_normal(3)
+        dtheta_B = cfg.mocap_sigma_attitude * z[3:6]
         m[3:7] = quat_multiply(q, rotation_vector_to_quat(dtheta_B))
         m.time = t
         discrete_state.get_mutable_vector(self._mocap_index).set_value(m[:])
@@ -247,11 +266,11 @@ class RobotSensors(LeafSystem):
             a_WB = (x[V_WB] - v_prev) / (t - t_prev)
             q_old = old[IMU_SIZE + 4:IMU_SIZE + 8]
             q_f = q + (q_old if q_old @ q >= 0.0 else -q_old)
-        rng = noise_generator(cfg.random_seed, _IMU, self._index(t, cfg.imu_rate_hz))
+        z = sensor_noise(cfg.random_seed, _IMU, self._index(t, cfg.imu_rate_hz), 6)
         new = np.zeros(IMU_SIZE + 8)
-        new[0:3] = x[W_BB] + cfg.gyro_sigma * rng.standard_normal(3)
+        new[0:3] = x[W_BB] + cfg.gyro_sigma * z[0:3]
         new[3:6] = (specific_force_B(q_f, a_WB, self._params.gravity)
-                    + cfg.accel_sigma * rng.standard_normal(3))
+                    + cfg.accel_sigma * z[3:6])
         new[IMU_SIZE - 1] = t
         new[IMU_SIZE:IMU_SIZE + 3] = x[V_WB]
         new[IMU_SIZE + 3] = t
@@ -263,9 +282,9 @@ class RobotSensors(LeafSystem):
         cfg = self._config
         t = context.get_time()
         x = self._state_port.Eval(context)
-        rng = noise_generator(cfg.random_seed, _ROTORS, self._index(t, cfg.rotor_rate_hz))
+        z = sensor_noise(cfg.random_seed, _ROTORS, self._index(t, cfg.rotor_rate_hz), self._n)
         m = np.zeros(rotor_measurement_size(self._n))
-        m[:-1] = x[gamma_slice(self._n)] + cfg.rotor_sigma * rng.standard_normal(self._n)
+        m[:-1] = x[gamma_slice(self._n)] + cfg.rotor_sigma * z
         m[-1] = t
         discrete_state.get_mutable_vector(self._rotors_index).set_value(m)
         return EventStatus.Succeeded()

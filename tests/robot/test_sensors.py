@@ -94,6 +94,27 @@ class TestRobotSensors(unittest.TestCase):
         np.testing.assert_allclose(e_gamma.mean(), 0.0, atol=4 * 0.05 / np.sqrt(e_gamma.size))
         np.testing.assert_allclose(e_gamma.std(), 0.05, rtol=0.2)
 
+    def test_noise_is_a_pure_function_of_seed_sensor_and_sample(self):
+        from handover.robot import sensors
+        ks = [0, 1, sensors.NOISE_BLOCK - 1, sensors.NOISE_BLOCK, 5 * sensors.NOISE_BLOCK + 3]
+        first = [sensors.sensor_noise(7, 1, k, 6).copy() for k in ks]
+        sensors._noise_block.cache_clear()
+        again = [sensors.sensor_noise(7, 1, k, 6) for k in reversed(ks)][::-1]
+        for a, b in zip(first, again):
+            np.testing.assert_array_equal(a, b)
+        self.assertFalse(np.allclose(first[2], first[3]))  # across a block boundary
+        self.assertFalse(np.allclose(sensors.sensor_noise(7, 2, 0, 6), first[0]))  # sensors
+        self.assertFalse(np.allclose(sensors.sensor_noise(8, 1, 0, 6), first[0]))  # seeds
+        # White: standard normal, uncorrelated from sample to sample, also
+        # across the blocks' boundaries.
+        z = np.array([sensors.sensor_noise(3, 1, k, 6) for k in range(4 * sensors.NOISE_BLOCK)])
+        np.testing.assert_allclose(z.mean(axis=0), 0.0, atol=4 / np.sqrt(len(z)))
+        np.testing.assert_allclose(z.std(axis=0), 1.0, rtol=0.06)
+        lag1 = np.mean(z[1:] * z[:-1], axis=0)
+        np.testing.assert_allclose(lag1, 0.0, atol=4 / np.sqrt(len(z)))
+        with self.assertRaises(ValueError):
+            sensors.sensor_noise(3, 1, 0, 6)[0] = 1.0  # the memo cannot be changed
+
     def test_same_seed_same_outputs(self):
         a = run_sensors(RobotSensorsConfig(random_seed=11), self.x, t_final=0.3)
         b = run_sensors(RobotSensorsConfig(random_seed=11), self.x, t_final=0.3)

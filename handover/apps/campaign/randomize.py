@@ -18,7 +18,7 @@ from handover.human.script import HumanMotionSegment, HumanProfile, HumanScript,
 from handover.sim.scenarios import RobotStartConfig, Scenario
 
 # A constant first word of the campaign's seed sequence, so its draws are not
-# the sensors' (robot_sensors.noise_generator seeds (seed, sensor, k)).
+# the sensors' (robot.sensors.sensor_noise seeds (seed, sensor, block)).
 CAMPAIGN_STREAM = 0x4A0D0E5
 
 
