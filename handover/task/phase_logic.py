@@ -8,9 +8,16 @@ Pure logic with no Drake system, so each transition is tested alone; the
         ▲  ▲                          │ person walks away / timeout     │ waited
         │  └──────────────────────────┴─────────────────────────────────┤
         │                                                              ▼
-     SEARCH <──person unseen > lost_timeout (any phase but RETREAT)   TRANSFER
-        │ seen again ──> APPROACH                     grasped + hold    │
+     SEARCH <──person unseen > lost_timeout (any phase)               TRANSFER
+        │ seen again ──> APPROACH, or RETREAT once     grasped + hold   │
+        │                 it has begun                                  │
         └──────────────────────────────────────────── RETREAT <────────┘
+
+RETREAT too gives way to SEARCH when the person is lost: its plan is relative
+to the person's estimate, which goes stale, so a robot retreating blind may fly
+at a person who walked off unseen (campaign seed 28 came 0.456 m from one,
+d_g = 0.45 m). SEARCH holds the robot where it is and turns it to look; seen
+again, the robot retreats from where the person now is.
 
 Every transition waits for its condition to hold for `dwell_time` without a
 break (hysteresis in time), and the conditions to leave a phase are looser
@@ -137,6 +144,8 @@ class PhaseState:
     # WAIT was entered from a stalled REACH with the object only near the
     # workspace: it stays while the object stays near.
     leaning: bool = False
+    # RETREAT has begun: a SEARCH returns to it, not to APPROACH.
+    retreating: bool = False
 
     def __deepcopy__(self, memo):
         # Drake copies the Supervisor's abstract state at each of its updates;
@@ -157,10 +166,11 @@ class PhaseLogic:
         """The phase the observation asks for now (before dwell), or None."""
         c = self.config
         in_phase = o.t - s.entered_at
-        if s.phase != Phase.RETREAT and o.time_since_seen > c.lost_timeout:
+        if o.time_since_seen > c.lost_timeout:
             return Phase.SEARCH if s.phase != Phase.SEARCH else None
         if s.phase == Phase.SEARCH:
-            return Phase.APPROACH if o.time_since_seen < c.dwell_time else None
+            back = Phase.RETREAT if s.retreating else Phase.APPROACH
+            return back if o.time_since_seen < c.dwell_time else None
         walked_away = (o.human_speed > c.walk_away_speed
                        or o.distance_to_approach_point > c.reach_exit_distance)
         if s.phase == Phase.APPROACH:
@@ -215,5 +225,6 @@ class PhaseLogic:
                         if leaning else "")
             s.history.append((o.t, s.phase, want))
             s.leaning = leaning  # read only in WAIT
+            s.retreating = s.retreating or want == Phase.RETREAT
             s.phase, s.entered_at, s.pending = want, o.t, None
         return s

@@ -100,6 +100,29 @@ class TestPhaseLogic(unittest.TestCase):
         self.run_until(s, t, 1.0, lambda t: _far(t))
         self.assertEqual(s.phase, Phase.APPROACH)
 
+    def test_a_person_lost_during_the_retreat_is_searched_for(self):
+        """RETREAT's plan is relative to a stale estimate once the person is
+        lost: the robot searches, then retreats again, and the run is done
+        only after a retreat that sees them."""
+        s = PhaseState(phase=Phase.TRANSFER)
+        grasped = lambda t: dataclasses.replace(_far(t), grasped=True)
+        t = self.run_until(s, 0.0, self.config.release_hold + 2 * DT, grasped)
+        self.assertEqual(s.phase, Phase.RETREAT)
+        t_lost = t
+        lost = lambda t: dataclasses.replace(grasped(t), time_since_seen=t - t_lost)
+        t = self.run_until(s, t, self.config.lost_timeout + 0.1, lost)
+        self.assertEqual(s.phase, Phase.SEARCH)
+        self.assertFalse(s.done)
+        # Not done while searching, even where a retreat would be.
+        t = self.run_until(s, t, 0.5, lambda t: dataclasses.replace(lost(t), retreat_done=True))
+        self.assertFalse(s.done)
+        t = self.run_until(s, t, 1.0, grasped)
+        self.assertEqual(s.phase, Phase.RETREAT)  # not APPROACH: the tool is handed over
+        self.run_until(s, t, 0.1, lambda t: dataclasses.replace(grasped(t), retreat_done=True))
+        self.assertTrue(s.done)
+        self.assertEqual([h[2] for h in s.history],
+                         [Phase.RETREAT, Phase.SEARCH, Phase.RETREAT])
+
     def test_reach_timeout_replans(self):
         s = PhaseState(phase=Phase.REACH)
         self.run_until(s, 0.0, self.config.reach_timeout + 1.0, lambda t: dataclasses.replace(
