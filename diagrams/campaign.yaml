@@ -36,6 +36,12 @@ campaign:
     walk_off_distance: [6.0, 10.0]
     walk_off_speed: [1.0, 1.5]
     walk_off_spread_deg: 60.0
+    # leave_after_grasp: once they hold the object the person walks off, in a
+    # direction from their forward axis then (0: at the robot, 180: away)
+    leave_delay: [0.0, 1.0]       # s
+    leave_heading_deg: [0.0, 180.0]  # either way
+    leave_distance: [2.0, 5.0]    # m
+    leave_speed: [0.6, 1.3]       # m/s
     # walk_approach: the person keeps walking and turning while the robot
     # approaches (IV-C, Fig. 4); the paper's walks are 0.5 m/s
     walk_approach:

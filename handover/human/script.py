@@ -4,6 +4,7 @@ u_h(t) and x_h(t) in closed form (`HumanProfile`) and played by
 `ScriptedHumanInput` into `HumanWalker`'s u_h (5).
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -81,7 +82,8 @@ class HumanScript:
 
     The segments run first, then the waypoints; after the last the person
     stands still. Everything is open loop in time, from the initial pose here
-    (the walker must start there: `initial_state(z)`).
+    (the walker must start there: `initial_state(z)`), but `after_grasp`,
+    which starts when the person takes the object.
 
     Attributes:
         initial_position: [x, y] of the trunk in W at t = 0, m.
@@ -94,6 +96,13 @@ class HumanScript:
         turn_accel: the same for the in-place turns' yaw rate, rad/s².
         segments: constant-input stretches.
         waypoints: points to walk to, in order.
+        after_grasp: what the person does once their hand has taken the
+            object (`ObjectTransfer`'s grasp_time), in place of what is left
+            of the segments and waypoints: waypoints whose `position` is
+            (forward, left) in the trunk frame at the grasp [m] and whose
+            `final_yaw` is relative to the yaw then [rad]. A person still
+            walking at the grasp stops at once. Empty: the script alone, open
+            loop in time.
 
     A person's trunk cannot step its velocity: in gait initiation the walking
     speed is reached by the end of the first or second step, within about
@@ -113,6 +122,7 @@ class HumanScript:
     turn_accel: float | None = None
     segments: list[HumanMotionSegment] = field(default_factory=list)
     waypoints: list[HumanWaypoint] = field(default_factory=list)
+    after_grasp: list[HumanWaypoint] = field(default_factory=list)
 
     def validate(self) -> None:
         require(len(self.initial_position) == 2 and all(np.isfinite(self.initial_position)),
@@ -284,17 +294,37 @@ class HumanProfile:
         return [p.t0 for p in self._pieces] + [self.end_time]
 
 
+def after_grasp_script(script: HumanScript, x_g) -> HumanScript:
+    """`script.after_grasp` as a script of its own, from the pose x_g =
+    [x, y, z, ψ] at the grasp: its waypoints taken from the trunk frame then
+    to W, its final yaws made absolute."""
+    x, y, psi = float(x_g[0]), float(x_g[1]), float(x_g[PSI])
+    c, s = np.cos(psi), np.sin(psi)
+    waypoints = [dataclasses.replace(
+        w, position=[x + c * w.position[0] - s * w.position[1],
+                     y + s * w.position[0] + c * w.position[1]],
+        final_yaw=None if w.final_yaw is None else psi + w.final_yaw)
+        for w in script.after_grasp]
+    return dataclasses.replace(script, initial_position=[x, y], initial_yaw=psi,
+                               segments=[], waypoints=waypoints, after_grasp=[])
+
+
 class ScriptedHumanInput(LeafSystem):
-    """u_h(t) from a `HumanScript` (open loop in time).
+    """u_h(t) from a `HumanScript`: open loop in time, and, once the person
+    has taken the object, its `after_grasp` walk from the pose then.
 
     .. pydrake_system::
 
         name: ScriptedHumanInput
+        input_ports:
+        - grasp_time (only with an after_grasp walk)
         output_ports:
         - u_h
         - scripted_state
 
-    `scripted_state` is the script's own x_h(t) (closed form), for checks and plots.
+    `grasp_time` is `ObjectTransfer`'s (NaN before the grasp). `scripted_state`
+    is the script's own x_h(t) (closed form), for checks and plots; after the
+    grasp, the after-grasp walk's from the script's pose at the grasp.
 
     Args:
         script: the script.
@@ -304,19 +334,45 @@ class ScriptedHumanInput(LeafSystem):
     def __init__(self, script: HumanScript, z0: float):
         super().__init__()
         self.profile = HumanProfile(script, z0)
+        self._script = script
+        self._after: tuple[float, HumanProfile] | None = None  # (grasp time, its walk)
+        prerequisites = {self.time_ticket()}
+        self._grasp_port = None
+        if script.after_grasp:
+            self._grasp_port = self.DeclareVectorInputPort("grasp_time", 1)
+            prerequisites.add(self._grasp_port.ticket())
         self._u_port = self.DeclareVectorOutputPort(
-            "u_h", STATE_SIZE, lambda c, o: o.SetFromVector(self.profile.u_h(c.get_time())),
-            prerequisites_of_calc={self.time_ticket()})
+            "u_h", STATE_SIZE, lambda c, o: o.SetFromVector(self._profile_at(c, "u_h")),
+            prerequisites_of_calc=prerequisites)
         self._x_port = self.DeclareVectorOutputPort(
             "scripted_state", STATE_SIZE,
-            lambda c, o: o.SetFromVector(self.profile.x_h(c.get_time())),
-            prerequisites_of_calc={self.time_ticket()})
+            lambda c, o: o.SetFromVector(self._profile_at(c, "x_h")),
+            prerequisites_of_calc=prerequisites)
+
+    def _profile_at(self, context, quantity: str) -> np.ndarray:
+        """u_h or x_h at the context's time, from the script or, after the
+        grasp, from its after-grasp walk (a pure function of the grasp time,
+        so the walk compiled for the last grasp time is kept)."""
+        t = context.get_time()
+        if self._grasp_port is not None:
+            t_grasp = float(self._grasp_port.Eval(context)[0])
+            if np.isfinite(t_grasp) and t >= t_grasp:
+                if self._after is None or self._after[0] != t_grasp:
+                    x_g = self.profile.x_h(t_grasp)
+                    self._after = (t_grasp, HumanProfile(
+                        after_grasp_script(self._script, x_g), float(x_g[2])))
+                return getattr(self._after[1], quantity)(t - t_grasp)
+        return getattr(self.profile, quantity)(t)
 
     def get_u_output_port(self):
         return self._u_port
 
     def get_scripted_state_output_port(self):
         return self._x_port
+
+    def get_grasp_time_input_port(self):
+        """The input port of the grasp time; None without an after_grasp walk."""
+        return self._grasp_port
 
     def initial_state(self) -> np.ndarray:
         return self.profile.x_h(0.0)

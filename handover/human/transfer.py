@@ -87,12 +87,15 @@ class ObjectTransfer(LeafSystem):
         - hand_target
         - object_pose
         - grasped
+        - grasp_time
 
     - robot_state (13 + n), human_state (4): the TRUE states (this is the world).
     - hand_target (4): [p_W of the hand, valid = 1], for the human's geometry.
     - object_pose (7): [p_WO (3), q_WO (4)].
     - grasped (1): 1 once the hand holds the object (to the plant's
       `object_grasped`: the object's weight leaves the robot then).
+    - grasp_time (1): when the hand took it [s], NaN before (for a script's
+      `after_grasp` walk).
 
     Args:
         config: the reach.
@@ -124,6 +127,10 @@ class ObjectTransfer(LeafSystem):
                                      prerequisites_of_calc=ticket)
         self.DeclareVectorOutputPort("grasped", 1, self._calc_grasped,
                                      prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "grasp_time", 1,
+            lambda c, o: o.SetAtIndex(0, self._state(c)[_T_GRASP]),
+            prerequisites_of_calc={self.xd_ticket()})
 
     @property
     def side(self) -> str:

@@ -187,6 +187,9 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     builder.Connect(transfer.GetOutputPort("grasped"), gtmr.GetInputPort("object_grasped"))
     builder.Connect(transfer.GetOutputPort("hand_target"), human_visual.hand_target_input)
     AddObjectVisual(builder, scene_graph, transfer.GetOutputPort("object_pose"))
+    if scenario.human_input == "scripted" and scenario.human_motion.after_grasp:
+        builder.Connect(transfer.GetOutputPort("grasp_time"),
+                        human_input.get_grasp_time_input_port())
 
     # The robot knows itself through its sensors (IV-B).
     est = scenario.estimation

@@ -162,6 +162,23 @@ class TestEpisodeScenario(unittest.TestCase):
         self.assertTrue(cfg.walk_off_distance[0] <= np.linalg.norm(goal.position)
                         <= cfg.walk_off_distance[1])
 
+        # leave_after_grasp: the default draw's walk, then a walk from the
+        # grasp in the family's ranges; over 20 seeds both ways and both
+        # halves (at the robot, away).
+        headings = []
+        for seed in range(20):
+            plain = episode_scenario(self.base, self.config, seed)
+            leave = episode_scenario(self.base, self.config, seed, family="leave_after_grasp")
+            self.assertEqual(leave.human_motion.waypoints, plain.human_motion.waypoints)
+            self.assertEqual(plain.human_motion.after_grasp, [])
+            (w,) = leave.human_motion.after_grasp
+            self.assertTrue(cfg.leave_distance[0] - 1e-9 <= np.linalg.norm(w.position)
+                            <= cfg.leave_distance[1] + 1e-9)
+            self.assertTrue(cfg.leave_speed[0] <= w.speed <= cfg.leave_speed[1])
+            self.assertTrue(cfg.leave_delay[0] <= w.wait <= cfg.leave_delay[1])
+            headings.append(math.degrees(math.atan2(w.position[1], w.position[0])))
+        self.assertTrue(min(headings) < -90 < 0 < 90 < max(headings), headings)
+
         turn = episode_scenario(self.base, self.config, 3, family="turn_away")
         profile = HumanProfile(turn.human_motion, 1.4)
         turned = abs(profile.final_state[3] - turn.human_motion.initial_yaw)

@@ -1,5 +1,6 @@
 """The scripted walk (human/script.py)."""
 
+import dataclasses
 import unittest
 
 import numpy as np
@@ -9,6 +10,7 @@ from pydrake.systems.framework import DiagramBuilder
 from handover.human import script as hs
 from handover.human import walker as hw
 from handover.config import ConfigError, load_config
+from handover.rotations import wrap_angle
 
 
 def scripted_diagram(script, z0=1.43):
@@ -112,6 +114,62 @@ class TestScript(unittest.TestCase):
             x = dut.get_state_output_port().Eval(dut.GetMyContextFromRoot(
                 simulator.get_context()))
             np.testing.assert_allclose(x, source.profile.x_h(ti), atol=1e-6)
+
+    def grasped_at(self, script, t_grasp, duration):
+        """The walker under `script` when the grasp time reads `t_grasp`."""
+        from pydrake.systems.primitives import ConstantVectorSource
+        builder = DiagramBuilder()
+        source = builder.AddNamedSystem("script", hs.ScriptedHumanInput(script, 1.43))
+        dut = builder.AddNamedSystem("walker", hw.HumanWalker(source.initial_state()))
+        grasp = builder.AddNamedSystem("grasp", ConstantVectorSource([t_grasp]))
+        builder.Connect(grasp.get_output_port(), source.get_grasp_time_input_port())
+        builder.Connect(source.get_u_output_port(), dut.get_u_input_port())
+        simulator = Simulator(builder.Build())
+        simulator.get_mutable_integrator().set_target_accuracy(1e-9)
+        context = simulator.get_context()
+        state = lambda: dut.get_state_output_port().Eval(dut.GetMyContextFromRoot(context))
+        u_h = lambda: source.get_u_output_port().Eval(source.GetMyContextFromRoot(context))
+        samples = {}
+        for t in sorted(duration):
+            simulator.AdvanceTo(t)
+            samples[t] = (state().copy(), u_h().copy())
+        return source, samples
+
+    def test_after_grasp_walk_starts_at_the_grasp_in_its_trunk_frame(self):
+        # Walking at 0.5 m/s, heading 0.38 rad, when the hand takes the object at 4 s;
+        # after it: stop, wait 0.5 s, then walk 1.5 m to the left of the trunk
+        # at the grasp, and turn back to the yaw then.
+        script = hs.HumanScript(initial_position=[1.0, 2.0], initial_yaw=0.3,
+                                walk_accel=1.5, turn_accel=4.0, waypoints=[
+                                    hs.HumanWaypoint(position=[6.0, 4.0], speed=0.5)],
+                                after_grasp=[hs.HumanWaypoint(position=[0.0, 1.5], speed=0.8,
+                                                              wait=0.5, final_yaw=0.0)])
+        self.assertIsNone(hs.ScriptedHumanInput(dataclasses.replace(script, after_grasp=[]),
+                                                1.43).get_grasp_time_input_port())
+        t_grasp = 4.0
+        source, samples = self.grasped_at(script, t_grasp, [3.9, 4.2, 30.0])
+        x_g = source.profile.x_h(t_grasp)
+        self.assertGreater(np.linalg.norm(source.profile.u_h(t_grasp)[:2]), 0.4)  # walking
+        x_before, u_before = samples[3.9]
+        np.testing.assert_allclose(x_before, source.profile.x_h(3.9), atol=1e-6)
+        np.testing.assert_allclose(u_before, source.profile.u_h(3.9))
+        np.testing.assert_allclose(samples[4.2][1], 0.0)  # stopped, waiting
+        # Hand formula: 1.5 m along the trunk's left axis at the grasp.
+        psi = x_g[3]
+        goal = x_g[:2] + 1.5 * np.array([-np.sin(psi), np.cos(psi)])
+        x_end, u_end = samples[30.0]
+        np.testing.assert_allclose(x_end[:2], goal, atol=1e-5)
+        self.assertAlmostEqual(float(wrap_angle(x_end[3] - psi)), 0.0, delta=1e-5)
+        np.testing.assert_allclose(u_end, 0.0)
+
+    def test_no_grasp_plays_the_script_alone(self):
+        script = hs.HumanScript(waypoints=[hs.HumanWaypoint(position=[2.0, 0.0], speed=0.8)],
+                                after_grasp=[hs.HumanWaypoint(position=[-3.0, 0.0])])
+        source, samples = self.grasped_at(script, np.nan, [1.0, 10.0])
+        for t, (x, u) in samples.items():
+            np.testing.assert_allclose(x, source.profile.x_h(t), atol=1e-6)
+            np.testing.assert_allclose(u, source.profile.u_h(t))
+        np.testing.assert_allclose(samples[10.0][0][:2], [2.0, 0.0], atol=1e-6)
 
     def test_null_accelerations_step(self):
         script = hs.HumanScript(walk_accel=None, turn_accel=None, waypoints=[

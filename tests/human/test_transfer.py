@@ -40,9 +40,10 @@ class TestObjectTransfer(unittest.TestCase):
         simulator = Simulator(builder.Build())
         context = dut.GetMyContextFromRoot(simulator.get_mutable_context())
         out = lambda name: dut.GetOutputPort(name).Eval(context).copy()
-        before = {name: out(name) for name in ("grasped", "object_pose")}
+        before = {name: out(name) for name in ("grasped", "grasp_time", "object_pose")}
         simulator.AdvanceTo(duration)
-        after = {name: out(name) for name in ("grasped", "hand_target", "object_pose")}
+        after = {name: out(name)
+                 for name in ("grasped", "grasp_time", "hand_target", "object_pose")}
         return dut, before, after
 
     def test_hand_takes_the_object(self):
@@ -55,6 +56,11 @@ class TestObjectTransfer(unittest.TestCase):
         np.testing.assert_allclose(before["object_pose"][:3], p_WO_robot, atol=1e-12)
         self.assertEqual(before["grasped"][0], 0.0)
         self.assertEqual(after["grasped"][0], 1.0)
+        # When: NaN before; after, a tick of the hand's update within the run.
+        self.assertTrue(np.isnan(before["grasp_time"][0]))
+        self.assertTrue(0.0 < after["grasp_time"][0] < 3.0)
+        self.assertAlmostEqual(after["grasp_time"][0] / TransferConfig().period,
+                               round(after["grasp_time"][0] / TransferConfig().period))
         np.testing.assert_allclose(after["object_pose"][:3], after["hand_target"][:3])
         # The hand is in its arm plane, at the object's in-plane point.
         np.testing.assert_allclose(after["hand_target"][:3],

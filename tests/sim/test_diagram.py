@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from pydrake.trajectories import Trajectory
 
+from handover.human.script import HumanWaypoint
 from handover.perception.human_filter import HumanMeasurement
 from handover.config import ConfigError
 from handover.sim.diagram import SUBSYSTEM_NAMES, MakeHandoverDiagram
@@ -209,8 +210,12 @@ class TestScriptedHandover(unittest.TestCase):
 
     The `reach_only` scenario (the robot starts in front of a standing
     person) on true states, so the camera is not sampled: the perception
-    chain has its own tests, and this one stays under a minute.
+    chain has its own tests, and this one stays under a minute. Once they
+    hold the object the person walks 1.5 m straight at the retreating robot
+    (the script's `after_grasp`).
     """
+
+    WALK_AFTER_GRASP_M = 1.5
 
     @classmethod
     def setUpClass(cls):
@@ -221,6 +226,8 @@ class TestScriptedHandover(unittest.TestCase):
         scenario.estimation.human = "ground_truth"
         scenario.estimation.robot = "ground_truth"
         scenario.duration = 30.0  # ends at the end of RETREAT (stop_when_done)
+        scenario.human_motion.after_grasp = [HumanWaypoint(
+            position=[cls.WALK_AFTER_GRASP_M, 0.0], speed=0.8, wait=0.3)]
         cls.metrics = run(scenario=scenario, out_dir=cls.out, meshcat=False, progress=False)
         cls.log = dict(np.load(cls.out / "log.npz"))
 
@@ -257,6 +264,15 @@ class TestScriptedHandover(unittest.TestCase):
         # The weight left the robot: it hovers on the thrust of its own mass.
         gamma = self.log["gamma"][-1]
         np.testing.assert_allclose(gamma.sum(), params.mass * params.gravity, rtol=0.03)
+
+    def test_the_person_walks_at_the_robot_after_the_grasp(self):
+        k = int(np.argmax(self.log["grasped"][:, 0] > 0.5))
+        x_h = self.log["x_h_true"]
+        walked = x_h[-1, :2] - x_h[k, :2]
+        # Forward along the trunk at the grasp, where the robot was.
+        forward = np.array([np.cos(x_h[k, 3]), np.sin(x_h[k, 3])])
+        np.testing.assert_allclose(walked, self.WALK_AFTER_GRASP_M * forward, atol=0.01)
+        self.assertGreater(forward @ (self.log["x_r_true"][k, :2] - x_h[k, :2]), 0.5)
 
     def test_safe_and_within_limits(self):
         m = self.metrics

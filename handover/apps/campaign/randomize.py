@@ -123,6 +123,14 @@ class FamiliesConfig:
         walk_off_speed: [min, max] their speed [m/s].
         walk_off_spread_deg: the walk-off direction is away from the robot's
             start, ± this [deg].
+        leave_delay: [min, max] standing time after the grasp before the
+            person walks off with the object ("leave_after_grasp") [s].
+        leave_heading_deg: [min, max] of the walk's direction from the trunk's
+            forward axis at the grasp, either way [deg]: 0 walks at the robot
+            (it is in front), 90 across its retreat, 180 away, out of the
+            camera's view.
+        leave_distance: [min, max] how far they walk [m].
+        leave_speed: [min, max] their speed [m/s].
         frame_loss, marker_loss: "marker_dropouts" sets the camera's
             `frame_loss` and `marker_loss` to these (faults.FaultBursts).
         solver_failures: "solver_failures" sets `nmpc.inject_failures` to this;
@@ -141,6 +149,10 @@ class FamiliesConfig:
     walk_off_distance: list[float] = dataclasses.field(default_factory=lambda: [6.0, 10.0])
     walk_off_speed: list[float] = dataclasses.field(default_factory=lambda: [1.0, 1.5])
     walk_off_spread_deg: float = 60.0
+    leave_delay: list[float] = dataclasses.field(default_factory=lambda: [0.0, 1.0])
+    leave_heading_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 180.0])
+    leave_distance: list[float] = dataclasses.field(default_factory=lambda: [2.0, 5.0])
+    leave_speed: list[float] = dataclasses.field(default_factory=lambda: [0.6, 1.3])
     #: "walk_approach": the walks and turns the person makes from the start
     #: on, while the robot is on its way (IV-C's case for prediction); the
     #: initial pose (and so the robot's start) stays the default draw's. The
@@ -159,10 +171,12 @@ class FamiliesConfig:
     def validate(self):
         require(math.isfinite(self.noise_scale) and self.noise_scale > 0, "noise_scale",
                 self.noise_scale, "a factor > 0")
-        for name in ("walk_into_delay", "turn_away_time", "walk_off_delay"):
+        for name in ("walk_into_delay", "turn_away_time", "walk_off_delay", "leave_delay"):
             _require_range(getattr(self, name), name, 0.0, 600.0, "s")
-        for name in ("walk_into_speed", "walk_off_speed"):
+        for name in ("walk_into_speed", "walk_off_speed", "leave_speed"):
             _require_range(getattr(self, name), name, 0.05, 2.0, "m/s")
+        _require_range(self.leave_heading_deg, "leave_heading_deg", 0.0, 180.0, "deg")
+        _require_range(self.leave_distance, "leave_distance", 0.0, 100.0, "m")
         require(math.isfinite(self.walk_into_overshoot) and self.walk_into_overshoot >= 0,
                 "walk_into_overshoot", self.walk_into_overshoot, "a distance >= 0 m")
         _require_range(self.turn_away_angle_deg, "turn_away_angle_deg", 0.0, 360.0, "deg")
@@ -275,6 +289,18 @@ def _family_walk_off(scenario, cfg: FamiliesConfig, rng):
             wait=_uniform(rng, cfg.walk_off_delay), face_direction=True, final_yaw=None)]))
 
 
+def _family_leave_after_grasp(scenario, cfg: FamiliesConfig, rng):
+    heading = math.radians(_uniform(rng, cfg.leave_heading_deg)) * (
+        1.0 if rng.random() < 0.5 else -1.0)
+    distance = _uniform(rng, cfg.leave_distance)
+    leave = HumanWaypoint(
+        position=[distance * math.cos(heading), distance * math.sin(heading)],
+        speed=_uniform(rng, cfg.leave_speed), wait=_uniform(rng, cfg.leave_delay),
+        face_direction=True, final_yaw=None)
+    return dataclasses.replace(scenario, human_motion=dataclasses.replace(
+        scenario.human_motion, after_grasp=[leave]))
+
+
 def _family_walk_approach(scenario, cfg: FamiliesConfig, rng):
     script = scenario.human_motion
     yaw0 = math.degrees(script.initial_yaw)
@@ -311,6 +337,9 @@ FAMILIES = {
                         _family_walk_into),
     "turn_away": Family("the person turns away (90-180 deg) mid-approach", _family_turn_away),
     "walk_off": Family("the person walks off, away from the robot", _family_walk_off),
+    "leave_after_grasp": Family("the person walks off with the object right after taking "
+                                "it: at the robot, across its retreat or away",
+                                _family_leave_after_grasp),
     "walk_approach": Family("the person walks and turns while the robot approaches "
                             "(2-4 walks of 1-2 m at 0.3-0.6 m/s, short waits)",
                             _family_walk_approach),
@@ -416,6 +445,11 @@ def episode_parameters(scenario: Scenario) -> dict:
         "human_path_m": path,
         "human_max_speed_mps": max(speeds, default=0.0),
         "human_motion_end_s": profile.end_time,
+        # The first walk after the grasp, from the trunk's forward axis then.
+        "leave_heading_deg": math.degrees(math.atan2(script.after_grasp[0].position[1],
+                                                     script.after_grasp[0].position[0]))
+        if script.after_grasp else math.nan,
+        "leave_speed_mps": script.after_grasp[0].speed if script.after_grasp else math.nan,
         "noise_seed": scenario.random_seed,
         "mocap_sigma_position_m": sensors.mocap_sigma_position,
         "predict_human_motion": scenario.predict_human_motion,
