@@ -42,6 +42,7 @@ campaign:
     leave_heading_deg: [0.0, 180.0]  # either way
     leave_distance: [2.0, 5.0]    # m
     leave_speed: [0.6, 1.3]       # m/s
+    leave_turn_probability: 0.5   # else they step off without turning
     # walk_approach: the person keeps walking and turning while the robot
     # approaches (IV-C, Fig. 4); the paper's walks are 0.5 m/s
     walk_approach:

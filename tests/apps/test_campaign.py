@@ -165,7 +165,7 @@ class TestEpisodeScenario(unittest.TestCase):
         # leave_after_grasp: the default draw's walk, then a walk from the
         # grasp in the family's ranges; over 20 seeds both ways and both
         # halves (at the robot, away).
-        headings = []
+        headings, turns = [], []
         for seed in range(20):
             plain = episode_scenario(self.base, self.config, seed)
             leave = episode_scenario(self.base, self.config, seed, family="leave_after_grasp")
@@ -177,7 +177,9 @@ class TestEpisodeScenario(unittest.TestCase):
             self.assertTrue(cfg.leave_speed[0] <= w.speed <= cfg.leave_speed[1])
             self.assertTrue(cfg.leave_delay[0] <= w.wait <= cfg.leave_delay[1])
             headings.append(math.degrees(math.atan2(w.position[1], w.position[0])))
+            turns.append(w.face_direction)
         self.assertTrue(min(headings) < -90 < 0 < 90 < max(headings), headings)
+        self.assertTrue(any(turns) and not all(turns), turns)
 
         turn = episode_scenario(self.base, self.config, 3, family="turn_away")
         profile = HumanProfile(turn.human_motion, 1.4)

@@ -131,6 +131,9 @@ class FamiliesConfig:
             camera's view.
         leave_distance: [min, max] how far they walk [m].
         leave_speed: [min, max] their speed [m/s].
+        leave_turn_probability: the chance they first turn in place to face
+            the way they walk; else they step off sideways or backwards,
+            facing as they were, at once (while the robot retreats).
         frame_loss, marker_loss: "marker_dropouts" sets the camera's
             `frame_loss` and `marker_loss` to these (faults.FaultBursts).
         solver_failures: "solver_failures" sets `nmpc.inject_failures` to this;
@@ -153,6 +156,7 @@ class FamiliesConfig:
     leave_heading_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 180.0])
     leave_distance: list[float] = dataclasses.field(default_factory=lambda: [2.0, 5.0])
     leave_speed: list[float] = dataclasses.field(default_factory=lambda: [0.6, 1.3])
+    leave_turn_probability: float = 0.5
     #: "walk_approach": the walks and turns the person makes from the start
     #: on, while the robot is on its way (IV-C's case for prediction); the
     #: initial pose (and so the robot's start) stays the default draw's. The
@@ -177,6 +181,8 @@ class FamiliesConfig:
             _require_range(getattr(self, name), name, 0.05, 2.0, "m/s")
         _require_range(self.leave_heading_deg, "leave_heading_deg", 0.0, 180.0, "deg")
         _require_range(self.leave_distance, "leave_distance", 0.0, 100.0, "m")
+        require(0.0 <= self.leave_turn_probability <= 1.0, "leave_turn_probability",
+                self.leave_turn_probability, "a probability in [0, 1]")
         require(math.isfinite(self.walk_into_overshoot) and self.walk_into_overshoot >= 0,
                 "walk_into_overshoot", self.walk_into_overshoot, "a distance >= 0 m")
         _require_range(self.turn_away_angle_deg, "turn_away_angle_deg", 0.0, 360.0, "deg")
@@ -296,7 +302,7 @@ def _family_leave_after_grasp(scenario, cfg: FamiliesConfig, rng):
     leave = HumanWaypoint(
         position=[distance * math.cos(heading), distance * math.sin(heading)],
         speed=_uniform(rng, cfg.leave_speed), wait=_uniform(rng, cfg.leave_delay),
-        face_direction=True, final_yaw=None)
+        face_direction=bool(rng.random() < cfg.leave_turn_probability), final_yaw=None)
     return dataclasses.replace(scenario, human_motion=dataclasses.replace(
         scenario.human_motion, after_grasp=[leave]))
 
