@@ -119,7 +119,11 @@ fig.savefig(OUT / "human_script.png", dpi=110, bbox_inches="tight")
 plt.close(fig)
 # The same script in a scenario: `scenario.human_motion = script`, or in YAML
 # `human_motion: {segments: [{duration: 2, velocity: [0.5, 0, 0], frame: trunk,
-# yaw_rate: 0.4}], waypoints: [...]}`.
+# yaw_rate: 0.4}], waypoints: [...]}`. What the person does once they hold
+# the tool is `after_grasp`: waypoints in their trunk frame at that moment
+# (forward, left), e.g. `after_grasp: [{position: [0, 2], speed: 1.0,
+# face_direction: false}]` steps 2 m to the left without turning; the
+# diagram starts it from `ObjectTransfer`'s grasp_time.
 
 # %% [markdown]
 # ## 4. A new system, wired into a Diagram built from the pieces
