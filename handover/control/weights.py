@@ -305,9 +305,9 @@ def guard_inflation(time_unseen: float, config: NmpcConfig, drift=(0.0, 0.0),
 
     The inflation is the larger of the two. A person braking more gently, or
     not at all, is between them on a segment, inside the grown guard (a disc
-    is convex) while the walked-on hypothesis is under its cap. While the estimate walks on (no coasting yet), the stopped
-    hypothesis is within g and the inflation is min(g, max). +inf (never
-    seen) and NaN give the max.
+    is convex) while the walked-on hypothesis is under its cap. While the
+    estimate walks on (no coasting yet), the stopped hypothesis is within g
+    and the inflation is min(g, max). +inf (never seen) and NaN give the max.
     """
     t = float(time_unseen)
     drift = np.asarray(drift, dtype=float)

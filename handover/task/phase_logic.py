@@ -144,8 +144,11 @@ class PhaseState:
     # WAIT was entered from a stalled REACH with the object only near the
     # workspace: it stays while the object stays near.
     leaning: bool = False
-    # RETREAT has begun: a SEARCH returns to it, not to APPROACH.
-    retreating: bool = False
+
+    @property
+    def retreating(self) -> bool:
+        """RETREAT has begun: a SEARCH returns to it, not to APPROACH."""
+        return any(to == Phase.RETREAT for _, _, to in self.history)
 
     def __deepcopy__(self, memo):
         # Drake copies the Supervisor's abstract state at each of its updates;
@@ -225,6 +228,5 @@ class PhaseLogic:
                         if leaning else "")
             s.history.append((o.t, s.phase, want))
             s.leaning = leaning  # read only in WAIT
-            s.retreating = s.retreating or want == Phase.RETREAT
             s.phase, s.entered_at, s.pending = want, o.t, None
         return s
