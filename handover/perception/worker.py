@@ -60,11 +60,14 @@ def _worker_main(connection):
         if kind == "measure":
             _, key, request = message
             m, records = measurer.measure(request)
-            connection.send(("result", key, m, records, time.process_time()))
+            reply = ("result", key, m, records, time.process_time())
         elif kind == "image":
-            connection.send(("image", message[1], measurer.image(message[1]),
-                             time.process_time()))
+            reply = ("image", message[1], measurer.image(message[1]), time.process_time())
         else:  # "close"
+            return
+        try:
+            connection.send(reply)
+        except OSError:  # the run ended (its pipe closed) while this frame was measured
             return
 
 

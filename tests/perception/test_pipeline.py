@@ -205,6 +205,46 @@ class TestPipelinedRuns(unittest.TestCase):
         self.assertIn("measuring the frames in this process", "\n".join(logs.output))
         assert_same_log(self, run_log(paper("main", 0.8)), in_worker)
 
+    def test_a_worker_whose_run_ended_exits_quietly(self):
+        """The run's pipe closes while the worker measures a frame (a run that
+        ended, or was stopped): the worker exits with status 0 and prints no
+        traceback (it died on a BrokenPipeError)."""
+        import socket
+        import subprocess
+        import sys
+        from multiprocessing.connection import Connection
+        from pathlib import Path
+
+        from handover.apps.run import build_session
+
+        session = build_session(paper("main", 0.1), meshcat=None, progress=False)
+        try:
+            session.simulator.AdvanceTo(0.1)
+            pipeline = session.handover.perception()
+            request = pipeline.request(pipeline.GetMyContextFromRoot(
+                session.simulator.get_context())).copy()
+            setup = pipeline.setup
+        finally:
+            session.handover.close()
+        self.assertGreater(request[1], 0.5)  # a frame to measure
+        ours, theirs = socket.socketpair()
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2])]
+                                            + env.get("PYTHONPATH", "").split(os.pathsep))
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "handover.perception.worker", str(theirs.fileno())],
+            pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            env=env)
+        theirs.close()
+        connection = Connection(ours.detach())
+        connection.send(setup)
+        self.assertEqual(connection.recv()[0], "ready")
+        connection.send(("measure", 0, request))
+        connection.close()
+        _, stderr = worker.communicate(timeout=60)
+        self.assertEqual(worker.returncode, 0)
+        self.assertNotIn(b"Traceback", stderr)
+
     def test_debug_images_need_the_estimator(self):
         scenario = paper("main", 0.1)
         from handover.sim.diagram import MakeHandoverDiagram
