@@ -7,8 +7,9 @@ Builds the scenario's Diagram (no Meshcat), simulates `--duration` seconds as
 part of Fig. 2 its system belongs to: the camera's render (the time spent
 evaluating the frame the ArUco estimator reads, on every thread of the
 process, as Mesa may render on several), the ArUco detection and the trunk
-estimate, the `PerceptionPipeline`'s requests and, with `camera.pipeline:
-worker`, the worker process's CPU time (render, detect and estimate there), the
+estimate (in the perception worker too, which times them for the bench:
+`worker.PROFILE_ENV`), the `PerceptionPipeline`'s requests and, with
+`camera.pipeline: worker`, the rest of the worker process's CPU time, the
 NMPC, the plant, the robot's sensors and estimator, the person's filter, the
 task (planner, supervisor, transfer), the person (walker, input, visual),
 the run's monitor; what is left of the process's CPU time is Drake's own C++
@@ -28,10 +29,12 @@ import argparse
 import functools
 import inspect
 import json
+import os
 import sys
 import time
 
 from handover import cli
+from handover.perception.worker import PROFILE_ENV
 from handover.utils import process_cpu_seconds
 
 
@@ -139,6 +142,27 @@ class PixelCounter:
         return self.rendered / self._full if self._full else None
 
 
+def instrument_perception(timer: PartTimer) -> None:
+    """Wraps the camera's render, the detection and the estimate, wherever
+    the frames are measured (this process, or the perception worker)."""
+    from handover.perception import aruco, pipeline
+    from handover.perception.marker_fit import MarkerTrunkEstimator
+
+    timer.instrument("render", aruco.ArucoHumanEstimator, ["_frame"])
+    timer.instrument("render", pipeline.SceneReplica, ["render"])
+    timer.instrument("estimate", pipeline.FrameMeasurer, ["measure"])
+    timer.instrument("detect", MarkerTrunkEstimator, ["detect"])
+    timer.instrument("detect", aruco, ["rgba_to_gray"])
+    timer.instrument("estimate", MarkerTrunkEstimator, ["estimate_from_detections"])
+
+
+def worker_part_timer() -> PartTimer:
+    """The perception worker's `PartTimer` (`worker.PROFILE_ENV`)."""
+    timer = PartTimer()
+    instrument_perception(timer)
+    return timer
+
+
 def instrument(timer: PartTimer) -> None:
     """Wraps the callbacks of every Python system of the Diagram, by part."""
     from handover.apps import run
@@ -150,20 +174,14 @@ def instrument(timer: PartTimer) -> None:
     from handover.human.walker import HumanWalker
     from handover.perception import aruco, pipeline
     from handover.perception.human_filter import HumanFilter
-    from handover.perception.marker_fit import MarkerTrunkEstimator
     from handover.robot.estimator import RobotEstimator
     from handover.robot.plant import GtmrPlant
     from handover.robot.sensors import RobotSensors
     from handover.task.planner import Planner
     from handover.task.supervisor import PhaseSupervisor
 
-    timer.instrument("render", aruco.ArucoHumanEstimator, ["_frame"])
-    timer.instrument("render", pipeline.SceneReplica, ["render"])
-    timer.instrument("estimate", pipeline.FrameMeasurer, ["measure"])
+    instrument_perception(timer)
     timer.instrument("camera requests", pipeline.PerceptionPipeline)
-    timer.instrument("detect", MarkerTrunkEstimator, ["detect"])
-    timer.instrument("detect", aruco, ["rgba_to_gray"])
-    timer.instrument("estimate", MarkerTrunkEstimator, ["estimate_from_detections"])
     timer.instrument("estimate", aruco.ArucoHumanEstimator,
                            ["_measure", "_discrete_update", "_unrestricted_update"])
     timer.instrument("nmpc", Nmpc)
@@ -197,16 +215,32 @@ def main(args) -> int:
     pixels = PixelCounter()
     pixels.install()
     session = None
+    os.environ[PROFILE_ENV] = "handover.apps.bench_loop:worker_part_timer"
     try:
         session = build_session(scenario, meshcat=None, progress=False)
         pipeline = session.handover.perception()
         if pipeline is not None:
             pipeline.start()  # the worker's start-up is not the loop's
+        # The parts first: their reply carries the worker's CPU time, so the
+        # parts are within the worker's total.
+        parts0 = pipeline.worker_parts() if pipeline is not None else None
         worker0 = pipeline.cpu_seconds() if pipeline is not None else 0.0
         wall, cpu = simulate(session, scenario.duration)  # the worker's CPU included
         if pipeline is not None:
-            timer.totals["perception worker"] = pipeline.cpu_seconds() - worker0
+            parts = pipeline.worker_parts()
+            worker = pipeline.cpu_seconds() - worker0
+            if parts is not None and parts0 is not None:
+                # The worker's frames by part; its row keeps the rest (the
+                # pipe, unpickling, its loop).
+                for part, seconds in parts[0].items():
+                    seconds -= parts0[0].get(part, 0.0)
+                    timer.totals[part] = timer.totals.get(part, 0.0) + seconds
+                    timer.calls[part] = (timer.calls.get(part, 0) + parts[1].get(part, 0)
+                                         - parts0[1].get(part, 0))
+                    worker -= seconds
+            timer.totals["perception worker"] = max(worker, 0.0)
     finally:
+        os.environ.pop(PROFILE_ENV, None)
         timer.restore()
         pixels.restore()
         if session is not None:

@@ -478,6 +478,13 @@ class PerceptionPipeline(LeafSystem):
         """CPU seconds the measurer spent in other processes."""
         return self._measurer.cpu_seconds() if self._measurer is not None else 0.0
 
+    def worker_parts(self) -> tuple[dict, dict] | None:
+        """(CPU seconds, calls) by part of the frames measured in the worker,
+        if it times them (`worker.PROFILE_ENV`); else None."""
+        if self.measurer_kind != "worker" or self._measurer is None:
+            return None
+        return self._measurer.parts()
+
     def waited(self) -> tuple[float, int]:
         """(wall seconds, times) this process waited for the worker's results."""
         if self._measurer is None:

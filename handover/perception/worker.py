@@ -35,6 +35,11 @@ logger = logging.getLogger(__name__)
 RESULT_TIMEOUT_S = 60.0
 #: Results kept for requests read again (a cloned Context, the monitor).
 KEPT_RESULTS = 8
+#: "module:function" the worker calls at its start when this is set, for an
+#: object whose `totals` and `calls` (dicts by part) it reports on a "parts"
+#: request: how `handover bench loop` times the worker's render, detect and
+#: estimate (`bench_loop.worker_part_timer`).
+PROFILE_ENV = "HANDOVER_WORKER_PROFILE"
 
 
 def _worker_main(connection):
@@ -44,7 +49,12 @@ def _worker_main(connection):
     from handover.cli import limit_blas_threads
     limit_blas_threads()
     from handover.perception.pipeline import FrameMeasurer
+    timer = None
     try:
+        if os.environ.get(PROFILE_ENV):
+            import importlib
+            module, function = os.environ[PROFILE_ENV].split(":")
+            timer = getattr(importlib.import_module(module), function)()
         setup = connection.recv()
         measurer = FrameMeasurer(setup)
         connection.send(("ready", measurer.engine, time.process_time()))
@@ -63,6 +73,9 @@ def _worker_main(connection):
             reply = ("result", key, m, records, time.process_time())
         elif kind == "image":
             reply = ("image", message[1], measurer.image(message[1]), time.process_time())
+        elif kind == "parts":
+            parts = (dict(timer.totals), dict(timer.calls)) if timer is not None else None
+            reply = ("parts", parts, time.process_time())
         else:  # "close"
             return
         try:
@@ -89,6 +102,7 @@ class WorkerMeasurer:
         self._in_flight = collections.deque()  # keys sent, not yet answered
         self._results = collections.OrderedDict()
         self._images = {}
+        self._parts = None  # the last "parts" reply
         self.wait_s = 0.0  # wall time spent waiting for results
         self.waits = 0  # results that were not there when read
 
@@ -182,6 +196,21 @@ class WorkerMeasurer:
         """The worker's CPU time so far (s), as it last reported."""
         return self._cpu
 
+    def parts(self) -> tuple[dict, dict] | None:
+        """(CPU seconds, calls) by part of the worker's frames, when it was
+        started with `PROFILE_ENV` set; else None."""
+        if self._fallback is not None or self._process is None:
+            return None
+        self._parts = None
+        try:
+            self._connection.send(("parts",))
+        except (OSError, ValueError) as e:
+            self._give_up(f"the pipe to it failed ({e})")
+            return None
+        while self._fallback is None and self._parts is None:
+            self._receive()
+        return self._parts or None
+
     def close(self) -> None:
         """Stops the worker (waits up to 5 s, then terminates it)."""
         if self._finalizer is not None:
@@ -232,6 +261,8 @@ class WorkerMeasurer:
                 self._results.popitem(last=False)
         elif kind == "image":
             self._images[message[1]] = message[2]
+        elif kind == "parts":
+            self._parts = message[1] or ()
 
     def _give_up(self, why: str):
         """From now on, frames are measured in this process."""

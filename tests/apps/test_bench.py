@@ -51,12 +51,17 @@ class TestBench(unittest.TestCase):
         self.assertAlmostEqual(sum(parts.values()), result["cpu_s_per_sim_s"], delta=1e-3)
 
     def test_loop_with_the_perception_worker(self):
-        # The worker's CPU time is a part of its own, and in the whole.
+        # The worker times its render, detect and estimate for the bench; the
+        # rest of its CPU time is a part of its own; all of it in the whole.
+        import os
+        from handover.perception.worker import PROFILE_ENV
         result = run_bench("loop", "--duration", "0.2", "--scenario_text",
                            "{camera: {pipeline: worker}}")
+        self.assertNotIn(PROFILE_ENV, os.environ)  # only the bench's worker times
         parts = result["parts_cpu_s_per_sim_s"]
         self.assertGreater(parts["perception worker"], 0.0)
-        self.assertEqual(parts["render"], 0.0)  # nothing rendered in this process
+        for part in ("render", "detect", "estimate"):  # in the worker
+            self.assertGreater(parts[part], 0.0, part)
         self.assertGreater(parts["camera requests"], 0.0)
         self.assertTrue(0.0 < result["rendered_pixel_fraction"] < 1.0, result)
         self.assertGreaterEqual(result["worker_wait_s_per_sim_s"], 0.0)
