@@ -2,7 +2,7 @@
 time beside wall time) and end with a line of JSON; they are not tests, and
 their numbers depend on the machine and its load.
 
-    handover bench nmpc [--steps 200] [--ipopt_steps 200] [--qp_solver osqp|clarabel]
+    handover bench nmpc [--steps 200] [--ipopt_steps 200] [--qp_solver daqp|osqp|clarabel]
     handover bench perception [--frames 60] [--width 640] [--height 480] [--scene full|empty|markers]
     handover bench loop [--scenario_file F] [--scenario_name N] [--duration 5] [--scenario_text T]
 """

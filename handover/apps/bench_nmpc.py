@@ -147,7 +147,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="control steps of the RTI run (default 200)")
     parser.add_argument("--ipopt_steps", type=_zero_or_at_least_2, default=200,
                         help="control steps of the IPOPT run (default 200; 0 skips it)")
-    parser.add_argument("--qp_solver", choices=("osqp", "clarabel"), default=None,
+    parser.add_argument("--qp_solver", choices=("daqp", "osqp", "clarabel"), default=None,
                         help="the RTI's QP solver (default: NmpcConfig's)")
     parser.add_argument("--qp_tolerance", type=float, default=None,
                         help="the RTI's QP tolerance (default: NmpcConfig's)")

@@ -1,9 +1,10 @@
 """The real-time iteration (RTI) of the OCP: one Gauss–Newton SQP step per
-control sample, as a condensed QP solved by Drake's OSQP or Clarabel."""
+control sample, as a condensed QP solved by DAQP, or Drake's OSQP or Clarabel."""
 
 import logging
 import time
 
+import daqp
 import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 
@@ -13,10 +14,18 @@ from handover.control.ocp import (C_DHO, C_ENV, C_FOV, C_HO, C_MFOV, NC, NY, Ocp
 logger = logging.getLogger(__name__)
 
 #: What an infeasible RTI QP relaxes, in order (`SolveResult.relaxation`):
-#: 1 the FoV rows (the trunk's and the chest markers'), 2 also the flight
-#: envelope, 3 also the arm's domain rows (c_ho (23g), d_ho), 4 every row
-#: (the guard and the rotor bounds included).
-RELAXATION_TIERS = ("none", "fov", "envelope", "arm", "all")
+#: 1 the FoV rows (the trunk's and the chest markers') to what Δu = 0 keeps,
+#: 2 the FoV rows dropped (backing away from a person who walks at the robot
+#: needs a pitch that tier 1 forbids), 3 also the flight envelope, 4 also the
+#: arm's domain rows (c_ho (23g), d_ho), 5 every row (the guard and the rotor
+#: bounds included) to what Δu = 0 keeps. The guard yields only in the last.
+RELAXATION_TIERS = ("none", "fov", "fov_dropped", "envelope", "arm", "all")
+#: Relaxed bounds sit this far past their values at Δu = 0, so that Δu = 0 is
+#: strictly inside them (on them, with many rows, Clarabel stopped on a
+#: numerical error in the last tier and the robot hovered into the person).
+RELAXATION_SLACK = 1e-6
+#: DAQP's exit flag for a QP it proves infeasible (its documented EXIT_INFEASIBLE).
+DAQP_INFEASIBLE = -1
 
 
 class RtiSolver:
@@ -38,7 +47,12 @@ class RtiSolver:
     bindings' coefficients and gives the shifted previous inputs as the
     initial guess (OSQP warm-starts from it; Clarabel ignores it).
 
-    Rows that cannot be active are dropped before each solve
+    With DAQP (`NmpcConfig.qp_solver`, the default) the QP's matrices go to
+    DAQP directly, every row and the box, started from the active set of the
+    shifted plan; the MathematicalProgram then serves Clarabel, which solves
+    what DAQP fails on other than a proof of infeasibility.
+
+    With OSQP, rows that cannot be active are dropped before each solve
     (`_necessary_rows`; OSQP's setup grows with every dense row), and the
     dropped rows are checked at the solution: those it violates are added and
     the QP solved again (`_solve_rows`), so the solution is the full QP's.
@@ -50,10 +64,10 @@ class RtiSolver:
     returned (`SolveResult.osqp_holdoff`), so the caller's Context holds it.
     An infeasible QP (a linearized constraint cannot be met, e.g. the
     measurement is already outside the FoV) is solved again with rows relaxed
-    to their values at Δu = 0, tier by tier (`RELAXATION_TIERS`); the last
-    tier relaxes every row and is feasible by construction, and the guard
-    yields only there, so the robot never gives up the guard to keep the
-    person in view.
+    to their values at Δu = 0 or dropped, tier by tier (`RELAXATION_TIERS`);
+    the last tier relaxes every row and is feasible by construction, and the
+    guard yields only there, so the robot never gives up the guard to keep
+    the person in view.
 
     The returned X is the QP's linear prediction X̄ + g + G Δu, on which the
     linearized constraints hold; the next step relinearizes around it.
@@ -71,6 +85,8 @@ class RtiSolver:
     MAX_SCREENED_ROWS = 40
     #: Rounds of constraint generation before the QP takes every row (`_solve_rows`).
     MAX_ROW_ROUNDS = 6
+    #: DAQP's active-set changes before it gives up (each adds or removes one row).
+    DAQP_ITER_LIMIT = 2000
 
     def __init__(self, evaluator: OcpEvaluator):
         self.ev = evaluator
@@ -81,13 +97,18 @@ class RtiSolver:
         self.block = NC + 2 * n  # rows per block, `OcpEvaluator.node_bounds`
         self.n_rows = N * self.block
         # The rows `solve` relaxes when the QP is infeasible, tier by tier
-        # (`RELAXATION_TIERS`; each a mask over the n_rows rows).
-        per_node = np.zeros((len(RELAXATION_TIERS) - 1, self.block), dtype=bool)
-        per_node[:, C_FOV] = per_node[:, C_MFOV] = True
-        per_node[1:, C_ENV] = True
-        per_node[2:, C_HO] = per_node[2:, C_DHO] = True
-        per_node[-1] = True  # "all"
-        self._relaxation_groups = [np.tile(row, N) for row in per_node]
+        # (`RELAXATION_TIERS`; each a pair of masks over the n_rows rows: the
+        # rows relaxed to their values at Δu = 0, and the rows dropped).
+        tiers = len(RELAXATION_TIERS) - 1
+        relaxed = np.zeros((tiers, self.block), dtype=bool)
+        dropped = np.zeros((tiers, self.block), dtype=bool)
+        relaxed[0, C_FOV] = relaxed[0, C_MFOV] = True
+        dropped[1:, C_FOV] = dropped[1:, C_MFOV] = True
+        relaxed[2:, C_ENV] = True
+        relaxed[3:, C_HO] = relaxed[3:, C_DHO] = True
+        relaxed[-1] = ~dropped[-1]  # "all"
+        self._relaxation_groups = [(np.tile(r, N), np.tile(d, N))
+                                   for r, d in zip(relaxed, dropped)]
         self.prog = MathematicalProgram()
         self.u_vars = self.prog.NewContinuousVariables(self.nz, "u")
         self.cost = self.prog.AddQuadraticCost(np.eye(self.nz), np.zeros(self.nz),
@@ -101,7 +122,8 @@ class RtiSolver:
         self.box = self.prog.AddBoundingBoxConstraint(self.u_lb, self.u_ub, self.u_vars)
         self.options = SolverOptions()
         tol = cfg.qp_tolerance
-        if cfg.qp_solver == "osqp":
+        self._daqp = cfg.qp_solver == "daqp"
+        if cfg.qp_solver in ("osqp", "daqp"):
             self.solver = OsqpSolver()
             sid = self.solver.solver_id()
             for k, v in (("eps_abs", tol), ("eps_rel", tol), ("max_iter", 1000), ("polishing", 0),
@@ -167,36 +189,55 @@ class RtiSolver:
         self.cost.evaluator().UpdateCoefficients(Q, b, float(c0 @ c0), is_convex=True)
         lb, ub = (bound.reshape(-1) for bound in ev.node_bounds(p))
         offset = v0 - A_all @ u_bar  # row value = offset + A_all U
-        keep = self._necessary_rows(Q, b, u_bar, A_all, v0, lb, ub)
-        # After OSQP stalled, Clarabel goes first for a while: the steps where
-        # ADMM stalls come in runs (the REACH-like phases).
-        first_fallback = osqp_holdoff > 0
-        holdoff = max(int(osqp_holdoff) - 1, 0)
         rows_lo, rows_hi = lb - offset, ub - offset  # the bounds on A_all U
-        result, keep = self._solve_rows(A_all, rows_lo, rows_hi, keep, u_bar,
-                                        fallback=first_fallback)
-        if result is None and not first_fallback:
-            holdoff = self.OSQP_HOLDOFF_STEPS
-        if result is None and self.solver is not self.fallback_solver and not first_fallback:
-            # OSQP's ADMM can stall on ill-conditioned steps (max_iter): the
-            # interior-point Clarabel solves the same QP.
+        holdoff = max(int(osqp_holdoff) - 1, 0)
+        if self._daqp:
+            # An active-set method: its cost grows with the active rows, not
+            # with all of them, so every row goes in. A QP it proves
+            # infeasible goes straight to the relaxation; one it fails on
+            # otherwise goes to Clarabel.
+            keep = np.isfinite(lb) | np.isfinite(ub)
+            result, flag = self._solve_daqp(Q, b, A_all, rows_lo, rows_hi, u_bar)
+            if result is None and flag != DAQP_INFEASIBLE:
+                result = self._solve_qp(A_all[keep], rows_lo[keep], rows_hi[keep], u_bar,
+                                        fallback=True)
+        else:
+            keep = self._necessary_rows(Q, b, u_bar, A_all, v0, lb, ub)
+            # After OSQP stalled, Clarabel goes first for a while: the steps
+            # where ADMM stalls come in runs (the REACH-like phases).
+            first_fallback = osqp_holdoff > 0
             result, keep = self._solve_rows(A_all, rows_lo, rows_hi, keep, u_bar,
-                                            fallback=True)
+                                            fallback=first_fallback)
+            if result is None and not first_fallback:
+                holdoff = self.OSQP_HOLDOFF_STEPS
+            if (result is None and self.solver is not self.fallback_solver
+                    and not first_fallback):
+                # OSQP's ADMM can stall on ill-conditioned steps (max_iter):
+                # the interior-point Clarabel solves the same QP.
+                result, keep = self._solve_rows(A_all, rows_lo, rows_hi, keep, u_bar,
+                                                fallback=True)
         relaxed = result is None
         relaxation = 0
         if relaxed:
             # Relax rows to what Δu = 0 achieves, the person's view first,
-            # then the flight envelope, the arm's domain, then every row
-            # (which is feasible by construction), and solve with the
-            # interior-point Clarabel (robust where OSQP's ADMM converges
-            # slowly, e.g. on nearly active relaxed rows). The guard yields
-            # last: relaxed with the rest, its rows would follow a do-nothing
-            # plan into a person who walks at the robot.
-            for relaxation, group in enumerate(self._relaxation_groups, start=1):
-                lo = np.where(group, np.minimum(lb, v0), lb)
-                hi = np.where(group, np.maximum(ub, v0), ub)
-                result = self._solve_qp(A_all, lo - offset, hi - offset, u_bar,
-                                        fallback=True)
+            # then drop it, then the flight envelope, the arm's domain, then
+            # every row (which is feasible by construction), and solve with
+            # DAQP or the interior-point Clarabel (robust where OSQP's ADMM
+            # converges slowly, e.g. on nearly active relaxed rows). The
+            # guard yields last: relaxed with the rest, its rows would follow
+            # a do-nothing plan into a person who walks at the robot.
+            for relaxation, (group, drop) in enumerate(self._relaxation_groups, start=1):
+                lo = np.where(group, np.minimum(lb, v0 - RELAXATION_SLACK), lb)
+                hi = np.where(group, np.maximum(ub, v0 + RELAXATION_SLACK), ub)
+                lo[drop], hi[drop] = -np.inf, np.inf
+                result, flag = None, None
+                if self._daqp:
+                    result, flag = self._solve_daqp(Q, b, A_all, lo - offset, hi - offset,
+                                                    u_bar)
+                if result is None and flag != DAQP_INFEASIBLE:
+                    rows = np.isfinite(lo) | np.isfinite(hi)
+                    result = self._solve_qp(A_all[rows], (lo - offset)[rows],
+                                            (hi - offset)[rows], u_bar, fallback=True)
                 if result is not None:
                     break
         if result is None:
@@ -293,6 +334,24 @@ class RtiSolver:
             keep = np.zeros(len(lb), dtype=bool)
             keep[np.argmax(finite) if np.any(finite) else 0] = True
         return keep
+
+    def _solve_daqp(self, Q, b, A, lo, hi, u_guess):
+        """The QP min ½ uᵀ Q u + bᵀ u over the γ̇ box and lo ≤ A U ≤ hi, by
+        DAQP (a dual active-set method for dense QPs), started from the
+        active set of `u_guess`. Rows with both bounds infinite are left out.
+
+        Returns:
+            ((u, status, iterations) or None, DAQP's exit flag).
+        """
+        rows = np.isfinite(lo) | np.isfinite(hi)
+        x, _, flag, info = daqp.solve(
+            Q, b, np.ascontiguousarray(A[rows]), np.concatenate([self.u_ub, hi[rows]]),
+            np.concatenate([self.u_lb, lo[rows]]), primal_start=u_guess,
+            iter_limit=self.DAQP_ITER_LIMIT)
+        if flag not in (1, 2) or not np.all(np.isfinite(x)):
+            logger.debug("RTI QP failed: daqp:%d", flag)
+            return None, flag
+        return (np.asarray(x), f"daqp:{flag}", int(info["iterations"])), flag
 
     def _solve_qp(self, A, lb, ub, u_guess, fallback=False):
         """Solves the QP with the given constraint rows; (u, status, iters) or None."""

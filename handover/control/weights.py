@@ -42,10 +42,11 @@ class TaskWeights:
         marker_in_view: whether the chest markers' ball (`human_model.
             chest_marker_view`) must be inside the FoV as well (4 more rows
             of the form (23h)-(23i), not in the paper), where the FoV
-            constraints hold. On in REACH, WAIT and TRANSFER, where the robot
-            is in front of the person and close: there the trunk point (the
-            middle of the shoulders) alone in view lets the chest markers,
-            0.17 m below it, leave the image as the robot climbs (RESULTS.md).
+            constraints hold. On in REACH, WAIT, TRANSFER and RETREAT, where
+            the robot is in front of the person and close: there the trunk
+            point (the middle of the shoulders) alone in view lets the chest
+            markers, 0.17 m below it, leave the image as the robot climbs or
+            pitches up to back away (RESULTS.md).
     """
 
     motion: list[float] = dataclasses.field(default_factory=lambda: [0.0] * 13)
@@ -107,12 +108,25 @@ def _hold_weights() -> TaskWeights:
     return dataclasses.replace(_approach_weights(), marker_in_view=True)
 
 
+def _retreat_weights() -> TaskWeights:
+    # As APPROACH, but the chest markers stay in view: backing away from a
+    # person who walks at it, the robot pitches up, and the plates, 0.17 m
+    # below the trunk point, leave the bottom of the image (leave_after_grasp
+    # seed 11 lost the person so and came 0.10 m from them; RESULTS.md). In
+    # APPROACH the rows are left off: far from the person they cannot bind,
+    # and near it they made 3 % of APPROACH's QPs infeasible, each a step
+    # toward the relaxation that lets the guard yield.
+    return dataclasses.replace(_approach_weights(), marker_in_view=True)
+
+
 def _search_weights() -> TaskWeights:
     # SEARCH: the person is lost, or not yet seen, so their estimate is only
-    # a prediction: no position or attitude task relative to it; brake to a
-    # hover (relative velocities) and follow the planner's yaw sweep (ω_z),
-    # free of the FoV constraints on that prediction.
-    return TaskWeights(motion=[0.0] * 7 + [3.0, 3.0, 3.0, 0.3, 0.3, 1.0],
+    # a prediction: no horizontal position or attitude task relative to it;
+    # brake to a hover (relative velocities), go to the planner's height
+    # (where the camera sees the chest plates whole: `search_waypoints`) and
+    # follow its yaw sweep (ω_z), free of the FoV constraints on that
+    # prediction.
+    return TaskWeights(motion=[0.0, 0.0, 30.0] + [0.0] * 4 + [3.0, 3.0, 3.0, 0.3, 0.3, 1.0],
                        safety=1.0, visibility=0.0, u_r=2e-4, fov_constraints=False)
 
 
@@ -120,11 +134,12 @@ def default_phase_weights() -> dict[str, TaskWeights]:
     """One weight set per `Phase` name (III-C): APPROACH motion, safety,
     visibility; REACH ergonomics, safety, visibility, motion pose off; WAIT
     and TRANSFER hold the pose REACH reached; RETREAT as APPROACH (the
-    planner's reference moves the robot back); SEARCH velocities and yaw rate
-    only (the person's pose is not known)."""
+    planner's reference moves the robot back) with the chest markers in view;
+    SEARCH velocities, yaw rate and height only (the person's pose is not
+    known)."""
     return {"APPROACH": _approach_weights(), "REACH": _reach_weights(),
             "WAIT": _hold_weights(), "TRANSFER": _hold_weights(),
-            "RETREAT": _approach_weights(), "SEARCH": _search_weights()}
+            "RETREAT": _retreat_weights(), "SEARCH": _search_weights()}
 
 
 @dataclasses.dataclass
@@ -137,9 +152,13 @@ class NmpcConfig:
         control_period: the update period of the `Nmpc` system [s] (100 Hz).
         solver: "rti" (one Gauss–Newton SQP step per sample, the default) or
             "ipopt" (a full nonlinear solve per sample).
-        qp_solver: "clarabel" or "osqp", the QP solver of the RTI.
+        qp_solver: "daqp", "osqp" or "clarabel", the QP solver of the RTI.
+            DAQP (a dual active-set method for small dense QPs, warm-started
+            from the shifted plan's active set) is the fastest here and
+            proves infeasibility, which sends a QP straight to the
+            relaxation; Clarabel solves what it fails on otherwise.
         qp_tolerance: QP solver tolerance (OSQP eps_abs/eps_rel; Clarabel
-            tol_gap_abs/rel and tol_feas).
+            tol_gap_abs/rel and tol_feas; DAQP keeps its own primal 1e-6).
         guard_distance: d_g of (11) [m].
         epsilon_m: ε_m of (11) [m].
         safety_min_gap: below this gap d_hr − d_g, y_s is continued by its
@@ -189,7 +208,7 @@ class NmpcConfig:
     horizon_time: float = 1.0
     control_period: float = 0.01
     solver: str = "rti"
-    qp_solver: str = "osqp"
+    qp_solver: str = "daqp"
     qp_tolerance: float = 1e-4
     # d_g < d_ref < r (below (18)) with Winter's arm for 1.75 m (r = 0.68 m).
     guard_distance: float = 0.45
@@ -233,8 +252,8 @@ class NmpcConfig:
                 f"{self.horizon_time / self.horizon_steps}] s")
         require(self.solver in ("rti", "ipopt"), "solver", self.solver,
                 "'rti' or 'ipopt'")
-        require(self.qp_solver in ("clarabel", "osqp"), "qp_solver", self.qp_solver,
-                "'clarabel' or 'osqp'")
+        require(self.qp_solver in ("daqp", "osqp", "clarabel"), "qp_solver",
+                self.qp_solver, "'daqp', 'osqp' or 'clarabel'")
         require(0 < self.qp_tolerance < 1e-1, "qp_tolerance", self.qp_tolerance,
                 "in (0, 0.1)")
         require(np.isfinite(self.fov_margin) and 0 <= self.fov_margin < 0.3,

@@ -125,6 +125,18 @@ def retreat_waypoints(p_HtB0: np.ndarray, config: PlannerConfig) -> np.ndarray:
     return _drop_repeats(np.stack([p0, goal]))
 
 
+def search_waypoints(p_HtB0: np.ndarray, config: PlannerConfig) -> np.ndarray:
+    """Waypoints (k, 3) in F_Ht of a SEARCH after the person was lost: down (or
+    up) to `approach_height` where the robot is (not in the paper, whose
+    person is never lost). There the camera is level with the chest plates,
+    which are whole in the image from ~0.5 m; from the height REACH lifts the
+    robot to, the image's bottom edge cuts them (leave_after_grasp seed 11
+    turned for 53 s 0.8 m from the person and found nothing; RESULTS.md).
+    SEARCH's weights track only this height and the rates."""
+    p0 = np.asarray(p_HtB0, dtype=float)
+    return _drop_repeats(np.stack([p0, np.array([p0[0], p0[1], config.approach_height])]))
+
+
 def _drop_repeats(points: np.ndarray, tol: float = 1e-3) -> np.ndarray:
     keep = [0] + [i for i in range(1, len(points))
                   if np.linalg.norm(points[i] - points[i - 1]) > tol]

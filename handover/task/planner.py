@@ -10,7 +10,9 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from handover.config import validate_tree
 from handover import frames
 from handover.frames import YM_Q, YM_SIZE
-from handover.task.motion_plan import MotionPlan, PlannerConfig, approach_waypoints, motion_reference, retreat_waypoints, search_yaw
+from handover.task.motion_plan import (MotionPlan, PlannerConfig, approach_waypoints,
+                                       motion_reference, retreat_waypoints,
+                                       search_waypoints, search_yaw)
 from handover.phases import Phase
 from handover.rotations import quat_from_yaw, quat_multiply
 
@@ -55,10 +57,11 @@ class Planner(LeafSystem):
       robot off the path.
 
     In SEARCH (the person lost from view) the reference holds the robot's
-    relative position at rest and turns the yaw to find them: one sweep about
-    the heading at which they were lost, then a turn on the spot
+    relative position at rest, brought to `approach_height` after a loss
+    (`motion_plan.search_waypoints`), and turns the yaw to find them: one
+    sweep about the heading at which they were lost, then a turn on the spot
     (`motion_plan.search_yaw`; the NMPC's SEARCH weights track only the
-    rates, and its FoV constraints are off there). In REACH the motion
+    height and the rates, and its FoV constraints are off there). In REACH the motion
     task is off (III-C) and the reference holds the plan's end; on entering
     WAIT it holds the relative pose (position and attitude) REACH reached,
     through TRANSFER.
@@ -126,7 +129,7 @@ class Planner(LeafSystem):
         if phase not in (Phase.WAIT, Phase.TRANSFER):
             new.hold_q_HtB = None
         if phase == Phase.SEARCH and (entered or s.plan is None):
-            new.plan = MotionPlan(p_HtB[None, :], t, self._config.cruise_speed)
+            new.plan = self._search_plan(p_HtB, t, lost=s.phase is not None)
             new.search_t0 = t
         elif entered and phase == Phase.WAIT:
             # Hold the object where REACH brought it; TRANSFER keeps this plan.
@@ -146,6 +149,13 @@ class Planner(LeafSystem):
                 new.replans = s.replans + 1
         state.get_mutable_abstract_state(self._state_index).set_value(new)
         return EventStatus.Succeeded()
+
+    def _search_plan(self, p_HtB: np.ndarray, t: float, lost: bool) -> MotionPlan:
+        """SEARCH's plan: to `approach_height` where the robot is when the
+        person was lost (`motion_plan.search_waypoints`); the run's first
+        SEARCH, before any measurement, holds where the robot starts."""
+        points = search_waypoints(p_HtB, self._config) if lost else p_HtB[None, :]
+        return MotionPlan(points, t, self._config.cruise_speed)
 
     def _plan(self, waypoints: np.ndarray, t: float, v_HtB: np.ndarray) -> MotionPlan:
         """A plan from the robot's relative position and velocity.

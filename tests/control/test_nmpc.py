@@ -356,23 +356,32 @@ def hovering_inputs(dut, params):
 
 class TestContext(unittest.TestCase):
     def test_cloned_context_reproduces_the_next_steps_exactly(self):
-        # REACH from a cold start: OSQP stalls on the ergonomic terms, so the
-        # RTI's QP-solver hold-off is running when the Context is cloned, and
-        # the person takes the object between the clone and the end. A copy
-        # of the Context alone, simulated by its own Simulator after the
-        # first one ran on, must give the same plans bit for bit.
+        # REACH from a cold start with OSQP: it stalls on the ergonomic
+        # terms, so the RTI's QP-solver hold-off (solver state in the
+        # Context) is running when the Context is cloned, and the person
+        # takes the object between the clone and the end. A copy of the
+        # Context alone, simulated by its own Simulator after the first one
+        # ran on, must give the same plans bit for bit.
         params = load_robot("quadrotor").params()
         x0 = initial_state(params, [0.9, 0.2, -0.2], np.radians(15))
         loop = ClosedLoop(x0, np.zeros(4), hover_reference(20, [0.9, 0.0, -0.2]),
-                          phase=Phase.REACH, release_at=0.35)
+                          phase=Phase.REACH, release_at=0.35,
+                          config=weights.NmpcConfig(qp_solver="osqp"))
         # A fixed step: an error-controlled integrator's step-size guess lives
         # in the Simulator, not the Context.
         ResetIntegratorFromFlags(loop.simulator, "runge_kutta2", 0.002)
-        loop.simulator.AdvanceTo(0.3)
         context, dut = loop.simulator.get_context(), loop.dut
-        mode = nmpc.MODE(*dut.GetMyContextFromRoot(context).get_discrete_state(
-            dut._mode_index).value())
-        self.assertGreater(mode.osqp_holdoff, 0)  # the case this test is about
+        # Cloned at the first update with the hold-off running
+        # (the case this test is about), before the release.
+        t_clone = 0.01
+        while True:
+            loop.simulator.AdvanceTo(t_clone)
+            mode = nmpc.MODE(*dut.GetMyContextFromRoot(context).get_discrete_state(
+                dut._mode_index).value())
+            if mode.osqp_holdoff > 0 or t_clone > 0.34:
+                break
+            t_clone = round(t_clone + 0.01, 2)
+        self.assertGreater(mode.osqp_holdoff, 0)
         clone = context.Clone()
         loop.simulator.AdvanceTo(0.6)
         other = Simulator(loop.diagram, clone)
@@ -394,15 +403,16 @@ class TestContext(unittest.TestCase):
         # Logged after the clone (a new Simulator's initialization publishes
         # the clone's time once more).
         for name, sink in loop.logs.items():
-            a, b = (sink.FindLog(c).data()[:, sink.FindLog(c).sample_times() > 0.3 + 1e-9]
+            a, b = (sink.FindLog(c).data()[:, sink.FindLog(c).sample_times()
+                                           > t_clone + 1e-9]
                     for c in (ours, theirs))
-            self.assertEqual(a.shape[1], 30)
+            self.assertEqual(a.shape[1], round((0.6 - t_clone) / 0.01))
             if name == "stats":
                 a[timing] = b[timing] = 0.0
             np.testing.assert_array_equal(a, b, name)
         log = loop.logs["stats"].FindLog(context)
         carried = log.data()[nmpc.SOLVE_STATS.index("object_carried"),
-                             log.sample_times() > 0.3 + 1e-9]
+                             log.sample_times() > t_clone + 1e-9]
         self.assertEqual((carried[0], carried[-1]), (1.0, 0.0))  # the release, after the clone
 
 

@@ -61,13 +61,14 @@ class TestEvaluator(unittest.TestCase):
             np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
 
     def test_marker_rows_hold_only_near_the_person(self):
-        """The chest markers' FoV rows bound c in REACH, WAIT and TRANSFER
-        (the ball's bound of `fov_ball_lower_bound`), are free elsewhere, and
-        are the chest centre's FoV rows (a point 0.17 m below the trunk's)."""
+        """The chest markers' FoV rows bound c in REACH, WAIT, TRANSFER and
+        RETREAT (the ball's bound of `fov_ball_lower_bound`), are free
+        elsewhere, and are the chest centre's FoV rows (a point 0.17 m below
+        the trunk's)."""
         dut = self.dut
         for phase in Phase:
             lb = dut.constraint_lower_bounds(phase)[ocp.C_MFOV]
-            if phase in (Phase.REACH, Phase.WAIT, Phase.TRANSFER):
+            if phase in (Phase.REACH, Phase.WAIT, Phase.TRANSFER, Phase.RETREAT):
                 np.testing.assert_allclose(lb, ot.fov_ball_lower_bound(
                     dut.marker_view.radius, *dut._fov_angles()))
                 self.assertGreater(lb.min(), 0.1)

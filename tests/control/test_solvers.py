@@ -51,40 +51,78 @@ class TestSolversAgree(unittest.TestCase):
         nested, the guard and the rotor bounds in the last tier only. Facing
         90° away from the person, only the FoV is out of reach: the plan
         relaxes it alone and keeps the guard and the envelope. A person
-        rushing at the robot from 0.6 m at 1.8 m/s leaves no plan outside the
-        guard: every row is relaxed."""
+        walking at the retreating robot (level with their shoulders) from
+        0.9 m at 0.7 m/s: backing away
+        needs a pitch that the view relaxed to Δu = 0 forbids, so the view is
+        dropped and the guard holds. A person rushing at the robot from
+        0.6 m at 1.8 m/s leaves no plan outside the guard: every row is
+        relaxed. Each with DAQP (which proves the QP infeasible) and with
+        OSQP and Clarabel."""
         params = load_robot("quadrotor").params()
         ev = ocp.OcpEvaluator(params, weights.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
-        masks = rti.RtiSolver(ev)._relaxation_groups
-        self.assertEqual(len(masks), len(rti.RELAXATION_TIERS) - 1)
+        groups = rti.RtiSolver(ev)._relaxation_groups
+        self.assertEqual(len(groups), len(rti.RELAXATION_TIERS) - 1)
+        masks = [relaxed | dropped for relaxed, dropped in groups]
         for inner, outer in zip(masks, masks[1:]):
             self.assertTrue(np.all(outer[inner]))  # nested
         per_node = [m.reshape(ev.N, -1) for m in masks]
         self.assertTrue(np.all(per_node[0][:, ocp.C_FOV]) and np.all(per_node[0][:, ocp.C_MFOV]))
+        self.assertFalse(np.any(groups[0][1]))  # the first tier drops nothing
         for m in per_node[:-1]:
             self.assertFalse(np.any(m[:, ocp.C_HR]))  # the guard ...
             self.assertFalse(np.any(m[:, ocp.NC:]))  # ... and γ only in the last
         self.assertTrue(np.all(masks[-1]))
-        cases = [("fov", [1.3, 0.0, -0.3], np.radians(90.0), [0.0, 0.0, 0.0, 0.0]),
-                 ("all", [0.6, 0.0, -0.3], 0.0, [1.8, 0.0, 0.0, 0.0])]
-        for tier, p_HtB, yaw, u_h in cases:
-            x0 = initial_state(params, p_HtB, yaw)
-            u_h = np.array(u_h)
-            p = ocp.OcpParameters(x0, u_h, hover_reference(ev.N, p_HtB), Phase.APPROACH)
-            r = rti.RtiSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
-            self.assertTrue(r.success and r.relaxed, tier)
-            self.assertEqual(rti.RELAXATION_TIERS[r.relaxation], tier)
-            v = ev.violations(r.X, r.U, p)
-            if tier == "fov":
-                self.assertGreater(v["fov"], 1.0)
-                for name in ("guard", "tilt", "body_rate", "gamma", "c_ho"):
-                    self.assertLess(v[name], 1e-6, name)
-            else:
-                self.assertGreater(v["guard"], 0.1)
+        cases = [("fov", [1.3, 0.0, -0.3], np.radians(90.0), [0.0, 0.0, 0.0, 0.0],
+                  Phase.APPROACH),
+                 ("fov_dropped", [0.9, 0.0, 0.0], 0.0, [0.7, 0.0, 0.0, 0.0], Phase.RETREAT),
+                 ("all", [0.6, 0.0, -0.3], 0.0, [1.8, 0.0, 0.0, 0.0], Phase.APPROACH)]
+        for qp_solver in ("daqp", "osqp"):
+            ev = ocp.OcpEvaluator(params, weights.NmpcConfig(qp_solver=qp_solver), ALPHA_H,
+                                  ALPHA_V, side="right")
+            for tier, p_HtB, yaw, u_h, phase in cases:
+                with self.subTest(qp_solver=qp_solver, tier=tier):
+                    x0 = initial_state(params, p_HtB, yaw)
+                    u_h = np.array(u_h)
+                    p = ocp.OcpParameters(x0, u_h, hover_reference(ev.N, p_HtB), phase)
+                    r = rti.RtiSolver(ev).solve(p, *ev.hover_guess(x0, u_h))
+                    self.assertTrue(r.success and r.relaxed, tier)
+                    self.assertEqual(rti.RELAXATION_TIERS[r.relaxation], tier)
+                    v = ev.violations(r.X, r.U, p)
+                    if tier == "all":
+                        self.assertGreater(v["guard"], 0.1)
+                        continue
+                    self.assertGreater(max(v["fov"], v["marker_fov"]), 0.1)
+                    for name in ("guard", "tilt", "body_rate", "gamma", "c_ho"):
+                        self.assertLess(v[name], 1e-6, name)
+
+    def test_daqp_proves_an_infeasible_qp_infeasible(self):
+        """DAQP's exit flag on a QP no input meets (the guard's rows demand
+        more than the γ̇ box allows) is `DAQP_INFEASIBLE`, which sends the QP
+        straight to the relaxation; on a feasible one, the solution meets
+        every row."""
+        params = load_robot("quadrotor").params()
+        ev = ocp.OcpEvaluator(params, weights.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
+        solver = rti.RtiSolver(ev)
+        nz = solver.nz
+        rng = np.random.default_rng(4)
+        A = rng.normal(size=(30, nz))
+        Q, b = 2.0 * np.eye(nz), np.zeros(nz)
+        reach = np.abs(A) @ np.maximum(np.abs(solver.u_lb), np.abs(solver.u_ub))
+        lo = np.full(30, -np.inf)
+        lo[0] = reach[0] + 1.0  # beyond what the box can give
+        result, flag = solver._solve_daqp(Q, b, A, lo, np.full(30, np.inf), np.zeros(nz))
+        self.assertIsNone(result)
+        self.assertEqual(flag, rti.DAQP_INFEASIBLE)
+        lo[0] = 0.5 * reach[0]
+        result, flag = solver._solve_daqp(Q, b, A, lo, np.full(30, np.inf), np.zeros(nz))
+        self.assertIn(flag, (1, 2))
+        u = result[0]
+        self.assertGreaterEqual(A[0] @ u, lo[0] - 1e-6)
+        self.assertTrue(np.all(u >= solver.u_lb - 1e-9) and np.all(u <= solver.u_ub + 1e-9))
 
     def test_row_screening_keeps_the_qp_solution(self):
         params = load_robot("quadrotor").params()
-        cfg = weights.NmpcConfig(qp_tolerance=1e-8)
+        cfg = weights.NmpcConfig(qp_tolerance=1e-8, qp_solver="osqp")  # DAQP takes every row
         ev = ocp.OcpEvaluator(params, cfg, ALPHA_H, ALPHA_V, side="right")
         x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
         u_h = np.array([0.3, 0.0, 0.0, 0.0])

@@ -102,12 +102,14 @@ class TestPlanner(unittest.TestCase):
         np.testing.assert_allclose(y[0, 0:3], [3.0, 0.0, -0.3], atol=5e-3)
 
     def test_search_holds_and_fast_starts_are_capped(self):
+        # The run's first SEARCH, before any measurement, holds where the
+        # robot is (0.5 m above approach_height here).
         x_h = np.array([0.0, 0.0, 1.4, 0.0])
-        diagram, dut, context = self.make(_robot_state([-3.0, 0.0, 1.1], 0.0), x_h,
+        diagram, dut, context = self.make(_robot_state([-3.0, 0.0, 1.6], 0.0), x_h,
                                           phase=Phase.SEARCH)
         y = dut.get_output_port().Eval(dut.GetMyContextFromRoot(context)).reshape(N + 1,
                                                                                  YM_SIZE)
-        np.testing.assert_allclose(y[:, 0:3], np.tile([-3.0, 0.0, -0.3], (N + 1, 1)),
+        np.testing.assert_allclose(y[:, 0:3], np.tile([-3.0, 0.0, 0.2], (N + 1, 1)),
                                    atol=1e-12)
         np.testing.assert_allclose(y[:, 7:10], 0.0)
         # A robot moving away at 4 m/s: the new plan starts at the cruise speed.
@@ -138,6 +140,29 @@ class TestPlanner(unittest.TestCase):
             np.testing.assert_allclose(y[:, 12], rate, atol=0.02)
             np.testing.assert_allclose(y[:, 7:10], 0.0)  # holds its place
         np.testing.assert_allclose(y[:, 12], cfg.search_spin_rate)
+
+
+    def test_search_after_a_loss_goes_to_the_approach_height(self):
+        """A person lost with the robot 0.5 m above `approach_height` (REACH
+        lifts it so, and the image's bottom edge then cuts the chest plates):
+        SEARCH's reference descends to that height at the robot's place, and
+        holds it."""
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        diagram, dut, context = self.make(_robot_state([0.8, 0.0, 1.6], np.pi), x_h,
+                                          phase=Phase.REACH)
+        dut_context = dut.GetMyContextFromRoot(context)
+        self.simulator.AdvanceTo(0.5)
+        self.set_source(diagram, context, "phase", [float(Phase.SEARCH)])
+        self.simulator.AdvanceTo(0.55)
+        y = dut.get_output_port().Eval(dut_context).reshape(N + 1, YM_SIZE)
+        self.assertAlmostEqual(y[0, 2], 0.2, delta=0.02)  # starts where the robot is
+        self.assertLess(y[1, 9], -0.05)  # going down
+        self.simulator.AdvanceTo(4.0)
+        y = dut.get_output_port().Eval(dut_context).reshape(N + 1, YM_SIZE)
+        approach_height = PlannerConfig().approach_height
+        np.testing.assert_allclose(y[:, 0:3], np.tile([0.8, 0.0, approach_height],
+                                                      (N + 1, 1)), atol=1e-9)
+        np.testing.assert_allclose(y[:, 7:10], 0.0, atol=1e-9)
 
 
 class TestWaitHoldsThePose(unittest.TestCase):
