@@ -37,13 +37,11 @@ from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
 from handover.config import require, validate_tree
 from handover.jit import kernel
 from handover.robot.model import P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice, state_size
-from handover.robot.rotors import held_thrust
-from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, ImuMeasurement,
-                                    MocapMeasurement, RobotSensors, RobotSensorsConfig,
+from handover.robot.rotors import _held_thrust_rows, held_thrust
+from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, RobotSensors, RobotSensorsConfig,
                                     rotor_measurement_size)
-from handover.rotations import (quat_conjugate, quat_multiply, quat_multiply_into,
-                                quat_to_rotation_into, rotation_vector_to_quat,
-                                rotation_vector_to_quat_into, skew)
+from handover.rotations import (quat_multiply_into, quat_to_rotation_into,
+                                rotation_vector_to_quat_into)
 
 logger = logging.getLogger(__name__)
 
@@ -187,36 +185,230 @@ def eskf_propagate(p, v, q, P, w_BB, f_B, dt, gravity, gyro_sigma, accel_sigma):
     return out
 
 
+@kernel
+def _quat_log_into(q, out):
+    """`quat_log_B`, compiled."""
+    sign = -1.0 if q[0] < 0.0 else 1.0  # the shorter of the two rotations
+    w = sign * q[0]
+    s = math.sqrt(q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    scale = 2.0 * sign if s < 1e-12 else 2.0 * sign * math.atan2(s, w) / s
+    for i in range(3):
+        out[i] = scale * q[1 + i]
+
+
+@kernel
+def _eskf_mocap_update_into(p, v, q, P, p_meas, q_meas, sigma_position, sigma_attitude,
+                            p_out, v_out, q_out, P_out):
+    """`eskf_mocap_update`, compiled: writes p_out, v_out, q_out, P_out.
+
+    H selects δp and δθ (error indices 0-2, 6-8), so H P Hᵀ, P Hᵀ and K H are
+    index selections; S is solved by its Cholesky factor."""
+    idx = np.array([0, 1, 2, 6, 7, 8])
+    r = np.array([sigma_position ** 2] * 3 + [sigma_attitude ** 2] * 3)
+    nu = np.empty(6)
+    for i in range(3):
+        nu[i] = p_meas[i] - p[i]
+    q_conj = np.array([q[0], -q[1], -q[2], -q[3]])
+    dq = np.empty(4)
+    quat_multiply_into(q_conj, q_meas, dq)
+    log = np.empty(3)
+    _quat_log_into(dq, log)
+    nu[3:6] = log
+    S = np.empty((6, 6))
+    for a in range(6):
+        for b in range(6):
+            S[a, b] = P[idx[a], idx[b]]
+        S[a, a] += r[a]
+    L = np.zeros((6, 6))  # S = L Lᵀ
+    for a in range(6):
+        for b in range(a + 1):
+            acc = S[a, b]
+            for k in range(b):
+                acc -= L[a, k] * L[b, k]
+            L[a, b] = math.sqrt(acc) if a == b else acc / L[b, b]
+    K = np.empty((ERROR_SIZE, 6))  # K = P Hᵀ S⁻¹, row by row
+    y = np.empty(6)
+    for i in range(ERROR_SIZE):
+        for a in range(6):
+            acc = P[i, idx[a]]
+            for k in range(a):
+                acc -= L[a, k] * y[k]
+            y[a] = acc / L[a, a]
+        for a in range(5, -1, -1):
+            acc = y[a]
+            for k in range(a + 1, 6):
+                acc -= L[k, a] * K[i, k]
+            K[i, a] = acc / L[a, a]
+    dx = np.zeros(ERROR_SIZE)
+    for i in range(ERROR_SIZE):
+        for a in range(6):
+            dx[i] += K[i, a] * nu[a]
+    # Joseph form: (I − K H) P (I − K H)ᵀ + K R Kᵀ.
+    A = np.eye(ERROR_SIZE)
+    for i in range(ERROR_SIZE):
+        for a in range(6):
+            A[i, idx[a]] -= K[i, a]
+    AP = np.zeros((ERROR_SIZE, ERROR_SIZE))
+    for i in range(ERROR_SIZE):
+        for k in range(ERROR_SIZE):
+            if A[i, k] != 0.0:
+                for j in range(ERROR_SIZE):
+                    AP[i, j] += A[i, k] * P[k, j]
+    P1 = np.empty((ERROR_SIZE, ERROR_SIZE))
+    for i in range(ERROR_SIZE):
+        for j in range(ERROR_SIZE):
+            acc = 0.0
+            for k in range(ERROR_SIZE):
+                acc += AP[i, k] * A[j, k]
+            for a in range(6):
+                acc += K[i, a] * r[a] * K[j, a]
+            P1[i, j] = acc
+    for i in range(3):
+        p_out[i] = p[i] + dx[i]
+        v_out[i] = v[i] + dx[3 + i]
+    dq_fold = np.empty(4)
+    rotation_vector_to_quat_into(dx[6:9], dq_fold)
+    quat_multiply_into(q, dq_fold, q_out)
+    norm = math.sqrt(q_out[0] ** 2 + q_out[1] ** 2 + q_out[2] ** 2 + q_out[3] ** 2)
+    for i in range(4):
+        q_out[i] /= norm
+    # Reset Jacobian G = I − S(δθ/2) on the attitude block (Solà eq. 287).
+    G = np.eye(ERROR_SIZE)
+    h0, h1, h2 = 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8]
+    G[6, 7], G[6, 8], G[7, 8] = h2, -h1, h0
+    G[7, 6], G[8, 6], G[8, 7] = -h2, h1, -h0
+    GP = np.zeros((ERROR_SIZE, ERROR_SIZE))
+    for i in range(ERROR_SIZE):
+        for k in range(ERROR_SIZE):
+            if G[i, k] != 0.0:
+                for j in range(ERROR_SIZE):
+                    GP[i, j] += G[i, k] * P1[k, j]
+    for i in range(ERROR_SIZE):
+        for j in range(ERROR_SIZE):
+            acc = 0.0
+            for k in range(ERROR_SIZE):
+                acc += GP[i, k] * G[j, k]
+            P_out[i, j] = acc
+    for i in range(ERROR_SIZE):
+        for j in range(i + 1, ERROR_SIZE):
+            m = 0.5 * (P_out[i, j] + P_out[j, i])
+            P_out[i, j] = m
+            P_out[j, i] = m
+
+
 def eskf_mocap_update(p, v, q, P, p_meas, q_meas, sigma_position, sigma_attitude):
-    """The mocap correction of the error-state filter, then the error reset.
+    """The mocap correction of the error-state filter (Solà 2017, eqs. 274-278:
+    innovation [p_m − p, Log(q⁻¹ ⊗ q_m)], H = [[I, 0, 0], [0, 0, I]], the
+    Joseph form), then the error reset (eq. 287). Compiled
+    (`_eskf_mocap_update_into`).
 
     Returns:
         (p, v, q, P) corrected.
     """
-    nu = np.concatenate([p_meas - p, quat_log_B(quat_multiply(quat_conjugate(q), q_meas))])
-    H = np.zeros((6, ERROR_SIZE))
-    H[0:3, _DP] = np.eye(3)
-    H[3:6, _DTH] = np.eye(3)
-    R = np.diag([sigma_position**2] * 3 + [sigma_attitude**2] * 3)
-    S = H @ P @ H.T + R
-    K = np.linalg.solve(S, H @ P).T
-    dx = K @ nu
-    I_KH = np.eye(ERROR_SIZE) - K @ H
-    P = I_KH @ P @ I_KH.T + K @ R @ K.T
-    p = p + dx[_DP]
-    v = v + dx[_DV]
-    q = quat_multiply(q, rotation_vector_to_quat(dx[_DTH]))
-    q = q / np.linalg.norm(q)
-    # Reset Jacobian G = I - S(δθ/2) on the attitude block (Solà eq. 287).
-    G = np.eye(ERROR_SIZE)
-    G[_DTH, _DTH] -= skew(0.5 * dx[_DTH])
-    P = G @ P @ G.T
-    return p, v, q, 0.5 * (P + P.T)
+    out = np.empty(3), np.empty(3), np.empty(4), np.empty((ERROR_SIZE, ERROR_SIZE))
+    f64 = np.float64
+    _eskf_mocap_update_into(np.asarray(p, f64), np.asarray(v, f64), np.asarray(q, f64),
+                            np.ascontiguousarray(P, f64), np.asarray(p_meas, f64),
+                            np.asarray(q_meas, f64), float(sigma_position),
+                            float(sigma_attitude), *out)
+    return out
 
 
-# Discrete state layout: p, v, q (nominal), P (81), w_BB, γ (n), then bookkeeping:
-# t_gamma is the time γ refers to, t_rotors the last rotor sample used.
+# Discrete state layout: p, v, q (nominal), P (81), w_BB, the IMU sample (6),
+# γ (n), then bookkeeping: t_gamma is the time γ refers to, t_rotors the
+# last rotor sample used.
 _Book = ("t_state", "t_imu", "t_mocap", "initialized", "t_gamma", "t_rotors")
+_Blocks = (("p", 3), ("v", 3), ("q", 4), ("P", ERROR_SIZE**2), ("w", 3), ("imu", 6))
+
+
+def _state_layout(n: int) -> dict:
+    """The named slices (blocks) and indices (bookkeeping) of the filter's
+    discrete state for n rotors."""
+    i, layout = 0, {}
+    for name, size in _Blocks + (("gamma", n),):
+        layout[name] = slice(i, i + size)
+        i += size
+    for name in _Book:
+        layout[name] = i
+        i += 1
+    layout["size"] = i
+    return layout
+
+
+# The block offsets, constants of the compiled tick (γ and the bookkeeping follow).
+_X0 = _state_layout(0)
+_P0, _V0, _Q0, _C0, _W0, _I0, _G0 = (_X0[name].start for name, _ in _Blocks + (("gamma", 0),))
+
+
+@kernel
+def _all_finite(a):
+    for value in a:
+        if not math.isfinite(value):
+            return False
+    return True
+
+
+@kernel
+def _estimator_update_into(x, mocap, imu, rotors, u_r, has_u_r, t, n, sigmas, gravity,
+                           limits, motor):
+    """`RobotEstimator`'s tick on its discrete state x (`_state_layout`, in
+    place), compiled: the mocap sample (start or correction), the IMU and
+    rotor samples, γ advanced with the command u_r (if has_u_r), the
+    propagation to t. sigmas: the `RobotEstimatorConfig` noise figures
+    (mocap position, attitude, initial velocity, gyro, accelerometer)."""
+    g0 = _G0
+    t_state, t_imu, t_mocap, initialized, t_gamma, t_rotors = (
+        g0 + n, g0 + n + 1, g0 + n + 2, g0 + n + 3, g0 + n + 4, g0 + n + 5)
+    p, v, q = x[_P0:_P0 + 3].copy(), x[_V0:_V0 + 3].copy(), x[_Q0:_Q0 + 4].copy()
+    P = x[_C0:_C0 + ERROR_SIZE * ERROR_SIZE].copy().reshape(ERROR_SIZE, ERROR_SIZE)
+    q_m = mocap[3:7].copy()
+    q_norm = math.sqrt(q_m[0] ** 2 + q_m[1] ** 2 + q_m[2] ** 2 + q_m[3] ** 2)
+    if _all_finite(mocap) and abs(q_norm - 1.0) < 0.1 and mocap[7] > x[t_mocap]:
+        x[t_mocap] = mocap[7]
+        for i in range(4):
+            q_m[i] /= q_norm
+        if not x[initialized]:
+            p, v, q = mocap[0:3].copy(), np.zeros(3), q_m
+            P = np.zeros((ERROR_SIZE, ERROR_SIZE))
+            for i in range(3):
+                P[i, i] = sigmas[0] ** 2
+                P[3 + i, 3 + i] = sigmas[2] ** 2
+                P[6 + i, 6 + i] = sigmas[1] ** 2
+            x[initialized] = 1.0
+            x[t_state] = t
+        else:
+            p_new, v_new, q_new = np.empty(3), np.empty(3), np.empty(4)
+            P_new = np.empty((ERROR_SIZE, ERROR_SIZE))
+            _eskf_mocap_update_into(p, v, q, P, mocap[0:3].copy(), q_m, sigmas[0], sigmas[1],
+                                    p_new, v_new, q_new, P_new)
+            p, v, q, P = p_new, v_new, q_new, P_new
+    if _all_finite(imu) and imu[6] > x[t_imu]:
+        x[t_imu] = imu[6]
+        x[_I0:_I0 + 6] = imu[0:6]
+    if _all_finite(rotors) and rotors[n] > x[t_rotors]:
+        x[g0:g0 + n] = rotors[0:n]
+        x[t_gamma] = rotors[n]
+        x[t_rotors] = rotors[n]
+    if has_u_r and t > x[t_gamma] > -np.inf:
+        # The command read now is the one held since the last tick.
+        gamma = x[g0:g0 + n].copy().reshape(1, n)
+        out = np.empty((1, n))
+        _held_thrust_rows(gamma, u_r.copy().reshape(1, n), t - x[t_gamma], limits, motor, out)
+        x[g0:g0 + n] = out[0]
+        x[t_gamma] = t
+    if x[initialized]:
+        dt = t - x[t_state]
+        if dt > 0.0 and math.isfinite(x[t_imu]):
+            p_new, v_new, q_new = np.empty(3), np.empty(3), np.empty(4)
+            P_new = np.empty((ERROR_SIZE, ERROR_SIZE))
+            _eskf_propagate_into(p, v, q, P, x[_I0:_I0 + 3].copy(),
+                                 x[_I0 + 3:_I0 + 6].copy(), dt, gravity, sigmas[3],
+                                 sigmas[4], p_new, v_new, q_new, P_new)
+            p, v, q, P = p_new, v_new, q_new, P_new
+        x[_W0:_W0 + 3] = x[_I0:_I0 + 3]
+        x[t_state] = t
+    x[_P0:_P0 + 3], x[_V0:_V0 + 3], x[_Q0:_Q0 + 4] = p, v, q
+    x[_C0:_C0 + ERROR_SIZE * ERROR_SIZE] = P.reshape(ERROR_SIZE * ERROR_SIZE)
 
 
 class RobotEstimator(LeafSystem):
@@ -287,16 +479,13 @@ class RobotEstimator(LeafSystem):
         self._rotors_port = self.DeclareVectorInputPort("rotors", rotor_measurement_size(n))
         self._u_r_port = self.DeclareVectorInputPort("u_r", n)
         # Named slices of the discrete state.
-        i = 0
-        self._s = {}
-        for name, size in (("p", 3), ("v", 3), ("q", 4), ("P", ERROR_SIZE**2),
-                           ("w", 3), ("imu", 6), ("gamma", n)):
-            self._s[name] = slice(i, i + size)
-            i += size
-        for name in _Book:
-            self._s[name] = i
-            i += 1
-        initial = np.zeros(i)
+        self._s = _state_layout(n)
+        self._sigmas = np.array([self._config.mocap_sigma_position,
+                                 self._config.mocap_sigma_attitude,
+                                 self._config.initial_sigma_velocity,
+                                 self._config.gyro_sigma, self._config.accel_sigma])
+        self._no_command = np.zeros(n)
+        initial = np.zeros(self._s["size"])
         initial[self._s["q"]] = [1.0, 0.0, 0.0, 0.0]
         initial[self._s["P"]] = np.eye(ERROR_SIZE).ravel()
         for name in ("t_imu", "t_mocap", "t_gamma", "t_rotors"):
@@ -362,56 +551,18 @@ class RobotEstimator(LeafSystem):
         context.SetDiscreteState(self._index, x)
 
     def _update(self, context, discrete_state):
-        cfg, s = self._config, self._s
-        t = context.get_time()
+        # One compiled tick (`_estimator_update_into`): at 500 Hz, numpy's
+        # per-call overhead on these 3- to 9-element arrays cost ~0.1 ms a tick.
         x = np.array(context.get_discrete_state(self._index).get_value())
-        p, v, q = x[s["p"]].copy(), x[s["v"]].copy(), x[s["q"]].copy()
-        P = x[s["P"]].reshape(ERROR_SIZE, ERROR_SIZE).copy()
-
-        mocap = MocapMeasurement(self._mocap_port.Eval(context))
-        q_m = np.array(mocap[3:7])
-        mocap_ok = (np.all(np.isfinite(mocap[:])) and abs(np.linalg.norm(q_m) - 1.0) < 0.1
-                    and mocap.time > x[s["t_mocap"]])
-        if mocap_ok:
-            x[s["t_mocap"]] = mocap.time
-            q_m = q_m / np.linalg.norm(q_m)
-            if not x[s["initialized"]]:
-                p, v, q = np.array(mocap[0:3]), np.zeros(3), q_m
-                P = np.diag([cfg.mocap_sigma_position**2] * 3
-                            + [cfg.initial_sigma_velocity**2] * 3
-                            + [cfg.mocap_sigma_attitude**2] * 3)
-                x[s["initialized"]] = 1.0
-                x[s["t_state"]] = t
-            else:
-                p, v, q, P = eskf_mocap_update(
-                    p, v, q, P, np.array(mocap[0:3]), q_m,
-                    cfg.mocap_sigma_position, cfg.mocap_sigma_attitude)
-
-        imu = ImuMeasurement(self._imu_port.Eval(context))
-        if np.all(np.isfinite(imu[:])) and imu.time > x[s["t_imu"]]:
-            x[s["t_imu"]] = imu.time
-            x[s["imu"]] = imu[0:6]
-        rotors = self._rotors_port.Eval(context)
-        if np.all(np.isfinite(rotors)) and rotors[-1] > x[s["t_rotors"]]:
-            x[s["gamma"]], x[s["t_gamma"]] = rotors[:-1], rotors[-1]
-            x[s["t_rotors"]] = rotors[-1]
         u_r = self._commanded_rate(context)
-        if u_r is not None and t > x[s["t_gamma"]] > -np.inf:
-            # The command read now is the one held since the last tick.
-            x[s["gamma"]] = self._advance_gamma(x[s["gamma"]], u_r, t - x[s["t_gamma"]])
-            x[s["t_gamma"]] = t
-
-        if x[s["initialized"]]:
-            dt = t - x[s["t_state"]]
-            if dt > 0.0 and np.isfinite(x[s["t_imu"]]):
-                w_BB, f_B = x[s["imu"]][0:3], x[s["imu"]][3:6]
-                p, v, q, P = eskf_propagate(
-                    p, v, q, P, w_BB, f_B, dt, self._params.gravity,
-                    cfg.gyro_sigma, cfg.accel_sigma)
-            x[s["w"]] = x[s["imu"]][0:3]
-            x[s["t_state"]] = t
-        x[s["p"]], x[s["v"]], x[s["q"]] = p, v, q
-        x[s["P"]] = P.ravel()
+        k = self._params.kernel_constants
+        _estimator_update_into(
+            x, np.asarray(self._mocap_port.Eval(context), dtype=float),
+            np.asarray(self._imu_port.Eval(context), dtype=float),
+            np.asarray(self._rotors_port.Eval(context), dtype=float),
+            self._no_command if u_r is None else np.asarray(u_r, dtype=float),
+            u_r is not None, context.get_time(), self._n, self._sigmas,
+            float(self._params.gravity), k.rotor_limits, k.motor)
         discrete_state.get_mutable_vector(self._index).set_value(x)
         return EventStatus.Succeeded()
 

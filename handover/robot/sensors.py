@@ -33,9 +33,10 @@ from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from handover.config import require, validate_tree
+from handover.jit import kernel
 from handover.robot.model import (P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice,
                                  gtmr_dynamics, state_size)
-from handover.rotations import (quat_multiply, quat_normalize, quat_to_rotation,
+from handover.rotations import (quat_multiply, quat_to_rotation_into,
                                 rotation_vector_to_quat)
 
 #: mocap output: p_WB (m), q_WB (w first; same hemisphere as the true q), and
@@ -148,10 +149,48 @@ def sensor_noise(seed: int, sensor: int, k: int, size: int) -> np.ndarray:
     return _noise_block(int(seed), int(sensor), block, int(size))[row]
 
 
-def specific_force_B(q_WB: np.ndarray, a_WB: np.ndarray, gravity: float) -> np.ndarray:
-    """What an accelerometer in B measures: f_B = R_WBᵀ (a_WB + g z_W) (m/s²)."""
-    R_WB = quat_to_rotation(quat_normalize(q_WB))
-    return R_WB.T @ (np.asarray(a_WB, dtype=float) + np.array([0.0, 0.0, gravity]))
+_Q0, _V0, _W0 = Q_WB.start, V_WB.start, W_BB.start
+
+
+@kernel
+def _imu_sample_into(x, old, z, a_model, use_model, t, gyro_sigma, accel_sigma, gravity,
+                     new):
+    """`RobotSensors`' IMU sample (see `_sample_imu`), compiled: writes new
+    ([w, f, t] and the previous-sample record [v, t, q]). The accelerometer
+    measures the specific force f_B = R_WBᵀ (a_WB + g z_W) (m/s²); a_WB is
+    a_model, v̇ of the model, when use_model, else the finite difference of v
+    over the period, in the mid-period attitude."""
+    q = x[_Q0:_Q0 + 4].copy()
+    norm = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    for i in range(4):
+        q[i] /= norm
+    a = np.empty(3)
+    q_f = q.copy()
+    if use_model:
+        a[:] = a_model
+    else:
+        dt = t - old[IMU_SIZE + 3]
+        for i in range(3):
+            a[i] = (x[_V0 + i] - old[IMU_SIZE + i]) / dt
+        q_old = old[IMU_SIZE + 4:IMU_SIZE + 8]
+        sign = 1.0 if (q_old[0] * q[0] + q_old[1] * q[1] + q_old[2] * q[2]
+                       + q_old[3] * q[3]) >= 0.0 else -1.0
+        for i in range(4):
+            q_f[i] = q[i] + sign * q_old[i]
+    norm = math.sqrt(q_f[0] ** 2 + q_f[1] ** 2 + q_f[2] ** 2 + q_f[3] ** 2)
+    for i in range(4):
+        q_f[i] /= norm
+    R = np.empty((3, 3))
+    quat_to_rotation_into(q_f, R)
+    a[2] += gravity
+    for i in range(3):
+        new[i] = x[_W0 + i] + gyro_sigma * z[i]
+        new[3 + i] = (R[0, i] * a[0] + R[1, i] * a[1] + R[2, i] * a[2]
+                      + accel_sigma * z[3 + i])
+        new[IMU_SIZE + i] = x[_V0 + i]
+    new[IMU_SIZE - 1] = t
+    new[IMU_SIZE + 3] = t
+    new[IMU_SIZE + 4:IMU_SIZE + 8] = q
 
 
 class RobotSensors(LeafSystem):
@@ -198,6 +237,7 @@ class RobotSensors(LeafSystem):
         imu_initial = np.zeros(IMU_SIZE + 8)
         imu_initial[IMU_SIZE - 1] = imu_initial[IMU_SIZE + 3] = -np.inf  # no sample yet
         self._imu_index = self.DeclareDiscreteState(imu_initial)
+        self._no_accel = np.zeros(3)
         rotors_initial = np.zeros(rotor_measurement_size(n))
         rotors_initial[-1] = -np.inf  # no sample yet
         self._rotors_index = self.DeclareDiscreteState(rotors_initial)
@@ -251,30 +291,20 @@ class RobotSensors(LeafSystem):
     def _sample_imu(self, context, discrete_state):
         cfg = self._config
         t = context.get_time()
-        x = self._state_port.Eval(context)
+        x = np.asarray(self._state_port.Eval(context), dtype=float)
         old = context.get_discrete_state(self._imu_index).get_value()
-        v_prev, t_prev = old[IMU_SIZE:IMU_SIZE + 3], old[IMU_SIZE + 3]
-        q = x[Q_WB] / np.linalg.norm(x[Q_WB])
-        if cfg.accel_source == "model" or not t > t_prev > -np.inf:
-            # v̇ does not depend on u_r in (3c): evaluate with u = 0. Also the
-            # finite difference's first sample (no previous velocity).
-            a_WB = gtmr_dynamics(x, np.zeros(self._n), self._params)[V_WB]
-            q_f = q
-        else:
-            # The mean acceleration over the period, expressed in the body's
-            # mid-period attitude (else a spinning body's f_B lags by ω Δt).
-            a_WB = (x[V_WB] - v_prev) / (t - t_prev)
-            q_old = old[IMU_SIZE + 4:IMU_SIZE + 8]
-            q_f = q + (q_old if q_old @ q >= 0.0 else -q_old)
+        t_prev = old[IMU_SIZE + 3]
+        use_model = cfg.accel_source == "model" or not t > t_prev > -np.inf
+        # v̇ does not depend on u_r in (3c): evaluate with u = 0. Also the
+        # finite difference's first sample (no previous velocity). Else the
+        # mean acceleration over the period, expressed in the body's
+        # mid-period attitude (else a spinning body's f_B lags by ω Δt).
+        a_model = (gtmr_dynamics(x, np.zeros(self._n), self._params)[V_WB] if use_model
+                   else self._no_accel)
         z = sensor_noise(cfg.random_seed, _IMU, self._index(t, cfg.imu_rate_hz), 6)
-        new = np.zeros(IMU_SIZE + 8)
-        new[0:3] = x[W_BB] + cfg.gyro_sigma * z[0:3]
-        new[3:6] = (specific_force_B(q_f, a_WB, self._params.gravity)
-                    + cfg.accel_sigma * z[3:6])
-        new[IMU_SIZE - 1] = t
-        new[IMU_SIZE:IMU_SIZE + 3] = x[V_WB]
-        new[IMU_SIZE + 3] = t
-        new[IMU_SIZE + 4:IMU_SIZE + 8] = q
+        new = np.empty(IMU_SIZE + 8)
+        _imu_sample_into(x, np.asarray(old), z, a_model, use_model, t, cfg.gyro_sigma,
+                         cfg.accel_sigma, float(self._params.gravity), new)
         discrete_state.get_mutable_vector(self._imu_index).set_value(new)
         return EventStatus.Succeeded()
 

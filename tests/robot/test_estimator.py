@@ -280,6 +280,42 @@ class TestRobotEstimator(unittest.TestCase):
         np.testing.assert_allclose(quat_log_B(q), theta, atol=1e-12)
         np.testing.assert_allclose(quat_log_B(-q), theta, atol=1e-12)
 
+    def test_mocap_update_is_the_kalman_update_with_reset(self):
+        """The compiled correction against its equations written with
+        matrices: K = P Hᵀ (H P Hᵀ + R)⁻¹, δx = K ν with ν = [p_m − p,
+        Log(q⁻¹ ⊗ q_m)], the Joseph form, δθ folded into q, and the reset
+        G = I − S(δθ/2) on the attitude block (Solà 2017, eqs. 274-287);
+        also with q_m in the other hemisphere (−q_m is the same attitude)."""
+        from handover.robot.estimator import eskf_mocap_update
+        from handover.rotations import rotation_vector_to_quat, skew
+        rng = np.random.default_rng(5)
+        s_p, s_th = 0.003, 0.03
+        H = np.zeros((6, 9))
+        H[0:3, 0:3] = H[3:6, 6:9] = np.eye(3)
+        R = np.diag([s_p**2] * 3 + [s_th**2] * 3)
+        for flip in (1.0, -1.0):
+            A = rng.normal(size=(9, 9))
+            P = 1e-3 * A @ A.T + 1e-4 * np.eye(9)
+            p, v = rng.normal(size=3), rng.normal(size=3)
+            q = rng.normal(size=4)
+            q /= np.linalg.norm(q)
+            p_m = p + 0.01 * rng.normal(size=3)
+            q_m = quat_multiply(q, rotation_vector_to_quat(0.05 * rng.normal(size=3)))
+            p1, v1, q1, P1 = eskf_mocap_update(p, v, q, P, p_m, flip * q_m, s_p, s_th)
+            nu = np.concatenate([p_m - p, quat_log_B(quat_multiply(quat_conjugate(q), q_m))])
+            K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+            dx = K @ nu
+            I_KH = np.eye(9) - K @ H
+            P_joseph = I_KH @ P @ I_KH.T + K @ R @ K.T
+            G = np.eye(9)
+            G[6:9, 6:9] -= skew(0.5 * dx[6:9])
+            np.testing.assert_allclose(p1, p + dx[0:3], atol=1e-14)
+            np.testing.assert_allclose(v1, v + dx[3:6], atol=1e-14)
+            q_ref = quat_multiply(q, rotation_vector_to_quat(dx[6:9]))
+            np.testing.assert_allclose(q1, q_ref / np.linalg.norm(q_ref), atol=1e-14)
+            np.testing.assert_allclose(P1, G @ P_joseph @ G.T, atol=1e-15)
+            np.testing.assert_array_equal(P1, P1.T)
+
     def test_propagation_against_kinematics_and_finite_differences(self):
         """One IMU step: the nominal state is constant-acceleration kinematics
         and q ⊗ exp(ω dt) (Drake's AngleAxis); the covariance is F P Fᵀ + Q
