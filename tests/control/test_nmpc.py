@@ -263,6 +263,40 @@ class TestClosedLoop(unittest.TestCase):
         self.assertGreater(margins[True], 0.0)
         self.assertLess(np.linalg.norm(finals[True] - finals[False]), 0.1)
 
+    def test_retreat_keeps_the_chest_markers_in_the_image(self):
+        """RETREAT from 1 m in front, the person walking at the robot at
+        0.5 m/s (leave_after_grasp's seed 11): backing away, the robot
+        pitches up. Without `marker_in_view` the chest's ball leaves the
+        real image (and some QPs relax); with it (the default) it stays
+        inside, and every QP is solved unrelaxed."""
+        from handover.perception import camera
+        from handover.human import body as human_model
+
+        params = load_robot("quadrotor").params()
+        alpha = camera.fov_angles(camera.CameraConfig())
+        view = human_model.chest_marker_view(human_model.HumanModelConfig())
+        lb = ot.fov_ball_lower_bound(view.radius, *alpha)
+        margins, solved = {}, {}
+        for on in (False, True):
+            cfg = weights.NmpcConfig()
+            self.assertTrue(cfg.phase_weights["RETREAT"].marker_in_view)
+            weight_sets = dict(cfg.phase_weights)
+            weight_sets["RETREAT"] = dataclasses.replace(weight_sets["RETREAT"],
+                                                         marker_in_view=on)
+            cfg = dataclasses.replace(cfg, phase_weights=weight_sets)
+            x0 = initial_state(params, [1.0, 0.0, -0.2])
+            loop = ClosedLoop(x0, np.array([0.5, 0.0, 0.0, 0.0]),
+                              hover_reference(20, [2.5, 0.0, -0.2]), phase=Phase.RETREAT,
+                              config=cfg, alpha=alpha)
+            log = loop.run(2.0)
+            status = log["stats"][1:, nmpc.SOLVE_STATS.index("status")]
+            solved[on] = np.all(status == nmpc.STATUS_SOLVED)
+            p_SC, _ = frames.trunk_in_camera(log["x"], params.p_BS, params.R_BS, view.p_HtC)
+            margins[on] = np.min(ot.fov_constraints(p_SC, *alpha)[0] - lb)
+        self.assertLess(margins[False], -0.05)  # the chest left the image
+        self.assertGreater(margins[True], 0.0)
+        self.assertTrue(solved[True])
+
     def test_flight_envelope_bounds_tilt_and_rates(self):
         """A reference 3 m to the side: with the envelope open the robot
         throws itself over (≈50°, ≈9 rad/s); with the default one it stays
