@@ -263,6 +263,40 @@ class TestClosedLoop(unittest.TestCase):
         self.assertGreater(margins[True], 0.0)
         self.assertLess(np.linalg.norm(finals[True] - finals[False]), 0.1)
 
+    def test_retreat_keeps_the_chest_markers_in_the_image(self):
+        """RETREAT from 1 m in front, the person walking at the robot at
+        0.5 m/s (leave_after_grasp's seed 11): backing away, the robot
+        pitches up. Without `marker_in_view` the chest's ball leaves the
+        real image (and some QPs relax); with it (the default) it stays
+        inside, and every QP is solved unrelaxed."""
+        from handover.perception import camera
+        from handover.human import body as human_model
+
+        params = load_robot("quadrotor").params()
+        alpha = camera.fov_angles(camera.CameraConfig())
+        view = human_model.chest_marker_view(human_model.HumanModelConfig())
+        lb = ot.fov_ball_lower_bound(view.radius, *alpha)
+        margins, solved = {}, {}
+        for on in (False, True):
+            cfg = weights.NmpcConfig()
+            self.assertTrue(cfg.phase_weights["RETREAT"].marker_in_view)
+            weight_sets = dict(cfg.phase_weights)
+            weight_sets["RETREAT"] = dataclasses.replace(weight_sets["RETREAT"],
+                                                         marker_in_view=on)
+            cfg = dataclasses.replace(cfg, phase_weights=weight_sets)
+            x0 = initial_state(params, [1.0, 0.0, -0.2])
+            loop = ClosedLoop(x0, np.array([0.5, 0.0, 0.0, 0.0]),
+                              hover_reference(20, [2.5, 0.0, -0.2]), phase=Phase.RETREAT,
+                              config=cfg, alpha=alpha)
+            log = loop.run(2.0)
+            status = log["stats"][1:, nmpc.SOLVE_STATS.index("status")]
+            solved[on] = np.all(status == nmpc.STATUS_SOLVED)
+            p_SC, _ = frames.trunk_in_camera(log["x"], params.p_BS, params.R_BS, view.p_HtC)
+            margins[on] = np.min(ot.fov_constraints(p_SC, *alpha)[0] - lb)
+        self.assertLess(margins[False], -0.05)  # the chest left the image
+        self.assertGreater(margins[True], 0.0)
+        self.assertTrue(solved[True])
+
     def test_flight_envelope_bounds_tilt_and_rates(self):
         """A reference 3 m to the side: with the envelope open the robot
         throws itself over (≈50°, ≈9 rad/s); with the default one it stays
@@ -356,23 +390,32 @@ def hovering_inputs(dut, params):
 
 class TestContext(unittest.TestCase):
     def test_cloned_context_reproduces_the_next_steps_exactly(self):
-        # REACH from a cold start: OSQP stalls on the ergonomic terms, so the
-        # RTI's QP-solver hold-off is running when the Context is cloned, and
-        # the person takes the object between the clone and the end. A copy
-        # of the Context alone, simulated by its own Simulator after the
-        # first one ran on, must give the same plans bit for bit.
+        # REACH from a cold start with OSQP: it stalls on the ergonomic
+        # terms, so the RTI's QP-solver hold-off (solver state in the
+        # Context) is running when the Context is cloned, and the person
+        # takes the object between the clone and the end. A copy of the
+        # Context alone, simulated by its own Simulator after the first one
+        # ran on, must give the same plans bit for bit.
         params = load_robot("quadrotor").params()
         x0 = initial_state(params, [0.9, 0.2, -0.2], np.radians(15))
         loop = ClosedLoop(x0, np.zeros(4), hover_reference(20, [0.9, 0.0, -0.2]),
-                          phase=Phase.REACH, release_at=0.35)
+                          phase=Phase.REACH, release_at=0.35,
+                          config=weights.NmpcConfig(qp_solver="osqp"))
         # A fixed step: an error-controlled integrator's step-size guess lives
         # in the Simulator, not the Context.
         ResetIntegratorFromFlags(loop.simulator, "runge_kutta2", 0.002)
-        loop.simulator.AdvanceTo(0.3)
         context, dut = loop.simulator.get_context(), loop.dut
-        mode = nmpc.MODE(*dut.GetMyContextFromRoot(context).get_discrete_state(
-            dut._mode_index).value())
-        self.assertGreater(mode.osqp_holdoff, 0)  # the case this test is about
+        # Cloned at the first update with the hold-off running
+        # (the case this test is about), before the release.
+        t_clone = 0.01
+        while True:
+            loop.simulator.AdvanceTo(t_clone)
+            mode = nmpc.MODE(*dut.GetMyContextFromRoot(context).get_discrete_state(
+                dut._mode_index).value())
+            if mode.osqp_holdoff > 0 or t_clone > 0.34:
+                break
+            t_clone = round(t_clone + 0.01, 2)
+        self.assertGreater(mode.osqp_holdoff, 0)
         clone = context.Clone()
         loop.simulator.AdvanceTo(0.6)
         other = Simulator(loop.diagram, clone)
@@ -394,15 +437,16 @@ class TestContext(unittest.TestCase):
         # Logged after the clone (a new Simulator's initialization publishes
         # the clone's time once more).
         for name, sink in loop.logs.items():
-            a, b = (sink.FindLog(c).data()[:, sink.FindLog(c).sample_times() > 0.3 + 1e-9]
+            a, b = (sink.FindLog(c).data()[:, sink.FindLog(c).sample_times()
+                                           > t_clone + 1e-9]
                     for c in (ours, theirs))
-            self.assertEqual(a.shape[1], 30)
+            self.assertEqual(a.shape[1], round((0.6 - t_clone) / 0.01))
             if name == "stats":
                 a[timing] = b[timing] = 0.0
             np.testing.assert_array_equal(a, b, name)
         log = loop.logs["stats"].FindLog(context)
         carried = log.data()[nmpc.SOLVE_STATS.index("object_carried"),
-                             log.sample_times() > 0.3 + 1e-9]
+                             log.sample_times() > t_clone + 1e-9]
         self.assertEqual((carried[0], carried[-1]), (1.0, 0.0))  # the release, after the clone
 
 
