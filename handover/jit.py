@@ -14,6 +14,39 @@ IEEE arithmetic, so the results are the plain floating-point ones.
 """
 
 import numba
+import numpy as np
 
 #: The decorator of every compiled kernel.
 kernel = numba.njit(cache=True, nogil=True)
+
+
+@kernel
+def solve_spd_into(A, b, out):
+    """out = A⁻¹ b for a small symmetric positive definite A (n x n), by its
+    Cholesky factor A = L Lᵀ; False (out unset) if A is not positive
+    definite. Loops, not LAPACK: numba's linear algebra needs SciPy."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            v = A[i, j]
+            for m in range(j):
+                v -= L[i, m] * L[j, m]
+            if i == j:
+                if v <= 0.0:
+                    return False
+                L[i, i] = np.sqrt(v)
+            else:
+                L[i, j] = v / L[j, j]
+    y = np.zeros(n)
+    for i in range(n):
+        v = b[i]
+        for m in range(i):
+            v -= L[i, m] * y[m]
+        y[i] = v / L[i, i]
+    for i in range(n - 1, -1, -1):
+        v = y[i]
+        for m in range(i + 1, n):
+            v -= L[m, i] * out[m]
+        out[i] = v / L[i, i]
+    return True

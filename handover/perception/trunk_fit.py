@@ -5,7 +5,7 @@ Levenberg-Marquardt on it, compiled (handover/jit.py)."""
 import numpy as np
 from pydrake.math import RigidTransform
 
-from handover.jit import kernel
+from handover.jit import kernel, solve_spd_into
 
 # Corner noise floor (pixels) of the fit's covariance: the render is aliased
 # (texture edges quantized to pixels, errors correlated along an edge), so a
@@ -78,36 +78,6 @@ def _reprojection_into(theta, k, R_SW, p_SW, points, uv, jacobian, r, J):
 
 
 @kernel
-def _solve_spd4(A, b, out):
-    """out = A⁻¹ b for a symmetric positive definite 4x4 A (Cholesky);
-    False if A is not positive definite."""
-    L = np.zeros((4, 4))
-    for i in range(4):
-        for j in range(i + 1):
-            v = A[i, j]
-            for m in range(j):
-                v -= L[i, m] * L[j, m]
-            if i == j:
-                if v <= 0.0:
-                    return False
-                L[i, i] = np.sqrt(v)
-            else:
-                L[i, j] = v / L[j, j]
-    y = np.zeros(4)
-    for i in range(4):
-        v = b[i]
-        for m in range(i):
-            v -= L[i, m] * y[m]
-        y[i] = v / L[i, i]
-    for i in range(3, -1, -1):
-        v = y[i]
-        for m in range(i + 1, 4):
-            v -= L[m, i] * out[m]
-        out[i] = v / L[i, i]
-    return True
-
-
-@kernel
 def _fit_trunk_into(k, R_SW, p_SW, points, uv, theta, iterations, r, J):
     """The Levenberg-Marquardt of `fit_trunk` from θ (in place); r and J at
     the result. False if the start is behind the camera."""
@@ -134,7 +104,7 @@ def _fit_trunk_into(k, R_SW, p_SW, points, uv, theta, iterations, r, J):
         # Levenberg-Marquardt damping keeps far, ill-conditioned fits stable.
         for a in range(4):
             A[a, a] += lam * (A[a, a] + 1e-9)
-        solved = _solve_spd4(A, g, step)
+        solved = solve_spd_into(A, g, step)
         accepted = False
         if solved:
             for a in range(4):

@@ -35,7 +35,7 @@ from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
                                        LeafSystem, OutputPort)
 
 from handover.config import require, validate_tree
-from handover.jit import kernel
+from handover.jit import kernel, solve_spd_into
 from handover.robot.model import P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice, state_size
 from handover.robot.rotors import _held_thrust_rows, held_thrust
 from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, RobotSensors, RobotSensorsConfig,
@@ -105,6 +105,24 @@ def quat_log_B(q: np.ndarray) -> np.ndarray:
 
 
 @kernel
+def _sandwich_into(F, P, out):
+    """out = F P Fᵀ (square), skipping F's zeros (F is sparse here)."""
+    n = F.shape[0]
+    FP = np.zeros((n, n))
+    for i in range(n):
+        for k in range(n):
+            if F[i, k] != 0.0:
+                for j in range(n):
+                    FP[i, j] += F[i, k] * P[k, j]
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += FP[i, k] * F[j, k]
+            out[i, j] = s
+
+
+@kernel
 def _eskf_propagate_into(p, v, q, P, w_BB, f_B, dt, gravity, gyro_sigma, accel_sigma,
                          p_out, v_out, q_out, P_out):
     """`eskf_propagate`, compiled: writes p_out, v_out, q_out, P_out."""
@@ -141,18 +159,7 @@ def _eskf_propagate_into(p, v, q, P, w_BB, f_B, dt, gravity, gyro_sigma, accel_s
     for i in range(3):
         for j in range(3):
             F[6 + i, 6 + j] = R_dq[j, i]
-    FP = np.zeros((9, 9))
-    for i in range(9):
-        for k in range(9):
-            if F[i, k] != 0.0:
-                for j in range(9):
-                    FP[i, j] += F[i, k] * P[k, j]
-    for i in range(9):
-        for j in range(9):
-            s = 0.0
-            for k in range(9):
-                s += FP[i, k] * F[j, k]
-            P_out[i, j] = s
+    _sandwich_into(F, P, P_out)
     q_v, q_th = (accel_sigma * dt) ** 2, (gyro_sigma * dt) ** 2
     for i in range(3):
         P_out[3 + i, 3 + i] += q_v
@@ -219,26 +226,12 @@ def _eskf_mocap_update_into(p, v, q, P, p_meas, q_meas, sigma_position, sigma_at
         for b in range(6):
             S[a, b] = P[idx[a], idx[b]]
         S[a, a] += r[a]
-    L = np.zeros((6, 6))  # S = L Lᵀ
-    for a in range(6):
-        for b in range(a + 1):
-            acc = S[a, b]
-            for k in range(b):
-                acc -= L[a, k] * L[b, k]
-            L[a, b] = math.sqrt(acc) if a == b else acc / L[b, b]
     K = np.empty((ERROR_SIZE, 6))  # K = P Hᵀ S⁻¹, row by row
-    y = np.empty(6)
+    row = np.empty(6)
     for i in range(ERROR_SIZE):
         for a in range(6):
-            acc = P[i, idx[a]]
-            for k in range(a):
-                acc -= L[a, k] * y[k]
-            y[a] = acc / L[a, a]
-        for a in range(5, -1, -1):
-            acc = y[a]
-            for k in range(a + 1, 6):
-                acc -= L[k, a] * K[i, k]
-            K[i, a] = acc / L[a, a]
+            row[a] = P[i, idx[a]]
+        solve_spd_into(S, row, K[i])
     dx = np.zeros(ERROR_SIZE)
     for i in range(ERROR_SIZE):
         for a in range(6):
@@ -277,18 +270,7 @@ def _eskf_mocap_update_into(p, v, q, P, p_meas, q_meas, sigma_position, sigma_at
     h0, h1, h2 = 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8]
     G[6, 7], G[6, 8], G[7, 8] = h2, -h1, h0
     G[7, 6], G[8, 6], G[8, 7] = -h2, h1, -h0
-    GP = np.zeros((ERROR_SIZE, ERROR_SIZE))
-    for i in range(ERROR_SIZE):
-        for k in range(ERROR_SIZE):
-            if G[i, k] != 0.0:
-                for j in range(ERROR_SIZE):
-                    GP[i, j] += G[i, k] * P1[k, j]
-    for i in range(ERROR_SIZE):
-        for j in range(ERROR_SIZE):
-            acc = 0.0
-            for k in range(ERROR_SIZE):
-                acc += GP[i, k] * G[j, k]
-            P_out[i, j] = acc
+    _sandwich_into(G, P1, P_out)
     for i in range(ERROR_SIZE):
         for j in range(i + 1, ERROR_SIZE):
             m = 0.5 * (P_out[i, j] + P_out[j, i])
