@@ -10,7 +10,8 @@ from handover.config import ConfigError
 from handover.robot.model import P_WB, Q_WB, V_WB, W_BB, gamma_slice, hover_state
 from handover.robot.plant import GtmrPlant
 from handover.robot.estimator import (AddRobotStateEstimation, RobotEstimator,
-                                      RobotEstimatorConfig, quat_log_B, select_estimate)
+                                      RobotEstimatorConfig, select_estimate)
+from handover.robot.eskf import quat_log_B
 from handover.robot.sensors import RobotSensorsConfig
 from handover.robot.config import load_robot
 from handover.rotations import quat_conjugate, quat_multiply
@@ -286,7 +287,7 @@ class TestRobotEstimator(unittest.TestCase):
         Log(q⁻¹ ⊗ q_m)], the Joseph form, δθ folded into q, and the reset
         G = I − S(δθ/2) on the attitude block (Solà 2017, eqs. 274-287);
         also with q_m in the other hemisphere (−q_m is the same attitude)."""
-        from handover.robot.estimator import eskf_mocap_update
+        from handover.robot.eskf import eskf_mocap_update
         from handover.rotations import rotation_vector_to_quat, skew
         rng = np.random.default_rng(5)
         s_p, s_th = 0.003, 0.03
@@ -323,7 +324,7 @@ class TestRobotEstimator(unittest.TestCase):
         (δp, δv, δθ; q_true = q ⊗ exp(δθ)), to first order in dt as Solà's,
         and Q the noise (σ dt)²."""
         from pydrake.common.eigen_geometry import AngleAxis, Quaternion
-        from handover.robot.estimator import eskf_propagate
+        from handover.robot.eskf import eskf_propagate
         from handover.rotations import quat_to_rotation, rotation_vector_to_quat
         rng = np.random.default_rng(4)
         p, v = rng.normal(size=3), rng.normal(size=3)
