@@ -12,9 +12,11 @@ $(VPY):
 	$(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --upgrade pip
 
-# Reinstall when the project's metadata changes.
+# Reinstall when the project's metadata changes; then compile the inner
+# loops into their cache (~30 CPU-s once), so no run pays it.
 $(STAMP): $(VPY) pyproject.toml
 	$(VPY) -m pip install -e '.[test]'
+	$(VPY) -m handover precompile
 	touch $(STAMP)
 
 venv: $(STAMP)

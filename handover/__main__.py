@@ -29,6 +29,9 @@ SUBCOMMANDS = {
     "live": ("handover.apps.live",
              "the handover in real time, the person driven from the Meshcat page; "
              "saves the replay on Ctrl-C"),
+    "precompile": ("handover.apps.precompile",
+                   "compiles the inner loops into their cache (make runs it once after "
+                   "installing)"),
     "bench": ("handover.apps.bench",
               "the benchmarks (nmpc, perception): figures printed, not tests"),
 }

@@ -176,11 +176,12 @@ class CameraConfig:
     marker_loss: FaultBursts = dataclasses.field(default_factory=FaultBursts)
     #: Render only the region that can hold the markers (`CropConfig`).
     crop: CropConfig = dataclasses.field(default_factory=CropConfig)
-    #: The render engine: "vtk" (RenderEngineVtk, renders headless), "gl"
-    #: (RenderEngineGl, needs an X display, e.g. Xvfb: ~5x cheaper a frame),
-    #: or "auto" (GL when a display opens, else VTK; the log and
-    #: metrics.json say which).
-    renderer: str = "vtk"
+    #: The render engine: "auto" (the default: RenderEngineGl when an X
+    #: display opens, e.g. Xvfb, else RenderEngineVtk; the log and
+    #: metrics.json say which), "vtk" (renders headless) or "gl" (needs a
+    #: display; about half VTK's CPU a frame). Their pixels differ (VTK
+    #: anti-aliases), so a seed's run differs slightly between them.
+    renderer: str = "auto"
     #: Give the renderers low-poly meshes of the curved shapes (spheres,
     #: ellipsoids, cylinders) registered before the camera
     #: (`perception.low_poly`): a cropped frame of the person renders in ~30 %
