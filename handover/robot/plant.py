@@ -25,9 +25,10 @@ import logging
 import numpy as np
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from handover.robot.model import (P_WB, Q_WB, GtmrParams, gamma_slice, gtmr_dynamics,
-                                  hover_state, robot_state_view)
-from handover.robot.rotors import applied_rotor_rate
+from handover.jit import kernel
+from handover.robot.model import (NO_WRENCH, P_WB, Q_WB, GtmrParams, gamma_slice,
+                                  gtmr_dynamics_rows, hover_state, robot_state_view)
+from handover.robot.rotors import _applied_rotor_rate_rows, applied_rotor_rate
 
 logger = logging.getLogger(__name__)
 
@@ -154,14 +155,20 @@ class GtmrPlant(LeafSystem):
         return None, None  # the object's weight, in gtmr_dynamics
 
     def DoCalcTimeDerivatives(self, context, derivatives):
+        # One compiled call, `_plant_derivative_into`: the integrator asks for
+        # ~1,000 derivatives per simulated second.
         x = context.get_continuous_state_vector().CopyToVector()
-        u = self._u_port.Eval(context)
-        G = gamma_slice(self._n)
-        gamma = x[G]
-        if self._physical_limits:
-            x[G] = np.clip(gamma, self._params.gamma_min, self._params.gamma_max)
+        u = np.asarray(self._u_port.Eval(context), dtype=float)
         f_O_O, tau_O_O = self._object_wrench(context)
-        xdot = gtmr_dynamics(x, self.applied_rate(gamma, u), self._params, f_O_O, tau_O_O)
+        weight = f_O_O is None
+        p, k = self._params, self._params.kernel_constants
+        xdot = np.empty_like(x)
+        _plant_derivative_into(
+            x, u, self._physical_limits, weight,
+            NO_WRENCH if weight else np.asarray(f_O_O, dtype=float).reshape(1, 3),
+            NO_WRENCH if tau_O_O is None else np.asarray(tau_O_O, dtype=float).reshape(1, 3),
+            p.mass, p.gravity, k.J, k.J_inv, k.G_f, k.G_tau, k.weight_W, k.R_BO, k.p_BO,
+            k.rotor_limits, k.motor, xdot)
         derivatives.get_mutable_vector().SetFromVector(xdot)
 
     def _calc_pose(self, context, output):
@@ -187,3 +194,30 @@ class GtmrPlant(LeafSystem):
         state.get_mutable_discrete_state(self._saturation_index).SetFromVector(counts)
         return EventStatus.Succeeded()
 
+
+@kernel
+def _plant_derivative_into(x, u, physical_limits, weight, f_O_O, tau_O_O, mass, gravity,
+                           J, J_inv, G_f, G_tau, weight_W, R_BO, p_BO, rotor_limits, motor,
+                           xdot):
+    """The plant's ẋ of state x at command u into xdot: with
+    `physical_limits`, the rotors apply `applied_rotor_rate` of the thrusts
+    as integrated and the dynamics see them within [γ_min, γ_max] (20a);
+    then `gtmr_dynamics` (2), (3). The same row kernels as those functions."""
+    n = u.shape[0]
+    nx = x.shape[0]
+    gamma = x[nx - n:].copy().reshape(1, n)
+    rate = np.empty((1, n))
+    if physical_limits:
+        _applied_rotor_rate_rows(gamma, u.reshape(1, n), rotor_limits, motor, rate)
+        x = x.copy()
+        for j in range(n):  # np.clip(γ, γ_min, γ_max), NaN kept
+            g = gamma[0, j]
+            if g < rotor_limits[0, j]:
+                g = rotor_limits[0, j]
+            if g > rotor_limits[1, j]:
+                g = rotor_limits[1, j]
+            x[nx - n + j] = g
+    else:
+        rate[0, :] = u
+    gtmr_dynamics_rows(x.reshape(1, nx), rate, weight, f_O_O, tau_O_O, mass, gravity, J,
+                       J_inv, G_f, G_tau, weight_W, R_BO, p_BO, xdot.reshape(1, nx))

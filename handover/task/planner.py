@@ -103,6 +103,7 @@ class Planner(LeafSystem):
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(_PlanState()))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        self._last_reference = None  # ((time, plan state), y_m^r): see _calc_reference
         self._reference_port = self.DeclareVectorOutputPort(
             "reference", (horizon_steps + 1) * YM_SIZE, self._calc_reference,
             prerequisites_of_calc={self.all_sources_ticket()})
@@ -172,18 +173,33 @@ class Planner(LeafSystem):
 
     def _calc_reference(self, context, output: BasicVector):
         s = context.get_abstract_state(self._state_index).get_value()
-        t = context.get_time() + self._node_dt * np.arange(self._N + 1)
+        now = context.get_time()
         if s.plan is None:  # before the initialization event has run
+            t = now + self._node_dt * np.arange(self._N + 1)
             p_HtB, _ = self._relative(context)
-            y = motion_reference(np.tile(p_HtB, (len(t), 1)), np.zeros((len(t), 3)))
-        else:
-            y = s.plan.reference(t)
+            output.SetFromVector(motion_reference(
+                np.tile(p_HtB, (len(t), 1)), np.zeros((len(t), 3))).reshape(-1))
+            return
+        # With a plan the reference is a function of the time and the plan
+        # state alone, but Drake's cache of this port also hangs on the
+        # inputs (for the case above), which change between the NMPC's read
+        # and the recorder's at the same time: the last value is kept here.
+        hold = None if s.hold_q_HtB is None else tuple(s.hold_q_HtB)
+        key = (now, s.plan, s.phase, s.search_t0, hold)
+        if self._last_reference is None or self._last_reference[0] != key:
+            self._last_reference = (key, self._plan_reference(s, now))
+        output.SetFromVector(self._last_reference[1])
+
+    def _plan_reference(self, s: _PlanState, now: float) -> np.ndarray:
+        """y_m^r at the N + 1 nodes from `now`, flattened, from the plan state."""
+        t = now + self._node_dt * np.arange(self._N + 1)
+        y = s.plan.reference(t)
         if s.phase == Phase.SEARCH:
             y = self._search_reference(y, t - s.search_t0)
         elif s.hold_q_HtB is not None:
             y = y.copy()
             y[:, YM_Q] = s.hold_q_HtB
-        output.SetFromVector(y.reshape(-1))
+        return y.reshape(-1)
 
     def _search_reference(self, y, tau):
         """Adds `search_yaw` at the times tau since SEARCH began to the yaw of
