@@ -13,7 +13,7 @@ $(VPY):
 	$(VPY) -m pip install --upgrade pip
 
 # Reinstall when the project's metadata changes; then compile the inner
-# loops into their cache (~30 CPU-s once), so no run pays it.
+# loops into their cache (~40 CPU-s once), so no run pays it.
 $(STAMP): $(VPY) pyproject.toml
 	$(VPY) -m pip install -e '.[test]'
 	$(VPY) -m handover precompile

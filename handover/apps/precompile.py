@@ -2,7 +2,7 @@
 
     handover precompile [--duration 3]
 
-The kernels of `handover.jit` compile on their first call, ~30 CPU-s for all
+The kernels of `handover.jit` compile on their first call, ~40 CPU-s for all
 of them on this project's 2-core machines, and keep their machine code in
 __pycache__ beside their modules (`cache=True`). Left to the first run, that
 time lands inside its simulation: a fresh clone's first `make demo` would

@@ -103,7 +103,7 @@ class Planner(LeafSystem):
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(_PlanState()))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
-        self._last_reference = None  # ((time, plan state), y_m^r): see _calc_reference
+        self._last_reference = None  # (plan, (time, rest of the state), y_m^r): _calc_reference
         self._reference_port = self.DeclareVectorOutputPort(
             "reference", (horizon_steps + 1) * YM_SIZE, self._calc_reference,
             prerequisites_of_calc={self.all_sources_ticket()})
@@ -184,11 +184,12 @@ class Planner(LeafSystem):
         # state alone, but Drake's cache of this port also hangs on the
         # inputs (for the case above), which change between the NMPC's read
         # and the recorder's at the same time: the last value is kept here.
-        hold = None if s.hold_q_HtB is None else tuple(s.hold_q_HtB)
-        key = (now, s.plan, s.phase, s.search_t0, hold)
-        if self._last_reference is None or self._last_reference[0] != key:
-            self._last_reference = (key, self._plan_reference(s, now))
-        output.SetFromVector(self._last_reference[1])
+        key = (now, s.phase, s.search_t0,
+               None if s.hold_q_HtB is None else tuple(s.hold_q_HtB))
+        last = self._last_reference
+        if last is None or last[0] is not s.plan or last[1] != key:  # a plan is never changed
+            last = self._last_reference = (s.plan, key, self._plan_reference(s, now))
+        output.SetFromVector(last[2])
 
     def _plan_reference(self, s: _PlanState, now: float) -> np.ndarray:
         """y_m^r at the N + 1 nodes from `now`, flattened, from the plan state."""

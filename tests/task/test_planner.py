@@ -142,6 +142,34 @@ class TestPlanner(unittest.TestCase):
         np.testing.assert_allclose(y[:, 12], cfg.search_spin_rate)
 
 
+    def test_the_kept_reference_is_the_plans_at_each_time_and_phase(self):
+        """`reference` keeps its last value for the same time and plan state:
+        it must still follow the time, the phase (SEARCH's yaw) and a new
+        plan, whatever the inputs do between reads."""
+        x_h = np.array([0.0, 0.0, 1.4, 0.0])
+        diagram, dut, context = self.make(_robot_state([-3.0, 0.0, 1.1], 0.0), x_h)
+        dut_context = dut.GetMyContextFromRoot(context)
+
+        def check():
+            s = dut_context.get_abstract_state(0).get_value()
+            y = dut.get_output_port().Eval(dut_context)
+            expected = dut._plan_reference(s, dut_context.get_time())
+            np.testing.assert_array_equal(y, expected)
+            return y.copy()
+
+        y0 = check()
+        # The same time and plan, another robot state: the same reference.
+        self.set_source(diagram, context, "x_r", _robot_state([-2.5, 0.3, 1.2], 0.4))
+        np.testing.assert_array_equal(check(), y0)
+        self.simulator.AdvanceTo(0.3)
+        self.assertFalse(np.array_equal(check(), y0))  # time moved on
+        self.set_source(diagram, context, "phase", [float(Phase.SEARCH)])
+        self.simulator.AdvanceTo(0.31)
+        y_search = check()  # a new plan (SEARCH's) and its yaw
+        self.set_source(diagram, context, "phase", [float(Phase.APPROACH)])
+        self.simulator.AdvanceTo(0.33)
+        self.assertFalse(np.array_equal(check(), y_search))
+
     def test_search_after_a_loss_goes_to_the_approach_height(self):
         """A person lost with the robot 0.5 m above `approach_height` (REACH
         lifts it so, and the image's bottom edge then cuts the chest plates):
