@@ -17,7 +17,8 @@ the run's monitor; what is left of the process's CPU time is Drake's own C++
 callback's nested callbacks of another part count for that part.
 
 Prints a table of core-seconds per simulated second (and the share of the
-whole), the render engine, the share of the frames' pixels the camera
+whole), each process's sum (the main process, the perception worker), the
+render engine, the share of the frames' pixels the camera
 rendered (`RoiCamera`'s regions; 100 % for the full-frame `RgbdSensor`: a
 figure that does not depend on the machine's load), the wall time and the
 real-time factor, and ends with one line of JSON. The wrappers read two clocks twice per callback
@@ -198,6 +199,8 @@ def instrument(timer: PartTimer) -> None:
 
 PARTS = ("render", "detect", "estimate", "camera requests", "perception worker", "nmpc",
          "plant", "robot sensors + estimator", "person's filter", "task", "person", "monitor")
+#: The parts a perception worker process spends (`camera.pipeline: worker`).
+WORKER_PARTS = ("render", "detect", "estimate", "perception worker")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -263,11 +266,19 @@ def main(args) -> int:
     share = 1.0 if share is None else share  # the full-frame RgbdSensor
     print(f"the camera rendered {100 * share:.1f} % of its frames' pixels")
     waited_s, waits = pipeline.waited() if pipeline is not None else (0.0, 0)
-    if pipeline is not None and pipeline.measurer_kind == "worker":
+    in_worker = pipeline is not None and pipeline.measurer_kind == "worker"
+    # Each process's share: the slower one bounds the real-time factor.
+    worker_total = sum(per[part] for part in WORKER_PARTS) if in_worker else 0.0
+    processes = {"main": round(total - worker_total, 4)}
+    if in_worker:
+        processes["perception_worker"] = round(worker_total, 4)
+        print(f"main process {total - worker_total:.3f}, perception worker "
+              f"{worker_total:.3f} core-s per simulated s")
         print(f"waited for the perception worker {waited_s / sim_time:.3f} s per simulated s "
               f"({waits} of {pixels.frames} frames)")
     print(json.dumps({"scenario": name, "sim_time_s": sim_time, "wall_time_s": wall,
                       "cpu_s_per_sim_s": total, "real_time_factor": sim_time / wall,
+                      "process_cpu_s_per_sim_s": processes,
                       "render_engine": engine, "rendered_pixel_fraction": share,
                       "worker_wait_s_per_sim_s": waited_s / sim_time,
                       "parts_cpu_s_per_sim_s": {k: round(v, 4) for k, v in per.items()}}))

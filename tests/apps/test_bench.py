@@ -49,6 +49,8 @@ class TestBench(unittest.TestCase):
         self.assertGreater(parts["nmpc"], 0.0)
         self.assertTrue(all(v >= 0.0 for v in parts.values()), parts)
         self.assertAlmostEqual(sum(parts.values()), result["cpu_s_per_sim_s"], delta=1e-3)
+        self.assertEqual(result["process_cpu_s_per_sim_s"], {  # one process
+            "main": round(result["cpu_s_per_sim_s"], 4)})
 
     def test_loop_with_the_perception_worker(self):
         # The worker times its render, detect and estimate for the bench; the
@@ -66,6 +68,13 @@ class TestBench(unittest.TestCase):
         self.assertTrue(0.0 < result["rendered_pixel_fraction"] < 1.0, result)
         self.assertGreaterEqual(result["worker_wait_s_per_sim_s"], 0.0)
         self.assertAlmostEqual(sum(parts.values()), result["cpu_s_per_sim_s"], delta=1e-3)
+        # Each process's sum: the worker's parts there, the rest here.
+        processes = result["process_cpu_s_per_sim_s"]
+        worker = sum(parts[p] for p in ("render", "detect", "estimate", "perception worker"))
+        self.assertAlmostEqual(processes["perception_worker"], worker, delta=1e-3)
+        self.assertAlmostEqual(processes["main"] + processes["perception_worker"],
+                               result["cpu_s_per_sim_s"], delta=1e-3)
+        self.assertGreater(processes["main"], parts["nmpc"])
 
     def test_part_timer_charges_each_part_its_exclusive_time(self):
         from handover.apps.bench_loop import PartTimer
