@@ -163,21 +163,12 @@ def _eskf_mocap_update_into(p, v, q, P, p_meas, q_meas, sigma_position, sigma_at
     for i in range(ERROR_SIZE):
         for a in range(6):
             A[i, idx[a]] -= K[i, a]
-    AP = np.zeros((ERROR_SIZE, ERROR_SIZE))
-    for i in range(ERROR_SIZE):
-        for k in range(ERROR_SIZE):
-            if A[i, k] != 0.0:
-                for j in range(ERROR_SIZE):
-                    AP[i, j] += A[i, k] * P[k, j]
     P1 = np.empty((ERROR_SIZE, ERROR_SIZE))
+    _sandwich_into(A, P, P1)
     for i in range(ERROR_SIZE):
         for j in range(ERROR_SIZE):
-            acc = 0.0
-            for k in range(ERROR_SIZE):
-                acc += AP[i, k] * A[j, k]
             for a in range(6):
-                acc += K[i, a] * r[a] * K[j, a]
-            P1[i, j] = acc
+                P1[i, j] += K[i, a] * r[a] * K[j, a]
     for i in range(3):
         p_out[i] = p[i] + dx[i]
         v_out[i] = v[i] + dx[3 + i]
