@@ -226,34 +226,48 @@ def rotation_to_quat(R: np.ndarray) -> np.ndarray:
     """The unit quaternion (w ≥ 0) of a rotation matrix; (..., 3, 3) -> (..., 4).
 
     Shepperd's method: pick the largest of w², x², y², z² to divide by, so the
-    result is accurate for every rotation.
+    result is accurate for every rotation (`_rotation_to_quat_rows`).
     """
     R = np.asarray(R, dtype=float)
     shape = R.shape[:-2]
-    R = R.reshape(-1, 3, 3)
-    tr = np.trace(R, axis1=-2, axis2=-1)
-    diag = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=-1)
-    k = np.argmax(diag, axis=-1)
-    q = np.empty((R.shape[0], 4))
+    q = np.empty((int(np.prod(shape, dtype=int)), 4))
+    _rotation_to_quat_rows(np.ascontiguousarray(R).reshape(-1, 3, 3), q)
+    return q.reshape(shape + (4,))
+
+
+@kernel
+def _rotation_to_quat_rows(R, q):
+    """`rotation_to_quat` of each R[i] into q[i], then normalized with w ≥ 0
+    (`quat_normalize`'s arithmetic: the norm summed in order)."""
     for i in range(R.shape[0]):
         r = R[i]
-        if k[i] == 0:
-            s = 2.0 * np.sqrt(1.0 + tr[i])
-            q[i] = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s,
-                    (r[1, 0] - r[0, 1]) / s]
-        elif k[i] == 1:
-            s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-            q[i] = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s,
-                    (r[0, 2] + r[2, 0]) / s]
-        elif k[i] == 2:
-            s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-            q[i] = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s,
-                    (r[1, 2] + r[2, 1]) / s]
+        tr = r[0, 0] + r[1, 1] + r[2, 2]
+        k, best = 0, tr
+        for j in range(3):  # the first largest, as np.argmax
+            if r[j, j] > best:
+                k, best = j + 1, r[j, j]
+        out = q[i]
+        if k == 0:
+            s = 2.0 * math.sqrt(1.0 + tr)
+            out[0], out[1] = 0.25 * s, (r[2, 1] - r[1, 2]) / s
+            out[2], out[3] = (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s
+        elif k == 1:
+            s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+            out[0], out[1] = (r[2, 1] - r[1, 2]) / s, 0.25 * s
+            out[2], out[3] = (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s
+        elif k == 2:
+            s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+            out[0], out[1] = (r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s
+            out[2], out[3] = 0.25 * s, (r[1, 2] + r[2, 1]) / s
         else:
-            s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-            q[i] = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s,
-                    (r[1, 2] + r[2, 1]) / s, 0.25 * s]
-    return quat_normalize(q).reshape(shape + (4,))
+            s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+            out[0], out[1] = (r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s
+            out[2], out[3] = (r[1, 2] + r[2, 1]) / s, 0.25 * s
+        norm = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2]
+                         + out[3] * out[3])
+        sign = -1.0 if out[0] / norm < 0.0 else 1.0
+        for j in range(4):
+            out[j] = sign * (out[j] / norm)
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:

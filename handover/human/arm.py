@@ -5,9 +5,9 @@ and the elbow-down IK (14), the quasi-static joint torques (6), (12)–(13) and
 the front half-annulus workspace. The ergonomic outputs the OCP builds on
 them (y_e, c_ho, the torque map) are `handover.human.ergonomics`.
 
-Pure numpy, no Drake system. Every function broadcasts over leading axes, so the
-NMPC evaluates a whole horizon in one call, and returns exact (analytic)
-derivatives next to the values.
+Pure numpy (the workspace projection a compiled row kernel), no Drake system.
+Every function broadcasts over leading axes, so the NMPC evaluates a whole
+horizon in one call, and returns exact (analytic) derivatives next to the values.
 
 Frames (DESIGN.md). Trunk `Ht`: the middle of the shoulder line, x forward,
 z = z_W (so y_Ht points to the person's left). Shoulder `Hs`, one per arm, at
@@ -26,6 +26,7 @@ flexes with q2 ≥ 0 — the "elbow-down" branch of the inverse kinematics (for 
 hand in front, the elbow lies below the shoulder–hand line).
 """
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -33,6 +34,7 @@ import numpy as np
 
 from handover import frames
 from handover.config import ConfigError, require
+from handover.jit import kernel
 
 GRAVITY_ACCELERATION = 9.81  # m/s^2, as in DESIGN.md (gravity −9.81 z_W)
 
@@ -434,39 +436,50 @@ def project_to_workspace(p: np.ndarray, arm: ArmParams, elbow_margin: float = 0.
     r_in, r_out = workspace_radii(arm, elbow_margin)
     if not (0.0 <= smoothing < r_out - r_in):
         raise ConfigError("smoothing", smoothing, f"a width in [0, {r_out - r_in:.4f}) m")
-    behind = p[..., 0] < 0.0
-    u = np.stack([np.where(behind, 0.0, p[..., 0]), p[..., 1]], axis=-1)
-    du = np.zeros(p.shape[:-1] + (2, 2))
-    du[..., 0, 0] = np.where(behind, 0.0, 1.0)
-    du[..., 1, 1] = 1.0
+    # Compiled: the supervisor and the object's transfer project one point
+    # at every step, where numpy's ~25 calls on 2-vectors cost ~0.1 ms.
+    rows = np.ascontiguousarray(p).reshape(-1, 2)
+    p_proj = np.empty(rows.shape)
+    J = np.empty((rows.shape[0], 2, 2))
+    _project_to_workspace_rows(rows, r_in, r_out, float(smoothing), p_proj, J)
+    return VectorWithJacobian(p_proj.reshape(p.shape), J.reshape(p.shape + (2,)))
 
-    rho = np.linalg.norm(u, axis=-1)
-    at_origin = rho < 1e-12
-    safe_rho = np.where(at_origin, 1.0, rho)
-    n = np.where(at_origin[..., None], np.array([0.0, -1.0]), u / safe_rho[..., None])
 
-    # The radius map ρ -> ρ' and its slope.
+@kernel
+def _project_to_workspace_rows(p, r_in, r_out, smoothing, p_proj, J):
+    """`project_to_workspace` of each row p[i] (x_Hs, y_Hs) onto the annulus
+    [r_in, r_out] (steps 1–3 there), into p_proj[i] and J[i] = ∂p_proj/∂p."""
     r_s = r_out - smoothing
-    if smoothing > 0.0:
-        s = (rho - r_s) / smoothing
-        sat = r_s + smoothing * s / np.sqrt(1.0 + s * s)
-        dsat = (1.0 + s * s) ** -1.5
-    else:
-        sat, dsat = np.full_like(rho, r_out), np.zeros_like(rho)
-    beyond = rho > r_s
-    rho_p = np.where(beyond, sat, rho)
-    drho_p = np.where(beyond, dsat, 1.0)
-    inner = rho < r_in
-    rho_p = np.where(inner, r_in, rho_p)
-    drho_p = np.where(inner, 0.0, drho_p)
-
-    p_proj = rho_p[..., None] * n
-    # d(ρ' n)/du = ρ'(ρ) n nᵀ + (ρ'/ρ)(I − n nᵀ)
-    nnT = n[..., :, None] * n[..., None, :]
-    scale = np.where(at_origin, 0.0, rho_p / safe_rho)
-    dproj_du = drho_p[..., None, None] * nnT + scale[..., None, None] * (np.eye(2) - nnT)
-    dproj_du = np.where(at_origin[..., None, None], 0.0, dproj_du)
-    return VectorWithJacobian(p_proj, dproj_du @ du)
+    for i in range(p.shape[0]):
+        behind = p[i, 0] < 0.0
+        u0, u1 = (0.0 if behind else p[i, 0]), p[i, 1]
+        rho = math.sqrt(u0 * u0 + u1 * u1)
+        at_origin = rho < 1e-12
+        safe_rho = 1.0 if at_origin else rho
+        n0, n1 = (0.0, -1.0) if at_origin else (u0 / safe_rho, u1 / safe_rho)
+        # The radius map ρ -> ρ' and its slope.
+        if rho > r_s:
+            if smoothing > 0.0:
+                s = (rho - r_s) / smoothing
+                rho_p = r_s + smoothing * s / math.sqrt(1.0 + s * s)
+                drho_p = (1.0 + s * s) ** -1.5
+            else:
+                rho_p, drho_p = r_out, 0.0
+        else:
+            rho_p, drho_p = rho, 1.0
+        if rho < r_in:
+            rho_p, drho_p = r_in, 0.0
+        p_proj[i, 0], p_proj[i, 1] = rho_p * n0, rho_p * n1
+        # d(ρ' n)/du = ρ'(ρ) n nᵀ + (ρ'/ρ)(I − n nᵀ); du/dp drops x behind.
+        if at_origin:
+            J[i, :, :] = 0.0
+            continue
+        scale = rho_p / safe_rho
+        m00, m01, m11 = n0 * n0, n0 * n1, n1 * n1
+        J[i, 0, 0] = 0.0 if behind else drho_p * m00 + scale * (1.0 - m00)
+        J[i, 1, 0] = 0.0 if behind else drho_p * m01 + scale * (0.0 - m01)
+        J[i, 0, 1] = drho_p * m01 + scale * (0.0 - m01)
+        J[i, 1, 1] = drho_p * m11 + scale * (1.0 - m11)
 
 
 def in_front_workspace(p: np.ndarray, arm: ArmParams, elbow_margin: float = 0.0) -> np.ndarray:

@@ -336,6 +336,7 @@ class ScriptedHumanInput(LeafSystem):
         self.profile = HumanProfile(script, z0)
         self._script = script
         self._after: tuple[float, HumanProfile] | None = None  # (grasp time, its walk)
+        self._last = None  # ((quantity, t, t_grasp), value) of the last evaluation
         prerequisites = {self.time_ticket()}
         self._grasp_port = None
         if script.after_grasp:
@@ -354,15 +355,25 @@ class ScriptedHumanInput(LeafSystem):
         grasp, from its after-grasp walk (a pure function of the grasp time,
         so the walk compiled for the last grasp time is kept)."""
         t = context.get_time()
+        after = None  # the grasp time, once the after-grasp walk runs
         if self._grasp_port is not None:
             t_grasp = float(self._grasp_port.Eval(context)[0])
-            if np.isfinite(t_grasp) and t >= t_grasp:
-                if self._after is None or self._after[0] != t_grasp:
-                    x_g = self.profile.x_h(t_grasp)
-                    self._after = (t_grasp, HumanProfile(
-                        after_grasp_script(self._script, x_g), float(x_g[2])))
-                return getattr(self._after[1], quantity)(t - t_grasp)
-        return getattr(self.profile, quantity)(t)
+            after = t_grasp if np.isfinite(t_grasp) and t >= t_grasp else None
+        # A pure function of (t, after): the integrator asks again at each
+        # step's start for the time its last stage asked (~1,000 a second).
+        key = (quantity, t, after)
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        if after is None:
+            value = getattr(self.profile, quantity)(t)
+        else:
+            if self._after is None or self._after[0] != after:
+                x_g = self.profile.x_h(after)
+                self._after = (after, HumanProfile(
+                    after_grasp_script(self._script, x_g), float(x_g[2])))
+            value = getattr(self._after[1], quantity)(t - after)
+        self._last = (key, value)
+        return value
 
     def get_u_output_port(self):
         return self._u_port

@@ -135,6 +135,32 @@ class TestScript(unittest.TestCase):
             samples[t] = (state().copy(), u_h().copy())
         return source, samples
 
+    def test_u_h_follows_the_grasp_time_read_at_one_time(self):
+        # The source keeps its last value: at one time, a grasp time that
+        # comes, changes or goes must still give that grasp's walk.
+        script = hs.HumanScript(initial_position=[1.0, 2.0], initial_yaw=0.3, waypoints=[
+            hs.HumanWaypoint(position=[6.0, 4.0], speed=0.5)], after_grasp=[
+            hs.HumanWaypoint(position=[0.0, 1.5], speed=0.8)])
+
+        def u_h(source, context, t_grasp):
+            source.get_grasp_time_input_port().FixValue(context, [t_grasp])
+            return source.get_u_output_port().Eval(context).copy()
+
+        source = hs.ScriptedHumanInput(script, 1.43)
+        context = source.CreateDefaultContext()
+        context.SetTime(5.0)
+        walking = u_h(source, context, np.nan)
+        np.testing.assert_array_equal(walking, source.profile.u_h(5.0))
+        for t_grasp in (4.0, 4.5, 4.0):
+            fresh = hs.ScriptedHumanInput(script, 1.43)
+            fresh_context = fresh.CreateDefaultContext()
+            fresh_context.SetTime(5.0)
+            expected = u_h(fresh, fresh_context, t_grasp)
+            np.testing.assert_array_equal(u_h(source, context, t_grasp), expected)
+            self.assertGreater(np.abs(expected - walking).max(), 0.1)
+        np.testing.assert_array_equal(u_h(source, context, 6.0), walking)  # not yet
+        np.testing.assert_array_equal(u_h(source, context, np.nan), walking)
+
     def test_after_grasp_walk_starts_at_the_grasp_in_its_trunk_frame(self):
         # Walking at 0.5 m/s, heading 0.38 rad, when the hand takes the object at 4 s;
         # after it: stop, wait 0.5 s, then walk 1.5 m to the left of the trunk
