@@ -264,6 +264,7 @@ class HumanFilter(LeafSystem):
         self._config = config if config is not None else HumanFilterConfig()
         validate_tree(self._config)
         self._period = 1.0 / self._config.rate_hz
+        self._last_prediction = None  # ((time, state bytes), (x, P, book)): _predicted
         self._measurement_port = self.DeclareVectorInputPort(
             "measurement", MEASUREMENT_SIZE)
         initial = np.zeros(_DISCRETE_SIZE)
@@ -396,12 +397,19 @@ class HumanFilter(LeafSystem):
 
     # -- outputs --------------------------------------------------------------
     def _predicted(self, context):
-        """(x, P, book) extrapolated from the state's time to the context's."""
+        """(x, P, book) extrapolated from the state's time to the context's
+        (read-only: four outputs read the one prediction, kept for the last
+        state and time)."""
         s = context.get_discrete_state(self._state_index).get_value()
+        key = (context.get_time(), s.tobytes())
+        if self._last_prediction is not None and self._last_prediction[0] == key:
+            return self._last_prediction[1]
         x, P = s[_X].copy(), s[_P].reshape(STATE_SIZE, STATE_SIZE).copy()
         book = _Book(s[_BOOK:].copy())
         if book.initialized:
             x, P = kf_predict(x, P, context.get_time() - book.t_state, self._config)
+        x.flags.writeable = P.flags.writeable = False
+        self._last_prediction = (key, (x, P, book))
         return x, P, book
 
     def _calc_x_h(self, context, output: BasicVector):
