@@ -1,7 +1,9 @@
 """The OCP of Sec. III, (21)–(23), over a whole horizon: `OcpEvaluator`.
 
-`OcpEvaluator` evaluates the OCP's functions for all nodes at once (numpy,
-analytic Jacobians from `ocp_terms` and the arm's ergonomics): the
+`OcpEvaluator` evaluates the OCP's functions for all nodes at once (analytic
+Jacobians from `ocp_terms` and the arm's ergonomics; the outputs, the
+constraints and the condensing in compiled kernels over the horizon, on the
+same per-state kernels as the terms' own functions): the
 least-squares residuals of (23a), the state constraints (23g)–(23i) with the
 barrier domains and the flight envelope, and the RK4 shooting map (23c).
 The solvers use it: `control.rti.RtiSolver` (one condensed Gauss–Newton QP
@@ -63,6 +65,7 @@ from handover.frames import YM_Q
 from handover.control import ocp_terms as ot
 from handover.control.weights import TASKS, NmpcConfig, TaskWeights
 from handover.config import require, validate_tree
+from handover.jit import kernel
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
 from handover.human import body as human_model
@@ -81,6 +84,8 @@ C_FOV = slice(0, 4)
 C_HO, C_HR, C_DHO = 4, 5, 6
 C_MFOV = slice(7, 11)  # the chest markers' ball in the FoV (`TaskWeights.marker_in_view`)
 C_ENV = slice(11, 11 + ot.ENVELOPE_ROWS)  # tilt, ±ω_B (`ocp_terms.flight_envelope`)
+# The slices' starts, for the compiled kernels.
+Y_E_START, C_MFOV_START, C_ENV_START = Y_E.start, C_MFOV.start, C_ENV.start
 
 
 @dataclasses.dataclass
@@ -215,14 +220,9 @@ class OcpEvaluator:
         X_bar = np.array(X_bar, dtype=float)
         X_bar[0] = x0
         F, A, B = self.shoot(X_bar, U_bar, u_h)
-        d = F - X_bar[1:]
         g = np.zeros((N + 1, nx))
         G = np.zeros((N + 1, nx, N * n))
-        for k in range(N):
-            g[k + 1] = A[k] @ g[k] + d[k]
-            if k:
-                G[k + 1, :, :k * n] = A[k] @ G[k, :, :k * n]
-            G[k + 1, :, k * n:(k + 1) * n] = B[k]
+        _condense_into(A, B, F - X_bar[1:], g, G)
         return X_bar, g, G
 
     def simulate(self, x0: np.ndarray, U: np.ndarray, u_h: np.ndarray) -> np.ndarray:
@@ -261,29 +261,21 @@ class OcpEvaluator:
         is pushed out, not only kept from coming closer.
         """
         cfg = self.config
+        camera, (p_HsO, J_O), _ = self._geometry(X, receiving)
+        X = np.ascontiguousarray(X, dtype=float)
         K = X.shape[0]
         y = np.empty((K, NY))
-        J = np.empty((K, NY, self.nx)) if jacobian else None
-        camera, (p_HsO, J_O), _ = self._geometry(X, receiving)
-        y_m, J_m = ot.motion_output(X, u_h)
-        y[:, Y_M] = y_m
-        y_s, J_s = ot.safety_output(X, cfg.guard_distance + guard_inflation,
-                                    cfg.epsilon_m, cfg.safety_min_gap)
-        y[:, Y_S] = y_s
+        J = np.empty((K, NY, self.nx))
+        _output_rows(X, np.ascontiguousarray(np.broadcast_to(u_h, (K, 4)), dtype=float),
+                     self.layout.psi - 3, camera[0], camera[1],
+                     cfg.guard_distance + guard_inflation, cfg.epsilon_m,
+                     cfg.safety_min_gap, y, J)
         if ergonomics:
             y_e, dy_e = human_ergonomics.ergonomic_outputs(p_HsO, self.params.object_mass,
                                                            self.arm, cfg.ergonomics)
             y[:, Y_E] = y_e
-        else:
-            y[:, Y_E] = 0.0
-        y_v, J_v, _ = ot.visibility_output(X, self.params.p_BS, self.params.R_BS, camera)
-        y[:, Y_V] = y_v
-        if jacobian:
-            J[:, Y_M] = J_m
-            J[:, Y_S] = J_s
-            J[:, Y_E] = dy_e @ J_O if ergonomics else 0.0
-            J[:, Y_V] = J_v
-        return y, J
+            J[:, Y_E] = dy_e @ J_O
+        return y, (J if jacobian else None)
 
     def output_references(self, y: np.ndarray, reference: np.ndarray) -> np.ndarray:
         """y^r (K, 20): the motion reference (quaternion sign aligned with the
@@ -386,12 +378,12 @@ class OcpEvaluator:
         states x_k = x̄_k + g_k + G_k ΔU (`condense`; Δx_0 = 0, so node 0's
         rows are exact): (value at ΔU = 0 (N, n), ∂r/∂U (N, n, N·n))."""
         N, n = self.N, self.nu
-        gam = self.layout.gamma
         r, dr_du, dr_dg = self.rotor_rate_rows(X, U)
-        A = dr_dg[:, :, None] * G[:-1, gam, :]
-        nodes = np.arange(N)
-        A.reshape(N, n, N, n)[nodes, :, nodes, :] += np.eye(n) * dr_du[:, :, None]
-        return (r if g is None else r + dr_dg * g[:-1, gam]), A
+        A = np.empty((N, n, N * n))
+        value = np.empty((N, n))
+        _condensed_rows_into(r, dr_du, dr_dg, G, np.zeros_like(X) if g is None else g,
+                             self.layout.gamma.start, value, A)
+        return value, A
 
     def _fov_angles(self) -> tuple[float, float]:
         """The OCP's FoV angles: the camera's, less 2 `fov_margin` [rad]."""
@@ -405,29 +397,13 @@ class OcpEvaluator:
         of (11)), d_ho² (domain of (18)), the chest markers' centre in the FoV
         (4, the same pyramid), the flight envelope (7). All smooth everywhere.
         """
+        (p_SHt, J_S), (p_HsO, J_O), (p_SC, J_C) = self._geometry(X, receiving)
         K = X.shape[0]
         c = np.empty((K, NC))
-        J = np.empty((K, NC, self.nx)) if jacobian else None
-        (p_SHt, J_S), (p_HsO, J_O), (p_SC, J_C) = self._geometry(X, receiving)
-        g, G = ot.fov_constraints(p_SHt, *self._fov_angles())
-        c[:, C_FOV] = g
-        c[:, C_MFOV] = ot.fov_constraints(p_SC, *self._fov_angles())[0]
-        v, dv = human_ergonomics.c_ho(p_HsO)
-        c[:, C_HO] = v
-        d2, J_d2 = ot.planar_distance_squared(X)
-        c[:, C_HR] = d2
-        d, dd = human_ergonomics.handover_distance(p_HsO)
-        c[:, C_DHO] = d * d
-        e, J_e = ot.flight_envelope(X)
-        c[:, C_ENV] = e
-        if jacobian:
-            J[:, C_ENV] = J_e
-            J[:, C_FOV] = G @ J_S
-            J[:, C_MFOV] = G @ J_C
-            J[:, C_HO] = np.einsum("ki,kij->kj", dv, J_O)
-            J[:, C_HR] = J_d2
-            J[:, C_DHO] = np.einsum("ki,kij->kj", 2.0 * d[:, None] * dd, J_O)
-        return c, J
+        J = np.empty((K, NC, self.nx))
+        _constraint_rows(np.ascontiguousarray(X, dtype=float), self.layout.psi - 3,
+                         *self._fov_angles(), p_SHt, J_S, p_HsO, J_O, p_SC, J_C, c, J)
+        return c, (J if jacobian else None)
 
     def violations(self, X: np.ndarray, U: np.ndarray, p: OcpParameters) -> dict:
         """The largest violation (≥ 0) of each constraint group over nodes 1..N
@@ -482,6 +458,110 @@ class OcpEvaluator:
                            *rotor_rate_bounds(x_r[lay.gamma], prm))
             X[k + 1] = ot.rk4_step(X[k], U[k], u_h, self.h, prm, True, False)
         return X, U
+
+
+@kernel
+def _condense_into(A, B, d, g, G):
+    """The recursion of `OcpEvaluator.condense` from the shooting map's
+    Jacobians A (N, nx, nx), B (N, nx, n) and defects d (N, nx), into g and G
+    (zero on entry): g_k+1 = A_k g_k + d_k, G_k+1 = A_k G_k + [.. B_k ..]. G_k
+    has nonzero columns only before k·n (the inputs before node k), and the
+    zeros of A_k (the person's block of (10) is the identity, uncoupled from
+    the robot's) are skipped."""
+    N, nx, n = B.shape
+    for k in range(N):
+        cols = k * n
+        for i in range(nx):
+            s = d[k, i]
+            for m in range(nx):
+                a = A[k, i, m]
+                if a != 0.0:
+                    s += a * g[k, m]
+                    for j in range(cols):
+                        G[k + 1, i, j] += a * G[k, m, j]
+            g[k + 1, i] = s
+            for j in range(n):
+                G[k + 1, i, cols + j] = B[k, i, j]
+
+
+@kernel
+def _condensed_rows_into(r, dr_du, dr_dg, G, g, i_gamma, value, A):
+    """`OcpEvaluator.condensed_rotor_rate_rows` from the rows r (N, n) and
+    their derivatives (`rotor_rate_rows`), through γ_k = γ̄_k + g_k + G_k ΔU:
+    value = r + ∂r/∂γ g_k, A = ∂r/∂γ G_k plus ∂r/∂u on u_k's own column."""
+    N, n = r.shape
+    for k in range(N):
+        for i in range(n):
+            value[k, i] = r[k, i] + dr_dg[k, i] * g[k, i_gamma + i]
+            for j in range(N * n):
+                A[k, i, j] = dr_dg[k, i] * G[k, i_gamma + i, j]
+            A[k, i, k * n + i] += dr_du[k, i]
+
+
+@kernel
+def _output_rows(X, U_h, h, p_S, J_S, d_g, epsilon_m, min_gap, y, J):
+    """`OcpEvaluator.outputs` at the nodes X (K, nx), u_h rows U_h (K, 4), but
+    y_e: y_m (22a) by eqs. (7)–(9), y_s (11), y_v (22c) from the trunk in the
+    camera (p_S (K, 3), J_S (K, 3, nx)), into y (K, NY) and J (K, NY, nx);
+    y_e's rows are left 0. h: where x_h starts in x. The same kernels as
+    `frames.trunk_relative_pose`, `frames.trunk_relative_velocity`,
+    `ocp_terms.safety_output` and `ocp_terms.visibility_output`."""
+    K, nx = X.shape
+    p, q, v, w = np.empty((K, 3)), np.empty((K, 4)), np.empty((K, 3)), np.empty((K, 3))
+    Jp, Jq = np.zeros((K, 3, nx)), np.zeros((K, 4, nx))
+    Jv, Jw = np.zeros((K, 3, nx)), np.zeros((K, 3, nx))
+    frames._trunk_relative_pose_rows(X, h, p, Jp, q, Jq)
+    frames._trunk_relative_velocity_rows(X, U_h, h, v, Jv, w, Jw)
+    dc = np.empty(3)
+    for k in range(K):
+        for i in range(3):
+            y[k, i], y[k, 7 + i], y[k, 10 + i] = p[k, i], v[k, i], w[k, i]
+            J[k, i, :], J[k, 7 + i, :], J[k, 10 + i, :] = Jp[k, i], Jv[k, i], Jw[k, i]
+        for i in range(4):
+            y[k, 3 + i] = q[k, i]
+            J[k, 3 + i, :] = Jq[k, i]
+        y[k, Y_S] = ot.safety_output_into(X[k], h, d_g, epsilon_m, min_gap, J[k, Y_S])
+        y[k, Y_E_START:Y_V] = 0.0
+        J[k, Y_E_START:Y_V, :] = 0.0
+        y[k, Y_V] = 1.0 - ot.visibility_cosine_into(p_S[k], dc)
+        for j in range(nx):
+            J[k, Y_V, j] = -(dc[0] * J_S[k, 0, j] + dc[1] * J_S[k, 1, j]
+                             + dc[2] * J_S[k, 2, j])
+
+
+@kernel
+def _constraint_rows(X, h, alpha_h, alpha_v, p_S, J_S, p_O, J_O, p_C, J_C, c, J):
+    """`OcpEvaluator.state_constraints` at the nodes X (K, nx) from the trunk
+    and the chest markers' centre in the camera (p_S, J_S; p_C, J_C) and the
+    object in the shoulder (p_O, J_O), into c (K, NC) and J (K, NC, nx), by
+    the kernels of `ocp_terms.fov_constraints`, `human.ergonomics.c_ho`,
+    `ocp_terms.planar_distance_squared`, `human.ergonomics.handover_distance`
+    and `ocp_terms.flight_envelope`."""
+    K, nx = X.shape
+    G = np.empty((4, 3))
+    ot.fov_matrix_into(alpha_h, alpha_v, G)
+    grad = np.empty(3)
+    for k in range(K):
+        for i in range(4):
+            c[k, i] = G[i, 0] * p_S[k, 0] + G[i, 1] * p_S[k, 1] + G[i, 2] * p_S[k, 2]
+            c[k, C_MFOV_START + i] = (G[i, 0] * p_C[k, 0] + G[i, 1] * p_C[k, 1]
+                                      + G[i, 2] * p_C[k, 2])
+            for j in range(nx):
+                J[k, i, j] = (G[i, 0] * J_S[k, 0, j] + G[i, 1] * J_S[k, 1, j]
+                              + G[i, 2] * J_S[k, 2, j])
+                J[k, C_MFOV_START + i, j] = (G[i, 0] * J_C[k, 0, j] + G[i, 1] * J_C[k, 1, j]
+                                             + G[i, 2] * J_C[k, 2, j])
+        c[k, C_HO] = human_ergonomics.c_ho_into(p_O[k], grad)
+        for j in range(nx):
+            J[k, C_HO, j] = grad[0] * J_O[k, 0, j] + grad[1] * J_O[k, 1, j] \
+                + grad[2] * J_O[k, 2, j]
+        c[k, C_HR] = ot.planar_distance_squared_into(X[k], h, J[k, C_HR])
+        d = human_ergonomics.handover_distance_into(p_O[k], grad)
+        c[k, C_DHO] = d * d
+        for j in range(nx):
+            J[k, C_DHO, j] = 2.0 * d * (grad[0] * J_O[k, 0, j] + grad[1] * J_O[k, 1, j]
+                                        + grad[2] * J_O[k, 2, j])
+        ot.flight_envelope_into(X[k], c[k, C_ENV_START:], J[k, C_ENV_START:])
 
 
 @dataclasses.dataclass

@@ -5,6 +5,9 @@ Every function takes the controller state x = [x_r, x_h] of (10), shape
 evaluates a whole horizon (N + 1 nodes) in one call. Jacobians are returned
 with respect to the full x, shape (..., m, nx), and every one of them is
 checked against finite differences in tests/control/test_ocp_terms.py.
+Most are written once as a compiled kernel of one state (`*_into`, `handover.jit`),
+which these functions loop over the rows and `control.ocp` calls inside its
+horizon kernels.
 
 Layout of x (`frames.StateLayout`): p_WB 0:3, q_WB 3:7 (w first), v_WB
 7:10, w_BB 10:13, γ 13:13+n (the robot state of (1)), then the human state
@@ -56,23 +59,66 @@ def align_quaternion_reference(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
 # Safety, eq. (11).
 # --------------------------------------------------------------------------
 
+@kernel
+def planar_distance_squared_into(x, ih, J):
+    """d_hr² of one state x (nx,) and its gradient into J (nx,): the kernel
+    of `planar_distance_squared`; ih: where p_WHt starts in x."""
+    dx, dy = x[0] - x[ih], x[1] - x[ih + 1]
+    J[:] = 0.0
+    J[0], J[1] = 2.0 * dx, 2.0 * dy
+    J[ih], J[ih + 1] = -2.0 * dx, -2.0 * dy
+    return dx * dx + dy * dy
+
+
+@kernel
+def safety_output_into(x, ih, d_g, epsilon_m, min_gap, J):
+    """y_s of one state x (nx,) and its gradient into J (nx,): the kernel of
+    `safety_output`, which documents it."""
+    d2 = planar_distance_squared_into(x, ih, J)
+    d = math.sqrt(d2 if not d2 < 1e-12 else 1e-12)  # NaN kept
+    gap = d - d_g
+    if gap >= min_gap:
+        g, y = gap, epsilon_m / gap
+    else:
+        g, y = min_gap, epsilon_m / min_gap - epsilon_m / min_gap ** 2 * (gap - min_gap)
+    scale = -epsilon_m / g ** 2 / (2.0 * d)  # the same expression at min_gap for the tangent
+    for j in range(J.shape[0]):
+        J[j] *= scale
+    return y
+
+
+@kernel
+def _planar_distance_squared_rows(X, ih, d2, J):
+    for k in range(X.shape[0]):
+        d2[k] = planar_distance_squared_into(X[k], ih, J[k])
+
+
+@kernel
+def _safety_output_rows(X, ih, d_g, epsilon_m, min_gap, y, J):
+    for k in range(X.shape[0]):
+        y[k] = safety_output_into(X[k], ih, d_g, epsilon_m, min_gap, J[k])
+
+
+def _state_rows(x: np.ndarray) -> tuple[np.ndarray, StateLayout]:
+    """x (..., nx) as contiguous rows (-1, nx), and its layout."""
+    x = np.asarray(x, dtype=float)
+    return np.ascontiguousarray(x).reshape(-1, x.shape[-1]), layout_of(x)
+
+
 def planar_distance_squared(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """d_hr² of (11): squared x-y distance between O_B and the axis z_Ht.
 
     Smooth everywhere (unlike d_hr at 0), so the barrier's domain is kept by
     the constraint d_hr² ≥ (d_g + margin)² on this value.
+    (Compiled: `planar_distance_squared_into`.)
 
     Returns:
         d2 (...), J (..., nx).
     """
-    x = np.asarray(x, dtype=float)
-    L = layout_of(x)
-    dxy = x[..., 0:2] - x[..., L.p_WHt][..., 0:2]
-    d2 = np.sum(dxy * dxy, axis=-1)
-    J = np.zeros(x.shape)
-    J[..., 0:2] = 2.0 * dxy
-    J[..., L.p_WHt.start:L.p_WHt.start + 2] = -2.0 * dxy
-    return d2, J
+    X, L = _state_rows(x)
+    d2, J = np.empty(X.shape[0]), np.empty(X.shape)
+    _planar_distance_squared_rows(X, L.p_WHt.start, d2, J)
+    return d2.reshape(np.shape(x)[:-1]), J.reshape(np.shape(x))
 
 
 def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
@@ -83,7 +129,8 @@ def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
     there by a hard constraint, but the measured node 0 and trial points of a
     solver may not be; so below a gap g = d_hr − d_g < min_gap, y_s continues
     as its tangent line at min_gap (C¹, finite, still increasing as the gap
-    closes). Above min_gap this is exactly (11).
+    closes). Above min_gap this is exactly (11). d_hr is floored at 1e-6 m.
+    (Compiled: `safety_output_into`.)
 
     Args:
         d_g: the guard distance [m].
@@ -93,37 +140,50 @@ def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
     Returns:
         y_s (...), J (..., nx).
     """
-    d2, Jd2 = planar_distance_squared(x)
-    d = np.sqrt(np.maximum(d2, 1e-12))
-    gap = d - d_g
-    inside = gap >= min_gap
-    g = np.where(inside, gap, min_gap)
-    y = np.where(inside, epsilon_m / g,
-                 epsilon_m / min_gap - epsilon_m / min_gap**2 * (gap - min_gap))
-    dy_dgap = -epsilon_m / g**2  # the same expression at min_gap for the tangent
-    J = (dy_dgap / (2.0 * d))[..., None] * Jd2
-    return y, J
+    X, L = _state_rows(x)
+    y, J = np.empty(X.shape[0]), np.empty(X.shape)
+    _safety_output_rows(X, L.p_WHt.start, float(d_g), float(epsilon_m), float(min_gap), y, J)
+    return y.reshape(np.shape(x)[:-1]), J.reshape(np.shape(x))
 
 
 # --------------------------------------------------------------------------
 # Visibility: the trunk in the camera frame, (19), (22c).
 # --------------------------------------------------------------------------
 
+@kernel
+def visibility_cosine_into(p, dc):
+    """cβ of one S_p_Ht (3,) and its gradient into dc (3,): the kernel of
+    `visibility_cosine`."""
+    r = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+    r = r if not r < 1e-6 else 1e-6  # NaN kept
+    c = p[2] / r
+    for i in range(3):
+        dc[i] = -c * p[i] / r ** 2
+    dc[2] += 1.0 / r
+    return c
+
+
+@kernel
+def _visibility_cosine_rows(P, c, dc):
+    for k in range(P.shape[0]):
+        c[k] = visibility_cosine_into(P[k], dc[k])
+
+
 def visibility_cosine(p_SHt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """cβ, the cosine between S_p_Ht and z_S (III-D); its gradient w.r.t. S_p_Ht.
 
     cβ = z / |S_p_Ht|. The norm is floored at 1e-6 m (the trunk at the
     camera's centre) so it is defined everywhere.
+    (Compiled: `visibility_cosine_into`.)
 
     Returns:
         c_beta (...), dc (..., 3).
     """
     p = np.asarray(p_SHt, dtype=float)
-    r = np.maximum(np.linalg.norm(p, axis=-1), 1e-6)
-    c = p[..., 2] / r
-    dc = -c[..., None] * p / r[..., None] ** 2
-    dc[..., 2] += 1.0 / r
-    return c, dc
+    P = np.ascontiguousarray(p).reshape(-1, 3)
+    c, dc = np.empty(P.shape[0]), np.empty(P.shape)
+    _visibility_cosine_rows(P, c, dc)
+    return c.reshape(p.shape[:-1]), dc.reshape(p.shape)
 
 
 def visibility_output(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
@@ -141,6 +201,18 @@ def visibility_output(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
     return 1.0 - c, -np.einsum("...i,...ij->...j", dc, Jp), c
 
 
+@kernel
+def fov_matrix_into(alpha_h, alpha_v, G):
+    """G (4, 3) of `fov_constraints`' rows g = G S_p_Ht (the kernel that
+    writes the pyramid, for every caller)."""
+    th, tv = math.tan(0.5 * alpha_h), math.tan(0.5 * alpha_v)
+    G[:] = 0.0
+    G[0, 0], G[0, 2] = -1.0, th
+    G[1, 0], G[1, 2] = 1.0, th
+    G[2, 1], G[2, 2] = -1.0, tv
+    G[3, 1], G[3, 2] = 1.0, tv
+
+
 def fov_constraints(p_SHt: np.ndarray, alpha_h: float, alpha_v: float) -> tuple[
         np.ndarray, np.ndarray]:
     """The field of view (19), (23h)-(23i), in product form: g ≥ 0.
@@ -151,14 +223,13 @@ def fov_constraints(p_SHt: np.ndarray, alpha_h: float, alpha_v: float) -> tuple[
         tan(α_v/2) z − y ≥ 0,  tan(α_v/2) z + y ≥ 0,
     which are smooth and defined everywhere, and which together imply z ≥ 0
     (the ratio form is undefined at z = 0 and admits the trunk behind the
-    camera). Pyramid of half-angles α/2 < 90°.
+    camera). Pyramid of half-angles α/2 < 90° (G from `fov_matrix_into`).
 
     Returns:
         g (..., 4), dg/dS_p_Ht (4, 3) (constant).
     """
-    th = np.tan(0.5 * alpha_h)
-    tv = np.tan(0.5 * alpha_v)
-    G = np.array([[-1.0, 0.0, th], [1.0, 0.0, th], [0.0, -1.0, tv], [0.0, 1.0, tv]])
+    G = np.empty((4, 3))
+    fov_matrix_into(float(alpha_h), float(alpha_v), G)
     return matvec(G, np.asarray(p_SHt, dtype=float)), G
 
 
@@ -185,6 +256,24 @@ def fov_ball_lower_bound(radius: float, alpha_h: float, alpha_v: float) -> np.nd
 ENVELOPE_ROWS = 7  # tilt, then ±ω_B (3 + 3)
 
 
+@kernel
+def flight_envelope_into(x, c, J):
+    """`flight_envelope` of one state x (nx,) into c (7,) and J (7, nx)."""
+    qx, qy = x[4], x[5]
+    c[0] = 1.0 - 2.0 * (qx * qx + qy * qy)
+    J[:, :] = 0.0
+    J[0, 4], J[0, 5] = -4.0 * qx, -4.0 * qy
+    for i in range(3):
+        c[1 + i], c[4 + i] = x[10 + i], -x[10 + i]
+        J[1 + i, 10 + i], J[4 + i, 10 + i] = 1.0, -1.0
+
+
+@kernel
+def _flight_envelope_rows(X, c, J):
+    for k in range(X.shape[0]):
+        flight_envelope_into(X[k], c[k], J[k])
+
+
 def flight_envelope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The flight envelope's state functions (not in the paper), c ≥ lb:
 
@@ -196,6 +285,7 @@ def flight_envelope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     1.5 rad/s 4.8 m away swings the trunk-frame reference by meters in a
     second, which the unbounded OCP chases at any tilt.
     Smooth everywhere (c_0 is exact for a unit quaternion, which RK4 keeps).
+    (Compiled: `flight_envelope_into`.)
 
     Args:
         x: states (..., nx) in the layout of `StateLayout` (only q and ω read).
@@ -204,17 +294,13 @@ def flight_envelope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         c (..., 7), dc/dx (..., 7, nx).
     """
     x = np.asarray(x, dtype=float)
-    q = x[..., StateLayout.Q_WB]
-    w = x[..., StateLayout.W_BB]
-    c = np.concatenate([(1.0 - 2.0 * (q[..., 1:2] ** 2 + q[..., 2:3] ** 2)), w, -w],
-                       axis=-1)
-    J = np.zeros(x.shape[:-1] + (ENVELOPE_ROWS, x.shape[-1]))
-    iq, iw = StateLayout.Q_WB.start, StateLayout.W_BB.start + np.arange(3)
-    J[..., 0, iq + 1] = -4.0 * q[..., 1]
-    J[..., 0, iq + 2] = -4.0 * q[..., 2]
-    J[..., 1 + np.arange(3), iw] = 1.0
-    J[..., 4 + np.arange(3), iw] = -1.0
-    return c, J
+    X = np.ascontiguousarray(x).reshape(-1, x.shape[-1])  # x_r alone will do
+    c, J = np.empty((X.shape[0], ENVELOPE_ROWS)), np.empty((X.shape[0], ENVELOPE_ROWS,
+                                                             X.shape[1]))
+    _flight_envelope_rows(X, c, J)
+    shape = np.shape(x)[:-1]
+    return c.reshape(shape + (ENVELOPE_ROWS,)), J.reshape(shape + (ENVELOPE_ROWS,
+                                                                   X.shape[1]))
 
 
 def tilt_and_rate(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

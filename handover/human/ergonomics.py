@@ -12,11 +12,13 @@ takes the object's position p_HsO in the receiving shoulder's frame F_Hs
 leading axes and returns exact derivatives next to the values.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from handover.config import ConfigError, require
+from handover.jit import kernel
 from handover.human.arm import (ArmParams, VectorWithJacobian, in_front_workspace,
                                 inverse_kinematics, joint_torques, project_to_workspace)
 
@@ -127,18 +129,36 @@ def y_w(p_HsO: np.ndarray, arm: ArmParams) -> VectorWithJacobian:
     return VectorWithJacobian(np.where(d > 1e-12, d, 0.0), grad)
 
 
+@kernel
+def handover_distance_into(p, grad):
+    """d_h,o of one p_HsO (3,) and its gradient into grad (3,): the kernel of
+    `handover_distance`."""
+    d = math.hypot(p[0], p[2])
+    on_axis = not d > 1e-12
+    grad[0] = 0.0 if on_axis else p[0] / d
+    grad[1] = 0.0
+    grad[2] = 0.0 if on_axis else p[2] / d
+    return d
+
+
+@kernel
+def _handover_distance_rows(P, d, grad):
+    for k in range(P.shape[0]):
+        d[k] = handover_distance_into(P[k], grad[k])
+
+
 def handover_distance(p_HsO: np.ndarray) -> VectorWithJacobian:
     """d_h,o of (18), the horizontal distance from the object to the y_Hs axis (the
     vertical line through the shoulder): √(x² + z²) in F_Hs, m, and its gradient (..., 3).
 
     On the axis itself the gradient is set to 0 (the distance has no gradient there).
+    (Compiled: `handover_distance_into`.)
     """
-    p_HsO = np.asarray(p_HsO, dtype=float)
-    d = np.hypot(p_HsO[..., 0], p_HsO[..., 2])
-    safe = np.where(d > 1e-12, d, 1.0)
-    grad = np.stack([p_HsO[..., 0] / safe, np.zeros_like(d), p_HsO[..., 2] / safe], axis=-1)
-    grad = np.where((d > 1e-12)[..., None], grad, 0.0)
-    return VectorWithJacobian(d, grad)
+    p = np.asarray(p_HsO, dtype=float)
+    P = np.ascontiguousarray(p).reshape(-1, 3)
+    d, grad = np.empty(P.shape[0]), np.empty(P.shape)
+    _handover_distance_rows(P, d, grad)
+    return VectorWithJacobian(d.reshape(p.shape[:-1]), grad.reshape(p.shape))
 
 
 def y_ho(p_HsO: np.ndarray, erg: ErgonomicsConfig) -> VectorWithJacobian:
@@ -187,15 +207,30 @@ def ergonomic_outputs(p_HsO: np.ndarray, object_mass: float, arm: ArmParams,
     return VectorWithJacobian(value, jac)
 
 
+@kernel
+def c_ho_into(p, grad):
+    """c_ho of one p_HsO (3,) and its gradient into grad (3,): the kernel of `c_ho`."""
+    grad[0], grad[1], grad[2] = 2.0 * p[0], 2.0 * p[1], 0.0
+    return p[0] * p[0] + p[1] * p[1]
+
+
+@kernel
+def _c_ho_rows(P, v, grad):
+    for k in range(P.shape[0]):
+        v[k] = c_ho_into(P[k], grad[k])
+
+
 def c_ho(p_HsO: np.ndarray) -> VectorWithJacobian:
     """c_ho = x² + y² of p_HsO (the squared norm in the arm plane), eqs. (17), (23g).
 
     The constraint is c_ho ≥ (a1 − a2)² (`c_ho_lower_bound`). Returns (...,), (..., 3).
+    (Compiled: `c_ho_into`.)
     """
-    p_HsO = np.asarray(p_HsO, dtype=float)
-    value = p_HsO[..., 0] ** 2 + p_HsO[..., 1] ** 2
-    grad = np.stack([2 * p_HsO[..., 0], 2 * p_HsO[..., 1], np.zeros(value.shape)], axis=-1)
-    return VectorWithJacobian(value, grad)
+    p = np.asarray(p_HsO, dtype=float)
+    P = np.ascontiguousarray(p).reshape(-1, 3)
+    v, grad = np.empty(P.shape[0]), np.empty(P.shape)
+    _c_ho_rows(P, v, grad)
+    return VectorWithJacobian(v.reshape(p.shape[:-1]), grad.reshape(p.shape))
 
 
 def c_ho_lower_bound(arm: ArmParams) -> float:

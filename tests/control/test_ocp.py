@@ -10,6 +10,7 @@ from handover import frames
 from handover.control import ocp, weights
 from handover.control import ocp_terms as ot
 from handover.config import ConfigError
+from handover.human import ergonomics as human_ergonomics
 from handover.phases import Phase
 from handover.robot.config import load_robot
 from handover.robot.rotors import rotor_rate_bounds
@@ -59,6 +60,42 @@ class TestEvaluator(unittest.TestCase):
         for k in (1, 4):
             f = lambda x: dut.state_constraints(x[None], receiving, False)[0][0]
             np.testing.assert_allclose(J[k], fd_jacobian(f, self.X[k]), atol=1e-6)
+
+    def test_horizon_kernels_give_the_terms_own_functions(self):
+        # The outputs and constraints are compiled over the horizon: each row
+        # is the function of its term, (21) and (23g)-(23i).
+        dut, X, cfg, prm = self.dut, self.X, self.cfg, self.params
+        receiving = dut.receiving_arm(self.x0)
+        close = dict(rtol=1e-12, atol=1e-12)
+        y, J = dut.outputs(X, self.u_h, receiving, ergonomics=False, guard_inflation=0.05)
+        y_m, J_m = ot.motion_output(X, self.u_h)
+        y_s, J_s = ot.safety_output(X, cfg.guard_distance + 0.05, cfg.epsilon_m,
+                                    cfg.safety_min_gap)
+        y_v, J_v, _ = ot.visibility_output(X, prm.p_BS, prm.R_BS)
+        for rows, (value, jac) in ((ocp.Y_M, (y_m, J_m)), (ocp.Y_S, (y_s, J_s)),
+                                   (ocp.Y_V, (y_v, J_v))):
+            np.testing.assert_allclose(y[:, rows], value, **close)
+            np.testing.assert_allclose(J[:, rows], jac, **close)
+        np.testing.assert_array_equal(y[:, ocp.Y_E], 0.0)
+        c, J = dut.state_constraints(X, receiving)
+        p_S, J_S = frames.trunk_in_camera(X, prm.p_BS, prm.R_BS)
+        p_C, J_C = frames.trunk_in_camera(X, prm.p_BS, prm.R_BS, dut.marker_view.p_HtC)
+        p_O, J_O = frames.object_in_shoulder(X, prm.p_BO, receiving.p_HtHs, frames.R_HtHs)
+        for rows, p_, J_ in ((ocp.C_FOV, p_S, J_S), (ocp.C_MFOV, p_C, J_C)):
+            g, G = ot.fov_constraints(p_, *dut._fov_angles())
+            np.testing.assert_allclose(c[:, rows], g, **close)
+            np.testing.assert_allclose(J[:, rows], G @ J_, **close)
+        v, dv = human_ergonomics.c_ho(p_O)
+        d, dd = human_ergonomics.handover_distance(p_O)
+        d2, J_d2 = ot.planar_distance_squared(X)
+        e, J_e = ot.flight_envelope(X)
+        for row, value, jac in ((ocp.C_HO, v, np.einsum("ki,kij->kj", dv, J_O)),
+                                (ocp.C_HR, d2, J_d2),
+                                (ocp.C_DHO, d * d, np.einsum("ki,kij->kj", 2 * d[:, None] * dd,
+                                                             J_O)),
+                                (ocp.C_ENV, e, J_e)):
+            np.testing.assert_allclose(c[:, row], value, **close)
+            np.testing.assert_allclose(J[:, row], jac, **close)
 
     def test_marker_rows_hold_only_near_the_person(self):
         """The chest markers' FoV rows bound c in REACH, WAIT, TRANSFER and
