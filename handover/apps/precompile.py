@@ -32,6 +32,30 @@ def add_arguments(parser: argparse.ArgumentParser):
                         help="simulated seconds of the paper's run (default: %(default)s)")
 
 
+def warm_later_kernels(session) -> None:
+    """Calls the kernels that a few simulated seconds of the paper do not:
+    the NMPC's terms in every phase's weights (the ergonomic ones from REACH
+    on) and the run's metrics of its log."""
+    import numpy as np
+
+    from handover.control.ocp import OcpParameters
+    from handover.phases import Phase
+    from handover.sim.metrics import compute_metrics, derived_series
+
+    handover = session.handover
+    context = session.simulator.get_context()
+    log = derived_series(handover.recorder.arrays(context), handover.constants)
+    compute_metrics(log, handover.constants)
+    nmpc = handover.system("nmpc")
+    x0 = np.concatenate([log["x_r_est"][-1], log["x_h_est"][-1]])
+    u_h = log["u_h_est"][-1]
+    for ev in (nmpc.evaluator, nmpc.evaluator.without_object()):
+        X, U = ev.hover_guess(x0, u_h)
+        reference = log["reference"][-1].reshape(ev.N + 1, -1)
+        for phase in Phase:
+            ev.residuals(X, U, OcpParameters(x0, u_h, reference, phase), ev.receiving_arm(x0))
+
+
 def main(args) -> int:
     from handover.apps.run import build_session, simulate
     from handover.sim.scenarios import LoadScenario
@@ -44,6 +68,7 @@ def main(args) -> int:
     session = build_session(scenario, meshcat=None, progress=False)
     try:
         simulate(session, scenario.duration)
+        warm_later_kernels(session)
     finally:
         session.handover.close()
     print(json.dumps({"precompiled": True, "sim_time_s": args.duration,
