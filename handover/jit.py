@@ -20,6 +20,17 @@ import numpy as np
 kernel = numba.njit(cache=True, nogil=True)
 
 
+def scalar_rows(rows_kernel, x, *args) -> tuple[np.ndarray, np.ndarray]:
+    """A kernel that writes one value and its gradient per row, over x
+    (..., m): calls rows_kernel(X, *args, value, gradient) on x as contiguous
+    rows (-1, m) and returns value (...) and gradient (..., m)."""
+    x = np.asarray(x, dtype=float)
+    X = np.ascontiguousarray(x).reshape(-1, x.shape[-1])
+    value, gradient = np.empty(X.shape[0]), np.empty(X.shape)
+    rows_kernel(X, *args, value, gradient)
+    return value.reshape(x.shape[:-1]), gradient.reshape(x.shape)
+
+
 @kernel
 def solve_spd_into(A, b, out):
     """out = A⁻¹ b for a small symmetric positive definite A (n x n), by its

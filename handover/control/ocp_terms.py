@@ -22,9 +22,9 @@ import math
 import numpy as np
 
 from handover.config import require
-from handover.frames import (StateLayout, layout_of, matvec, trunk_in_camera,
+from handover.frames import (layout_of, matvec, trunk_in_camera,
                              trunk_relative_pose, trunk_relative_velocity)
-from handover.jit import kernel
+from handover.jit import kernel, scalar_rows
 from handover.robot.model import NO_WRENCH, gtmr_dynamics_rows, gtmr_jacobian_rows
 
 
@@ -99,12 +99,6 @@ def _safety_output_rows(X, ih, d_g, epsilon_m, min_gap, y, J):
         y[k] = safety_output_into(X[k], ih, d_g, epsilon_m, min_gap, J[k])
 
 
-def _state_rows(x: np.ndarray) -> tuple[np.ndarray, StateLayout]:
-    """x (..., nx) as contiguous rows (-1, nx), and its layout."""
-    x = np.asarray(x, dtype=float)
-    return np.ascontiguousarray(x).reshape(-1, x.shape[-1]), layout_of(x)
-
-
 def planar_distance_squared(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """d_hr² of (11): squared x-y distance between O_B and the axis z_Ht.
 
@@ -115,10 +109,8 @@ def planar_distance_squared(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         d2 (...), J (..., nx).
     """
-    X, L = _state_rows(x)
-    d2, J = np.empty(X.shape[0]), np.empty(X.shape)
-    _planar_distance_squared_rows(X, L.p_WHt.start, d2, J)
-    return d2.reshape(np.shape(x)[:-1]), J.reshape(np.shape(x))
+    x = np.asarray(x, dtype=float)
+    return scalar_rows(_planar_distance_squared_rows, x, layout_of(x).p_WHt.start)
 
 
 def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
@@ -140,10 +132,9 @@ def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
     Returns:
         y_s (...), J (..., nx).
     """
-    X, L = _state_rows(x)
-    y, J = np.empty(X.shape[0]), np.empty(X.shape)
-    _safety_output_rows(X, L.p_WHt.start, float(d_g), float(epsilon_m), float(min_gap), y, J)
-    return y.reshape(np.shape(x)[:-1]), J.reshape(np.shape(x))
+    x = np.asarray(x, dtype=float)
+    return scalar_rows(_safety_output_rows, x, layout_of(x).p_WHt.start, float(d_g),
+                       float(epsilon_m), float(min_gap))
 
 
 # --------------------------------------------------------------------------
@@ -179,11 +170,7 @@ def visibility_cosine(p_SHt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         c_beta (...), dc (..., 3).
     """
-    p = np.asarray(p_SHt, dtype=float)
-    P = np.ascontiguousarray(p).reshape(-1, 3)
-    c, dc = np.empty(P.shape[0]), np.empty(P.shape)
-    _visibility_cosine_rows(P, c, dc)
-    return c.reshape(p.shape[:-1]), dc.reshape(p.shape)
+    return scalar_rows(_visibility_cosine_rows, p_SHt)
 
 
 def visibility_output(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,

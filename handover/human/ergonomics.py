@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from handover.config import ConfigError, require
-from handover.jit import kernel
+from handover.jit import kernel, scalar_rows
 from handover.human.arm import (ArmParams, VectorWithJacobian, in_front_workspace,
                                 inverse_kinematics, joint_torques, project_to_workspace)
 
@@ -154,11 +154,7 @@ def handover_distance(p_HsO: np.ndarray) -> VectorWithJacobian:
     On the axis itself the gradient is set to 0 (the distance has no gradient there).
     (Compiled: `handover_distance_into`.)
     """
-    p = np.asarray(p_HsO, dtype=float)
-    P = np.ascontiguousarray(p).reshape(-1, 3)
-    d, grad = np.empty(P.shape[0]), np.empty(P.shape)
-    _handover_distance_rows(P, d, grad)
-    return VectorWithJacobian(d.reshape(p.shape[:-1]), grad.reshape(p.shape))
+    return VectorWithJacobian(*scalar_rows(_handover_distance_rows, p_HsO))
 
 
 def y_ho(p_HsO: np.ndarray, erg: ErgonomicsConfig) -> VectorWithJacobian:
@@ -226,11 +222,7 @@ def c_ho(p_HsO: np.ndarray) -> VectorWithJacobian:
     The constraint is c_ho ≥ (a1 − a2)² (`c_ho_lower_bound`). Returns (...,), (..., 3).
     (Compiled: `c_ho_into`.)
     """
-    p = np.asarray(p_HsO, dtype=float)
-    P = np.ascontiguousarray(p).reshape(-1, 3)
-    v, grad = np.empty(P.shape[0]), np.empty(P.shape)
-    _c_ho_rows(P, v, grad)
-    return VectorWithJacobian(v.reshape(p.shape[:-1]), grad.reshape(p.shape))
+    return VectorWithJacobian(*scalar_rows(_c_ho_rows, p_HsO))
 
 
 def c_ho_lower_bound(arm: ArmParams) -> float:
