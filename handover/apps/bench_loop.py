@@ -20,16 +20,19 @@ Prints a table of core-seconds per simulated second (and the share of the
 whole), each process's sum (the main process, the perception worker), the
 render engine, the share of the frames' pixels the camera
 rendered (`RoiCamera`'s regions; 100 % for the full-frame `RgbdSensor`: a
-figure that does not depend on the machine's load), the wall time and the
+figure that does not depend on the machine's load) and how the pipeline's
+frames split those pixels by the robot's distance to the person, the wall time and the
 real-time factor, and ends with one line of JSON. The wrappers read two clocks twice per callback
 (~10 µs, about 0.1-0.2 core-s per simulated second, inside the parts); the
 numbers depend on the machine and its load; this is not a test.
 """
 
 import argparse
+import bisect
 import functools
 import inspect
 import json
+import math
 import os
 import sys
 import time
@@ -99,16 +102,25 @@ class PixelCounter:
     and the `PerceptionPipeline`'s (the region of each frame's request,
     wherever it is measured)."""
 
+    #: The bins of the robot's estimated planar distance to the person (m) in
+    #: which `by_distance` sums the rendered pixels: the close frames of the
+    #: handover render the most.
+    DISTANCE_EDGES_M = (1.0, 1.5, 2.5)
+
     def __init__(self):
         self.rendered = 0
         self.frames = 0
         self._full = 0
+        self._by_bin = [0] * (len(self.DISTANCE_EDGES_M) + 1)
         self._originals = []
 
-    def _count(self, camera, region):
-        self.rendered += int(region[2]) * int(region[3])
+    def _count(self, camera, region, distance_m=None):
+        pixels = int(region[2]) * int(region[3])
+        self.rendered += pixels
         self.frames += 1
         self._full += camera.width * camera.height
+        if distance_m is not None and math.isfinite(distance_m):
+            self._by_bin[bisect.bisect_left(self.DISTANCE_EDGES_M, distance_m)] += pixels
 
     def install(self) -> None:
         from handover.perception import pipeline, roi_camera
@@ -125,7 +137,10 @@ class PixelCounter:
         @functools.wraps(make_request)
         def counted_request(system, context):
             request = make_request(system, context)
-            self._count(system._camera, request[system.layout.region])
+            x_r = request[system.layout.x_r]
+            x_h = system.GetInputPort("x_h").Eval(context)
+            self._count(system._camera, request[system.layout.region],
+                        math.hypot(x_r[0] - x_h[0], x_r[1] - x_h[1]))
             return request
 
         self._originals = [(roi_camera, "region_render_camera", original),
@@ -141,6 +156,17 @@ class PixelCounter:
     def fraction(self) -> float | None:
         """Rendered over full-frame pixels; None: no cropped frame."""
         return self.rendered / self._full if self._full else None
+
+    def by_distance(self) -> dict[str, float]:
+        """The share of the rendered pixels in each distance bin (the
+        perception pipeline's frames; empty without them), e.g. {"<1.0 m": …}."""
+        total = sum(self._by_bin)
+        if total == 0:
+            return {}
+        e = self.DISTANCE_EDGES_M
+        names = ([f"<{e[0]} m"] + [f"{a}-{b} m" for a, b in zip(e[:-1], e[1:])]
+                 + [f">{e[-1]} m"])
+        return {name: round(count / total, 3) for name, count in zip(names, self._by_bin)}
 
 
 def instrument_perception(timer: PartTimer) -> None:
@@ -265,6 +291,10 @@ def main(args) -> int:
     share = pixels.fraction()
     share = 1.0 if share is None else share  # the full-frame RgbdSensor
     print(f"the camera rendered {100 * share:.1f} % of its frames' pixels")
+    by_distance = pixels.by_distance()
+    if by_distance:
+        print("of them, by the robot's distance to the person: " + ", ".join(
+            f"{name} {100 * v:.0f} %" for name, v in by_distance.items()))
     waited_s, waits = pipeline.waited() if pipeline is not None else (0.0, 0)
     in_worker = pipeline is not None and pipeline.measurer_kind == "worker"
     # Each process's share: the slower one bounds the real-time factor.
@@ -280,6 +310,7 @@ def main(args) -> int:
                       "cpu_s_per_sim_s": total, "real_time_factor": sim_time / wall,
                       "process_cpu_s_per_sim_s": processes,
                       "render_engine": engine, "rendered_pixel_fraction": share,
+                      "rendered_pixels_by_distance": by_distance,
                       "worker_wait_s_per_sim_s": waited_s / sim_time,
                       "parts_cpu_s_per_sim_s": {k: round(v, 4) for k, v in per.items()}}))
     return 0

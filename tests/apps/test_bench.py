@@ -66,6 +66,9 @@ class TestBench(unittest.TestCase):
             self.assertGreater(parts[part], 0.0, part)
         self.assertGreater(parts["camera requests"], 0.0)
         self.assertTrue(0.0 < result["rendered_pixel_fraction"] < 1.0, result)
+        # The robot starts beyond 2.5 m from the person: all its pixels are far.
+        self.assertEqual(result["rendered_pixels_by_distance"],
+                         {"<1.0 m": 0.0, "1.0-1.5 m": 0.0, "1.5-2.5 m": 0.0, ">2.5 m": 1.0})
         self.assertGreaterEqual(result["worker_wait_s_per_sim_s"], 0.0)
         self.assertAlmostEqual(sum(parts.values()), result["cpu_s_per_sim_s"], delta=1e-3)
         # Each process's sum: the worker's parts there, the rest here.
