@@ -523,10 +523,7 @@ def _output_rows(X, U_h, h, p_S, J_S, d_g, epsilon_m, min_gap, y, J):
         y[k, Y_S] = ot.safety_output_into(X[k], h, d_g, epsilon_m, min_gap, J[k, Y_S])
         y[k, Y_E_START:Y_V] = 0.0
         J[k, Y_E_START:Y_V, :] = 0.0
-        y[k, Y_V] = 1.0 - ot.visibility_cosine_into(p_S[k], dc)
-        for j in range(nx):
-            J[k, Y_V, j] = -(dc[0] * J_S[k, 0, j] + dc[1] * J_S[k, 1, j]
-                             + dc[2] * J_S[k, 2, j])
+        y[k, Y_V] = ot.visibility_output_into(p_S[k], J_S[k], dc, J[k, Y_V])[0]
 
 
 @kernel

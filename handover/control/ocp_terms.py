@@ -175,7 +175,8 @@ def visibility_cosine(p_SHt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def visibility_output(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
                       camera=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """y_v = 1 − cβ, eq. (22c), with its Jacobian w.r.t. x.
+    """y_v = 1 − cβ, eq. (22c), with its Jacobian w.r.t. x
+    (compiled: `visibility_output_into`).
 
     Args:
         camera: `trunk_in_camera(x, p_BS, R_BS)` if already computed.
@@ -184,8 +185,31 @@ def visibility_output(x: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray,
         y_v (...), J (..., nx), c_beta (...).
     """
     p, Jp = trunk_in_camera(x, p_BS, R_BS) if camera is None else camera
-    c, dc = visibility_cosine(p)
-    return 1.0 - c, -np.einsum("...i,...ij->...j", dc, Jp), c
+    p, Jp = np.asarray(p, dtype=float), np.asarray(Jp, dtype=float)
+    batch, nx = p.shape[:-1], Jp.shape[-1]
+    P = np.ascontiguousarray(p).reshape(-1, 3)
+    JP = np.ascontiguousarray(Jp).reshape(-1, 3, nx)
+    y, c, J = np.empty(P.shape[0]), np.empty(P.shape[0]), np.empty((P.shape[0], nx))
+    _visibility_output_rows(P, JP, y, c, J)
+    return y.reshape(batch), J.reshape(batch + (nx,)), c.reshape(batch)
+
+
+@kernel
+def visibility_output_into(p, Jp, dc, J):
+    """(y_v, cβ) of one S_p_Ht (3,) whose Jacobian is Jp (3, nx), and
+    ∂y_v/∂x into J (nx,): the kernel of `visibility_output`; dc (3,) is
+    scratch."""
+    c = visibility_cosine_into(p, dc)
+    for j in range(J.shape[0]):
+        J[j] = -(dc[0] * Jp[0, j] + dc[1] * Jp[1, j] + dc[2] * Jp[2, j])
+    return 1.0 - c, c
+
+
+@kernel
+def _visibility_output_rows(P, JP, y, c, J):
+    dc = np.empty(3)
+    for k in range(P.shape[0]):
+        y[k], c[k] = visibility_output_into(P[k], JP[k], dc, J[k])
 
 
 @kernel

@@ -336,7 +336,7 @@ class ScriptedHumanInput(LeafSystem):
         self.profile = HumanProfile(script, z0)
         self._script = script
         self._after: tuple[float, HumanProfile] | None = None  # (grasp time, its walk)
-        self._last = None  # ((quantity, t, t_grasp), value) of the last evaluation
+        self._last = None  # ((quantity, t, grasp time or None), value): _profile_at
         prerequisites = {self.time_ticket()}
         self._grasp_port = None
         if script.after_grasp:
