@@ -13,7 +13,10 @@ k + 1). Where the measurer runs is `camera.pipeline`:
 - "main": in this process, when the measurement is first read;
 - "worker": in a worker process (`perception.worker`), which measures frame
   k while this process steps the controller and the plant; reading the
-  measurement waits for it.
+  measurement waits for it. At tick k + 1 the pipeline sends frame k + 1's
+  request before it reads frame k's measurement, so the worker, when it is
+  the slower, goes from one frame to the next without waiting for this
+  process (about 0.08 of a real-time factor with VTK).
 
 Both render a replica of the perception scene (`SceneReplica`), built from
 one picklable description (`SceneSpec`) of the SceneGraph's perception
@@ -520,9 +523,12 @@ class PerceptionPipeline(LeafSystem):
         return request
 
     def _update(self, context, discrete_state):
-        delivered = self._measurement_port.Eval(context)  # frame k - 1's
+        # Frame k is sent before frame k - 1's result is waited for (here, and
+        # in the person's filter, which is updated after this system): a
+        # worker slower than this process finds it queued when frame k - 1 ends.
         request = self._make_request(context)
         self._measurer.submit(request)
+        delivered = self._measurement_port.Eval(context)  # frame k - 1's
         discrete_state.get_mutable_vector(self._state_index).set_value(
             np.concatenate([request, delivered]))
         return EventStatus.Succeeded()

@@ -181,6 +181,38 @@ class TestPipelinedRuns(unittest.TestCase):
                 self.assertGreater(now, t - period - 1e-9)
                 self.assertAlmostEqual(before, now - period, places=9)
 
+    def test_a_frame_is_sent_before_the_frame_before_is_read(self):
+        # So that a worker slower than this process finds frame k queued when
+        # it ends frame k - 1: at each tick the request goes out first, then
+        # the filter and the pipeline read the frame before's measurement.
+        calls = []
+
+        def during(session, root):
+            measurer = session.handover.perception()._measurer
+            if not calls:
+                submit, result = measurer.submit, measurer.result
+
+                def recorded(kind, function):
+                    def call(request):
+                        calls.append((kind, float(request[0])))
+                        return function(request)
+                    return call
+                measurer.submit = recorded("submit", submit)
+                measurer.result = recorded("result", result)
+                calls.append(("start", root.get_time()))
+
+        run_log(paper("main", 0.3), during)
+        sent = {t: i for i, (kind, t) in enumerate(calls) if kind == "submit"}
+        first_read = {}
+        for i, (kind, t) in enumerate(calls):
+            if kind == "result":
+                first_read.setdefault(t, i)
+        times = sorted(sent)
+        self.assertGreater(len(times), 10)
+        for before, frame in zip(times, times[1:]):
+            if before in first_read:
+                self.assertLess(sent[frame], first_read[before], (frame, calls[-20:]))
+
     def test_the_worker_gives_the_same_log_as_this_process(self):
         in_process = run_log(paper("main", 0.8))
         in_worker = run_log(paper("worker", 0.8))
