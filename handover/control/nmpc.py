@@ -19,7 +19,7 @@ from handover.human import body as human_model
 from handover.perception.human_filter import HumanFilterStatus
 from handover.phases import Phase
 from handover.robot.model import GtmrParams
-from handover.robot.rotors import held_rotor_rate_bounds, rotor_rate_bounds
+from handover.robot.rotors import rotor_rate_bounds, within_held_limits
 
 
 logger = logging.getLogger(__name__)
@@ -290,8 +290,9 @@ class Nmpc(LeafSystem):
         discrete_state.get_mutable_vector(self._U_index).SetFromVector(U.reshape(-1))
         discrete_state.get_mutable_vector(self._mode_index).SetFromVector(
             MODE(initialized, failures, holdoff))
-        discrete_state.get_mutable_vector(self._stats_index).SetFromVector(
-            np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300))
+        if not np.all(np.isfinite(stats)):
+            stats = np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300)
+        discrete_state.get_mutable_vector(self._stats_index).SetFromVector(stats)
         return EventStatus.Succeeded()
 
     def _object_carried(self, context) -> bool:
@@ -394,15 +395,5 @@ class Nmpc(LeafSystem):
         estimate), (23f) wins. Without a finite γ, the rate bounds at γ_min
         (the narrowest).
         """
-        prm = ev.params
-        dt = self.config.control_period
         gamma = x_r[ev.layout.gamma] if np.all(np.isfinite(x_r)) else None
-        lo, hi = held_rotor_rate_bounds(prm.gamma_min if gamma is None else gamma, dt, prm)
-        if gamma is not None:
-            margin = 1e-6 * (np.asarray(prm.gamma_max) - np.asarray(prm.gamma_min))
-            lo_g = (np.asarray(prm.gamma_min) + margin - gamma) / dt
-            hi_g = (np.asarray(prm.gamma_max) - margin - gamma) / dt
-            ok = (np.maximum(lo, lo_g) <= np.minimum(hi, hi_g))
-            lo = np.where(ok, np.maximum(lo, lo_g), lo)
-            hi = np.where(ok, np.minimum(hi, hi_g), hi)
-        return np.clip(u_r, lo, hi)
+        return within_held_limits(u_r, gamma, self.config.control_period, ev.params)

@@ -113,6 +113,7 @@ class RtiSolver:
         self.u_vars = self.prog.NewContinuousVariables(self.nz, "u")
         self.cost = self.prog.AddQuadraticCost(np.eye(self.nz), np.zeros(self.nz),
                                                self.u_vars, is_convex=True)
+        self._cost_coefficients = None  # (Q, b, c) of this step, until `_solve_qp` sets them
         self.constraint = self.prog.AddLinearConstraint(
             np.zeros((self.n_rows, self.nz)), np.full(self.n_rows, -np.inf),
             np.full(self.n_rows, np.inf), self.u_vars)
@@ -186,7 +187,9 @@ class RtiSolver:
         if not all(np.all(np.isfinite(a)) for a in (Q, b, c0, A_all, v0)):
             return SolveResult(False, "non_finite_linearization", 0, X_bar, U_bar, np.nan,
                                {}, time.perf_counter() - t0, osqp_holdoff=osqp_holdoff)
-        self.cost.evaluator().UpdateCoefficients(Q, b, float(c0 @ c0), is_convex=True)
+        # The program's cost is set when a Drake solver needs it (`_solve_qp`):
+        # DAQP reads Q and b directly, and most steps need nothing else.
+        self._cost_coefficients = (Q, b, float(c0 @ c0))
         lb, ub = (bound.reshape(-1) for bound in ev.node_bounds(p))
         offset = v0 - A_all @ u_bar  # row value = offset + A_all U
         rows_lo, rows_hi = lb - offset, ub - offset  # the bounds on A_all U
@@ -355,6 +358,10 @@ class RtiSolver:
 
     def _solve_qp(self, A, lb, ub, u_guess, fallback=False):
         """Solves the QP with the given constraint rows; (u, status, iters) or None."""
+        if self._cost_coefficients is not None:
+            Q, b, c = self._cost_coefficients
+            self.cost.evaluator().UpdateCoefficients(Q, b, c, is_convex=True)
+            self._cost_coefficients = None
         self.constraint.evaluator().UpdateCoefficients(A, lb, ub)
         solver, options = ((self.fallback_solver, self.fallback_options) if fallback
                            else (self.solver, self.options))

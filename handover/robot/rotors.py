@@ -64,6 +64,46 @@ def held_rotor_rate_bounds(gamma: np.ndarray, dt: float, params: GtmrParams
     return lo, hi
 
 
+def within_held_limits(u: np.ndarray, gamma: np.ndarray | None, dt: float,
+                       params: GtmrParams) -> np.ndarray:
+    """A command u [N/s] (n,) projected onto the bounds that hold all through
+    a hold of dt [s] from thrusts γ (n,): (20b) as `held_rotor_rate_bounds`,
+    and (20a), γ + u dt within [γ_min, γ_max] shrunk by 1e-6 of the range at
+    each end. Where the two intervals do not meet (γ already outside, e.g. a
+    bad estimate), (20b) wins. gamma None (no finite γ): the rate bounds at
+    γ_min, the narrowest, and no thrust rows.
+
+    The NMPC's last step before its command leaves (`Nmpc`); one compiled
+    call, the same arithmetic as those functions'."""
+    k = params.kernel_constants
+    out = np.empty(params.n)
+    finite = gamma is not None
+    g = np.asarray(params.gamma_min if gamma is None else gamma, dtype=float)
+    _within_held_limits_into(np.asarray(u, dtype=float), g, finite, float(dt), k.rotor_limits,
+                             k.motor, out)
+    return out
+
+
+@kernel
+def _within_held_limits_into(u, gamma, thrust_rows, dt, limits, motor, out):
+    for j in range(u.shape[0]):
+        g_min, g_max = limits[0, j], limits[1, j]
+        s = _rate_scale(gamma[j], g_min, g_max, motor)
+        lo, hi = limits[2, j] * s, limits[3, j] * s
+        if motor and dt > 0.0:  # `held_rotor_rate_bounds`
+            g = min(max(gamma[j], g_min), g_max)
+            c = limits[2, j] * limits[2, j] / g_max
+            lo = 0.5 * (c * dt - np.sqrt((c * dt) * (c * dt) + 4.0 * c * g))
+        if thrust_rows:
+            margin = 1e-6 * (g_max - g_min)
+            lo_g = (g_min + margin - gamma[j]) / dt
+            hi_g = (g_max - margin - gamma[j]) / dt
+            lo2, hi2 = max(lo, lo_g), min(hi, hi_g)
+            if lo2 <= hi2:
+                lo, hi = lo2, hi2
+        out[j] = min(max(u[j], lo), hi)
+
+
 def held_thrust(gamma: np.ndarray, u: np.ndarray, dt: float, params: GtmrParams
                 ) -> np.ndarray:
     """γ after a command u [N/s] held for dt [s] from thrusts γ [N], as the

@@ -86,6 +86,32 @@ class TestRotorRateBounds(unittest.TestCase):
                                            _integrate_thrust(gamma, u, dt, params, 4000),
                                            rtol=1e-8, atol=1e-9)
 
+    def test_within_held_limits_is_the_held_bounds_and_the_thrust_range(self):
+        """The NMPC's final projection, one compiled call, against its
+        definition: `held_rotor_rate_bounds`, met with γ + u dt inside
+        [γ_min, γ_max] (shrunk by 1e-6 of the range) where the two meet, then
+        a clip; no finite γ: the rate bounds at γ_min. Bit for bit."""
+        rng = np.random.default_rng(7)
+        for params in (_motor_params(), _constant_params()):
+            g_lo, g_hi = params.gamma_min, params.gamma_max
+            for _ in range(200):
+                # γ inside, and outside on either side (a bad estimate).
+                gamma = rng.uniform(g_lo - 1.0, g_hi + 1.0)
+                u = rng.uniform(-150.0, 150.0, params.n)
+                dt = rng.choice([0.01, 0.05, 0.0])
+                lo, hi = rotors.held_rotor_rate_bounds(gamma, dt, params)
+                if dt > 0.0:
+                    margin = 1e-6 * (g_hi - g_lo)
+                    lo_g, hi_g = (g_lo + margin - gamma) / dt, (g_hi - margin - gamma) / dt
+                    meet = np.maximum(lo, lo_g) <= np.minimum(hi, hi_g)
+                    lo = np.where(meet, np.maximum(lo, lo_g), lo)
+                    hi = np.where(meet, np.minimum(hi, hi_g), hi)
+                    np.testing.assert_array_equal(
+                        rotors.within_held_limits(u, gamma, dt, params), np.clip(u, lo, hi))
+                lo_n, hi_n = rotors.held_rotor_rate_bounds(g_lo, 0.01, params)
+                np.testing.assert_array_equal(rotors.within_held_limits(u, None, 0.01, params),
+                                              np.clip(u, lo_n, hi_n))
+
     def test_held_bounds_are_met_through_the_hold(self):
         p = _motor_params()
         gamma = np.array([1.0, 2.0, 4.0, 8.0])  # the holds end above γ_min
