@@ -47,12 +47,13 @@ class PartTimer:
     charged its own time, less the time of the nested callbacks it called.
 
     Thread CPU time for every part but those named in `all_threads`, whose
-    callees run on other threads too (the renderer): those are charged the
-    process's CPU time. Both clocks are read at every call, so a nested
-    callback is taken off its caller in the caller's own clock.
+    callees run on other threads too (the renderer's; OpenCV's detector
+    spreads over its own threads, ~35 % more CPU than on one): those are
+    charged the process's CPU time. Both clocks are read at every call, so
+    a nested callback is taken off its caller in the caller's own clock.
     """
 
-    def __init__(self, all_threads=("render",)):
+    def __init__(self, all_threads=("render", "detect")):
         self.totals: dict[str, float] = {}
         self.calls: dict[str, int] = {}
         self._all_threads = set(all_threads)
