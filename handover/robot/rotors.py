@@ -58,10 +58,30 @@ def held_rotor_rate_bounds(gamma: np.ndarray, dt: float, params: GtmrParams
     lo, hi = rotor_rate_bounds(gamma, params)
     if params.rotor_rate_model == "constant" or dt <= 0.0:
         return lo, hi
-    g = np.clip(np.asarray(gamma, dtype=float), params.gamma_min, params.gamma_max)
-    c = params.gamma_dot_min ** 2 / params.gamma_max
-    lo = 0.5 * (c * dt - np.sqrt((c * dt) ** 2 + 4.0 * c * g))
-    return lo, hi
+    rows, batch = _rotor_rows(params, gamma)
+    lo = np.empty_like(rows[0])
+    _held_rate_floor_rows(rows[0], float(dt), params.kernel_constants.rotor_limits, lo)
+    return lo.reshape(batch), hi
+
+
+@kernel
+def _held_rate_floor(g, dt, g_min, g_max, rate_min):
+    """`held_rotor_rate_bounds`' lower bound for one motor-model rotor at
+    thrust g: the smaller root of u² = c (g' + u dt), g' = clip(g) (NaN kept)."""
+    if g < g_min:
+        g = g_min
+    elif g > g_max:
+        g = g_max
+    c = rate_min * rate_min / g_max
+    return 0.5 * (c * dt - np.sqrt((c * dt) * (c * dt) + 4.0 * c * g))
+
+
+@kernel
+def _held_rate_floor_rows(gamma, dt, limits, lo):
+    for i in range(gamma.shape[0]):
+        for j in range(gamma.shape[1]):
+            lo[i, j] = _held_rate_floor(gamma[i, j], dt, limits[0, j], limits[1, j],
+                                        limits[2, j])
 
 
 def within_held_limits(u: np.ndarray, gamma: np.ndarray | None, dt: float,
@@ -91,9 +111,7 @@ def _within_held_limits_into(u, gamma, thrust_rows, dt, limits, motor, out):
         s = _rate_scale(gamma[j], g_min, g_max, motor)
         lo, hi = limits[2, j] * s, limits[3, j] * s
         if motor and dt > 0.0:  # `held_rotor_rate_bounds`
-            g = min(max(gamma[j], g_min), g_max)
-            c = limits[2, j] * limits[2, j] / g_max
-            lo = 0.5 * (c * dt - np.sqrt((c * dt) * (c * dt) + 4.0 * c * g))
+            lo = _held_rate_floor(gamma[j], dt, g_min, g_max, limits[2, j])
         if thrust_rows:
             margin = 1e-6 * (g_max - g_min)
             lo_g = (g_min + margin - gamma[j]) / dt

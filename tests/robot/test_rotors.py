@@ -100,6 +100,11 @@ class TestRotorRateBounds(unittest.TestCase):
                 u = rng.uniform(-150.0, 150.0, params.n)
                 dt = rng.choice([0.01, 0.05, 0.0])
                 lo, hi = rotors.held_rotor_rate_bounds(gamma, dt, params)
+                if dt > 0.0 and params.rotor_rate_model == "motor":  # the closed form
+                    g = np.clip(gamma, g_lo, g_hi)
+                    c = params.gamma_dot_min ** 2 / g_hi
+                    np.testing.assert_array_equal(
+                        lo, 0.5 * (c * dt - np.sqrt((c * dt) ** 2 + 4.0 * c * g)))
                 if dt > 0.0:
                     margin = 1e-6 * (g_hi - g_lo)
                     lo_g, hi_g = (g_lo + margin - gamma) / dt, (g_hi - margin - gamma) / dt
