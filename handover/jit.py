@@ -13,11 +13,24 @@ only the first run after a change compiles (a few seconds). No `fastmath`:
 IEEE arithmetic, so the results are the plain floating-point ones.
 """
 
+import math
+
 import numba
 import numpy as np
 
 #: The decorator of every compiled kernel.
 kernel = numba.njit(cache=True, nogil=True)
+
+
+@kernel
+def all_finite(a) -> bool:
+    """np.all(np.isfinite(a)) for an array of any shape, without numpy's
+    per-call overhead (~3 µs against ~0.3 µs): the control loop checks its
+    inputs and plans at every step."""
+    for value in a.flat:
+        if not math.isfinite(value):
+            return False
+    return True
 
 
 def scalar_rows(rows_kernel, x, *args) -> tuple[np.ndarray, np.ndarray]:

@@ -56,6 +56,12 @@ class _Progress:
     def __init__(self, handover: HandoverDiagram, enabled: bool):
         self._handover = handover
         self._supervisor = handover.system("supervisor")
+        # Looked up once: the monitor runs at every control and camera tick.
+        self._pipeline = handover.perception()
+        self._measurer = (self._pipeline.get_delivered_measurement_output_port()
+                          if self._pipeline is not None else
+                          handover.system("aruco_estimator").get_measurement_output_port())
+        self._measuring = self._measurer.get_system()
         self._enabled = enabled
         self._stop = handover.scenario.stop_when_done
         name = handover.scenario.stop_at_phase
@@ -87,7 +93,7 @@ class _Progress:
         now = time.perf_counter()
         sup_context = self._supervisor.GetMyContextFromRoot(root_context)
         state = self._supervisor.phase_state(sup_context)
-        self._keep_frame(root_context)
+        self._keep_frame(root_context, state.phase)
         if self._enabled and (now - self._last > 1.0):
             self._last = now
             rtf = t / max(now - self._t0, 1e-9)
@@ -101,19 +107,13 @@ class _Progress:
                                                   f"{state.phase.name} began")
         return EventStatus.DidNothing()
 
-    def _keep_frame(self, root_context):
-        """Keeps the first frame that sees the most markers (at least two) in APPROACH."""
-        pipeline = self._handover.perception()
-        if pipeline is not None:  # the frame before's: reading it does not wait
-            m = pipeline.get_delivered_measurement_output_port().Eval(
-                pipeline.GetMyContextFromRoot(root_context))
-        else:
-            aruco = self._handover.system("aruco_estimator")
-            m = aruco.get_measurement_output_port().Eval(
-                aruco.GetMyContextFromRoot(root_context))
+    def _keep_frame(self, root_context, phase: Phase):
+        """Keeps the first frame that sees the most markers (at least two) in
+        APPROACH; `phase`: the supervisor's now."""
+        pipeline = self._pipeline
+        # The pipeline's: the frame before's, so reading it does not wait.
+        m = self._measurer.Eval(self._measuring.GetMyContextFromRoot(root_context))
         n_markers = int(m[5]) if m[4] > 0.5 else 0
-        phase = Phase.from_value(self._handover.system("supervisor").GetOutputPort(
-            "phase").Eval(self._supervisor.GetMyContextFromRoot(root_context))[0])
         if n_markers > self.frame_markers and (phase == Phase.APPROACH or self.frame is None):
             if pipeline is not None:
                 rgb = pipeline.delivered_image(pipeline.GetMyContextFromRoot(root_context))

@@ -16,6 +16,7 @@ from handover.control.rti import RtiSolver
 from handover.control.weights import TASKS, NmpcConfig, guard_inflation
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule
 from handover.human import body as human_model
+from handover.jit import all_finite
 from handover.perception.human_filter import HumanFilterStatus
 from handover.phases import Phase
 from handover.robot.model import GtmrParams
@@ -245,8 +246,8 @@ class Nmpc(LeafSystem):
             logger.warning("t = %.3f s: non-finite NMPC inputs; not solving", t)
         else:
             result = self._plan(t, carried, p, mode, X_prev, U_prev)
-        ok = (result is not None and result.success and np.all(np.isfinite(result.U))
-              and np.all(np.isfinite(result.X)))
+        ok = (result is not None and result.success and all_finite(result.U)
+              and all_finite(result.X))
         injected = ok and self._injected.faulty(t, int(round(t / cfg.control_period)))
         ok = ok and not injected
         holdoff = mode.osqp_holdoff if result is None else result.osqp_holdoff
@@ -274,10 +275,10 @@ class Nmpc(LeafSystem):
                 logger.info("t = %.3f s: NMPC solve failed (%s): previous plan shifted", t,
                             "injected" if injected else
                             None if result is None else result.status)
-        if not np.all(np.isfinite(u_r)):  # never output NaN
+        if not all_finite(u_r):  # never output NaN
             u_r = np.zeros(n)
         u_r = self._within_rotor_limits(ev, u_r, x_r)
-        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+        if not (all_finite(X) and all_finite(U)):
             X, U = np.zeros((N + 1, nx)), np.zeros((N, n))
             initialized = 0.0
         stats = self._stats(ev, result if ok else None, p, status, failures, carried,
@@ -290,7 +291,7 @@ class Nmpc(LeafSystem):
         discrete_state.get_mutable_vector(self._U_index).SetFromVector(U.reshape(-1))
         discrete_state.get_mutable_vector(self._mode_index).SetFromVector(
             MODE(initialized, failures, holdoff))
-        if not np.all(np.isfinite(stats)):
+        if not all_finite(stats):
             stats = np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300)
         discrete_state.get_mutable_vector(self._stats_index).SetFromVector(stats)
         return EventStatus.Succeeded()
@@ -309,8 +310,7 @@ class Nmpc(LeafSystem):
         x0 = np.concatenate([x_r, self._x_h_port.Eval(context)])
         u_h = self._u_h_port.Eval(context)
         reference = self._reference_port.Eval(context).reshape(N + 1, YM_SIZE)
-        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(u_h))
-                and np.all(np.isfinite(reference))):
+        if not (all_finite(x0) and all_finite(u_h) and all_finite(reference)):
             return None
         try:
             phase = Phase.from_value(self._phase_port.Eval(context)[0])
@@ -395,5 +395,5 @@ class Nmpc(LeafSystem):
         estimate), (23f) wins. Without a finite γ, the rate bounds at γ_min
         (the narrowest).
         """
-        gamma = x_r[ev.layout.gamma] if np.all(np.isfinite(x_r)) else None
+        gamma = x_r[ev.layout.gamma] if all_finite(x_r) else None
         return within_held_limits(u_r, gamma, self.config.control_period, ev.params)

@@ -10,6 +10,7 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, Sol
 
 from handover.control.ocp import (C_DHO, C_ENV, C_FOV, C_HO, C_MFOV, NC, NY, OcpEvaluator,
                                   OcpParameters, SolveResult, task_costs)
+from handover.jit import all_finite
 
 logger = logging.getLogger(__name__)
 
@@ -184,7 +185,8 @@ class RtiSolver:
             v0 = np.concatenate([v_c, v_g, v_r], axis=1).reshape(-1)
         # Drake's UpdateCoefficients demands finite matrices, and a failed
         # DRAKE_DEMAND is a SystemExit in Python: it would end the run.
-        if not all(np.all(np.isfinite(a)) for a in (Q, b, c0, A_all, v0)):
+        if not (all_finite(Q) and all_finite(b) and all_finite(c0) and all_finite(A_all)
+                and all_finite(v0)):
             return SolveResult(False, "non_finite_linearization", 0, X_bar, U_bar, np.nan,
                                {}, time.perf_counter() - t0, osqp_holdoff=osqp_holdoff)
         # The program's cost is set when a Drake solver needs it (`_solve_qp`):
@@ -253,7 +255,7 @@ class RtiSolver:
         U = u_new.reshape(N, n)
         # Cost per task from the Gauss-Newton model of the residuals at the new plan.
         per = task_costs((r0 + M @ du).reshape(N + 1, NY), su * u_new)
-        ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(U)))
+        ok = bool(all_finite(X) and all_finite(U))
         rows = (offset + A_all @ u_new - lb).reshape(N, self.block)[:, :NC]
         margin = float(np.min(rows[np.isfinite(rows)]))
         return SolveResult(ok, status if ok else "non_finite", iters, X, U,
@@ -351,7 +353,7 @@ class RtiSolver:
             Q, b, np.ascontiguousarray(A[rows]), np.concatenate([self.u_ub, hi[rows]]),
             np.concatenate([self.u_lb, lo[rows]]), primal_start=u_guess,
             iter_limit=self.DAQP_ITER_LIMIT)
-        if flag not in (1, 2) or not np.all(np.isfinite(x)):
+        if flag not in (1, 2) or not all_finite(x):
             logger.debug("RTI QP failed: daqp:%d", flag)
             return None, flag
         return (np.asarray(x), f"daqp:{flag}", int(info["iterations"])), flag

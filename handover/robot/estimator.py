@@ -36,7 +36,7 @@ from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
                                        LeafSystem, OutputPort)
 
 from handover.config import require, validate_tree
-from handover.jit import kernel
+from handover.jit import all_finite, kernel
 from handover.robot.eskf import (ERROR_SIZE, _eskf_mocap_update_into, _eskf_propagate_into,
                                  eskf_propagate)
 from handover.robot.model import P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice, state_size
@@ -119,14 +119,6 @@ _P0, _V0, _Q0, _C0, _W0, _I0, _G0 = (_X0[name].start for name, _ in _Blocks + ((
 
 
 @kernel
-def _all_finite(a):
-    for value in a:
-        if not math.isfinite(value):
-            return False
-    return True
-
-
-@kernel
 def _estimator_update_into(x, mocap, imu, rotors, u_r, has_u_r, t, n, sigmas, gravity,
                            limits, motor):
     """`RobotEstimator`'s tick on its discrete state x (`_state_layout`, in
@@ -141,7 +133,7 @@ def _estimator_update_into(x, mocap, imu, rotors, u_r, has_u_r, t, n, sigmas, gr
     P = x[_C0:_C0 + ERROR_SIZE * ERROR_SIZE].copy().reshape(ERROR_SIZE, ERROR_SIZE)
     q_m = mocap[3:7].copy()
     q_norm = math.sqrt(q_m[0] ** 2 + q_m[1] ** 2 + q_m[2] ** 2 + q_m[3] ** 2)
-    if _all_finite(mocap) and abs(q_norm - 1.0) < 0.1 and mocap[7] > x[t_mocap]:
+    if all_finite(mocap) and abs(q_norm - 1.0) < 0.1 and mocap[7] > x[t_mocap]:
         x[t_mocap] = mocap[7]
         for i in range(4):
             q_m[i] /= q_norm
@@ -160,10 +152,10 @@ def _estimator_update_into(x, mocap, imu, rotors, u_r, has_u_r, t, n, sigmas, gr
             _eskf_mocap_update_into(p, v, q, P, mocap[0:3].copy(), q_m, sigmas[0], sigmas[1],
                                     p_new, v_new, q_new, P_new)
             p, v, q, P = p_new, v_new, q_new, P_new
-    if _all_finite(imu) and imu[6] > x[t_imu]:
+    if all_finite(imu) and imu[6] > x[t_imu]:
         x[t_imu] = imu[6]
         x[_I0:_I0 + 6] = imu[0:6]
-    if _all_finite(rotors) and rotors[n] > x[t_rotors]:
+    if all_finite(rotors) and rotors[n] > x[t_rotors]:
         x[g0:g0 + n] = rotors[0:n]
         x[t_gamma] = rotors[n]
         x[t_rotors] = rotors[n]
@@ -371,7 +363,7 @@ class RobotEstimator(LeafSystem):
         if not self._u_r_port.HasValue(context):
             return None
         u_r = self._u_r_port.Eval(context)
-        return u_r if np.all(np.isfinite(u_r)) else None
+        return u_r if all_finite(u_r) else None
 
     def _advance_gamma(self, gamma, u_r, dt):
         """γ after dt (s) of command u_r, eq. (2), as the rotors apply it (20)."""
