@@ -33,7 +33,7 @@ SUBCOMMANDS = {
                    "compiles the inner loops into their cache (make runs it once after "
                    "installing)"),
     "bench": ("handover.apps.bench",
-              "the benchmarks (nmpc, perception): figures printed, not tests"),
+              "the benchmarks (nmpc, perception, loop, machine): figures printed, not tests"),
 }
 
 

@@ -5,6 +5,8 @@ their numbers depend on the machine and its load.
     handover bench nmpc [--steps 200] [--ipopt_steps 200] [--qp_solver daqp|osqp|clarabel]
     handover bench perception [--frames 60] [--width 640] [--height 480] [--scene full|empty|markers]
     handover bench loop [--scenario_file F] [--scenario_name N] [--duration 5] [--scenario_text T]
+                         [--repeat 1]
+    handover bench machine [--seconds 1.0]
 """
 
 import argparse
@@ -18,6 +20,9 @@ BENCHMARKS = {
                    "time per camera frame: render, ArUco detection, estimate"),
     "loop": ("handover.apps.bench_loop",
              "core-seconds per simulated second of each part of the closed loop"),
+    "machine": ("handover.apps.bench_machine",
+                "this machine's speed on the loop's kinds of work, alone and beside a "
+                "busy process"),
 }
 
 

@@ -1,6 +1,7 @@
 """Benchmark: where a simulated second of the whole closed loop goes.
 
     handover bench loop [--scenario_file diagrams/paper.yaml] [--duration 5] [--scenario_text ...]
+                        [--repeat 1]
 
 Builds the scenario's Diagram (no Meshcat), simulates `--duration` seconds as
 `handover run` does, and charges the CPU time of each Python callback to the
@@ -22,18 +23,23 @@ render engine, the share of the frames' pixels the camera
 rendered (`RoiCamera`'s regions; 100 % for the full-frame `RgbdSensor`: a
 figure that does not depend on the machine's load) and how the pipeline's
 frames split those pixels by the robot's distance to the person, the wall time and the
-real-time factor, and ends with one line of JSON. The wrappers read two clocks twice per callback
+real-time factor, and ends with one line of JSON. With `--repeat N`, the
+loop runs N times and every figure is the median of the runs (the JSON's
+"runs" lists each run's totals): on a shared machine one run's figures are
+10-20 % off the next's. The wrappers read two clocks twice per callback
 (~10 µs, about 0.1-0.2 core-s per simulated second, inside the parts); the
 numbers depend on the machine and its load; this is not a test.
 """
 
 import argparse
 import bisect
+import copy
 import functools
 import inspect
 import json
 import math
 import os
+import statistics
 import sys
 import time
 
@@ -232,14 +238,17 @@ WORKER_PARTS = ("render", "detect", "estimate", "perception worker")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     cli.add_scenario_arguments(parser, duration_help="simulated seconds (default: 5)")
+    parser.add_argument("--repeat", type=cli.int_at_least(1), default=1,
+                        help="runs of the loop, each from the start; the table and the "
+                             "JSON give their medians (default: %(default)s). A shared "
+                             "machine's speed drifts by 10-20 %% from one minute to the next")
 
 
-def main(args) -> int:
+def measure(scenario) -> dict:
+    """One run of `scenario`'s loop, instrumented: the figures `main` prints
+    (the keys of its JSON line, and "calls_per_sim_s" by part)."""
     from handover.apps.run import build_session, simulate
 
-    scenario, name = cli.load_scenario_from_args(args)
-    if args.duration is None:
-        scenario.duration = 5.0
     timer = PartTimer()
     instrument(timer)
     pixels = PixelCounter()
@@ -269,51 +278,99 @@ def main(args) -> int:
                                          - parts0[1].get(part, 0))
                     worker -= seconds
             timer.totals["perception worker"] = max(worker, 0.0)
+        sim_time = session.simulator.get_context().get_time()
+        engine = session.handover.render_engine
+        waited_s, waits = pipeline.waited() if pipeline is not None else (0.0, 0)
+        in_worker = pipeline is not None and pipeline.measurer_kind == "worker"
     finally:
         os.environ.pop(PROFILE_ENV, None)
         timer.restore()
         pixels.restore()
         if session is not None:
             session.handover.close()
-    sim_time = session.simulator.get_context().get_time()
-    engine = session.handover.render_engine
     per = {part: timer.totals.get(part, 0.0) / sim_time for part in PARTS}
     per["Drake's C++ and the rest"] = max(cpu / sim_time - sum(per.values()), 0.0)
     total = cpu / sim_time
-    print(f"{name}: {sim_time:.2f} s simulated in {wall:.1f} s wall, {cpu:.1f} CPU-s "
-          f"({cpu / wall:.2f} cores); render engine {engine}")
-    print(f"{'part':<28} {'core-s / sim-s':>14} {'share':>7} {'calls / sim-s':>14}")
-    for part, value in per.items():
-        calls = timer.calls.get(part, 0) / sim_time
-        print(f"{part:<28} {value:14.3f} {100 * value / total:6.1f}% "
-              f"{calls:14.0f}" if part in timer.calls else
-              f"{part:<28} {value:14.3f} {100 * value / total:6.1f}%")
-    print(f"{'all':<28} {total:14.3f}  real-time factor {sim_time / wall:.2f}")
     share = pixels.fraction()
     share = 1.0 if share is None else share  # the full-frame RgbdSensor
-    print(f"the camera rendered {100 * share:.1f} % of its frames' pixels")
-    by_distance = pixels.by_distance()
-    if by_distance:
-        print("of them, by the robot's distance to the person: " + ", ".join(
-            f"{name} {100 * v:.0f} %" for name, v in by_distance.items()))
-    waited_s, waits = pipeline.waited() if pipeline is not None else (0.0, 0)
-    in_worker = pipeline is not None and pipeline.measurer_kind == "worker"
     # Each process's share: the slower one bounds the real-time factor.
     worker_total = sum(per[part] for part in WORKER_PARTS) if in_worker else 0.0
     processes = {"main": round(total - worker_total, 4)}
     if in_worker:
         processes["perception_worker"] = round(worker_total, 4)
-        print(f"main process {total - worker_total:.3f}, perception worker "
-              f"{worker_total:.3f} core-s per simulated s")
-        print(f"waited for the perception worker {waited_s / sim_time:.3f} s per simulated s "
-              f"({waits} of {pixels.frames} frames)")
-    print(json.dumps({"scenario": name, "sim_time_s": sim_time, "wall_time_s": wall,
-                      "cpu_s_per_sim_s": total, "real_time_factor": sim_time / wall,
-                      "process_cpu_s_per_sim_s": processes,
-                      "render_engine": engine, "rendered_pixel_fraction": share,
-                      "rendered_pixels_by_distance": by_distance,
-                      "worker_wait_s_per_sim_s": waited_s / sim_time,
-                      "parts_cpu_s_per_sim_s": {k: round(v, 4) for k, v in per.items()}}))
+    return {"sim_time_s": sim_time, "wall_time_s": wall, "cpu_s_per_sim_s": total,
+            "real_time_factor": sim_time / wall, "process_cpu_s_per_sim_s": processes,
+            "render_engine": engine, "rendered_pixel_fraction": share,
+            "rendered_pixels_by_distance": pixels.by_distance(),
+            "worker_wait_s_per_sim_s": waited_s / sim_time, "worker_waits": waits,
+            "frames": pixels.frames, "parts_cpu_s_per_sim_s": per,
+            "calls_per_sim_s": {part: timer.calls[part] / sim_time for part in timer.calls}}
+
+
+def median_of(runs: list[dict]) -> dict:
+    """The runs' figures, each number the median over the runs (dicts of
+    numbers key by key); the rest (the engine) from the first run."""
+    def med(values):
+        first = values[0]
+        if isinstance(first, dict):
+            return {key: med([v[key] for v in values if key in v]) for key in first}
+        if isinstance(first, (int, float)) and not isinstance(first, bool):
+            return statistics.median(values)
+        return first
+    return med(runs)
+
+
+def print_table(name: str, m: dict, runs: int) -> None:
+    """The table of `m` (a `measure` result, or the `median_of` several)."""
+    total, per = m["cpu_s_per_sim_s"], m["parts_cpu_s_per_sim_s"]
+    which = "" if runs == 1 else f" (medians of {runs} runs)"
+    print(f"{name}: {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.1f} s wall, "
+          f"{total * m['sim_time_s']:.1f} CPU-s "
+          f"({total * m['real_time_factor']:.2f} cores); render engine "
+          f"{m['render_engine']}{which}")
+    print(f"{'part':<28} {'core-s / sim-s':>14} {'share':>7} {'calls / sim-s':>14}")
+    for part, value in per.items():
+        calls = m["calls_per_sim_s"].get(part)
+        print(f"{part:<28} {value:14.3f} {100 * value / total:6.1f}% {calls:14.0f}"
+              if calls is not None else
+              f"{part:<28} {value:14.3f} {100 * value / total:6.1f}%")
+    print(f"{'all':<28} {total:14.3f}  real-time factor {m['real_time_factor']:.2f}")
+    print(f"the camera rendered {100 * m['rendered_pixel_fraction']:.1f} % of its frames' pixels")
+    by_distance = m["rendered_pixels_by_distance"]
+    if by_distance:
+        print("of them, by the robot's distance to the person: " + ", ".join(
+            f"{name} {100 * v:.0f} %" for name, v in by_distance.items()))
+    processes = m["process_cpu_s_per_sim_s"]
+    if "perception_worker" in processes:
+        print(f"main process {processes['main']:.3f}, perception worker "
+              f"{processes['perception_worker']:.3f} core-s per simulated s")
+        print(f"waited for the perception worker {m['worker_wait_s_per_sim_s']:.3f} s per "
+              f"simulated s ({m['worker_waits']:.0f} of {m['frames']:.0f} frames)")
+
+
+def main(args) -> int:
+    scenario, name = cli.load_scenario_from_args(args)
+    if args.duration is None:
+        scenario.duration = 5.0
+    runs = []
+    for i in range(args.repeat):
+        runs.append(measure(copy.deepcopy(scenario)))
+        if args.repeat > 1:
+            r = runs[-1]
+            print(f"run {i + 1} of {args.repeat}: {r['cpu_s_per_sim_s']:.3f} core-s per "
+                  f"simulated s, real-time factor {r['real_time_factor']:.3f}", flush=True)
+    m = median_of(runs)
+    print_table(name, m, len(runs))
+    keys = ("sim_time_s", "wall_time_s", "cpu_s_per_sim_s", "real_time_factor",
+            "process_cpu_s_per_sim_s", "render_engine", "rendered_pixel_fraction",
+            "rendered_pixels_by_distance", "worker_wait_s_per_sim_s")
+    result = {"scenario": name, **{key: m[key] for key in keys},
+              "parts_cpu_s_per_sim_s": {k: round(v, 4)
+                                        for k, v in m["parts_cpu_s_per_sim_s"].items()}}
+    if len(runs) > 1:
+        result["runs"] = [{key: r[key] for key in ("cpu_s_per_sim_s", "real_time_factor",
+                                                   "process_cpu_s_per_sim_s")} for r in runs]
+    print(json.dumps(result))
     return 0
 
 

@@ -79,6 +79,34 @@ class TestBench(unittest.TestCase):
                                result["cpu_s_per_sim_s"], delta=1e-3)
         self.assertGreater(processes["main"], parts["nmpc"])
 
+    def test_loop_repeated_gives_the_medians_of_its_runs(self):
+        import statistics
+        result = run_bench("loop", "--duration", "0.1", "--repeat", "3", "--scenario_text",
+                           "{estimation: {human: ground_truth}}")
+        runs = result["runs"]
+        self.assertEqual(len(runs), 3)
+        for key in ("cpu_s_per_sim_s", "real_time_factor"):
+            self.assertEqual(result[key], statistics.median(r[key] for r in runs))
+        self.assertEqual(result["process_cpu_s_per_sim_s"]["main"],
+                         statistics.median(r["process_cpu_s_per_sim_s"]["main"] for r in runs))
+        self.assertGreater(result["parts_cpu_s_per_sim_s"]["nmpc"], 0.0)
+
+    def test_median_of_takes_each_number_key_by_key(self):
+        from handover.apps.bench_loop import median_of
+        runs = [{"a": 1.0, "b": {"x": 5, "y": 0.5}, "engine": "vtk"},
+                {"a": 3.0, "b": {"x": 1, "y": 0.25}, "engine": "vtk"},
+                {"a": 2.0, "b": {"x": 2, "y": 1.0}, "engine": "vtk"}]
+        self.assertEqual(median_of(runs), {"a": 2.0, "b": {"x": 2, "y": 0.5}, "engine": "vtk"})
+
+    def test_machine(self):
+        result = run_bench("machine", "--seconds", "0.05")
+        for key in ("python_mit_per_cpu_s", "python_mit_per_cpu_s_beside_busy",
+                    "numpy_small_us", "blas_80_us"):
+            self.assertGreater(result[key], 0.0, key)
+        self.assertAlmostEqual(result["cpu_time_factor_beside_busy"],
+                               result["python_mit_per_cpu_s"]
+                               / result["python_mit_per_cpu_s_beside_busy"], delta=0.01)
+
     def test_part_timer_charges_each_part_its_exclusive_time(self):
         from handover.apps.bench_loop import PartTimer
 
@@ -102,6 +130,11 @@ class TestBench(unittest.TestCase):
             handover_main(["bench", "nmpc", "--steps", "0"])
         self.assertEqual(e.exception.code, 2)
         self.assertIn("--steps", err.getvalue())
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), self.assertRaises(SystemExit) as e:
+            handover_main(["bench", "loop", "--repeat", "0"])
+        self.assertEqual(e.exception.code, 2)
+        self.assertIn("--repeat: 0 is invalid", err.getvalue())
         for flag in ("--steps", "--ipopt_steps"):  # the first step is a cold start
             err = io.StringIO()
             with contextlib.redirect_stderr(err), self.assertRaises(SystemExit) as e:
