@@ -40,6 +40,24 @@ KEPT_RESULTS = 8
 #: request: how `handover bench loop` times the worker's render, detect and
 #: estimate (`bench_loop.worker_part_timer`).
 PROFILE_ENV = "HANDOVER_WORKER_PROFILE"
+#: OpenCV's own setting of its thread count; the worker keeps it when set.
+OPENCV_THREADS_ENV = "OPENCV_FOR_THREADS_NUM"
+
+
+def limit_opencv_threads() -> int:
+    """Runs OpenCV's ArUco detection on the calling thread (unless
+    $OPENCV_FOR_THREADS_NUM says otherwise); returns the thread count in use.
+
+    The worker shares the machine's two cores with the Diagram's process:
+    OpenCV's pool of threads only takes time from it, and costs more CPU
+    than it saves (the worker's process 0.08 core-s per simulated second
+    less on one thread, with VTK and with GL; the same detections, bit for
+    bit).
+    """
+    import cv2
+    if OPENCV_THREADS_ENV not in os.environ:
+        cv2.setNumThreads(1)
+    return cv2.getNumThreads()
 
 
 def _worker_main(connection):
@@ -48,6 +66,7 @@ def _worker_main(connection):
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from handover.cli import limit_blas_threads
     limit_blas_threads()
+    limit_opencv_threads()
     from handover.perception.pipeline import FrameMeasurer
     timer = None
     try:

@@ -214,6 +214,8 @@ class TestPipelinedRuns(unittest.TestCase):
                 self.assertLess(sent[frame], first_read[before], (frame, calls[-20:]))
 
     def test_the_worker_gives_the_same_log_as_this_process(self):
+        # Also across OpenCV's thread counts: the worker detects on one
+        # thread (`worker.limit_opencv_threads`), this process on its pool.
         in_process = run_log(paper("main", 0.8))
         in_worker = run_log(paper("worker", 0.8))
         assert_same_log(self, in_process, in_worker)
@@ -288,6 +290,26 @@ class TestPipelinedRuns(unittest.TestCase):
                                    "scene_graph"), "robot_geometry"),
                                aruco=ArucoEstimatorConfig(debug_image=True))
         self.assertIn("debug_image", str(caught.exception))
+
+class TestOpenCvThreads(unittest.TestCase):
+    def setUp(self):
+        import cv2
+        self.addCleanup(cv2.setNumThreads, cv2.getNumThreads())
+
+    def test_the_worker_detects_on_one_thread(self):
+        from unittest import mock
+        from handover.perception import worker
+        with mock.patch.dict(os.environ):
+            os.environ.pop(worker.OPENCV_THREADS_ENV, None)
+            self.assertEqual(worker.limit_opencv_threads(), 1)
+
+    def test_a_thread_count_the_user_set_is_kept(self):
+        import cv2
+        from unittest import mock
+        from handover.perception import worker
+        cv2.setNumThreads(2)
+        with mock.patch.dict(os.environ, {worker.OPENCV_THREADS_ENV: "2"}):
+            self.assertEqual(worker.limit_opencv_threads(), 2)
 
 
 if __name__ == "__main__":
