@@ -97,7 +97,7 @@ def main(args) -> int:
     factor = alone / beside
     print(f"Python: {alone:.2f} M iterations per CPU-second alone, {beside:.2f} beside a "
           f"busy process: {factor:.2f}x the CPU time per unit of work "
-          f"({'independent cores' if factor < 1.15 else 'the cores share their work'})")
+          f"({'independent cores' if factor < 1.15 else 'a busy second process slows the first'})")
     print(f"numpy, 3 x 3 product and norm: {small_us:.2f} us of CPU")
     print(f"BLAS, 80 x 80 product: {blas_us:.1f} us of CPU")
     print(json.dumps({"python_mit_per_cpu_s": round(alone, 3),

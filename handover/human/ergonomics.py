@@ -19,8 +19,9 @@ import numpy as np
 
 from handover.config import ConfigError, require
 from handover.jit import kernel, scalar_rows
-from handover.human.arm import (ArmParams, VectorWithJacobian, in_front_workspace,
-                                inverse_kinematics, joint_torques, project_to_workspace)
+from handover.human.arm import (ArmParams, VectorWithJacobian, _project_to_workspace_rows,
+                                in_front_workspace, inverse_kinematics, joint_torques,
+                                project_to_workspace, workspace_radii)
 
 
 @dataclass
@@ -116,17 +117,32 @@ def y_w(p_HsO: np.ndarray, arm: ArmParams) -> VectorWithJacobian:
     robot free to tilt (the hexarotor) can lower the tool out of reach. y_w makes
     "out of reach" cost what "out of the plane" costs through y_z. Its square
     (the cost) is C¹; the gradient is the unit vector away from the
-    workspace, and 0 inside.
+    workspace, and 0 inside. (Compiled: `y_w_into`.)
     """
-    p_HsO = np.asarray(p_HsO, dtype=float)
-    proj, _ = project_to_workspace(p_HsO[..., :2], arm)
-    e = p_HsO[..., :2] - proj
-    d = np.linalg.norm(e, axis=-1)
-    safe = np.where(d > 1e-12, d, 1.0)
-    grad = np.zeros(p_HsO.shape)
-    grad[..., :2] = np.where((d > 1e-12)[..., None], e / safe[..., None], 0.0)
+    r_in, r_out = workspace_radii(arm)
+    return VectorWithJacobian(*scalar_rows(_y_w_rows, p_HsO, r_in, r_out))
+
+
+@kernel
+def y_w_into(p, r_in, r_out, grad):
+    """y_w of one p_HsO (3,), its gradient into grad (3,): the kernel of
+    `y_w`, the workspace's annulus [r_in, r_out] (`arm.workspace_radii`)."""
+    proj, J = np.empty((1, 2)), np.empty((1, 2, 2))
+    _project_to_workspace_rows(p[:2].copy().reshape(1, 2), r_in, r_out, 0.0, proj, J)
+    e0, e1 = p[0] - proj[0, 0], p[1] - proj[0, 1]
+    d = math.sqrt(e0 * e0 + e1 * e1)
     # Inside, the projection returns the point up to rounding: exactly 0.
-    return VectorWithJacobian(np.where(d > 1e-12, d, 0.0), grad)
+    outside = d > 1e-12
+    grad[0] = e0 / d if outside else 0.0
+    grad[1] = e1 / d if outside else 0.0
+    grad[2] = 0.0
+    return d if outside else 0.0
+
+
+@kernel
+def _y_w_rows(P, r_in, r_out, d, grad):
+    for k in range(P.shape[0]):
+        d[k] = y_w_into(P[k], r_in, r_out, grad[k])
 
 
 @kernel

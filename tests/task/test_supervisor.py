@@ -90,3 +90,44 @@ class TestPhaseSupervisor(unittest.TestCase):
             dut, simulator = self.make(p_HtB=p_HtB)
             obs = dut.observe(dut.GetMyContextFromRoot(simulator.get_context()))
             self.assertEqual(obs.object_in_workspace, expected, extra)
+
+    def test_observation_equals_the_frames_and_ergonomics_functions(self):
+        # The observation's compiled geometry against the functions it stands
+        # for, bit for bit, at random relative poses, velocities and yaws.
+        from handover import frames
+        from handover.human import ergonomics
+        receiving = human_arm.receiving_arm(self.body, "right")
+        dut, simulator = self.make(p_HtB=np.array([1.0, 0.2, 0.3]))
+        context = dut.GetMyContextFromRoot(simulator.get_context())
+        rng = np.random.default_rng(7)
+        config = SupervisorConfig()
+        for _ in range(200):
+            x_h = np.array([*rng.uniform(-3, 3, 2), self.body.shoulder_height_m(),
+                            rng.uniform(-np.pi, np.pi)])
+            x_r = hover_state(self.params, p_WB=x_h[:3] + rng.uniform(-1.5, 1.5, 3),
+                              yaw=rng.uniform(-np.pi, np.pi))
+            x_r[7:13] = rng.uniform(-1, 1, 6)  # v_WB, w_BB
+            u_h = rng.uniform(-1, 1, 4)
+            dut.GetInputPort("x_r").FixValue(context, x_r)
+            dut.GetInputPort("x_h").FixValue(context, x_h)
+            dut.GetInputPort("u_h").FixValue(context, u_h)
+            obs = dut.observe(context)
+            x = np.concatenate([x_r, x_h])
+            p_HtB = frames.trunk_relative_pose(x)[0]
+            v_HtB = frames.trunk_relative_velocity(x, u_h)[0]
+            p_HsO, _ = frames.object_in_shoulder(x, self.params.p_BO, receiving.p_HtHs,
+                                                 frames.R_HtHs)
+            y_w = float(ergonomics.y_w(p_HsO, receiving.arm).value)
+            in_plane = abs(float(ergonomics.y_z(p_HsO).value)) < config.workspace_plane_tolerance
+            p_app = np.array([self.planner.approach_distance, 0.0,
+                              self.planner.approach_height])
+            self.assertEqual(obs.distance_to_approach_point,
+                             float(np.linalg.norm(p_HtB - p_app)))
+            self.assertEqual(obs.relative_speed, float(np.linalg.norm(v_HtB)))
+            self.assertEqual(obs.human_speed, float(np.linalg.norm(u_h[:2])))
+            self.assertEqual(obs.object_in_workspace,
+                             y_w <= config.workspace_tolerance and in_plane)
+            self.assertEqual(obs.object_near_workspace,
+                             y_w <= config.reach_stall_tolerance and in_plane)
+            self.assertEqual(obs.retreat_done, bool(
+                np.hypot(p_HtB[0], p_HtB[1]) > self.planner.retreat_distance - 0.2))
