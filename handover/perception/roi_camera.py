@@ -31,8 +31,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
 from handover.config import validate_tree
-from handover.frames import trunk_to_world
-from handover.rotations import yaw_rotation
+from handover.jit import kernel
 from handover.human.body import HumanModelConfig, marker_corners_Ht, marker_table
 from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
                                         camera_in_world, intrinsics)
@@ -57,6 +56,54 @@ def marker_faces_Ht(human: HumanModelConfig) -> tuple[np.ndarray, np.ndarray]:
             np.stack([row.X_HtM.rotation().matrix()[:, 2] for row in rows]))
 
 
+@kernel
+def _facing_markers_into(x_h, p_WS, corners_Ht, normals_Ht, cos_limit, keep):
+    """`facing_marker_points`'s test per marker into keep (M,): the cosine
+    between the marker's normal and its centre's line of sight to p_WS at
+    least cos_limit."""
+    c, s = math.cos(x_h[3]), math.sin(x_h[3])
+    for m in range(corners_Ht.shape[0]):
+        ctr = np.zeros(3)
+        for k in range(corners_Ht.shape[1]):
+            for i in range(3):
+                ctr[i] += corners_Ht[m, k, i]
+        ctr /= corners_Ht.shape[1]
+        # p_WC = p_WHt + R_z(ψ) ctr; the sight line p_WS − p_WC; n_W = R_z(ψ) n.
+        d0 = p_WS[0] - (x_h[0] + c * ctr[0] - s * ctr[1])
+        d1 = p_WS[1] - (x_h[1] + s * ctr[0] + c * ctr[1])
+        d2 = p_WS[2] - (x_h[2] + ctr[2])
+        n = normals_Ht[m]
+        dot = (c * n[0] - s * n[1]) * d0 + (s * n[0] + c * n[1]) * d1 + n[2] * d2
+        keep[m] = dot / max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-9) >= cos_limit
+
+
+@kernel
+def _image_box_into(x_h, R_WS, p_WS, points_Ht, fx, fy, cx, cy, clip_near, box):
+    """The image box of `points_Ht` (K, 3) of a person at x_h, seen by the
+    camera at (R_WS, p_WS), into box = [u_min, u_max, v_min, v_max, z_min]
+    (pixels, m); False when a point is not finite or not beyond clip_near."""
+    c, s = math.cos(x_h[3]), math.sin(x_h[3])
+    box[0], box[2], box[4] = np.inf, np.inf, np.inf
+    box[1], box[3] = -np.inf, -np.inf
+    for k in range(points_Ht.shape[0]):
+        p = points_Ht[k]
+        # p_S = R_WSᵀ (p_WHt + R_z(ψ) p − p_WS).
+        w0 = x_h[0] + c * p[0] - s * p[1] - p_WS[0]
+        w1 = x_h[1] + s * p[0] + c * p[1] - p_WS[1]
+        w2 = x_h[2] + p[2] - p_WS[2]
+        x = R_WS[0, 0] * w0 + R_WS[1, 0] * w1 + R_WS[2, 0] * w2
+        y = R_WS[0, 1] * w0 + R_WS[1, 1] * w1 + R_WS[2, 1] * w2
+        z = R_WS[0, 2] * w0 + R_WS[1, 2] * w1 + R_WS[2, 2] * w2
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+                and z > clip_near):
+            return False
+        u, v = fx * x / z + cx, fy * y / z + cy
+        box[0], box[1] = min(box[0], u), max(box[1], u)
+        box[2], box[3] = min(box[2], v), max(box[3], v)
+        box[4] = min(box[4], z)
+    return True
+
+
 def facing_marker_points(x_h: np.ndarray, p_WS: np.ndarray, corners_Ht: np.ndarray,
                          normals_Ht: np.ndarray, min_cos: float,
                          widen: float = 0.0) -> np.ndarray:
@@ -64,16 +111,16 @@ def facing_marker_points(x_h: np.ndarray, p_WS: np.ndarray, corners_Ht: np.ndarr
     that face a camera at p_WS: the cosine of the angle between a marker's
     normal and its line of sight to the camera at least `min_cos`, the angle
     limit first widened by `widen` (rad; an unmeasured person may have
-    turned). (0, 3) when none does."""
+    turned). (0, 3) when none does. (Compiled: `_facing_markers_into`; at
+    60 Hz numpy's calls on these few points cost ~0.1 ms a frame.)"""
     limit = math.acos(float(np.clip(min_cos, -1.0, 1.0))) + widen
     if limit >= math.pi:
         return corners_Ht.reshape(-1, 3)
-    centres_W = trunk_to_world(x_h, corners_Ht.mean(axis=1))
-    sight = np.asarray(p_WS, dtype=float) - centres_W
-    normals_W = normals_Ht @ yaw_rotation(x_h[3]).T
-    cos = np.sum(normals_W * sight, axis=1) / np.maximum(np.linalg.norm(sight, axis=1),
-                                                         1e-9)
-    return corners_Ht[cos >= math.cos(limit)].reshape(-1, 3)
+    keep = np.empty(len(corners_Ht), dtype=np.bool_)
+    _facing_markers_into(np.asarray(x_h, dtype=float), np.asarray(p_WS, dtype=float),
+                         np.ascontiguousarray(corners_Ht, dtype=float),
+                         np.ascontiguousarray(normals_Ht, dtype=float), math.cos(limit), keep)
+    return corners_Ht[keep].reshape(-1, 3)
 
 
 def marker_region(camera: CameraConfig, X_WS: RigidTransform, x_h: np.ndarray,
@@ -84,22 +131,24 @@ def marker_region(camera: CameraConfig, X_WS: RigidTransform, x_h: np.ndarray,
     camera, or a region of at least `crop.full_fraction` of the frame).
 
     The region holds the principal point, its size is a multiple of
-    `crop.quantum_px`, and it lies inside the image.
+    `crop.quantum_px`, and it lies inside the image. (The projection
+    compiled: `_image_box_into`.)
     """
     crop = camera.crop
     if len(points_Ht) == 0:
         return None
     fx, fy, cx, cy = intrinsics(camera)
-    p_S = X_WS.inverse().multiply(trunk_to_world(x_h, points_Ht).T).T
-    z = p_S[:, 2]
-    if not (np.all(np.isfinite(p_S)) and np.all(z > camera.clip_near)):
+    box = np.empty(5)
+    if not _image_box_into(np.asarray(x_h, dtype=float), X_WS.rotation().matrix(),
+                           X_WS.translation(), np.ascontiguousarray(points_Ht, dtype=float),
+                           fx, fy, cx, cy, float(camera.clip_near), box):
         return None
-    u, v = fx * p_S[:, 0] / z + cx, fy * p_S[:, 1] / z + cy
-    pad_u = crop.margin_px + fx * spread_m / z.min()
-    pad_v = crop.margin_px + fy * spread_m / z.min()
+    u_min, u_max, v_min, v_max, z_min = box.tolist()
+    pad_u = crop.margin_px + fx * spread_m / z_min
+    pad_v = crop.margin_px + fy * spread_m / z_min
     # Pixel edges: pixel i spans [i - 0.5, i + 0.5].
-    lo_u, hi_u = min(u.min() - pad_u, cx - 1.0), max(u.max() + pad_u, cx + 1.0)
-    lo_v, hi_v = min(v.min() - pad_v, cy - 1.0), max(v.max() + pad_v, cy + 1.0)
+    lo_u, hi_u = min(u_min - pad_u, cx - 1.0), max(u_max + pad_u, cx + 1.0)
+    lo_v, hi_v = min(v_min - pad_v, cy - 1.0), max(v_max + pad_v, cy + 1.0)
     region = []
     for lo, hi, size in ((lo_u, hi_u, camera.width), (lo_v, hi_v, camera.height)):
         lo, hi = max(lo, -0.5), min(hi, size - 0.5)

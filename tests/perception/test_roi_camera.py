@@ -70,6 +70,11 @@ class TestMarkerRegion(unittest.TestCase):
         behind = person_ahead(self.X_WS, -2.0, 0.0, 0.0)
         self.assertIsNone(marker_region(CROP, self.X_WS, behind, self.points, 0.1))
         self.assertIsNone(marker_region(CROP, self.X_WS, near, np.zeros((0, 3)), 0.1))
+        # Not finite: the full frame, never a region computed from NaN.
+        for bad in (np.nan, np.inf):
+            x_h = near.copy()
+            x_h[0] = bad
+            self.assertIsNone(marker_region(CROP, self.X_WS, x_h, self.points, 0.1))
 
     def test_only_the_markers_facing_the_camera(self):
         human = HumanModelConfig()
