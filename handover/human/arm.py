@@ -287,38 +287,47 @@ def inverse_kinematics(p: np.ndarray, arm: ArmParams, elbow_min: float = 0.0,
         q1 = atan2(y, x) − const varies.
     """
     p = np.asarray(p, dtype=float)
-    x, y = p[..., 0], p[..., 1]
-    rho2 = x * x + y * y
-    at_origin = rho2 < 1e-24
-    x = np.where(at_origin, 0.0, x)
-    y = np.where(at_origin, -1e-12, y)
-    rho2 = np.where(at_origin, 1e-24, rho2)
-    c2_raw = (rho2 - arm.a1 ** 2 - arm.a2 ** 2) / (2.0 * arm.a1 * arm.a2)
-    c2_lo, c2_hi = np.cos(elbow_max), np.cos(elbow_min)
-    c2 = np.clip(c2_raw, c2_lo, c2_hi)
-    q2 = np.arccos(c2)
-    s2 = np.sin(q2)
-    q1 = np.arctan2(y, x) - np.arctan2(arm.a2 * s2, arm.a1 + arm.a2 * c2)
-    q = np.stack([q1, q2], axis=-1)
+    rows = np.ascontiguousarray(p).reshape(-1, 2)
+    q, dq = np.empty(rows.shape), np.empty((rows.shape[0], 2, 2))
+    # The arm's constants as numpy formed them (a1 ** 2, (2 a1) a2, ...), so
+    # the compiled rows are its values bit for bit.
+    _inverse_kinematics_rows(rows, arm.a1, arm.a2, arm.a1 ** 2, arm.a2 ** 2,
+                             2.0 * arm.a1 * arm.a2, arm.a1 * arm.a2,
+                             float(np.cos(elbow_max)), float(np.cos(elbow_min)), q, dq)
+    return IkResult(q.reshape(p.shape), dq.reshape(p.shape + (2,)))
 
-    det = arm.a1 * arm.a2 * s2  # det J_h
-    free = (c2_raw > c2_lo) & (c2_raw < c2_hi) & (np.abs(det) > 1e-12) & ~at_origin
-    safe_det = np.where(free, det, 1.0)
-    s1, c1 = np.sin(q1), np.cos(q1)
-    s12, c12 = np.sin(q1 + q2), np.cos(q1 + q2)
-    dq = np.empty(p.shape[:-1] + (2, 2))
-    # J⁻¹ = adj(J)/det where the elbow is free.
-    dq[..., 0, 0] = arm.a2 * c12 / safe_det
-    dq[..., 0, 1] = arm.a2 * s12 / safe_det
-    dq[..., 1, 0] = -(arm.a1 * c1 + arm.a2 * c12) / safe_det
-    dq[..., 1, 1] = -(arm.a1 * s1 + arm.a2 * s12) / safe_det
-    # Clipped elbow: dq1/dp = ∂atan2(y, x)/∂p, dq2/dp = 0.
-    datan = np.stack([-y / rho2, x / rho2], axis=-1)
-    datan = np.where(at_origin[..., None], 0.0, datan)
-    clipped = np.zeros_like(dq)
-    clipped[..., 0, :] = datan
-    dq = np.where(free[..., None, None], dq, clipped)
-    return IkResult(q, dq)
+
+@kernel
+def _inverse_kinematics_rows(p, a1, a2, a1_sq, a2_sq, two_a1a2, a1a2, c2_lo, c2_hi, q, dq):
+    """`inverse_kinematics` of each row p[i] into q[i], dq[i] (the compiled
+    form: one call in place of ~40 numpy calls, ~50 µs, on one point)."""
+    for i in range(p.shape[0]):
+        x, y = p[i, 0], p[i, 1]
+        rho2 = x * x + y * y
+        at_origin = rho2 < 1e-24
+        if at_origin:
+            x, y, rho2 = 0.0, -1e-12, 1e-24
+        c2_raw = (rho2 - a1_sq - a2_sq) / two_a1a2
+        c2 = c2_lo if c2_raw < c2_lo else (c2_hi if c2_raw > c2_hi else c2_raw)
+        q2 = math.acos(c2)
+        s2 = math.sin(q2)
+        q1 = math.atan2(y, x) - math.atan2(a2 * s2, a1 + a2 * c2)
+        q[i, 0], q[i, 1] = q1, q2
+        det = a1a2 * s2  # det J_h
+        free = c2_raw > c2_lo and c2_raw < c2_hi and abs(det) > 1e-12 and not at_origin
+        if free:
+            # J⁻¹ = adj(J)/det where the elbow is free.
+            s1, c1 = math.sin(q1), math.cos(q1)
+            s12, c12 = math.sin(q1 + q2), math.cos(q1 + q2)
+            dq[i, 0, 0] = a2 * c12 / det
+            dq[i, 0, 1] = a2 * s12 / det
+            dq[i, 1, 0] = -(a1 * c1 + a2 * c12) / det
+            dq[i, 1, 1] = -(a1 * s1 + a2 * s12) / det
+        else:
+            # Clipped elbow: dq1/dp = ∂atan2(y, x)/∂p, dq2/dp = 0.
+            dq[i, 0, 0] = 0.0 if at_origin else -y / rho2
+            dq[i, 0, 1] = 0.0 if at_origin else x / rho2
+            dq[i, 1, 0], dq[i, 1, 1] = 0.0, 0.0
 
 
 # --- statics ------------------------------------------------------------------
