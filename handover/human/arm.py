@@ -250,16 +250,9 @@ def elbow_position(q: np.ndarray, arm: ArmParams) -> np.ndarray:
 
 
 def arm_jacobian(q: np.ndarray, arm: ArmParams) -> np.ndarray:
-    """J_h = ∂p/∂q of the grasp point, as in (6) and (13); q (..., 2) -> (..., 2, 2)."""
-    q = np.asarray(q, dtype=float)
-    s1, c1 = np.sin(q[..., 0]), np.cos(q[..., 0])
-    s12, c12 = np.sin(q[..., 0] + q[..., 1]), np.cos(q[..., 0] + q[..., 1])
-    J = np.empty(q.shape[:-1] + (2, 2))
-    J[..., 0, 0] = -arm.a1 * s1 - arm.a2 * s12
-    J[..., 0, 1] = -arm.a2 * s12
-    J[..., 1, 0] = arm.a1 * c1 + arm.a2 * c12
-    J[..., 1, 1] = arm.a2 * c12
-    return J
+    """J_h = ∂p/∂q of the grasp point, as in (6) and (13); q (..., 2) -> (..., 2, 2).
+    (Compiled: `_arm_statics_rows`.)"""
+    return _arm_statics(q, arm)[2]
 
 
 class IkResult(NamedTuple):
@@ -353,20 +346,49 @@ def gravity_torques(q: np.ndarray, arm: ArmParams) -> VectorWithJacobian:
 
     Gravity acts along −y_Hs (y_Hs = z_Ht = z_W), so with k1 = m1 c1 + m2 a1 and
     k2 = m2 c2: G1 = g (k1 cos q1 + k2 cos(q1+q2)), G2 = g k2 cos(q1+q2).
+    (Compiled: `_arm_statics_rows`.)
     """
+    G, dG, _ = _arm_statics(q, arm)
+    return VectorWithJacobian(G, dG)
+
+
+def _arm_statics(q: np.ndarray, arm: ArmParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(G_h, dG_h/dq, J_h) at q (..., 2): `_arm_statics_rows` over q's rows."""
     q = np.asarray(q, dtype=float)
+    rows = np.ascontiguousarray(q).reshape(-1, 2)
+    K = rows.shape[0]
+    G, dG, J = np.empty((K, 2)), np.empty((K, 2, 2)), np.empty((K, 2, 2))
+    _arm_statics_rows(rows, *_statics_constants(arm), G, dG, J)
+    return G.reshape(q.shape), dG.reshape(q.shape + (2,)), J.reshape(q.shape + (2,))
+
+
+def _statics_constants(arm: ArmParams) -> tuple[float, ...]:
+    """The arm's constants of `_arm_statics_rows`, formed in the order of
+    their written-out expressions (g k2 is (g k2), not g (k2 ·)), so the
+    compiled rows equal them bit for bit."""
     g = arm.gravity
     k1 = arm.m1 * arm.c1 + arm.m2 * arm.a1
     k2 = arm.m2 * arm.c2
-    s1, c1 = np.sin(q[..., 0]), np.cos(q[..., 0])
-    s12, c12 = np.sin(q[..., 0] + q[..., 1]), np.cos(q[..., 0] + q[..., 1])
-    G = np.stack([g * (k1 * c1 + k2 * c12), g * k2 * c12], axis=-1)
-    dG = np.empty(q.shape[:-1] + (2, 2))
-    dG[..., 0, 0] = -g * (k1 * s1 + k2 * s12)
-    dG[..., 0, 1] = -g * k2 * s12
-    dG[..., 1, 0] = -g * k2 * s12
-    dG[..., 1, 1] = -g * k2 * s12
-    return VectorWithJacobian(G, dG)
+    return arm.a1, arm.a2, g, k1, k2, g * k2, -g, -g * k2
+
+
+@kernel
+def _arm_statics_rows(q, a1, a2, g, k1, k2, g_k2, neg_g, neg_g_k2, G, dG, J):
+    """G_h (6), dG_h/dq and J_h of each row q[i] into G[i], dG[i], J[i]:
+    one compiled call in place of ~30 numpy calls on a few angles."""
+    for i in range(q.shape[0]):
+        s1, c1 = math.sin(q[i, 0]), math.cos(q[i, 0])
+        s12, c12 = math.sin(q[i, 0] + q[i, 1]), math.cos(q[i, 0] + q[i, 1])
+        G[i, 0] = g * (k1 * c1 + k2 * c12)
+        G[i, 1] = g_k2 * c12
+        dG[i, 0, 0] = neg_g * (k1 * s1 + k2 * s12)
+        dG[i, 0, 1] = neg_g_k2 * s12
+        dG[i, 1, 0] = neg_g_k2 * s12
+        dG[i, 1, 1] = neg_g_k2 * s12
+        J[i, 0, 0] = -a1 * s1 - a2 * s12
+        J[i, 0, 1] = -a2 * s12
+        J[i, 1, 0] = a1 * c1 + a2 * c12
+        J[i, 1, 1] = a2 * c12
 
 
 def object_weight(object_mass: float, arm: ArmParams) -> np.ndarray:
@@ -381,9 +403,8 @@ def joint_torques(q: np.ndarray, object_mass: float, arm: ArmParams) -> VectorWi
     q (..., 2) -> τ_h (..., 2) N m, dτ_h/dq (..., 2, 2).
     """
     q = np.asarray(q, dtype=float)
-    G, dG = gravity_torques(q, arm)
+    G, dG, J = _arm_statics(q, arm)
     f_o = object_weight(object_mass, arm)
-    J = arm_jacobian(q, arm)
     tau = G - np.einsum("...ji,j->...i", J, f_o)
     # ∂(Jᵀ f_o)/∂q: with f_o = (0, f_y), (Jᵀ f_o)_i = J[1, i] f_y, and
     # ∂J[1, 0]/∂q = J[0, :], ∂J[1, 1]/∂q = (J[0, 1], J[0, 1]).

@@ -183,14 +183,28 @@ def y_ho(p_HsO: np.ndarray, erg: ErgonomicsConfig) -> VectorWithJacobian:
     the tangent line at δ, y_ho = b/δ − b/δ² (e − δ) (C¹, still decreasing in e,
     so its square keeps pushing the object out; at e = 0 it is 2b/δ).
     """
-    d, dd = handover_distance(p_HsO)
-    e = d - erg.d_ref
     delta = erg.barrier_min_gap
-    inside = e >= delta
-    safe_e = np.where(inside, e, delta)
-    value = np.where(inside, erg.b / safe_e, erg.b / delta - erg.b / delta ** 2 * (e - delta))
-    slope = np.where(inside, -erg.b / safe_e ** 2, -erg.b / delta ** 2)
-    return VectorWithJacobian(value, slope[..., None] * dd)
+    # The constants as the written-out form takes them: b/δ, b/δ², −b, −b/δ².
+    # (Compiled: `_y_ho_rows`.)
+    return VectorWithJacobian(*scalar_rows(
+        _y_ho_rows, p_HsO, erg.d_ref, delta, erg.b, erg.b / delta, erg.b / delta ** 2,
+        -erg.b, -erg.b / delta ** 2))
+
+
+@kernel
+def _y_ho_rows(P, d_ref, delta, b, b_delta, b_delta2, neg_b, neg_b_delta2, value, grad):
+    """`y_ho` of each row P[k] into value[k], grad[k]."""
+    dd = np.empty(3)
+    for k in range(P.shape[0]):
+        e = handover_distance_into(P[k], dd) - d_ref
+        if e >= delta:
+            value[k] = b / e
+            slope = neg_b / (e * e)
+        else:  # NaN too, as the written-out form
+            value[k] = b_delta - b_delta2 * (e - delta)
+            slope = neg_b_delta2
+        for i in range(3):
+            grad[k, i] = slope * dd[i]
 
 
 def ergonomic_outputs(p_HsO: np.ndarray, object_mass: float, arm: ArmParams,
