@@ -3,6 +3,7 @@
 fallbacks when a solve fails."""
 
 import collections
+import dataclasses
 import logging
 import time
 
@@ -12,6 +13,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from handover.frames import YM_SIZE
 from handover.control.ipopt import IpoptOcpSolver, IpoptSingleShootingSolver
 from handover.control.ocp import OcpEvaluator, OcpParameters, SolveResult, shift_plan, shift_plan_by
+from handover.control import ocp_terms as ot
 from handover.control.rti import RtiSolver
 from handover.control.weights import TASKS, NmpcConfig, guard_inflation
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule
@@ -108,6 +110,11 @@ class Nmpc(LeafSystem):
     input at each update, so a Context holds the whole controller: a cloned
     Context reproduces the next steps exactly.
 
+    With `config.compute_ahead`, each update applies the command the last
+    one solved for it and solves the next one's from the state predicted
+    one period on (`NmpcConfig.compute_ahead`); that command waits in the
+    discrete state too.
+
     Args:
         params: the robot (`robot.config.RobotConfig.params()`).
         config: the NMPC configuration.
@@ -142,6 +149,10 @@ class Nmpc(LeafSystem):
         self._U_index = self.DeclareDiscreteState(N * n)
         self._mode_index = self.DeclareDiscreteState(len(MODE._fields))
         self._stats_index = self.DeclareDiscreteState(len(SOLVE_STATS))
+        # `compute_ahead`: the command solved for the next update, and 1 once
+        # there is one (in the Context, so a clone goes on the same).
+        self._pending_index = (self.DeclareDiscreteState(n + 1) if config.compute_ahead
+                               else None)
         self._u_r_port = self.DeclareStateOutputPort("u_r", self._u_index)
         self._trajectory_port = self.DeclareStateOutputPort("predicted_trajectory",
                                                             self._X_index)
@@ -240,7 +251,10 @@ class Nmpc(LeafSystem):
         carried = self._object_carried(context)
         ev = self._evaluators[carried]
         cpu0 = time.thread_time()  # process_time costs ~2 ms with many threads
+        pending = self._pending(context)
         p = self._parameters(context, x_r)
+        if p is not None and pending is not None:
+            p = self._predicted(p, pending, carried)
         result = None
         if p is None:
             logger.warning("t = %.3f s: non-finite NMPC inputs; not solving", t)
@@ -278,6 +292,13 @@ class Nmpc(LeafSystem):
         if not all_finite(u_r):  # never output NaN
             u_r = np.zeros(n)
         u_r = self._within_rotor_limits(ev, u_r, x_r)
+        if self._pending_index is not None:
+            # This solve is the next update's command; this update's was
+            # solved at the last one (the first applies its own).
+            discrete_state.get_mutable_vector(self._pending_index).SetFromVector(
+                np.append(u_r, 1.0))
+            if pending is not None:
+                u_r = self._within_rotor_limits(ev, pending, x_r)
         if not (all_finite(X) and all_finite(U)):
             X, U = np.zeros((N + 1, nx)), np.zeros((N, n))
             initialized = 0.0
@@ -295,6 +316,22 @@ class Nmpc(LeafSystem):
             stats = np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300)
         discrete_state.get_mutable_vector(self._stats_index).SetFromVector(stats)
         return EventStatus.Succeeded()
+
+    def _pending(self, context) -> np.ndarray | None:
+        """`compute_ahead`'s command for this update, solved at the last one;
+        None when off or before the first solve."""
+        if self._pending_index is None:
+            return None
+        pending = context.get_discrete_state(self._pending_index).value()
+        return np.array(pending[:-1]) if pending[-1] > 0.5 else None
+
+    def _predicted(self, p: OcpParameters, u_r: np.ndarray, carried: bool) -> OcpParameters:
+        """p with x0 moved one control period by the OCP's model (the RK4
+        map (23c), the person by u_h) under the command u_r (`compute_ahead`);
+        p itself if that is not finite."""
+        x1 = ot.rk4_step(p.x0, u_r, p.u_h, self.config.control_period,
+                         self._evaluators[carried].params, True, False)
+        return dataclasses.replace(p, x0=x1) if all_finite(x1) else p
 
     def _object_carried(self, context) -> bool:
         """Whether the model carries the object, from `object_grasped` (carried

@@ -202,6 +202,14 @@ class NmpcConfig:
             robustness family `solver_failures`): an update inside a burst
             discards its solve as failed, so the failure handling above runs.
             The default injects nothing.
+        compute_ahead: solve one control period ahead (not in the paper): the
+            update at t_k applies the command solved at t_k−1 for t_k (held
+            within the rotor limits at t_k) and solves for t_k+1, from the
+            estimate at t_k moved one period by the OCP's model (RK4 (23c))
+            under that command. A real controller's computation delay of one
+            period, compensated as RTI controllers do; what lets the solve
+            run beside the simulated period. Off: each update applies its own
+            solve at once, as the paper's.
     """
 
     horizon_steps: int = 20
@@ -240,8 +248,11 @@ class NmpcConfig:
     cold_start: str = "rti"
     cold_start_iterations: int = 5
     inject_failures: FaultBursts = dataclasses.field(default_factory=FaultBursts)
+    compute_ahead: bool = False
 
     def validate(self):
+        require(isinstance(self.compute_ahead, bool), "compute_ahead", self.compute_ahead,
+                "true or false")
         require(isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200,
                 "horizon_steps", self.horizon_steps, "an integer in [2, 200]")
         require(np.isfinite(self.horizon_time) and self.horizon_time > 0,

@@ -615,3 +615,61 @@ class TestFallbacks(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class TestComputeAhead(unittest.TestCase):
+    def test_applies_the_last_solve_and_solves_from_the_prediction(self):
+        # Two updates of an NMPC that solves one period ahead, against one
+        # that does not, fed the state the first predicts: the first update
+        # applies its own solve; the second applies the first's (held within
+        # the rotor limits now) and its solve equals the other's from the
+        # predicted state, bit for bit.
+        params = load_robot("quadrotor").params()
+        cfg = weights.NmpcConfig(compute_ahead=True)
+        dut = nmpc.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
+        x0, ctx = hovering_inputs(dut, params)
+        x0 = x0.copy()
+        x0[13:17] *= 1.02  # off hover: the prediction moves
+        dut.GetInputPort("x_r").FixValue(ctx, x0[:-4])
+        u = dut.GetOutputPort("u_r")
+        # The periodic update's callback, called as the Simulator would.
+        state = dut.AllocateDiscreteVariables()
+        dut._update(ctx, state)
+        ctx.SetDiscreteState(state)
+        first = u.Eval(ctx).copy()
+        np.testing.assert_array_equal(
+            ctx.get_discrete_state(dut._pending_index).value(), np.append(first, 1.0))
+        # The reference: the state the first update predicts for the second.
+        x1 = ot.rk4_step(x0, first, np.zeros(4), cfg.control_period,
+                         dut.evaluator.params, True, False)
+        ref = nmpc.Nmpc(params, dataclasses.replace(cfg, compute_ahead=False),
+                        alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
+        _, ref_ctx = hovering_inputs(ref, params)
+        ref.GetInputPort("x_r").FixValue(ref_ctx, x1[:-4])
+        ref.GetInputPort("x_h").FixValue(ref_ctx, x1[-4:])
+        for index in (dut._X_index, dut._U_index, dut._mode_index):
+            ref_ctx.get_mutable_discrete_state(index).SetFromVector(
+                ctx.get_discrete_state(index).value())
+        ctx.SetTime(cfg.control_period)
+        ref_ctx.SetTime(cfg.control_period)
+        ref_state = ref.AllocateDiscreteVariables()
+        ref._update(ref_ctx, ref_state)
+        dut._update(ctx, state)
+        ctx.SetDiscreteState(state)
+        ref_ctx.SetDiscreteState(ref_state)
+        np.testing.assert_array_equal(u.Eval(ctx), dut._within_rotor_limits(
+            dut.evaluator, first, x0[:-4]))
+        np.testing.assert_array_equal(
+            ctx.get_discrete_state(dut._pending_index).value()[:-1],
+            ref.GetOutputPort("u_r").Eval(ref_ctx))
+        np.testing.assert_array_equal(
+            dut.GetOutputPort("predicted_trajectory").Eval(ctx),
+            ref.GetOutputPort("predicted_trajectory").Eval(ref_ctx))
+
+    def test_off_by_default_and_validated(self):
+        self.assertFalse(weights.NmpcConfig().compute_ahead)
+        dut = nmpc.Nmpc(load_robot("quadrotor").params(), weights.NmpcConfig(),
+                        alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
+        self.assertIsNone(dut._pending_index)
+        with self.assertRaisesRegex(Exception, "compute_ahead"):
+            weights.NmpcConfig(compute_ahead="yes").validate()
