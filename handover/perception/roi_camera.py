@@ -62,8 +62,9 @@ def _facing_markers_into(x_h, p_WS, corners_Ht, normals_Ht, cos_limit, keep):
     between the marker's normal and its centre's line of sight to p_WS at
     least cos_limit."""
     c, s = math.cos(x_h[3]), math.sin(x_h[3])
+    ctr = np.empty(3)
     for m in range(corners_Ht.shape[0]):
-        ctr = np.zeros(3)
+        ctr[:] = 0.0
         for k in range(corners_Ht.shape[1]):
             for i in range(3):
                 ctr[i] += corners_Ht[m, k, i]

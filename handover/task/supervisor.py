@@ -102,9 +102,6 @@ class PhaseSupervisor(LeafSystem):
                  period: float = 0.02):
         super().__init__()
         self._logic = PhaseLogic(config)
-        self._robot = robot
-        self._receiving = receiving
-        self._arm = receiving.arm
         self._p_approach = np.array([planner.approach_distance, 0.0,
                                      planner.approach_height])
         self._retreat_distance = planner.retreat_distance
