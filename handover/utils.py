@@ -96,3 +96,11 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     """Writes `text` to `path` whole or not at all (`atomic_writer`)."""
     with atomic_writer(path, "w") as f:
         f.write(text)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1

@@ -231,6 +231,7 @@ def instrument(timer: PartTimer) -> None:
 
 
 PARTS = ("render", "detect", "estimate", "camera requests", "perception worker", "nmpc",
+         "nmpc worker",
          "plant", "robot sensors + estimator", "person's filter", "task", "person", "monitor")
 #: The parts a perception worker process spends (`camera.pipeline: worker`).
 WORKER_PARTS = ("render", "detect", "estimate", "perception worker")
@@ -258,13 +259,16 @@ def measure(scenario) -> dict:
     try:
         session = build_session(scenario, meshcat=None, progress=False)
         pipeline = session.handover.perception()
-        if pipeline is not None:
-            pipeline.start()  # the worker's start-up is not the loop's
+        session.handover.start_workers()  # their start-up is not the loop's
+        nmpc = session.handover.system("nmpc")
+        nmpc_worker0 = nmpc.worker_cpu_seconds()
         # The parts first: their reply carries the worker's CPU time, so the
         # parts are within the worker's total.
         parts0 = pipeline.worker_parts() if pipeline is not None else None
         worker0 = pipeline.cpu_seconds() if pipeline is not None else 0.0
-        wall, cpu = simulate(session, scenario.duration)  # the worker's CPU included
+        wall, cpu = simulate(session, scenario.duration)  # the workers' CPU included
+        timer.totals["nmpc worker"] = nmpc.worker_cpu_seconds() - nmpc_worker0
+        in_nmpc_worker = nmpc.solver_process == "worker"
         if pipeline is not None:
             parts = pipeline.worker_parts()
             worker = pipeline.cpu_seconds() - worker0
@@ -295,9 +299,11 @@ def measure(scenario) -> dict:
     share = 1.0 if share is None else share  # the full-frame RgbdSensor
     # Each process's share: the slower one bounds the real-time factor.
     worker_total = sum(per[part] for part in WORKER_PARTS) if in_worker else 0.0
-    processes = {"main": round(total - worker_total, 4)}
+    processes = {"main": round(total - worker_total - per["nmpc worker"], 4)}
     if in_worker:
         processes["perception_worker"] = round(worker_total, 4)
+    if in_nmpc_worker:
+        processes["nmpc_worker"] = round(per["nmpc worker"], 4)
     return {"sim_time_s": sim_time, "wall_time_s": wall, "cpu_s_per_sim_s": total,
             "real_time_factor": sim_time / wall, "process_cpu_s_per_sim_s": processes,
             "render_engine": engine, "rendered_pixel_fraction": share,
@@ -341,9 +347,11 @@ def print_table(name: str, m: dict, runs: int) -> None:
         print("of them, by the robot's distance to the person: " + ", ".join(
             f"{name} {100 * v:.0f} %" for name, v in by_distance.items()))
     processes = m["process_cpu_s_per_sim_s"]
+    if len(processes) > 1:
+        others = ", ".join(f"{name.replace('_', ' ')} {value:.3f}"
+                           for name, value in processes.items() if name != "main")
+        print(f"main process {processes['main']:.3f}, {others} core-s per simulated s")
     if "perception_worker" in processes:
-        print(f"main process {processes['main']:.3f}, perception worker "
-              f"{processes['perception_worker']:.3f} core-s per simulated s")
         print(f"waited for the perception worker {m['worker_wait_s_per_sim_s']:.3f} s per "
               f"simulated s ({m['worker_waits']:.0f} of {m['frames']:.0f} frames)")
 

@@ -224,12 +224,10 @@ def simulate(session: Session, duration: float, *, stop: cli.StopRequest | None 
     if visualizer is not None:
         visualizer.StartRecording(
             set_transforms_while_recording=set_transforms_while_recording)
-    pipeline = session.handover.perception()
-    if pipeline is not None:
-        pipeline.start()  # the worker's start-up is not the run's
+    session.handover.start_workers()  # their start-up is not the run's
 
-    def cpu_seconds():  # the perception worker's included
-        return process_cpu_seconds() + (pipeline.cpu_seconds() if pipeline else 0.0)
+    def cpu_seconds():  # the worker processes' included
+        return process_cpu_seconds() + session.handover.worker_cpu_seconds()
 
     wall0, cpu0 = time.perf_counter(), cpu_seconds()
     session.simulator.Initialize()

@@ -6,6 +6,7 @@ import collections
 import dataclasses
 import logging
 import time
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.systems.framework import EventStatus, LeafSystem
@@ -23,6 +24,8 @@ from handover.perception.human_filter import HumanFilterStatus
 from handover.phases import Phase
 from handover.robot.model import GtmrParams
 from handover.robot.rotors import rotor_rate_bounds, within_held_limits
+from handover.utils import usable_cores
+from handover.workers import ServiceWorker
 
 
 logger = logging.getLogger(__name__)
@@ -49,9 +52,182 @@ SOLVE_STATS = (
 )
 STATUS_SOLVED, STATUS_RELAXED, STATUS_SHIFTED, STATUS_HOVER = 0, 1, 2, 3
 
+#: The header of `compute_ahead`'s request in the discrete state, before the
+#: OcpParameters' x0, u_h and reference: whether there is one (`REQUEST_*`),
+#: the time of the update that made it [s], whether the robot carries the
+#: object, the phase and the guard inflation [m].
+REQUEST = ("stored", "t", "carried", "phase", "guard_inflation")
+REQUEST_NONE_YET, REQUEST_STORED, REQUEST_NOT_FINITE = 0.0, 1.0, 2.0
+#: How long the NMPC worker and the Diagram's process wait for each other's
+#: next message without sleeping [s] (`workers.ServiceWorker`'s spin_s): a
+#: period's simulation and solve take ~2-4 ms each. Measured, 8 s of the true
+#: person's `paper`: the worker's solve 3.05 -> 2.03 ms (median) with 5 ms.
+WORKER_SPIN_S = 0.005
+
 #: The `Nmpc`'s mode in its discrete state: whether its plan is a warm start
 #: (0/1), the consecutive failed updates, and the RTI's `osqp_holdoff`.
 MODE = collections.namedtuple("MODE", ["initialized", "failures", "osqp_holdoff"])
+
+class PlanSetup(NamedTuple):
+    """What builds the NMPC's OCPs and their solvers (`PlanSolver`); the
+    arguments of `Nmpc` of the same names. Picklable: a worker builds its own."""
+
+    params: GtmrParams
+    config: NmpcConfig
+    alpha_h: float
+    alpha_v: float
+    side: str | None
+    marker_view: human_model.MarkerView | None
+
+
+@dataclasses.dataclass
+class PlanRequest:
+    """One solve of the NMPC (`PlanSolver.plan`).
+
+    Attributes:
+        t: the time of the update that asked for it [s] (for the log).
+        carried: the robot carries the object (3c).
+        p: the OCP's parameters.
+        initialized: the previous plan is a warm start (else a cold start).
+        holdoff: the RTI's `osqp_holdoff`.
+        X_prev, U_prev: the previous plan (N+1, nx), (N, n).
+    """
+
+    t: float
+    carried: bool
+    p: OcpParameters
+    initialized: bool
+    holdoff: int
+    X_prev: np.ndarray
+    U_prev: np.ndarray
+
+
+class PlanSolver:
+    """The NMPC's OCPs, with and without the object, and their solvers
+    (workspace: a solve depends only on its `PlanRequest`)."""
+
+    def __init__(self, setup: PlanSetup):
+        ev = OcpEvaluator(setup.params, setup.config, setup.alpha_h, setup.alpha_v,
+                          setup.side, setup.marker_view)
+        #: Keyed by whether the robot carries the object.
+        self.evaluators = {True: ev, False: ev.without_object()}
+        self.config = setup.config
+        self._rti = {carried: RtiSolver(e) for carried, e in self.evaluators.items()}
+        self._ipopt = {}  # built on first use (an NLP costs memory)
+
+    def request_of(self, request: bytes) -> PlanRequest:
+        """The `PlanRequest` of `request_bytes` (a stored request)."""
+        ev = self.evaluators[True]
+        N, nx, n, h = ev.N, ev.nx, ev.nu, len(REQUEST)
+        values = np.frombuffer(request, dtype=float)
+        sizes = np.cumsum([h, nx, 4, (N + 1) * YM_SIZE, len(MODE._fields), (N + 1) * nx])
+        head, x0, u_h, reference, mode, X, U = np.split(values, sizes)
+        p = OcpParameters(x0.copy(), u_h.copy(), reference.reshape(N + 1, YM_SIZE).copy(),
+                          Phase.from_value(head[3]), float(head[4]))
+        mode = MODE(*mode)
+        return PlanRequest(float(head[1]), bool(head[2] > 0.5), p, mode.initialized > 0.5,
+                           int(mode.osqp_holdoff), X.reshape(N + 1, nx).copy(),
+                           U.reshape(N, n).copy())
+
+    def _solve(self, kind: str, carried: bool, p: OcpParameters, X, U, holdoff: int):
+        if kind == "rti":
+            return self._rti[carried].solve(p, X, U, holdoff)
+        solver = self._ipopt.get(carried)
+        if solver is None:
+            ev = self.evaluators[carried]
+            solver = self._ipopt[carried] = (
+                IpoptSingleShootingSolver(ev)
+                if self.config.ipopt_formulation == "single_shooting" else IpoptOcpSolver(ev))
+        result = solver.solve(p, X, U)
+        result.osqp_holdoff = holdoff  # untouched by IPOPT
+        return result
+
+    def _cold_start(self, carried: bool, p: OcpParameters, holdoff: int) -> SolveResult:
+        ev = self.evaluators[carried]
+        X, U = ev.leveling_guess(p.x0, p.u_h)
+        if self.config.cold_start == "ipopt":
+            return self._solve("ipopt", carried, p, X, U, holdoff)
+        t0 = time.perf_counter()
+        result = None
+        for _ in range(self.config.cold_start_iterations):
+            result = self._solve("rti", carried, p, X, U, holdoff)
+            holdoff = result.osqp_holdoff
+            if not result.success:
+                break
+            # Each iteration from the simulated inputs (single shooting): from
+            # a hard start the QP's linear prediction can be far off the
+            # dynamics, and linearizing around it again can diverge.
+            U = result.U
+            X = result.X = ev.simulate(p.x0, U, p.u_h)
+            if not np.all(np.isfinite(X)):
+                result.success, result.status = False, "non_finite_simulation"
+                break
+        result.solve_time = time.perf_counter() - t0
+        return result
+
+    def plan(self, request: PlanRequest) -> SolveResult | None:
+        """The request's solve: a cold start, or a warm start from the previous
+        plan advanced by one control period; None when the solver raised."""
+        cfg, carried, p = self.config, request.carried, request.p
+        holdoff = request.holdoff
+        try:
+            if not request.initialized:
+                return self._cold_start(carried, p, holdoff)
+            X_g, U_g = shift_plan_by(request.X_prev, request.U_prev,
+                                     cfg.control_period / cfg.step)
+            return self._solve(cfg.solver, carried, p, X_g, U_g, holdoff)
+        except (RuntimeError, ValueError, np.linalg.LinAlgError, SystemExit) as e:
+            # SystemExit: pydrake raises it for a failed DRAKE_DEMAND inside a
+            # solver call; a failing solver must not end the run.
+            logger.warning("t = %.3f s: NMPC solve raised %s: %s", request.t,
+                           type(e).__name__, e)
+            return None
+
+
+
+def request_bytes(vector, mode, X_prev, U_prev) -> bytes:
+    """A `compute_ahead` request as the bytes the NMPC worker receives (and
+    that name it): the request state (`REQUEST` header, x0, u_h, the
+    reference), the mode, the previous plan: everything its solve depends
+    on (`PlanSolver.request_of` reads it back)."""
+    return b"".join(np.ascontiguousarray(a, dtype=float).tobytes()
+                    for a in (vector, mode, X_prev, U_prev))
+
+
+def plan_service(setup: PlanSetup):
+    """The NMPC worker's service (`workers.ServiceWorker`): `request_bytes`
+    to (its `PlanSolver.plan`, the log records the solve made as (logger,
+    level, message), the solve's CPU time [s])."""
+    solver = PlanSolver(setup)
+    package = logging.getLogger("handover")
+
+    def serve(request: bytes):
+        records = _Records()
+        level, propagate = package.level, package.propagate
+        package.addHandler(records)
+        package.setLevel(logging.DEBUG)  # the caller's logging filters them
+        package.propagate = False
+        try:
+            cpu0 = time.thread_time()
+            result = solver.plan(solver.request_of(request))
+            return result, records.items, time.thread_time() - cpu0
+        finally:
+            package.removeHandler(records)
+            package.setLevel(level)
+            package.propagate = propagate
+
+    return serve
+
+
+class _Records(logging.Handler):
+    """Keeps the records it is given as (logger, level, message)."""
+
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.items = []
+
+    def emit(self, record):
+        self.items.append((record.name, record.levelno, record.getMessage()))
 
 
 class Nmpc(LeafSystem):
@@ -128,14 +304,14 @@ class Nmpc(LeafSystem):
                  alpha_v: float, side: str | None = None, seed: int = 0,
                  marker_view: human_model.MarkerView | None = None):
         super().__init__()
-        ev = OcpEvaluator(params, config, alpha_h, alpha_v, side, marker_view)
+        self.setup = PlanSetup(params, config, alpha_h, alpha_v, side, marker_view)
+        self._solver = PlanSolver(self.setup)
         # Keyed by whether the robot carries the object (`object_grasped`).
-        self._evaluators = {True: ev, False: ev.without_object()}
+        self._evaluators = self._solver.evaluators
+        ev = self._evaluators[True]
         self.config = config
         self._injected = BurstSchedule(config.inject_failures, seed, STREAM_SOLVER_FAILURE)
         N, n, nx = ev.N, ev.nu, ev.nx
-        self._rti = {carried: RtiSolver(e) for carried, e in self._evaluators.items()}
-        self._ipopt = {}  # built on first use (an NLP costs memory)
         self._x_r_port = self.DeclareVectorInputPort("x_r", 13 + n)
         self._x_h_port = self.DeclareVectorInputPort("x_h", 4)
         self._u_h_port = self.DeclareVectorInputPort("u_h", 4)
@@ -149,17 +325,30 @@ class Nmpc(LeafSystem):
         self._U_index = self.DeclareDiscreteState(N * n)
         self._mode_index = self.DeclareDiscreteState(len(MODE._fields))
         self._stats_index = self.DeclareDiscreteState(len(SOLVE_STATS))
-        # `compute_ahead`: the command solved for the next update, and 1 once
-        # there is one (in the Context, so a clone goes on the same).
-        self._pending_index = (self.DeclareDiscreteState(n + 1) if config.compute_ahead
-                               else None)
+        # `compute_ahead`: the next update's solve, asked for by this one (in
+        # the Context, so a clone goes on the same).
+        self._request_size = len(REQUEST) + nx + 4 + (N + 1) * YM_SIZE
+        self._request_index = None
+        self._worker = None
+        update = self._update
+        if config.compute_ahead:
+            self._request_index = self.DeclareDiscreteState(self._request_size)
+            update = self._update_ahead
+            if config.solver_process == "worker":
+                if usable_cores() < 2:
+                    logger.info("Nmpc: %d core usable: solving in this process",
+                                usable_cores())
+                else:
+                    self._worker = ServiceWorker(
+                        "NMPC worker", "handover.control.nmpc:plan_service", self.setup,
+                        spin_s=WORKER_SPIN_S)
         self._u_r_port = self.DeclareStateOutputPort("u_r", self._u_index)
         self._trajectory_port = self.DeclareStateOutputPort("predicted_trajectory",
                                                             self._X_index)
         self._inputs_port = self.DeclareStateOutputPort("predicted_inputs", self._U_index)
         self._stats_port = self.DeclareStateOutputPort("solve_stats", self._stats_index)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=config.control_period,
-                                                offset_sec=0.0, update=self._update)
+                                                offset_sec=0.0, update=update)
 
     # Port accessors.
     def get_x_r_input_port(self):
@@ -204,62 +393,77 @@ class Nmpc(LeafSystem):
         """The OCP with or without the object's weight (3c)."""
         return self._evaluators[bool(object_carried)]
 
-    def _solve(self, kind: str, carried: bool, p: OcpParameters, X, U, holdoff: int):
-        if kind == "rti":
-            return self._rti[carried].solve(p, X, U, holdoff)
-        solver = self._ipopt.get(carried)
-        if solver is None:
-            ev = self._evaluators[carried]
-            solver = self._ipopt[carried] = (
-                IpoptSingleShootingSolver(ev)
-                if self.config.ipopt_formulation == "single_shooting" else IpoptOcpSolver(ev))
-        result = solver.solve(p, X, U)
-        result.osqp_holdoff = holdoff  # untouched by IPOPT
-        return result
-
-    def _cold_start(self, carried: bool, p: OcpParameters, holdoff: int) -> SolveResult:
-        ev = self._evaluators[carried]
-        X, U = ev.leveling_guess(p.x0, p.u_h)
-        if self.config.cold_start == "ipopt":
-            return self._solve("ipopt", carried, p, X, U, holdoff)
-        t0 = time.perf_counter()
-        result = None
-        for _ in range(self.config.cold_start_iterations):
-            result = self._solve("rti", carried, p, X, U, holdoff)
-            holdoff = result.osqp_holdoff
-            if not result.success:
-                break
-            # Each iteration from the simulated inputs (single shooting): from
-            # a hard start the QP's linear prediction can be far off the
-            # dynamics, and linearizing around it again can diverge.
-            U = result.U
-            X = result.X = ev.simulate(p.x0, U, p.u_h)
-            if not np.all(np.isfinite(X)):
-                result.success, result.status = False, "non_finite_simulation"
-                break
-        result.solve_time = time.perf_counter() - t0
-        return result
-
     def _update(self, context, discrete_state):
-        cfg, t = self.config, context.get_time()
-        ev = self.evaluator
-        N, n, nx = ev.N, ev.nu, ev.nx
-        mode = MODE(*context.get_discrete_state(self._mode_index).value())
-        X_prev = context.get_discrete_state(self._X_index).value().reshape(N + 1, nx)
-        U_prev = context.get_discrete_state(self._U_index).value().reshape(N, n)
+        t = context.get_time()
+        mode, X_prev, U_prev = self._plan_state(context)
         x_r = self._x_r_port.Eval(context)
         carried = self._object_carried(context)
-        ev = self._evaluators[carried]
         cpu0 = time.thread_time()  # process_time costs ~2 ms with many threads
-        pending = self._pending(context)
         p = self._parameters(context, x_r)
-        if p is not None and pending is not None:
-            p = self._predicted(p, pending, carried)
         result = None
         if p is None:
             logger.warning("t = %.3f s: non-finite NMPC inputs; not solving", t)
         else:
-            result = self._plan(t, carried, p, mode, X_prev, U_prev)
+            result = self._solver.plan(PlanRequest(t, carried, p, mode.initialized > 0.5,
+                                                   int(mode.osqp_holdoff), X_prev, U_prev))
+        u_r, X, U, mode, stats = self._outcome(t, carried, x_r, p, result, mode, X_prev,
+                                               U_prev, cpu0)
+        self._write(discrete_state, u_r, X, U, mode, stats)
+        return EventStatus.Succeeded()
+
+    def _update_ahead(self, context, discrete_state):
+        """`compute_ahead`'s update at t_k: applies the solve of the request the
+        update at t_k-1 made (the first update solves its own), then makes the
+        request for t_k+1 (in the worker, solved from now on)."""
+        t = context.get_time()
+        mode, X_prev, U_prev = self._plan_state(context)
+        x_r = self._x_r_port.Eval(context)
+        stored = context.get_discrete_state(self._request_index).value()
+        if stored[0] == REQUEST_NONE_YET:
+            stored = self._request_vector(t, self._object_carried(context),
+                                          self._parameters(context, x_r))
+        carried = bool(stored[2] > 0.5)
+        p = result = None
+        cpu = 0.0
+        if stored[0] == REQUEST_STORED:
+            request = request_bytes(stored, mode, X_prev, U_prev)
+            p = self._solver.request_of(request).p
+            result, cpu = self._collect(request)
+        else:
+            logger.warning("t = %.3f s: non-finite NMPC inputs at t = %.3f s; not solving",
+                           t, stored[1])
+        # The failure handling and its log at this update, which applies the solve.
+        u_r, X, U, mode, stats = self._outcome(t, carried, x_r, p, result, mode, X_prev,
+                                               U_prev, time.thread_time() - cpu)
+        # The next update's request: from the state moved one period on under
+        # the command applied now.
+        carried_next = self._object_carried(context)
+        p_next = self._parameters(context, x_r)
+        if p_next is not None:
+            p_next = self._predicted(p_next, u_r, carried_next)
+        vector = self._request_vector(t, carried_next, p_next)
+        self._write(discrete_state, u_r, X, U, mode, stats)
+        discrete_state.get_mutable_vector(self._request_index).SetFromVector(vector)
+        if p_next is not None and self._worker is not None and self._worker.ready():
+            self._worker.submit(request_bytes(vector, mode, X, U))
+        return EventStatus.Succeeded()
+
+    def _plan_state(self, context) -> tuple["MODE", np.ndarray, np.ndarray]:
+        """The mode and the previous plan (X (N+1, nx), U (N, n)) in the Context."""
+        ev = self.evaluator
+        mode = MODE(*context.get_discrete_state(self._mode_index).value())
+        X_prev = context.get_discrete_state(self._X_index).value().reshape(ev.N + 1, ev.nx)
+        U_prev = context.get_discrete_state(self._U_index).value().reshape(ev.N, ev.nu)
+        return mode, X_prev, U_prev
+
+    def _outcome(self, t: float, carried: bool, x_r, p, result, mode: "MODE", X_prev, U_prev,
+                 cpu0: float):
+        """What a solve (`result`, of parameters p at time t; None: none)
+        makes of the NMPC's state: (u_r to apply, the plan X and U, the mode,
+        the `solve_stats`); the failure handling of the class docstring.
+        cpu0: `time.thread_time()` at the start of the update's work."""
+        cfg, ev = self.config, self._evaluators[carried]
+        N, n, nx = ev.N, ev.nu, ev.nx
         ok = (result is not None and result.success and all_finite(result.U)
               and all_finite(result.X))
         injected = ok and self._injected.faulty(t, int(round(t / cfg.control_period)))
@@ -292,13 +496,6 @@ class Nmpc(LeafSystem):
         if not all_finite(u_r):  # never output NaN
             u_r = np.zeros(n)
         u_r = self._within_rotor_limits(ev, u_r, x_r)
-        if self._pending_index is not None:
-            # This solve is the next update's command; this update's was
-            # solved at the last one (the first applies its own).
-            discrete_state.get_mutable_vector(self._pending_index).SetFromVector(
-                np.append(u_r, 1.0))
-            if pending is not None:
-                u_r = self._within_rotor_limits(ev, pending, x_r)
         if not (all_finite(X) and all_finite(U)):
             X, U = np.zeros((N + 1, nx)), np.zeros((N, n))
             initialized = 0.0
@@ -307,23 +504,62 @@ class Nmpc(LeafSystem):
         if result is not None:
             stats[SOLVE_STATS.index("solve_time")] = result.solve_time
             stats[SOLVE_STATS.index("iterations")] = result.iterations
+        if not all_finite(stats):
+            stats = np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300)
+        return u_r, X, U, MODE(initialized, failures, holdoff), stats
+
+    def _write(self, discrete_state, u_r, X, U, mode: "MODE", stats) -> None:
         discrete_state.get_mutable_vector(self._u_index).SetFromVector(u_r)
         discrete_state.get_mutable_vector(self._X_index).SetFromVector(X.reshape(-1))
         discrete_state.get_mutable_vector(self._U_index).SetFromVector(U.reshape(-1))
-        discrete_state.get_mutable_vector(self._mode_index).SetFromVector(
-            MODE(initialized, failures, holdoff))
-        if not all_finite(stats):
-            stats = np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300)
+        discrete_state.get_mutable_vector(self._mode_index).SetFromVector(mode)
         discrete_state.get_mutable_vector(self._stats_index).SetFromVector(stats)
-        return EventStatus.Succeeded()
 
-    def _pending(self, context) -> np.ndarray | None:
-        """`compute_ahead`'s command for this update, solved at the last one;
-        None when off or before the first solve."""
-        if self._pending_index is None:
-            return None
-        pending = context.get_discrete_state(self._pending_index).value()
-        return np.array(pending[:-1]) if pending[-1] > 0.5 else None
+    # -- compute_ahead's request, in the Context ------------------------------
+    def _request_vector(self, t: float, carried: bool, p: OcpParameters | None) -> np.ndarray:
+        """The request state (`REQUEST` header, then x0, u_h, the reference):
+        p None: the inputs were not finite (nothing to solve)."""
+        vector = np.zeros(self._request_size)
+        vector[:len(REQUEST)] = (REQUEST_NOT_FINITE, t, float(carried), 0.0, 0.0)
+        if p is not None:
+            vector[:len(REQUEST)] = (REQUEST_STORED, t, float(carried), int(p.phase),
+                                     p.guard_inflation)
+            vector[len(REQUEST):] = np.concatenate([p.x0, p.u_h, p.reference.reshape(-1)])
+        return vector
+
+    def _collect(self, request: bytes) -> tuple[SolveResult | None, float]:
+        """The request's solve and its CPU time [s]: the worker's when it has
+        the request, else solved here (the same result)."""
+        if self._worker is not None and self._worker.has(request):
+            result, records, cpu = self._worker.result(request)
+            for name, level, message in records:
+                logging.getLogger(name).log(level, "%s", message)
+            return result, cpu
+        cpu0 = time.thread_time()
+        result = self._solver.plan(self._solver.request_of(request))
+        return result, time.thread_time() - cpu0
+
+    # -- the worker -------------------------------------------------------------
+    @property
+    def solver_process(self) -> str:
+        """Where the solves run: "worker" (`NmpcConfig.solver_process`, while
+        the worker runs) or "main"."""
+        return "worker" if self._worker is not None and self._worker.in_worker else "main"
+
+    def start(self) -> None:
+        """Starts the worker, if any, and waits until it is ready (else the
+        first update starts it, and solves here until it is)."""
+        if self._worker is not None:
+            self._worker.start()
+
+    def worker_cpu_seconds(self) -> float:
+        """The worker's CPU time so far [s] (0 without one)."""
+        return self._worker.cpu_seconds() if self._worker is not None else 0.0
+
+    def close(self) -> None:
+        """Stops the worker, if any (also at exit)."""
+        if self._worker is not None:
+            self._worker.close()
 
     def _predicted(self, p: OcpParameters, u_r: np.ndarray, carried: bool) -> OcpParameters:
         """p with x0 moved one control period by the OCP's model (the RK4
@@ -361,23 +597,6 @@ class Nmpc(LeafSystem):
                                         (status.drift_x, status.drift_y),
                                         (status.v_seen_x, status.v_seen_y))
         return OcpParameters(x0, u_h, reference, phase, inflation)
-
-    def _plan(self, t: float, carried: bool, p: OcpParameters, mode: "MODE", X_prev,
-              U_prev) -> SolveResult | None:
-        """This update's solve: a cold start, or a warm start from the previous
-        plan advanced by one control period; None when the solver raised."""
-        cfg = self.config
-        holdoff = int(mode.osqp_holdoff)
-        try:
-            if mode.initialized < 0.5:
-                return self._cold_start(carried, p, holdoff)
-            X_g, U_g = shift_plan_by(X_prev, U_prev, cfg.control_period / cfg.step)
-            return self._solve(cfg.solver, carried, p, X_g, U_g, holdoff)
-        except (RuntimeError, ValueError, np.linalg.LinAlgError, SystemExit) as e:
-            # SystemExit: pydrake raises it for a failed DRAKE_DEMAND inside a
-            # solver call; a failing solver must not end the run.
-            logger.warning("t = %.3f s: NMPC solve raised %s: %s", t, type(e).__name__, e)
-            return None
 
     def _safe_hover(self, ev: OcpEvaluator, x_r: np.ndarray) -> np.ndarray:
         """γ̇ = clip(hover_gain (γ_level − γ), (23f)): levels the robot and stops

@@ -210,6 +210,12 @@ class NmpcConfig:
             period, compensated as RTI controllers do; what lets the solve
             run beside the simulated period. Off: each update applies its own
             solve at once, as the paper's.
+        solver_process: where `compute_ahead`'s solves run (not in the
+            paper): "main" (the Diagram's process, at the update that
+            applies them) or "worker" (a worker process, during the period
+            before that update: `workers.ServiceWorker`). The same results
+            either way; "worker" needs compute_ahead, and falls back to
+            "main" on one usable core or when the worker fails (logged).
     """
 
     horizon_steps: int = 20
@@ -249,10 +255,16 @@ class NmpcConfig:
     cold_start_iterations: int = 5
     inject_failures: FaultBursts = dataclasses.field(default_factory=FaultBursts)
     compute_ahead: bool = False
+    solver_process: str = "main"
 
     def validate(self):
         require(isinstance(self.compute_ahead, bool), "compute_ahead", self.compute_ahead,
                 "true or false")
+        require(self.solver_process in ("main", "worker"), "solver_process",
+                self.solver_process, "'main' or 'worker'")
+        require(self.solver_process == "main" or self.compute_ahead, "solver_process",
+                self.solver_process, "'main' unless compute_ahead is true (a worker "
+                "solves during the period the solve is ahead)")
         require(isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200,
                 "horizon_steps", self.horizon_steps, "an integer in [2, 200]")
         require(np.isfinite(self.horizon_time) and self.horizon_time > 0,

@@ -31,7 +31,6 @@ is read, in frame order, so the log is the same too.
 
 import dataclasses
 import logging
-import os
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -42,6 +41,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
 from handover.config import validate_tree
+from handover.utils import usable_cores
 from handover.faults import STREAM_FRAME_LOSS, STREAM_MARKER_LOSS, BurstSchedule
 from handover.human.body import HumanModelConfig
 from handover.perception.aruco import _RateLimitedLog, measure_frame
@@ -333,14 +333,6 @@ class InProcessMeasurer:
 
     def close(self) -> None:
         pass
-
-
-def usable_cores() -> int:
-    """The cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 # -- the system ------------------------------------------------------------

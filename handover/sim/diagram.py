@@ -102,11 +102,28 @@ class HandoverDiagram(NamedTuple):
         return (self.system("perception") if self.diagram.HasSubsystemNamed("perception")
                 else None)
 
-    def close(self) -> None:
-        """Stops the perception worker, if any (it also stops at exit)."""
+    def _with_workers(self) -> list:
+        """The systems that may compute in a worker process: the
+        `PerceptionPipeline` (`camera.pipeline: worker`) and the `Nmpc`
+        (`nmpc.solver_process: worker`)."""
+        return [s for s in (self.perception(), self.system("nmpc")) if s is not None]
+
+    def start_workers(self) -> None:
+        """Starts the worker processes, if any, and waits until they are
+        ready (a run's timing then leaves their start-up out)."""
+        for system in self._with_workers():
+            system.start()
+
+    def worker_cpu_seconds(self) -> float:
+        """The worker processes' CPU time so far [s], as they last reported."""
         pipeline = self.perception()
-        if pipeline is not None:
-            pipeline.close()
+        return ((pipeline.cpu_seconds() if pipeline is not None else 0.0)
+                + self.system("nmpc").worker_cpu_seconds())
+
+    def close(self) -> None:
+        """Stops the worker processes, if any (they also stop at exit)."""
+        for system in self._with_workers():
+            system.close()
 
 
 def robot_initial_state(params: GtmrParams, x_h0: np.ndarray,

@@ -613,17 +613,15 @@ class TestFallbacks(unittest.TestCase):
         self.assertTrue(np.all(np.isfinite(r.U)))
 
 
-if __name__ == "__main__":
-    unittest.main()
-
 
 class TestComputeAhead(unittest.TestCase):
-    def test_applies_the_last_solve_and_solves_from_the_prediction(self):
+    def test_applies_the_solve_asked_for_at_the_last_update(self):
         # Two updates of an NMPC that solves one period ahead, against one
-        # that does not, fed the state the first predicts: the first update
-        # applies its own solve; the second applies the first's (held within
-        # the rotor limits now) and its solve equals the other's from the
-        # predicted state, bit for bit.
+        # that does not: the first update solves for itself and asks for the
+        # next one's solve, from the state moved one period under the command
+        # it applies; the second applies that solve (held within the rotor
+        # limits now), which equals, bit for bit, the other NMPC's fed the
+        # predicted state.
         params = load_robot("quadrotor").params()
         cfg = weights.NmpcConfig(compute_ahead=True)
         dut = nmpc.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
@@ -634,14 +632,16 @@ class TestComputeAhead(unittest.TestCase):
         u = dut.GetOutputPort("u_r")
         # The periodic update's callback, called as the Simulator would.
         state = dut.AllocateDiscreteVariables()
-        dut._update(ctx, state)
+        dut._update_ahead(ctx, state)
         ctx.SetDiscreteState(state)
         first = u.Eval(ctx).copy()
-        np.testing.assert_array_equal(
-            ctx.get_discrete_state(dut._pending_index).value(), np.append(first, 1.0))
-        # The reference: the state the first update predicts for the second.
+        # The request: the state the first update predicts for the second.
         x1 = ot.rk4_step(x0, first, np.zeros(4), cfg.control_period,
                          dut.evaluator.params, True, False)
+        request = ctx.get_discrete_state(dut._request_index).value()
+        self.assertEqual(request[0], nmpc.REQUEST_STORED)
+        h = len(nmpc.REQUEST)
+        np.testing.assert_array_equal(request[h:h + len(x1)], x1)
         ref = nmpc.Nmpc(params, dataclasses.replace(cfg, compute_ahead=False),
                         alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
         _, ref_ctx = hovering_inputs(ref, params)
@@ -654,22 +654,66 @@ class TestComputeAhead(unittest.TestCase):
         ref_ctx.SetTime(cfg.control_period)
         ref_state = ref.AllocateDiscreteVariables()
         ref._update(ref_ctx, ref_state)
-        dut._update(ctx, state)
+        dut._update_ahead(ctx, state)
         ctx.SetDiscreteState(state)
         ref_ctx.SetDiscreteState(ref_state)
+        for port in ("predicted_trajectory", "predicted_inputs"):
+            np.testing.assert_array_equal(dut.GetOutputPort(port).Eval(ctx),
+                                          ref.GetOutputPort(port).Eval(ref_ctx))
+        U0 = ref.GetOutputPort("predicted_inputs").Eval(ref_ctx)[:params.n]
         np.testing.assert_array_equal(u.Eval(ctx), dut._within_rotor_limits(
-            dut.evaluator, first, x0[:-4]))
-        np.testing.assert_array_equal(
-            ctx.get_discrete_state(dut._pending_index).value()[:-1],
-            ref.GetOutputPort("u_r").Eval(ref_ctx))
-        np.testing.assert_array_equal(
-            dut.GetOutputPort("predicted_trajectory").Eval(ctx),
-            ref.GetOutputPort("predicted_trajectory").Eval(ref_ctx))
+            dut.evaluator, U0, x0[:-4]))
+        self.assertFalse(np.array_equal(u.Eval(ctx), first))
+
+    def test_the_worker_gives_the_same_run_and_a_dead_worker_is_replaced(self):
+        # The closed loop with the solves in the worker process, against it
+        # with them in this process: the same log, bit for bit (the solve
+        # times aside), also when the worker dies halfway (then this
+        # process solves, and says so).
+        x0 = initial_state(load_robot("quadrotor").params(), [1.5, 0.3, -0.2],
+                           np.radians(10))
+        logs = []
+        for where in ("main", "worker"):
+            cfg = weights.NmpcConfig(compute_ahead=True, solver_process=where)
+            loop = ClosedLoop(x0, np.array([0.2, 0.0, 0.0, 0.0]),
+                              hover_reference(20, [1.0, 0.0, -0.2]), config=cfg)
+            try:
+                loop.dut.start()
+                self.assertEqual(loop.dut.solver_process, where)
+                loop.run(0.5)
+                if where == "worker":
+                    worker = loop.dut._worker
+                    self.assertGreater(worker.answered, 10)  # the worker solved
+                    with self.assertLogs("handover.workers", "ERROR") as said:
+                        worker._process.kill()
+                        loop.run(1.0)
+                    self.assertIn("computing in this process", said.output[0])
+                    self.assertEqual(loop.dut.solver_process, "main")
+                logs.append(loop.run(1.0))
+            finally:
+                loop.dut.close()
+        stats = [nmpc.SOLVE_STATS.index(c) for c in ("solve_time", "cpu_time")]
+        for key in logs[0]:
+            a, b = logs[0][key], logs[1][key]
+            if key == "stats":
+                a, b = np.delete(a, stats, axis=1), np.delete(b, stats, axis=1)
+            np.testing.assert_array_equal(a, b, key)
+        self.assertTrue(np.all(logs[0]["stats"][:, nmpc.SOLVE_STATS.index("status")]
+                               == nmpc.STATUS_SOLVED))
 
     def test_off_by_default_and_validated(self):
         self.assertFalse(weights.NmpcConfig().compute_ahead)
+        self.assertEqual(weights.NmpcConfig().solver_process, "main")
         dut = nmpc.Nmpc(load_robot("quadrotor").params(), weights.NmpcConfig(),
                         alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
-        self.assertIsNone(dut._pending_index)
+        self.assertIsNone(dut._request_index)
         with self.assertRaisesRegex(Exception, "compute_ahead"):
             weights.NmpcConfig(compute_ahead="yes").validate()
+        with self.assertRaisesRegex(Exception, "solver_process.*'gpu'"):
+            weights.NmpcConfig(compute_ahead=True, solver_process="gpu").validate()
+        with self.assertRaisesRegex(Exception, "solver_process.*compute_ahead"):
+            weights.NmpcConfig(solver_process="worker").validate()
+
+
+if __name__ == "__main__":
+    unittest.main()
