@@ -36,6 +36,14 @@ RESULT_TIMEOUT_S = 120.0
 KEPT_RESULTS = 8
 
 
+_IN_WORKER = False
+
+
+def is_worker_process() -> bool:
+    """Whether this process is a `ServiceWorker`'s worker."""
+    return _IN_WORKER
+
+
 def build_service(factory: str, setup):
     """The service `factory` ("module:function") makes of `setup`."""
     module, function = factory.split(":")
@@ -54,6 +62,8 @@ def _spin(connection, seconds: float) -> None:
 
 def _worker_main(connection):
     """The worker process: builds its service, then answers each request, in order."""
+    global _IN_WORKER
+    _IN_WORKER = True
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from handover.cli import limit_blas_threads
     limit_blas_threads()
@@ -106,8 +116,9 @@ class ServiceWorker:
         self._ready = False
         self._cpu = 0.0
         self._fallback = None  # the service in this process, once the worker is given up
-        self._in_flight = collections.deque()
+        self._in_flight = collections.deque()  # the requests sent, oldest first
         self._results = collections.OrderedDict()
+        self._calls = {}  # `call`'s replies, by its token in _in_flight
         self.wait_s = 0.0  # wall time spent waiting for replies
         self.waits = 0  # replies that were not there when asked for
         self.answered = 0  # replies from the worker
@@ -173,6 +184,35 @@ class ServiceWorker:
             return self._results[key]
         return self._fallback(request)
 
+    def call(self, request: bytes):
+        """The reply to `request`, asked now and not kept (for requests
+        whose reply changes, e.g. a profile's totals): waits for it."""
+        if self._fallback is None and self._process is None:
+            self._start()
+        if self._fallback is None:
+            token = _Call()
+            try:
+                self._connection.send_bytes(request)
+            except (OSError, ValueError) as e:
+                self._give_up(f"the pipe to it failed ({e})")
+            else:
+                self._in_flight.append(token)
+                while self._fallback is None and token not in self._calls:
+                    self._receive()
+                if token in self._calls:
+                    return self._calls.pop(token)
+        return self._fallback(request)
+
+    @property
+    def started(self) -> bool:
+        """Whether the worker was started (or, failed, replaced)."""
+        return self._process is not None or self._fallback is not None
+
+    @property
+    def pid(self) -> int | None:
+        """The worker's process id (None before it starts)."""
+        return self._process.pid if self._process is not None else None
+
     def cpu_seconds(self) -> float:
         """The worker's CPU time so far (s), as it last reported."""
         return self._cpu
@@ -236,7 +276,11 @@ class ServiceWorker:
         elif kind == "failed":
             self._give_up(f"it could not start ({message[1]})")
         elif kind == "result":  # to the oldest request in flight: they are answered in order
-            self._results[self._in_flight.popleft()] = message[1]
+            key = self._in_flight.popleft()
+            if isinstance(key, _Call):
+                self._calls[key] = message[1]
+                return
+            self._results[key] = message[1]
             self.answered += 1
             while len(self._results) > KEPT_RESULTS:
                 self._results.popitem(last=False)
@@ -249,6 +293,10 @@ class ServiceWorker:
         if self._finalizer is not None:
             self._finalizer()
         self._fallback = build_service(self._factory, self._setup)
+
+
+class _Call:
+    """Marks a `ServiceWorker.call` among the requests in flight."""
 
 
 def _stop(connection, process):
@@ -269,4 +317,7 @@ def _stop(connection, process):
 
 
 if __name__ == "__main__":
-    _worker_main(Connection(int(sys.argv[1])))
+    # The package's module, not this `__main__` copy of it: the services
+    # import `handover.workers` and must see `is_worker_process()`.
+    from handover import workers
+    workers._worker_main(Connection(int(sys.argv[1])))

@@ -68,6 +68,7 @@ WORKER_SPIN_S = 0.005
 #: (0/1), the consecutive failed updates, and the RTI's `osqp_holdoff`.
 MODE = collections.namedtuple("MODE", ["initialized", "failures", "osqp_holdoff"])
 
+
 class PlanSetup(NamedTuple):
     """What builds the NMPC's OCPs and their solvers (`PlanSolver`); the
     arguments of `Nmpc` of the same names. Picklable: a worker builds its own."""
@@ -184,7 +185,6 @@ class PlanSolver:
             return None
 
 
-
 def request_bytes(vector, mode, X_prev, U_prev) -> bytes:
     """A `compute_ahead` request as the bytes the NMPC worker receives (and
     that name it): the request state (`REQUEST` header, x0, u_h, the
@@ -298,11 +298,16 @@ class Nmpc(LeafSystem):
         side: the receiving arm (see `OcpEvaluator`).
         seed: seeds `config.inject_failures` (the scenario's random_seed).
         marker_view: the chest markers' ball (see `OcpEvaluator`).
+        worker_spin_s: with `config.solver_process` "worker", how long it
+            and this process wait for each other without sleeping [s]
+            (`WORKER_SPIN_S`; 0 when no core is free for it, e.g. beside the
+            perception worker).
     """
 
     def __init__(self, params: GtmrParams, config: NmpcConfig, *, alpha_h: float,
                  alpha_v: float, side: str | None = None, seed: int = 0,
-                 marker_view: human_model.MarkerView | None = None):
+                 marker_view: human_model.MarkerView | None = None,
+                 worker_spin_s: float | None = None):
         super().__init__()
         self.setup = PlanSetup(params, config, alpha_h, alpha_v, side, marker_view)
         self._solver = PlanSolver(self.setup)
@@ -341,7 +346,7 @@ class Nmpc(LeafSystem):
                 else:
                     self._worker = ServiceWorker(
                         "NMPC worker", "handover.control.nmpc:plan_service", self.setup,
-                        spin_s=WORKER_SPIN_S)
+                        spin_s=WORKER_SPIN_S if worker_spin_s is None else worker_spin_s)
         self._u_r_port = self.DeclareStateOutputPort("u_r", self._u_index)
         self._trajectory_port = self.DeclareStateOutputPort("predicted_trajectory",
                                                             self._X_index)

@@ -291,9 +291,13 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     for name, port in [("x_r", x_r), ("x_h", x_h), ("u_h", u_h),
                        ("phase", supervisor.GetOutputPort("phase"))]:
         builder.Connect(port, planner.GetInputPort(name))
+    # The NMPC worker's spin takes a core: none is free beside the perception worker.
+    perception_worker = (pipeline is not None and pipeline.enabled
+                         and pipeline.measurer_kind == "worker")
     nmpc = builder.AddNamedSystem("nmpc", Nmpc(
         params, nmpc_config, alpha_h=alpha_h, alpha_v=alpha_v, side=side,
-        seed=scenario.random_seed, marker_view=chest_marker_view(scenario.human)))
+        seed=scenario.random_seed, marker_view=chest_marker_view(scenario.human),
+        worker_spin_s=0.0 if perception_worker else None))
     if scenario.predict_human_motion:
         nmpc_u_h = u_h
     else:  # the paper's orange run of Fig. 4: no prediction of the person

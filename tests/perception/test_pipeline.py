@@ -21,6 +21,7 @@ from handover.perception.human_filter import HumanMeasurement
 from handover.perception.pipeline import (FrameMeasurer, PerceptionPipeline, SceneReplica,
                                           perception_scene_spec, pose_from_row, pose_to_row)
 from handover.perception.marker_fit import ArucoEstimatorConfig
+from handover.perception import worker as perception_worker
 from handover.perception.roi_camera import BACKGROUND_RGBA
 from handover.control.nmpc import SOLVE_STATS
 from handover.config import validate_tree
@@ -230,13 +231,14 @@ class TestPipelinedRuns(unittest.TestCase):
         def during(session, root):
             if root.get_time() > 0.4 and not killed:
                 measurer = session.handover.perception()._measurer
-                os.kill(measurer._process.pid, signal.SIGKILL)
+                os.kill(measurer.pid, signal.SIGKILL)
                 killed.append(root.get_time())
 
-        with self.assertLogs("handover.perception.worker", level="ERROR") as logs:
+        with self.assertLogs("handover.workers", level="ERROR") as logs:
             in_worker = run_log(paper("worker", 0.8), during)
         self.assertTrue(killed)
-        self.assertIn("measuring the frames in this process", "\n".join(logs.output))
+        self.assertIn("perception worker", "\n".join(logs.output))
+        self.assertIn("computing in this process", "\n".join(logs.output))
         assert_same_log(self, run_log(paper("main", 0.8)), in_worker)
 
     def test_a_worker_whose_run_ended_exits_quietly(self):
@@ -266,14 +268,14 @@ class TestPipelinedRuns(unittest.TestCase):
         env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2])]
                                             + env.get("PYTHONPATH", "").split(os.pathsep))
         worker = subprocess.Popen(
-            [sys.executable, "-m", "handover.perception.worker", str(theirs.fileno())],
+            [sys.executable, "-m", "handover.workers", str(theirs.fileno())],
             pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stderr=subprocess.PIPE,
             env=env)
         theirs.close()
         connection = Connection(ours.detach())
-        connection.send(setup)
+        connection.send(("handover.perception.worker:perception_service", setup, 0.0))
         self.assertEqual(connection.recv()[0], "ready")
-        connection.send(("measure", 0, request))
+        connection.send_bytes(perception_worker.MEASURE + request.tobytes())
         connection.close()
         _, stderr = worker.communicate(timeout=60)
         self.assertEqual(worker.returncode, 0)
