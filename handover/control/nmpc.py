@@ -286,10 +286,16 @@ class Nmpc(LeafSystem):
     input at each update, so a Context holds the whole controller: a cloned
     Context reproduces the next steps exactly.
 
-    With `config.compute_ahead`, each update applies the command the last
-    one solved for it and solves the next one's from the state predicted
-    one period on (`NmpcConfig.compute_ahead`); that command waits in the
-    discrete state too.
+    With `config.compute_ahead`, each update applies the solve of the
+    request the last one made (the first solves its own), then makes the
+    next request: the OCP from the state predicted one period on under the
+    command applied now (`NmpcConfig.compute_ahead`). The request waits in
+    the discrete state too (`REQUEST`), and the solve's handling (failures,
+    hover, stats) is the applying update's. With `config.solver_process`
+    "worker" the request is solved in a worker process
+    (`workers.ServiceWorker`, `plan_service`) during the period; the update
+    takes its answer, or solves it here when the worker does not have it
+    (not yet ready, or given up): the same result either way.
 
     Args:
         params: the robot (`robot.config.RobotConfig.params()`).

@@ -111,6 +111,16 @@ class TestEpisodeScenario(unittest.TestCase):
         self.assertIsNone(s.human_motion.walk_accel)
         self.assertIsNone(s.human_motion.turn_accel)
 
+    def test_episodes_start_no_worker_processes(self):
+        # The pool's episodes take the cores; the same logs in this process.
+        base = dataclasses.replace(
+            self.base, camera=dataclasses.replace(self.base.camera, pipeline="worker"),
+            nmpc=dataclasses.replace(self.base.nmpc, compute_ahead=True,
+                                     solver_process="worker"))
+        s = episode_scenario(base, self.config, 4)
+        self.assertEqual((s.camera.pipeline, s.nmpc.solver_process), ("main", "main"))
+        self.assertTrue(s.nmpc.compute_ahead)
+
     def test_variants_share_the_draws_and_switch_one_thing(self):
         base = episode_scenario(self.base, self.config, 5)
         expect = {

@@ -417,10 +417,14 @@ def episode_scenario(base: Scenario, config: CampaignConfig, seed: int, *,
     scenario = fam.transform(scenario, config.families, rng)
     if variants[variant] is not None:
         scenario = variants[variant](scenario)
+    # The pool's episodes already take the cores: no worker processes of
+    # their own (the log is the same).
     if scenario.camera.pipeline == "worker":
-        # The pool's episodes already take the cores; the log is the same.
         scenario = dataclasses.replace(scenario, camera=dataclasses.replace(
             scenario.camera, pipeline="main"))
+    if scenario.nmpc.solver_process == "worker":
+        scenario = dataclasses.replace(scenario, nmpc=dataclasses.replace(
+            scenario.nmpc, solver_process="main"))
     return scenario
 
 
