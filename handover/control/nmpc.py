@@ -417,46 +417,53 @@ class Nmpc(LeafSystem):
         else:
             result = self._solver.plan(PlanRequest(t, carried, p, mode.initialized > 0.5,
                                                    int(mode.osqp_holdoff), X_prev, U_prev))
-        u_r, X, U, mode, stats = self._outcome(t, carried, x_r, p, result, mode, X_prev,
-                                               U_prev, cpu0)
+        u_r, X, U, mode, status, ok = self._outcome(t, carried, x_r, result, mode, X_prev,
+                                                    U_prev)
+        stats = self._solve_stats(carried, result if ok else None, result, p, status,
+                                  mode.failures, cpu0)
         self._write(discrete_state, u_r, X, U, mode, stats)
         return EventStatus.Succeeded()
 
     def _update_ahead(self, context, discrete_state):
         """`compute_ahead`'s update at t_k: applies the solve of the request the
         update at t_k-1 made (the first update solves its own), then makes the
-        request for t_k+1 (in the worker, solved from now on)."""
+        request for t_k+1 (in the worker, solved from now on).
+
+        Ordered for the worker: this update's inputs are read before its
+        answer is waited for, and the next request goes out before the
+        stats are made."""
         t = context.get_time()
         mode, X_prev, U_prev = self._plan_state(context)
         x_r = self._x_r_port.Eval(context)
+        carried_next = self._object_carried(context)
+        p_next = self._parameters(context, x_r)
         stored = context.get_discrete_state(self._request_index).value()
         if stored[0] == REQUEST_NONE_YET:
-            stored = self._request_vector(t, self._object_carried(context),
-                                          self._parameters(context, x_r))
+            stored = self._request_vector(t, carried_next, p_next)
         carried = bool(stored[2] > 0.5)
-        p = result = None
-        cpu = 0.0
+        result, request, cpu = None, None, 0.0
         if stored[0] == REQUEST_STORED:
             request = request_bytes(stored, mode, X_prev, U_prev)
-            p = self._solver.request_of(request).p
             result, cpu = self._collect(request)
         else:
             logger.warning("t = %.3f s: non-finite NMPC inputs at t = %.3f s; not solving",
                            t, stored[1])
+        cpu0 = time.thread_time() - cpu
         # The failure handling and its log at this update, which applies the solve.
-        u_r, X, U, mode, stats = self._outcome(t, carried, x_r, p, result, mode, X_prev,
-                                               U_prev, time.thread_time() - cpu)
-        # The next update's request: from the state moved one period on under
-        # the command applied now.
-        carried_next = self._object_carried(context)
-        p_next = self._parameters(context, x_r)
+        u_r, X, U, mode, status, ok = self._outcome(t, carried, x_r, result, mode, X_prev,
+                                                    U_prev)
+        # The next request: from the state moved one period on under the
+        # command applied now.
         if p_next is not None:
             p_next = self._predicted(p_next, u_r, carried_next)
         vector = self._request_vector(t, carried_next, p_next)
-        self._write(discrete_state, u_r, X, U, mode, stats)
-        discrete_state.get_mutable_vector(self._request_index).SetFromVector(vector)
         if p_next is not None and self._worker is not None and self._worker.ready():
             self._worker.submit(request_bytes(vector, mode, X, U))
+        p = None if request is None else self._solver.request_of(request).p
+        stats = self._solve_stats(carried, result if ok else None, result, p, status,
+                                  mode.failures, cpu0)
+        self._write(discrete_state, u_r, X, U, mode, stats)
+        discrete_state.get_mutable_vector(self._request_index).SetFromVector(vector)
         return EventStatus.Succeeded()
 
     def _plan_state(self, context) -> tuple["MODE", np.ndarray, np.ndarray]:
@@ -467,12 +474,10 @@ class Nmpc(LeafSystem):
         U_prev = context.get_discrete_state(self._U_index).value().reshape(ev.N, ev.nu)
         return mode, X_prev, U_prev
 
-    def _outcome(self, t: float, carried: bool, x_r, p, result, mode: "MODE", X_prev, U_prev,
-                 cpu0: float):
-        """What a solve (`result`, of parameters p at time t; None: none)
-        makes of the NMPC's state: (u_r to apply, the plan X and U, the mode,
-        the `solve_stats`); the failure handling of the class docstring.
-        cpu0: `time.thread_time()` at the start of the update's work."""
+    def _outcome(self, t: float, carried: bool, x_r, result, mode: "MODE", X_prev, U_prev):
+        """What a solve (`result` at time t; None: none) makes of the NMPC's
+        state: (u_r to apply, the plan X and U, the mode, the status, whether
+        the plan is the solve's); the failure handling of the class docstring."""
         cfg, ev = self.config, self._evaluators[carried]
         N, n, nx = ev.N, ev.nu, ev.nx
         ok = (result is not None and result.success and all_finite(result.U)
@@ -510,14 +515,21 @@ class Nmpc(LeafSystem):
         if not (all_finite(X) and all_finite(U)):
             X, U = np.zeros((N + 1, nx)), np.zeros((N, n))
             initialized = 0.0
-        stats = self._stats(ev, result if ok else None, p, status, failures, carried,
+        return u_r, X, U, MODE(initialized, failures, holdoff), status, ok
+
+    def _solve_stats(self, carried: bool, solved, result, p, status: int, failures: int,
+                     cpu0: float) -> np.ndarray:
+        """The `solve_stats` of an update (`_stats`) with the solve's time
+        and iterations (`result`, None: no solve), finite. cpu0:
+        `time.thread_time()` at the start of the update's work."""
+        stats = self._stats(self._evaluators[carried], solved, p, status, failures, carried,
                             time.thread_time() - cpu0)
         if result is not None:
             stats[SOLVE_STATS.index("solve_time")] = result.solve_time
             stats[SOLVE_STATS.index("iterations")] = result.iterations
         if not all_finite(stats):
             stats = np.nan_to_num(stats, nan=0.0, posinf=1e300, neginf=-1e300)
-        return u_r, X, U, MODE(initialized, failures, holdoff), stats
+        return stats
 
     def _write(self, discrete_state, u_r, X, U, mode: "MODE", stats) -> None:
         discrete_state.get_mutable_vector(self._u_index).SetFromVector(u_r)
