@@ -119,16 +119,16 @@ class PlanSolver:
     def request_of(self, request: bytes) -> PlanRequest:
         """The `PlanRequest` of `request_bytes` (a stored request)."""
         ev = self.evaluators[True]
-        N, nx, n, h = ev.N, ev.nx, ev.nu, len(REQUEST)
-        values = np.frombuffer(request, dtype=float)
-        sizes = np.cumsum([h, nx, 4, (N + 1) * YM_SIZE, len(MODE._fields), (N + 1) * nx])
-        head, x0, u_h, reference, mode, X, U = np.split(values, sizes)
-        p = OcpParameters(x0.copy(), u_h.copy(), reference.reshape(N + 1, YM_SIZE).copy(),
+        N, nx, n = ev.N, ev.nx, ev.nu
+        values = np.frombuffer(request, dtype=float).copy()  # the parts are views of it
+        head, (x0, u_h, reference, mode, X, U) = values[:len(REQUEST)], _split(
+            values[len(REQUEST):], (nx, 4, (N + 1) * YM_SIZE, len(MODE._fields),
+                                    (N + 1) * nx, N * n))
+        p = OcpParameters(x0, u_h, reference.reshape(N + 1, YM_SIZE),
                           Phase.from_value(head[3]), float(head[4]))
         mode = MODE(*mode)
         return PlanRequest(float(head[1]), bool(head[2] > 0.5), p, mode.initialized > 0.5,
-                           int(mode.osqp_holdoff), X.reshape(N + 1, nx).copy(),
-                           U.reshape(N, n).copy())
+                           int(mode.osqp_holdoff), X.reshape(N + 1, nx), U.reshape(N, n))
 
     def _solve(self, kind: str, carried: bool, p: OcpParameters, X, U, holdoff: int):
         if kind == "rti":
@@ -183,6 +183,17 @@ class PlanSolver:
             logger.warning("t = %.3f s: NMPC solve raised %s: %s", request.t,
                            type(e).__name__, e)
             return None
+
+
+def _split(values: np.ndarray, sizes) -> list[np.ndarray]:
+    """`values` cut into consecutive views of `sizes` (which sum to its length)."""
+    parts, start = [], 0
+    for size in sizes:
+        parts.append(values[start:start + size])
+        start += size
+    if start != len(values):
+        raise ValueError(f"a request of {len(values)} values, not {start}")
+    return parts
 
 
 def request_bytes(vector, mode, X_prev, U_prev) -> bytes:

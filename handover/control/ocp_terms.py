@@ -507,9 +507,17 @@ def rk4_step(x: np.ndarray, u: np.ndarray, u_h: np.ndarray, h: float, params,
     u_h = np.asarray(u_h, dtype=float)
     L = layout_of(x)
     n, nx = L.n, L.nx
-    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], u_h.shape[:-1])
-    rows = [np.ascontiguousarray(np.broadcast_to(a, batch + (a.shape[-1],))).reshape(
-        -1, a.shape[-1]) for a in (x, u, u_h)]
+    if x.ndim == u.ndim == u_h.ndim == 1 and (x.flags.c_contiguous and u.flags.c_contiguous
+                                              and u_h.flags.c_contiguous):
+        # One state (the NMPC's prediction, every update): a row each, no
+        # copy; read-only, as `broadcast_to`'s rows below (one compiled kernel).
+        batch, rows = (), [x[None], u[None], u_h[None]]
+        for row in rows:
+            row.flags.writeable = False
+    else:
+        batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], u_h.shape[:-1])
+        rows = [np.ascontiguousarray(np.broadcast_to(a, batch + (a.shape[-1],))).reshape(
+            -1, a.shape[-1]) for a in (x, u, u_h)]
     count = rows[0].shape[0]
     x_next = np.empty((count, nx))
     A_d = np.zeros((count, nx, nx) if jacobian else (1, 1, 1))

@@ -290,6 +290,20 @@ class TestModel(unittest.TestCase):
                 lambda u: ot.combined_dynamics(self.x[i], u, self.u_h[i], self.params),
                 self.u[i]), atol=1e-6)
 
+    def test_rk4_of_one_state_equals_its_row_of_a_batch(self):
+        # The one-state path (no broadcast) gives the batch's values bit for
+        # bit, and leaves its inputs writable.
+        for normalize in (False, True):
+            xn, A, B = ot.rk4_step(self.x, self.u, self.u_h, 0.05, self.params, normalize)
+            for i in range(4):
+                x, u, u_h = self.x[i].copy(), self.u[i].copy(), self.u_h[i].copy()
+                one = ot.rk4_step(x, u, u_h, 0.05, self.params, normalize)
+                for a, b in zip(one, (xn[i], A[i], B[i])):
+                    np.testing.assert_array_equal(a, b)
+                np.testing.assert_array_equal(ot.rk4_step(
+                    x, u, u_h, 0.05, self.params, normalize, jacobian=False), xn[i])
+                self.assertTrue(x.flags.writeable and u.flags.writeable)
+
     def test_rk4_jacobians_match_finite_differences(self):
         h = 0.05
         for normalize in (False, True):
