@@ -285,7 +285,8 @@ def measure(scenario) -> dict:
         sim_time = session.simulator.get_context().get_time()
         engine = session.handover.render_engine
         waited_s, waits = pipeline.waited() if pipeline is not None else (0.0, 0)
-        in_worker = pipeline is not None and pipeline.measurer_kind == "worker"
+        in_worker = (pipeline is not None and pipeline.enabled
+                     and pipeline.measurer_kind == "worker")
     finally:
         os.environ.pop(PROFILE_ENV, None)
         timer.restore()
