@@ -261,13 +261,13 @@ def measure(scenario) -> dict:
         pipeline = session.handover.perception()
         session.handover.start_workers()  # their start-up is not the loop's
         nmpc = session.handover.system("nmpc")
-        nmpc_worker0 = nmpc.worker_cpu_seconds()
+        nmpc_worker0 = nmpc.cpu_seconds()
         # The parts first: their reply carries the worker's CPU time, so the
         # parts are within the worker's total.
         parts0 = pipeline.worker_parts() if pipeline is not None else None
         worker0 = pipeline.cpu_seconds() if pipeline is not None else 0.0
         wall, cpu = simulate(session, scenario.duration)  # the workers' CPU included
-        timer.totals["nmpc worker"] = nmpc.worker_cpu_seconds() - nmpc_worker0
+        timer.totals["nmpc worker"] = nmpc.cpu_seconds() - nmpc_worker0
         in_nmpc_worker = nmpc.solver_process == "worker"
         if pipeline is not None:
             parts = pipeline.worker_parts()

@@ -116,9 +116,7 @@ class HandoverDiagram(NamedTuple):
 
     def worker_cpu_seconds(self) -> float:
         """The worker processes' CPU time so far [s], as they last reported."""
-        pipeline = self.perception()
-        return ((pipeline.cpu_seconds() if pipeline is not None else 0.0)
-                + self.system("nmpc").worker_cpu_seconds())
+        return sum(system.cpu_seconds() for system in self._with_workers())
 
     def close(self) -> None:
         """Stops the worker processes, if any (they also stop at exit)."""
