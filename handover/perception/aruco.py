@@ -18,11 +18,11 @@ import time
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
-from handover.perception.camera import CameraConfig, camera_in_world
+from handover.perception.camera import CameraConfig, camera_in_world, camera_mount
 from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
                                             rgba_to_gray)
 from handover.faults import STREAM_FRAME_LOSS, STREAM_MARKER_LOSS, BurstSchedule
@@ -111,8 +111,7 @@ class ArucoHumanEstimator(LeafSystem):
         self._pipeline = MarkerTrunkEstimator(human, camera, config)
         self._config = self._pipeline.config
         self._camera = camera
-        self._X_BS = RigidTransform(RotationMatrix(np.asarray(params.R_BS)),
-                                    np.asarray(params.p_BS))
+        self._X_BS = camera_mount(params)
         # Outside the Context: it rate-limits log messages, never changes an output.
         self._log = _RateLimitedLog(self._config.log_period_s)
         self._frame_loss = BurstSchedule(camera.frame_loss, seed, STREAM_FRAME_LOSS)

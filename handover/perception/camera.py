@@ -60,6 +60,7 @@ from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 from handover.config import ConfigError, require, validate_tree
 from handover.faults import FaultBursts
 from handover.perception.low_poly import UseLowPolyPerception
+from handover.perception.render_geometry import RemoveUnseenPerception, UseMergedPerception
 
 #: The SceneGraph renderer every onboard camera uses (registered once).
 logger = logging.getLogger(__name__)
@@ -187,6 +188,15 @@ class CameraConfig:
     #: (`perception.low_poly`): a cropped frame of the person renders in ~30 %
     #: less time; Meshcat still draws Drake's shapes.
     low_poly_geometry: bool = True
+    #: Give the renderers one mesh per frame for its opaque, untextured
+    #: shapes of one colour, after the low-poly ones
+    #: (`perception.merged_geometry`): the same pixels in fewer draws, a
+    #: cropped frame of the person in ~15 % less time.
+    merged_geometry: bool = True
+    #: Take from the renderers the robot's parts the camera, fixed on its
+    #: body, can never see (`perception.render_geometry`): the same pixels;
+    #: a cropped VTK frame ~8 % faster (the translucent propellers).
+    remove_unseen_geometry: bool = True
     #: Where the cropped frames are rendered, detected and estimated, by the
     #: `PerceptionPipeline` (`perception.pipeline`) from each frame's request:
     #: "worker" (the default; a worker process beside the run, this process
@@ -225,6 +235,10 @@ class CameraConfig:
                 "supersample", self.supersample, "an integer in [1, 4]")
         require(isinstance(self.low_poly_geometry, bool), "low_poly_geometry",
                 self.low_poly_geometry, "true or false")
+        require(isinstance(self.merged_geometry, bool), "merged_geometry",
+                self.merged_geometry, "true or false")
+        require(isinstance(self.remove_unseen_geometry, bool), "remove_unseen_geometry",
+                self.remove_unseen_geometry, "true or false")
         require(self.renderer in RENDERERS, "renderer", self.renderer, f"one of {RENDERERS}")
         require(self.pipeline in PIPELINES, "pipeline", self.pipeline, f"one of {PIPELINES}")
         require(not self.crop.enabled or self.supersample == 1, "crop.enabled",
@@ -387,6 +401,30 @@ class OnboardCamera:
     X_BS: RigidTransform
 
 
+def camera_mount(params) -> RigidTransform:
+    """X_BS: the robot's camera in its body frame (`GtmrParams.p_BS`, `R_BS`,
+    read from the SDF's `camera` frame)."""
+    return RigidTransform(RotationMatrix(np.asarray(params.R_BS)), np.asarray(params.p_BS))
+
+
+def UseCheaperPerception(scene_graph: SceneGraph, config: CameraConfig,
+                         camera_frame_id: FrameId, X_PS: RigidTransform) -> None:
+    """Gives the renderers the cheaper copies of the perception geometry
+    registered so far that `config` asks for, for the one camera `config`
+    at X_PS on the frame `camera_frame_id`: low-poly curved shapes
+    (`low_poly_geometry`), the camera's own parts it cannot see removed
+    (`remove_unseen_geometry`), then one mesh per frame and look
+    (`merged_geometry`; `perception.render_geometry`). Only the perception
+    role changes."""
+    if config.low_poly_geometry:
+        UseLowPolyPerception(scene_graph)
+    if config.remove_unseen_geometry:
+        RemoveUnseenPerception(scene_graph, camera_frame_id, X_PS, intrinsics(config),
+                               config.width, config.height, config.clip_near)
+    if config.merged_geometry:
+        UseMergedPerception(scene_graph)
+
+
 def AddOnboardCamera(builder: DiagramBuilder, scene_graph: SceneGraph,
                      config: CameraConfig, *, parent_frame_id: FrameId,
                      X_BS: RigidTransform, name: str = "onboard_camera",
@@ -396,8 +434,8 @@ def AddOnboardCamera(builder: DiagramBuilder, scene_graph: SceneGraph,
     The color camera's frame is S (z forward, x right, y down: Drake's and
     OpenCV's convention, the robot's S frame); the depth camera shares it
     (RgbdSensor requires one; its range is the clipping range, shrunk by 1%).
-    With `config.low_poly_geometry`, the curved shapes registered so far are
-    given to the renderers as low-poly meshes (`perception.low_poly`).
+    The perception geometry registered so far is made cheaper to render as
+    `config` says (`UseCheaperPerception`).
 
     Args:
         builder: the diagram builder holding `scene_graph`.
@@ -414,8 +452,7 @@ def AddOnboardCamera(builder: DiagramBuilder, scene_graph: SceneGraph,
         An `OnboardCamera`.
     """
     validate_tree(config)
-    if config.low_poly_geometry:
-        UseLowPolyPerception(scene_graph)
+    UseCheaperPerception(scene_graph, config, parent_frame_id, X_BS)
     renderer = EnsureRenderer(scene_graph, kind=config.renderer)
     clipping = ClippingRange(config.clip_near, config.clip_far)
     core = RenderCameraCore(renderer, camera_info(config, renderer_type(scene_graph, renderer)),
@@ -454,6 +491,6 @@ def AddRobotCamera(builder: DiagramBuilder, scene_graph: SceneGraph, params,
         Others: as `AddOnboardCamera`.
     """
     frame_id = find_body_frame_id(scene_graph, geometry_source_name, body_name)
-    X_BS = RigidTransform(RotationMatrix(np.asarray(params.R_BS)), np.asarray(params.p_BS))
+    X_BS = camera_mount(params)
     return AddOnboardCamera(builder, scene_graph, config, parent_frame_id=frame_id,
                             X_BS=X_BS, name=name, add_sampler=add_sampler)

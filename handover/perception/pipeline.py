@@ -46,7 +46,7 @@ from handover.faults import STREAM_FRAME_LOSS, STREAM_MARKER_LOSS, BurstSchedule
 from handover.human.body import HumanModelConfig
 from handover.perception.aruco import _RateLimitedLog, measure_frame
 from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
-                                        EnsureRenderer, renderer_type)
+                                        EnsureRenderer, camera_mount, renderer_type)
 from handover.perception.human_filter import (MEASUREMENT_SIZE, HumanFilterStatus,
                                               HumanMeasurement)
 from handover.perception.marker_fit import ArucoEstimatorConfig, MarkerTrunkEstimator
@@ -398,7 +398,7 @@ class PerceptionPipeline(LeafSystem):
             raise ValueError(f"PerceptionPipeline: measurer = {measurer!r}: expected "
                              "'main' or 'worker'")
         self._camera = camera
-        X_BS = RigidTransform(RotationMatrix(np.asarray(params.R_BS)), np.asarray(params.p_BS))
+        X_BS = camera_mount(params)
         self._X_BS = X_BS
         spec, self._frame_ids = perception_scene_spec(scene_graph, camera_frame_id)
         self.setup = PerceptionSetup(spec=spec, camera=camera, human=human, aruco=aruco,

@@ -26,7 +26,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue, Value
 from pydrake.geometry import (ClippingRange, ColorRenderCamera, FrameId, QueryObject,
                               RenderCameraCore, RenderEngineVtkParams)
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
@@ -34,7 +34,7 @@ from handover.config import validate_tree
 from handover.jit import kernel
 from handover.human.body import HumanModelConfig, marker_corners_Ht, marker_table
 from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
-                                        camera_in_world, intrinsics)
+                                        camera_in_world, camera_mount, intrinsics)
 from handover.perception.human_filter import HumanFilterStatus
 from handover.robot.model import Q_WB, GtmrParams, state_size
 
@@ -205,8 +205,7 @@ class RoiCamera(LeafSystem):
         self._camera = camera
         self._parent = parent_frame_id
         self._renderer = renderer
-        self._X_BS = RigidTransform(RotationMatrix(np.asarray(params.R_BS)),
-                                    np.asarray(params.p_BS))
+        self._X_BS = camera_mount(params)
         self._corners_Ht, self._normals_Ht = marker_faces_Ht(human)
         self._query_port = self.DeclareAbstractInputPort(
             "geometry_query", AbstractValue.Make(QueryObject()))

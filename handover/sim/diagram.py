@@ -34,7 +34,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from handover.config import validate_tree
 from handover.perception.aruco import ArucoHumanEstimator
-from handover.perception.camera import (AddRobotCamera, EnsureRenderer, find_body_frame_id,
+from handover.perception.camera import (AddRobotCamera, EnsureRenderer, UseCheaperPerception,
+                                        camera_mount, find_body_frame_id,
                                         fov_angles, renderer_type)
 from handover.perception.pipeline import PerceptionPipeline
 from handover.perception.roi_camera import RoiCamera
@@ -58,7 +59,6 @@ from handover.frames import trunk_to_world
 from handover.sim.scenarios import Scenario
 from handover.task.supervisor import PhaseSupervisor
 from handover.human.transfer import AddObjectVisual, ObjectTransfer
-from handover.perception.low_poly import UseLowPolyPerception
 
 logger = logging.getLogger(__name__)
 
@@ -219,8 +219,9 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     measuring = est.human == "estimated"  # on the true person, frames for nothing
     camera_frame = find_body_frame_id(scene_graph, "robot_geometry")
     pipeline = None
-    if scenario.camera.crop.enabled and scenario.camera.low_poly_geometry:
-        UseLowPolyPerception(scene_graph)
+    if scenario.camera.crop.enabled:
+        UseCheaperPerception(scene_graph, scenario.camera, camera_frame,
+                             camera_mount(params))
     if scenario.camera.crop.enabled and scenario.camera.pipeline != "none":
         # The camera and the estimator as one system, each frame measured
         # from its request (in this process or a worker).

@@ -1,0 +1,285 @@
+"""The perception geometry made cheaper to render (not in the paper): the
+camera's own parts it can never see removed, and one mesh for the geometry
+of a frame that looks alike, instead of one per shape.
+
+A render engine draws each geometry as its own object: on the CPU (Mesa's
+llvmpipe) RenderEngineVtk spends some 40-75 µs on each one in view, whatever
+its size (measured: 50 small boxes in a 320x240 frame cost 3.7 ms apart and
+nothing measurable as one mesh; this project's 2-core machine). The person
+carries ~30 perception shapes on a handful of frames, most of them boxes of
+a few colours, so a cropped frame of the person spent more time on draws
+than on pixels. `UseMergedPerception` replaces, per SceneGraph frame, every
+group of opaque, untextured shapes with the same perception properties
+(colour, label, ...) by one mesh of their triangles in the frame: the same
+surfaces, so the same pixels (tests/perception/test_merged_geometry.py
+renders both), drawn in one call.
+
+What merges: `Box`es and untextured in-memory OBJ meshes (the low-poly
+shapes of `perception.low_poly`, which runs first). What stays as it was:
+curved shapes not made low-poly, meshes from files (the markers: textured),
+translucent colours (their draw order matters), properties this module
+cannot compare.
+
+`RemoveUnseenPerception` drops the perception role of the geometry fixed to
+the camera's own frame (the robot's body: arms, rotors, propellers) that
+lies wholly outside the camera's view: it can never be in a frame, but a
+renderer still sets it up every frame (the translucent propellers most:
+~0.8 ms of a cropped VTK frame, measured). Each shape is tested by points
+whose convex hull holds it, against the view's planes widened by
+`UNSEEN_MARGIN_PX`; the render engines here cast no shadows, so what is out
+of view changes no pixel.
+
+Only the perception role changes: Meshcat draws the shapes.
+"""
+
+import os
+
+import numpy as np
+from pydrake.common import MemoryFile
+from pydrake.geometry import (Box, Capsule, Convex, Cylinder, Ellipsoid, FrameId,
+                              GeometryInstance, InMemoryMesh, Mesh, PerceptionProperties,
+                              RenderLabel, Rgba, Role, SceneGraph, Sphere)
+from pydrake.math import RigidTransform
+
+from handover.config import require
+
+#: How far outside the image (pixels) a shape must lie, wholly, to be
+#: removed as never seen: a margin on the engines' pixel conventions.
+UNSEEN_MARGIN_PX = 8.0
+
+
+def box_triangles(size) -> tuple[np.ndarray, np.ndarray, list]:
+    """A box of `size` (x, y, z) centred at the origin as (vertices (24, 3),
+    normals (6, 3), triangles [[(vertex, normal) x 3]], 0-based), each face
+    flat, counter-clockwise seen from outside: Drake's `Box`."""
+    half = 0.5 * np.asarray(size, dtype=float)
+    vertices, normals, faces = [], [], []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            n = np.zeros(3)
+            n[axis] = sign
+            u = np.zeros(3)
+            u[(axis + 1) % 3] = 1.0
+            w = np.cross(n, u)  # (u, w, n) right-handed: counter-clockwise about n
+            base, k = len(vertices), len(normals)
+            vertices += [half * (n + a * u + b * w)
+                         for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+            normals.append(n)
+            faces += [[(base, k), (base + 1, k), (base + 2, k)],
+                      [(base, k), (base + 2, k), (base + 3, k)]]
+    return np.array(vertices), np.array(normals), faces
+
+
+def untextured_obj_triangles(text: str) -> tuple[np.ndarray, np.ndarray, list] | None:
+    """(vertices, normals, faces) of OBJ text whose faces are all `v//vn`, as
+    `box_triangles`; None when it has anything else (textures, materials,
+    faces without normals), which this module leaves alone."""
+    vertices, normals, faces = [], [], []
+    for line in text.splitlines():
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        kind, rest = fields[0], fields[1:]
+        if kind == "v" and len(rest) == 3:
+            vertices.append([float(x) for x in rest])
+        elif kind == "vn" and len(rest) == 3:
+            normals.append([float(x) for x in rest])
+        elif kind == "f" and all(item.count("/") == 2 and "//" in item for item in rest):
+            faces.append([tuple(int(i) - 1 for i in item.split("//")) for item in rest])
+        elif kind in ("o", "g", "s"):
+            continue
+        else:
+            return None
+    if not faces:
+        return None
+    return np.array(vertices), np.array(normals), faces
+
+
+def shape_triangles(shape) -> tuple[np.ndarray, np.ndarray, list] | None:
+    """The triangles of `shape` in its geometry frame (`box_triangles`'s
+    form), or None if this module does not merge it."""
+    if isinstance(shape, Box):
+        return box_triangles(shape.size())
+    if isinstance(shape, Mesh) and shape.source().is_in_memory():
+        mesh = shape.source().in_memory()
+        if mesh.supporting_files or mesh.mesh_file.extension() != ".obj":
+            return None
+        found = untextured_obj_triangles(mesh.mesh_file.contents().decode())
+        if found is None:
+            return None
+        vertices, normals, faces = found
+        scale = np.asarray(shape.scale3())
+        # A scaled surface's normals scale by the inverse.
+        normals = normals / scale
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        return vertices * scale, normals, faces
+    return None
+
+
+def merged_obj(parts) -> str:
+    """OBJ text of `parts` [(vertices, normals, faces, X_FG)], each posed in
+    the common frame F by its X_FG."""
+    v_lines, n_lines, f_lines = [], [], []
+    v_count = n_count = 0
+    for vertices, normals, faces, X_FG in parts:
+        R, p = X_FG.rotation().matrix(), X_FG.translation()
+        v_lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices @ R.T + p]
+        n_lines += [f"vn {x:.9g} {y:.9g} {z:.9g}" for x, y, z in normals @ R.T]
+        f_lines += ["f " + " ".join(f"{v + 1 + v_count}//{n + 1 + n_count}" for v, n in face)
+                    for face in faces]
+        v_count += len(vertices)
+        n_count += len(normals)
+    return "\n".join(v_lines + n_lines + f_lines) + "\n"
+
+
+def _properties_key(properties: PerceptionProperties):
+    """A comparable form of `properties`, or None if a value cannot be
+    compared here or the colour is translucent."""
+    items = []
+    for group in sorted(properties.GetGroupNames()):
+        for name, value in sorted(properties.GetPropertiesInGroup(group).items()):
+            value = value.get_value()
+            if (group, name) == ("phong", "diffuse_map"):
+                return None  # a texture
+            if isinstance(value, Rgba):
+                if (group, name) == ("phong", "diffuse") and value.a() < 1.0:
+                    return None
+                value = ("rgba", value.r(), value.g(), value.b(), value.a())
+            elif isinstance(value, RenderLabel):
+                value = ("label", int(value))
+            elif not isinstance(value, (bool, int, float, str)):
+                return None
+            items.append((group, name, value))
+    return tuple(items)
+
+
+def UseMergedPerception(scene_graph: SceneGraph, source_name: str | None = None) -> int:
+    """Merges, per frame, the perception shapes of the SceneGraph source
+    `source_name` (None: of every source) registered so far that have the
+    same perception properties into one mesh (see the module docstring): each
+    loses its perception role to the mesh, on the same frame, with their
+    properties. Call it on the SceneGraph model (before a Context is made),
+    after `UseLowPolyPerception`; a second call merges nothing more. Returns
+    how many shapes were merged (into fewer meshes)."""
+    inspector = scene_graph.model_inspector()
+    sources = {inspector.GetName(s): s for s in inspector.GetAllSourceIds()}
+    if source_name is not None:
+        require(source_name in sources, "source_name", source_name,
+                f"a SceneGraph source, one of {sorted(sources)}")
+    chosen = list(sources.values()) if source_name is None else [sources[source_name]]
+    groups: dict = {}  # (source, frame, properties) -> [(geometry, triangles)]
+    for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
+        owner = [s for s in chosen if inspector.BelongsToSource(geometry_id, s)]
+        if not owner:
+            continue
+        key = _properties_key(inspector.GetPerceptionProperties(geometry_id))
+        triangles = shape_triangles(inspector.GetShape(geometry_id))
+        if key is None or triangles is None:
+            continue
+        groups.setdefault((owner[0], inspector.GetFrameId(geometry_id), key), []).append(
+            (geometry_id, triangles))
+    merged = 0
+    for (source, frame_id, _), members in groups.items():
+        if len(members) < 2:
+            continue
+        first = members[0][0]
+        name = f"{inspector.GetName(first)}_merged_{len(members)}"
+        properties = PerceptionProperties(inspector.GetPerceptionProperties(first))
+        text = merged_obj([(v, n, f, inspector.GetPoseInFrame(g))
+                           for g, (v, n, f) in members])
+        mesh = Mesh(InMemoryMesh(mesh_file=MemoryFile(text, ".obj", f"{name}.obj")))
+        for geometry_id, _ in members:
+            scene_graph.RemoveRole(source, geometry_id, Role.kPerception)
+        new_id = scene_graph.RegisterGeometry(source, frame_id,
+                                              GeometryInstance(RigidTransform(), mesh, name))
+        scene_graph.AssignRole(source, new_id, properties)
+        merged += len(members)
+    return merged
+
+
+def _box_corners(half) -> np.ndarray:
+    a, b, c = (float(v) for v in half)
+    return np.array([[x, y, z] for x in (-a, a) for y in (-b, b) for z in (-c, c)])
+
+
+def _obj_vertices(text: str) -> np.ndarray | None:
+    points = [[float(v) for v in line.split()[1:4]] for line in text.splitlines()
+              if line.startswith("v ")]
+    return np.array(points) if points else None
+
+
+def hull_points(shape) -> np.ndarray | None:
+    """Points (K, 3) in the geometry's frame whose convex hull holds `shape`,
+    or None if this module cannot tell (a mesh it cannot read)."""
+    if isinstance(shape, Box):
+        return _box_corners(0.5 * np.asarray(shape.size()))
+    if isinstance(shape, Sphere):
+        return _box_corners([shape.radius()] * 3)
+    if isinstance(shape, Ellipsoid):
+        return _box_corners([shape.a(), shape.b(), shape.c()])
+    if isinstance(shape, Cylinder):
+        r = shape.radius()
+        return _box_corners([r, r, 0.5 * shape.length()])
+    if isinstance(shape, Capsule):
+        r = shape.radius()
+        return _box_corners([r, r, 0.5 * shape.length() + r])
+    if isinstance(shape, (Mesh, Convex)):
+        source = shape.source()
+        if source.is_in_memory():
+            mesh = source.in_memory().mesh_file
+            text = mesh.contents().decode() if mesh.extension() == ".obj" else None
+        elif os.path.splitext(str(source.path()))[1].lower() == ".obj":
+            with open(source.path()) as f:
+                text = f.read()
+        else:
+            text = None
+        points = None if text is None else _obj_vertices(text)
+        return None if points is None else points * np.asarray(shape.scale3())
+    return None
+
+
+def outside_view(p_S: np.ndarray, fx: float, fy: float, cx: float, cy: float, width: int,
+                 height: int, clip_near: float, margin_px: float = UNSEEN_MARGIN_PX) -> bool:
+    """Whether the convex hull of the points p_S (K, 3) in the camera frame S
+    (z forward, x right, y down) lies wholly outside the camera's view:
+    behind its near plane, or beyond one edge of the image widened by
+    `margin_px` (each a half-space of the view's frustum; all points outside
+    one of them: the hull is). Pixel i spans [i - 0.5, i + 0.5]."""
+    x, y, z = p_S[:, 0], p_S[:, 1], p_S[:, 2]
+    u_lo, u_hi = -0.5 - margin_px, width - 0.5 + margin_px
+    v_lo, v_hi = -0.5 - margin_px, height - 0.5 + margin_px
+    # u = fx x / z + cx >= u_lo  <=>  fx x + (cx - u_lo) z >= 0, for z > 0.
+    half_spaces = (z - clip_near,
+                   fx * x + (cx - u_lo) * z, (u_hi - cx) * z - fx * x,
+                   fy * y + (cy - v_lo) * z, (v_hi - cy) * z - fy * y)
+    return any(bool(np.all(h < 0.0)) for h in half_spaces)
+
+
+def RemoveUnseenPerception(scene_graph: SceneGraph, camera_frame_id: FrameId,
+                           X_PS: RigidTransform, intrinsics: tuple[float, float, float, float],
+                           width: int, height: int, clip_near: float) -> int:
+    """Removes the perception role of every geometry fixed to the camera's
+    frame `camera_frame_id` (P; the camera S is at X_PS on it) that lies
+    wholly outside the view of a camera with `intrinsics` (fx, fy, cx, cy;
+    pixels), image size and near plane: it can never be in a frame (see the
+    module docstring). A geometry whose extent this module cannot tell is
+    kept. Call it on the SceneGraph model, for the only camera that renders
+    this geometry, whose engine casts no shadows. Returns how many it
+    removed."""
+    inspector = scene_graph.model_inspector()
+    X_SP = X_PS.inverse()
+    removed = 0
+    for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
+        if inspector.GetFrameId(geometry_id) != camera_frame_id:
+            continue
+        points = hull_points(inspector.GetShape(geometry_id))
+        if points is None:
+            continue
+        X_SG = X_SP @ inspector.GetPoseInFrame(geometry_id)
+        p_S = points @ X_SG.rotation().matrix().T + X_SG.translation()
+        if outside_view(p_S, *intrinsics, width, height, clip_near):
+            source = [s for s in inspector.GetAllSourceIds()
+                      if inspector.BelongsToSource(geometry_id, s)][0]
+            scene_graph.RemoveRole(source, geometry_id, Role.kPerception)
+            removed += 1
+    return removed
