@@ -190,12 +190,12 @@ class CameraConfig:
     low_poly_geometry: bool = True
     #: Give the renderers one mesh per frame for its opaque, untextured
     #: shapes of one colour, after the low-poly ones
-    #: (`perception.merged_geometry`): the same pixels in fewer draws, a
-    #: cropped frame of the person in ~15 % less time.
+    #: (`perception.render_geometry`): the same pixels, but a few on shared
+    #: edges, in fewer draws.
     merged_geometry: bool = True
     #: Take from the renderers the robot's parts the camera, fixed on its
-    #: body, can never see (`perception.render_geometry`): the same pixels;
-    #: a cropped VTK frame ~8 % faster (the translucent propellers).
+    #: body, can never see (`perception.render_geometry`). With
+    #: `merged_geometry`: a VTK frame of the paper run in 10 % less CPU.
     remove_unseen_geometry: bool = True
     #: Where the cropped frames are rendered, detected and estimated, by the
     #: `PerceptionPipeline` (`perception.pipeline`) from each frame's request:

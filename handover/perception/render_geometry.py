@@ -7,12 +7,12 @@ llvmpipe) RenderEngineVtk spends some 40-75 µs on each one in view, whatever
 its size (measured: 50 small boxes in a 320x240 frame cost 3.7 ms apart and
 nothing measurable as one mesh; this project's 2-core machine). The person
 carries ~30 perception shapes on a handful of frames, most of them boxes of
-a few colours, so a cropped frame of the person spent more time on draws
-than on pixels. `UseMergedPerception` replaces, per SceneGraph frame, every
+a few colours. `UseMergedPerception` replaces, per SceneGraph frame, every
 group of opaque, untextured shapes with the same perception properties
 (colour, label, ...) by one mesh of their triangles in the frame: the same
-surfaces, so the same pixels (tests/perception/test_merged_geometry.py
-renders both), drawn in one call.
+surfaces, drawn in one call. The pixels are the same but for a few on edges
+the shapes share, within one level (tests/perception/test_render_geometry.py
+renders both; the markers' detections and the estimates agree).
 
 What merges: `Box`es and untextured in-memory OBJ meshes (the low-poly
 shapes of `perception.low_poly`, which runs first). What stays as it was:
@@ -23,11 +23,18 @@ cannot compare.
 `RemoveUnseenPerception` drops the perception role of the geometry fixed to
 the camera's own frame (the robot's body: arms, rotors, propellers) that
 lies wholly outside the camera's view: it can never be in a frame, but a
-renderer still sets it up every frame (the translucent propellers most:
-~0.8 ms of a cropped VTK frame, measured). Each shape is tested by points
-whose convex hull holds it, against the view's planes widened by
-`UNSEEN_MARGIN_PX`; the render engines here cast no shadows, so what is out
-of view changes no pixel.
+renderer still sets it up every frame (the translucent propellers most).
+Each shape is tested by points whose convex hull holds it, against the
+view's planes widened by `UNSEEN_MARGIN_PX`; the render engines here cast no
+shadows, so what is out of view is in no pixel. (Without the translucent
+propellers VTK resolves a few pixels where two surfaces nearly coincide, a
+marker's plate on its mount, the other way: ~10 pixels in some frames.)
+
+Both together, on the 600 frames of 20 s of the `paper` run rendered again
+alternately (this machine): RenderEngineVtk 10 % less CPU a frame (11.96 ->
+10.72 ms), RenderEngineGl 1.5 % (6.18 -> 6.09 ms: its cost is in the
+fragments and triangles, not the draws). One atlas for the six textured
+markers (tried) took VTK's to 12 % and GL's to 2 %: not kept.
 
 Only the perception role changes: Meshcat draws the shapes.
 """
