@@ -328,33 +328,44 @@ class OcpEvaluator:
         else:
             lb[C_MFOV] = -np.inf
         lb[C_HO] = self.c_ho_min
-        lb[C_HR] = (cfg.guard_distance + cfg.guard_margin + guard_inflation) ** 2
+        lb[C_HR] = self.guard_lower_bound(guard_inflation)
         uses_ho = self.weights(phase).ergonomics[3] > 0.0
         lb[C_DHO] = (cfg.ergonomics.d_ref + cfg.handover_margin) ** 2 if uses_ho \
             else -np.inf
         lb[C_ENV] = [np.cos(np.radians(cfg.tilt_max_deg))] + [-cfg.body_rate_max] * 6
         return lb
 
+    def guard_lower_bound(self, guard_inflation: float = 0.0) -> float:
+        """The guard row's bound (23g): (d_g + m_g + guard_inflation)² [m²]."""
+        cfg = self.config
+        return (cfg.guard_distance + cfg.guard_margin + guard_inflation) ** 2
+
     def node_bounds(self, p: OcpParameters) -> tuple[np.ndarray, np.ndarray]:
         """(lb, ub), each (N, NC + 2n), of the rows of block k = 0..N−1:
         [c(x_k+1) (NC), γ_k+1 (n), r_k (n)]: `constraint_lower_bounds` (c has
         no upper bound), (23e) at nodes 1..N, and (23f) at nodes 0..N−1 as
         `rotor_rate_rows`."""
-        # They change only with the phase and the guard's inflation: kept for
-        # the last pair, read-only (the RTI asks at every step).
-        key = (Phase(p.phase), float(p.guard_inflation))
-        if self._bounds_key != key:
+        # They change only with the phase and the guard's inflation, which
+        # grows with the time the person is unseen (at nearly every step):
+        # the phase's are kept, the guard's column filled in; read-only (the
+        # RTI asks at every step).
+        phase, inflation = Phase(p.phase), float(p.guard_inflation)
+        if self._bounds_key is None or self._bounds_key[0] != phase:
             N, n = self.N, self.nu
             prm = self.params
-            lb = np.concatenate([np.broadcast_to(self.constraint_lower_bounds(
-                p.phase, p.guard_inflation), (N, NC)),
-                np.broadcast_to(prm.gamma_min, (N, n)),
-                np.broadcast_to(prm.gamma_dot_min, (N, n))], axis=1)
+            lb = np.concatenate([np.broadcast_to(self.constraint_lower_bounds(phase), (N, NC)),
+                                 np.broadcast_to(prm.gamma_min, (N, n)),
+                                 np.broadcast_to(prm.gamma_dot_min, (N, n))], axis=1)
             ub = np.concatenate([np.full((N, NC), np.inf),
                                  np.broadcast_to(prm.gamma_max, (N, n)),
                                  np.broadcast_to(prm.gamma_dot_max, (N, n))], axis=1)
             lb.flags.writeable = ub.flags.writeable = False
-            self._bounds_key, self._bounds_value = key, (lb, ub)
+            self._bounds_key, self._bounds_value = (phase, 0.0), (lb, ub)
+        if self._bounds_key[1] != inflation:
+            lb = self._bounds_value[0].copy()
+            lb[:, C_HR] = self.guard_lower_bound(inflation)
+            lb.flags.writeable = False
+            self._bounds_key, self._bounds_value = (phase, inflation), (lb, self._bounds_value[1])
         return self._bounds_value
 
     def rotor_rate_rows(self, X: np.ndarray, U: np.ndarray

@@ -53,6 +53,29 @@ class TestEvaluator(unittest.TestCase):
         y_w = r[:, ocp.Y_E][:, 4]
         np.testing.assert_array_equal(rows[:, 4] > 0, y_w != 0)
 
+    def test_node_bounds_follow_the_phase_and_the_guards_inflation(self):
+        """Each call's (lb, ub) are the phase's bounds at that inflation,
+        whatever came before (the evaluator keeps the phase's and fills in
+        the guard's column), and read-only."""
+        dut = ocp.OcpEvaluator(self.params, self.cfg, ALPHA_H, ALPHA_V, side="right")
+        prm, N, n = self.params, dut.N, dut.nu
+        for phase, inflation in [(Phase.APPROACH, 0.0), (Phase.APPROACH, 0.07),
+                                 (Phase.APPROACH, 0.2), (Phase.REACH, 0.2),
+                                 (Phase.REACH, 0.0), (Phase.APPROACH, 0.0)]:
+            p = ocp.OcpParameters(self.x0, self.u_h, self.ref, phase, guard_inflation=inflation)
+            lb, ub = dut.node_bounds(p)
+            c_lb = dut.constraint_lower_bounds(phase, inflation)
+            self.assertEqual(c_lb[ocp.C_HR], (self.cfg.guard_distance + self.cfg.guard_margin
+                                              + inflation) ** 2)
+            np.testing.assert_array_equal(lb, np.hstack([
+                np.tile(c_lb, (N, 1)), np.tile(prm.gamma_min, (N, 1)),
+                np.tile(prm.gamma_dot_min, (N, 1))]))
+            np.testing.assert_array_equal(ub, np.hstack([
+                np.full((N, ocp.NC), np.inf), np.tile(prm.gamma_max, (N, 1)),
+                np.tile(prm.gamma_dot_max, (N, 1))]))
+            self.assertFalse(lb.flags.writeable or ub.flags.writeable)
+            self.assertEqual(lb.shape, (N, ocp.NC + 2 * n))
+
     def test_state_constraint_jacobian(self):
         dut = self.dut
         receiving = dut.receiving_arm(self.x0)
