@@ -56,7 +56,7 @@ from handover.sim.recorder import AddRecorder, Recorder
 from handover.robot.estimator import AddRobotStateEstimation, select_estimate
 from handover.robot.config import AddGtmrVisual
 from handover.frames import trunk_to_world
-from handover.sim.scenarios import Scenario
+from handover.sim.scenarios import Scenario, replay_periods_off_the_grid
 from handover.task.supervisor import PhaseSupervisor
 from handover.human.transfer import AddObjectVisual, ObjectTransfer
 
@@ -336,6 +336,10 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
 
     visualizer = None
     if meshcat is not None:
+        for name, period in replay_periods_off_the_grid(scenario):
+            logger.warning("%s = %.6g s is not a power-of-two multiple of the camera's or the "
+                           "NMPC's period: recording the replay adds time steps, and the run "
+                           "differs from one without it", name, period)
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder, scene_graph, meshcat, MeshcatVisualizerParams(
                 role=Role.kIllustration,

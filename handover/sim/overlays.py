@@ -122,9 +122,16 @@ class ReplayOverlaysConfig:
     #: rate of a MeshcatVisualizer's frames (1/30 s).
     publish_period: float = 1.0 / 30.0
     #: Time between two drawn frames of the horizon paths [s]. Each path frame
-    #: is ~5 kB of the replay (N = 20), so 0.1 s: about 0.1 MB per second of
-    #: run for both paths; the viewer interpolates between frames.
-    path_period: float = 0.1
+    #: is ~5 kB of the replay (N = 20), so 8/60 s: about 75 kB per second of
+    #: run for both paths; the viewer interpolates between frames. Eight
+    #: camera periods, as 1/30 s is two: a period that is a power-of-two
+    #: multiple of one the run has anyway falls on that one's times exactly
+    #: (in floating point too), so recording adds no time step
+    #: (`sim.scenarios.replay_periods_off_the_grid`). 0.1 s fell an ulp off
+    #: the 2 ms steps' times, split them, and the replayed run differed
+    #: from the run without a replay: by 1e-16 at first, by 1.2 s in the
+    #: paper run's handover time at the end.
+    path_period: float = 8.0 / 60.0
     #: Absolute Meshcat path under which the overlays live.
     prefix: str = "/drake/overlays"
     #: Draw the planner's reference path.

@@ -114,6 +114,31 @@ class VisualizationConfig:
         require(self.publish_period > 0, "publish_period", self.publish_period, "> 0 s")
 
 
+def replay_periods_off_the_grid(scenario) -> list[tuple[str, float]]:
+    """The replay's periods (the geometry's frames, the overlays') that are
+    not a power-of-two multiple of the camera's or the controller's period,
+    as (name, period [s]).
+
+    A periodic event ends the integrator's step at its time. A replay period
+    P = 2^j Q of a period Q the run has anyway has its times k P = (2^j k) Q
+    bit for bit (scaling by 2 is exact), so recording the replay changes no
+    step and the run is the same with or without it. Any other period adds
+    times (some only an ulp from the others'), and the closed loop, with the
+    camera in it, makes those steps into a visibly different run.
+    """
+    grids = (1.0 / scenario.camera.rate_hz, scenario.nmpc.control_period)
+    vis = scenario.visualization
+    off = []
+    for name, period in (("visualization.publish_period", vis.publish_period),
+                         ("visualization.overlays.publish_period", vis.overlays.publish_period),
+                         ("visualization.overlays.path_period", vis.overlays.path_period)):
+        multiples = (period / q for q in grids)
+        if not any(m >= 1.0 and math.frexp(m)[0] == 0.5 and period == m * q
+                   for m, q in zip(multiples, grids)):
+            off.append((name, period))
+    return off
+
+
 @dataclasses.dataclass
 class SimulationConfig:
     """How the continuous states are integrated.

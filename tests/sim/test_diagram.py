@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from pydrake.trajectories import Trajectory
 
+from handover.control.nmpc import SOLVE_STATS
 from handover.human.script import HumanWaypoint
 from handover.perception.human_filter import HumanMeasurement
 from handover.config import ConfigError
 from handover.sim.diagram import SUBSYSTEM_NAMES, MakeHandoverDiagram
-from handover.sim.scenarios import LoadScenario, scenario_names
+from handover.sim.scenarios import LoadScenario, replay_periods_off_the_grid, scenario_names
 from handover.utils import diagrams_dir
 
 DIAGRAMS = diagrams_dir()
@@ -393,3 +394,52 @@ class TestCroppedCamera(unittest.TestCase):
         session.simulator.AdvanceTo(scenario.duration)
         self.assertGreater(np.mean(valid), 0.5)
         self.assertLess(np.median(areas), 0.5 * 640 * 480)
+
+
+class TestReplayChangesNothing(unittest.TestCase):
+    """Recording the Meshcat replay is an observation: the run's log is the
+    same, bit for bit, with or without it (its periods fall on the times the
+    run steps to anyway, `replay_periods_off_the_grid`)."""
+
+    @staticmethod
+    def log(scenario, meshcat):
+        from pydrake.geometry import Meshcat
+
+        from handover.apps.run import build_session, simulate
+        session = build_session(scenario, meshcat=Meshcat() if meshcat else None,
+                                progress=False)
+        try:
+            simulate(session, scenario.duration)
+            return session.handover.recorder.arrays(session.simulator.get_context())
+        finally:
+            session.handover.close()
+
+    def test_the_periods_on_the_grid(self):
+        scenario = LoadScenario(filename=PAPER, scenario_name="paper")
+        self.assertEqual(replay_periods_off_the_grid(scenario), [])
+        scenario.visualization.overlays.path_period = 0.1
+        self.assertEqual(replay_periods_off_the_grid(scenario),
+                         [("visualization.overlays.path_period", 0.1)])
+        scenario.camera.rate_hz = 50.0  # 1/30 s is no multiple of 1/50 s, nor of 0.01 s
+        self.assertEqual(len(replay_periods_off_the_grid(scenario)), 3)
+        scenario.visualization.publish_period = 2.0 / 50.0
+        scenario.visualization.overlays.publish_period = 0.04  # 4 x 0.01 s
+        self.assertEqual(replay_periods_off_the_grid(scenario),
+                         [("visualization.overlays.path_period", 0.1)])
+
+    def test_the_same_log_with_and_without_the_replay(self):
+        scenario = LoadScenario(data="{estimation: {human: ground_truth}, duration: 1.5}",
+                                defaults=LoadScenario(filename=PAPER, scenario_name="paper"))
+        without = self.log(scenario, meshcat=False)
+        with_replay = self.log(scenario, meshcat=True)
+        self.assertEqual(sorted(without), sorted(with_replay))
+        for log in (without, with_replay):  # what the clock measured aside
+            log["nmpc_stats"] = np.delete(log["nmpc_stats"], [
+                SOLVE_STATS.index("solve_time"), SOLVE_STATS.index("cpu_time")], axis=1)
+        for key in without:
+            np.testing.assert_array_equal(with_replay[key], without[key], err_msg=key)
+        # A period off the grid (0.1 s, the default before) splits steps: the
+        # same run then differs, which this test would see.
+        scenario.visualization.overlays.path_period = 0.1
+        off = self.log(scenario, meshcat=True)
+        self.assertFalse(np.array_equal(off["x_r_true"], without["x_r_true"]))

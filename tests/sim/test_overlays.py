@@ -34,6 +34,8 @@ N = 10  # horizon steps of the test runs (K = 11 nodes)
 K = N + 1
 D_G = 0.45  # guard distance [m]
 FPS = 64.0  # the recording's frame rate (MeshcatVisualizer's default 1/64 s)
+#: The paths' period; k * PATH is on the 1/30 s period too (PATH = 8/60 s).
+PATH = ov.ReplayOverlaysConfig().path_period
 
 
 def _unit(q):
@@ -272,12 +274,13 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
         self.assertEqual(rec.fps, FPS)
         # The geometry's tracks are in the same recording.
         self.assertTrue(any(p.startswith("/drake/visualizer/") for p in rec.tracks))
-        # Keys all along the run: the paths every 0.1 s, FoV and guard every 1/30 s.
-        self.assertGreaterEqual(len(rec.keys(dut.node_path(ov.PREDICTION, 0), "position")), 30)
+        # Keys all along the run: the paths every 8/60 s, FoV and guard every 1/30 s.
+        self.assertGreaterEqual(len(rec.keys(dut.node_path(ov.PREDICTION, 0), "position")),
+                                int(duration / PATH))
         self.assertGreaterEqual(len(rec.keys(dut.path(ov.GUARD), "position")), 90)
 
         n = self.n
-        for t in (0.3, 0.7, 1.1, 2.3):  # on both periods, t * 64 not an integer
+        for t in (k * PATH for k in (2, 5, 8, 17)):  # on both periods, t * 64 not an integer
             with self.subTest(t=t):
                 x_h = self._at(inputs["x_h"], t, duration)
                 x_r = self._at(inputs["x_r"], t, duration)
@@ -326,7 +329,7 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
         self.meshcat.StopRecording()
         self.meshcat.PublishRecording()
         rec = rh.recorded_tracks(self.meshcat.StaticHtml())
-        t = 0.7
+        t = 5 * PATH
         x_h = self._at(inputs["x_h"], t, duration)
         y = self._at(inputs["reference"], t, duration).reshape(K, YM_SIZE)
         for k in (0, 5, N):
@@ -432,7 +435,7 @@ class TestReplayOverlays(_RunHarness, unittest.TestCase):
         # ψ = 90°: x_Ht is y_W, so node k is (1, 2 + x_k, 1.43).
         for k in (0, N):
             np.testing.assert_allclose(
-                rec.value_at(dut.node_path(ov.REFERENCE, k), "position", 0.3),
+                rec.value_at(dut.node_path(ov.REFERENCE, k), "position", 2 * PATH),
                 [1.0, 2.0 + reference[k, 0], 1.43], atol=1e-12)
 
 
@@ -495,7 +498,7 @@ class TestReplayInBrowser(_RunHarness, unittest.TestCase):
         self.meshcat.PublishRecording()
         html = self.meshcat.StaticHtml()
 
-        t = 0.7  # published at 0.7 s, keyed at frame floor(0.7 * 64) = 44
+        t = 5 * PATH  # published at 2/3 s, keyed at frame floor(2/3 * 64) = 42
         frame_time = math.floor(t * FPS) / FPS
         node = dut.node_path(ov.PREDICTION, 3)
         unit = dut.segment_path(ov.PREDICTION, 3) + "/unit"
