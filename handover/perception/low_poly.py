@@ -114,6 +114,21 @@ def low_poly_obj(shape, sphere_subdivisions: int = 2, cylinder_sides: int = 24) 
     return None
 
 
+def chosen_sources(scene_graph: SceneGraph, source_name: str | None) -> list:
+    """The SourceIds of the SceneGraph source `source_name` (None: every
+    source), for the functions that change perception geometry.
+
+    Raises:
+        ConfigError: no source of that name.
+    """
+    inspector = scene_graph.model_inspector()
+    sources = {inspector.GetName(s): s for s in inspector.GetAllSourceIds()}
+    if source_name is not None:
+        require(source_name in sources, "source_name", source_name,
+                f"a SceneGraph source, one of {sorted(sources)}")
+    return list(sources.values()) if source_name is None else [sources[source_name]]
+
+
 def UseLowPolyPerception(scene_graph: SceneGraph, source_name: str | None = None,
                          sphere_subdivisions: int = 2, cylinder_sides: int = 24) -> int:
     """Gives the renderers low-poly meshes for the curved perception geometry
@@ -128,11 +143,7 @@ def UseLowPolyPerception(scene_graph: SceneGraph, source_name: str | None = None
     require(isinstance(cylinder_sides, int) and 6 <= cylinder_sides <= 256,
             "cylinder_sides", cylinder_sides, "an integer in [6, 256]")
     inspector = scene_graph.model_inspector()
-    sources = {inspector.GetName(s): s for s in inspector.GetAllSourceIds()}
-    if source_name is not None:
-        require(source_name in sources, "source_name", source_name,
-                f"a SceneGraph source, one of {sorted(sources)}")
-    chosen = list(sources.values()) if source_name is None else [sources[source_name]]
+    chosen = chosen_sources(scene_graph, source_name)
     replaced = 0
     for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
         owner = [s for s in chosen if inspector.BelongsToSource(geometry_id, s)]

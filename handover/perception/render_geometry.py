@@ -48,7 +48,7 @@ from pydrake.geometry import (Box, Capsule, Convex, Cylinder, Ellipsoid, FrameId
                               RenderLabel, Rgba, Role, SceneGraph, Sphere)
 from pydrake.math import RigidTransform
 
-from handover.config import require
+from handover.perception.low_poly import chosen_sources
 
 #: How far outside the image (pixels) a shape must lie, wholly, to be
 #: removed as never seen: a margin on the engines' pixel conventions.
@@ -169,11 +169,7 @@ def UseMergedPerception(scene_graph: SceneGraph, source_name: str | None = None)
     after `UseLowPolyPerception`; a second call merges nothing more. Returns
     how many shapes were merged (into fewer meshes)."""
     inspector = scene_graph.model_inspector()
-    sources = {inspector.GetName(s): s for s in inspector.GetAllSourceIds()}
-    if source_name is not None:
-        require(source_name in sources, "source_name", source_name,
-                f"a SceneGraph source, one of {sorted(sources)}")
-    chosen = list(sources.values()) if source_name is None else [sources[source_name]]
+    chosen = chosen_sources(scene_graph, source_name)
     groups: dict = {}  # (source, frame, properties) -> [(geometry, triangles)]
     for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
         owner = [s for s in chosen if inspector.BelongsToSource(geometry_id, s)]
