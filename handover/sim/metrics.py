@@ -284,7 +284,7 @@ def bound_violations(values: np.ndarray, lower: np.ndarray, upper: np.ndarray,
 
 
 def compute_metrics(log: dict, ctx: RunConstants, *, wall_time: float | None = None) -> dict:
-    """`metrics.json` of a run, from its (derived) log. See the README for fields.
+    """`metrics.json` of a run, from its (derived) log (the README groups its keys).
 
     Args:
         log: `derived_series` of the recorded arrays.
