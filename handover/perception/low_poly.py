@@ -67,7 +67,7 @@ def ellipsoid_obj(a: float, b: float, c: float, subdivisions: int) -> str:
     points = unit * radii
     normals = unit / radii
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return _obj(points, normals, [[(i, i) for i in f] for f in faces])
+    return obj_text(points, normals, [[(i, i) for i in f] for f in faces])
 
 
 def cylinder_obj(radius: float, length: float, sides: int) -> str:
@@ -90,13 +90,15 @@ def cylinder_obj(radius: float, length: float, sides: int) -> str:
         faces.append([(i, i), (sides + j, j), (sides + i, i)])
         faces.append([(bottom_centre, down), (j, down), (i, down)])
         faces.append([(top_centre, up), (sides + i, up), (sides + j, up)])
-    return _obj(points, normals, faces)
+    return obj_text(points, normals, faces)
 
 
-def _obj(points: np.ndarray, normals: np.ndarray, faces) -> str:
-    """OBJ text: faces are lists of (vertex, normal) indices, 0-based."""
-    lines = [f"v {x:.7g} {y:.7g} {z:.7g}" for x, y, z in points]
-    lines += [f"vn {x:.7g} {y:.7g} {z:.7g}" for x, y, z in normals]
+def obj_text(points: np.ndarray, normals: np.ndarray, faces, digits: int = 7) -> str:
+    """OBJ text: faces are lists of (vertex, normal) indices, 0-based; the
+    coordinates to `digits` significant digits."""
+    f = f".{digits}g"
+    lines = [f"v {x:{f}} {y:{f}} {z:{f}}" for x, y, z in points]
+    lines += [f"vn {x:{f}} {y:{f}} {z:{f}}" for x, y, z in normals]
     lines += ["f " + " ".join(f"{v + 1}//{n + 1}" for v, n in face) for face in faces]
     return "\n".join(lines) + "\n"
 
@@ -114,9 +116,10 @@ def low_poly_obj(shape, sphere_subdivisions: int = 2, cylinder_sides: int = 24) 
     return None
 
 
-def chosen_sources(scene_graph: SceneGraph, source_name: str | None) -> list:
-    """The SourceIds of the SceneGraph source `source_name` (None: every
-    source), for the functions that change perception geometry.
+def perception_geometries(scene_graph: SceneGraph, source_name: str | None = None) -> list:
+    """[(GeometryId, its SourceId)] of the perception geometry registered so
+    far by the SceneGraph source `source_name` (None: every source), for the
+    functions that change it (a list: they change roles as they go).
 
     Raises:
         ConfigError: no source of that name.
@@ -126,7 +129,13 @@ def chosen_sources(scene_graph: SceneGraph, source_name: str | None) -> list:
     if source_name is not None:
         require(source_name in sources, "source_name", source_name,
                 f"a SceneGraph source, one of {sorted(sources)}")
-    return list(sources.values()) if source_name is None else [sources[source_name]]
+    chosen = list(sources.values()) if source_name is None else [sources[source_name]]
+    out = []
+    for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
+        owner = [s for s in chosen if inspector.BelongsToSource(geometry_id, s)]
+        if owner:
+            out.append((geometry_id, owner[0]))
+    return out
 
 
 def UseLowPolyPerception(scene_graph: SceneGraph, source_name: str | None = None,
@@ -143,12 +152,8 @@ def UseLowPolyPerception(scene_graph: SceneGraph, source_name: str | None = None
     require(isinstance(cylinder_sides, int) and 6 <= cylinder_sides <= 256,
             "cylinder_sides", cylinder_sides, "an integer in [6, 256]")
     inspector = scene_graph.model_inspector()
-    chosen = chosen_sources(scene_graph, source_name)
     replaced = 0
-    for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
-        owner = [s for s in chosen if inspector.BelongsToSource(geometry_id, s)]
-        if not owner:
-            continue
+    for geometry_id, source in perception_geometries(scene_graph, source_name):
         text = low_poly_obj(inspector.GetShape(geometry_id), sphere_subdivisions,
                             cylinder_sides)
         if text is None:
@@ -160,8 +165,8 @@ def UseLowPolyPerception(scene_graph: SceneGraph, source_name: str | None = None
         instance = GeometryInstance(inspector.GetPoseInFrame(geometry_id), mesh,
                                     f"{name}_low_poly")
         frame_id = inspector.GetFrameId(geometry_id)
-        scene_graph.RemoveRole(owner[0], geometry_id, Role.kPerception)
-        new_id = scene_graph.RegisterGeometry(owner[0], frame_id, instance)
-        scene_graph.AssignRole(owner[0], new_id, properties)
+        scene_graph.RemoveRole(source, geometry_id, Role.kPerception)
+        new_id = scene_graph.RegisterGeometry(source, frame_id, instance)
+        scene_graph.AssignRole(source, new_id, properties)
         replaced += 1
     return replaced

@@ -48,7 +48,7 @@ from pydrake.geometry import (Box, Capsule, Convex, Cylinder, Ellipsoid, FrameId
                               RenderLabel, Rgba, Role, SceneGraph, Sphere)
 from pydrake.math import RigidTransform
 
-from handover.perception.low_poly import chosen_sources
+from handover.perception.low_poly import obj_text, perception_geometries
 
 #: How far outside the image (pixels) a shape must lie, wholly, to be
 #: removed as never seen: a margin on the engines' pixel conventions.
@@ -126,17 +126,16 @@ def shape_triangles(shape) -> tuple[np.ndarray, np.ndarray, list] | None:
 def merged_obj(parts) -> str:
     """OBJ text of `parts` [(vertices, normals, faces, X_FG)], each posed in
     the common frame F by its X_FG."""
-    v_lines, n_lines, f_lines = [], [], []
+    points, directions, faces = [], [], []
     v_count = n_count = 0
-    for vertices, normals, faces, X_FG in parts:
+    for vertices, normals, part_faces, X_FG in parts:
         R, p = X_FG.rotation().matrix(), X_FG.translation()
-        v_lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices @ R.T + p]
-        n_lines += [f"vn {x:.9g} {y:.9g} {z:.9g}" for x, y, z in normals @ R.T]
-        f_lines += ["f " + " ".join(f"{v + 1 + v_count}//{n + 1 + n_count}" for v, n in face)
-                    for face in faces]
+        points.append(vertices @ R.T + p)
+        directions.append(normals @ R.T)
+        faces += [[(v + v_count, n + n_count) for v, n in face] for face in part_faces]
         v_count += len(vertices)
         n_count += len(normals)
-    return "\n".join(v_lines + n_lines + f_lines) + "\n"
+    return obj_text(np.vstack(points), np.vstack(directions), faces, digits=9)
 
 
 def _properties_key(properties: PerceptionProperties):
@@ -169,17 +168,13 @@ def UseMergedPerception(scene_graph: SceneGraph, source_name: str | None = None)
     after `UseLowPolyPerception`; a second call merges nothing more. Returns
     how many shapes were merged (into fewer meshes)."""
     inspector = scene_graph.model_inspector()
-    chosen = chosen_sources(scene_graph, source_name)
     groups: dict = {}  # (source, frame, properties) -> [(geometry, triangles)]
-    for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
-        owner = [s for s in chosen if inspector.BelongsToSource(geometry_id, s)]
-        if not owner:
-            continue
+    for geometry_id, source in perception_geometries(scene_graph, source_name):
         key = _properties_key(inspector.GetPerceptionProperties(geometry_id))
         triangles = shape_triangles(inspector.GetShape(geometry_id))
         if key is None or triangles is None:
             continue
-        groups.setdefault((owner[0], inspector.GetFrameId(geometry_id), key), []).append(
+        groups.setdefault((source, inspector.GetFrameId(geometry_id), key), []).append(
             (geometry_id, triangles))
     merged = 0
     for (source, frame_id, _), members in groups.items():
@@ -272,7 +267,7 @@ def RemoveUnseenPerception(scene_graph: SceneGraph, camera_frame_id: FrameId,
     inspector = scene_graph.model_inspector()
     X_SP = X_PS.inverse()
     removed = 0
-    for geometry_id in inspector.GetAllGeometryIds(Role.kPerception):
+    for geometry_id, source in perception_geometries(scene_graph):
         if inspector.GetFrameId(geometry_id) != camera_frame_id:
             continue
         points = hull_points(inspector.GetShape(geometry_id))
@@ -281,8 +276,6 @@ def RemoveUnseenPerception(scene_graph: SceneGraph, camera_frame_id: FrameId,
         X_SG = X_SP @ inspector.GetPoseInFrame(geometry_id)
         p_S = points @ X_SG.rotation().matrix().T + X_SG.translation()
         if outside_view(p_S, *intrinsics, width, height, clip_near):
-            source = [s for s in inspector.GetAllSourceIds()
-                      if inspector.BelongsToSource(geometry_id, s)][0]
             scene_graph.RemoveRole(source, geometry_id, Role.kPerception)
             removed += 1
     return removed

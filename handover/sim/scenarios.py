@@ -114,6 +114,12 @@ class VisualizationConfig:
         require(self.publish_period > 0, "publish_period", self.publish_period, "> 0 s")
 
 
+def _power_of_two_multiple(period: float, of: float) -> bool:
+    """Whether period == 2^j * of exactly, j >= 0."""
+    m = period / of
+    return m >= 1.0 and math.frexp(m)[0] == 0.5 and period == m * of
+
+
 def replay_periods_off_the_grid(scenario) -> list[tuple[str, float]]:
     """The replay's periods (the geometry's frames, the overlays') that are
     not a power-of-two multiple of the camera's or the controller's period,
@@ -132,9 +138,7 @@ def replay_periods_off_the_grid(scenario) -> list[tuple[str, float]]:
     for name, period in (("visualization.publish_period", vis.publish_period),
                          ("visualization.overlays.publish_period", vis.overlays.publish_period),
                          ("visualization.overlays.path_period", vis.overlays.path_period)):
-        multiples = (period / q for q in grids)
-        if not any(m >= 1.0 and math.frexp(m)[0] == 0.5 and period == m * q
-                   for m, q in zip(multiples, grids)):
+        if not any(_power_of_two_multiple(period, q) for q in grids):
             off.append((name, period))
     return off
 

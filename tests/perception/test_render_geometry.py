@@ -25,9 +25,10 @@ from handover.perception.camera import (AddRobotCamera, CameraConfig, find_body_
                                         intrinsics)
 from handover.perception.low_poly import ellipsoid_obj
 from handover.perception.marker_fit import MarkerTrunkEstimator, rgba_to_gray
-from handover.perception.render_geometry import (RemoveUnseenPerception, UseMergedPerception,
-                                                 box_triangles, hull_points, merged_obj,
-                                                 outside_view, untextured_obj_triangles)
+from handover.perception.render_geometry import (UNSEEN_MARGIN_PX, RemoveUnseenPerception,
+                                                 UseMergedPerception, box_triangles,
+                                                 hull_points, merged_obj, outside_view,
+                                                 untextured_obj_triangles)
 from handover.robot.config import AddGtmrVisual, load_robot
 from handover.robot.model import hover_state
 from handover.rotations import wrap_angle
@@ -108,7 +109,7 @@ class TestOutsideView(unittest.TestCase):
             p = [(u - cx) * z / fx, (v - cy) * z / fy, z]
             self.assertFalse(view([p]))
             # Beyond the left edge by more than the margin: out.
-            u_out = -0.5 - 9.0 - rng.uniform(0, 100)
+            u_out = -0.5 - (UNSEEN_MARGIN_PX + 1.0) - rng.uniform(0, 100)
             self.assertTrue(view([[(u_out - cx) * z / fx, p[1], z]]))
         self.assertTrue(view([[0.0, 0.0, 0.5 * near], [0.1, 0.0, -1.0]]))  # behind the near plane
         # One point either side of the left edge: the hull crosses it.
