@@ -171,7 +171,7 @@ class ArucoHumanEstimator(LeafSystem):
                   if self._region_port.HasValue(context) else None)
         return measure_frame(self._pipeline, self._frame_loss, self._marker_loss, self._log,
                              context.get_time(), self._state_port.Eval(context), self._X_BS,
-                             lambda: self._frame(context), region)
+                             lambda: rgba_to_gray(self._frame(context)), region)
 
     def _discrete_update(self, context, discrete_state):
         m, _, _ = self._measure(context)
@@ -268,7 +268,7 @@ def measure_frame(pipeline: MarkerTrunkEstimator, frame_loss: BurstSchedule,
         t: the frame's time (s); its index is round(t · rate_hz).
         robot_state (13 + n): the robot's estimated state.
         X_BS: the camera's mount on the robot body.
-        frame: () -> ImageRgba8U, the rendered frame.
+        frame: () -> the rendered frame as 8-bit gray (height, width) (`rgba_to_gray`).
         region: [x0, y0, w, h] the camera rendered, or None (the whole frame).
 
     Returns:
@@ -292,7 +292,7 @@ def measure_frame(pipeline: MarkerTrunkEstimator, frame_loss: BurstSchedule,
                 "lost at t=%.3f s (injected); a blank frame", t)
             gray = np.zeros((camera.height, camera.width), np.uint8)
         else:
-            gray = rgba_to_gray(frame())
+            gray = frame()
         found = pipeline.detect(gray, region)
         lost = marker_loss.faulty_subset(t, k, found)
         if lost:

@@ -351,3 +351,17 @@ class MarkerTrunkEstimator:
 def rgba_to_gray(image: ImageRgba8U) -> np.ndarray:
     """A Drake RGBA image as an 8-bit grayscale numpy array."""
     return cv2.cvtColor(np.asarray(image.data), cv2.COLOR_RGBA2GRAY)
+
+
+def region_to_gray(image: ImageRgba8U, region, width: int, height: int,
+                   background_rgba: np.ndarray) -> np.ndarray:
+    """The 8-bit gray frame (height, width) whose `region` (x0, y0, w, h) is
+    the RGBA `image` (w x h) and whose rest is `background_rgba`: what
+    `rgba_to_gray` gives of the full frame with that background, converting
+    only the region's pixels (the conversion is per pixel)."""
+    x0, y0, w, h = region
+    background = cv2.cvtColor(np.asarray(background_rgba, np.uint8).reshape(1, 1, 4),
+                              cv2.COLOR_RGBA2GRAY)[0, 0]
+    gray = np.full((height, width), background, np.uint8)
+    gray[y0:y0 + h, x0:x0 + w] = rgba_to_gray(image)
+    return gray

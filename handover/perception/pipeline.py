@@ -20,7 +20,8 @@ k + 1). Where the measurer runs is `camera.pipeline`:
 
 Both render a replica of the perception scene (`SceneReplica`), built from
 one picklable description (`SceneSpec`) of the SceneGraph's perception
-geometry, with the same function as `RoiCamera` (`render_region`), and
+geometry, with the same function as `RoiCamera` (`render_region_image`; the
+gray frame made of the region alone, `region_to_gray`), and
 measure with the same function as `ArucoHumanEstimator` (`measure_frame`):
 for a seed, a run's log is the same whichever runs it, and the same as
 `camera.pipeline: none` (`RoiCamera` + `ArucoHumanEstimator`, each frame
@@ -29,6 +30,7 @@ The measurer's log messages travel with the result and are logged when it
 is read, in frame order, so the log is the same too.
 """
 
+import collections
 import dataclasses
 import logging
 
@@ -49,8 +51,10 @@ from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, Came
                                         EnsureRenderer, camera_mount, renderer_type)
 from handover.perception.human_filter import (MEASUREMENT_SIZE, HumanFilterStatus,
                                               HumanMeasurement)
-from handover.perception.marker_fit import ArucoEstimatorConfig, MarkerTrunkEstimator
-from handover.perception.roi_camera import frame_region, marker_faces_Ht, render_region
+from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
+                                            region_to_gray)
+from handover.perception.roi_camera import (BACKGROUND_RGBA, frame_region, marker_faces_Ht,
+                                            region_frame_rgb, render_region_image)
 from handover.robot.model import GtmrParams, state_size
 
 logger = logging.getLogger(__name__)
@@ -137,7 +141,7 @@ def perception_scene_spec(scene_graph: SceneGraph, camera_frame_id) -> tuple[Sce
 
 class SceneReplica:
     """The perception scene of a `SceneSpec` in a SceneGraph of its own, its
-    frames posed from a request; renders through `render_region`.
+    frames posed from a request; renders through `render_region_image`.
 
     Args:
         spec: the scene.
@@ -171,18 +175,17 @@ class SceneReplica:
         self._pose_port = scene_graph.get_source_pose_port(source)
         self._poses = FramePoseVector()
 
-    def render(self, poses: np.ndarray, X_PS: RigidTransform, region,
-               frame: ImageRgba8U) -> None:
-        """Renders `region` (x0, y0, w, h) of the camera at X_PS on the
-        camera's frame into `frame`, the frames at `poses` ((F, 12): each
-        X_WF as R row-major, then p)."""
+    def render(self, poses: np.ndarray, X_PS: RigidTransform, region) -> ImageRgba8U:
+        """The image of `region` (x0, y0, w, h) of the camera at X_PS on the
+        camera's frame (`render_region_image`), the frames at `poses` ((F,
+        12): each X_WF as R row-major, then p)."""
         self._poses.clear()
         for frame_id, row in zip(self._frame_ids, poses):
             self._poses.set_value(frame_id, pose_from_row(row))
         self._pose_port.FixValue(self._sg_context, self._poses)
         query = self._scene_graph.get_query_output_port().Eval(self._sg_context)
-        render_region(query, self._camera, RENDERER_NAME, self._offset, self._camera_frame,
-                      X_PS, region, frame)
+        return render_region_image(query, self._camera, RENDERER_NAME, self._offset,
+                                   self._camera_frame, X_PS, region)
 
 
 def pose_to_row(X: RigidTransform) -> np.ndarray:
@@ -262,12 +265,8 @@ class FrameMeasurer:
         self.estimator = MarkerTrunkEstimator(setup.human, camera, setup.aruco)
         self._frame_loss = BurstSchedule(camera.frame_loss, setup.seed, STREAM_FRAME_LOSS)
         self._marker_loss = BurstSchedule(camera.marker_loss, setup.seed, STREAM_MARKER_LOSS)
-        # The frames are rendered in turn into a few buffers, which keep the
-        # last ones for `image` with no copy per frame.
-        self._frames = [ImageRgba8U(camera.width, camera.height)
-                        for _ in range(self.KEPT_IMAGES)]
-        self._next = 0
-        self._images = {}  # frame time -> its buffer's index
+        # The last few frames' region images, for `image`.
+        self._images = collections.OrderedDict()  # frame time -> (region, image)
 
     @property
     def engine(self) -> str:
@@ -281,15 +280,15 @@ class FrameMeasurer:
         t = float(request[0])
         region = [int(v) for v in request[layout.region]]
         poses = request[layout.poses].reshape(-1, 12)
-        X_PS = self.setup.X_BS
+        X_PS, camera = self.setup.X_BS, self.setup.camera
 
         def frame():
-            index = self._next
-            self._next = (index + 1) % self.KEPT_IMAGES
-            self._images = {key: i for key, i in self._images.items() if i != index}
-            self.replica.render(poses, X_PS, region, self._frames[index])
-            self._images[t] = index
-            return self._frames[index]
+            # Only the region is converted: the rest is the background's gray.
+            image = self.replica.render(poses, X_PS, region)
+            self._images[t] = (region, image)
+            while len(self._images) > self.KEPT_IMAGES:
+                self._images.popitem(last=False)
+            return region_to_gray(image, region, camera.width, camera.height, BACKGROUND_RGBA)
 
         records = _Records()
         m, _, _ = measure_frame(self.estimator, self._frame_loss, self._marker_loss, records,
@@ -298,10 +297,10 @@ class FrameMeasurer:
 
     def image(self, t: float) -> np.ndarray | None:
         """The RGB frame rendered for the request at time t, if still kept."""
-        index = self._images.get(t)
-        if index is None:
+        kept = self._images.get(t)
+        if kept is None:
             return None
-        return np.array(self._frames[index].data[:, :, :3], copy=True)
+        return region_frame_rgb(self.setup.camera, *kept)
 
 
 class InProcessMeasurer:

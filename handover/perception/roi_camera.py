@@ -292,18 +292,36 @@ def region_render_camera(camera: CameraConfig, renderer: str, offset: float,
     return ColorRenderCamera(core, False)
 
 
+def render_region_image(query: QueryObject, camera: CameraConfig, renderer: str,
+                        offset: float, parent_frame_id: FrameId, X_PS: RigidTransform,
+                        region) -> ImageRgba8U:
+    """The image (w x h) of `region` (x0, y0, w, h) of the camera mounted at
+    X_PS on `parent_frame_id`: the full frame's pixels there."""
+    return query.RenderColorImage(region_render_camera(camera, renderer, offset, region),
+                                  parent_frame_id, X_PS)
+
+
 def render_region(query: QueryObject, camera: CameraConfig, renderer: str, offset: float,
                   parent_frame_id: FrameId, X_PS: RigidTransform, region,
                   frame: ImageRgba8U) -> None:
     """Renders `region` (x0, y0, w, h) of the camera mounted at X_PS on
     `parent_frame_id` into `frame` (full size); the rest of `frame` is the
-    background colour. `RoiCamera` and the perception pipeline's replica
-    (`perception.pipeline`) render through this one function."""
+    background colour (`RoiCamera`'s image; `render_region_image` renders
+    the region alone, for the perception pipeline's replica)."""
     x0, y0, w, h = region
-    image = query.RenderColorImage(region_render_camera(camera, renderer, offset, region),
-                                   parent_frame_id, X_PS)
+    image = render_region_image(query, camera, renderer, offset, parent_frame_id, X_PS, region)
     data = frame.mutable_data
     if (w, h) != (camera.width, camera.height):
         # One 32-bit word a pixel: ~50x faster than broadcasting 4 bytes.
         data.view(np.uint32).fill(_BACKGROUND_WORD)
     data[y0:y0 + h, x0:x0 + w] = np.asarray(image.data)
+
+
+def region_frame_rgb(camera: CameraConfig, region, image: ImageRgba8U) -> np.ndarray:
+    """The full frame (H, W, 3) of a region's image (`render_region_image`):
+    the background colour outside it (what `render_region` makes)."""
+    x0, y0, w, h = region
+    frame = np.empty((camera.height, camera.width, 3), np.uint8)
+    frame[:] = BACKGROUND_RGBA[:3]
+    frame[y0:y0 + h, x0:x0 + w] = np.asarray(image.data)[:, :, :3]
+    return frame

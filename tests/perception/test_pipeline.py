@@ -20,9 +20,9 @@ from handover.perception.camera import CameraConfig, find_body_frame_id
 from handover.perception.human_filter import HumanMeasurement
 from handover.perception.pipeline import (FrameMeasurer, PerceptionPipeline, SceneReplica,
                                           perception_scene_spec, pose_from_row, pose_to_row)
-from handover.perception.marker_fit import ArucoEstimatorConfig
+from handover.perception.marker_fit import ArucoEstimatorConfig, region_to_gray, rgba_to_gray
 from handover.perception import worker as perception_worker
-from handover.perception.roi_camera import BACKGROUND_RGBA
+from handover.perception.roi_camera import BACKGROUND_RGBA, region_frame_rgb
 from handover.control.nmpc import SOLVE_STATS
 from handover.config import validate_tree
 from handover.sim.scenarios import LoadScenario
@@ -124,15 +124,25 @@ class TestReplicaAndPipeline(unittest.TestCase):
         camera = self.scenario.camera
         for t in (0.4, 1.0, 1.6):
             image, region, poses, _ = self.scene_at(t)
-            out = ImageRgba8U(camera.width, camera.height)
-            replica.render(poses, self.camera.X_BS, region, out)
-            differ = np.abs(image.astype(int) - np.array(out.data).astype(int)).max(axis=2) > 0
+            crop = replica.render(poses, self.camera.X_BS, region)
+            self.assertEqual((crop.width(), crop.height()), tuple(region[2:]))
+            out = region_frame_rgb(camera, region, crop)
+            differ = np.abs(image[:, :, :3].astype(int) - out.astype(int)).max(axis=2) > 0
             # The same pixels but where interpenetrating surfaces meet: those
             # go to the surface drawn first, and the SceneGraph's engine draws
             # in its own order (a few pixels of the forearm's crease).
             self.assertLess(np.count_nonzero(differ), 40, t)
-            drawn = np.any(np.array(out.data) != BACKGROUND_RGBA, axis=2)
+            drawn = np.any(out != BACKGROUND_RGBA[:3], axis=2)
             self.assertGreater(np.count_nonzero(drawn), 2000, t)  # the person, not a blank
+            # The gray of the region alone is the full frame's gray, bit for bit.
+            full = ImageRgba8U(camera.width, camera.height)
+            full.mutable_data[:] = BACKGROUND_RGBA
+            x0, y0, w, h = region
+            full.mutable_data[y0:y0 + h, x0:x0 + w] = np.asarray(crop.data)
+            np.testing.assert_array_equal(
+                region_to_gray(crop, region, camera.width, camera.height, BACKGROUND_RGBA),
+                rgba_to_gray(full))
+            self.assertLess(w * h, camera.width * camera.height)  # a crop, not the frame
 
     def test_the_pipeline_measures_what_the_estimator_measures(self):
         measurer = FrameMeasurer(PerceptionPipeline(
