@@ -187,6 +187,7 @@ def instrument_perception(timer: PartTimer) -> None:
     timer.instrument("estimate", pipeline.FrameMeasurer, ["measure"])
     timer.instrument("detect", MarkerTrunkEstimator, ["detect"])
     timer.instrument("detect", aruco, ["rgba_to_gray"])
+    timer.instrument("detect", pipeline, ["region_to_gray"])
     timer.instrument("estimate", MarkerTrunkEstimator, ["estimate_from_detections"])
 
 
