@@ -304,13 +304,9 @@ class IpoptSingleShootingSolver:
         value = float(np.sum(r_y ** 2) + np.sum(r_u ** 2))
         M = (J_y @ G).reshape(-1, self.nz)
         grad_u = 2.0 * (M.T @ r_y.reshape(-1)) + 2.0 * su * r_u.reshape(-1)
-        c, J_c = ev.state_constraints(X[1:], self._receiving)
-        gam = ev.layout.gamma
-        Gk = G[1:]
-        A_c = (J_c @ Gk)
-        r, A_r = ev.condensed_rotor_rate_rows(X, U, G)
-        cons = np.concatenate([c, X[1:, gam], r], axis=1).reshape(-1)
-        J_cons = np.concatenate([A_c, Gk[:, gam, :], A_r], axis=1).reshape(self.rows, -1)
+        # Single shooting: X is U's simulation, so the rows are at Δx = 0.
+        cons, J_cons = ev.condensed_rows(X, U, G, np.zeros_like(X), self._receiving)
+        cons, J_cons = cons.reshape(-1), J_cons.reshape(self.rows, -1)
         self._cache_key = key
         self._cache = (X, U, value, grad_u @ self._T, cons, J_cons @ self._T, M, su)
         return self._cache

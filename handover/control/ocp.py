@@ -71,7 +71,7 @@ from handover.human import ergonomics as human_ergonomics
 from handover.human import body as human_model
 from handover.phases import Phase
 from handover.robot.model import GtmrParams, hover_gamma, leveling_gamma
-from handover.robot.rotors import rotor_rate_bounds, rotor_rate_scale
+from handover.robot.rotors import rate_scale_log_slope, rotor_rate_bounds, rotor_rate_scale
 
 
 NY = 20  # outputs per node: y_m 13, y_s 1, y_e 5, y_v 1 (21)
@@ -84,8 +84,10 @@ C_FOV = slice(0, 4)
 C_HO, C_HR, C_DHO = 4, 5, 6
 C_MFOV = slice(7, 11)  # the chest markers' ball in the FoV (`TaskWeights.marker_in_view`)
 C_ENV = slice(11, 11 + ot.ENVELOPE_ROWS)  # tilt, ±ω_B (`ocp_terms.flight_envelope`)
-# The slices' starts, for the compiled kernels.
+# The slices' starts and the tasks' places in `TASKS`, for the compiled kernels.
 Y_E_START, C_MFOV_START, C_ENV_START = Y_E.start, C_MFOV.start, C_ENV.start
+_T_MOTION, _T_SAFETY, _T_ERGONOMICS, _T_VISIBILITY, _T_INPUT = (
+    TASKS.index(t) for t in ("motion", "safety", "ergonomics", "visibility", "u_r"))
 
 
 @dataclasses.dataclass
@@ -110,10 +112,23 @@ class OcpParameters:
 
 def task_costs(r_y: np.ndarray, r_u: np.ndarray) -> dict[str, float]:
     """(23a) per task (`TASKS`) from the residuals r_y (K, NY) of the outputs
-    and r_u of the inputs."""
-    terms = {"motion": r_y[:, Y_M], "safety": r_y[:, Y_S], "ergonomics": r_y[:, Y_E],
-             "visibility": r_y[:, Y_V], "u_r": r_u}
-    return {task: float(np.sum(terms[task] ** 2)) for task in TASKS}
+    and r_u of the inputs (the RTI logs it at every step: one compiled pass)."""
+    sums = np.zeros(len(TASKS))
+    _task_sums_into(np.ascontiguousarray(r_y, dtype=float).reshape(-1, NY),
+                    np.ascontiguousarray(r_u, dtype=float).reshape(-1), sums)
+    return dict(zip(TASKS, sums.tolist()))
+
+
+@kernel
+def _task_sums_into(r_y, r_u, sums):
+    """The squares of `task_costs` summed per task, in `TASKS`' order."""
+    for k in range(r_y.shape[0]):
+        for i in range(NY):
+            task = (_T_MOTION if i < Y_S else _T_SAFETY if i == Y_S
+                    else _T_VISIBILITY if i == Y_V else _T_ERGONOMICS)
+            sums[task] += r_y[k, i] * r_y[k, i]
+    for v in r_u:
+        sums[_T_INPUT] += v * v
 
 
 class OcpEvaluator:
@@ -302,6 +317,21 @@ class OcpEvaluator:
         su = np.sqrt(w.u_r)
         return r_y, J_y, su * U, su
 
+    def condensed_residuals(self, J_y: np.ndarray, r_y: np.ndarray, G: np.ndarray,
+                            g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The residuals of (23a) over the condensed states x_k = x̄_k + g_k +
+        G_k ΔU (`condense`), linearized: r_y,k + J_y,k Δx_k = r0_k + M_k ΔU.
+
+        Returns:
+            M (N+1, 20, N·n) and r0 (N+1, 20).
+        """
+        K = J_y.shape[0]
+        M = np.empty((K, NY, G.shape[2]))
+        r0 = np.empty((K, NY))
+        _condensed_residuals_into(np.ascontiguousarray(J_y), np.ascontiguousarray(r_y), G, g,
+                                  self.nu, M, r0)
+        return M, r0
+
     def cost(self, X, U, p: OcpParameters, receiving=None) -> tuple[float, dict]:
         """(23a) and its value per task (dict TASKS -> float)."""
         receiving = self.receiving_arm(p.x0) if receiving is None else receiving
@@ -382,18 +412,25 @@ class OcpEvaluator:
         r = U / s
         return r, 1.0 / s, -r * dlns
 
-    def condensed_rotor_rate_rows(self, X: np.ndarray, U: np.ndarray, G: np.ndarray,
-                                  g: np.ndarray | None = None
-                                  ) -> tuple[np.ndarray, np.ndarray]:
-        """`rotor_rate_rows` linearized in U = Ū + ΔU through the condensed
-        states x_k = x̄_k + g_k + G_k ΔU (`condense`; Δx_0 = 0, so node 0's
-        rows are exact): (value at ΔU = 0 (N, n), ∂r/∂U (N, n, N·n))."""
+    def condensed_rows(self, X: np.ndarray, U: np.ndarray, G: np.ndarray, g: np.ndarray,
+                       receiving) -> tuple[np.ndarray, np.ndarray]:
+        """The constraint rows of the condensed QP, linearized in U = Ū + ΔU
+        through the states x_k = x̄_k + g_k + G_k ΔU (`condense`; Δx_0 = 0, so
+        node 0's rotor-rate rows are linear in u_0): per block k = 0..N−1 the
+        rows of `node_bounds`, [c(x_k+1) (NC), γ_k+1 (n) (23e), r_k (n)
+        (23f, `rotor_rate_rows`)].
+
+        Returns:
+            the rows' values at ΔU = 0 (N, NC + 2n) and ∂/∂U (N, NC + 2n, N·n).
+        """
+        c, J_c = self.state_constraints(X, receiving)  # shares the outputs' geometry
         N, n = self.N, self.nu
-        r, dr_du, dr_dg = self.rotor_rate_rows(X, U)
-        A = np.empty((N, n, N * n))
-        value = np.empty((N, n))
-        _condensed_rows_into(r, dr_du, dr_dg, G, np.zeros_like(X) if g is None else g,
-                             self.layout.gamma.start, value, A)
+        value = np.empty((N, NC + 2 * n))
+        A = np.empty((N, NC + 2 * n, N * n))
+        k = self.params.kernel_constants
+        _condensed_rows_into(c, J_c, G, g, np.ascontiguousarray(X, dtype=float),
+                             np.ascontiguousarray(U, dtype=float), self.layout.gamma.start,
+                             k.rotor_limits, k.motor, value, A)
         return value, A
 
     def _fov_angles(self) -> tuple[float, float]:
@@ -496,17 +533,69 @@ def _condense_into(A, B, d, g, G):
 
 
 @kernel
-def _condensed_rows_into(r, dr_du, dr_dg, G, g, i_gamma, value, A):
-    """`OcpEvaluator.condensed_rotor_rate_rows` from the rows r (N, n) and
-    their derivatives (`rotor_rate_rows`), through γ_k = γ̄_k + g_k + G_k ΔU:
-    value = r + ∂r/∂γ g_k, A = ∂r/∂γ G_k plus ∂r/∂u on u_k's own column."""
-    N, n = r.shape
+def _condensed_rows_into(c, J_c, G, g, X, U, i_gamma, rotor_limits, motor, value, A):
+    """`OcpEvaluator.condensed_rows` from the state constraints c (N+1, NC)
+    and ∂c/∂x (N+1, NC, nx) at every node and the condensed states (G, g):
+    block k holds c(x_k+1) + ∂c/∂x (g_k+1 + G_k+1 ΔU), γ_k+1 (the rows of
+    G_k+1), and the rotor-rate rows r_k = u_k / s(γ_k) (`rotor_rate_rows`)
+    through γ_k. The products skip the zeros of ∂c/∂x (most of it: each row
+    depends on a few states) and the columns of G_k+1 past (k+1)·n (inputs
+    after node k), which are zero."""
+    N, n = U.shape
+    nc, nx = J_c.shape[1], J_c.shape[2]
+    nz = N * n
     for k in range(N):
+        node = k + 1
+        cols = node * n
+        for i in range(nc):
+            v = c[node, i]
+            row = A[k, i]
+            row[:] = 0.0
+            for m in range(nx):
+                a = J_c[node, i, m]
+                if a != 0.0:
+                    v += a * g[node, m]
+                    Gm = G[node, m]
+                    for j in range(cols):
+                        row[j] += a * Gm[j]
+            value[k, i] = v
         for i in range(n):
-            value[k, i] = r[k, i] + dr_dg[k, i] * g[k, i_gamma + i]
-            for j in range(N * n):
-                A[k, i, j] = dr_dg[k, i] * G[k, i_gamma + i, j]
-            A[k, i, k * n + i] += dr_du[k, i]
+            value[k, nc + i] = X[node, i_gamma + i] + g[node, i_gamma + i]
+            A[k, nc + i, :] = G[node, i_gamma + i, :]
+            # (23f) at node k: r = u / s(γ), ∂r/∂u = 1/s, ∂r/∂γ = −r d(ln s)/dγ.
+            s, dlns = rate_scale_log_slope(X[k, i_gamma + i], rotor_limits[0, i],
+                                           rotor_limits[1, i], motor)
+            r = U[k, i] / s
+            dr_dg = -r * dlns
+            value[k, nc + n + i] = r + dr_dg * g[k, i_gamma + i]
+            row = A[k, nc + n + i]
+            Gg = G[k, i_gamma + i]
+            for j in range(nz):
+                row[j] = dr_dg * Gg[j]
+            row[k * n + i] += 1.0 / s
+
+
+@kernel
+def _condensed_residuals_into(J_y, r_y, G, g, n, M, r0):
+    """`OcpEvaluator.condensed_residuals`: M_k = J_y,k G_k and r0_k = r_y,k +
+    J_y,k g_k per node, skipping the zeros of J_y (~90 % of it: each output
+    depends on a few states) and G_k's columns past k·n, which are zero."""
+    K, ny, nx = J_y.shape
+    nz = G.shape[2]
+    for k in range(K):
+        cols = min(k * n, nz)
+        for i in range(ny):
+            row = M[k, i]
+            row[:] = 0.0
+            v = r_y[k, i]
+            for m in range(nx):
+                a = J_y[k, i, m]
+                if a != 0.0:
+                    v += a * g[k, m]
+                    Gm = G[k, m]
+                    for j in range(cols):
+                        row[j] += a * Gm[j]
+            r0[k, i] = v
 
 
 @kernel

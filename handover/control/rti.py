@@ -163,8 +163,8 @@ class RtiSolver:
 
             # Cost: r(ΔU) = r0 + M ΔU over all nodes, in U = Ū + ΔU.
             r_y, J_y, _, su = ev.residuals(X_bar, U_bar, p, receiving)
-            M = (J_y @ G).reshape(-1, self.nz)
-            r0 = (r_y + np.einsum("kij,kj->ki", J_y, g)).reshape(-1)
+            M, r0 = ev.condensed_residuals(J_y, r_y, G, g)
+            M, r0 = M.reshape(-1, self.nz), r0.reshape(-1)
             c0 = r0 - M @ u_bar
             Q = M.T @ M
             Q[self._diagonal] += su * su
@@ -172,17 +172,8 @@ class RtiSolver:
             b = 2.0 * (M.T @ c0)
 
             # Blocks k = 0..N−1: [c(x_k+1) (NC), γ_k+1 (n), r_k (n)] linearized.
-            c, J_c = ev.state_constraints(X_bar, receiving)  # shares the outputs' geometry
-            c, J_c = c[1:], J_c[1:]
-            gam = ev.layout.gamma
-            Gk = G[1:]
-            A_c = (J_c @ Gk)
-            v_c = c + np.einsum("kij,kj->ki", J_c, g[1:])  # value at ΔU = 0
-            A_g = Gk[:, gam, :]
-            v_g = X_bar[1:, gam] + g[1:, gam]
-            v_r, A_r = ev.condensed_rotor_rate_rows(X_bar, U_bar, G, g)
-            A_all = np.concatenate([A_c, A_g, A_r], axis=1).reshape(self.n_rows, self.nz)
-            v0 = np.concatenate([v_c, v_g, v_r], axis=1).reshape(-1)
+            v0, A_all = ev.condensed_rows(X_bar, U_bar, G, g, receiving)
+            v0, A_all = v0.reshape(-1), A_all.reshape(self.n_rows, self.nz)
         # Drake's UpdateCoefficients demands finite matrices, and a failed
         # DRAKE_DEMAND is a SystemExit in Python: it would end the run.
         if not (all_finite(Q) and all_finite(b) and all_finite(c0) and all_finite(A_all)

@@ -176,12 +176,18 @@ def _rate_scale(g, g_min, g_max, motor):
 
 
 @kernel
+def rate_scale_log_slope(g, g_min, g_max, motor):
+    """(s(γ), d(ln s)/dγ) of `rotor_rate_scale` for one rotor (for kernels)."""
+    return (_rate_scale(g, g_min, g_max, motor),
+            0.5 / g if motor and g_min < g < g_max else 0.0)
+
+
+@kernel
 def _rotor_rate_scale_rows(gamma, limits, motor, s, dlns):
     for i in range(gamma.shape[0]):
         for j in range(gamma.shape[1]):
-            g = gamma[i, j]
-            s[i, j] = _rate_scale(g, limits[0, j], limits[1, j], motor)
-            dlns[i, j] = 0.5 / g if motor and limits[0, j] < g < limits[1, j] else 0.0
+            s[i, j], dlns[i, j] = rate_scale_log_slope(gamma[i, j], limits[0, j], limits[1, j],
+                                                       motor)
 
 
 @kernel

@@ -167,17 +167,69 @@ class TestEvaluator(unittest.TestCase):
         np.testing.assert_allclose(r, self.U * prm.gamma_dot_max / hi, rtol=1e-12)
         inside = (r >= prm.gamma_dot_min) & (r <= prm.gamma_dot_max)
         np.testing.assert_array_equal(inside, (self.U >= lo) & (self.U <= hi))
-        _, _, G = dut.condense(self.x0, self.X, self.U, self.u_h)
-        v, A = dut.condensed_rotor_rate_rows(self.X, self.U, G)
-        np.testing.assert_allclose(v, r)
+
+    def test_condensed_rows_are_the_linearized_node_rows(self):
+        """`condensed_rows` (what the RTI and IPOPT's single shooting
+        constrain): on a simulated plan (g = 0) the values are the rows
+        [c(x_k+1), γ_k+1, r_k] and ∂/∂U their finite differences through the
+        simulation; off the dynamics (g ≠ 0) the values are each row's own
+        linearization, c + ∂c/∂x g, γ + g_γ, r + ∂r/∂γ g_γ, in numpy."""
+        dut = self.dut
+        receiving = dut.receiving_arm(self.x0)
+        gam, N, n, block = dut.layout.gamma, dut.N, dut.nu, ocp.NC + 2 * dut.nu
+
+        def node_rows(X, U):
+            c, _ = dut.state_constraints(X[1:], receiving, jacobian=False)
+            return np.concatenate([c, X[1:, gam], dut.rotor_rate_rows(X, U)[0]], axis=1)
+
+        _, g, G = dut.condense(self.x0, self.X, self.U, self.u_h)
+        v, A = dut.condensed_rows(self.X, self.U, G, np.zeros_like(g), receiving)
+        self.assertEqual(A.shape, (N, block, N * n))
+        np.testing.assert_allclose(v, node_rows(self.X, self.U), rtol=1e-13, atol=1e-13)
 
         def rows(u):
-            U = u.reshape(6, 4)
-            return dut.rotor_rate_rows(dut.simulate(self.x0, U, self.u_h), U)[0].reshape(-1)
+            U = u.reshape(N, n)
+            return node_rows(dut.simulate(self.x0, U, self.u_h), U).reshape(-1)
 
-        np.testing.assert_allclose(A.reshape(24, 24), fd_jacobian(rows, self.U.reshape(-1),
-                                                                  h=1e-5), atol=1e-6)
-        self.assertGreater(np.abs(np.tril(A.reshape(24, 24), -4)).max(), 1e-3)  # γ_k's part
+        np.testing.assert_allclose(A.reshape(N * block, N * n),
+                                   fd_jacobian(rows, self.U.reshape(-1), h=1e-5), atol=2e-6)
+        r_A = A[:, ocp.NC + n:]
+        self.assertGreater(np.abs(r_A[3, :, :3 * n]).max(), 1e-3)  # r_k through γ_k
+        np.testing.assert_array_equal(A[2, :, 3 * n:], 0.0)  # no input after node k
+
+        X_bar = self.X + np.random.default_rng(7).normal(scale=0.05, size=self.X.shape)
+        X_bar[0] = self.x0
+        X_bar, g, G = dut.condense(self.x0, X_bar, self.U, self.u_h)
+        self.assertGreater(np.abs(g).max(), 1e-3)
+        v, A = dut.condensed_rows(X_bar, self.U, G, g, receiving)
+        c, J_c = dut.state_constraints(X_bar, receiving)
+        r, dr_du, dr_dg = dut.rotor_rate_rows(X_bar, self.U)
+        np.testing.assert_allclose(v[:, :ocp.NC], c[1:] + np.einsum("kij,kj->ki", J_c[1:], g[1:]),
+                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(A[:, :ocp.NC], J_c[1:] @ G[1:], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(v[:, ocp.NC:ocp.NC + n], X_bar[1:, gam] + g[1:, gam])
+        np.testing.assert_array_equal(A[:, ocp.NC:ocp.NC + n], G[1:, gam])
+        np.testing.assert_allclose(v[:, ocp.NC + n:], r + dr_dg * g[:-1, gam], rtol=1e-14)
+        expected = dr_dg[:, :, None] * G[:-1, gam]
+        for k in range(N):
+            expected[k, :, k * n:(k + 1) * n] += np.diag(dr_du[k])
+        np.testing.assert_allclose(A[:, ocp.NC + n:], expected, rtol=1e-14, atol=1e-14)
+
+    def test_condensed_residuals_are_the_residuals_through_the_states(self):
+        """M_k = J_y,k G_k and r0_k = r_y,k + J_y,k g_k (`condensed_residuals`)
+        against numpy's products, off the dynamics (g ≠ 0) and in a phase
+        with every output weighed."""
+        dut = self.dut
+        receiving = dut.receiving_arm(self.x0)
+        X_bar = self.X + np.random.default_rng(8).normal(scale=0.05, size=self.X.shape)
+        X_bar, g, G = dut.condense(self.x0, X_bar, self.U, self.u_h)
+        p = ocp.OcpParameters(self.x0, self.u_h, self.ref, Phase.REACH)
+        r_y, J_y, _, _ = dut.residuals(X_bar, self.U, p, receiving)
+        M, r0 = dut.condensed_residuals(J_y, r_y, G, g)
+        np.testing.assert_allclose(M, J_y @ G, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(r0, r_y + np.einsum("kij,kj->ki", J_y, g), rtol=1e-12,
+                                   atol=1e-12)
+        self.assertGreater(np.abs(M).max(), 1e-2)
 
     def test_cost_per_task_sums(self):
         p = ocp.OcpParameters(self.x0, self.u_h, self.ref, Phase.APPROACH)
@@ -186,3 +238,11 @@ class TestEvaluator(unittest.TestCase):
         np.testing.assert_allclose(total, sum(per.values()))
         self.assertEqual(per["ergonomics"], 0.0)  # off in APPROACH
         self.assertGreater(per["motion"], 0.0)
+        # Each task's squares, from its slice of the outputs.
+        r_y = np.random.default_rng(3).normal(size=(7, ocp.NY))
+        r_u = np.arange(24.0)
+        per = ocp.task_costs(r_y, r_u)
+        for task, part in (("motion", r_y[:, ocp.Y_M]), ("safety", r_y[:, ocp.Y_S]),
+                           ("ergonomics", r_y[:, ocp.Y_E]), ("visibility", r_y[:, ocp.Y_V]),
+                           ("u_r", r_u)):
+            np.testing.assert_allclose(per[task], np.sum(part ** 2), rtol=1e-13)
