@@ -48,6 +48,11 @@ class RtiSolver:
     bindings' coefficients and gives the shifted previous inputs as the
     initial guess (OSQP warm-starts from it; Clarabel ignores it).
 
+    A step whose unconstrained minimizer meets every row and the box (most
+    of them while tracking: no row is active) is solved by that one linear
+    solve (`_unconstrained`), exactly the QP's solution, and no QP solver
+    runs.
+
     With DAQP (`NmpcConfig.qp_solver`, the default) the QP's matrices go to
     DAQP directly, every row and the box, started from the active set of the
     shifted plan; the MathematicalProgram then serves Clarabel, which solves
@@ -187,7 +192,14 @@ class RtiSolver:
         offset = v0 - A_all @ u_bar  # row value = offset + A_all U
         rows_lo, rows_hi = lb - offset, ub - offset  # the bounds on A_all U
         holdoff = max(int(osqp_holdoff) - 1, 0)
-        if self._daqp:
+        # Most steps' QPs have no active row (a tracking step inside its
+        # bounds): their solution is the unconstrained minimizer, found in one
+        # linear solve, and no QP solver is set up (DAQP's setup alone grows
+        # with the ~450 rows).
+        result = self._unconstrained(Q, b, A_all, rows_lo, rows_hi)
+        if result is not None:
+            keep = np.isfinite(lb) | np.isfinite(ub)
+        elif self._daqp:
             # An active-set method: its cost grows with the active rows, not
             # with all of them, so every row goes in. A QP it proves
             # infeasible goes straight to the relaxation; one it fails on
@@ -330,6 +342,26 @@ class RtiSolver:
             keep = np.zeros(len(lb), dtype=bool)
             keep[np.argmax(finite) if np.any(finite) else 0] = True
         return keep
+
+    def _unconstrained(self, Q, b, A, lo, hi):
+        """The QP's solution when no row is active: the minimizer of
+        ½ uᵀ Q u + bᵀ u, if it meets the γ̇ box and lo ≤ A U ≤ hi exactly (a
+        convex QP's unconstrained minimizer that is feasible is its
+        solution); else None.
+
+        Returns:
+            (u, "unconstrained", 0 iterations) or None.
+        """
+        try:
+            u = np.linalg.solve(Q, -b)
+        except np.linalg.LinAlgError:  # Q singular (no input weight): a QP solver
+            return None
+        if not (all_finite(u) and np.all(u >= self.u_lb) and np.all(u <= self.u_ub)):
+            return None
+        rows = A @ u
+        if np.all(rows >= lo) and np.all(rows <= hi):
+            return u, "unconstrained", 0
+        return None
 
     def _solve_daqp(self, Q, b, A, lo, hi, u_guess):
         """The QP min ½ uᵀ Q u + bᵀ u over the γ̇ box and lo ≤ A U ≤ hi, by

@@ -120,6 +120,49 @@ class TestSolversAgree(unittest.TestCase):
         self.assertGreaterEqual(A[0] @ u, lo[0] - 1e-6)
         self.assertTrue(np.all(u >= solver.u_lb - 1e-9) and np.all(u <= solver.u_ub + 1e-9))
 
+    def test_unconstrained_minimizer_only_when_it_meets_every_row(self):
+        """`_unconstrained`: the minimizer of ½ uᵀQu + bᵀu when it meets the
+        γ̇ box and every row, else None (a QP solver's work); and an RTI step
+        it solves equals DAQP's solution of the same QP."""
+        params = load_robot("quadrotor").params()
+        ev = ocp.OcpEvaluator(params, weights.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
+        solver = rti.RtiSolver(ev)
+        nz = solver.nz
+        rng = np.random.default_rng(5)
+        target = rng.uniform(-20.0, 20.0, nz)
+        Q, b = 2.0 * np.eye(nz), -2.0 * target
+        A = rng.normal(size=(40, nz))
+        lo, hi = A @ target - 1.0, A @ target + 1.0
+        lo[3] = -np.inf
+        u, status, iterations = solver._unconstrained(Q, b, A, lo, hi)
+        np.testing.assert_allclose(u, target, rtol=1e-12)
+        self.assertEqual((status, iterations), ("unconstrained", 0))
+        hi[7] = A[7] @ target - 1e-9  # one row binds
+        self.assertIsNone(solver._unconstrained(Q, b, A, lo, hi))
+        hi[7] = np.inf
+        far = target.copy()
+        far[5] = solver.u_ub[5] + 1.0  # outside the box
+        self.assertIsNone(solver._unconstrained(Q, -2.0 * far, A, np.full(40, -np.inf),
+                                                np.full(40, np.inf)))
+        self.assertIsNone(solver._unconstrained(np.zeros((nz, nz)), b, A, lo, hi))  # singular
+
+        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
+        u_h = np.array([0.3, 0.0, 0.0, 0.0])
+        p = ocp.OcpParameters(x0, u_h, hover_reference(ev.N, [1.8, 0.5, -0.25]),
+                              Phase.APPROACH)
+        X, U = ev.hover_guess(x0, u_h)
+        daqp_only = rti.RtiSolver(ev)
+        daqp_only._unconstrained = lambda Q, b, A, lo, hi: None
+        statuses = set()
+        for _ in range(8):
+            r1, r2 = solver.solve(p, X, U), daqp_only.solve(p, X, U)
+            self.assertTrue(r1.success and r2.success)
+            statuses.add(r1.status)
+            self.assertTrue(r2.status.startswith("daqp:"))
+            np.testing.assert_allclose(r1.U, r2.U, rtol=1e-8, atol=1e-8)
+            X, U = r1.X, r1.U
+        self.assertIn("unconstrained", statuses)
+
     def test_row_screening_keeps_the_qp_solution(self):
         params = load_robot("quadrotor").params()
         cfg = weights.NmpcConfig(qp_tolerance=1e-8, qp_solver="osqp")  # DAQP takes every row
@@ -130,6 +173,8 @@ class TestSolversAgree(unittest.TestCase):
         screened = rti.RtiSolver(ev)
         full = rti.RtiSolver(ev)
         full._necessary_rows = lambda Q, b, u, A, v0, lb, ub: np.isfinite(lb) | np.isfinite(ub)
+        for solver in (screened, full):  # every step through the screening
+            solver._unconstrained = lambda Q, b, A, lo, hi: None
         X, U = ev.hover_guess(x0, u_h)
         kept = []
         for _ in range(6):
