@@ -204,7 +204,7 @@ class IpoptOcpSolver:
         self._receiving = ev.receiving_arm(p.x0)
         self.evaluations = 0
         self.x0_box.evaluator().set_bounds(p.x0, p.x0)
-        lb = np.tile(ev.constraint_lower_bounds(p.phase, p.guard_inflation), ev.N)
+        lb = ev.state_lower_bounds(p).reshape(-1)
         self.state.evaluator().UpdateLowerBound(lb)
         X_guess = np.array(X_guess, dtype=float)
         X_guess[0] = p.x0

@@ -13,10 +13,10 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from handover.frames import YM_SIZE
 from handover.control.ocp import OcpEvaluator, OcpParameters, SolveResult, shift_plan
 from handover.control import ocp_terms as ot
-from handover.control.plan_solver import (MODE, REQUEST, REQUEST_NONE_YET, REQUEST_STORED,
+from handover.control.plan_solver import (MODE, REQUEST_NONE_YET, REQUEST_STORED,
                                           PlanRequest, PlanSetup, PlanSolver, request_bytes,
-                                          request_vector)
-from handover.control.weights import TASKS, NmpcConfig, guard_inflation
+                                          request_size, request_vector)
+from handover.control.weights import TASKS, NmpcConfig, guard_inflation_nodes
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule
 from handover.human import body as human_model
 from handover.jit import all_finite
@@ -45,7 +45,8 @@ SOLVE_STATS = (
     "cpu_time",  # CPU time of the updating thread during the solve [s] (BLAS
                  # runs in it: handover limits BLAS to one thread); on a loaded
                  # machine the honest measure of the work done
-    "guard_inflation",  # the hard guard constraint's growth for an unseen person [m]
+    "guard_inflation",  # the hard guard constraint's growth for an unseen person
+                        # at node 0 (now) [m]
     "relaxation",  # status 1: the rows relaxed (`rti.RELAXATION_TIERS`), else 0
     "object_carried",  # 1: the model carried the object's weight (3c)
 )
@@ -89,8 +90,8 @@ class Nmpc(LeafSystem):
     - `human_status` (9, optional): `HumanFilter`'s status; its
       time_since_measurement (how long the person has gone unmeasured [s]),
       the estimate's drift since and the velocity then grow the hard guard
-      constraint by `guard_inflation`. Not connected:
-      it never grows.
+      constraint, at each node by `weights.guard_inflation_nodes` (once the
+      filter is initialized). Not connected: it never grows.
     - `u_r` (n): γ̇ [N/s], held between updates (discrete state).
     - `predicted_trajectory` ((N+1)·nx): the plan's states x = [x_r, x_h],
       node-major, to draw.
@@ -166,7 +167,7 @@ class Nmpc(LeafSystem):
         self._stats_index = self.DeclareDiscreteState(len(SOLVE_STATS))
         # `compute_ahead`: the next update's solve, asked for by this one (in
         # the Context, so a clone goes on the same).
-        self._request_size = len(REQUEST) + nx + 4 + (N + 1) * YM_SIZE
+        self._request_size = request_size(nx, N)
         self._request_index = None
         self._worker = None
         update = self._update
@@ -264,10 +265,11 @@ class Nmpc(LeafSystem):
         mode, X_prev, U_prev = self._plan_state(context)
         x_r = self._x_r_port.Eval(context)
         carried_next = self._object_carried(context)
-        p_next = self._parameters(context, x_r)
+        p_next = self._parameters(context, x_r, lead=self.config.control_period)
         stored = context.get_discrete_state(self._request_index).value()
         if stored[0] == REQUEST_NONE_YET:
-            stored = request_vector(self._request_size, t, carried_next, p_next)
+            stored = request_vector(self._request_size, t, carried_next,
+                                    self._parameters(context, x_r))
         carried = bool(stored[2] > 0.5)
         result, planned, cpu = None, None, 0.0
         if stored[0] == REQUEST_STORED:
@@ -421,8 +423,11 @@ class Nmpc(LeafSystem):
         grasped = self._grasped_port.Eval(context)[0]
         return not (np.isfinite(grasped) and grasped > 0.5)
 
-    def _parameters(self, context, x_r: np.ndarray) -> OcpParameters | None:
-        """This update's OCP parameters from the inputs; None if any is not finite."""
+    def _parameters(self, context, x_r: np.ndarray, lead: float = 0.0
+                    ) -> OcpParameters | None:
+        """This update's OCP parameters from the inputs, the guard's inflation
+        for a solve `lead` [s] from now (`compute_ahead`: one period); None if
+        any input is not finite."""
         N = self.config.horizon_steps
         x0 = np.concatenate([x_r, self._x_h_port.Eval(context)])
         u_h = self._u_h_port.Eval(context)
@@ -435,11 +440,15 @@ class Nmpc(LeafSystem):
             logger.warning("%s; using APPROACH weights", e)
             phase = Phase.APPROACH
         inflation = 0.0
-        if self._unseen_port.HasValue(context):
-            status = HumanFilterStatus(self._unseen_port.Eval(context))
-            inflation = guard_inflation(float(status.time_since_measurement), self.config,
-                                        (status.drift_x, status.drift_y),
-                                        (status.v_seen_x, status.v_seen_y))
+        # Before the filter's first measurement its estimate is its zero, no
+        # sighting a person could have walked on from: nothing to grow.
+        status = (HumanFilterStatus(self._unseen_port.Eval(context))
+                  if self._unseen_port.HasValue(context) else None)
+        if status is not None and status.initialized > 0.5:
+            inflation = guard_inflation_nodes(
+                float(status.time_since_measurement), self.config,
+                (status.drift_x, status.drift_y), (status.v_seen_x, status.v_seen_y),
+                u_h[:2], lead)
         return OcpParameters(x0, u_h, reference, phase, inflation)
 
     def _safe_hover(self, ev: OcpEvaluator, x_r: np.ndarray) -> np.ndarray:
@@ -466,7 +475,7 @@ class Nmpc(LeafSystem):
         stats[col("object_carried")] = float(carried)
         if p is not None:
             stats[col("phase")] = int(p.phase)
-            stats[col("guard_inflation")] = p.guard_inflation
+            stats[col("guard_inflation")] = p.inflation_at_nodes(ev.N)[0]
         if solved is not None:
             stats[col("cost")] = solved.cost
             stats[col("relaxation")] = solved.relaxation
@@ -475,7 +484,7 @@ class Nmpc(LeafSystem):
             margin = solved.min_margin
             if not np.isfinite(margin):
                 c, _ = ev.state_constraints(solved.X[1:], ev.receiving_arm(p.x0), False)
-                m = c - ev.constraint_lower_bounds(p.phase, p.guard_inflation)
+                m = c - ev.state_lower_bounds(p)
                 margin = float(np.min(m[np.isfinite(m)]))
             stats[col("min_constraint_margin")] = margin
         return stats

@@ -100,14 +100,19 @@ class OcpParameters:
         reference: y_m^r at nodes 0..N, (N+1, 13).
         phase: selects the weight set.
         guard_inflation: added to d_g + m_g in the hard guard constraint [m]
-            (`guard_inflation`; 0: the OCP of the paper).
+            and to d_g in the barrier (11): one value, or one per node 0..N
+            (N+1,) (`weights.guard_inflation_nodes`); 0: the OCP of the paper.
     """
 
     x0: np.ndarray
     u_h: np.ndarray
     reference: np.ndarray
     phase: Phase
-    guard_inflation: float = 0.0
+    guard_inflation: float | np.ndarray = 0.0
+
+    def inflation_at_nodes(self, N: int) -> np.ndarray:
+        """`guard_inflation` at nodes 0..N, (N+1,) (read-only)."""
+        return np.broadcast_to(np.asarray(self.guard_inflation, dtype=float), (N + 1,))
 
 
 def task_costs(r_y: np.ndarray, r_u: np.ndarray) -> dict[str, float]:
@@ -266,14 +271,15 @@ class OcpEvaluator:
         return self._geometry_value
 
     def outputs(self, X: np.ndarray, u_h: np.ndarray, receiving, jacobian=True,
-                ergonomics=True, guard_inflation: float = 0.0):
+                ergonomics=True, guard_inflation: float | np.ndarray = 0.0):
         """y (21) at every node: (K, 20) and ∂y/∂x (K, 20, nx).
 
         With `ergonomics` False, y_e (whose weights are then all zero) is left
         at 0 and not evaluated: the inverse kinematics is the costliest term.
-        `guard_inflation` (`OcpParameters`) grows d_g of the barrier (11) as
-        it grows the hard guard constraint, so a robot inside the grown guard
-        is pushed out, not only kept from coming closer.
+        `guard_inflation` (`OcpParameters`; one value or one per node of X)
+        grows d_g of the barrier (11) as it grows the hard guard constraint,
+        so a robot inside the grown guard is pushed out, not only kept from
+        coming closer.
         """
         cfg = self.config
         camera, (p_HsO, J_O), _ = self._geometry(X, receiving)
@@ -283,7 +289,9 @@ class OcpEvaluator:
         J = np.empty((K, NY, self.nx))
         _output_rows(X, np.ascontiguousarray(np.broadcast_to(u_h, (K, 4)), dtype=float),
                      self.layout.psi - 3, camera[0], camera[1],
-                     cfg.guard_distance + guard_inflation, cfg.epsilon_m,
+                     np.ascontiguousarray(np.broadcast_to(
+                         cfg.guard_distance + np.asarray(guard_inflation, dtype=float), (K,))),
+                     cfg.epsilon_m,
                      cfg.safety_min_gap, y, J)
         if ergonomics:
             y_e, dy_e = human_ergonomics.ergonomic_outputs(p_HsO, self.params.object_mass,
@@ -365,10 +373,17 @@ class OcpEvaluator:
         lb[C_ENV] = [np.cos(np.radians(cfg.tilt_max_deg))] + [-cfg.body_rate_max] * 6
         return lb
 
-    def guard_lower_bound(self, guard_inflation: float = 0.0) -> float:
-        """The guard row's bound (23g): (d_g + m_g + guard_inflation)² [m²]."""
+    def guard_lower_bound(self, guard_inflation: float | np.ndarray = 0.0):
+        """The guard row's bound (23g): (d_g + m_g + guard_inflation)² [m²]
+        (one per value of `guard_inflation`)."""
         cfg = self.config
         return (cfg.guard_distance + cfg.guard_margin + guard_inflation) ** 2
+
+    def state_lower_bounds(self, p: OcpParameters) -> np.ndarray:
+        """lb (N, NC) of `state_constraints` at nodes 1..N: the phase's
+        `constraint_lower_bounds`, the guard row's at each node's inflation
+        (`OcpParameters.guard_inflation`); read-only."""
+        return self.node_bounds(p)[0][:, :NC]
 
     def node_bounds(self, p: OcpParameters) -> tuple[np.ndarray, np.ndarray]:
         """(lb, ub), each (N, NC + 2n), of the rows of block k = 0..N−1:
@@ -379,7 +394,8 @@ class OcpEvaluator:
         # grows with the time the person is unseen (at nearly every step):
         # the phase's are kept, the guard's column filled in; read-only (the
         # RTI asks at every step).
-        phase, inflation = Phase(p.phase), float(p.guard_inflation)
+        phase = Phase(p.phase)
+        inflation = p.inflation_at_nodes(self.N)[1:]
         if self._bounds_key is None or self._bounds_key[0] != phase:
             N, n = self.N, self.nu
             prm = self.params
@@ -390,12 +406,13 @@ class OcpEvaluator:
                                  np.broadcast_to(prm.gamma_max, (N, n)),
                                  np.broadcast_to(prm.gamma_dot_max, (N, n))], axis=1)
             lb.flags.writeable = ub.flags.writeable = False
-            self._bounds_key, self._bounds_value = (phase, 0.0), (lb, ub)
-        if self._bounds_key[1] != inflation:
+            self._bounds_key, self._bounds_value = (phase, bytes(N * 8)), (lb, ub)
+        key = inflation.tobytes()
+        if self._bounds_key[1] != key:
             lb = self._bounds_value[0].copy()
             lb[:, C_HR] = self.guard_lower_bound(inflation)
             lb.flags.writeable = False
-            self._bounds_key, self._bounds_value = (phase, inflation), (lb, self._bounds_value[1])
+            self._bounds_key, self._bounds_value = (phase, key), (lb, self._bounds_value[1])
         return self._bounds_value
 
     def rotor_rate_rows(self, X: np.ndarray, U: np.ndarray
@@ -458,7 +475,7 @@ class OcpEvaluator:
         (the rotor rates (23f), [N/s], over nodes 0..N−1)."""
         receiving = self.receiving_arm(p.x0)
         c, _ = self.state_constraints(X[1:], receiving, jacobian=False)
-        lb = self.constraint_lower_bounds(p.phase, p.guard_inflation)
+        lb = self.state_lower_bounds(p)
         G = X[1:, self.layout.gamma]
         prm = self.params
         viol = np.maximum(lb - c, 0.0)
@@ -601,8 +618,9 @@ def _condensed_residuals_into(J_y, r_y, G, g, n, M, r0):
 @kernel
 def _output_rows(X, U_h, h, p_S, J_S, d_g, epsilon_m, min_gap, y, J):
     """`OcpEvaluator.outputs` at the nodes X (K, nx), u_h rows U_h (K, 4), but
-    y_e: y_m (22a) by eqs. (7)–(9), y_s (11), y_v (22c) from the trunk in the
-    camera (p_S (K, 3), J_S (K, 3, nx)), into y (K, NY) and J (K, NY, nx);
+    y_e: y_m (22a) by eqs. (7)–(9), y_s (11) with d_g (K,) per node, y_v (22c)
+    from the trunk in the camera (p_S (K, 3), J_S (K, 3, nx)), into y (K, NY)
+    and J (K, NY, nx);
     y_e's rows are left 0. h: where x_h starts in x. The same kernels as
     `frames.trunk_relative_pose`, `frames.trunk_relative_velocity`,
     `ocp_terms.safety_output` and `ocp_terms.visibility_output`."""
@@ -620,7 +638,7 @@ def _output_rows(X, U_h, h, p_S, J_S, d_g, epsilon_m, min_gap, y, J):
         for i in range(4):
             y[k, 3 + i] = q[k, i]
             J[k, 3 + i, :] = Jq[k, i]
-        y[k, Y_S] = ot.safety_output_into(X[k], h, d_g, epsilon_m, min_gap, J[k, Y_S])
+        y[k, Y_S] = ot.safety_output_into(X[k], h, d_g[k], epsilon_m, min_gap, J[k, Y_S])
         y[k, Y_E_START:Y_V] = 0.0
         J[k, Y_E_START:Y_V, :] = 0.0
         y[k, Y_V] = ot.visibility_output_into(p_S[k], J_S[k], dc, J[k, Y_V])[0]

@@ -24,10 +24,10 @@ from handover.robot.model import GtmrParams
 logger = logging.getLogger(__name__)
 
 #: The header of `compute_ahead`'s request in the discrete state, before the
-#: OcpParameters' x0, u_h and reference: whether there is one (`REQUEST_*`),
-#: the time of the update that made it [s], whether the robot carries the
-#: object, the phase and the guard inflation [m].
-REQUEST = ("stored", "t", "carried", "phase", "guard_inflation")
+#: OcpParameters' x0, u_h, reference and guard inflation at nodes 0..N [m]:
+#: whether there is one (`REQUEST_*`), the time of the update that made it
+#: [s], whether the robot carries the object, and the phase.
+REQUEST = ("stored", "t", "carried", "phase")
 REQUEST_NONE_YET, REQUEST_STORED, REQUEST_NOT_FINITE = 0.0, 1.0, 2.0
 
 #: The `Nmpc`'s mode in its discrete state: whether its plan is a warm start
@@ -87,11 +87,11 @@ class PlanSolver:
         ev = self.evaluators[True]
         N, nx, n = ev.N, ev.nx, ev.nu
         values = np.frombuffer(request, dtype=float).copy()  # the parts are views of it
-        head, (x0, u_h, reference, mode, X, U) = values[:len(REQUEST)], _split(
-            values[len(REQUEST):], (nx, 4, (N + 1) * YM_SIZE, len(MODE._fields),
+        head, (x0, u_h, reference, inflation, mode, X, U) = values[:len(REQUEST)], _split(
+            values[len(REQUEST):], (nx, 4, (N + 1) * YM_SIZE, N + 1, len(MODE._fields),
                                     (N + 1) * nx, N * n))
         p = OcpParameters(x0, u_h, reference.reshape(N + 1, YM_SIZE),
-                          Phase.from_value(head[3]), float(head[4]))
+                          Phase.from_value(head[3]), inflation)
         mode = MODE(*mode)
         return PlanRequest(float(head[1]), bool(head[2] > 0.5), p, mode.initialized > 0.5,
                            int(mode.osqp_holdoff), X.reshape(N + 1, nx), U.reshape(N, n))
@@ -151,16 +151,22 @@ class PlanSolver:
             return None
 
 
+def request_size(nx: int, N: int) -> int:
+    """The values of a request state (`request_vector`) for nx states, N nodes."""
+    return len(REQUEST) + nx + 4 + (N + 1) * YM_SIZE + N + 1
+
+
 def request_vector(size: int, t: float, carried: bool, p: OcpParameters | None) -> np.ndarray:
     """A request state of `size` values (`REQUEST` header, then x0, u_h, the
-    reference), made at time t; p None: the inputs were not finite (nothing
-    to solve)."""
+    reference, the guard inflation at nodes 0..N), made at time t; p None:
+    the inputs were not finite (nothing to solve)."""
     vector = np.zeros(size)
-    vector[:len(REQUEST)] = (REQUEST_NOT_FINITE, t, float(carried), 0.0, 0.0)
+    vector[:len(REQUEST)] = (REQUEST_NOT_FINITE, t, float(carried), 0.0)
     if p is not None:
-        vector[:len(REQUEST)] = (REQUEST_STORED, t, float(carried), int(p.phase),
-                                 p.guard_inflation)
-        vector[len(REQUEST):] = np.concatenate([p.x0, p.u_h, p.reference.reshape(-1)])
+        N = p.reference.shape[0] - 1
+        vector[:len(REQUEST)] = (REQUEST_STORED, t, float(carried), int(p.phase))
+        vector[len(REQUEST):] = np.concatenate([p.x0, p.u_h, p.reference.reshape(-1),
+                                                p.inflation_at_nodes(N)])
     return vector
 
 
@@ -177,9 +183,8 @@ def _split(values: np.ndarray, sizes) -> list[np.ndarray]:
 
 def request_bytes(vector, mode, X_prev, U_prev) -> bytes:
     """A `compute_ahead` request as the bytes the NMPC worker receives (and
-    that name it): the request state (`REQUEST` header, x0, u_h, the
-    reference), the mode, the previous plan: everything its solve depends
-    on (`PlanSolver.request_of` reads it back)."""
+    that name it): the request state (`request_vector`), the mode, the
+    previous plan: everything its solve depends on (`PlanSolver.request_of` reads it back)."""
     return b"".join(np.ascontiguousarray(a, dtype=float).tobytes()
                     for a in (vector, mode, X_prev, U_prev))
 

@@ -7,6 +7,7 @@ guard constraint for a person the camera has lost.
 """
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -14,6 +15,7 @@ from handover.config import require
 from handover.faults import FaultBursts
 from handover.human import arm as human_arm
 from handover.human import ergonomics as human_ergonomics
+from handover.jit import kernel
 from handover.phases import Phase
 
 #: The tasks of (23a), in the order of their cost terms.
@@ -170,7 +172,12 @@ class NmpcConfig:
             away from the filter's prediction, and the largest growth of the
             walked-on hypothesis [m]. The estimate of a person the camera has
             lost goes on at the velocity last seen, then coasts to a stop; they
-            may have started walking at the robot, or stopped, since.
+            may have started walking at the robot, or stopped, since. The cap,
+            1.7 m, is g(t) at the supervisor's lost_timeout (1.5 s): a person
+            lost at close range (the chest markers leave the frame's bottom
+            within ~0.7 m) may have walked at the robot all that time, and
+            with the 0.6 m of before the guard held about an estimate that
+            had fallen behind by more (campaign seed 91, 0.76 m).
         handover_margin: m_ref, the hard constraint d_ho ≥ d_ref + m_ref when
             y_ho is weighed [m].
         tilt_max_deg, body_rate_max: the flight envelope (not in the paper):
@@ -231,7 +238,8 @@ class NmpcConfig:
     guard_margin: float = 0.03
     unseen_accel: float = 2.0
     unseen_speed: float = 1.5
-    unseen_max_inflation: float = 0.6
+    # g(lost_timeout = 1.5 s) = ½ v²/a + v (1.5 − v/a) = 1.69 m at a = 2, v = 1.5.
+    unseen_max_inflation: float = 1.7
     handover_margin: float = 0.02
     fov_margin: float = 0.03
     tilt_max_deg: float = 35.0
@@ -323,8 +331,7 @@ class NmpcConfig:
         return self.horizon_time / self.horizon_steps
 
 
-def guard_inflation(time_unseen: float, config: NmpcConfig, drift=(0.0, 0.0),
-                    v_seen=(0.0, 0.0)) -> float:
+def guard_inflation(time_unseen, config: NmpcConfig, drift=(0.0, 0.0), v_seen=(0.0, 0.0)):
     """How much the hard guard constraint d_hr ≥ d_g + m_g grows [m] when the
     person has gone unmeasured for `time_unseen` [s] (not in the paper).
 
@@ -338,7 +345,9 @@ def guard_inflation(time_unseen: float, config: NmpcConfig, drift=(0.0, 0.0),
       reaches g(t) = ½ a t² until t = v / a, then v² / (2a) + v (t − v/a):
       within g of v_seen t, itself ‖v_seen t − drift‖ from the estimate.
       This one is capped at unseen_max_inflation: a person out of view for
-      long may be anywhere, and the robot does not flee without bound;
+      long may be anywhere, and the robot does not flee without bound; the
+      cap covers a person who walked at the robot for as long as the
+      supervisor waits before it searches (`SupervisorConfig.lost_timeout`);
     - stopped: braked at a from v_seen, so ‖v_seen‖ t_b − ½ a t_b² along it,
       t_b = min(t, ‖v_seen‖ / a). The filter's coasting estimate drifts on
       after the person stops (up to ~1.5 ‖v_seen‖, `HumanFilterConfig`
@@ -350,23 +359,78 @@ def guard_inflation(time_unseen: float, config: NmpcConfig, drift=(0.0, 0.0),
     is convex) while the walked-on hypothesis is under its cap. While the
     estimate walks on (no coasting yet), the stopped hypothesis is within g
     and the inflation is min(g, max). +inf (never seen) and NaN give the max.
+
+    Vectorized: `time_unseen` (K,) with `drift` (K, 2) or (2,) gives (K,)
+    (`guard_inflation_nodes`); a scalar time gives a float.
     """
-    t = float(time_unseen)
-    drift = np.asarray(drift, dtype=float)
+    t = np.asarray(time_unseen, dtype=float)
+    drift = np.ascontiguousarray(np.broadcast_to(np.asarray(drift, dtype=float),
+                                                 t.shape + (2,))).reshape(-1, 2)
     v_seen = np.asarray(v_seen, dtype=float)
-    if not (np.isfinite(t) and np.all(np.isfinite(drift)) and np.all(np.isfinite(v_seen))):
-        return float(config.unseen_max_inflation)
-    a, v = config.unseen_accel, config.unseen_speed
+    out = np.empty(drift.shape[0])
+    for k, t_k in enumerate(t.reshape(-1)):
+        out[k] = _inflation(t_k, drift[k, 0], drift[k, 1], v_seen[0], v_seen[1],
+                            config.unseen_accel, config.unseen_speed,
+                            config.unseen_max_inflation)
+    return float(out[0]) if t.ndim == 0 else out.reshape(t.shape)
+
+
+@kernel
+def _inflation(t, dx, dy, vx, vy, a, v, cap):
+    """`guard_inflation` of one time t [s], drift (dx, dy) [m], v_seen (vx, vy)
+    [m/s], with unseen_accel a, unseen_speed v and the cap [m]."""
+    if not (math.isfinite(t) and math.isfinite(dx) and math.isfinite(dy)
+            and math.isfinite(vx) and math.isfinite(vy)):
+        return cap
     t = max(t, 0.0)
     growth = 0.5 * a * t * t if t <= v / a else 0.5 * v * v / a + v * (t - v / a)
-    walked_on = min(growth + float(np.linalg.norm(v_seen * t - drift)),
-                    config.unseen_max_inflation)
-    speed = float(np.linalg.norm(v_seen))
-    if speed > 0.0 and a > 0.0:
+    walked_on = min(growth + math.hypot(vx * t - dx, vy * t - dy), cap)
+    speed = math.hypot(vx, vy)
+    sx = sy = 0.0
+    if speed > 0.0:
         t_b = min(t, speed / a)
-        p_stop = v_seen / speed * (speed * t_b - 0.5 * a * t_b * t_b)
-    else:
-        p_stop = np.zeros(2)
-    stopped = float(np.linalg.norm(p_stop - drift))
-    return float(max(walked_on, stopped))
+        along = (speed * t_b - 0.5 * a * t_b * t_b) / speed
+        sx, sy = vx * along, vy * along
+    return max(walked_on, math.hypot(sx - dx, sy - dy))
 
+
+@kernel
+def _inflation_nodes_into(t_unseen, lead, h, dx, dy, vx, vy, ex, ey, a, v, cap, out):
+    """`guard_inflation_nodes` into out (N+1,): node k at s_k = t_0 +
+    min(kh, t_0), t_0 = t_unseen + lead, the drift moved by (s_k − t_unseen)
+    times the estimate's velocity (ex, ey)."""
+    t0 = t_unseen + lead
+    for k in range(out.shape[0]):
+        if not math.isfinite(t0):
+            out[k] = _inflation(t0, dx, dy, vx, vy, a, v, cap)
+            continue
+        s = t0 + min(k * h, max(t0, 0.0))
+        m = s - t_unseen
+        out[k] = _inflation(s, dx + m * ex, dy + m * ey, vx, vy, a, v, cap)
+
+
+def guard_inflation_nodes(time_unseen: float, config: NmpcConfig, drift=(0.0, 0.0),
+                          v_seen=(0.0, 0.0), v_estimate=(0.0, 0.0), lead: float = 0.0
+                          ) -> np.ndarray:
+    """The guard's inflation at the OCP's nodes 0..N (N+1,) [m], for a solve
+    `lead` [s] after the time the person has been unmeasured `time_unseen`
+    [s] for (not in the paper; `compute_ahead` solves one period ahead).
+
+    Node k lies kh after the solve's time t_0 = time_unseen + lead. The plan
+    prepares for the inflation to grow while the person stays unseen
+    (`guard_inflation`): with one value over the horizon, a robot on the
+    guard meets a bound at node 1 that grows faster than any command can
+    follow, and the guard yields to a relaxation. The person is taken to stay
+    unseen for as long again as they have been, at most to the node: node k
+    has the inflation at s_k = t_0 + min(kh, t_0), held after, so a person
+    between two frames (t_0 of a few ms) barely grows the plan's guard and one
+    lost for a second grows it at every node. The estimate moves on by the
+    OCP's constant-velocity model (5) at `v_estimate` (u_h's horizontal
+    part), the drift with it.
+    """
+    out = np.empty(config.horizon_steps + 1)
+    _inflation_nodes_into(float(time_unseen), float(lead), config.step, float(drift[0]),
+                          float(drift[1]), float(v_seen[0]), float(v_seen[1]),
+                          float(v_estimate[0]), float(v_estimate[1]), config.unseen_accel,
+                          config.unseen_speed, config.unseen_max_inflation, out)
+    return out

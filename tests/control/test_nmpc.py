@@ -10,7 +10,7 @@ from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 import pytest
 
 from handover import frames
-from handover.control import nmpc, ocp, rti, weights
+from handover.control import nmpc, ocp, plan_solver, rti, weights
 from handover.control import ocp_terms as ot
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule, FaultBursts
 from handover.robot.model import hover_state, object_weight_O
@@ -45,6 +45,22 @@ class ObjectRelease(LeafSystem):
         output.SetFromVector([float(context.get_time() >= self.t_release)])
 
 
+class UnseenSince(LeafSystem):
+    """A `HumanFilterStatus` source: the person, once seen, unmeasured since
+    `t_lost` [s] (at rest, no drift); +inf: measured all the time."""
+
+    def __init__(self, t_lost: float):
+        super().__init__()
+        self.t_lost = t_lost
+        self.DeclareVectorOutputPort("status", len(HumanFilterStatus._fields), self._calc)
+
+    def _calc(self, context, output):
+        status = HumanFilterStatus(np.zeros(len(HumanFilterStatus._fields)))
+        status.initialized = 1.0
+        status.time_since_measurement = max(context.get_time() - self.t_lost, 0.0)
+        output.SetFromVector(status[:])
+
+
 class ClosedLoop:
     """GtmrPlant + HumanWalker + Nmpc with a constant trunk-frame reference."""
 
@@ -63,8 +79,10 @@ class ClosedLoop:
                   self.dut.GetInputPort("reference"))
         b.Connect(b.AddSystem(ConstantVectorSource([float(phase)])).get_output_port(),
                   self.dut.GetInputPort("phase"))
-        if human_status is not None:
-            b.Connect(b.AddSystem(ConstantVectorSource(human_status)).get_output_port(),
+        if human_status is not None:  # a status vector or a system that outputs one
+            source = (human_status if isinstance(human_status, LeafSystem)
+                      else ConstantVectorSource(human_status))
+            b.Connect(b.AddSystem(source).get_output_port(),
                       self.dut.GetInputPort("human_status"))
         b.Connect(self.plant.GetOutputPort("state"), self.dut.GetInputPort("x_r"))
         b.Connect(human.GetOutputPort("state"), self.dut.GetInputPort("x_h"))
@@ -181,35 +199,45 @@ class TestClosedLoop(unittest.TestCase):
         loop.check_bounds(self, log)
 
     def test_unseen_person_grows_the_guard(self):
-        """The person unmeasured for 10 s: the robot, hovering 0.8 m from where
-        they were last seen, backs off to d_g + m_g + the largest inflation;
-        seen now, it stays."""
+        """The person unmeasured from t = 0 (a still robot hovering 0.8 m from
+        where they were last seen): the guard grows at every node as the
+        person may have walked at the robot (`guard_inflation_nodes`), and the
+        robot backs off ahead of it, to d_g + m_g + the cap, without giving
+        the guard up to a relaxation; seen all along, it stays."""
         params = load_robot("quadrotor").params()
         p_HtB = [0.8, 0.0, -0.3]
         x0 = initial_state(params, p_HtB)
         cfg = weights.NmpcConfig()
-        self.assertEqual(weights.guard_inflation(10.0, cfg), cfg.unseen_max_inflation)
-        status = HumanFilterStatus(np.zeros(len(HumanFilterStatus._fields)))
-        status.initialized = 1.0
+        col = nmpc.SOLVE_STATS.index
         finals = {}
-        for unseen in (0.0, 10.0):
-            status.time_since_measurement = unseen
+        for lost in (False, True):
             loop = ClosedLoop(x0, np.zeros(4), hover_reference(20, p_HtB),
-                              human_status=status[:].copy())
-            log = loop.run(2.5)
+                              human_status=UnseenSince(0.0 if lost else np.inf))
+            log = loop.run(3.0)
             d = np.linalg.norm(log["x_r"][:, :2] - log["x_h"][:, :2], axis=1)
             self.assertTrue(np.all(np.isfinite(log["u_r"])))
-            inflation = log["stats"][1:, nmpc.SOLVE_STATS.index("guard_inflation")]
-            np.testing.assert_allclose(inflation, weights.guard_inflation(unseen, cfg))
-            finals[unseen] = d[-1]
-            if unseen > 0:  # out of the grown guard within a second
-                self.assertGreater(d[log["t"] >= 1.0].min(),
-                                   cfg.guard_distance + cfg.guard_margin
-                                   + cfg.unseen_max_inflation - 0.02)
-        np.testing.assert_allclose(finals[0.0], 0.8, atol=0.03)
+            stats = log["stats"][1:]
+            unseen = np.maximum(log["t"][1:] - log["t"][1], 0.0) if lost else 0.0
+            inflation = stats[:, col("guard_inflation")]
+            np.testing.assert_allclose(inflation, weights.guard_inflation(unseen, cfg),
+                                       atol=1e-9)
+            if lost:
+                # The guard of each sample's update, kept by the true robot.
+                grown = cfg.guard_distance + cfg.guard_margin + inflation
+                self.assertGreater(np.min(d[1:] - grown), -0.02)
+                # Where the growth meets the cap, the robot rides the grown
+                # guard at 1.5 m/s and a step or two tip the linearized guard
+                # rows (DAQP and Clarabel call them infeasible, OSQP meets
+                # them to its tolerance): the robot stays out all the same.
+                # One value over the horizon, the guard yielded for 37 steps.
+                tier = stats[:, col("relaxation")]
+                self.assertLessEqual(np.count_nonzero(
+                    tier == rti.RELAXATION_TIERS.index("all")), 3)
+            finals[lost] = d[-1]
+        np.testing.assert_allclose(finals[False], 0.8, atol=0.03)
         expected = cfg.guard_distance + cfg.guard_margin + cfg.unseen_max_inflation
-        self.assertGreater(finals[10.0], expected - 0.02)
-        self.assertLess(finals[10.0], expected + 0.15)
+        self.assertGreater(finals[True], expected - 0.02)
+        self.assertLess(finals[True], expected + 0.15)
 
     def test_reach_lowers_the_ergonomic_cost_within_its_domain(self):
         params = load_robot("quadrotor").params()
@@ -640,7 +668,7 @@ class TestComputeAhead(unittest.TestCase):
                          dut.evaluator.params, True, False)
         request = ctx.get_discrete_state(dut._request_index).value()
         self.assertEqual(request[0], nmpc.REQUEST_STORED)
-        h = len(nmpc.REQUEST)
+        h = len(plan_solver.REQUEST)
         np.testing.assert_array_equal(request[h:h + len(x1)], x1)
         ref = nmpc.Nmpc(params, dataclasses.replace(cfg, compute_ahead=False),
                         alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")

@@ -75,6 +75,20 @@ class TestEvaluator(unittest.TestCase):
                 np.tile(prm.gamma_dot_max, (N, 1))]))
             self.assertFalse(lb.flags.writeable or ub.flags.writeable)
             self.assertEqual(lb.shape, (N, ocp.NC + 2 * n))
+        # One inflation per node 0..N: the guard column of node k+1's block
+        # has node k+1's, the barrier of (11) each node's d_g.
+        nodes = np.linspace(0.0, 0.4, N + 1)
+        p = ocp.OcpParameters(self.x0, self.u_h, self.ref, Phase.REACH, guard_inflation=nodes)
+        lb, _ = dut.node_bounds(p)
+        np.testing.assert_allclose(np.sqrt(lb[:, ocp.C_HR]),
+                                   self.cfg.guard_distance + self.cfg.guard_margin + nodes[1:])
+        np.testing.assert_array_equal(dut.state_lower_bounds(p), lb[:, :ocp.NC])
+        receiving = dut.receiving_arm(self.x0)
+        y, _ = dut.outputs(self.X, self.u_h, receiving, ergonomics=False, guard_inflation=nodes)
+        for k in (0, N // 2, N):
+            y_k, _ = ot.safety_output(self.X[k:k + 1], self.cfg.guard_distance + nodes[k],
+                                      self.cfg.epsilon_m, self.cfg.safety_min_gap)
+            self.assertAlmostEqual(y[k, ocp.Y_S], y_k[0], places=12)
 
     def test_state_constraint_jacobian(self):
         dut = self.dut

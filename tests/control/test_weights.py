@@ -97,7 +97,10 @@ class TestGuardInflation(unittest.TestCase):
             np.testing.assert_allclose(p_hat - [s.drift_x, s.drift_y], [2.0, 0.0], atol=0.05)
             if stop:
                 self.assertGreater(errors.max(), 0.9)  # the estimate coasted on
-                by_time = np.array([weights.guard_inflation(s.time_since_measurement, cfg)
+                # The time alone, under a cap below the coasting drift (which
+                # reaches 1.5 v_seen, past the default cap above 1.1 m/s).
+                low = dataclasses.replace(cfg, unseen_max_inflation=0.6)
+                by_time = np.array([weights.guard_inflation(s.time_since_measurement, low)
                                     for *_, s in rows])
                 self.assertTrue(np.any(errors > by_time))
 
@@ -112,6 +115,43 @@ class TestGuardInflation(unittest.TestCase):
         # Not coasting yet (drift = v t): the time-only growth, ½ a t².
         self.assertAlmostEqual(weights.guard_inflation(0.3, cfg, (0.3, 0.0), (1.0, 0.0)), 0.09)
 
+
+    def test_inflation_at_the_nodes(self):
+        """Node k has the inflation of a person unseen until kh later, at most
+        as long again as they have been unseen, the estimate moved by u_h (5);
+        vectorized as the scalar function."""
+        cfg = weights.NmpcConfig()
+        N, h = cfg.horizon_steps, cfg.step
+        drift, v_seen, v_est = np.array([0.3, -0.1]), np.array([0.8, 0.2]), np.array([0.5, 0.0])
+        by_hand = lambda s, t: weights.guard_inflation(s, cfg, drift + (s - t) * v_est, v_seen)
+        # Lost for a second: the whole horizon grows.
+        nodes = weights.guard_inflation_nodes(1.0, cfg, drift, v_seen, v_est)
+        self.assertEqual(nodes.shape, (N + 1,))
+        np.testing.assert_allclose(nodes, [by_hand(1.0 + k * h, 1.0) for k in range(N + 1)])
+        self.assertEqual(nodes[0], weights.guard_inflation(1.0, cfg, drift, v_seen))
+        self.assertEqual(nodes[-1], cfg.unseen_max_inflation)  # 2 s: capped
+        # Between two frames (10 ms): held from 20 ms on, ~0.4 mm.
+        nodes = weights.guard_inflation_nodes(0.01, cfg)
+        np.testing.assert_allclose(nodes[1:], weights.guard_inflation(0.02, cfg))
+        self.assertLess(nodes.max(), 1e-3)
+        # 0.2 s: grows to 0.4 s by node 4, then held.
+        nodes = weights.guard_inflation_nodes(0.2, cfg, drift, v_seen, v_est)
+        np.testing.assert_allclose(nodes[:5], [by_hand(0.2 + k * h, 0.2) for k in range(5)])
+        np.testing.assert_allclose(nodes[5:], by_hand(0.4, 0.2))
+        # A solve one period ahead: the nodes from then, the drift moved on.
+        ahead = weights.guard_inflation_nodes(0.5, cfg, drift, v_seen, v_est, lead=0.01)
+        np.testing.assert_allclose(ahead, weights.guard_inflation_nodes(
+            0.51, cfg, drift + 0.01 * v_est, v_seen, v_est))
+        # Never seen, or not finite: the cap at every node.
+        for t in (np.inf, np.nan):
+            np.testing.assert_array_equal(weights.guard_inflation_nodes(t, cfg),
+                                          cfg.unseen_max_inflation)
+        # The vector form is the scalar one.
+        t = np.linspace(0.0, 3.0, 31)
+        d = np.stack([0.4 * t, -0.1 * t], axis=1)
+        np.testing.assert_allclose(weights.guard_inflation(t, cfg, d, v_seen),
+                                   [weights.guard_inflation(a, cfg, b, v_seen)
+                                    for a, b in zip(t, d)])
 
     def test_grows_as_a_person_speeding_up_to_a_walk_up_to_its_max(self):
         cfg = weights.NmpcConfig(unseen_accel=2.0, unseen_speed=1.5, unseen_max_inflation=0.6)
