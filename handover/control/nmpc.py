@@ -46,7 +46,7 @@ SOLVE_STATS = (
                  # runs in it: handover limits BLAS to one thread); on a loaded
                  # machine the honest measure of the work done
     "guard_inflation",  # the hard guard constraint's growth for an unseen person
-                        # at node 0 (now) [m]
+                        # at node 0, the solve's time [m]
     "relaxation",  # status 1: the rows relaxed (`rti.RELAXATION_TIERS`), else 0
     "object_carried",  # 1: the model carried the object's weight (3c)
 )
