@@ -550,6 +550,22 @@ def _condense_into(A, B, d, g, G):
 
 
 @kernel
+def _linearized_row_into(value, jacobian, g, G, cols, row):
+    """One row f + ∂f/∂x (g + G ΔU) through the condensed state: returns
+    f + ∂f/∂x g and writes ∂f/∂x G into row (nz,), skipping the zeros of
+    ∂f/∂x (nx,) and G's columns from `cols` on, which are zero."""
+    row[:] = 0.0
+    for m in range(jacobian.shape[0]):
+        a = jacobian[m]
+        if a != 0.0:
+            value += a * g[m]
+            Gm = G[m]
+            for j in range(cols):
+                row[j] += a * Gm[j]
+    return value
+
+
+@kernel
 def _condensed_rows_into(c, J_c, G, g, X, U, i_gamma, rotor_limits, motor, value, A):
     """`OcpEvaluator.condensed_rows` from the state constraints c (N+1, NC)
     and ∂c/∂x (N+1, NC, nx) at every node and the condensed states (G, g):
@@ -559,23 +575,14 @@ def _condensed_rows_into(c, J_c, G, g, X, U, i_gamma, rotor_limits, motor, value
     depends on a few states) and the columns of G_k+1 past (k+1)·n (inputs
     after node k), which are zero."""
     N, n = U.shape
-    nc, nx = J_c.shape[1], J_c.shape[2]
+    nc = J_c.shape[1]
     nz = N * n
     for k in range(N):
         node = k + 1
         cols = node * n
         for i in range(nc):
-            v = c[node, i]
-            row = A[k, i]
-            row[:] = 0.0
-            for m in range(nx):
-                a = J_c[node, i, m]
-                if a != 0.0:
-                    v += a * g[node, m]
-                    Gm = G[node, m]
-                    for j in range(cols):
-                        row[j] += a * Gm[j]
-            value[k, i] = v
+            value[k, i] = _linearized_row_into(c[node, i], J_c[node, i], g[node], G[node],
+                                               cols, A[k, i])
         for i in range(n):
             value[k, nc + i] = X[node, i_gamma + i] + g[node, i_gamma + i]
             A[k, nc + i, :] = G[node, i_gamma + i, :]
@@ -597,22 +604,12 @@ def _condensed_residuals_into(J_y, r_y, G, g, n, M, r0):
     """`OcpEvaluator.condensed_residuals`: M_k = J_y,k G_k and r0_k = r_y,k +
     J_y,k g_k per node, skipping the zeros of J_y (~90 % of it: each output
     depends on a few states) and G_k's columns past k·n, which are zero."""
-    K, ny, nx = J_y.shape
+    K, ny = J_y.shape[:2]
     nz = G.shape[2]
     for k in range(K):
         cols = min(k * n, nz)
         for i in range(ny):
-            row = M[k, i]
-            row[:] = 0.0
-            v = r_y[k, i]
-            for m in range(nx):
-                a = J_y[k, i, m]
-                if a != 0.0:
-                    v += a * g[k, m]
-                    Gm = G[k, m]
-                    for j in range(cols):
-                        row[j] += a * Gm[j]
-            r0[k, i] = v
+            r0[k, i] = _linearized_row_into(r_y[k, i], J_y[k, i], g[k], G[k], cols, M[k, i])
 
 
 @kernel
