@@ -191,6 +191,7 @@ class OcpEvaluator:
         self._geometry_key = None
         self._geometry_value = None
         self._bounds_key = None
+        self._residual_weights = {}  # `residual_weights`' values per weights
         self._bounds_value = None
 
     def without_object(self) -> "OcpEvaluator":
@@ -287,11 +288,13 @@ class OcpEvaluator:
         K = X.shape[0]
         y = np.empty((K, NY))
         J = np.empty((K, NY, self.nx))
-        _output_rows(X, np.ascontiguousarray(np.broadcast_to(u_h, (K, 4)), dtype=float),
-                     self.layout.psi - 3, camera[0], camera[1],
-                     np.ascontiguousarray(np.broadcast_to(
-                         cfg.guard_distance + np.asarray(guard_inflation, dtype=float), (K,))),
-                     cfg.epsilon_m,
+        # Rows filled by assignment, which broadcasts as np.broadcast_to would
+        # (a few µs against ~20 for broadcast_to and a copy).
+        U_h = np.empty((K, 4))
+        U_h[:] = u_h
+        d_g = np.empty(K)
+        d_g[:] = cfg.guard_distance + np.asarray(guard_inflation, dtype=float)
+        _output_rows(X, U_h, self.layout.psi - 3, camera[0], camera[1], d_g, cfg.epsilon_m,
                      cfg.safety_min_gap, y, J)
         if ergonomics:
             y_e, dy_e = human_ergonomics.ergonomic_outputs(p_HsO, self.params.object_mass,
@@ -315,15 +318,29 @@ class OcpEvaluator:
             r_y (N+1, 20) = √W (y − y^r), J_y (N+1, 20, nx), r_u (N, n) = √w_u u,
             √w_u (scalar).
         """
-        w = self.weights(p.phase)
-        sw = np.sqrt(w.output_weights())
-        y, J = self.outputs(X, p.u_h, receiving, jacobian,
-                            ergonomics=bool(np.any(sw[Y_E] > 0)),
+        sw, ergonomics, su = self.residual_weights(p.phase)
+        y, J = self.outputs(X, p.u_h, receiving, jacobian, ergonomics=ergonomics,
                             guard_inflation=p.guard_inflation)
-        r_y = sw * (y - self.output_references(y, p.reference))
-        J_y = sw[None, :, None] * J if jacobian else None
-        su = np.sqrt(w.u_r)
-        return r_y, J_y, su * U, su
+        # r_y = √W (y − y^r) (`output_references`) and J_y = √W J in one
+        # compiled pass: the RTI asks at every step.
+        r_y = np.empty_like(y)
+        J_y = np.empty_like(J) if jacobian else _NO_JACOBIAN
+        _weighted_residuals_into(y, J if jacobian else _NO_JACOBIAN,
+                                 np.ascontiguousarray(p.reference, dtype=float), sw, r_y, J_y)
+        return r_y, (J_y if jacobian else None), su * U, su
+
+    def residual_weights(self, phase: Phase) -> tuple[np.ndarray, bool, float]:
+        """(√W (NY,) of (23a) (read-only), whether y_e is weighed, √w_u) of
+        the phase's `TaskWeights`, kept per their values."""
+        w = self.weights(phase)
+        key = (tuple(w.motion), w.safety, tuple(w.ergonomics), w.visibility, w.u_r)
+        value = self._residual_weights.get(key)
+        if value is None:
+            sw = np.sqrt(w.output_weights())
+            sw.flags.writeable = False
+            value = self._residual_weights[key] = (sw, bool(np.any(sw[Y_E] > 0)),
+                                                   np.sqrt(w.u_r))
+        return value
 
     def condensed_residuals(self, J_y: np.ndarray, r_y: np.ndarray, G: np.ndarray,
                             g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -610,6 +627,34 @@ def _condensed_residuals_into(J_y, r_y, G, g, n, M, r0):
         cols = min(k * n, nz)
         for i in range(ny):
             r0[k, i] = _linearized_row_into(r_y[k, i], J_y[k, i], g[k], G[k], cols, M[k, i])
+
+
+#: The Jacobian argument of `_weighted_residuals_into` when there is none.
+_NO_JACOBIAN = np.zeros((0, NY, 0))
+
+
+@kernel
+def _weighted_residuals_into(y, J, reference, sw, r_y, J_y):
+    """`OcpEvaluator.residuals`' r_y = √W (y − y^r) (K, NY) from y (K, NY) and
+    y_m^r (K, 13), y^r as `OcpEvaluator.output_references` makes it (the
+    quaternion's sign that of y's hemisphere, 0 past y_m), and J_y = √W J
+    (K, NY, nx) when J has rows (the same products as numpy's)."""
+    K, ny = y.shape
+    for k in range(K):
+        dot = 0.0
+        for i in range(4):
+            dot += reference[k, 3 + i] * y[k, 3 + i]
+        sign = -1.0 if dot < 0.0 else 1.0
+        for i in range(ny):
+            ref = 0.0
+            if i < 13:
+                ref = reference[k, i]
+                if 3 <= i < 7:
+                    ref = sign * ref
+            r_y[k, i] = sw[i] * (y[k, i] - ref)
+            if J.shape[0] > 0:
+                for j in range(J.shape[2]):
+                    J_y[k, i, j] = sw[i] * J[k, i, j]
 
 
 @kernel

@@ -2,6 +2,7 @@
 control sample, as a condensed QP solved by DAQP, or Drake's OSQP or Clarabel."""
 
 import logging
+import math
 import time
 
 import daqp
@@ -10,7 +11,7 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, Sol
 
 from handover.control.ocp import (C_DHO, C_ENV, C_FOV, C_HO, C_MFOV, NC, NY, OcpEvaluator,
                                   OcpParameters, SolveResult, task_costs)
-from handover.jit import all_finite
+from handover.jit import all_finite, kernel
 
 logger = logging.getLogger(__name__)
 
@@ -159,7 +160,9 @@ class RtiSolver:
         ev = self.ev
         N, n = ev.N, ev.nu
         receiving = ev.receiving_arm(p.x0)
-        U_bar = np.clip(U_guess, ev.params.gamma_dot_min, ev.params.gamma_dot_max)
+        # np.clip's own arithmetic, without its ~10 µs of dispatch.
+        U_bar = np.minimum(np.maximum(U_guess, ev.params.gamma_dot_min),
+                           ev.params.gamma_dot_max)
         # A linearization point far off the dynamics (a diverged guess) can
         # overflow; that is checked below, before anything reaches Drake.
         with np.errstate(over="ignore", invalid="ignore"):
@@ -259,8 +262,7 @@ class RtiSolver:
         # Cost per task from the Gauss-Newton model of the residuals at the new plan.
         per = task_costs((r0 + M @ du).reshape(N + 1, NY), su * u_new)
         ok = bool(all_finite(X) and all_finite(U))
-        rows = (offset + A_all @ u_new - lb).reshape(N, self.block)[:, :NC]
-        margin = float(np.min(rows[np.isfinite(rows)]))
+        margin = _state_row_margin(offset + A_all @ u_new - lb, self.block, NC)
         return SolveResult(ok, status if ok else "non_finite", iters, X, U,
                            sum(per.values()), per, time.perf_counter() - t0, relaxed,
                            margin, relaxation, holdoff,
@@ -403,3 +405,17 @@ class RtiSolver:
         if not np.all(np.isfinite(u)):
             return None
         return u, status, iters
+
+
+@kernel
+def _state_row_margin(slack, block: int, nc: int) -> float:
+    """The least finite value of the state-constraint rows (the first `nc`
+    of each `block`) of the rows' slack over their lower bounds (n_rows,):
+    the plan's margin; +inf if none is finite."""
+    margin = np.inf
+    for start in range(0, slack.shape[0], block):
+        for i in range(start, start + nc):
+            v = slack[i]
+            if math.isfinite(v) and v < margin:
+                margin = v
+    return margin

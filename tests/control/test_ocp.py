@@ -1,6 +1,7 @@
 """The OCP's functions over a horizon (control/ocp.py): Jacobians against
 finite differences, costs, constraints."""
 
+import copy
 import dataclasses
 import unittest
 
@@ -52,6 +53,40 @@ class TestEvaluator(unittest.TestCase):
         self.assertTrue(np.all(rows[:, :4] > 0))
         y_w = r[:, ocp.Y_E][:, 4]
         np.testing.assert_array_equal(rows[:, 4] > 0, y_w != 0)
+
+    def test_residuals_are_the_weighted_outputs_less_their_references(self):
+        """r_y = √W (y − y^r) and J_y = √W ∂y/∂x, y^r from `output_references`
+        (the reference quaternion flipped into y's hemisphere where it is
+        not), bit for bit; the weights follow a change of the phase's."""
+        dut = ocp.OcpEvaluator(self.params, self.cfg, ALPHA_H, ALPHA_V, side="right")
+        receiving = dut.receiving_arm(self.x0)
+        ref = self.ref.copy()
+        ref[::2, frames.YM_Q] *= -1.0  # every other node's in the other hemisphere
+        for phase in (Phase.APPROACH, Phase.REACH):
+            p = ocp.OcpParameters(self.x0, self.u_h, ref, phase)
+            w = dut.weights(phase)
+            sw = np.sqrt(w.output_weights())
+            y, J = dut.outputs(self.X, self.u_h, receiving,
+                               ergonomics=bool(np.any(sw[ocp.Y_E] > 0)))
+            r_y, J_y, r_u, su = dut.residuals(self.X, self.U, p, receiving)
+            np.testing.assert_array_equal(r_y, sw * (y - dut.output_references(y, ref)))
+            np.testing.assert_array_equal(J_y, sw[None, :, None] * J)
+            self.assertEqual(su, np.sqrt(w.u_r))
+            np.testing.assert_array_equal(r_u, su * self.U)
+            r_y2, J_none, _, _ = dut.residuals(self.X, self.U, p, receiving, jacobian=False)
+            np.testing.assert_array_equal(r_y2, r_y)
+            self.assertIsNone(J_none)
+        flipped = dut.output_references(y, ref)[:, frames.YM_Q]
+        self.assertTrue(np.all(np.sum(flipped * y[:, frames.YM_Q], axis=-1) >= 0))
+        # The weights are kept per their values: a changed weight is seen.
+        cfg = copy.deepcopy(self.cfg)  # its weights are changed below
+        dut = ocp.OcpEvaluator(self.params, cfg, ALPHA_H, ALPHA_V, side="right")
+        p = ocp.OcpParameters(self.x0, self.u_h, ref, Phase.APPROACH)
+        r0 = dut.residuals(self.X, self.U, p, receiving)[0]
+        cfg.phase_weights["APPROACH"].motion[0] *= 4.0
+        r1 = dut.residuals(self.X, self.U, p, receiving)[0]
+        np.testing.assert_array_equal(r1[:, 0], 2.0 * r0[:, 0])
+        np.testing.assert_array_equal(r1[:, 1:], r0[:, 1:])
 
     def test_node_bounds_follow_the_phase_and_the_guards_inflation(self):
         """Each call's (lb, ub) are the phase's bounds at that inflation,
