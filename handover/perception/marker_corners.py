@@ -27,21 +27,44 @@ def refine_corners_edges(gray: np.ndarray, corners: np.ndarray, bits: int) -> np
         (4, 2) refined corners in the same order; the input corners when a
         side has too few usable profiles.
     """
-    c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
-    side = np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1))
-    reach = float(np.clip(0.85 * side / bits, 0.8, 4.0))
+    c = np.ascontiguousarray(corners, dtype=np.float64).reshape(4, 2)
+    side = mean_side_px(c)
+    reach = min(max(0.85 * side / bits, 0.8), 4.0)
     offsets = np.arange(-reach, reach + 1e-9, 0.2)
     img = np.asarray(gray)
     if img.dtype not in (np.uint8, np.float32, np.float64):
         img = img.astype(np.float32)
     refined = np.empty((4, 2))
-    if not _refine_corners_into(np.ascontiguousarray(img), np.ascontiguousarray(c), offsets,
-                                refined):
+    if not _refine_corners_into(np.ascontiguousarray(img), c, offsets, refined):
         return c
     # A refinement that moved a corner by more than a bit is a failure.
-    if np.max(np.linalg.norm(refined - c, axis=1)) > max(1.5, side / bits):
+    if _largest_move(refined, c) > max(1.5, side / bits):
         return c
     return refined
+
+
+@kernel
+def mean_side_px(c) -> float:
+    """The mean length of a quadrilateral's four sides (corners c (4, 2),
+    in order) [px]: numpy's np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0),
+    axis=1)), in its order of additions, without its ~40 µs of calls (the
+    detector asks twice a marker a frame)."""
+    d = np.empty(4)
+    for i in range(4):
+        j = (i + 1) % 4
+        dx, dy = c[i, 0] - c[j, 0], c[i, 1] - c[j, 1]
+        d[i] = np.sqrt(dx * dx + dy * dy)
+    return (((d[0] + d[1]) + d[2]) + d[3]) / 4.0
+
+
+@kernel
+def _largest_move(a, b) -> float:
+    """max_i |a_i − b_i| over the rows of two (4, 2) corner arrays [px]."""
+    largest = 0.0
+    for i in range(a.shape[0]):
+        dx, dy = a[i, 0] - b[i, 0], a[i, 1] - b[i, 1]
+        largest = max(largest, np.sqrt(dx * dx + dy * dy))
+    return largest
 
 
 @kernel

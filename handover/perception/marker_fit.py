@@ -43,7 +43,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.sensors import ImageRgba8U
 
 from handover.perception.camera import CameraConfig, camera_matrix
-from handover.perception.marker_corners import refine_corners_edges
+from handover.perception.marker_corners import mean_side_px, refine_corners_edges
 from handover.perception.trunk_fit import fit_trunk, trunk_reprojection
 from handover.config import require, validate_tree
 from handover.human.body import (HumanModelConfig, MarkerPose, aruco_dictionary,
@@ -181,8 +181,7 @@ class MarkerTrunkEstimator:
             if marker_id not in self.table or marker_id in found:
                 continue  # not ours, or a duplicate (a false positive)
             c = c.reshape(4, 2).astype(np.float64)
-            side = np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1))
-            if side < self.config.min_marker_side_px:
+            if mean_side_px(c) < self.config.min_marker_side_px:
                 continue
             if self.config.corner_refinement == "edges":
                 c = refine_corners_edges(gray, c, self._bits)

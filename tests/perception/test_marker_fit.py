@@ -11,9 +11,22 @@ from pydrake.math import RigidTransform, RotationMatrix
 from handover.config import ConfigError
 from handover.human.body import HumanModelConfig, marker_corners_M, marker_table
 from handover.perception.camera import CameraConfig, camera_matrix
-from handover.perception.marker_corners import refine_corners_edges
+from handover.perception.marker_corners import mean_side_px, refine_corners_edges
 from handover.perception.marker_fit import ArucoEstimatorConfig, MarkerTrunkEstimator
 from handover.perception.trunk_fit import fit_trunk, trunk_reprojection
+
+
+class TestMeanSide(unittest.TestCase):
+    def test_is_numpys_mean_of_the_side_lengths_bit_for_bit(self):
+        """The detector's size gate and the refinement's reach: the mean of
+        the four sides' lengths, as numpy computes it."""
+        rng = np.random.default_rng(7)
+        for _ in range(500):
+            c = rng.uniform(-300.0, 700.0, size=(4, 2)) * rng.uniform(0.001, 1.0)
+            self.assertEqual(mean_side_px(c),
+                             np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+        square = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 4.0], [0.0, 4.0]])
+        self.assertEqual(mean_side_px(square), 3.5)
 
 
 class TestMarkerFit(unittest.TestCase):
