@@ -44,7 +44,7 @@ from pydrake.systems.sensors import ImageRgba8U
 
 from handover.perception.camera import CameraConfig, camera_matrix
 from handover.perception.marker_corners import mean_side_px, refine_corners_edges
-from handover.perception.trunk_fit import fit_trunk, trunk_reprojection
+from handover.perception.trunk_fit import fit_covariance, fit_trunk_jacobian, trunk_reprojection
 from handover.config import require, validate_tree
 from handover.human.body import (HumanModelConfig, MarkerPose, aruco_dictionary,
                                   marker_corners_Ht, marker_corners_M, marker_table)
@@ -274,7 +274,8 @@ class MarkerTrunkEstimator:
             if all(np.linalg.norm(start[:3] - d[:3]) > 0.01
                    or abs(wrap_angle(start[3] - d[3])) > math.radians(1.0) for d in distinct):
                 distinct.append(start)
-        fits = [fit_trunk(self.K, X_WS, points_Ht, uv, start, self.config.fit_iterations)
+        fits = [fit_trunk_jacobian(self.K, X_WS, points_Ht, uv, start,
+                                   self.config.fit_iterations)
                 for start in distinct]
         theta, rms, cov = self._resolve_ambiguity(fits, len(uv))
         if not np.all(np.isfinite(theta)):
@@ -312,7 +313,8 @@ class MarkerTrunkEstimator:
 
 
     def _resolve_ambiguity(self, fits: list, n_points: int):
-        """(θ, rms, covariance) from the multi-start fits.
+        """(θ, rms, covariance) from the multi-start fits ((θ, rms, J) each,
+        `trunk_fit.fit_trunk_jacobian`; the covariance is the best fit's).
 
         Fits whose squared error exceeds the best's by less than
         `ambiguity_chi2` (in units of the pixel noise floor) explain the
@@ -334,13 +336,13 @@ class MarkerTrunkEstimator:
             if all(abs(wrap_angle(f[0][3] - g[0][3])) > math.radians(1.0) for g in distinct):
                 distinct.append(f)
         if len(distinct) == 1:
-            return best
+            return best[0], best[1], fit_covariance(best[1], best[2])
         psis = np.array([f[0][3] for f in distinct])
         psi = math.atan2(np.mean(np.sin(psis)), np.mean(np.cos(psis)))
         spread = np.max(np.abs(wrap_angle(psis - psi)))
         p = np.mean([f[0][:3] for f in distinct], axis=0)
         spread_p = np.max([np.linalg.norm(f[0][:3] - p) for f in distinct])
-        cov = np.array(best[2], dtype=float)
+        cov = np.array(fit_covariance(best[1], best[2]), dtype=float)
         cov[3, 3] = max(cov[3, 3], spread**2)
         for i in range(3):
             cov[i, i] = max(cov[i, i], spread_p**2)

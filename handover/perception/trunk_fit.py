@@ -147,6 +147,15 @@ def fit_trunk(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarray,
         `COVARIANCE_PIXEL_SIGMA` (aliasing of the render); RMS is inf (and the
         covariance inf) if a point falls behind the camera.
     """
+    theta, rms, J = fit_trunk_jacobian(K, X_WS, points_Ht, uv, theta0, iterations)
+    return theta, rms, fit_covariance(rms, J)
+
+
+def fit_trunk_jacobian(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarray,
+                       uv: np.ndarray, theta0: np.ndarray, iterations: int = 10):
+    """`fit_trunk` with the residuals' Jacobian J (2N, 4) at θ in place of
+    the covariance (None where the fit failed): `fit_covariance` makes it,
+    for the fits that need one (of a frame's several starts, one does)."""
     X_SW = X_WS.inverse()
     theta = np.array(theta0, dtype=float)
     points_Ht, uv = _contiguous(points_Ht), _contiguous(uv)
@@ -154,11 +163,19 @@ def fit_trunk(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarray,
     if not _fit_trunk_into(_intrinsics(K), _contiguous(X_SW.rotation().matrix()),
                            _contiguous(X_SW.translation()), points_Ht, uv, theta,
                            int(iterations), r, J):
-        return theta, np.inf, np.full((4, 4), np.inf)
+        return theta, np.inf, None
     rms = float(np.sqrt(np.sum(r**2) / (r.size / 2)))
+    return theta, rms, J
+
+
+def fit_covariance(rms: float, J: np.ndarray | None) -> np.ndarray:
+    """The covariance of a fit's θ (4x4), σ² (JᵀJ)⁻¹ with σ = max(rms,
+    `COVARIANCE_PIXEL_SIGMA`), from `fit_trunk_jacobian`'s rms and J; inf
+    for a failed fit or a singular JᵀJ."""
+    if J is None:
+        return np.full((4, 4), np.inf)
     sigma = max(rms, COVARIANCE_PIXEL_SIGMA)
     try:
-        cov = sigma**2 * np.linalg.inv(J.T @ J)
+        return sigma**2 * np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
-        cov = np.full((4, 4), np.inf)
-    return theta, rms, cov
+        return np.full((4, 4), np.inf)
