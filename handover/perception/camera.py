@@ -76,6 +76,10 @@ DRAKE_RENDER_PIXEL_OFFSET = 0.5
 RENDER_PIXEL_OFFSET = {"RenderEngineVtk": DRAKE_RENDER_PIXEL_OFFSET,
                        "RenderEngineGl": DRAKE_RENDER_PIXEL_OFFSET}
 RENDERERS = ("vtk", "gl", "auto")
+#: `CropConfig.quantum_px` per render engine, when the configuration leaves it
+#: to the engine (its docstring says why), and for an engine not named here.
+REGION_QUANTUM_PX = {"RenderEngineVtk": 4, "RenderEngineGl": 32}
+DEFAULT_REGION_QUANTUM_PX = 32
 #: Where the frames are measured (`CameraConfig.pipeline`).
 PIPELINES = ("none", "main", "worker")
 
@@ -107,7 +111,14 @@ class CropConfig:
             unmeasured (rad/s): it widens that angle, so a marker that turned
             towards the camera is still in the region.
         quantum_px: the region's width and height are multiples of this
-            (pixels): fewer distinct sizes for the renderer to allocate.
+            (pixels); None (the default): the render engine's
+            (`region_quantum`): 4 for RenderEngineVtk, whose passes
+            (anti-aliasing among them) run over every pixel of the region,
+            so that its cost is the region's area, and which keeps nothing
+            per size; 32 for RenderEngineGl, whose cost is the pixels the
+            geometry covers (which the quantum does not change) and which
+            keeps a render target for each size it has rendered (~0.5 MB a
+            size, measured).
         full_fraction: a region this large a fraction of the frame is
             rendered as the full frame.
     """
@@ -119,7 +130,7 @@ class CropConfig:
     max_unseen_s: float = 0.5
     facing_min_cos: float = 0.1
     unseen_turn_rate: float = 2.0
-    quantum_px: int = 32
+    quantum_px: int | None = None
     full_fraction: float = 1.0
 
     def validate(self):
@@ -130,8 +141,10 @@ class CropConfig:
             require(math.isfinite(value) and value >= 0, name, value, "a finite value >= 0")
         require(math.isfinite(self.facing_min_cos) and -1 <= self.facing_min_cos < 1,
                 "facing_min_cos", self.facing_min_cos, "a cosine in [-1, 1) (-1: every marker)")
-        require(isinstance(self.quantum_px, int) and 8 <= self.quantum_px <= 256,
-                "quantum_px", self.quantum_px, "an integer in [8, 256] (pixels)")
+        require(self.quantum_px is None or (isinstance(self.quantum_px, int)
+                                            and 1 <= self.quantum_px <= 256),
+                "quantum_px", self.quantum_px,
+                "an integer in [1, 256] (pixels), or null (the render engine's)")
         require(math.isfinite(self.full_fraction) and 0 < self.full_fraction <= 1,
                 "full_fraction", self.full_fraction, "a fraction in (0, 1]")
 
@@ -303,6 +316,21 @@ class ImageDownsampler(LeafSystem):
         data = np.asarray(self._in.Eval(context).data)
         small = cv2.resize(data, (self._w, self._h), interpolation=cv2.INTER_AREA)
         output.get_mutable_value().mutable_data[:] = small.reshape(self._h, self._w, 4)
+
+
+def region_quantum(crop: "CropConfig", engine: str | None = None) -> int:
+    """The crop's size quantum [px]: `crop.quantum_px`, or when that is None
+    the engine's (`REGION_QUANTUM_PX`; engine as `renderer_type` names it)."""
+    if crop.quantum_px is not None:
+        return int(crop.quantum_px)
+    return REGION_QUANTUM_PX.get(engine, DEFAULT_REGION_QUANTUM_PX)
+
+
+def with_region_quantum(camera: "CameraConfig", engine: str) -> "CameraConfig":
+    """`camera` with its crop's quantum resolved for the render engine
+    (`region_quantum`): what the region of each frame is computed with."""
+    return dataclasses.replace(camera, crop=dataclasses.replace(
+        camera.crop, quantum_px=region_quantum(camera.crop, engine)))
 
 
 def fov_angles(config: CameraConfig) -> tuple[float, float]:

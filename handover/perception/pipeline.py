@@ -48,7 +48,8 @@ from handover.faults import STREAM_FRAME_LOSS, STREAM_MARKER_LOSS, BurstSchedule
 from handover.human.body import HumanModelConfig
 from handover.perception.aruco import _RateLimitedLog, measure_frame
 from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
-                                        EnsureRenderer, camera_mount, renderer_type)
+                                        EnsureRenderer, camera_mount, renderer_type,
+                                        with_region_quantum)
 from handover.perception.human_filter import (MEASUREMENT_SIZE, HumanFilterStatus,
                                               HumanMeasurement)
 from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
@@ -397,6 +398,7 @@ class PerceptionPipeline(LeafSystem):
             raise ValueError(f"PerceptionPipeline: measurer = {measurer!r}: expected "
                              "'main' or 'worker'")
         self._camera = camera
+        self._camera_for_regions = None  # `_region_camera`
         X_BS = camera_mount(params)
         self._X_BS = X_BS
         spec, self._frame_ids = perception_scene_spec(scene_graph, camera_frame_id)
@@ -505,13 +507,21 @@ class PerceptionPipeline(LeafSystem):
         x_r = self._x_r_port.Eval(context)
         request[layout.x_r] = x_r
         request[layout.region] = frame_region(
-            self._camera, self._X_BS, self._corners_Ht, self._normals_Ht, x_r,
+            self._region_camera(), self._X_BS, self._corners_Ht, self._normals_Ht, x_r,
             self._x_h_port.Eval(context), self._status_port.Eval(context))
         query = self._query_port.Eval(context)
         poses = request[layout.poses].reshape(-1, 12)
         for row, frame_id in zip(poses, self._frame_ids):
             row[:] = pose_to_row(query.GetPoseInWorld(frame_id))
         return request
+
+    def _region_camera(self) -> CameraConfig:
+        """The camera the regions are computed with: the crop's quantum the
+        measuring render engine's (`camera.with_region_quantum`; asking the
+        worker's engine waits for the worker to start)."""
+        if self._camera_for_regions is None:
+            self._camera_for_regions = with_region_quantum(self._camera, self.render_engine)
+        return self._camera_for_regions
 
     def _update(self, context, discrete_state):
         # Frame k is sent before frame k - 1's result is waited for (here, and

@@ -16,8 +16,9 @@ renderer's background colour. When the person is not tracked (never seen,
 or unmeasured for `max_unseen_s`) or the box would be most of the frame,
 the full frame is rendered.
 
-`marker_region` rounds the box's size up to multiples of `quantum_px`,
-because VTK reallocates whenever the size changes.
+`marker_region` rounds the box's size up to multiples of the crop's
+quantum, the render engine's unless configured (`camera.region_quantum`):
+RenderEngineGl keeps a render target per size.
 """
 
 import math
@@ -34,7 +35,8 @@ from handover.config import validate_tree
 from handover.jit import kernel
 from handover.human.body import HumanModelConfig, marker_corners_Ht, marker_table
 from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
-                                        camera_in_world, camera_mount, intrinsics)
+                                        camera_in_world, camera_mount, intrinsics,
+                                        region_quantum, with_region_quantum)
 from handover.perception.human_filter import HumanFilterStatus
 from handover.robot.model import Q_WB, GtmrParams, state_size
 
@@ -131,11 +133,14 @@ def marker_region(camera: CameraConfig, X_WS: RigidTransform, x_h: np.ndarray,
     `spread_m`; None: render the full frame (no point, a point behind the
     camera, or a region of at least `crop.full_fraction` of the frame).
 
-    The region holds the principal point, its size is a multiple of
-    `crop.quantum_px`, and it lies inside the image. (The projection
+    The region holds the principal point, its size is a multiple of the
+    crop's quantum (`camera.region_quantum`: `crop.quantum_px`, resolved
+    for the engine by `with_region_quantum`), and it lies inside the
+    image. (The projection
     compiled: `_image_box_into`.)
     """
     crop = camera.crop
+    quantum = region_quantum(crop)
     if len(points_Ht) == 0:
         return None
     fx, fy, cx, cy = intrinsics(camera)
@@ -155,7 +160,7 @@ def marker_region(camera: CameraConfig, X_WS: RigidTransform, x_h: np.ndarray,
         lo, hi = max(lo, -0.5), min(hi, size - 0.5)
         if hi <= lo:
             return None
-        extent = min(crop.quantum_px * math.ceil((hi - lo) / crop.quantum_px), size)
+        extent = min(quantum * math.ceil((hi - lo) / quantum), size)
         start = int(round(0.5 * (lo + hi) - 0.5 * extent))
         region += [min(max(start, 0), size - extent), extent]
     x0, w, y0, h = region
@@ -202,7 +207,7 @@ class RoiCamera(LeafSystem):
         self._offset = RENDER_PIXEL_OFFSET[engine]
         validate_tree(camera)
         validate_tree(human)
-        self._camera = camera
+        self._camera = with_region_quantum(camera, engine)
         self._parent = parent_frame_id
         self._renderer = renderer
         self._X_BS = camera_mount(params)

@@ -2,6 +2,7 @@
 marker that faces the camera, and its frames give the same detections and estimates as Drake's
 RgbdSensor on the same scenes."""
 
+import dataclasses
 import unittest
 
 import numpy as np
@@ -11,8 +12,10 @@ from pydrake.systems.framework import DiagramBuilder
 
 from handover.human.body import HumanModelConfig, marker_table
 from handover.human.visual import AddHumanVisual
-from handover.perception.camera import (AddRobotCamera, CameraConfig, CropConfig,
-                                        find_body_frame_id, intrinsics)
+from handover.config import ConfigError, validate_tree
+from handover.perception.camera import (REGION_QUANTUM_PX, AddRobotCamera, CameraConfig,
+                                        CropConfig, find_body_frame_id, intrinsics,
+                                        region_quantum, with_region_quantum)
 from handover.perception.human_filter import HumanFilterStatus
 from handover.perception.marker_fit import MarkerTrunkEstimator, rgba_to_gray
 from handover.perception.roi_camera import (BACKGROUND_RGBA, RoiCamera, facing_marker_points,
@@ -30,6 +33,39 @@ def person_ahead(X_WS: RigidTransform, distance: float, lateral: float, yaw: flo
     return np.array([p[0] + distance, p[1] + lateral, p[2] + 0.2, wrap_angle(np.pi + yaw)])
 
 
+class TestRegionQuantum(unittest.TestCase):
+    def test_the_engines_unless_configured(self):
+        crop = CropConfig()
+        self.assertIsNone(crop.quantum_px)
+        self.assertEqual(region_quantum(crop, "RenderEngineVtk"),
+                         REGION_QUANTUM_PX["RenderEngineVtk"])
+        self.assertEqual(region_quantum(crop, "RenderEngineGl"),
+                         REGION_QUANTUM_PX["RenderEngineGl"])
+        self.assertEqual(region_quantum(crop, "none"), 32)
+        self.assertEqual(region_quantum(CropConfig(quantum_px=16), "RenderEngineVtk"), 16)
+        self.assertEqual(with_region_quantum(CROP, "RenderEngineVtk").crop.quantum_px, 4)
+        self.assertIsNone(CROP.crop.quantum_px)  # not changed
+        for bad in (0, 257, 8.5, "32"):
+            with self.assertRaisesRegex(ConfigError, "quantum_px"):
+                validate_tree(CropConfig(quantum_px=bad))
+
+    def test_a_finer_quantum_renders_no_more(self):
+        rng = np.random.default_rng(9)
+        points = marker_points_Ht(HumanModelConfig())
+        X_WS = RigidTransform(RotationMatrix.MakeYRotation(np.pi / 2)
+                              @ RotationMatrix.MakeZRotation(-np.pi / 2), [0, 0, 1.6])
+        coarse, fine = (dataclasses.replace(CROP, crop=CropConfig(quantum_px=q))
+                        for q in (32, 4))
+        for _ in range(30):
+            x_h = person_ahead(X_WS, rng.uniform(0.8, 4.0), rng.uniform(-0.5, 0.5),
+                               rng.uniform(-1.0, 1.0))
+            a = marker_region(coarse, X_WS, x_h, points, 0.03)
+            b = marker_region(fine, X_WS, x_h, points, 0.03)
+            self.assertLessEqual(b[2] * b[3], a[2] * a[3])
+            self.assertLessEqual(b[2], a[2])
+            self.assertLessEqual(b[3], a[3])
+
+
 class TestMarkerRegion(unittest.TestCase):
     def setUp(self):
         self.points = marker_points_Ht(HumanModelConfig())
@@ -39,16 +75,19 @@ class TestMarkerRegion(unittest.TestCase):
     def test_the_region_holds_every_marker_and_the_principal_point(self):
         fx, fy, cx, cy = intrinsics(CROP)
         rng = np.random.default_rng(4)
-        for _ in range(50):
+        for k in range(60):
+            engine = ("RenderEngineVtk", "RenderEngineGl", None)[k % 3]
+            camera = with_region_quantum(CROP, engine)
+            quantum = camera.crop.quantum_px
             x_h = person_ahead(self.X_WS, rng.uniform(1.5, 4.0), rng.uniform(-0.6, 0.6),
                                rng.uniform(-1.0, 1.0))
-            region = marker_region(CROP, self.X_WS, x_h, self.points, 0.1)
+            region = marker_region(camera, self.X_WS, x_h, self.points, 0.1)
             self.assertIsNotNone(region)
             x0, y0, w, h = region
             self.assertTrue(0 <= x0 and x0 + w <= CROP.width and 0 <= y0
                             and y0 + h <= CROP.height, region)
             for extent, full in ((w, CROP.width), (h, CROP.height)):
-                self.assertTrue(extent % CROP.crop.quantum_px == 0 or extent == full)
+                self.assertTrue(extent % quantum == 0 or extent == full)
             p_S = self.X_WS.inverse().multiply(
                 (x_h[:3] + (RotationMatrix.MakeZRotation(x_h[3]).matrix()
                             @ self.points.T).T).T).T
