@@ -112,7 +112,10 @@ class OcpParameters:
 
     def inflation_at_nodes(self, N: int) -> np.ndarray:
         """`guard_inflation` at nodes 0..N, (N+1,) (read-only)."""
-        return np.broadcast_to(np.asarray(self.guard_inflation, dtype=float), (N + 1,))
+        inflation = np.empty(N + 1)
+        inflation[:] = self.guard_inflation  # broadcasts as np.broadcast_to would, cheaper
+        inflation.flags.writeable = False
+        return inflation
 
 
 def task_costs(r_y: np.ndarray, r_u: np.ndarray) -> dict[str, float]:

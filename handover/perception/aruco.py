@@ -22,6 +22,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
+from handover.jit import all_finite
 from handover.perception.camera import CameraConfig, camera_in_world, camera_mount
 from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
                                             rgba_to_gray)
@@ -281,7 +282,8 @@ def measure_frame(pipeline: MarkerTrunkEstimator, frame_loss: BurstSchedule,
     gray, estimate = None, None
     try:
         state = robot_state
-        if not (np.all(np.isfinite(state)) and np.linalg.norm(state[Q_WB]) > 0.5):
+        if not (all_finite(np.asarray(state, dtype=float))
+                and np.linalg.norm(state[Q_WB]) > 0.5):
             log(logging.WARNING, "state", "ArucoHumanEstimator: no valid robot "
                 "pose at t=%.3f s; no measurement", t)
             return m[:], gray, estimate

@@ -23,6 +23,7 @@ from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from handover.config import require, validate_tree
+from handover.jit import all_finite
 from handover.rotations import wrap_angle
 
 logger = logging.getLogger(__name__)
@@ -331,7 +332,7 @@ class HumanFilter(LeafSystem):
             m = HumanMeasurement(self._measurement_port.Eval(context))
             discrete_state.get_mutable_vector(self._received_index).set_value(m[:])
         fresh = (m is not None and m.valid > 0.5 and m.time > book.t_last_stamp
-                 and np.all(np.isfinite(m[:4])))
+                 and all_finite(np.asarray(m[:4], dtype=float)))
         if fresh:
             book.t_last_stamp = m.time
             # Apply the measurement at its capture time when it is not older

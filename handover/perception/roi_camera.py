@@ -32,7 +32,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
 from handover.config import validate_tree
-from handover.jit import kernel
+from handover.jit import all_finite, kernel
 from handover.human.body import HumanModelConfig, marker_corners_Ht, marker_table
 from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
                                         camera_in_world, camera_mount, intrinsics,
@@ -274,7 +274,7 @@ def frame_region(camera: CameraConfig, X_BS: RigidTransform, corners_Ht: np.ndar
     if status.initialized < 0.5 or not unseen <= crop.max_unseen_s:
         return full
     q = np.asarray(x_r[Q_WB], dtype=float)
-    if not (np.all(np.isfinite(x_r)) and np.linalg.norm(q) > 0.5):
+    if not (all_finite(np.asarray(x_r, dtype=float)) and np.linalg.norm(q) > 0.5):
         return full
     X_WS = camera_in_world(x_r, X_BS)
     spread = crop.position_sigma_m + crop.unseen_speed * unseen
