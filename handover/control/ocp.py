@@ -644,10 +644,7 @@ def _weighted_residuals_into(y, J, reference, sw, r_y, J_y):
     (K, NY, nx) when J has rows (the same products as numpy's)."""
     K, ny = y.shape
     for k in range(K):
-        dot = 0.0
-        for i in range(4):
-            dot += reference[k, 3 + i] * y[k, 3 + i]
-        sign = -1.0 if dot < 0.0 else 1.0
+        sign = ot.quaternion_reference_sign(reference[k, 3:7], y[k, 3:7])
         for i in range(ny):
             ref = 0.0
             if i < 13:

@@ -50,9 +50,29 @@ def align_quaternion_reference(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
     The motion task (22a) compares quaternions component-wise, so without
     this a reference of −q for an attitude q would be a 180° error.
     """
-    q_ref = np.asarray(q_ref, dtype=float)
-    s = np.where(np.sum(q_ref * q, axis=-1, keepdims=True) < 0.0, -1.0, 1.0)
-    return s * q_ref
+    q_ref, q = np.asarray(q_ref, dtype=float), np.asarray(q, dtype=float)
+    shape = np.broadcast_shapes(q_ref.shape, q.shape)
+    rows = [np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1, 4) for a in (q_ref, q)]
+    signs = np.empty(rows[0].shape[0])
+    _reference_signs_into(*rows, signs)
+    return signs.reshape(shape[:-1] + (1,)) * q_ref
+
+
+@kernel
+def quaternion_reference_sign(q_ref, q) -> float:
+    """+1 or −1, whichever brings q_ref (4,) into q's hemisphere: the sign of
+    `align_quaternion_reference` (the sum of q_ref·q in numpy's order)."""
+    dot = 0.0
+    for i in range(4):
+        dot += q_ref[i] * q[i]
+    return -1.0 if dot < 0.0 else 1.0
+
+
+@kernel
+def _reference_signs_into(q_ref, q, out):
+    """`quaternion_reference_sign` of each row of q_ref, q (K, 4) into out (K,)."""
+    for k in range(q_ref.shape[0]):
+        out[k] = quaternion_reference_sign(q_ref[k], q[k])
 
 
 # --------------------------------------------------------------------------
