@@ -37,10 +37,9 @@ from pydrake.systems.framework import (BasicVector, DiagramBuilder, EventStatus,
 
 from handover.config import require, validate_tree
 from handover.jit import all_finite, kernel
-from handover.robot.eskf import (ERROR_SIZE, _eskf_mocap_update_into, _eskf_propagate_into,
-                                 eskf_propagate)
+from handover.robot.eskf import ERROR_SIZE, _eskf_mocap_update_into, _eskf_propagate_into
 from handover.robot.model import P_WB, Q_WB, V_WB, W_BB, GtmrParams, gamma_slice, state_size
-from handover.robot.rotors import _held_thrust_rows, held_thrust
+from handover.robot.rotors import _held_thrust_rows
 from handover.robot.sensors import (IMU_SIZE, MOCAP_SIZE, RobotSensors, RobotSensorsConfig,
                                     rotor_measurement_size)
 
@@ -179,6 +178,37 @@ def _estimator_update_into(x, mocap, imu, rotors, u_r, has_u_r, t, n, sigmas, gr
         x[t_state] = t
     x[_P0:_P0 + 3], x[_V0:_V0 + 3], x[_Q0:_Q0 + 4] = p, v, q
     x[_C0:_C0 + ERROR_SIZE * ERROR_SIZE] = P.reshape(ERROR_SIZE * ERROR_SIZE)
+
+
+@kernel
+def _estimator_state_into(x, u_r, has_u_r, t, n, gravity, limits, motor, out):
+    """`RobotEstimator`'s `state` output at time t from its discrete state x
+    (`_state_layout`), compiled: p, v, q propagated from the last tick with
+    the last IMU sample (no covariance), γ advanced with the command u_r (if
+    has_u_r), as `_estimator_update_into` does at a tick; writes out (13 + n,
+    `robot.model` layout)."""
+    g0 = _G0
+    t_state, initialized, t_gamma = g0 + n, g0 + n + 3, g0 + n + 4
+    p, v, q = x[_P0:_P0 + 3].copy(), x[_V0:_V0 + 3].copy(), x[_Q0:_Q0 + 4].copy()
+    dt = t - x[t_state]
+    if x[initialized] != 0.0 and dt > 0.0:
+        # Extrapolated to the reader's time: a consumer ticking with the
+        # filter reads its pre-update state, one IMU period old.
+        p_new, v_new, q_new = np.empty(3), np.empty(3), np.empty(4)
+        P_new = np.empty((ERROR_SIZE, ERROR_SIZE))
+        _eskf_propagate_into(p, v, q, np.zeros((ERROR_SIZE, ERROR_SIZE)),
+                             x[_I0:_I0 + 3].copy(), x[_I0 + 3:_I0 + 6].copy(), dt, gravity,
+                             0.0, 0.0, p_new, v_new, q_new, P_new)
+        p, v, q = p_new, v_new, q_new
+    out[0:3], out[3:7], out[7:10] = p, q, v
+    out[10:13] = x[_W0:_W0 + 3]
+    out[13:13 + n] = x[g0:g0 + n]
+    dt = t - x[t_gamma]
+    if has_u_r and math.isfinite(dt) and dt > 0.0:
+        gamma = x[g0:g0 + n].copy().reshape(1, n)
+        held = np.empty((1, n))
+        _held_thrust_rows(gamma, u_r.copy().reshape(1, n), dt, limits, motor, held)
+        out[13:13 + n] = held[0]
 
 
 class RobotEstimator(LeafSystem):
@@ -337,24 +367,16 @@ class RobotEstimator(LeafSystem):
         return EventStatus.Succeeded()
 
     def _calc_state(self, context, output: BasicVector):
-        s = self._s
-        x = context.get_discrete_state(self._index).get_value()
-        out = np.zeros(state_size(self._n))
-        p, v, q = x[s["p"]], x[s["v"]], x[s["q"]]
-        dt = context.get_time() - x[s["t_state"]]
-        if x[s["initialized"]] and dt > 0.0:
-            # Extrapolated to the reader's time: a consumer ticking with the
-            # filter reads its pre-update state, one IMU period old.
-            p, v, q, _ = eskf_propagate(p, v, q, np.zeros((ERROR_SIZE, ERROR_SIZE)),
-                                        x[s["imu"]][0:3], x[s["imu"]][3:6], dt,
-                                        self._params.gravity, 0.0, 0.0)
-        out[P_WB], out[Q_WB], out[V_WB] = p, q, v
-        gamma = x[s["gamma"]]
+        # One compiled call (`_estimator_state_into`): read at every NMPC step
+        # and camera frame.
         u_r = self._commanded_rate(context)
-        dt = context.get_time() - x[s["t_gamma"]]
-        if u_r is not None and np.isfinite(dt) and dt > 0.0:
-            gamma = self._advance_gamma(gamma, u_r, dt)
-        out[W_BB], out[gamma_slice(self._n)] = x[s["w"]], gamma
+        k = self._params.kernel_constants
+        out = np.empty(state_size(self._n))
+        _estimator_state_into(
+            np.asarray(context.get_discrete_state(self._index).get_value()),
+            self._no_command if u_r is None else np.asarray(u_r, dtype=float),
+            u_r is not None, context.get_time(), self._n, float(self._params.gravity),
+            k.rotor_limits, k.motor, out)
         output.SetFromVector(out)
 
     def _commanded_rate(self, context):
@@ -364,10 +386,6 @@ class RobotEstimator(LeafSystem):
             return None
         u_r = self._u_r_port.Eval(context)
         return u_r if all_finite(u_r) else None
-
-    def _advance_gamma(self, gamma, u_r, dt):
-        """γ after dt (s) of command u_r, eq. (2), as the rotors apply it (20)."""
-        return held_thrust(gamma, u_r, dt, self._params)
 
     def _calc_covariance(self, context, output: BasicVector):
         output.SetFromVector(context.get_discrete_state(self._index).get_value()[self._s["P"]])

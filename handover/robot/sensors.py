@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from handover.config import require, validate_tree
 from handover.jit import kernel
@@ -154,9 +154,10 @@ _Q0, _V0, _W0 = Q_WB.start, V_WB.start, W_BB.start
 
 @kernel
 def _imu_sample_into(x, old, z, a_model, use_model, t, gyro_sigma, accel_sigma, gravity,
-                     new):
-    """`RobotSensors`' IMU sample (see `_sample_imu`), compiled: writes new
-    ([w, f, t] and the previous-sample record [v, t, q]). The accelerometer
+                     new, record):
+    """`RobotSensors`' IMU sample (see `_sample_imu`), compiled: writes the
+    measurement new [w, f, t] and the record [v, t, q] of this sample (old:
+    the previous sample's record). The accelerometer
     measures the specific force f_B = R_WBᵀ (a_WB + g z_W) (m/s²); a_WB is
     a_model, v̇ of the model, when use_model, else the finite difference of v
     over the period, in the mid-period attitude."""
@@ -169,10 +170,10 @@ def _imu_sample_into(x, old, z, a_model, use_model, t, gyro_sigma, accel_sigma, 
     if use_model:
         a[:] = a_model
     else:
-        dt = t - old[IMU_SIZE + 3]
+        dt = t - old[3]
         for i in range(3):
-            a[i] = (x[_V0 + i] - old[IMU_SIZE + i]) / dt
-        q_old = old[IMU_SIZE + 4:IMU_SIZE + 8]
+            a[i] = (x[_V0 + i] - old[i]) / dt
+        q_old = old[4:8]
         sign = 1.0 if (q_old[0] * q[0] + q_old[1] * q[1] + q_old[2] * q[2]
                        + q_old[3] * q[3]) >= 0.0 else -1.0
         for i in range(4):
@@ -187,10 +188,10 @@ def _imu_sample_into(x, old, z, a_model, use_model, t, gyro_sigma, accel_sigma, 
         new[i] = x[_W0 + i] + gyro_sigma * z[i]
         new[3 + i] = (R[0, i] * a[0] + R[1, i] * a[1] + R[2, i] * a[2]
                       + accel_sigma * z[3 + i])
-        new[IMU_SIZE + i] = x[_V0 + i]
+        record[i] = x[_V0 + i]
     new[IMU_SIZE - 1] = t
-    new[IMU_SIZE + 3] = t
-    new[IMU_SIZE + 4:IMU_SIZE + 8] = q
+    record[3] = t
+    record[4:8] = q
 
 
 class RobotSensors(LeafSystem):
@@ -231,12 +232,16 @@ class RobotSensors(LeafSystem):
         self._n = n
         self._state_port = self.DeclareVectorInputPort("state", state_size(n))
         self._mocap_index = self.DeclareDiscreteState(MOCAP_SIZE)
-        # IMU discrete state: the measurement, then the last true velocity
-        # and its time (for the finite-difference accelerometer).
-        # [measurement (7), previous v_WB (3), its time, previous q_WB (4)].
-        imu_initial = np.zeros(IMU_SIZE + 8)
-        imu_initial[IMU_SIZE - 1] = imu_initial[IMU_SIZE + 3] = -np.inf  # no sample yet
+        # IMU discrete state: the measurement (7), the `imu` output as it is
+        # (a state output port: no Python callback at each of its 500 reads
+        # a second); and the last sample's record for the finite-difference
+        # accelerometer, [true v_WB (3), its time, q_WB (4)].
+        imu_initial = np.zeros(IMU_SIZE)
+        imu_initial[IMU_SIZE - 1] = -np.inf  # no sample yet
         self._imu_index = self.DeclareDiscreteState(imu_initial)
+        record_initial = np.zeros(8)
+        record_initial[3] = -np.inf
+        self._imu_record_index = self.DeclareDiscreteState(record_initial)
         self._no_accel = np.zeros(3)
         rotors_initial = np.zeros(rotor_measurement_size(n))
         rotors_initial[-1] = -np.inf  # no sample yet
@@ -249,9 +254,7 @@ class RobotSensors(LeafSystem):
                 period_sec=period, offset_sec=0.0, update=update)
             self.DeclareInitializationDiscreteUpdateEvent(update=update)
         self._mocap_port = self.DeclareStateOutputPort("mocap", self._mocap_index)
-        self._imu_port = self.DeclareVectorOutputPort(
-            "imu", IMU_SIZE, self._calc_imu, prerequisites_of_calc={
-                self.discrete_state_ticket(self._imu_index)})
+        self._imu_port = self.DeclareStateOutputPort("imu", self._imu_index)
         self._rotors_port = self.DeclareStateOutputPort("rotors", self._rotors_index)
 
     @property
@@ -292,8 +295,8 @@ class RobotSensors(LeafSystem):
         cfg = self._config
         t = context.get_time()
         x = np.asarray(self._state_port.Eval(context), dtype=float)
-        old = context.get_discrete_state(self._imu_index).get_value()
-        t_prev = old[IMU_SIZE + 3]
+        old = context.get_discrete_state(self._imu_record_index).get_value()
+        t_prev = old[3]
         use_model = cfg.accel_source == "model" or not t > t_prev > -np.inf
         # v̇ does not depend on u_r in (3c): evaluate with u = 0. Also the
         # finite difference's first sample (no previous velocity). Else the
@@ -302,10 +305,11 @@ class RobotSensors(LeafSystem):
         a_model = (gtmr_dynamics(x, np.zeros(self._n), self._params)[V_WB] if use_model
                    else self._no_accel)
         z = sensor_noise(cfg.random_seed, _IMU, self._index(t, cfg.imu_rate_hz), 6)
-        new = np.empty(IMU_SIZE + 8)
+        new, record = np.empty(IMU_SIZE), np.empty(8)
         _imu_sample_into(x, np.asarray(old), z, a_model, use_model, t, cfg.gyro_sigma,
-                         cfg.accel_sigma, float(self._params.gravity), new)
+                         cfg.accel_sigma, float(self._params.gravity), new, record)
         discrete_state.get_mutable_vector(self._imu_index).set_value(new)
+        discrete_state.get_mutable_vector(self._imu_record_index).set_value(record)
         return EventStatus.Succeeded()
 
     def _sample_rotors(self, context, discrete_state):
@@ -319,6 +323,3 @@ class RobotSensors(LeafSystem):
         discrete_state.get_mutable_vector(self._rotors_index).set_value(m)
         return EventStatus.Succeeded()
 
-    def _calc_imu(self, context, output: BasicVector):
-        output.SetFromVector(
-            context.get_discrete_state(self._imu_index).get_value()[:IMU_SIZE])
