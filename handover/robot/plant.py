@@ -21,6 +21,7 @@ Physical rotors (controllers must not rely on this; they respect (20) themselves
 """
 
 import logging
+import math
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
@@ -179,14 +180,12 @@ class GtmrPlant(LeafSystem):
     def _project_and_count(self, context, state):
         x = context.get_continuous_state_vector().CopyToVector()
         u = self._u_port.Eval(context)
-        G = gamma_slice(self._n)
+        G = gamma_slice(self._n)  # a view: the kernel clips x's γ in place
         counts = context.get_discrete_state(self._saturation_index).CopyToVector()
         if self._physical_limits:
-            excess = u - self.applied_rate(x[G], u)
-            counts[0] += np.count_nonzero(excess < -_CLAMP_TOLERANCE)
-            counts[1] += np.count_nonzero(excess > _CLAMP_TOLERANCE)
-            counts[2] = max(counts[2], float(np.max(np.abs(excess))))
-            x[G] = np.clip(x[G], self._params.gamma_min, self._params.gamma_max)
+            k = self._params.kernel_constants
+            _count_and_clip_into(x[G], np.asarray(u, dtype=float), k.rotor_limits, k.motor,
+                                 _CLAMP_TOLERANCE, counts)
         # Integration error only: (3b) keeps |q| = 1 exactly in continuous time.
         # Plain division (no sign flip), so q stays continuous in time.
         x[Q_WB] /= np.linalg.norm(x[Q_WB])
@@ -221,3 +220,34 @@ def _plant_derivative_into(x, u, physical_limits, weight, f_O_O, tau_O_O, mass, 
         rate[0, :] = u
     gtmr_dynamics_rows(x.reshape(1, nx), rate, weight, f_O_O, tau_O_O, mass, gravity, J,
                        J_inv, G_f, G_tau, weight_W, R_BO, p_BO, xdot.reshape(1, nx))
+
+
+@kernel
+def _count_and_clip_into(gamma, u, rotor_limits, motor, tolerance, counts):
+    """`GtmrPlant`'s saturation count and γ projection, compiled: the excess
+    e = u − `applied_rotor_rate`(γ, u) counted into counts (below −tolerance,
+    above tolerance, the largest |e| so far; a NaN |e| leaves the largest
+    as it is), then γ clipped to [γ_min, γ_max] in place (NaN kept)."""
+    n = u.shape[0]
+    rate = np.empty((1, n))
+    _applied_rotor_rate_rows(gamma.copy().reshape(1, n), u.copy().reshape(1, n),
+                             rotor_limits, motor, rate)
+    largest = 0.0
+    for j in range(n):
+        e = u[j] - rate[0, j]
+        if e < -tolerance:
+            counts[0] += 1.0
+        if e > tolerance:
+            counts[1] += 1.0
+        a = abs(e)
+        if a > largest or math.isnan(a):  # np.max: NaN wins
+            largest = a
+    if largest > counts[2]:
+        counts[2] = largest
+    for j in range(n):
+        g = gamma[j]
+        if g < rotor_limits[0, j]:
+            g = rotor_limits[0, j]
+        elif g > rotor_limits[1, j]:
+            g = rotor_limits[1, j]
+        gamma[j] = g

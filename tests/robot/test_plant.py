@@ -363,3 +363,32 @@ class TestPhysicalRotors(unittest.TestCase):
                                       [0, 0, 0])
         np.testing.assert_allclose(dut.get_state(context)[gm.gamma_slice(4)],
                                    [4.0, 2.0, 4.0, 2.0], atol=1e-9)
+
+
+class TestSaturationCount(unittest.TestCase):
+    def test_compiled_count_and_clip_equal_the_formula(self):
+        # `_count_and_clip_into` against its formula in numpy: e = u − the
+        # applied rate, counted below −tol and above tol, the largest |e|
+        # kept, γ clipped to its bounds; on commands and thrusts drawn inside
+        # and far outside the rotors' limits.
+        from handover.robot.plant import _CLAMP_TOLERANCE, _count_and_clip_into
+        params = load_robot("quadrotor").params()
+        k = params.kernel_constants
+        rng = np.random.default_rng(3)
+        counts, expected = np.zeros(3), np.zeros(3)
+        clamped = 0
+        for _ in range(300):
+            gamma = rng.uniform(params.gamma_min - 1.0, params.gamma_max + 1.0)
+            u = rng.uniform(-400.0, 400.0, 4) * rng.choice([0.01, 1.0], 4)
+            excess = u - rotors.applied_rotor_rate(gamma, u, params)
+            expected[0] += np.count_nonzero(excess < -_CLAMP_TOLERANCE)
+            expected[1] += np.count_nonzero(excess > _CLAMP_TOLERANCE)
+            expected[2] = max(expected[2], float(np.max(np.abs(excess))))
+            clipped = np.clip(gamma, params.gamma_min, params.gamma_max)
+            clamped += np.count_nonzero(clipped != gamma)
+            _count_and_clip_into(gamma, u, k.rotor_limits, k.motor, _CLAMP_TOLERANCE, counts)
+            np.testing.assert_array_equal(gamma, clipped)
+            np.testing.assert_array_equal(counts, expected)
+        self.assertGreater(expected[0], 50)
+        self.assertGreater(expected[1], 50)
+        self.assertGreater(clamped, 50)
