@@ -36,6 +36,7 @@ gives None.
 import dataclasses
 import logging
 import math
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -44,7 +45,7 @@ from pydrake.systems.sensors import ImageRgba8U
 
 from handover.perception.camera import CameraConfig, camera_matrix
 from handover.perception.marker_corners import mean_side_px, refine_corners_edges
-from handover.perception.trunk_fit import fit_covariance, fit_trunk_jacobian, trunk_reprojection
+from handover.perception.trunk_fit import fit_covariance, fit_trunk_starts, trunk_reprojection
 from handover.config import require, validate_tree
 from handover.human.body import (HumanModelConfig, MarkerPose, aruco_dictionary,
                                   marker_corners_Ht, marker_corners_M, marker_table)
@@ -58,6 +59,7 @@ PIXEL_NOISE_FLOOR_PX = 0.3
 # IPPE poses whose marker y axis is more than this from the world's up are
 # dropped: the markers are upright on an upright person (deg).
 _MAX_MARKER_TILT_DEG = 35.0
+_MIN_UPRIGHT_COS = math.cos(math.radians(_MAX_MARKER_TILT_DEG))
 
 CORNER_REFINEMENTS = ("edges", "subpix", "contour", "apriltag", "none")
 _CV_REFINEMENT = {
@@ -124,6 +126,21 @@ class ArucoEstimatorConfig:
                 "fit_iterations", self.fit_iterations, "an integer in [1, 100]")
 
 
+class _MarkerGeometry(NamedTuple):
+    """A marker's constants of the per-frame estimate (`MarkerTrunkEstimator`)."""
+
+    corners_M: np.ndarray  # (4, 3) m, `marker_corners_M`
+    corners_Ht: np.ndarray  # (4, 3) m, `marker_corners_Ht`
+    X_MHt: RigidTransform  # X_HtM⁻¹
+    p_HtM: np.ndarray  # (3,) m
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
 @dataclasses.dataclass
 class TrunkEstimate:
     """One frame's measurement of the trunk."""
@@ -156,6 +173,12 @@ class MarkerTrunkEstimator:
         self.camera = camera
         self.K = camera_matrix(camera)
         self.table: dict[int, MarkerPose] = {row.id: row for row in marker_table(human)}
+        # Per marker, what every frame that sees it reads: its corners in M
+        # (IPPE's object points) and in Ht (the joint fit's), X_MHt, p_HtM.
+        self._geometry = {row.id: _MarkerGeometry(
+            _read_only(marker_corners_M(row.size)), _read_only(marker_corners_Ht(row)),
+            row.X_HtM.inverse(), _read_only(row.X_HtM.translation()))
+            for row in self.table.values()}
         dictionary = aruco_dictionary(human.markers.dictionary)
         self._bits = dictionary.markerSize + 2
         params = cv2.aruco.DetectorParameters()
@@ -198,9 +221,9 @@ class MarkerTrunkEstimator:
         a pose whose y_M is far from the world's up is dropped (markers are
         upright on an upright person).
         """
-        row = self.table[marker_id]
+        geometry = self._geometry[marker_id]
         n, rvecs, tvecs, errors = cv2.solvePnPGeneric(
-            marker_corners_M(row.size), corners.astype(np.float64), self.K, None,
+            geometry.corners_M, corners.astype(np.float64), self.K, None,
             flags=cv2.SOLVEPNP_IPPE_SQUARE)
         out = []
         for k in range(n):
@@ -208,11 +231,11 @@ class MarkerTrunkEstimator:
                 continue
             X_SM = RigidTransform(RotationMatrix(cv2.Rodrigues(rvecs[k])[0]), tvecs[k].ravel())
             X_WM = X_WS @ X_SM
-            X_WHt = X_WM @ row.X_HtM.inverse()
-            if X_WHt.rotation().matrix()[2, 2] < math.cos(math.radians(_MAX_MARKER_TILT_DEG)):
+            R_WHt = (X_WM @ geometry.X_MHt).rotation().matrix()
+            if R_WHt[2, 2] < _MIN_UPRIGHT_COS:
                 continue  # z_Ht · z_W: this pose tilts the upright trunk
-            psi = float(yaw_of_rotation(X_WHt.rotation().matrix()))
-            p_WHt = X_WM.translation() - yaw_rotation(psi) @ row.X_HtM.translation()
+            psi = float(yaw_of_rotation(R_WHt))
+            p_WHt = X_WM.translation() - yaw_rotation(psi) @ geometry.p_HtM
             out.append((p_WHt, psi, float(np.ravel(errors)[k])))
         return out
 
@@ -254,9 +277,8 @@ class MarkerTrunkEstimator:
         """
         starts, points_Ht, uv, used, weights, best = [], [], [], [], [], []
         for marker_id, (corners, candidates) in markers.items():
-            row = self.table[marker_id]
             used.append(marker_id)
-            points_Ht.append(marker_corners_Ht(row))
+            points_Ht.append(self._geometry[marker_id].corners_Ht)
             uv.append(corners)
             starts += [np.concatenate([c[0], [c[1]]]) for c in candidates]
             best.append(candidates[0])
@@ -274,9 +296,8 @@ class MarkerTrunkEstimator:
             if all(np.linalg.norm(start[:3] - d[:3]) > 0.01
                    or abs(wrap_angle(start[3] - d[3])) > math.radians(1.0) for d in distinct):
                 distinct.append(start)
-        fits = [fit_trunk_jacobian(self.K, X_WS, points_Ht, uv, start,
-                                   self.config.fit_iterations)
-                for start in distinct]
+        fits = fit_trunk_starts(self.K, X_WS, points_Ht, uv, distinct,
+                                self.config.fit_iterations)
         theta, rms, cov = self._resolve_ambiguity(fits, len(uv))
         if not np.all(np.isfinite(theta)):
             return None, None
@@ -314,7 +335,7 @@ class MarkerTrunkEstimator:
 
     def _resolve_ambiguity(self, fits: list, n_points: int):
         """(θ, rms, covariance) from the multi-start fits ((θ, rms, J) each,
-        `trunk_fit.fit_trunk_jacobian`; the covariance is the best fit's).
+        `trunk_fit.fit_trunk_starts`; the covariance is the best fit's).
 
         Fits whose squared error exceeds the best's by less than
         `ambiguity_chi2` (in units of the pixel noise floor) explain the

@@ -156,16 +156,27 @@ def fit_trunk_jacobian(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarra
     """`fit_trunk` with the residuals' Jacobian J (2N, 4) at θ in place of
     the covariance (None where the fit failed): `fit_covariance` makes it,
     for the fits that need one (of a frame's several starts, one does)."""
+    return fit_trunk_starts(K, X_WS, points_Ht, uv, [theta0], iterations)[0]
+
+
+def fit_trunk_starts(K: np.ndarray, X_WS: RigidTransform, points_Ht: np.ndarray,
+                     uv: np.ndarray, starts, iterations: int = 10) -> list:
+    """`fit_trunk_jacobian` from each θ0 of `starts` on the same corners:
+    [(θ, rms, J or None)], one per start (the camera and the points made
+    contiguous once for all of them)."""
     X_SW = X_WS.inverse()
-    theta = np.array(theta0, dtype=float)
+    k, R_SW, p_SW = (_intrinsics(K), _contiguous(X_SW.rotation().matrix()),
+                     _contiguous(X_SW.translation()))
     points_Ht, uv = _contiguous(points_Ht), _contiguous(uv)
-    r, J = np.empty(2 * len(uv)), np.empty((2 * len(uv), 4))
-    if not _fit_trunk_into(_intrinsics(K), _contiguous(X_SW.rotation().matrix()),
-                           _contiguous(X_SW.translation()), points_Ht, uv, theta,
-                           int(iterations), r, J):
-        return theta, np.inf, None
-    rms = float(np.sqrt(np.sum(r**2) / (r.size / 2)))
-    return theta, rms, J
+    fits = []
+    for theta0 in starts:
+        theta = np.array(theta0, dtype=float)
+        r, J = np.empty(2 * len(uv)), np.empty((2 * len(uv), 4))
+        if not _fit_trunk_into(k, R_SW, p_SW, points_Ht, uv, theta, int(iterations), r, J):
+            fits.append((theta, np.inf, None))
+            continue
+        fits.append((theta, float(np.sqrt(np.sum(r**2) / (r.size / 2))), J))
+    return fits
 
 
 def fit_covariance(rms: float, J: np.ndarray | None) -> np.ndarray:
