@@ -115,6 +115,12 @@ def _state_layout(n: int) -> dict:
 # The block offsets, constants of the compiled tick (γ and the bookkeeping follow).
 _X0 = _state_layout(0)
 _P0, _V0, _Q0, _C0, _W0, _I0, _G0 = (_X0[name].start for name, _ in _Blocks + (("gamma", 0),))
+# The bookkeeping's offsets after γ (g0 + n + offset), in `_Book`'s order.
+_T_STATE, _T_IMU, _T_MOCAP, _INITIALIZED, _T_GAMMA, _T_ROTORS = (_Book.index(name) for name in (
+    "t_state", "t_imu", "t_mocap", "initialized", "t_gamma", "t_rotors"))
+# The `state` output's blocks (`robot.model` layout: p, q, v, ω, γ).
+_OUT_P, _OUT_Q, _OUT_V, _OUT_W, _OUT_G = P_WB.start, Q_WB.start, V_WB.start, W_BB.start, \
+    gamma_slice(0).start
 
 
 @kernel
@@ -127,7 +133,8 @@ def _estimator_update_into(x, mocap, imu, rotors, u_r, has_u_r, t, n, sigmas, gr
     (mocap position, attitude, initial velocity, gyro, accelerometer)."""
     g0 = _G0
     t_state, t_imu, t_mocap, initialized, t_gamma, t_rotors = (
-        g0 + n, g0 + n + 1, g0 + n + 2, g0 + n + 3, g0 + n + 4, g0 + n + 5)
+        g0 + n + _T_STATE, g0 + n + _T_IMU, g0 + n + _T_MOCAP, g0 + n + _INITIALIZED,
+        g0 + n + _T_GAMMA, g0 + n + _T_ROTORS)
     p, v, q = x[_P0:_P0 + 3].copy(), x[_V0:_V0 + 3].copy(), x[_Q0:_Q0 + 4].copy()
     P = x[_C0:_C0 + ERROR_SIZE * ERROR_SIZE].copy().reshape(ERROR_SIZE, ERROR_SIZE)
     q_m = mocap[3:7].copy()
@@ -188,7 +195,7 @@ def _estimator_state_into(x, u_r, has_u_r, t, n, gravity, limits, motor, out):
     has_u_r), as `_estimator_update_into` does at a tick; writes out (13 + n,
     `robot.model` layout)."""
     g0 = _G0
-    t_state, initialized, t_gamma = g0 + n, g0 + n + 3, g0 + n + 4
+    t_state, initialized, t_gamma = g0 + n + _T_STATE, g0 + n + _INITIALIZED, g0 + n + _T_GAMMA
     p, v, q = x[_P0:_P0 + 3].copy(), x[_V0:_V0 + 3].copy(), x[_Q0:_Q0 + 4].copy()
     dt = t - x[t_state]
     if x[initialized] != 0.0 and dt > 0.0:
@@ -200,15 +207,15 @@ def _estimator_state_into(x, u_r, has_u_r, t, n, gravity, limits, motor, out):
                              x[_I0:_I0 + 3].copy(), x[_I0 + 3:_I0 + 6].copy(), dt, gravity,
                              0.0, 0.0, p_new, v_new, q_new, P_new)
         p, v, q = p_new, v_new, q_new
-    out[0:3], out[3:7], out[7:10] = p, q, v
-    out[10:13] = x[_W0:_W0 + 3]
-    out[13:13 + n] = x[g0:g0 + n]
+    out[_OUT_P:_OUT_P + 3], out[_OUT_Q:_OUT_Q + 4], out[_OUT_V:_OUT_V + 3] = p, q, v
+    out[_OUT_W:_OUT_W + 3] = x[_W0:_W0 + 3]
+    out[_OUT_G:_OUT_G + n] = x[g0:g0 + n]
     dt = t - x[t_gamma]
     if has_u_r and math.isfinite(dt) and dt > 0.0:
         gamma = x[g0:g0 + n].copy().reshape(1, n)
         held = np.empty((1, n))
         _held_thrust_rows(gamma, u_r.copy().reshape(1, n), dt, limits, motor, held)
-        out[13:13 + n] = held[0]
+        out[_OUT_G:_OUT_G + n] = held[0]
 
 
 class RobotEstimator(LeafSystem):

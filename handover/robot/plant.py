@@ -210,12 +210,7 @@ def _plant_derivative_into(x, u, physical_limits, weight, f_O_O, tau_O_O, mass, 
         _applied_rotor_rate_rows(gamma, u.reshape(1, n), rotor_limits, motor, rate)
         x = x.copy()
         for j in range(n):  # np.clip(γ, γ_min, γ_max), NaN kept
-            g = gamma[0, j]
-            if g < rotor_limits[0, j]:
-                g = rotor_limits[0, j]
-            if g > rotor_limits[1, j]:
-                g = rotor_limits[1, j]
-            x[nx - n + j] = g
+            x[nx - n + j] = _clipped_thrust(gamma[0, j], rotor_limits, j)
     else:
         rate[0, :] = u
     gtmr_dynamics_rows(x.reshape(1, nx), rate, weight, f_O_O, tau_O_O, mass, gravity, J,
@@ -245,9 +240,14 @@ def _count_and_clip_into(gamma, u, rotor_limits, motor, tolerance, counts):
     if largest > counts[2]:
         counts[2] = largest
     for j in range(n):
-        g = gamma[j]
-        if g < rotor_limits[0, j]:
-            g = rotor_limits[0, j]
-        elif g > rotor_limits[1, j]:
-            g = rotor_limits[1, j]
-        gamma[j] = g
+        gamma[j] = _clipped_thrust(gamma[j], rotor_limits, j)
+
+
+@kernel
+def _clipped_thrust(g, rotor_limits, j):
+    """Rotor j's thrust g clipped to [γ_min, γ_max] (20a), as np.clip (NaN kept)."""
+    if g < rotor_limits[0, j]:
+        g = rotor_limits[0, j]
+    if g > rotor_limits[1, j]:
+        g = rotor_limits[1, j]
+    return g
