@@ -534,6 +534,15 @@ def rk4_step(x: np.ndarray, u: np.ndarray, u_h: np.ndarray, h: float, params,
         batch, rows = (), [x[None], u[None], u_h[None]]
         for row in rows:
             row.flags.writeable = False
+    elif (x.ndim == u.ndim == 2 and u_h.ndim == 1 and len(x) == len(u)
+          and x.flags.c_contiguous and u.flags.c_contiguous):
+        # The NMPC's horizon (N states, N inputs, one u_h, every update): the
+        # rows broadcasting would make, without its ~50 µs of machinery.
+        batch = x.shape[:1]
+        rows = [x.view(), u.view(), np.empty((len(x), len(u_h)))]
+        rows[2][:] = u_h
+        for row in rows[:2]:
+            row.flags.writeable = False
     else:
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], u_h.shape[:-1])
         rows = [np.ascontiguousarray(np.broadcast_to(a, batch + (a.shape[-1],))).reshape(

@@ -18,8 +18,9 @@ import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
 from handover.config import require
+from handover.jit import kernel
 from handover.frames import YM_P, YM_Q, YM_SIZE, YM_V, YM_W
-from handover.rotations import quat_from_yaw, wrap_angle
+from handover.rotations import wrap_angle
 
 
 
@@ -225,18 +226,45 @@ def motion_reference(p_HtB: np.ndarray, v_HtB: np.ndarray) -> np.ndarray:
     """y_m^r (22a) from positions and velocities in F_Ht: (m, 3), (m, 3) -> (m, 13).
 
     Attitude: roll = pitch = 0 and the yaw of `facing_yaw`, so the camera faces
-    the person; angular velocity: that yaw's rate about z_Ht.
+    the person; angular velocity: that yaw's rate about z_Ht. Along a path
+    (p_HtB of shape (m, 3)), consecutive quaternions are kept in one
+    hemisphere (q and -q are one attitude), so the reference has no sign jump
+    where ψ wraps at ±π (the robot in front). Compiled
+    (`_motion_reference_rows`): the planner samples it at every NMPC step.
     """
-    psi, psi_dot = facing_yaw(p_HtB, v_HtB)
-    y = np.zeros(p_HtB.shape[:-1] + (YM_SIZE,))
-    y[..., YM_P] = p_HtB
-    q = quat_from_yaw(psi)
-    # q and -q are one attitude; keep consecutive nodes in one hemisphere so the
-    # reference has no sign jump where ψ wraps at ±π (the robot in front).
-    if q.ndim == 2 and len(q) > 1:
-        flips = np.cumsum(np.einsum("ij,ij->i", q[1:], q[:-1]) < 0) % 2
-        q[1:][flips == 1] *= -1.0
-    y[..., YM_Q] = q
-    y[..., YM_V] = v_HtB
-    y[..., YM_W.start + 2] = psi_dot
+    p = np.asarray(p_HtB, dtype=float)
+    v = np.broadcast_to(np.asarray(v_HtB, dtype=float), p.shape)
+    y = np.zeros(p.shape[:-1] + (YM_SIZE,))
+    _motion_reference_rows(np.ascontiguousarray(p).reshape(-1, 3),
+                           np.ascontiguousarray(v).reshape(-1, 3), p.ndim == 2,
+                           y.reshape(-1, YM_SIZE))
+    return y
+
+
+@kernel
+def _motion_reference_rows(P, V, along_path, y):
+    """The rows of `motion_reference` into y (m, 13) (zero on entry): ψ, ψ̇ of
+    `facing_yaw`, q = q_z(ψ); with `along_path`, q_k negated when an odd number
+    of consecutive pairs up to k (of the unnegated q) has a negative dot
+    product."""
+    flip = False
+    q_prev = np.empty(4)
+    for k in range(P.shape[0]):
+        x, yy = P[k, 0], P[k, 1]
+        r2 = max(x * x + yy * yy, 1e-9)
+        psi = math.atan2(-yy, -x)
+        psi_dot = (x * V[k, 1] - yy * V[k, 0]) / r2
+        qw, qz = math.cos(0.5 * psi), math.sin(0.5 * psi)
+        if along_path and k > 0 and qw * q_prev[0] + qz * q_prev[3] < 0:
+            flip = not flip
+        q_prev[0], q_prev[3] = qw, qz
+        sign = -1.0 if flip else 1.0
+        for i in range(3):
+            y[k, i] = P[k, i]
+            y[k, 7 + i] = V[k, i]
+        y[k, 3] = sign * qw
+        y[k, 4] = sign * 0.0  # -0.0 when negated, as numpy's q *= -1 gives
+        y[k, 5] = sign * 0.0
+        y[k, 6] = sign * qz
+        y[k, 12] = psi_dot
     return y

@@ -67,6 +67,43 @@ class TestMotionPlan(unittest.TestCase):
         np.testing.assert_allclose(psi_dot[1:-1], np.gradient(np.unwrap(psi), dt)[1:-1],
                                    atol=2e-2)
 
+    def test_compiled_reference_is_the_numpy_formula(self):
+        # `motion_reference`'s kernel against (22a) in numpy: facing_yaw, q_z(ψ),
+        # and the hemisphere kept along a path, bit for bit, on paths that
+        # cross ψ = ±π (the robot in front, y changing sign).
+        from handover.rotations import quat_from_yaw
+
+        def formula(p, v):
+            psi, psi_dot = mp.facing_yaw(p, v)
+            y = np.zeros(p.shape[:-1] + (frames.YM_SIZE,))
+            y[..., frames.YM_P] = p
+            q = quat_from_yaw(psi)
+            if q.ndim == 2 and len(q) > 1:
+                flips = np.cumsum(np.einsum("ij,ij->i", q[1:], q[:-1]) < 0) % 2
+                q[1:][flips == 1] *= -1.0
+            y[..., frames.YM_Q] = q
+            y[..., frames.YM_V] = v
+            y[..., frames.YM_W.start + 2] = psi_dot
+            return y
+
+        rng = np.random.default_rng(3)
+        flipped = 0
+        for trial in range(300):
+            m = int(rng.integers(2, 25))
+            p = rng.normal(size=(m, 3))
+            if trial % 2:
+                p[:, 0] = rng.uniform(0.5, 2.0)
+                p[:, 1] = np.linspace(-0.5, 0.5, m) * rng.choice([-1.0, 1.0])
+            v = rng.normal(size=(m, 3))
+            y = mp.motion_reference(p, v)
+            flipped += int(np.any(y[:, 3] < 0))
+            self.assertEqual(y.tobytes(), formula(p, v).tobytes())
+            self.assertEqual(mp.motion_reference(p[0], v[0]).tobytes(),
+                             formula(p[0], v[0]).tobytes())
+            self.assertEqual(mp.motion_reference(p[None], v[None]).tobytes(),
+                             formula(p[None], v[None]).tobytes())
+        self.assertGreater(flipped, 10)  # the hemisphere rule was exercised
+
     def test_bad_config(self):
         with self.assertRaisesRegex(ConfigError, "approach_distance"):
             load_config(mp.PlannerConfig,
