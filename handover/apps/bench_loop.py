@@ -26,9 +26,15 @@ frames split those pixels by the robot's distance to the person, the wall time a
 real-time factor, and ends with one line of JSON. With `--repeat N`, the
 loop runs N times and every figure is the median of the runs (the JSON's
 "runs" lists each run's totals): on a shared machine one run's figures are
-10-20 % off the next's. The wrappers read two clocks twice per callback
-(~10 µs, about 0.1-0.2 core-s per simulated second, inside the parts); the
-numbers depend on the machine and its load; this is not a test.
+10-20 % off the next's.
+
+The timers cost what they measure: each wrapped callback reads two clocks
+twice (several µs; with the true person, ~11,000 callbacks a simulated
+second add a third to the loop's CPU). So each run is followed by the same
+loop without them (`measure_plain`), whose CPU time, per-process split and
+real-time factor are what `handover run` would take: the table's last line
+and the JSON's "uninstrumented" (and `--uninstrumented_only` runs only
+that). The numbers depend on the machine and its load; this is not a test.
 """
 
 import argparse
@@ -244,6 +250,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="runs of the loop, each from the start; the table and the "
                              "JSON give their medians (default: %(default)s). A shared "
                              "machine's speed drifts by 10-20 %% from one minute to the next")
+    parser.add_argument("--uninstrumented_only", action="store_true",
+                        help="run only the loop without the timers (its CPU time, "
+                             "processes and real-time factor; no table of parts)")
 
 
 def measure(scenario) -> dict:
@@ -315,6 +324,34 @@ def measure(scenario) -> dict:
             "calls_per_sim_s": {part: timer.calls[part] / sim_time for part in timer.calls}}
 
 
+def measure_plain(scenario) -> dict:
+    """One run of `scenario`'s loop without the timers: its CPU time (the
+    workers' included), each process's share and the real-time factor, as
+    `handover run --no_meshcat` spends them."""
+    from handover.apps.run import build_session, simulate
+
+    session = build_session(scenario, meshcat=None, progress=False)
+    try:
+        pipeline = session.handover.perception()
+        nmpc = session.handover.system("nmpc")
+        session.handover.start_workers()  # their start-up is not the loop's
+        worker0 = pipeline.cpu_seconds() if pipeline is not None else 0.0
+        nmpc0 = nmpc.cpu_seconds()
+        wall, cpu = simulate(session, scenario.duration)
+        worker = (pipeline.cpu_seconds() - worker0) if pipeline is not None else 0.0
+        nmpc_worker = nmpc.cpu_seconds() - nmpc0
+        sim_time = session.simulator.get_context().get_time()
+    finally:
+        session.handover.close()
+    processes = {"main": round((cpu - worker - nmpc_worker) / sim_time, 4)}
+    if worker > 0:
+        processes["perception_worker"] = round(worker / sim_time, 4)
+    if nmpc_worker > 0:
+        processes["nmpc_worker"] = round(nmpc_worker / sim_time, 4)
+    return {"sim_time_s": sim_time, "wall_time_s": wall, "cpu_s_per_sim_s": cpu / sim_time,
+            "real_time_factor": sim_time / wall, "process_cpu_s_per_sim_s": processes}
+
+
 def median_of(runs: list[dict]) -> dict:
     """The runs' figures, each number the median over the runs (dicts of
     numbers key by key); the rest (the engine) from the first run."""
@@ -356,19 +393,51 @@ def print_table(name: str, m: dict, runs: int) -> None:
     if "perception_worker" in processes:
         print(f"waited for the perception worker {m['worker_wait_s_per_sim_s']:.3f} s per "
               f"simulated s ({m['worker_waits']:.0f} of {m['frames']:.0f} frames)")
+    plain = m.get("uninstrumented")
+    if plain is not None:
+        print_plain(plain, total)
+
+
+def print_plain(plain: dict, instrumented: float | None = None) -> None:
+    """The line of a `measure_plain` result (the figures of a run without
+    timers); `instrumented`: the timed run's total, to say what the timers add."""
+    split = ", ".join(f"{name.replace('_', ' ')} {value:.3f}"
+                      for name, value in plain["process_cpu_s_per_sim_s"].items())
+    added = ("" if instrumented is None else
+             f"; the timers add {instrumented - plain['cpu_s_per_sim_s']:.3f}")
+    print(f"without the timers: {plain['cpu_s_per_sim_s']:.3f} core-s per simulated s "
+          f"({split}), real-time factor {plain['real_time_factor']:.2f}{added}")
 
 
 def main(args) -> int:
     scenario, name = cli.load_scenario_from_args(args)
     if args.duration is None:
         scenario.duration = 5.0
+    plain_keys = ("cpu_s_per_sim_s", "real_time_factor", "process_cpu_s_per_sim_s")
+    if args.uninstrumented_only:
+        plains = [measure_plain(copy.deepcopy(scenario)) for _ in range(args.repeat)]
+        plain = median_of(plains)
+        print(f"{name}: {plain['sim_time_s']:.2f} s simulated in {plain['wall_time_s']:.1f} "
+              f"s wall" + ("" if len(plains) == 1 else f" (medians of {len(plains)} runs)"))
+        print_plain(plain)
+        result = {"scenario": name, "sim_time_s": plain["sim_time_s"],
+                  "wall_time_s": plain["wall_time_s"],
+                  "uninstrumented": {key: plain[key] for key in plain_keys}}
+        if len(plains) > 1:
+            result["runs"] = [{key: r[key] for key in plain_keys} for r in plains]
+        print(json.dumps(result))
+        return 0
     runs = []
     for i in range(args.repeat):
         runs.append(measure(copy.deepcopy(scenario)))
+        # The same loop without the timers, right after (the machine's speed drifts).
+        runs[-1]["uninstrumented"] = measure_plain(copy.deepcopy(scenario))
         if args.repeat > 1:
             r = runs[-1]
             print(f"run {i + 1} of {args.repeat}: {r['cpu_s_per_sim_s']:.3f} core-s per "
-                  f"simulated s, real-time factor {r['real_time_factor']:.3f}", flush=True)
+                  f"simulated s, real-time factor {r['real_time_factor']:.3f}; without the "
+                  f"timers {r['uninstrumented']['cpu_s_per_sim_s']:.3f}, "
+                  f"{r['uninstrumented']['real_time_factor']:.3f}", flush=True)
     m = median_of(runs)
     print_table(name, m, len(runs))
     keys = ("sim_time_s", "wall_time_s", "cpu_s_per_sim_s", "real_time_factor",
@@ -376,10 +445,12 @@ def main(args) -> int:
             "rendered_pixels_by_distance", "worker_wait_s_per_sim_s")
     result = {"scenario": name, **{key: m[key] for key in keys},
               "parts_cpu_s_per_sim_s": {k: round(v, 4)
-                                        for k, v in m["parts_cpu_s_per_sim_s"].items()}}
+                                        for k, v in m["parts_cpu_s_per_sim_s"].items()},
+              "uninstrumented": {key: m["uninstrumented"][key] for key in plain_keys}}
     if len(runs) > 1:
-        result["runs"] = [{key: r[key] for key in ("cpu_s_per_sim_s", "real_time_factor",
-                                                   "process_cpu_s_per_sim_s")} for r in runs]
+        result["runs"] = [{**{key: r[key] for key in plain_keys},
+                           "uninstrumented": {key: r["uninstrumented"][key]
+                                              for key in plain_keys}} for r in runs]
     print(json.dumps(result))
     return 0
 

@@ -78,6 +78,23 @@ class TestBench(unittest.TestCase):
         self.assertAlmostEqual(processes["main"] + processes["perception_worker"],
                                result["cpu_s_per_sim_s"], delta=1e-3)
         self.assertGreater(processes["main"], parts["nmpc"])
+        # The same loop without the timers: its total and its two processes.
+        plain = result["uninstrumented"]
+        split = plain["process_cpu_s_per_sim_s"]
+        self.assertEqual(set(split), {"main", "perception_worker"})
+        self.assertTrue(all(v > 0.0 for v in split.values()), split)
+        self.assertAlmostEqual(sum(split.values()), plain["cpu_s_per_sim_s"], delta=1e-3)
+        self.assertGreater(plain["real_time_factor"], 0.0)
+
+    def test_loop_without_the_timers_only(self):
+        result = run_bench("loop", "--duration", "0.1", "--uninstrumented_only", "--repeat", "2",
+                           "--scenario_text", "{estimation: {human: ground_truth}}")
+        self.assertNotIn("parts_cpu_s_per_sim_s", result)
+        plain = result["uninstrumented"]
+        self.assertEqual(set(plain["process_cpu_s_per_sim_s"]), {"main"})
+        self.assertAlmostEqual(plain["process_cpu_s_per_sim_s"]["main"],
+                               plain["cpu_s_per_sim_s"], delta=1e-3)
+        self.assertEqual(len(result["runs"]), 2)
 
     def test_loop_repeated_gives_the_medians_of_its_runs(self):
         import statistics
