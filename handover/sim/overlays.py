@@ -229,14 +229,25 @@ def segment_transform(p_a: np.ndarray, p_b: np.ndarray) -> tuple[RigidTransform,
         so that X_WC · (0, 0, ∓L/2) = p_a, p_b once the cylinder is scaled by L
         along z_C. A degenerate segment (L < 1e-9 m) gets R_WC = I.
     """
-    p_a = np.asarray(p_a, dtype=float)
-    p_b = np.asarray(p_b, dtype=float)
-    d = p_b - p_a
-    length = float(np.linalg.norm(d))
-    if length < 1e-9:
-        return RigidTransform(p_a), 0.0
-    R_WC = RotationMatrix.MakeFromOneVector(d / length, 2)
-    return RigidTransform(R_WC, 0.5 * (p_a + p_b)), length
+    return path_segments(np.array([p_a, p_b], dtype=float))[0]
+
+
+def path_segments(p: np.ndarray) -> list[tuple[RigidTransform, float]]:
+    """`segment_transform` of each pair of consecutive nodes of a path p
+    (K + 1, 3): K (X_WC, L), the differences, lengths and midpoints in one
+    numpy pass (the replay poses two paths of N segments at each draw)."""
+    p = np.asarray(p, dtype=float)
+    d = p[1:] - p[:-1]
+    lengths = np.sqrt(np.einsum("ij,ij->i", d, d))
+    middles = 0.5 * (p[1:] + p[:-1])
+    segments = []
+    for p_a, d_k, length, middle in zip(p[:-1], d, lengths.tolist(), middles):
+        if length < 1e-9:
+            segments.append((RigidTransform(p_a), 0.0))
+        else:
+            segments.append((RigidTransform(RotationMatrix.MakeFromOneVector(d_k / length, 2),
+                                            middle), length))
+    return segments
 
 
 def camera_pose(x_r: np.ndarray, p_BS: np.ndarray, R_BS: np.ndarray) -> RigidTransform:
@@ -537,9 +548,8 @@ class ReplayOverlays(LeafSystem):
             for path, p_k in zip(self._node_paths[overlay], p.tolist()):
                 mc.SetProperty(path, "position", p_k, t)
         if style.segment_radius > 0:
-            for k, (path, unit) in enumerate(zip(self._segment_paths[overlay],
-                                                 self._unit_paths[overlay])):
-                X, length = segment_transform(p[k], p[k + 1])
+            for path, unit, (X, length) in zip(self._segment_paths[overlay],
+                                               self._unit_paths[overlay], path_segments(p)):
                 mc.SetTransform(path, X, t)
                 mc.SetProperty(unit, "scale", [1.0, 1.0, max(length, _MIN_SEGMENT_LENGTH)], t)
 

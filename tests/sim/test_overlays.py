@@ -82,6 +82,12 @@ class TestGeometry(unittest.TestCase):
             np.testing.assert_allclose(X @ np.array([0, 0, -0.5 * length]), p_a, atol=1e-12)
             np.testing.assert_allclose(X @ np.array([0, 0, 0.5 * length]), p_b, atol=1e-12)
             self.assertTrue(X.rotation().IsValid())
+        # A path's segments are its pairs' (a repeated node included).
+        path = np.array([p for pair in pairs for p in pair], dtype=float)
+        for k, (X, length) in enumerate(ov.path_segments(path)):
+            X_k, length_k = ov.segment_transform(path[k], path[k + 1])
+            self.assertEqual(length, length_k)
+            np.testing.assert_array_equal(X.GetAsMatrix4(), X_k.GetAsMatrix4())
         X, length = ov.segment_transform((1.0, 2.0, 3.0), (1.0, 2.0, 3.0))
         self.assertEqual(length, 0.0)
         np.testing.assert_allclose(X.GetAsMatrix4(), RigidTransform([1.0, 2.0, 3.0]).GetAsMatrix4())
