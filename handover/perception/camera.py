@@ -201,6 +201,12 @@ class CameraConfig:
     #: (`perception.low_poly`): a cropped frame of the person renders in ~30 %
     #: less time; Meshcat still draws Drake's shapes.
     low_poly_geometry: bool = True
+    #: How far (m) a low-poly mesh may lie inside its shape's surface
+    #: (`perception.low_poly`): 3 mm, ~1.7 px at 1 m, keeps the paper scene's
+    #: head at 320 triangles and makes its joints 80 and its limbs 8-10 sides
+    #: (RenderEngineGl transforms every triangle of the scene at each frame,
+    #: whatever region it renders).
+    low_poly_tolerance_m: float = 0.003
     #: Give the renderers one mesh per frame for its opaque, untextured
     #: shapes of one colour, after the low-poly ones
     #: (`perception.render_geometry`): the same pixels, but a few on shared
@@ -248,6 +254,9 @@ class CameraConfig:
                 "supersample", self.supersample, "an integer in [1, 4]")
         require(isinstance(self.low_poly_geometry, bool), "low_poly_geometry",
                 self.low_poly_geometry, "true or false")
+        require(math.isfinite(self.low_poly_tolerance_m)
+                and 0 < self.low_poly_tolerance_m <= 0.05, "low_poly_tolerance_m",
+                self.low_poly_tolerance_m, "a distance in (0, 0.05] m")
         require(isinstance(self.merged_geometry, bool), "merged_geometry",
                 self.merged_geometry, "true or false")
         require(isinstance(self.remove_unseen_geometry, bool), "remove_unseen_geometry",
@@ -445,7 +454,7 @@ def UseCheaperPerception(scene_graph: SceneGraph, config: CameraConfig,
     (`merged_geometry`; `perception.render_geometry`). Only the perception
     role changes."""
     if config.low_poly_geometry:
-        UseLowPolyPerception(scene_graph)
+        UseLowPolyPerception(scene_graph, tolerance_m=config.low_poly_tolerance_m)
     if config.remove_unseen_geometry:
         RemoveUnseenPerception(scene_graph, camera_frame_id, X_PS, intrinsics(config),
                                config.width, config.height, config.clip_near)

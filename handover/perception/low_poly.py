@@ -1,23 +1,32 @@
 """Low-poly perception geometry (not in the paper): the renderers get the
-person's and the tool's curved shapes as meshes of a few hundred triangles.
+person's and the tool's curved shapes as meshes of a few dozen to a few
+hundred triangles.
 
 Drake's render engines tessellate each `Sphere` and `Ellipsoid` into ~4,900
 triangles and each `Cylinder` finely too; on the CPU (Mesa's llvmpipe) the
 person's four spheres and one ellipsoid then cost more than the rest of a
 cropped frame: measured in a paper run, a 192x192 crop of the person took
 14 ms of wall time with Drake's shapes and 3.4 ms with none of them
-(RenderEngineVtk, this project's 2-core machine). The meshes here are
-icospheres (`sphere_subdivisions` 2: 320 triangles, every face within 1.8 %
-of the radius) scaled to the ellipsoid's radii, and cylinders of
-`cylinder_sides` sides (24: within 0.9 % of the radius), both with smooth
-normals; a 10 cm head's outline is then off by ≤ 1.8 mm, ~1 px at 1 m. The markers'
-plates are meshes already, and boxes are exact.
+(RenderEngineVtk, this project's 2-core machine). RenderEngineGl transforms
+every triangle of the scene whatever part of the frame it renders, so its
+cropped frames cost ~0.65 µs a triangle.
+
+Each shape gets the coarsest mesh whose surface lies within `tolerance_m`
+of the shape's (`DEFAULT_TOLERANCE_M`, 3 mm: ~1.7 px at 1 m, well inside
+how far a body of spheres and cylinders is from a person's outline; the
+markers, flat plates, are meshes already, and boxes are exact): icospheres
+(`icosphere_deviation`: 20·4^s triangles, within 20.5, 6.6, 1.8, 0.45 % of
+the radius for s = 0..3) scaled to an ellipsoid's radii (the largest
+radius sets s), and prisms of `cylinder_sides_for` sides (within
+r (1 − cos(π/n))), both with smooth normals. The paper scene's head (11 cm)
+gets s = 2 (320 triangles), the shoulders and elbows (4 cm) s = 1 (80), the
+limbs 8-10 sides: 1,080 triangles for the person and the tool (the markers
+aside), against 2,608 with s = 2 and 24 sides throughout.
 
 Only the perception role changes: the shapes keep their illustration role
 (Meshcat draws Drake's), and the mesh takes the shape's perception
 properties (colour, label).
 """
-
 import math
 
 import numpy as np
@@ -103,16 +112,64 @@ def obj_text(points: np.ndarray, normals: np.ndarray, faces, digits: int = 7) ->
     return "\n".join(lines) + "\n"
 
 
-def low_poly_obj(shape, sphere_subdivisions: int = 2, cylinder_sides: int = 24) -> str | None:
-    """The OBJ text of a low-poly copy of `shape`, or None if it is not curved
-    (Sphere, Ellipsoid, Cylinder are)."""
-    if isinstance(shape, Sphere):
-        r = shape.radius()
-        return ellipsoid_obj(r, r, r, sphere_subdivisions)
-    if isinstance(shape, Ellipsoid):
-        return ellipsoid_obj(shape.a(), shape.b(), shape.c(), sphere_subdivisions)
+#: The largest distance from a curved shape's surface to its low-poly mesh
+#: (m) by default (`CameraConfig.low_poly_tolerance_m`; the module docstring).
+DEFAULT_TOLERANCE_M = 0.003
+#: The finest meshes `tolerance_m` can ask for.
+MAX_SUBDIVISIONS, MAX_SIDES = 4, 256
+_MIN_SIDES = 6
+
+
+def icosphere_deviation(subdivisions: int) -> float:
+    """The largest distance from the unit sphere to the faces of
+    `icosphere(subdivisions)` (each face's plane is nearest the centre at
+    its inner point; the vertices are on the sphere)."""
+    vertices, faces = icosphere(subdivisions)
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    normal = np.cross(b - a, c - a)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    return float(1.0 - np.min(np.abs(np.einsum("ij,ij->i", normal, a))))
+
+
+_ICOSPHERE_DEVIATION = [icosphere_deviation(s) for s in range(MAX_SUBDIVISIONS + 1)]
+
+
+def sphere_subdivisions_for(radius: float, tolerance_m: float) -> int:
+    """The fewest icosphere subdivisions whose mesh of a sphere of `radius`
+    (m) lies within `tolerance_m` of it (at most `MAX_SUBDIVISIONS`)."""
+    for s, deviation in enumerate(_ICOSPHERE_DEVIATION):
+        if radius * deviation <= tolerance_m:
+            return s
+    return MAX_SUBDIVISIONS
+
+
+def cylinder_sides_for(radius: float, tolerance_m: float) -> int:
+    """The fewest sides n (at least 6, at most `MAX_SIDES`) of a prism
+    inscribed in a cylinder of `radius` (m) within `tolerance_m` of it:
+    r (1 − cos(π/n)) ≤ tolerance_m."""
+    if tolerance_m >= radius:
+        return _MIN_SIDES
+    n = math.ceil(math.pi / math.acos(1.0 - tolerance_m / radius) - 1e-9)
+    return int(min(max(n, _MIN_SIDES), MAX_SIDES))
+
+
+def low_poly_obj(shape, tolerance_m: float = DEFAULT_TOLERANCE_M,
+                 sphere_subdivisions: int | None = None,
+                 cylinder_sides: int | None = None) -> str | None:
+    """The OBJ text of a low-poly copy of `shape` within `tolerance_m` (m) of
+    it (`sphere_subdivisions_for`, `cylinder_sides_for`; a count given
+    instead is used as it is), or None if it is not curved (Sphere,
+    Ellipsoid, Cylinder are)."""
+    if isinstance(shape, (Sphere, Ellipsoid)):
+        radii = ((shape.radius(),) * 3 if isinstance(shape, Sphere)
+                 else (shape.a(), shape.b(), shape.c()))
+        s = (sphere_subdivisions if sphere_subdivisions is not None
+             else sphere_subdivisions_for(max(radii), tolerance_m))
+        return ellipsoid_obj(*radii, s)
     if isinstance(shape, Cylinder):
-        return cylinder_obj(shape.radius(), shape.length(), cylinder_sides)
+        n = (cylinder_sides if cylinder_sides is not None
+             else cylinder_sides_for(shape.radius(), tolerance_m))
+        return cylinder_obj(shape.radius(), shape.length(), n)
     return None
 
 
@@ -139,23 +196,30 @@ def perception_geometries(scene_graph: SceneGraph, source_name: str | None = Non
 
 
 def UseLowPolyPerception(scene_graph: SceneGraph, source_name: str | None = None,
-                         sphere_subdivisions: int = 2, cylinder_sides: int = 24) -> int:
+                         tolerance_m: float = DEFAULT_TOLERANCE_M,
+                         sphere_subdivisions: int | None = None,
+                         cylinder_sides: int | None = None) -> int:
     """Gives the renderers low-poly meshes for the curved perception geometry
     of the SceneGraph source `source_name` (None: of every source) registered
     so far (see the module docstring): each Sphere, Ellipsoid and Cylinder
-    loses its perception role to a mesh on the same frame and pose, with its
-    perception properties. Call it on the SceneGraph model (before a Context
-    is made); a second call finds nothing left to replace. Returns how many
-    shapes were replaced."""
-    require(isinstance(sphere_subdivisions, int) and 0 <= sphere_subdivisions <= 4,
-            "sphere_subdivisions", sphere_subdivisions, "an integer in [0, 4]")
-    require(isinstance(cylinder_sides, int) and 6 <= cylinder_sides <= 256,
-            "cylinder_sides", cylinder_sides, "an integer in [6, 256]")
+    loses its perception role to a mesh within `tolerance_m` (m) of it (or
+    of `sphere_subdivisions`, `cylinder_sides` when given), on the same
+    frame and pose, with its perception properties. Call it on the
+    SceneGraph model (before a Context is made); a second call finds
+    nothing left to replace. Returns how many shapes were replaced."""
+    require(math.isfinite(tolerance_m) and 0 < tolerance_m <= 0.05, "tolerance_m",
+            tolerance_m, "a distance in (0, 0.05] m")
+    require(sphere_subdivisions is None or (isinstance(sphere_subdivisions, int)
+                                            and 0 <= sphere_subdivisions <= MAX_SUBDIVISIONS),
+            "sphere_subdivisions", sphere_subdivisions, f"an integer in [0, {MAX_SUBDIVISIONS}]")
+    require(cylinder_sides is None or (isinstance(cylinder_sides, int)
+                                       and _MIN_SIDES <= cylinder_sides <= MAX_SIDES),
+            "cylinder_sides", cylinder_sides, f"an integer in [{_MIN_SIDES}, {MAX_SIDES}]")
     inspector = scene_graph.model_inspector()
     replaced = 0
     for geometry_id, source in perception_geometries(scene_graph, source_name):
-        text = low_poly_obj(inspector.GetShape(geometry_id), sphere_subdivisions,
-                            cylinder_sides)
+        text = low_poly_obj(inspector.GetShape(geometry_id), tolerance_m,
+                            sphere_subdivisions, cylinder_sides)
         if text is None:
             continue
         name = inspector.GetName(geometry_id)

@@ -56,7 +56,8 @@ class TestCameraConfig(unittest.TestCase):
         for kwargs, field in ((dict(width=0), "width"), (dict(fov_y_deg=0.0), "fov_y_deg"),
                               (dict(fx=500.0), "fx, fy, cx, cy"),
                               (dict(clip_far=0.01), "clip_far"), (dict(rate_hz=-1.0), "rate_hz"),
-                              (dict(fx=500.0, fy=500.0, cx=700.0, cy=200.0), "cx")):
+                              (dict(fx=500.0, fy=500.0, cx=700.0, cy=200.0), "cx"),
+                              (dict(low_poly_tolerance_m=0.0), "low_poly_tolerance_m")):
             with self.assertRaises(ConfigError, msg=str(kwargs)) as cm:
                 CameraConfig(**kwargs).validate()
             self.assertEqual(cm.exception.field, field)

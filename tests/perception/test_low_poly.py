@@ -14,8 +14,11 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.sensors import CameraInfo
 
 from handover.config import ConfigError
-from handover.perception.low_poly import (UseLowPolyPerception, cylinder_obj, ellipsoid_obj,
-                                          icosphere)
+from handover.perception.low_poly import (DEFAULT_TOLERANCE_M, MAX_SUBDIVISIONS,
+                                          UseLowPolyPerception, cylinder_obj,
+                                          cylinder_sides_for, ellipsoid_obj, icosphere,
+                                          icosphere_deviation, low_poly_obj,
+                                          sphere_subdivisions_for)
 
 
 def parse_obj(text):
@@ -71,6 +74,37 @@ class TestMeshes(unittest.TestCase):
         # Subdivision 2 (the default): every face within 1.8 % of the sphere.
         vertices, faces = icosphere(2)
         self.assertGreater(face_plane_distances(vertices, faces).min(), 1.0 - 0.018)
+
+    def test_tessellation_meets_the_tolerance(self):
+        # The coarsest mesh within the tolerance: the icosphere's deviation
+        # from the faces' planes (this file's own measure), the prism's from
+        # its vertices' angles, each against the next coarser one.
+        for k in range(MAX_SUBDIVISIONS + 1):
+            vertices, faces = icosphere(k)
+            self.assertAlmostEqual(icosphere_deviation(k),
+                                   1.0 - face_plane_distances(vertices, faces).min(), places=12)
+        rng = np.random.default_rng(5)
+        for radius, tolerance in zip(rng.uniform(0.005, 0.2, 200), rng.uniform(2e-4, 0.01, 200)):
+            s = sphere_subdivisions_for(radius, tolerance)
+            if s < MAX_SUBDIVISIONS:
+                self.assertLessEqual(radius * icosphere_deviation(s), tolerance)
+            if s > 0:
+                self.assertGreater(radius * icosphere_deviation(s - 1), tolerance)
+            n = cylinder_sides_for(radius, tolerance)
+            self.assertLessEqual(radius * (1.0 - math.cos(math.pi / n)), tolerance + 1e-15)
+            if n > 6:
+                self.assertGreater(radius * (1.0 - math.cos(math.pi / (n - 1))), tolerance)
+            # The meshes made: their faces within the tolerance of the surface.
+            v, _, f = parse_obj(low_poly_obj(Sphere(radius), tolerance))
+            if s < MAX_SUBDIVISIONS:
+                d = face_plane_distances(v, [vs for vs, _ in f])
+                self.assertGreaterEqual(d.min(), radius - tolerance - 1e-6)
+            v, _, _ = parse_obj(low_poly_obj(Cylinder(radius, 0.3), tolerance))
+            rim = v[np.linalg.norm(v[:, :2], axis=1) > 0.5 * radius]
+            self.assertEqual(len(rim), 2 * n)
+        # The paper's person: the head keeps 320 triangles, 4 cm joints get 80.
+        self.assertEqual(sphere_subdivisions_for(0.11375, DEFAULT_TOLERANCE_M), 2)
+        self.assertEqual(sphere_subdivisions_for(0.044275, DEFAULT_TOLERANCE_M), 1)
 
     def test_ellipsoid(self):
         a, b, c = 0.09, 0.075, 0.12
@@ -150,13 +184,16 @@ class TestRoleSwap(unittest.TestCase):
             UseLowPolyPerception(sg, "nobody")
         with self.assertRaisesRegex(ConfigError, "cylinder_sides"):
             UseLowPolyPerception(sg, "test", cylinder_sides=3)
+        with self.assertRaisesRegex(ConfigError, "tolerance_m.*-0.001"):
+            UseLowPolyPerception(sg, "test", tolerance_m=-0.001)
 
 
 class TestRendered(unittest.TestCase):
     def test_silhouettes_match_drakes_shapes(self):
         """An ellipsoid and a lying cylinder 1 m in front of a 320x240 camera:
         the low-poly silhouettes cover the same pixels but for a few on the
-        outline (the mesh is inscribed: ≤ 1.8 % of a radius, < 1 px here)."""
+        outline (the mesh is inscribed, within `DEFAULT_TOLERANCE_M` = 3 mm of
+        the surface: < 1 px here)."""
         R_lying = RotationMatrix.MakeYRotation(math.pi / 2)
         shapes = [(Ellipsoid(0.09, 0.075, 0.12), RigidTransform([-0.12, 0.0, 1.0]),
                    [0.9, 0.7, 0.6, 1]),
