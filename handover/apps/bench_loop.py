@@ -30,7 +30,7 @@ loop runs N times and every figure is the median of the runs (the JSON's
 
 The timers cost what they measure: each wrapped callback reads two clocks
 twice (several µs; with the true person, ~11,000 callbacks a simulated
-second add a third to the loop's CPU). So each run is followed by the same
+second make the loop take ~60 % more CPU). So each run is followed by the same
 loop without them (`measure_plain`), whose CPU time, per-process split and
 real-time factor are what `handover run` would take: the table's last line
 and the JSON's "uninstrumented" (and `--uninstrumented_only` runs only

@@ -27,6 +27,7 @@ Only the perception role changes: the shapes keep their illustration role
 (Meshcat draws Drake's), and the mesh takes the shape's perception
 properties (colour, label).
 """
+
 import math
 
 import numpy as np
