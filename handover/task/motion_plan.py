@@ -214,12 +214,28 @@ def facing_yaw(p_HtB: np.ndarray, v_HtB: np.ndarray) -> tuple[np.ndarray, np.nda
     """The yaw of B in F_Ht that points x_B (the camera) at O_Ht, and its rate.
 
     ψ = atan2(-y, -x), ψ̇ = (x ẏ - y ẋ) / (x² + y²); (m, 3), (m, 3) -> (m,), (m,).
+    (Compiled: `_facing_yaw_of`, which `motion_reference` uses too.)
     """
-    x, y = p_HtB[..., 0], p_HtB[..., 1]
-    r2 = np.maximum(x * x + y * y, 1e-9)
-    psi = np.arctan2(-y, -x)
-    psi_dot = (x * v_HtB[..., 1] - y * v_HtB[..., 0]) / r2
+    p = np.asarray(p_HtB, dtype=float)
+    v = np.broadcast_to(np.asarray(v_HtB, dtype=float), p.shape)
+    psi, psi_dot = np.empty(p.shape[:-1]), np.empty(p.shape[:-1])
+    _facing_yaw_rows(np.ascontiguousarray(p).reshape(-1, 3),
+                     np.ascontiguousarray(v).reshape(-1, 3), psi.reshape(-1),
+                     psi_dot.reshape(-1))
     return psi, psi_dot
+
+
+@kernel
+def _facing_yaw_of(x, y, vx, vy):
+    """(ψ, ψ̇) of `facing_yaw` for one relative position (x, y) and velocity."""
+    r2 = max(x * x + y * y, 1e-9)
+    return math.atan2(-y, -x), (x * vy - y * vx) / r2
+
+
+@kernel
+def _facing_yaw_rows(P, V, psi, psi_dot):
+    for k in range(P.shape[0]):
+        psi[k], psi_dot[k] = _facing_yaw_of(P[k, 0], P[k, 1], V[k, 0], V[k, 1])
 
 
 def motion_reference(p_HtB: np.ndarray, v_HtB: np.ndarray) -> np.ndarray:
@@ -248,16 +264,13 @@ def _motion_reference_rows(P, V, along_path, y):
     of consecutive pairs up to k (of the unnegated q) has a negative dot
     product."""
     flip = False
-    q_prev = np.empty(4)
+    qw_prev, qz_prev = 1.0, 0.0
     for k in range(P.shape[0]):
-        x, yy = P[k, 0], P[k, 1]
-        r2 = max(x * x + yy * yy, 1e-9)
-        psi = math.atan2(-yy, -x)
-        psi_dot = (x * V[k, 1] - yy * V[k, 0]) / r2
-        qw, qz = math.cos(0.5 * psi), math.sin(0.5 * psi)
-        if along_path and k > 0 and qw * q_prev[0] + qz * q_prev[3] < 0:
+        psi, psi_dot = _facing_yaw_of(P[k, 0], P[k, 1], V[k, 0], V[k, 1])
+        qw, qz = math.cos(0.5 * psi), math.sin(0.5 * psi)  # q_z(ψ), as quat_from_yaw
+        if along_path and k > 0 and qw * qw_prev + qz * qz_prev < 0:
             flip = not flip
-        q_prev[0], q_prev[3] = qw, qz
+        qw_prev, qz_prev = qw, qz
         sign = -1.0 if flip else 1.0
         for i in range(3):
             y[k, i] = P[k, i]

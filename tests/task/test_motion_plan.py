@@ -68,13 +68,15 @@ class TestMotionPlan(unittest.TestCase):
                                    atol=2e-2)
 
     def test_compiled_reference_is_the_numpy_formula(self):
-        # `motion_reference`'s kernel against (22a) in numpy: facing_yaw, q_z(ψ),
+        # `motion_reference`'s kernel against (22a) in numpy: ψ, ψ̇, q_z(ψ),
         # and the hemisphere kept along a path, bit for bit, on paths that
         # cross ψ = ±π (the robot in front, y changing sign).
         from handover.rotations import quat_from_yaw
 
         def formula(p, v):
-            psi, psi_dot = mp.facing_yaw(p, v)
+            x, y_ = p[..., 0], p[..., 1]
+            psi = np.arctan2(-y_, -x)
+            psi_dot = (x * v[..., 1] - y_ * v[..., 0]) / np.maximum(x * x + y_ * y_, 1e-9)
             y = np.zeros(p.shape[:-1] + (frames.YM_SIZE,))
             y[..., frames.YM_P] = p
             q = quat_from_yaw(psi)
