@@ -247,6 +247,37 @@ def trunk_relative_velocity(x: np.ndarray, u_h: np.ndarray) -> tuple[
 
 
 @kernel
+def _trunk_relative_velocity_by_u_h_rows(X, h, Jv, Jw):
+    """The kernel of `trunk_relative_velocity_by_u_h`: ∂/∂u_h of
+    `_trunk_relative_velocity_rows`' v and w, into Jv, Jw (K, 3, 4)."""
+    R = np.empty((3, 3))
+    for k in range(X.shape[0]):
+        x = X[k]
+        c, s = math.cos(x[h + 3]), math.sin(x[h + 3])
+        d0, d1 = x[0] - x[h], x[1] - x[h + 1]
+        # r = v_B − v_Ht − S(ω_Ht) d: ∂r/∂v_Ht = −I, ∂r/∂Ω = (d1, −d0, 0); v = R_zᵀ r.
+        Jv[k, 0, 0], Jv[k, 0, 1], Jv[k, 0, 2], Jv[k, 0, 3] = -c, -s, 0.0, c * d1 - s * d0
+        Jv[k, 1, 0], Jv[k, 1, 1], Jv[k, 1, 2], Jv[k, 1, 3] = s, -c, 0.0, -s * d1 - c * d0
+        Jv[k, 2, 0], Jv[k, 2, 1], Jv[k, 2, 2], Jv[k, 2, 3] = 0.0, 0.0, -1.0, 0.0
+        quat_to_rotation_into(x[3:7], R)
+        for i in range(3):  # w = B_ω_B − R_Bᵀ [0, 0, Ω]
+            Jw[k, i, 0] = Jw[k, i, 1] = Jw[k, i, 2] = 0.0
+            Jw[k, i, 3] = -R[2, i]
+
+
+def trunk_relative_velocity_by_u_h(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """∂/∂u_h of `trunk_relative_velocity`'s Ht_v_B and Ht_ω_B (both affine in
+    u_h), (..., 3, 4) each: what a change of the person's velocity does to
+    the motion task (the RTI's feedback, `RtiSolver.feedback`)."""
+    x = np.asarray(x, dtype=float)
+    X = np.ascontiguousarray(x).reshape(-1, x.shape[-1])
+    Jv, Jw = np.empty((X.shape[0], 3, 4)), np.empty((X.shape[0], 3, 4))
+    _trunk_relative_velocity_by_u_h_rows(X, layout_of(X).psi - 3, Jv, Jw)
+    batch = x.shape[:-1]
+    return Jv.reshape(batch + (3, 4)), Jw.reshape(batch + (3, 4))
+
+
+@kernel
 def _trunk_in_camera_rows(X, h, p_BS, R_SB, p_HtP, with_point, p, J):
     """The kernel of `trunk_in_camera` (`with_point`: p_HtP is used). J
     comes in zeroed."""

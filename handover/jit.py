@@ -62,6 +62,15 @@ def solve_spd_into(A, b, out):
                 L[i, i] = np.sqrt(v)
             else:
                 L[i, j] = v / L[j, j]
+    cholesky_solve_into(L, b, out)
+    return True
+
+
+@kernel
+def cholesky_solve_into(L, b, out):
+    """out = (L Lᵀ)⁻¹ b from the lower Cholesky factor L (n x n) of a
+    symmetric positive definite matrix: the two triangular substitutions."""
+    n = L.shape[0]
     y = np.zeros(n)
     for i in range(n):
         v = b[i]
@@ -73,4 +82,13 @@ def solve_spd_into(A, b, out):
         for m in range(i + 1, n):
             v -= L[m, i] * out[m]
         out[i] = v / L[i, i]
+
+
+@kernel
+def all_within(x, lo, hi) -> bool:
+    """np.all(lo <= x) and np.all(x <= hi) over 1-D arrays of one length
+    (False for a NaN anywhere), without numpy's per-call overhead."""
+    for i in range(x.shape[0]):
+        if not (lo[i] <= x[i] <= hi[i]):
+            return False
     return True

@@ -71,5 +71,26 @@ class TestBatches(unittest.TestCase):
                         np.testing.assert_array_equal(whole[i, j], row)
 
 
+class TestVelocityByPersonInput(unittest.TestCase):
+    def test_by_u_h_is_central_differences(self):
+        """`trunk_relative_velocity_by_u_h` against central differences of
+        `trunk_relative_velocity` in u_h (which it is affine in: a step of 1
+        is exact but for rounding), on random states and inputs."""
+        rng = np.random.default_rng(11)
+        x = rng.normal(size=(5, 21))
+        x[:, 3:7] /= np.linalg.norm(x[:, 3:7], axis=-1, keepdims=True)
+        u_h = rng.normal(size=4)
+        Jv, Jw = frames.trunk_relative_velocity_by_u_h(x)
+        self.assertEqual(Jv.shape, (5, 3, 4))
+        for j in range(4):
+            step = np.zeros(4)
+            step[j] = 1.0
+            v1, _, w1, _ = frames.trunk_relative_velocity(x, u_h + step)
+            v0, _, w0, _ = frames.trunk_relative_velocity(x, u_h - step)
+            np.testing.assert_allclose(Jv[:, :, j], (v1 - v0) / 2, atol=1e-12)
+            np.testing.assert_allclose(Jw[:, :, j], (w1 - w0) / 2, atol=1e-12)
+        # One state without a batch: the same rows.
+        np.testing.assert_array_equal(frames.trunk_relative_velocity_by_u_h(x[2])[0], Jv[2])
+
 if __name__ == "__main__":
     unittest.main()

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from handover.jit import all_finite, solve_spd_into
+from handover.jit import all_finite, all_within, cholesky_solve_into, solve_spd_into
 
 
 class TestAllFinite:
@@ -41,3 +41,24 @@ def test_solve_spd_into_equals_a_dense_solve():
     assert solve_spd_into(A, b, out)
     np.testing.assert_allclose(out, np.linalg.solve(A, b), rtol=1e-12, atol=1e-12)
     assert not solve_spd_into(-A, b, out)  # not positive definite
+
+
+def test_cholesky_solve_into_equals_a_dense_solve():
+    """From LAPACK's factor of the RTI's Hessian size (80 x 80)."""
+    rng = np.random.default_rng(4)
+    M = rng.standard_normal((80, 80))
+    A = M @ M.T + np.eye(80)
+    b = rng.standard_normal(80)
+    out = np.empty(80)
+    cholesky_solve_into(np.linalg.cholesky(A), b, out)
+    np.testing.assert_allclose(out, np.linalg.solve(A, b), rtol=1e-9, atol=1e-9)
+
+
+def test_all_within_is_numpys_test():
+    rng = np.random.default_rng(5)
+    lo, hi = np.array([-1.0, -np.inf, 0.0]), np.array([1.0, 2.0, np.inf])
+    for _ in range(200):
+        x = rng.uniform(-3.0, 3.0, 3)
+        x[rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf, 0.5, 1.0, -1.0])
+        assert all_within(x, lo, hi) == bool(np.all(lo <= x) and np.all(x <= hi))
+

@@ -14,8 +14,8 @@ from handover.frames import YM_SIZE
 from handover.control.ocp import OcpEvaluator, OcpParameters, SolveResult, shift_plan
 from handover.control import ocp_terms as ot
 from handover.control.plan_solver import (MODE, REQUEST_NONE_YET, REQUEST_STORED,
-                                          PlanRequest, PlanSetup, PlanSolver, request_bytes,
-                                          request_size, request_vector)
+                                          PlanRequest, PlanSetup, PlanSolver, feedback_bytes,
+                                          request_bytes, request_size, request_vector)
 from handover.control.weights import TASKS, NmpcConfig, guard_inflation_nodes
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule
 from handover.human import body as human_model
@@ -171,16 +171,18 @@ class Nmpc(LeafSystem):
         self._request_index = None
         self._worker = None
         update = self._update
-        if config.compute_ahead:
+        split = config.rti_preparation == "ahead"
+        if config.compute_ahead or split:
             self._request_index = self.DeclareDiscreteState(self._request_size)
-            update = self._update_ahead
+            update = self._update_split if split else self._update_ahead
             if config.solver_process == "worker":
                 if usable_cores() < 2:
                     logger.info("Nmpc: %d core usable: solving in this process",
                                 usable_cores())
                 else:
+                    service = "split_service" if split else "plan_service"
                     self._worker = ServiceWorker(
-                        "NMPC worker", "handover.control.plan_solver:plan_service", self.setup,
+                        "NMPC worker", f"handover.control.plan_solver:{service}", self.setup,
                         spin_s=WORKER_SPIN_S if worker_spin_s is None else worker_spin_s)
         self._u_r_port = self.DeclareStateOutputPort("u_r", self._u_index)
         self._trajectory_port = self.DeclareStateOutputPort("predicted_trajectory",
@@ -296,6 +298,59 @@ class Nmpc(LeafSystem):
         self._write(discrete_state, u_r, X, U, mode, stats)
         discrete_state.get_mutable_vector(self._request_index).SetFromVector(vector)
         return EventStatus.Succeeded()
+
+    def _update_split(self, context, discrete_state):
+        """`rti_preparation: ahead`'s update at t_k: the feedback of the
+        preparation the update at t_k-1 asked for, at this sample's
+        parameters (the whole step where there is none or it declines:
+        `PlanSolver.split_step`), then the request for t_k+1's preparation
+        (in the worker, prepared from now on).
+
+        Ordered for the worker as `_update_ahead`."""
+        t = context.get_time()
+        mode, X_prev, U_prev = self._plan_state(context)
+        x_r = self._x_r_port.Eval(context)
+        carried = self._object_carried(context)
+        cpu0 = time.thread_time()
+        p = self._parameters(context, x_r)
+        p_next = self._parameters(context, x_r, lead=self.config.control_period)
+        stored = context.get_discrete_state(self._request_index).value()
+        result, cpu = None, 0.0
+        if p is None:
+            logger.warning("t = %.3f s: non-finite NMPC inputs; not solving", t)
+        elif stored[0] == REQUEST_STORED and mode.initialized > 0.5:
+            sample = feedback_bytes(request_bytes(stored, mode, X_prev, U_prev),
+                                    request_vector(self._request_size, t, carried, p))
+            result, cpu = self._split_result(sample)
+        else:
+            result = self._solver.plan(PlanRequest(t, carried, p, mode.initialized > 0.5,
+                                                   int(mode.osqp_holdoff), X_prev, U_prev))
+        cpu0 -= cpu
+        u_r, X, U, mode, status, ok = self._outcome(t, carried, x_r, result, mode, X_prev,
+                                                    U_prev)
+        # The next preparation: from the state moved one period on under the
+        # command applied now.
+        if p_next is not None:
+            p_next = self._predicted(p_next, u_r, carried)
+        vector = request_vector(self._request_size, t, carried, p_next)
+        if p_next is not None and self._worker is not None and self._worker.ready():
+            self._worker.submit(request_bytes(vector, mode, X, U))
+        stats = self._solve_stats(carried, result if ok else None, result, p, status,
+                                  mode.failures, cpu0)
+        self._write(discrete_state, u_r, X, U, mode, stats)
+        discrete_state.get_mutable_vector(self._request_index).SetFromVector(vector)
+        return EventStatus.Succeeded()
+
+    def _split_result(self, sample: bytes) -> tuple[SolveResult | None, float]:
+        """The split's solve of a `feedback_bytes` and its CPU time [s] in the
+        worker (0: solved here, counted by the caller's clock). Here while the
+        worker starts (its first seconds) or after it was given up."""
+        if self._worker is not None and self._worker.ready():
+            result, records, cpu = self._worker.result(sample)
+            for name, level, message in records:
+                logging.getLogger(name).log(level, "%s", message)
+            return result, cpu
+        return self._solver.split_step(sample), 0.0
 
     def _plan_state(self, context) -> tuple["MODE", np.ndarray, np.ndarray]:
         """The mode and the previous plan (X (N+1, nx), U (N, n)) in the Context."""

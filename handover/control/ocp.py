@@ -191,6 +191,10 @@ class OcpEvaluator:
         self.c_ho_min = human_ergonomics.c_ho_lower_bound(self.arm)
         self.gamma_hover = hover_gamma(params)
         self.normalize = True
+        # ∂F/∂u_h of the shooting map (23c): ẋ_h = u_h held over the step and
+        # the robot's dynamics free of x_h, so RK4 moves x_h by exactly h u_h.
+        self._state_by_u_h = np.zeros((self.nx, 4))
+        self._state_by_u_h[self.layout.psi - 3:self.layout.psi + 1] = self.h * np.eye(4)
         self._geometry_key = None
         self._geometry_value = None
         self._bounds_key = None
@@ -230,23 +234,31 @@ class OcpEvaluator:
         return ot.rk4_step(X[:-1], U, u_h, self.h, self.params, self.normalize, jacobian)
 
     def condense(self, x0: np.ndarray, X_bar: np.ndarray, U_bar: np.ndarray,
-                 u_h: np.ndarray):
+                 u_h: np.ndarray, sensitivities: bool = False):
         """The linearized shooting map around (X̄, Ū), states eliminated.
 
         All N RK4 steps and Jacobians in one batched call; with
         d_k = F(x̄_k, ū_k) − x̄_k+1 and Δx_0 = 0 (X̄_0 := x0),
         Δx_k = g_k + G_k Δu, g_k+1 = A_k g_k + d_k, G_k+1 = A_k G_k + [.. B_k ..].
 
+        With `sensitivities` (the RTI's preparation one period ahead,
+        `RtiSolver.prepare`), G has nx + 4 leading columns Θ_k = ∂x_k/∂(x0,
+        u_h): Θ_0 = [I 0], Θ_k+1 = A_k Θ_k + [0 ∂F/∂u_h]; the products of
+        `condensed_residuals` and `condensed_rows` then carry them too.
+
         Returns:
-            X̄ (N+1, nx) with X̄_0 = x0, g (N+1, nx), G (N+1, nx, N·n).
+            X̄ (N+1, nx) with X̄_0 = x0, g (N+1, nx), G (N+1, nx, [nx + 4 +] N·n).
         """
         N, n, nx = self.N, self.nu, self.nx
         X_bar = np.array(X_bar, dtype=float)
         X_bar[0] = x0
         F, A, B = self.shoot(X_bar, U_bar, u_h)
         g = np.zeros((N + 1, nx))
-        G = np.zeros((N + 1, nx, N * n))
-        _condense_into(A, B, F - X_bar[1:], g, G)
+        lead = nx + 4 if sensitivities else 0
+        G = np.zeros((N + 1, nx, lead + N * n))
+        if sensitivities:
+            G[0, :, :nx] = np.eye(nx)  # Θ_0 = [I 0]
+        _condense_into(A, B, F - X_bar[1:], g, G, lead, self._state_by_u_h)
         return X_bar, g, G
 
     def simulate(self, x0: np.ndarray, U: np.ndarray, u_h: np.ndarray) -> np.ndarray:
@@ -331,6 +343,17 @@ class OcpEvaluator:
         _weighted_residuals_into(y, J if jacobian else _NO_JACOBIAN,
                                  np.ascontiguousarray(p.reference, dtype=float), sw, r_y, J_y)
         return r_y, (J_y if jacobian else None), su * U, su
+
+    def residuals_by_u_h(self, X: np.ndarray, phase: Phase, lead: int = 4) -> np.ndarray:
+        """∂r_y/∂u_h held X fixed ((K·NY, lead), the last 4 columns; the others 0):
+        √W times the motion task's velocity rows by u_h
+        (`frames.trunk_relative_velocity_by_u_h`; no other output depends on u_h)."""
+        sw = self.residual_weights(phase)[0]
+        Jv, Jw = frames.trunk_relative_velocity_by_u_h(X)
+        out = np.zeros((X.shape[0], NY, lead))
+        out[:, 7:10, lead - 4:] = Jv * sw[7:10, None]
+        out[:, 10:13, lead - 4:] = Jw * sw[10:13, None]
+        return out.reshape(-1, lead)
 
     def residual_weights(self, phase: Phase) -> tuple[np.ndarray, bool, float]:
         """(√W (NY,) of (23a) (read-only), whether y_e is weighed, √w_u) of
@@ -463,7 +486,7 @@ class OcpEvaluator:
         c, J_c = self.state_constraints(X, receiving)  # shares the outputs' geometry
         N, n = self.N, self.nu
         value = np.empty((N, NC + 2 * n))
-        A = np.empty((N, NC + 2 * n, N * n))
+        A = np.empty((N, NC + 2 * n, G.shape[2]))
         k = self.params.kernel_constants
         _condensed_rows_into(c, J_c, G, g, np.ascontiguousarray(X, dtype=float),
                              np.ascontiguousarray(U, dtype=float), self.layout.gamma.start,
@@ -546,16 +569,18 @@ class OcpEvaluator:
 
 
 @kernel
-def _condense_into(A, B, d, g, G):
+def _condense_into(A, B, d, g, G, lead, B_h):
     """The recursion of `OcpEvaluator.condense` from the shooting map's
     Jacobians A (N, nx, nx), B (N, nx, n) and defects d (N, nx), into g and G
-    (zero on entry): g_k+1 = A_k g_k + d_k, G_k+1 = A_k G_k + [.. B_k ..]. G_k
-    has nonzero columns only before k·n (the inputs before node k), and the
-    zeros of A_k (the person's block of (10) is the identity, uncoupled from
-    the robot's) are skipped."""
+    (zero on entry but for Θ_0 in its `lead` columns): g_k+1 = A_k g_k + d_k,
+    G_k+1 = A_k G_k + [Θ-part .. B_k ..]; with lead = nx + 4 the last 4 of
+    the leading columns (u_h) also get B_h = ∂F/∂u_h (nx, 4) at each step. G_k
+    has nonzero columns only before lead + k·n (the inputs before node k),
+    and the zeros of A_k (the person's block of (10) is the identity,
+    uncoupled from the robot's) are skipped."""
     N, nx, n = B.shape
     for k in range(N):
-        cols = k * n
+        cols = lead + k * n
         for i in range(nx):
             s = d[k, i]
             for m in range(nx):
@@ -567,6 +592,9 @@ def _condense_into(A, B, d, g, G):
             g[k + 1, i] = s
             for j in range(n):
                 G[k + 1, i, cols + j] = B[k, i, j]
+            if lead > 0:
+                for j in range(4):
+                    G[k + 1, i, lead - 4 + j] += B_h[i, j]
 
 
 @kernel
@@ -596,10 +624,11 @@ def _condensed_rows_into(c, J_c, G, g, X, U, i_gamma, rotor_limits, motor, value
     after node k), which are zero."""
     N, n = U.shape
     nc = J_c.shape[1]
-    nz = N * n
+    nz = G.shape[2]
+    lead = nz - N * n  # the leading parameter columns (`OcpEvaluator.condense`)
     for k in range(N):
         node = k + 1
-        cols = node * n
+        cols = lead + node * n
         for i in range(nc):
             value[k, i] = _linearized_row_into(c[node, i], J_c[node, i], g[node], G[node],
                                                cols, A[k, i])
@@ -616,7 +645,7 @@ def _condensed_rows_into(c, J_c, G, g, X, U, i_gamma, rotor_limits, motor, value
             Gg = G[k, i_gamma + i]
             for j in range(nz):
                 row[j] = dr_dg * Gg[j]
-            row[k * n + i] += 1.0 / s
+            row[lead + k * n + i] += 1.0 / s
 
 
 @kernel
@@ -626,8 +655,9 @@ def _condensed_residuals_into(J_y, r_y, G, g, n, M, r0):
     depends on a few states) and G_k's columns past k·n, which are zero."""
     K, ny = J_y.shape[:2]
     nz = G.shape[2]
+    lead = nz - (K - 1) * n  # the leading parameter columns (`OcpEvaluator.condense`)
     for k in range(K):
-        cols = min(k * n, nz)
+        cols = min(lead + k * n, nz)
         for i in range(ny):
             r0[k, i] = _linearized_row_into(r_y[k, i], J_y[k, i], g[k], G[k], cols, M[k, i])
 

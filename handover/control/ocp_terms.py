@@ -157,6 +157,19 @@ def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
                        float(epsilon_m), float(min_gap))
 
 
+
+def safety_output_by_guard(x: np.ndarray, d_g, epsilon_m: float,
+                           min_gap: float) -> np.ndarray:
+    """∂y_s/∂d_g of `safety_output` (11) at x (..., nx), d_g one value or one
+    per state: ε_m / g² with g = max(d_hr − d_g, min_gap) (the tangent's slope
+    below min_gap). How a grown guard (`OcpParameters.guard_inflation`) moves
+    the barrier's residual (the RTI's feedback, `RtiSolver.feedback`)."""
+    x = np.asarray(x, dtype=float)
+    d2 = planar_distance_squared(x)[0]
+    d = np.sqrt(np.maximum(d2, 1e-12))
+    g = np.maximum(d - np.asarray(d_g, dtype=float), min_gap)
+    return epsilon_m / g ** 2
+
 # --------------------------------------------------------------------------
 # Visibility: the trunk in the camera frame, (19), (22c).
 # --------------------------------------------------------------------------

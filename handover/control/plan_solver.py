@@ -2,7 +2,10 @@
 without the object and their solvers) solves a `PlanRequest`; with
 `nmpc.compute_ahead` a request is also a vector in the `Nmpc`'s Context
 (`request_vector`) and bytes (`request_bytes`, `PlanSolver.request_of`), which
-is what the NMPC worker (`plan_service`, on `workers.ServiceWorker`) receives."""
+is what the NMPC worker (`plan_service`, on `workers.ServiceWorker`) receives.
+With `nmpc.rti_preparation: ahead` the same request asks for the RTI's
+preparation, and `feedback_bytes` for the feedback at the sample
+(`PlanSolver.split_step`, the worker's `split_service`)."""
 
 import collections
 import dataclasses
@@ -81,6 +84,7 @@ class PlanSolver:
         self.config = setup.config
         self._rti = {carried: RtiSolver(e) for carried, e in self.evaluators.items()}
         self._ipopt = {}  # built on first use (an NLP costs memory)
+        self._prepared = collections.OrderedDict()  # `prepare`'s QPs by request
 
     def request_of(self, request: bytes) -> PlanRequest:
         """The `PlanRequest` of `request_bytes` (a stored request)."""
@@ -95,6 +99,53 @@ class PlanSolver:
         mode = MODE(*mode)
         return PlanRequest(float(head[1]), bool(head[2] > 0.5), p, mode.initialized > 0.5,
                            int(mode.osqp_holdoff), X.reshape(N + 1, nx), U.reshape(N, n))
+
+    #: Preparations kept for the feedback that asks for them (`split_step`).
+    KEPT_PREPARATIONS = 4
+
+    def prepare(self, request: bytes):
+        """The RTI's preparation (`RtiSolver.prepare`) of a stored request
+        (`request_bytes`: the parameters predicted for the coming sample and
+        the plan of the update that made it), kept for `split_step`; None
+        when there is nothing to prepare (a cold start is due, or it raised)."""
+        if request in self._prepared:
+            return self._prepared[request]
+        planned = self.request_of(request)
+        qp = None
+        if planned.initialized:
+            cfg = self.config
+            X_g, U_g = shift_plan_by(planned.X_prev, planned.U_prev,
+                                     cfg.control_period / cfg.step)
+            try:
+                qp = self._rti[planned.carried].prepare(planned.p, X_g, U_g)
+            except (RuntimeError, ValueError, np.linalg.LinAlgError) as e:
+                logger.warning("t = %.3f s: the RTI's preparation raised %s: %s", planned.t,
+                               type(e).__name__, e)
+        self._prepared[request] = qp
+        while len(self._prepared) > self.KEPT_PREPARATIONS:
+            self._prepared.popitem(last=False)
+        return qp
+
+    def split_step(self, feedback: bytes) -> SolveResult | None:
+        """The update's solve with the RTI split (`feedback_bytes`): the
+        feedback of the request's preparation at the sample's parameters,
+        or the whole step (`plan`) where it declines (the preparation's
+        phase, inflation, receiving arm or object state is not the sample's;
+        a cold start)."""
+        ev = self.evaluators[True]
+        prepared_request, sample = _split_feedback(feedback, request_size(ev.nx, ev.N))
+        now = self.request_of(sample)
+        carried = bool(np.frombuffer(prepared_request, dtype=float, count=len(REQUEST))[
+            REQUEST.index("carried")] > 0.5)
+        result = None
+        if now.initialized and carried == now.carried:
+            qp = self.prepare(prepared_request)
+            try:
+                result = self._rti[now.carried].feedback(qp, now.p, now.holdoff)
+            except (RuntimeError, ValueError, np.linalg.LinAlgError, SystemExit) as e:
+                logger.warning("t = %.3f s: the RTI's feedback raised %s: %s", now.t,
+                               type(e).__name__, e)
+        return result if result is not None else self.plan(now)
 
     def _solve(self, kind: str, carried: bool, p: OcpParameters, X, U, holdoff: int):
         if kind == "rti":
@@ -189,6 +240,26 @@ def request_bytes(vector, mode, X_prev, U_prev) -> bytes:
                     for a in (vector, mode, X_prev, U_prev))
 
 
+def stored_request_length(nx: int, N: int, n: int) -> int:
+    """The bytes of a `request_bytes` for nx states, N nodes, n inputs."""
+    return 8 * (request_size(nx, N) + len(MODE._fields) + (N + 1) * nx + N * n)
+
+
+def feedback_bytes(prepared_request: bytes, sample_vector: np.ndarray) -> bytes:
+    """The RTI split's request at a sample (`PlanSolver.split_step`): the
+    stored request its preparation was made for (`request_bytes`), then
+    the sample's own request state (`request_vector`: its time and
+    parameters; its mode and previous plan are the stored request's)."""
+    return prepared_request + np.ascontiguousarray(sample_vector, dtype=float).tobytes()
+
+
+def _split_feedback(feedback: bytes, vector_size: int) -> tuple[bytes, bytes]:
+    """(the prepared request, the sample's as `request_bytes`) of a
+    `feedback_bytes` whose request states have `vector_size` values."""
+    prepared = feedback[:-8 * vector_size]
+    return prepared, feedback[-8 * vector_size:] + prepared[8 * vector_size:]
+
+
 def plan_service(setup: PlanSetup):
     """The NMPC worker's service (`workers.ServiceWorker`): `request_bytes`
     to (its `PlanSolver.plan`, the log records the solve made as (logger,
@@ -197,21 +268,45 @@ def plan_service(setup: PlanSetup):
     package = logging.getLogger("handover")
 
     def serve(request: bytes):
-        records = _Records()
-        level, propagate = package.level, package.propagate
-        package.addHandler(records)
-        package.setLevel(logging.DEBUG)  # the caller's logging filters them
-        package.propagate = False
-        try:
-            cpu0 = time.thread_time()
-            result = solver.plan(solver.request_of(request))
-            return result, records.items, time.thread_time() - cpu0
-        finally:
-            package.removeHandler(records)
-            package.setLevel(level)
-            package.propagate = propagate
+        return _logged(package, lambda: solver.plan(solver.request_of(request)))
 
     return serve
+
+
+def split_service(setup: PlanSetup):
+    """The NMPC worker's service with `rti_preparation: ahead`: a stored
+    request (`request_bytes`) is prepared (`PlanSolver.prepare`, kept there;
+    the reply is None), a `feedback_bytes` is answered as `plan_service`
+    answers, by `PlanSolver.split_step`."""
+    solver = PlanSolver(setup)
+    package = logging.getLogger("handover")
+    size = stored_request_length(solver.evaluators[True].nx, setup.config.horizon_steps,
+                                 setup.params.n)
+
+    def serve(request: bytes):
+        if len(request) == size:
+            return _logged(package, lambda: solver.prepare(request) and None)
+        return _logged(package, lambda: solver.split_step(request))
+
+    return serve
+
+
+def _logged(package, work):
+    """(work(), the log records it made as (logger, level, message), its CPU
+    time [s]): a worker's reply."""
+    records = _Records()
+    level, propagate = package.level, package.propagate
+    package.addHandler(records)
+    package.setLevel(logging.DEBUG)  # the caller's logging filters them
+    package.propagate = False
+    try:
+        cpu0 = time.thread_time()
+        result = work()
+        return result, records.items, time.thread_time() - cpu0
+    finally:
+        package.removeHandler(records)
+        package.setLevel(level)
+        package.propagate = propagate
 
 
 class _Records(logging.Handler):

@@ -1,6 +1,8 @@
 """The real-time iteration (RTI) of the OCP: one Gauss–Newton SQP step per
 control sample, as a condensed QP solved by DAQP, or Drake's OSQP or Clarabel."""
 
+import copy
+import dataclasses
 import logging
 import math
 import time
@@ -9,9 +11,12 @@ import daqp
 import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 
-from handover.control.ocp import (C_DHO, C_ENV, C_FOV, C_HO, C_MFOV, NC, NY, OcpEvaluator,
-                                  OcpParameters, SolveResult, task_costs)
-from handover.jit import all_finite, kernel
+from handover import frames
+from handover.control import ocp_terms as ot
+from handover.control.ocp import (C_DHO, C_ENV, C_FOV, C_HO, C_MFOV, NC, NY, Y_S,
+                                  OcpEvaluator, OcpParameters, SolveResult, task_costs)
+from handover.jit import all_finite, all_within, cholesky_solve_into, kernel
+from handover.phases import Phase
 
 logger = logging.getLogger(__name__)
 
@@ -28,6 +33,47 @@ RELAXATION_TIERS = ("none", "fov", "fov_dropped", "envelope", "arm", "all")
 RELAXATION_SLACK = 1e-6
 #: DAQP's exit flag for a QP it proves infeasible (its documented EXIT_INFEASIBLE).
 DAQP_INFEASIBLE = -1
+
+
+@dataclasses.dataclass
+class RtiQp:
+    """The condensed QP of one RTI step (`RtiSolver._assemble`), over U = Ū + ΔU:
+    min ½ Uᵀ Q U + bᵀ U s.t. the γ̇ box and the rows v0 + A_all ΔU within
+    `OcpEvaluator.node_bounds`; the plan X = x_affine + G ΔU and the
+    residuals r0 + M ΔU (flat over nodes × NY).
+
+    From `RtiSolver.prepare` also the sensitivities to θ = (x0, u_h) (nx +
+    4): r0 by M_theta, the rows by A_theta, the states by Theta (N+1, nx,
+    nx + 4), and what `feedback` checks the new reference against: √W (sw),
+    the linearization's relative quaternions y_q (N+1, 4) and the signs
+    chosen for the reference's (signs, (N+1,)); and ∂y_s/∂d_g at the nodes
+    (safety_by_guard, (N+1,)) for a change of the guard's inflation. Always
+    Q's lower Cholesky factor (Q_factor; None if Q is not positive definite).
+    """
+
+    p: OcpParameters
+    receiving: object
+    X_bar: np.ndarray
+    U_bar: np.ndarray
+    u_bar: np.ndarray
+    x_affine: np.ndarray
+    G: np.ndarray
+    Q: np.ndarray
+    b: np.ndarray
+    c0: np.ndarray
+    r0: np.ndarray
+    M: np.ndarray
+    su: float
+    v0: np.ndarray
+    A_all: np.ndarray
+    M_theta: np.ndarray | None = None
+    A_theta: np.ndarray | None = None
+    Theta: np.ndarray | None = None
+    sw: np.ndarray | None = None
+    y_q: np.ndarray | None = None
+    signs: np.ndarray | None = None
+    safety_by_guard: np.ndarray | None = None
+    Q_factor: np.ndarray | None = None
 
 
 class RtiSolver:
@@ -146,10 +192,6 @@ class RtiSolver:
         if cfg.qp_solver == "clarabel":
             self.solver, self.options = self.fallback_solver, self.fallback_options
 
-    def linearize(self, p: OcpParameters, X_bar: np.ndarray, U_bar: np.ndarray):
-        """The condensed dynamics at (X̄, Ū); see `OcpEvaluator.condense`."""
-        return self.ev.condense(p.x0, X_bar, U_bar, p.u_h)
-
     def solve(self, p: OcpParameters, X_guess: np.ndarray, U_guess: np.ndarray,
               osqp_holdoff: int = 0) -> SolveResult:
         """One RTI step from the guess (X̄, Ū); returns the new plan.
@@ -157,22 +199,89 @@ class RtiSolver:
         `osqp_holdoff`: steps left in which Clarabel goes first (the previous
         step's `SolveResult.osqp_holdoff`; 0 for a first step)."""
         t0 = time.perf_counter()
+        qp = self._assemble(p, X_guess, U_guess)
+        if isinstance(qp, SolveResult):
+            qp.solve_time, qp.osqp_holdoff = time.perf_counter() - t0, osqp_holdoff
+            return qp
+        return self._finish(qp, p, osqp_holdoff, t0)
+
+    def prepare(self, p: OcpParameters, X_guess: np.ndarray, U_guess: np.ndarray
+                ) -> "RtiQp | None":
+        """The RTI's preparation phase (as MATMPC and acados split a step):
+        the condensed QP around the guess with X̄_0 = p.x0, a prediction of
+        the state at the coming sample, and its sensitivities to x0 and u_h,
+        so that `feedback` embeds the measurement when it comes. None if
+        the linearization is not finite (the feedback then declines)."""
+        qp = self._assemble(p, X_guess, U_guess, sensitivities=True)
+        return None if isinstance(qp, SolveResult) else qp
+
+    def feedback(self, qp: "RtiQp | None", p: OcpParameters, osqp_holdoff: int = 0,
+                 moved_qp: bool = False) -> "SolveResult | RtiQp | None":
+        """The RTI's feedback phase: the QP `prepare` made, moved to the
+        parameters p of this sample (x0, u_h and the motion reference enter it
+        linearly: r0 + M_θ Δθ − √W Δy_m^r, rows v0 + A_θ Δθ, plan offset
+        x̄ + g + Θ Δθ, Δθ = (Δx0, Δu_h)), then solved as `solve` solves its
+        QP (`moved_qp`: the moved `RtiQp` instead, for tests). Those vectors
+        are the ones `solve` makes at p to O(|Δθ|²) (exactly for a move of
+        the person or the reference); the Jacobians (M, Q, the rows' A) stay
+        the preparation's: node 0 linearized at x̂0, the velocity rows' at
+        û_h, as every RTI split (MATMPC's, acados') keeps them.
+
+        The guard's inflation enters the barrier's residuals by ∂y_s/∂d_g
+        and the rows' bounds exactly (they are p's).
+
+        Returns None (the caller takes the full `solve`) when p is not a
+        move of the prepared parameters: another phase or receiving arm, or
+        a reference quaternion whose sign choice flips."""
+        t0 = time.perf_counter()
+        if qp is None:
+            return None
+        q, N = qp.p, self.ev.N
+        if (Phase(p.phase) != Phase(q.phase)
+                or self.ev.receiving_arm(p.x0).side != qp.receiving.side):
+            return None
+        d_theta = np.concatenate([p.x0 - q.x0, p.u_h - q.u_h])
+        d_inflation = p.inflation_at_nodes(N) - q.inflation_at_nodes(N)
+        d_r = np.empty_like(qp.r0)
+        reference = np.ascontiguousarray(p.reference, dtype=float)
+        if not (all_finite(d_theta) and all_finite(reference) and all_finite(d_inflation)
+                and _moved_residuals_into(qp.r0, qp.M_theta, d_theta, qp.sw, reference,
+                                          qp.p.reference, qp.y_q, qp.signs,
+                                          qp.safety_by_guard, d_inflation, d_r)):
+            return None
+        moved = copy.copy(qp)  # dataclasses.replace, without its ~40 µs
+        moved.r0, moved.c0, moved.b = qp.r0 + d_r, qp.c0 + d_r, qp.b + 2.0 * (qp.M.T @ d_r)
+        moved.v0 = qp.v0 + qp.A_theta @ d_theta
+        moved.x_affine = qp.x_affine + (qp.Theta @ d_theta)
+        if moved_qp:
+            return moved
+        return self._finish(moved, p, osqp_holdoff, t0)
+
+    def _assemble(self, p: OcpParameters, X_guess: np.ndarray, U_guess: np.ndarray,
+                  sensitivities: bool = False) -> "RtiQp | SolveResult":
+        """The condensed QP of one step around the guess (`RtiQp`), or the
+        failed `SolveResult` of a linearization that is not finite."""
         ev = self.ev
         N, n = ev.N, ev.nu
         receiving = ev.receiving_arm(p.x0)
         # np.clip's own arithmetic, without its ~10 µs of dispatch.
         U_bar = np.minimum(np.maximum(U_guess, ev.params.gamma_dot_min),
                            ev.params.gamma_dot_max)
+        lead = ev.nx + 4 if sensitivities else 0
         # A linearization point far off the dynamics (a diverged guess) can
         # overflow; that is checked below, before anything reaches Drake.
         with np.errstate(over="ignore", invalid="ignore"):
-            X_bar, g, G = self.linearize(p, X_guess, U_bar)
+            X_bar, g, G = ev.condense(p.x0, X_guess, U_bar, p.u_h, sensitivities)
             u_bar = U_bar.reshape(-1)
 
             # Cost: r(ΔU) = r0 + M ΔU over all nodes, in U = Ū + ΔU.
             r_y, J_y, _, su = ev.residuals(X_bar, U_bar, p, receiving)
             M, r0 = ev.condensed_residuals(J_y, r_y, G, g)
-            M, r0 = M.reshape(-1, self.nz), r0.reshape(-1)
+            M, r0 = M.reshape(-1, lead + self.nz), r0.reshape(-1)
+            M_theta = None
+            if sensitivities:
+                M_theta = M[:, :lead] + ev.residuals_by_u_h(X_bar, p.phase, lead)
+                M = np.ascontiguousarray(M[:, lead:])
             c0 = r0 - M @ u_bar
             Q = M.T @ M
             Q[self._diagonal] += su * su
@@ -181,13 +290,45 @@ class RtiSolver:
 
             # Blocks k = 0..N−1: [c(x_k+1) (NC), γ_k+1 (n), r_k (n)] linearized.
             v0, A_all = ev.condensed_rows(X_bar, U_bar, G, g, receiving)
-            v0, A_all = v0.reshape(-1), A_all.reshape(self.n_rows, self.nz)
+            v0, A_all = v0.reshape(-1), A_all.reshape(self.n_rows, lead + self.nz)
+        A_theta = Theta = None
+        if sensitivities:
+            A_theta, A_all = A_all[:, :lead], np.ascontiguousarray(A_all[:, lead:])
+            Theta, G = G[:, :, :lead], np.ascontiguousarray(G[:, :, lead:])
         # Drake's UpdateCoefficients demands finite matrices, and a failed
         # DRAKE_DEMAND is a SystemExit in Python: it would end the run.
         if not (all_finite(Q) and all_finite(b) and all_finite(c0) and all_finite(A_all)
-                and all_finite(v0)):
+                and all_finite(v0) and (not sensitivities or (
+                    all_finite(M_theta) and all_finite(A_theta) and all_finite(Theta)))):
             return SolveResult(False, "non_finite_linearization", 0, X_bar, U_bar, np.nan,
-                               {}, time.perf_counter() - t0, osqp_holdoff=osqp_holdoff)
+                               {}, 0.0)
+        qp = RtiQp(p, receiving, X_bar, U_bar, u_bar, X_bar + g, G, Q, b, c0, r0, M, su,
+                   v0, A_all)
+        try:
+            qp.Q_factor = np.linalg.cholesky(Q)
+        except np.linalg.LinAlgError:  # no input weight: `_unconstrained` tries LU
+            pass
+        if sensitivities:
+            qp.M_theta, qp.A_theta, qp.Theta = M_theta, A_theta, Theta
+            qp.sw = ev.residual_weights(p.phase)[0]
+            cfg = ev.config
+            qp.safety_by_guard = ot.safety_output_by_guard(
+                X_bar, cfg.guard_distance + p.inflation_at_nodes(N), cfg.epsilon_m,
+                cfg.safety_min_gap)
+            qp.y_q = np.ascontiguousarray(frames.trunk_relative_pose(X_bar)[2])
+            qp.signs = np.empty(N + 1)
+            ot._reference_signs_into(np.ascontiguousarray(p.reference[:, 3:7]), qp.y_q,
+                                     qp.signs)
+        return qp
+
+    def _finish(self, qp: "RtiQp", p: OcpParameters, osqp_holdoff: int, t0: float
+                ) -> SolveResult:
+        """Solves the step's QP (`RtiQp`) with p's bounds: its solution, or
+        the QP relaxed tier by tier (`RELAXATION_TIERS`)."""
+        ev = self.ev
+        N, n = ev.N, ev.nu
+        Q, b, c0, A_all, v0, u_bar = qp.Q, qp.b, qp.c0, qp.A_all, qp.v0, qp.u_bar
+        X_bar, U_bar, G, r0, M, su = qp.X_bar, qp.U_bar, qp.G, qp.r0, qp.M, qp.su
         # The program's cost is set when a Drake solver needs it (`_solve_qp`):
         # DAQP reads Q and b directly, and most steps need nothing else.
         self._cost_coefficients = (Q, b, float(c0 @ c0))
@@ -199,7 +340,7 @@ class RtiSolver:
         # bounds): their solution is the unconstrained minimizer, found in one
         # linear solve, and no QP solver is set up (DAQP's setup alone grows
         # with the ~450 rows).
-        result = self._unconstrained(Q, b, A_all, rows_lo, rows_hi)
+        result = self._unconstrained(Q, b, A_all, rows_lo, rows_hi, qp.Q_factor)
         if result is not None:
             keep = np.isfinite(lb) | np.isfinite(ub)
         elif self._daqp:
@@ -257,7 +398,7 @@ class RtiSolver:
                                rows_kept=int(np.count_nonzero(keep)))
         u_new, status, iters = result
         du = u_new - u_bar
-        X = X_bar + g + G @ du
+        X = qp.x_affine + G @ du
         U = u_new.reshape(N, n)
         # Cost per task from the Gauss-Newton model of the residuals at the new plan.
         per = task_costs((r0 + M @ du).reshape(N + 1, NY), su * u_new)
@@ -345,23 +486,27 @@ class RtiSolver:
             keep[np.argmax(finite) if np.any(finite) else 0] = True
         return keep
 
-    def _unconstrained(self, Q, b, A, lo, hi):
+    def _unconstrained(self, Q, b, A, lo, hi, factor=None):
         """The QP's solution when no row is active: the minimizer of
         ½ uᵀ Q u + bᵀ u, if it meets the γ̇ box and lo ≤ A U ≤ hi exactly (a
         convex QP's unconstrained minimizer that is feasible is its
-        solution); else None.
+        solution); else None. `factor`: Q's lower Cholesky factor, if known
+        (the preparation makes it), else Q is solved by LU.
 
         Returns:
             (u, "unconstrained", 0 iterations) or None.
         """
-        try:
-            u = np.linalg.solve(Q, -b)
-        except np.linalg.LinAlgError:  # Q singular (no input weight): a QP solver
+        if factor is not None:
+            u = np.empty(len(b))
+            cholesky_solve_into(factor, -b, u)
+        else:
+            try:
+                u = np.linalg.solve(Q, -b)
+            except np.linalg.LinAlgError:  # Q singular (no input weight): a QP solver
+                return None
+        if not all_within(u, self.u_lb, self.u_ub):  # NaN fails too
             return None
-        if not (all_finite(u) and np.all(u >= self.u_lb) and np.all(u <= self.u_ub)):
-            return None
-        rows = A @ u
-        if np.all(rows >= lo) and np.all(rows <= hi):
+        if all_within(A @ u, lo, hi):
             return u, "unconstrained", 0
         return None
 
@@ -419,3 +564,34 @@ def _state_row_margin(slack, block: int, nc: int) -> float:
             if math.isfinite(v) and v < margin:
                 margin = v
     return margin
+
+
+@kernel
+def _moved_residuals_into(r0, M_theta, d_theta, sw, reference, reference_hat, y_q, signs,
+                          safety_by_guard, d_inflation, d_r) -> bool:
+    """`RtiSolver.feedback`'s change of the residuals r0 (K·NY,): M_theta Δθ,
+    −√W (y^r − ŷ^r) on y_m's rows, the reference quaternions with the
+    signs the preparation chose, and √W_s ∂y_s/∂d_g Δd_g on y_s's (the
+    guard's inflation per node), into d_r. False (d_r unusable) if a node's
+    new reference quaternion would take the other sign
+    (`ocp_terms.quaternion_reference_sign` against y_q)."""
+    K = reference.shape[0]
+    ny = r0.shape[0] // K
+    for k in range(K):
+        sign = ot.quaternion_reference_sign(reference[k, 3:7], y_q[k])
+        if sign != signs[k]:
+            return False
+        for i in range(ny):
+            row = k * ny + i
+            v = 0.0
+            for j in range(d_theta.shape[0]):
+                v += M_theta[row, j] * d_theta[j]
+            if i < 13:
+                d_ref = reference[k, i] - reference_hat[k, i]
+                if 3 <= i < 7:
+                    d_ref = sign * d_ref
+                v -= sw[i] * d_ref
+            elif i == Y_S:
+                v += sw[i] * safety_by_guard[k] * d_inflation[k]
+            d_r[row] = v
+    return True

@@ -217,12 +217,24 @@ class NmpcConfig:
             period, compensated as RTI controllers do; what lets the solve
             run beside the simulated period. Off: each update applies its own
             solve at once, as the paper's.
-        solver_process: where `compute_ahead`'s solves run (not in the
-            paper): "main" (the Diagram's process, at the update that
-            applies them) or "worker" (a worker process, during the period
-            before that update: `workers.ServiceWorker`). The same results
-            either way; "worker" needs compute_ahead, and falls back to
-            "main" on one usable core or when the worker fails (logged).
+        rti_preparation: when the RTI linearizes and condenses: "at_update"
+            (each update's whole step at its own sample, `RtiSolver.solve`) or
+            "ahead" (the split of MATMPC, the paper's toolbox, and acados:
+            the preparation during the period before the sample, around the
+            state predicted for it as `compute_ahead` predicts it, and at the
+            update the feedback, which embeds the measured x0, u_h and
+            reference and solves the QP: `RtiSolver.prepare`, `feedback`).
+            The command is the sample's, as "at_update"'s, from Jacobians
+            one period older; an update whose phase, guard inflation,
+            receiving arm or object state changed takes the whole step.
+        solver_process: where the work ahead of an update runs (not in the
+            paper): "main" (the Diagram's process) or "worker" (a worker
+            process, during the period before that update:
+            `workers.ServiceWorker`): `compute_ahead`'s solves, or with
+            rti_preparation "ahead" the preparation and the feedback. The
+            same results either way; "worker" needs one of the two, and
+            falls back to "main" on one usable core or when the worker
+            fails (logged).
     """
 
     horizon_steps: int = 20
@@ -263,16 +275,24 @@ class NmpcConfig:
     cold_start_iterations: int = 5
     inject_failures: FaultBursts = dataclasses.field(default_factory=FaultBursts)
     compute_ahead: bool = False
+    rti_preparation: str = "at_update"
     solver_process: str = "main"
 
     def validate(self):
         require(isinstance(self.compute_ahead, bool), "compute_ahead", self.compute_ahead,
                 "true or false")
+        require(self.rti_preparation in ("at_update", "ahead"), "rti_preparation",
+                self.rti_preparation, "'at_update' or 'ahead'")
+        require(self.rti_preparation == "at_update" or (
+            self.solver == "rti" and not self.compute_ahead), "rti_preparation",
+                self.rti_preparation, "'at_update' unless the solver is 'rti' and "
+                "compute_ahead is false (the split prepares the RTI's own step)")
         require(self.solver_process in ("main", "worker"), "solver_process",
                 self.solver_process, "'main' or 'worker'")
-        require(self.solver_process == "main" or self.compute_ahead, "solver_process",
-                self.solver_process, "'main' unless compute_ahead is true (a worker "
-                "solves during the period the solve is ahead)")
+        require(self.solver_process == "main" or self.compute_ahead
+                or self.rti_preparation == "ahead", "solver_process",
+                self.solver_process, "'main' unless compute_ahead is true or "
+                "rti_preparation is 'ahead' (a worker works during the period ahead)")
         require(isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200,
                 "horizon_steps", self.horizon_steps, "an integer in [2, 200]")
         require(np.isfinite(self.horizon_time) and self.horizon_time > 0,

@@ -642,6 +642,42 @@ class TestFallbacks(unittest.TestCase):
 
 
 
+def same_run_in_the_worker(test, **config):
+    """The closed loop with the work ahead in the worker process, against it
+    in this process: the same log, bit for bit (the solve times aside),
+    also when the worker dies halfway (then this process solves, and says
+    so)."""
+    x0 = initial_state(load_robot("quadrotor").params(), [1.5, 0.3, -0.2], np.radians(10))
+    logs = []
+    for where in ("main", "worker"):
+        cfg = weights.NmpcConfig(solver_process=where, **config)
+        loop = ClosedLoop(x0, np.array([0.2, 0.0, 0.0, 0.0]),
+                          hover_reference(20, [1.0, 0.0, -0.2]), config=cfg)
+        try:
+            loop.dut.start()
+            test.assertEqual(loop.dut.solver_process, where)
+            loop.run(0.5)
+            if where == "worker":
+                worker = loop.dut._worker
+                test.assertGreater(worker.answered, 10)  # the worker solved
+                with test.assertLogs("handover.workers", "ERROR") as said:
+                    worker._process.kill()
+                    loop.run(1.0)
+                test.assertIn("computing in this process", said.output[0])
+                test.assertEqual(loop.dut.solver_process, "main")
+            logs.append(loop.run(1.0))
+        finally:
+            loop.dut.close()
+    stats = [nmpc.SOLVE_STATS.index(c) for c in ("solve_time", "cpu_time")]
+    for key in logs[0]:
+        a, b = logs[0][key], logs[1][key]
+        if key == "stats":
+            a, b = np.delete(a, stats, axis=1), np.delete(b, stats, axis=1)
+        np.testing.assert_array_equal(a, b, key)
+    test.assertTrue(np.all(logs[0]["stats"][:, nmpc.SOLVE_STATS.index("status")]
+                           == nmpc.STATUS_SOLVED))
+
+
 class TestComputeAhead(unittest.TestCase):
     def test_applies_the_solve_asked_for_at_the_last_update(self):
         # Two updates of an NMPC that solves one period ahead, against one
@@ -694,40 +730,7 @@ class TestComputeAhead(unittest.TestCase):
         self.assertFalse(np.array_equal(u.Eval(ctx), first))
 
     def test_the_worker_gives_the_same_run_and_a_dead_worker_is_replaced(self):
-        # The closed loop with the solves in the worker process, against it
-        # with them in this process: the same log, bit for bit (the solve
-        # times aside), also when the worker dies halfway (then this
-        # process solves, and says so).
-        x0 = initial_state(load_robot("quadrotor").params(), [1.5, 0.3, -0.2],
-                           np.radians(10))
-        logs = []
-        for where in ("main", "worker"):
-            cfg = weights.NmpcConfig(compute_ahead=True, solver_process=where)
-            loop = ClosedLoop(x0, np.array([0.2, 0.0, 0.0, 0.0]),
-                              hover_reference(20, [1.0, 0.0, -0.2]), config=cfg)
-            try:
-                loop.dut.start()
-                self.assertEqual(loop.dut.solver_process, where)
-                loop.run(0.5)
-                if where == "worker":
-                    worker = loop.dut._worker
-                    self.assertGreater(worker.answered, 10)  # the worker solved
-                    with self.assertLogs("handover.workers", "ERROR") as said:
-                        worker._process.kill()
-                        loop.run(1.0)
-                    self.assertIn("computing in this process", said.output[0])
-                    self.assertEqual(loop.dut.solver_process, "main")
-                logs.append(loop.run(1.0))
-            finally:
-                loop.dut.close()
-        stats = [nmpc.SOLVE_STATS.index(c) for c in ("solve_time", "cpu_time")]
-        for key in logs[0]:
-            a, b = logs[0][key], logs[1][key]
-            if key == "stats":
-                a, b = np.delete(a, stats, axis=1), np.delete(b, stats, axis=1)
-            np.testing.assert_array_equal(a, b, key)
-        self.assertTrue(np.all(logs[0]["stats"][:, nmpc.SOLVE_STATS.index("status")]
-                               == nmpc.STATUS_SOLVED))
+        same_run_in_the_worker(self, compute_ahead=True)
 
     def test_off_by_default_and_validated(self):
         self.assertFalse(weights.NmpcConfig().compute_ahead)
@@ -741,6 +744,71 @@ class TestComputeAhead(unittest.TestCase):
             weights.NmpcConfig(compute_ahead=True, solver_process="gpu").validate()
         with self.assertRaisesRegex(Exception, "solver_process.*compute_ahead"):
             weights.NmpcConfig(solver_process="worker").validate()
+
+
+
+class TestRtiSplit(unittest.TestCase):
+    """`rti_preparation: ahead`: the RTI's preparation one period ahead, its
+    feedback at the update."""
+
+    def test_the_update_feeds_back_the_preparation_of_the_last(self):
+        # Two updates: the first solves whole (nothing prepared yet) and asks
+        # for the preparation around the state it predicts for the second;
+        # the second applies that preparation's feedback at its own inputs,
+        # bit for bit what the RTI gives for them, which is near, and not,
+        # the whole step at those inputs.
+        params = load_robot("quadrotor").params()
+        cfg = weights.NmpcConfig(rti_preparation="ahead")
+        dut = nmpc.Nmpc(params, cfg, alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
+        x0, ctx = hovering_inputs(dut, params)
+        x0 = x0.copy()
+        x0[13:17] *= 1.02  # off hover: the plan moves
+        dut.GetInputPort("x_r").FixValue(ctx, x0[:-4])
+        state = dut.AllocateDiscreteVariables()
+        dut._update_split(ctx, state)
+        ctx.SetDiscreteState(state)
+        first = dut.GetOutputPort("u_r").Eval(ctx).copy()
+        request = ctx.get_discrete_state(dut._request_index).value()
+        self.assertEqual(request[0], nmpc.REQUEST_STORED)
+        X1 = dut.GetOutputPort("predicted_trajectory").Eval(ctx).reshape(21, -1)
+        U1 = dut.GetOutputPort("predicted_inputs").Eval(ctx).reshape(20, -1)
+        # The second sample: the robot a little off the prediction.
+        x1 = ot.rk4_step(x0, first, np.zeros(4), cfg.control_period, dut.evaluator.params,
+                         True, False)
+        measured = x1.copy()
+        measured[7:10] += [0.01, -0.02, 0.005]
+        dut.GetInputPort("x_r").FixValue(ctx, measured[:-4])
+        dut.GetInputPort("x_h").FixValue(ctx, measured[-4:])
+        ctx.SetTime(cfg.control_period)
+        dut._update_split(ctx, state)
+        ctx.SetDiscreteState(state)
+        # By hand: prepare at the prediction, feed back the measurement.
+        solver = rti.RtiSolver(dut.evaluator)
+        reference = hover_reference(20)
+        X_g, U_g = ocp.shift_plan_by(X1, U1, cfg.control_period / cfg.step)
+        qp = solver.prepare(ocp.OcpParameters(x1, np.zeros(4), reference, Phase.APPROACH),
+                            X_g, U_g)
+        p = ocp.OcpParameters(measured, np.zeros(4), reference, Phase.APPROACH)
+        split = solver.feedback(qp, p)
+        np.testing.assert_array_equal(
+            dut.GetOutputPort("predicted_inputs").Eval(ctx), split.U.reshape(-1))
+        whole = solver.solve(p, X_g, U_g)
+        self.assertFalse(np.array_equal(split.U, whole.U))
+        np.testing.assert_allclose(split.U, whole.U, atol=0.05 * np.abs(whole.U).max())
+
+    def test_the_worker_gives_the_same_run_and_a_dead_worker_is_replaced(self):
+        same_run_in_the_worker(self, rti_preparation="ahead")
+
+    def test_validated(self):
+        self.assertEqual(weights.NmpcConfig().rti_preparation, "at_update")
+        weights.NmpcConfig(rti_preparation="ahead", solver_process="worker").validate()
+        for bad, said in (({"rti_preparation": "soon"}, "rti_preparation.*'soon'"),
+                          ({"rti_preparation": "ahead", "compute_ahead": True},
+                           "rti_preparation.*compute_ahead"),
+                          ({"rti_preparation": "ahead", "solver": "ipopt"},
+                           "rti_preparation.*'rti'")):
+            with self.assertRaisesRegex(Exception, said):
+                weights.NmpcConfig(**bad).validate()
 
 
 if __name__ == "__main__":

@@ -130,6 +130,22 @@ class TestSafetyAndVisibility(unittest.TestCase):
                                self.x[i])
             np.testing.assert_allclose(J[i], J_fd[0], atol=1e-6)
 
+    def test_safety_by_guard_is_central_differences(self):
+        """`safety_output_by_guard` against central differences of
+        `safety_output` in d_g, on either side of the tangent's switch."""
+        L = frames.StateLayout(N_ROTORS)
+        x = np.tile(self.x[0], (4, 1))
+        x[:, L.p_WHt] = 0.0
+        x[:, 0:3] = np.array([[r, 0.0, 0.0] for r in [0.3, 0.63, 0.7, 1.5]])
+        slope = ot.safety_output_by_guard(x, 0.6, 0.05, 0.05)
+        h = 1e-6
+        fd = (ot.safety_output(x, 0.6 + h, 0.05, 0.05)[0]
+              - ot.safety_output(x, 0.6 - h, 0.05, 0.05)[0]) / (2 * h)
+        np.testing.assert_allclose(slope, fd, rtol=1e-6)
+        np.testing.assert_allclose(ot.safety_output_by_guard(x, [0.6, 0.5, 0.6, 0.6], 0.05,
+                                                             0.05)[1],
+                                   0.05 / 0.13 ** 2, rtol=1e-12)  # d_g per state
+
     def test_safety_is_finite_and_increasing_inside_guard(self):
         L = frames.StateLayout(N_ROTORS)
         x = np.tile(self.x[0], (5, 1))

@@ -8,11 +8,114 @@ import pytest
 from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 
 from handover.control import ipopt, ocp, rti, weights
+from handover.human import arm as human_arm
 from handover.phases import Phase
 from handover.robot.config import load_robot
 from handover.robot.rotors import rotor_rate_bounds
 from numerical import fd_jacobian
 from ocp_cases import ALPHA_H, ALPHA_V, hover_reference, initial_state
+
+
+class TestRtiFeedback(unittest.TestCase):
+    """The RTI split into preparation and feedback (`RtiSolver.prepare`,
+    `feedback`) against the whole step (`solve`) at the same parameters."""
+
+    def setUp(self):
+        params = load_robot("quadrotor").params()
+        self.ev = ocp.OcpEvaluator(params, weights.NmpcConfig(), ALPHA_H, ALPHA_V,
+                                   side="right")
+        self.solver = rti.RtiSolver(self.ev)
+        x0 = initial_state(params, [1.8, 0.5, -0.25], np.radians(20))
+        u_h = np.array([0.3, 0.1, 0.0, 0.05])
+        self.p = ocp.OcpParameters(x0, u_h, hover_reference(self.ev.N, [1.8, 0.5, -0.25]),
+                                   Phase.APPROACH)
+        X, U = self.ev.hover_guess(x0, u_h)
+        for _ in range(25):  # a converged plan: the step's ΔU near 0
+            r = self.solver.solve(self.p, X, U)
+            X, U = r.X, r.U
+        self.X, self.U = X, U
+
+    def moved(self, eps):
+        """self.p with x0, u_h, the reference and the guard's inflation moved
+        by eps along fixed directions."""
+        rng = np.random.default_rng(2)
+        p = self.p
+        x0 = p.x0 + eps * rng.normal(size=p.x0.shape)
+        x0[3:7] /= np.linalg.norm(x0[3:7])
+        return ocp.OcpParameters(x0, p.u_h + eps * rng.normal(size=4),
+                                 p.reference + eps * rng.normal(size=p.reference.shape),
+                                 p.phase, eps * rng.uniform(0.0, 5.0, size=self.ev.N + 1))
+
+    def test_feedback_without_a_move_is_the_whole_step(self):
+        """Prepared at p and fed back p: the whole step's plan, bit for bit."""
+        whole = self.solver.solve(self.p, self.X, self.U)
+        split = self.solver.feedback(self.solver.prepare(self.p, self.X, self.U), self.p)
+        np.testing.assert_array_equal(split.U, whole.U)
+        np.testing.assert_array_equal(split.X, whole.X)
+        self.assertEqual(split.cost, whole.cost)
+        self.assertEqual(split.status, whole.status)
+
+    def test_feedback_moves_the_qp_to_second_order(self):
+        """Prepared at a p̂ off by ε and fed back p: the QP's residuals, rows
+        and plan offset are those of the whole step at p to O(ε²) (ratio of
+        the errors at ε and ε/2 near 4), exactly for a move of the person or
+        of the reference (both enter linearly). The QP's matrices stay the
+        preparation's, as in any RTI split (MATMPC's, acados'): its plan is
+        then within a fraction of what the stale QP at p̂ gives."""
+        whole = self.solver._assemble(self.p, self.X, self.U)
+        whole_step = self.solver.solve(self.p, self.X, self.U)
+        errors, plan, stale = [], [], []
+        for eps in (4e-3, 2e-3):
+            p_hat = self.moved(eps)
+            prepared = self.solver.prepare(p_hat, self.X, self.U)
+            moved = self.solver.feedback(prepared, self.p, moved_qp=True)
+            errors.append([np.abs(getattr(moved, f) - getattr(whole, f)).max()
+                           for f in ("r0", "v0", "x_affine")])
+            split = self.solver.feedback(prepared, self.p)
+            self.assertEqual(split.status, whole_step.status)
+            plan.append(np.abs(split.U - whole_step.U).max())
+            stale.append(np.abs(self.solver.solve(p_hat, self.X, self.U).U
+                                - whole_step.U).max())
+        for before, after in zip(*errors):
+            self.assertGreater(before / after, 3.5)
+            self.assertLess(before / after, 4.5)
+        self.assertLess(plan[0], 0.25 * stale[0])
+        self.assertLess(plan[1], 0.6 * plan[0])
+        # The person's state and the reference: linear past node 0 (whose
+        # residuals no input changes), so exact there.
+        p = self.p
+        x0 = p.x0.copy()
+        x0[-4:] += 0.05
+        p_hat = ocp.OcpParameters(x0, p.u_h, p.reference + 0.01, p.phase)
+        moved = self.solver.feedback(self.solver.prepare(p_hat, self.X, self.U), p,
+                                     moved_qp=True)
+        np.testing.assert_allclose(moved.r0[ocp.NY:], whole.r0[ocp.NY:], atol=1e-8)
+        for f in ("v0", "x_affine", "b"):
+            np.testing.assert_allclose(getattr(moved, f), getattr(whole, f), atol=1e-8,
+                                       err_msg=f)
+
+    def test_feedback_declines_what_it_cannot_embed(self):
+        """Another phase, the other receiving arm, a reference quaternion
+        that changes hemisphere, no preparation: None (the caller solves
+        whole)."""
+        qp = self.solver.prepare(self.p, self.X, self.U)
+        self.assertIsNone(self.solver.feedback(
+            qp, ocp.OcpParameters(**{**vars(self.p), "phase": Phase.REACH})))
+        flipped = self.p.reference.copy()
+        flipped[4, 3:7] *= -1.0
+        self.assertIsNone(self.solver.feedback(
+            qp, ocp.OcpParameters(**{**vars(self.p), "reference": flipped})))
+        self.assertIsNone(self.solver.feedback(None, self.p))
+        body = human_arm.HumanBodyConfig(receiving_arm="auto")
+        auto = ocp.OcpEvaluator(self.ev.params, weights.NmpcConfig(body=body), ALPHA_H,
+                                ALPHA_V)
+        solver = rti.RtiSolver(auto)
+        x0 = self.p.x0.copy()
+        x0[1] = 0.5  # the robot on the person's left
+        qp = solver.prepare(ocp.OcpParameters(**{**vars(self.p), "x0": x0}), self.X, self.U)
+        x0[1] = -0.5
+        self.assertNotEqual(auto.receiving_arm(x0).side, qp.receiving.side)
+        self.assertIsNone(solver.feedback(qp, ocp.OcpParameters(**{**vars(self.p), "x0": x0})))
 
 
 @pytest.mark.slow
@@ -152,7 +255,7 @@ class TestSolversAgree(unittest.TestCase):
                               Phase.APPROACH)
         X, U = ev.hover_guess(x0, u_h)
         daqp_only = rti.RtiSolver(ev)
-        daqp_only._unconstrained = lambda Q, b, A, lo, hi: None
+        daqp_only._unconstrained = lambda *args: None
         statuses = set()
         for _ in range(8):
             r1, r2 = solver.solve(p, X, U), daqp_only.solve(p, X, U)
@@ -174,7 +277,7 @@ class TestSolversAgree(unittest.TestCase):
         full = rti.RtiSolver(ev)
         full._necessary_rows = lambda Q, b, u, A, v0, lb, ub: np.isfinite(lb) | np.isfinite(ub)
         for solver in (screened, full):  # every step through the screening
-            solver._unconstrained = lambda Q, b, A, lo, hi: None
+            solver._unconstrained = lambda *args: None
         X, U = ev.hover_guess(x0, u_h)
         kept = []
         for _ in range(6):
