@@ -11,21 +11,25 @@ the work is done: when it fails (it died, or did not answer within
 `RESULT_TIMEOUT_S`), the service is built in this process and answers
 from then on, the log says so, and the run goes on with the same replies.
 The worker ignores Ctrl-C (the run saves and stops it) and ends when its
-pipe closes.
+pipe closes. Replies too large for the pipe go through `SharedSlots`.
 """
 
 import collections
 import importlib
 import logging
+import mmap
 import os
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import weakref
 from multiprocessing.connection import Connection
 from pathlib import Path
+
+import numpy as np
 
 logger = logging.getLogger(__name__)
 
@@ -293,6 +297,62 @@ class ServiceWorker:
         if self._finalizer is not None:
             self._finalizer()
         self._fallback = build_service(self._factory, self._setup)
+
+
+class SharedSlots:
+    """Slots of float64 values in one memory-mapped file that a process and
+    its worker both map: for replies too large to pickle through the pipe
+    at every step (the RTI's prepared QP, ~1.3 MB: pickling, sending and
+    reading it would cost each side ~0.3 ms). The worker writes a slot and
+    replies with its index; the reader takes numpy views, no copy.
+
+    Pickled, it attaches to the same file (the worker's copy); the creator
+    removes the file when it is closed or collected.
+
+    Args:
+        slot_values: floats per slot.
+        slots: how many.
+    """
+
+    def __init__(self, slot_values: int, slots: int = 2, path: str | None = None):
+        self.slot_values, self.slots = int(slot_values), int(slots)
+        size = 8 * self.slot_values * self.slots
+        if path is None:
+            shm = "/dev/shm"
+            folder = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
+            fd, path = tempfile.mkstemp(prefix="handover-slots-", dir=folder)
+            os.ftruncate(fd, size)
+            self._finalizer = weakref.finalize(self, _remove, path)
+        else:
+            fd = os.open(path, os.O_RDWR)
+            self._finalizer = None
+        try:
+            self._map = mmap.mmap(fd, size)
+        finally:
+            os.close(fd)
+        self.path = path
+        self.views = {}  # what its users make of the slots, kept with them
+        self._array = np.frombuffer(self._map, dtype=float).reshape(self.slots,
+                                                                   self.slot_values)
+
+    def slot(self, index: int) -> np.ndarray:
+        """Slot `index` (slot_values,), a writable view."""
+        return self._array[index]
+
+    def close(self) -> None:
+        """Removes the file (the creator's; the maps stay valid until collected)."""
+        if self._finalizer is not None:
+            self._finalizer()
+
+    def __reduce__(self):
+        return SharedSlots, (self.slot_values, self.slots, self.path)
+
+
+def _remove(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 class _Call:

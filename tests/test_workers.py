@@ -1,7 +1,11 @@
 """`handover.workers.ServiceWorker`: requests answered in a worker process,
 and in this process once the worker is gone."""
 
+import os
+import pickle
 import unittest
+
+import numpy as np
 
 from handover import workers
 
@@ -53,6 +57,23 @@ class TestServiceWorker(unittest.TestCase):
                 worker.start()
         self.assertIn("could not start", said.output[0])
 
+
+
+class TestSharedSlots(unittest.TestCase):
+    def test_a_pickled_copy_maps_the_same_slots_and_the_creator_removes_them(self):
+        """What a worker writes into its copy's slot (the copy is what it
+        unpickles), the creator reads; closing the copy keeps the file,
+        closing the creator removes it."""
+        slots = workers.SharedSlots(10, slots=2)
+        copy = pickle.loads(pickle.dumps(slots))
+        self.assertEqual((copy.path, copy.slot_values, copy.slots), (slots.path, 10, 2))
+        copy.slot(1)[:] = np.arange(10.0)
+        np.testing.assert_array_equal(slots.slot(1), np.arange(10.0))
+        np.testing.assert_array_equal(slots.slot(0), np.zeros(10))
+        copy.close()
+        self.assertTrue(os.path.exists(slots.path))
+        slots.close()
+        self.assertFalse(os.path.exists(slots.path))
 
 if __name__ == "__main__":
     unittest.main()

@@ -151,6 +151,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the RTI's QP solver (default: NmpcConfig's)")
     parser.add_argument("--qp_tolerance", type=float, default=None,
                         help="the RTI's QP tolerance (default: NmpcConfig's)")
+    parser.add_argument("--rti_preparation", choices=("at_update", "ahead"), default=None,
+                        help="the RTI's preparation (default: NmpcConfig's); with "
+                             "'ahead' (in this process) the step's wall time is the "
+                             "feedback's, its CPU time the preparation's and the "
+                             "feedback's")
 
 
 def _zero_or_at_least_2(text: str) -> int:
@@ -173,8 +178,12 @@ def main(args) -> int:
         return cfg
 
     cfg = config()
+    if args.rti_preparation is not None:
+        cfg.rti_preparation = args.rti_preparation
+        cfg.validate()
     print(__doc__.split("\n\n")[1], flush=True)
-    rti = summarize("RTI", run_closed_loop("rti", args.steps, cfg))
+    rti = summarize("RTI" if cfg.rti_preparation == "at_update" else "RTI split",
+                    run_closed_loop("rti", args.steps, cfg))
     ipopt = None
     if args.ipopt_steps > 0:
         ipopt = summarize("IPOPT", run_closed_loop("ipopt", args.ipopt_steps, config()))

@@ -13,9 +13,10 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from handover.frames import YM_SIZE
 from handover.control.ocp import OcpEvaluator, OcpParameters, SolveResult, shift_plan
 from handover.control import ocp_terms as ot
-from handover.control.plan_solver import (MODE, REQUEST_NONE_YET, REQUEST_STORED,
-                                          PlanRequest, PlanSetup, PlanSolver, feedback_bytes,
-                                          request_bytes, request_size, request_vector)
+from handover.control.plan_solver import (MODE, REQUEST, REQUEST_NONE_YET, REQUEST_STORED,
+                                          PlanRequest, PlanSetup, PlanSolver, SplitSetup,
+                                          prepared_values, read_prepared, request_bytes,
+                                          request_size, request_token, request_vector)
 from handover.control.weights import TASKS, NmpcConfig, guard_inflation_nodes
 from handover.faults import STREAM_SOLVER_FAILURE, BurstSchedule
 from handover.human import body as human_model
@@ -25,7 +26,7 @@ from handover.phases import Phase
 from handover.robot.model import GtmrParams
 from handover.robot.rotors import rotor_rate_bounds, within_held_limits
 from handover.utils import usable_cores
-from handover.workers import ServiceWorker
+from handover.workers import ServiceWorker, SharedSlots
 
 logger = logging.getLogger(__name__)
 
@@ -126,6 +127,13 @@ class Nmpc(LeafSystem):
     takes its answer, or solves it here when the worker does not have it
     (not yet ready, or given up): the same result either way.
 
+    With `config.rti_preparation` "ahead" (MATMPC's and acados' split of
+    the RTI), each update makes the feedback (`RtiSolver.feedback`) of the
+    preparation the last one asked for (in the worker with
+    `solver_process` "worker", its QP read from shared memory), at this
+    update's inputs, then asks for the next preparation; the same request
+    state and fallbacks.
+
     Args:
         params: the robot (`robot.config.RobotConfig.params()`).
         config: the NMPC configuration.
@@ -170,6 +178,7 @@ class Nmpc(LeafSystem):
         self._request_size = request_size(nx, N)
         self._request_index = None
         self._worker = None
+        self._slots = None
         update = self._update
         split = config.rti_preparation == "ahead"
         if config.compute_ahead or split:
@@ -180,9 +189,12 @@ class Nmpc(LeafSystem):
                     logger.info("Nmpc: %d core usable: solving in this process",
                                 usable_cores())
                 else:
-                    service = "split_service" if split else "plan_service"
+                    service, setup = "plan_service", self.setup
+                    if split:  # the preparations come back through shared memory
+                        self._slots = SharedSlots(prepared_values(ev))
+                        service, setup = "split_service", SplitSetup(self.setup, self._slots)
                     self._worker = ServiceWorker(
-                        "NMPC worker", f"handover.control.plan_solver:{service}", self.setup,
+                        "NMPC worker", f"handover.control.plan_solver:{service}", setup,
                         spin_s=WORKER_SPIN_S if worker_spin_s is None else worker_spin_s)
         self._u_r_port = self.DeclareStateOutputPort("u_r", self._u_index)
         self._trajectory_port = self.DeclareStateOutputPort("predicted_trajectory",
@@ -316,15 +328,16 @@ class Nmpc(LeafSystem):
         p_next = self._parameters(context, x_r, lead=self.config.control_period)
         stored = context.get_discrete_state(self._request_index).value()
         result, cpu = None, 0.0
+        now = PlanRequest(t, carried, p, mode.initialized > 0.5, int(mode.osqp_holdoff),
+                          X_prev, U_prev)
         if p is None:
             logger.warning("t = %.3f s: non-finite NMPC inputs; not solving", t)
-        elif stored[0] == REQUEST_STORED and mode.initialized > 0.5:
-            sample = feedback_bytes(request_bytes(stored, mode, X_prev, U_prev),
-                                    request_vector(self._request_size, t, carried, p))
-            result, cpu = self._split_result(sample)
+        elif (stored[0] == REQUEST_STORED and now.initialized
+              and bool(stored[REQUEST.index("carried")] > 0.5) == carried):
+            qp, cpu = self._preparation(request_bytes(stored, mode, X_prev, U_prev), carried)
+            result = self._solver.split_step(qp, now)
         else:
-            result = self._solver.plan(PlanRequest(t, carried, p, mode.initialized > 0.5,
-                                                   int(mode.osqp_holdoff), X_prev, U_prev))
+            result = self._solver.plan(now)
         cpu0 -= cpu
         u_r, X, U, mode, status, ok = self._outcome(t, carried, x_r, result, mode, X_prev,
                                                     U_prev)
@@ -341,16 +354,23 @@ class Nmpc(LeafSystem):
         discrete_state.get_mutable_vector(self._request_index).SetFromVector(vector)
         return EventStatus.Succeeded()
 
-    def _split_result(self, sample: bytes) -> tuple[SolveResult | None, float]:
-        """The split's solve of a `feedback_bytes` and its CPU time [s] in the
-        worker (0: solved here, counted by the caller's clock). Here while the
-        worker starts (its first seconds) or after it was given up."""
+    def _preparation(self, request: bytes, carried: bool):
+        """The preparation of a stored request and the CPU time [s] the worker
+        spent on it: the worker's, read from its slot (no copy), or made here
+        (0: counted by the caller's clock) while the worker starts, after it
+        was given up, or when its slot holds another request's since (a
+        cloned Context asking again)."""
         if self._worker is not None and self._worker.ready():
-            result, records, cpu = self._worker.result(sample)
+            slot, records, cpu = self._worker.result(request)
             for name, level, message in records:
                 logging.getLogger(name).log(level, "%s", message)
-            return result, cpu
-        return self._solver.split_step(sample), 0.0
+            if slot is None:
+                return None, cpu  # nothing to prepare (here neither)
+            qp = read_prepared(self._slots, slot, request_token(request),
+                               self._evaluators[carried])
+            if qp is not None:
+                return qp, cpu
+        return self._solver.prepare(request), 0.0
 
     def _plan_state(self, context) -> tuple["MODE", np.ndarray, np.ndarray]:
         """The mode and the previous plan (X (N+1, nx), U (N, n)) in the Context."""
@@ -461,6 +481,8 @@ class Nmpc(LeafSystem):
         """Stops the worker, if any (also at exit)."""
         if self._worker is not None:
             self._worker.close()
+        if self._slots is not None:
+            self._slots.close()
 
     def _predicted(self, p: OcpParameters, u_r: np.ndarray, carried: bool) -> OcpParameters:
         """p with x0 moved one control period by the OCP's model (the RK4

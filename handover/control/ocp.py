@@ -212,6 +212,10 @@ class OcpEvaluator:
     def weights(self, phase: Phase) -> TaskWeights:
         return self.config.phase_weights[Phase(phase).name]
 
+    def arm_for(self, side: str) -> human_arm.ReceivingArm:
+        """The receiving arm of a side ("right" or "left")."""
+        return self._arms[side]
+
     def receiving_arm(self, x0: np.ndarray) -> human_arm.ReceivingArm:
         """The receiving arm: this evaluator's side, or for "auto" in the
         configuration the side the robot is on at x0 (fixed per solve)."""

@@ -4,11 +4,13 @@ without the object and their solvers) solves a `PlanRequest`; with
 (`request_vector`) and bytes (`request_bytes`, `PlanSolver.request_of`), which
 is what the NMPC worker (`plan_service`, on `workers.ServiceWorker`) receives.
 With `nmpc.rti_preparation: ahead` the same request asks for the RTI's
-preparation, and `feedback_bytes` for the feedback at the sample
-(`PlanSolver.split_step`, the worker's `split_service`)."""
+preparation (`PlanSolver.prepare`; in the worker, `split_service`, written
+to shared memory: `write_prepared`, `read_prepared`), and the update makes
+the feedback from it (`PlanSolver.split_step`)."""
 
 import collections
 import dataclasses
+import hashlib
 import logging
 import time
 from typing import NamedTuple
@@ -17,12 +19,13 @@ import numpy as np
 
 from handover.frames import YM_SIZE
 from handover.control.ipopt import IpoptOcpSolver, IpoptSingleShootingSolver
-from handover.control.ocp import OcpEvaluator, OcpParameters, SolveResult, shift_plan_by
-from handover.control.rti import RtiSolver
+from handover.control.ocp import NC, NY, OcpEvaluator, OcpParameters, SolveResult, shift_plan_by
+from handover.control.rti import RtiQp, RtiSolver
 from handover.control.weights import NmpcConfig
 from handover.human import body as human_model
 from handover.phases import Phase
 from handover.robot.model import GtmrParams
+from handover.workers import SharedSlots
 
 logger = logging.getLogger(__name__)
 
@@ -126,26 +129,19 @@ class PlanSolver:
             self._prepared.popitem(last=False)
         return qp
 
-    def split_step(self, feedback: bytes) -> SolveResult | None:
-        """The update's solve with the RTI split (`feedback_bytes`): the
-        feedback of the request's preparation at the sample's parameters,
-        or the whole step (`plan`) where it declines (the preparation's
-        phase, inflation, receiving arm or object state is not the sample's;
-        a cold start)."""
-        ev = self.evaluators[True]
-        prepared_request, sample = _split_feedback(feedback, request_size(ev.nx, ev.N))
-        now = self.request_of(sample)
-        carried = bool(np.frombuffer(prepared_request, dtype=float, count=len(REQUEST))[
-            REQUEST.index("carried")] > 0.5)
+    def split_step(self, qp, request: PlanRequest) -> SolveResult | None:
+        """The update's solve with the RTI split: the feedback of the
+        preparation `qp` (`prepare`'s, or read from the worker's slot) at
+        the request's parameters, or the whole step (`plan`) where it
+        declines (its phase, receiving arm or reference hemisphere is not
+        the sample's; nothing prepared) or raises."""
         result = None
-        if now.initialized and carried == now.carried:
-            qp = self.prepare(prepared_request)
-            try:
-                result = self._rti[now.carried].feedback(qp, now.p, now.holdoff)
-            except (RuntimeError, ValueError, np.linalg.LinAlgError, SystemExit) as e:
-                logger.warning("t = %.3f s: the RTI's feedback raised %s: %s", now.t,
-                               type(e).__name__, e)
-        return result if result is not None else self.plan(now)
+        try:
+            result = self._rti[request.carried].feedback(qp, request.p, request.holdoff)
+        except (RuntimeError, ValueError, np.linalg.LinAlgError, SystemExit) as e:
+            logger.warning("t = %.3f s: the RTI's feedback raised %s: %s", request.t,
+                           type(e).__name__, e)
+        return result if result is not None else self.plan(request)
 
     def _solve(self, kind: str, carried: bool, p: OcpParameters, X, U, holdoff: int):
         if kind == "rti":
@@ -245,21 +241,6 @@ def stored_request_length(nx: int, N: int, n: int) -> int:
     return 8 * (request_size(nx, N) + len(MODE._fields) + (N + 1) * nx + N * n)
 
 
-def feedback_bytes(prepared_request: bytes, sample_vector: np.ndarray) -> bytes:
-    """The RTI split's request at a sample (`PlanSolver.split_step`): the
-    stored request its preparation was made for (`request_bytes`), then
-    the sample's own request state (`request_vector`: its time and
-    parameters; its mode and previous plan are the stored request's)."""
-    return prepared_request + np.ascontiguousarray(sample_vector, dtype=float).tobytes()
-
-
-def _split_feedback(feedback: bytes, vector_size: int) -> tuple[bytes, bytes]:
-    """(the prepared request, the sample's as `request_bytes`) of a
-    `feedback_bytes` whose request states have `vector_size` values."""
-    prepared = feedback[:-8 * vector_size]
-    return prepared, feedback[-8 * vector_size:] + prepared[8 * vector_size:]
-
-
 def plan_service(setup: PlanSetup):
     """The NMPC worker's service (`workers.ServiceWorker`): `request_bytes`
     to (its `PlanSolver.plan`, the log records the solve made as (logger,
@@ -273,22 +254,121 @@ def plan_service(setup: PlanSetup):
     return serve
 
 
-def split_service(setup: PlanSetup):
+class SplitSetup(NamedTuple):
+    """The NMPC worker's setup with `rti_preparation: ahead`: the OCPs' and
+    the slots the preparations are written to (`write_prepared`)."""
+
+    plan: PlanSetup
+    slots: SharedSlots
+
+
+def split_service(setup: SplitSetup):
     """The NMPC worker's service with `rti_preparation: ahead`: a stored
-    request (`request_bytes`) is prepared (`PlanSolver.prepare`, kept there;
-    the reply is None), a `feedback_bytes` is answered as `plan_service`
-    answers, by `PlanSolver.split_step`."""
-    solver = PlanSolver(setup)
+    request (`request_bytes`) to its preparation (`PlanSolver.prepare`)
+    written to the next of the shared slots (`write_prepared`), replied as
+    (the slot's index, or None when there is nothing to prepare; the log
+    records; the CPU time [s]). The feedback runs in the Diagram's process."""
+    solver = PlanSolver(setup.plan)
     package = logging.getLogger("handover")
-    size = stored_request_length(solver.evaluators[True].nx, setup.config.horizon_steps,
-                                 setup.params.n)
+    written = [0]
+
+    def prepare(request: bytes):
+        qp = solver.prepare(request)
+        if qp is None:
+            return None
+        slot = written[0] % setup.slots.slots
+        written[0] += 1
+        write_prepared(setup.slots, slot, qp, request_token(request))
+        return slot
 
     def serve(request: bytes):
-        if len(request) == size:
-            return _logged(package, lambda: solver.prepare(request) and None)
-        return _logged(package, lambda: solver.split_step(request))
+        return _logged(package, lambda: prepare(request))
 
     return serve
+
+
+def request_token(request: bytes) -> float:
+    """A number naming a request (48 bits of its hash: exact in a float),
+    which a slot holds with the preparation written for it."""
+    return float(int.from_bytes(hashlib.blake2b(request, digest_size=6).digest(), "little"))
+
+
+def prepared_layout(N: int, n: int, nx: int) -> list[tuple[str, tuple[int, ...]]]:
+    """The fields of a `rti.RtiQp` from `RtiSolver.prepare` in a slot, and
+    their shapes, for N nodes, n inputs, nx states (each starts on a
+    64-byte boundary)."""
+    K, nz, lead = N + 1, N * n, nx + 4
+    R, rows = K * NY, N * (NC + 2 * n)
+    return [("token", (1,)), ("x0", (nx,)), ("u_h", (4,)), ("reference", (K, YM_SIZE)),
+            ("inflation", (K,)), ("phase", (1,)), ("right_arm", (1,)), ("su", (1,)),
+            ("factored", (1,)), ("X_bar", (K, nx)), ("U_bar", (N, n)),
+            ("x_affine", (K, nx)), ("G", (K, nx, nz)), ("Q", (nz, nz)), ("b", (nz,)),
+            ("c0", (R,)), ("r0", (R,)), ("M", (R, nz)), ("v0", (rows,)),
+            ("A_all", (rows, nz)), ("M_theta", (R, lead)), ("A_theta", (rows, lead)),
+            ("Theta", (K, nx, lead)), ("sw", (NY,)), ("y_q", (K, 4)), ("signs", (K,)),
+            ("safety_by_guard", (K,)), ("Q_factor", (nz, nz))]
+
+
+def _slot_fields(slots: SharedSlots, index: int, dims: tuple[int, int, int]
+                 ) -> dict[str, np.ndarray]:
+    """Views of slot `index` by `prepared_layout(*dims)`, made once (kept in
+    `slots.views`: a slot is read at every update)."""
+    fields = slots.views.get((index, dims))
+    if fields is None:
+        slot, fields, start = slots.slot(index), {}, 0
+        for name, shape in prepared_layout(*dims):
+            size = int(np.prod(shape))
+            fields[name] = slot[start:start + size].reshape(shape)
+            start += -(-size // 8) * 8
+        slots.views[(index, dims)] = fields
+    return fields
+
+
+def prepared_values(ev: OcpEvaluator) -> int:
+    """The floats a slot needs for the preparations of the OCP `ev`."""
+    return sum(-(-int(np.prod(shape)) // 8) * 8
+               for _, shape in prepared_layout(ev.N, ev.nu, ev.nx))
+
+
+def write_prepared(slots: SharedSlots, index: int, qp: RtiQp, token: float) -> None:
+    """Writes a prepared `RtiQp` into slot `index`, its token last (a reader
+    that finds another token finds another request's preparation)."""
+    fields = _slot_fields(slots, index, (*qp.U_bar.shape, qp.X_bar.shape[1]))
+    fields["token"][0] = np.nan
+    p = qp.p
+    fields["x0"][:], fields["u_h"][:], fields["reference"][:] = p.x0, p.u_h, p.reference
+    fields["inflation"][:] = p.inflation_at_nodes(len(p.reference) - 1)
+    fields["phase"][0] = int(p.phase)
+    fields["right_arm"][0] = float(qp.receiving.side == "right")
+    fields["su"][0] = qp.su
+    fields["factored"][0] = float(qp.Q_factor is not None)
+    for name in ("X_bar", "U_bar", "x_affine", "G", "Q", "b", "c0", "r0", "M", "v0", "A_all",
+                 "M_theta", "A_theta", "Theta", "sw", "y_q", "signs", "safety_by_guard"):
+        fields[name][...] = getattr(qp, name)
+    if qp.Q_factor is not None:
+        fields["Q_factor"][...] = qp.Q_factor
+    fields["token"][0] = token
+
+
+def read_prepared(slots: SharedSlots, index: int, token: float, ev: OcpEvaluator
+                  ) -> RtiQp | None:
+    """The `RtiQp` slot `index` holds, as views of it; None if its token is
+    not `token` (the slot was written again since)."""
+    fields = _slot_fields(slots, index, (ev.N, ev.nu, ev.nx))
+    if fields["token"][0] != token:
+        return None
+    p = OcpParameters(fields["x0"], fields["u_h"], fields["reference"],
+                      Phase.from_value(fields["phase"][0]), fields["inflation"])
+    side = "right" if fields["right_arm"][0] > 0.5 else "left"
+    qp = RtiQp(p, ev.arm_for(side), fields["X_bar"], fields["U_bar"],
+               fields["U_bar"].reshape(-1), fields["x_affine"], fields["G"], fields["Q"],
+               fields["b"], fields["c0"], fields["r0"], fields["M"], float(fields["su"][0]),
+               fields["v0"], fields["A_all"], fields["M_theta"], fields["A_theta"],
+               fields["Theta"], fields["sw"], fields["y_q"], fields["signs"],
+               fields["safety_by_guard"])
+    if fields["factored"][0] > 0.5:
+        qp.Q_factor = fields["Q_factor"]
+    return qp
 
 
 def _logged(package, work):

@@ -231,8 +231,10 @@ class NmpcConfig:
             paper): "main" (the Diagram's process) or "worker" (a worker
             process, during the period before that update:
             `workers.ServiceWorker`): `compute_ahead`'s solves, or with
-            rti_preparation "ahead" the preparation and the feedback. The
-            same results either way; "worker" needs one of the two, and
+            rti_preparation "ahead" the preparation (its QP back through
+            shared memory, `workers.SharedSlots`; the feedback stays in the
+            Diagram's process, at the update). The same results either
+            way; "worker" needs one of the two, and
             falls back to "main" on one usable core or when the worker
             fails (logged).
     """

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 
-from handover.control import ipopt, ocp, rti, weights
+from handover.control import ipopt, ocp, plan_solver, rti, weights
 from handover.human import arm as human_arm
 from handover.phases import Phase
 from handover.robot.config import load_robot
 from handover.robot.rotors import rotor_rate_bounds
+from handover.workers import SharedSlots
 from numerical import fd_jacobian
 from ocp_cases import ALPHA_H, ALPHA_V, hover_reference, initial_state
 
@@ -93,6 +94,26 @@ class TestRtiFeedback(unittest.TestCase):
         for f in ("v0", "x_affine", "b"):
             np.testing.assert_allclose(getattr(moved, f), getattr(whole, f), atol=1e-8,
                                        err_msg=f)
+
+    def test_a_preparation_through_shared_slots_feeds_back_the_same(self):
+        """`write_prepared` then `read_prepared` (the NMPC worker's way to
+        the Diagram's process): the same feedback, bit for bit; a slot
+        written since for another request reads as None."""
+        slots = SharedSlots(plan_solver.prepared_values(self.ev))
+        self.addCleanup(slots.close)
+        qp = self.solver.prepare(self.moved(1e-3), self.X, self.U)
+        plan_solver.write_prepared(slots, 1, qp, 12345.0)
+        read = plan_solver.read_prepared(slots, 1, 12345.0, self.ev)
+        for field in ("G", "Q", "M", "A_all", "M_theta", "A_theta", "Theta", "Q_factor",
+                      "safety_by_guard", "signs"):
+            np.testing.assert_array_equal(getattr(read, field), getattr(qp, field), field)
+        self.assertEqual(read.receiving.side, qp.receiving.side)
+        a, b = self.solver.feedback(qp, self.p), self.solver.feedback(read, self.p)
+        np.testing.assert_array_equal(a.U, b.U)
+        np.testing.assert_array_equal(a.X, b.X)
+        self.assertEqual(a.cost_terms, b.cost_terms)
+        plan_solver.write_prepared(slots, 1, qp, 678.0)
+        self.assertIsNone(plan_solver.read_prepared(slots, 1, 12345.0, self.ev))
 
     def test_feedback_declines_what_it_cannot_embed(self):
         """Another phase, the other receiving arm, a reference quaternion

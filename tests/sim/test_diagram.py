@@ -148,11 +148,12 @@ class TestShortRun(unittest.TestCase):
                     "mean_c_beta", "rmse_human_position_m", "rmse_robot_position_m",
                     "nmpc_ms_median", "nmpc_ms_p95", "nmpc_ms_max", "nmpc_failures",
                     "sim_time_s", "wall_time_s", "real_time_factor", "cpu_s_per_sim_s",
-                    "render_engine", "nmpc_solver_process"):
+                    "render_engine", "nmpc_solver_process", "nmpc_rti_preparation"):
             self.assertIn(key, m)
         self.assertAlmostEqual(m["sim_time_s"], 1.0, places=6)
         self.assertEqual(m["render_engine"], "RenderEngineVtk")
         self.assertEqual(m["nmpc_solver_process"], "main")
+        self.assertEqual(m["nmpc_rti_preparation"], "at_update")
         self.assertGreater(m["cpu_s_per_sim_s"], 0.0)
 
     def test_log_fields_and_a_metric_recomputed(self):
