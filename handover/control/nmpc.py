@@ -297,13 +297,7 @@ class Nmpc(LeafSystem):
         # The failure handling and its log at this update, which applies the solve.
         u_r, X, U, mode, status, ok = self._outcome(t, carried, x_r, result, mode, X_prev,
                                                     U_prev)
-        # The next request: from the state moved one period on under the
-        # command applied now.
-        if p_next is not None:
-            p_next = self._predicted(p_next, u_r, carried_next)
-        vector = request_vector(self._request_size, t, carried_next, p_next)
-        if p_next is not None and self._worker is not None and self._worker.ready():
-            self._worker.submit(request_bytes(vector, mode, X, U))
+        vector = self._ask_ahead(t, p_next, u_r, carried_next, mode, X, U)
         p = None if planned is None else planned.p
         stats = self._solve_stats(carried, result if ok else None, result, p, status,
                                   mode.failures, cpu0)
@@ -341,18 +335,25 @@ class Nmpc(LeafSystem):
         cpu0 -= cpu
         u_r, X, U, mode, status, ok = self._outcome(t, carried, x_r, result, mode, X_prev,
                                                     U_prev)
-        # The next preparation: from the state moved one period on under the
-        # command applied now.
-        if p_next is not None:
-            p_next = self._predicted(p_next, u_r, carried)
-        vector = request_vector(self._request_size, t, carried, p_next)
-        if p_next is not None and self._worker is not None and self._worker.ready():
-            self._worker.submit(request_bytes(vector, mode, X, U))
+        vector = self._ask_ahead(t, p_next, u_r, carried, mode, X, U)
         stats = self._solve_stats(carried, result if ok else None, result, p, status,
                                   mode.failures, cpu0)
         self._write(discrete_state, u_r, X, U, mode, stats)
         discrete_state.get_mutable_vector(self._request_index).SetFromVector(vector)
         return EventStatus.Succeeded()
+
+    def _ask_ahead(self, t: float, p_next, u_r, carried: bool, mode: "MODE", X, U
+                   ) -> np.ndarray:
+        """The request state for the next update (its solve or preparation),
+        from the parameters p_next moved one period on under the command
+        u_r applied now (`_predicted`; None: not finite, nothing asked), and
+        sent to the worker, if it is ready, with the plan (X, U) it starts from."""
+        if p_next is not None:
+            p_next = self._predicted(p_next, u_r, carried)
+        vector = request_vector(self._request_size, t, carried, p_next)
+        if p_next is not None and self._worker is not None and self._worker.ready():
+            self._worker.submit(request_bytes(vector, mode, X, U))
+        return vector
 
     def _preparation(self, request: bytes, carried: bool):
         """The preparation of a stored request and the CPU time [s] the worker

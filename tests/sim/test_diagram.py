@@ -34,6 +34,10 @@ class TestScenarios(unittest.TestCase):
                          .predict_human_motion)
         self.assertEqual(LoadScenario(filename=PAPER, scenario_name="hexarotor").robot.name,
                          "hexarotor")
+        true_person = LoadScenario(filename=PAPER, scenario_name="paper_true_person")
+        self.assertEqual((true_person.estimation.human, true_person.nmpc.rti_preparation,
+                          true_person.nmpc.solver_process),
+                         ("ground_truth", "ahead", "worker"))
 
     def test_start_is_behind_the_person_and_repeatable(self):
         scenario = LoadScenario(filename=PAPER, scenario_name="paper")
