@@ -97,8 +97,12 @@ class RtiSolver:
 
     A step whose unconstrained minimizer meets every row and the box (most
     of them while tracking: no row is active) is solved by that one linear
-    solve (`_unconstrained`), exactly the QP's solution, and no QP solver
-    runs.
+    solve (`_unconstrained`, from Q's Cholesky factor), exactly the QP's
+    solution, and no QP solver runs.
+
+    `solve` is the whole step; `prepare` and `feedback` split it as MATMPC
+    and acados do (`NmpcConfig.rti_preparation`): the same QP (`RtiQp`),
+    linearized one period ahead and moved to the sample's parameters.
 
     With DAQP (`NmpcConfig.qp_solver`, the default) the QP's matrices go to
     DAQP directly, every row and the box, started from the active set of the
