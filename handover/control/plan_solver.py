@@ -236,11 +236,6 @@ def request_bytes(vector, mode, X_prev, U_prev) -> bytes:
                     for a in (vector, mode, X_prev, U_prev))
 
 
-def stored_request_length(nx: int, N: int, n: int) -> int:
-    """The bytes of a `request_bytes` for nx states, N nodes, n inputs."""
-    return 8 * (request_size(nx, N) + len(MODE._fields) + (N + 1) * nx + N * n)
-
-
 def plan_service(setup: PlanSetup):
     """The NMPC worker's service (`workers.ServiceWorker`): `request_bytes`
     to (its `PlanSolver.plan`, the log records the solve made as (logger,
