@@ -279,11 +279,11 @@ class Nmpc(LeafSystem):
         mode, X_prev, U_prev = self._plan_state(context)
         x_r = self._x_r_port.Eval(context)
         carried_next = self._object_carried(context)
-        p_next = self._parameters(context, x_r, lead=self.config.control_period)
+        p_now = self._parameters(context, x_r)
+        p_next = self._ahead(p_now, context)
         stored = context.get_discrete_state(self._request_index).value()
         if stored[0] == REQUEST_NONE_YET:
-            stored = request_vector(self._request_size, t, carried_next,
-                                    self._parameters(context, x_r))
+            stored = request_vector(self._request_size, t, carried_next, p_now)
         carried = bool(stored[2] > 0.5)
         result, planned, cpu = None, None, 0.0
         if stored[0] == REQUEST_STORED:
@@ -319,7 +319,7 @@ class Nmpc(LeafSystem):
         carried = self._object_carried(context)
         cpu0 = time.thread_time()
         p = self._parameters(context, x_r)
-        p_next = self._parameters(context, x_r, lead=self.config.control_period)
+        p_next = self._ahead(p, context)
         stored = context.get_discrete_state(self._request_index).value()
         result, cpu = None, 0.0
         now = PlanRequest(t, carried, p, mode.initialized > 0.5, int(mode.osqp_holdoff),
@@ -501,11 +501,9 @@ class Nmpc(LeafSystem):
         grasped = self._grasped_port.Eval(context)[0]
         return not (np.isfinite(grasped) and grasped > 0.5)
 
-    def _parameters(self, context, x_r: np.ndarray, lead: float = 0.0
-                    ) -> OcpParameters | None:
-        """This update's OCP parameters from the inputs, the guard's inflation
-        for a solve `lead` [s] from now (`compute_ahead`: one period); None if
-        any input is not finite."""
+    def _parameters(self, context, x_r: np.ndarray) -> OcpParameters | None:
+        """This update's OCP parameters from the inputs (`_ahead`: for a
+        solve one period from now); None if any input is not finite."""
         N = self.config.horizon_steps
         x0 = np.concatenate([x_r, self._x_h_port.Eval(context)])
         u_h = self._u_h_port.Eval(context)
@@ -517,17 +515,29 @@ class Nmpc(LeafSystem):
         except ValueError as e:
             logger.warning("%s; using APPROACH weights", e)
             phase = Phase.APPROACH
-        inflation = 0.0
-        # Before the filter's first measurement its estimate is its zero, no
-        # sighting a person could have walked on from: nothing to grow.
+        return OcpParameters(x0, u_h, reference, phase, self._inflation(context, u_h, 0.0))
+
+    def _inflation(self, context, u_h: np.ndarray, lead: float):
+        """The guard's inflation at the nodes for a solve `lead` [s] from now
+        (`weights.guard_inflation_nodes`), or 0: no `human_status`, or the
+        filter not yet initialized (before its first measurement its
+        estimate is its zero, no sighting a person could have walked on from)."""
         status = (HumanFilterStatus(self._unseen_port.Eval(context))
                   if self._unseen_port.HasValue(context) else None)
-        if status is not None and status.initialized > 0.5:
-            inflation = guard_inflation_nodes(
-                float(status.time_since_measurement), self.config,
-                (status.drift_x, status.drift_y), (status.v_seen_x, status.v_seen_y),
-                u_h[:2], lead)
-        return OcpParameters(x0, u_h, reference, phase, inflation)
+        if status is None or status.initialized <= 0.5:
+            return 0.0
+        return guard_inflation_nodes(
+            float(status.time_since_measurement), self.config,
+            (status.drift_x, status.drift_y), (status.v_seen_x, status.v_seen_y), u_h[:2],
+            lead)
+
+    def _ahead(self, p: OcpParameters | None, context) -> OcpParameters | None:
+        """p with the guard's inflation for a solve one control period from
+        now (what `_parameters` with that lead gives, its inputs read once)."""
+        if p is None:
+            return None
+        return dataclasses.replace(p, guard_inflation=self._inflation(
+            context, p.u_h, self.config.control_period))
 
     def _safe_hover(self, ev: OcpEvaluator, x_r: np.ndarray) -> np.ndarray:
         """γ̇ = clip(hover_gain (γ_level − γ), (23f)): levels the robot and stops
