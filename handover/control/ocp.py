@@ -1,9 +1,10 @@
 """The OCP of Sec. III, (21)–(23), over a whole horizon: `OcpEvaluator`.
 
 `OcpEvaluator` evaluates the OCP's functions for all nodes at once (analytic
-Jacobians from `ocp_terms` and the arm's ergonomics; the outputs, the
-constraints and the condensing in compiled kernels over the horizon, on the
-same per-state kernels as the terms' own functions): the
+Jacobians from `ocp_terms` and the arm's ergonomics; the outputs and the
+constraints in compiled kernels over the horizon, on the same per-state
+kernels as the terms' own functions; the condensing's loops in
+`control.condensing`): the
 least-squares residuals of (23a), the state constraints (23g)–(23i) with the
 barrier domains and the flight envelope, and the RK4 shooting map (23c).
 The solvers use it: `control.rti.RtiSolver` (one condensed Gauss–Newton QP
@@ -61,8 +62,10 @@ import dataclasses
 import numpy as np
 
 from handover import frames
-from handover.frames import YM_Q
+from handover.frames import YM_Q, YM_V, YM_W
 from handover.control import ocp_terms as ot
+from handover.control.condensing import (condense_into, condensed_residuals_into,
+                                         condensed_rows_into)
 from handover.control.weights import TASKS, NmpcConfig, TaskWeights
 from handover.config import require, validate_tree
 from handover.jit import kernel
@@ -71,7 +74,7 @@ from handover.human import ergonomics as human_ergonomics
 from handover.human import body as human_model
 from handover.phases import Phase
 from handover.robot.model import GtmrParams, hover_gamma, leveling_gamma
-from handover.robot.rotors import rate_scale_log_slope, rotor_rate_bounds, rotor_rate_scale
+from handover.robot.rotors import rotor_rate_bounds, rotor_rate_scale
 
 
 NY = 20  # outputs per node: y_m 13, y_s 1, y_e 5, y_v 1 (21)
@@ -195,6 +198,9 @@ class OcpEvaluator:
         # the robot's dynamics free of x_h, so RK4 moves x_h by exactly h u_h.
         self._state_by_u_h = np.zeros((self.nx, 4))
         self._state_by_u_h[self.layout.psi - 3:self.layout.psi + 1] = self.h * np.eye(4)
+        #: The parameters θ = (x0, u_h) the RTI's preparation carries
+        #: sensitivities to (`condense`'s leading columns of G).
+        self.n_theta = self.nx + 4
         self._geometry_key = None
         self._geometry_value = None
         self._bounds_key = None
@@ -258,11 +264,11 @@ class OcpEvaluator:
         X_bar[0] = x0
         F, A, B = self.shoot(X_bar, U_bar, u_h)
         g = np.zeros((N + 1, nx))
-        lead = nx + 4 if sensitivities else 0
+        lead = self.n_theta if sensitivities else 0
         G = np.zeros((N + 1, nx, lead + N * n))
         if sensitivities:
             G[0, :, :nx] = np.eye(nx)  # Θ_0 = [I 0]
-        _condense_into(A, B, F - X_bar[1:], g, G, lead, self._state_by_u_h)
+        condense_into(A, B, F - X_bar[1:], g, G, lead, self._state_by_u_h)
         return X_bar, g, G
 
     def simulate(self, x0: np.ndarray, U: np.ndarray, u_h: np.ndarray) -> np.ndarray:
@@ -348,15 +354,15 @@ class OcpEvaluator:
                                  np.ascontiguousarray(p.reference, dtype=float), sw, r_y, J_y)
         return r_y, (J_y if jacobian else None), su * U, su
 
-    def residuals_by_u_h(self, X: np.ndarray, phase: Phase, lead: int = 4) -> np.ndarray:
+    def residuals_by_u_h(self, X: np.ndarray, phase: Phase, lead: int) -> np.ndarray:
         """∂r_y/∂u_h held X fixed ((K·NY, lead), the last 4 columns; the others 0):
         √W times the motion task's velocity rows by u_h
         (`frames.trunk_relative_velocity_by_u_h`; no other output depends on u_h)."""
         sw = self.residual_weights(phase)[0]
         Jv, Jw = frames.trunk_relative_velocity_by_u_h(X)
         out = np.zeros((X.shape[0], NY, lead))
-        out[:, 7:10, lead - 4:] = Jv * sw[7:10, None]
-        out[:, 10:13, lead - 4:] = Jw * sw[10:13, None]
+        out[:, YM_V, lead - 4:] = Jv * sw[YM_V, None]
+        out[:, YM_W, lead - 4:] = Jw * sw[YM_W, None]
         return out.reshape(-1, lead)
 
     def residual_weights(self, phase: Phase) -> tuple[np.ndarray, bool, float]:
@@ -383,7 +389,7 @@ class OcpEvaluator:
         K = J_y.shape[0]
         M = np.empty((K, NY, G.shape[2]))
         r0 = np.empty((K, NY))
-        _condensed_residuals_into(np.ascontiguousarray(J_y), np.ascontiguousarray(r_y), G, g,
+        condensed_residuals_into(np.ascontiguousarray(J_y), np.ascontiguousarray(r_y), G, g,
                                   self.nu, M, r0)
         return M, r0
 
@@ -492,7 +498,7 @@ class OcpEvaluator:
         value = np.empty((N, NC + 2 * n))
         A = np.empty((N, NC + 2 * n, G.shape[2]))
         k = self.params.kernel_constants
-        _condensed_rows_into(c, J_c, G, g, np.ascontiguousarray(X, dtype=float),
+        condensed_rows_into(c, J_c, G, g, np.ascontiguousarray(X, dtype=float),
                              np.ascontiguousarray(U, dtype=float), self.layout.gamma.start,
                              k.rotor_limits, k.motor, value, A)
         return value, A
@@ -570,100 +576,6 @@ class OcpEvaluator:
                            *rotor_rate_bounds(x_r[lay.gamma], prm))
             X[k + 1] = ot.rk4_step(X[k], U[k], u_h, self.h, prm, True, False)
         return X, U
-
-
-@kernel
-def _condense_into(A, B, d, g, G, lead, B_h):
-    """The recursion of `OcpEvaluator.condense` from the shooting map's
-    Jacobians A (N, nx, nx), B (N, nx, n) and defects d (N, nx), into g and G
-    (zero on entry but for Θ_0 in its `lead` columns): g_k+1 = A_k g_k + d_k,
-    G_k+1 = A_k G_k + [Θ-part .. B_k ..]; with lead = nx + 4 the last 4 of
-    the leading columns (u_h) also get B_h = ∂F/∂u_h (nx, 4) at each step. G_k
-    has nonzero columns only before lead + k·n (the inputs before node k),
-    and the zeros of A_k (the person's block of (10) is the identity,
-    uncoupled from the robot's) are skipped."""
-    N, nx, n = B.shape
-    for k in range(N):
-        cols = lead + k * n
-        for i in range(nx):
-            s = d[k, i]
-            for m in range(nx):
-                a = A[k, i, m]
-                if a != 0.0:
-                    s += a * g[k, m]
-                    for j in range(cols):
-                        G[k + 1, i, j] += a * G[k, m, j]
-            g[k + 1, i] = s
-            for j in range(n):
-                G[k + 1, i, cols + j] = B[k, i, j]
-            if lead > 0:
-                for j in range(4):
-                    G[k + 1, i, lead - 4 + j] += B_h[i, j]
-
-
-@kernel
-def _linearized_row_into(value, jacobian, g, G, cols, row):
-    """One row f + ∂f/∂x (g + G ΔU) through the condensed state: returns
-    f + ∂f/∂x g and writes ∂f/∂x G into row (nz,), skipping the zeros of
-    ∂f/∂x (nx,) and G's columns from `cols` on, which are zero."""
-    row[:] = 0.0
-    for m in range(jacobian.shape[0]):
-        a = jacobian[m]
-        if a != 0.0:
-            value += a * g[m]
-            Gm = G[m]
-            for j in range(cols):
-                row[j] += a * Gm[j]
-    return value
-
-
-@kernel
-def _condensed_rows_into(c, J_c, G, g, X, U, i_gamma, rotor_limits, motor, value, A):
-    """`OcpEvaluator.condensed_rows` from the state constraints c (N+1, NC)
-    and ∂c/∂x (N+1, NC, nx) at every node and the condensed states (G, g):
-    block k holds c(x_k+1) + ∂c/∂x (g_k+1 + G_k+1 ΔU), γ_k+1 (the rows of
-    G_k+1), and the rotor-rate rows r_k = u_k / s(γ_k) (`rotor_rate_rows`)
-    through γ_k. The products skip the zeros of ∂c/∂x (most of it: each row
-    depends on a few states) and the columns of G_k+1 past (k+1)·n (inputs
-    after node k), which are zero."""
-    N, n = U.shape
-    nc = J_c.shape[1]
-    nz = G.shape[2]
-    lead = nz - N * n  # the leading parameter columns (`OcpEvaluator.condense`)
-    for k in range(N):
-        node = k + 1
-        cols = lead + node * n
-        for i in range(nc):
-            value[k, i] = _linearized_row_into(c[node, i], J_c[node, i], g[node], G[node],
-                                               cols, A[k, i])
-        for i in range(n):
-            value[k, nc + i] = X[node, i_gamma + i] + g[node, i_gamma + i]
-            A[k, nc + i, :] = G[node, i_gamma + i, :]
-            # (23f) at node k: r = u / s(γ), ∂r/∂u = 1/s, ∂r/∂γ = −r d(ln s)/dγ.
-            s, dlns = rate_scale_log_slope(X[k, i_gamma + i], rotor_limits[0, i],
-                                           rotor_limits[1, i], motor)
-            r = U[k, i] / s
-            dr_dg = -r * dlns
-            value[k, nc + n + i] = r + dr_dg * g[k, i_gamma + i]
-            row = A[k, nc + n + i]
-            Gg = G[k, i_gamma + i]
-            for j in range(nz):
-                row[j] = dr_dg * Gg[j]
-            row[lead + k * n + i] += 1.0 / s
-
-
-@kernel
-def _condensed_residuals_into(J_y, r_y, G, g, n, M, r0):
-    """`OcpEvaluator.condensed_residuals`: M_k = J_y,k G_k and r0_k = r_y,k +
-    J_y,k g_k per node, skipping the zeros of J_y (~90 % of it: each output
-    depends on a few states) and G_k's columns past k·n, which are zero."""
-    K, ny = J_y.shape[:2]
-    nz = G.shape[2]
-    lead = nz - (K - 1) * n  # the leading parameter columns (`OcpEvaluator.condense`)
-    for k in range(K):
-        cols = min(lead + k * n, nz)
-        for i in range(ny):
-            r0[k, i] = _linearized_row_into(r_y[k, i], J_y[k, i], g[k], G[k], cols, M[k, i])
 
 
 #: The Jacobian argument of `_weighted_residuals_into` when there is none.

@@ -91,16 +91,23 @@ def planar_distance_squared_into(x, ih, J):
 
 
 @kernel
+def _barrier(d2, d_g, epsilon_m, min_gap):
+    """(y_s, the gap g its slope is taken at, d_hr) of (11) from d_hr²: ε_m / g
+    above min_gap, its tangent at min_gap below (`safety_output`); dy_s/dd_hr
+    = −ε_m / g², dy_s/dd_g = ε_m / g²."""
+    d = math.sqrt(d2 if not d2 < 1e-12 else 1e-12)  # NaN kept
+    gap = d - d_g
+    if gap >= min_gap:
+        return epsilon_m / gap, gap, d
+    return epsilon_m / min_gap - epsilon_m / min_gap ** 2 * (gap - min_gap), min_gap, d
+
+
+@kernel
 def safety_output_into(x, ih, d_g, epsilon_m, min_gap, J):
     """y_s of one state x (nx,) and its gradient into J (nx,): the kernel of
     `safety_output`, which documents it."""
     d2 = planar_distance_squared_into(x, ih, J)
-    d = math.sqrt(d2 if not d2 < 1e-12 else 1e-12)  # NaN kept
-    gap = d - d_g
-    if gap >= min_gap:
-        g, y = gap, epsilon_m / gap
-    else:
-        g, y = min_gap, epsilon_m / min_gap - epsilon_m / min_gap ** 2 * (gap - min_gap)
+    y, g, d = _barrier(d2, d_g, epsilon_m, min_gap)
     scale = -epsilon_m / g ** 2 / (2.0 * d)  # the same expression at min_gap for the tangent
     for j in range(J.shape[0]):
         J[j] *= scale
@@ -157,18 +164,27 @@ def safety_output(x: np.ndarray, d_g: float, epsilon_m: float,
                        float(epsilon_m), float(min_gap))
 
 
+@kernel
+def _safety_by_guard_rows(d2, d_g, epsilon_m, min_gap, out):
+    for k in range(d2.shape[0]):
+        g = _barrier(d2[k], d_g[k], epsilon_m, min_gap)[1]
+        out[k] = epsilon_m / g ** 2
+
 
 def safety_output_by_guard(x: np.ndarray, d_g, epsilon_m: float,
                            min_gap: float) -> np.ndarray:
     """∂y_s/∂d_g of `safety_output` (11) at x (..., nx), d_g one value or one
-    per state: ε_m / g² with g = max(d_hr − d_g, min_gap) (the tangent's slope
-    below min_gap). How a grown guard (`OcpParameters.guard_inflation`) moves
+    per state: ε_m / g² at the gap g of `_barrier` (the tangent's slope below
+    min_gap). How a grown guard (`OcpParameters.guard_inflation`) moves
     the barrier's residual (the RTI's feedback, `RtiSolver.feedback`)."""
-    x = np.asarray(x, dtype=float)
-    d2 = planar_distance_squared(x)[0]
-    d = np.sqrt(np.maximum(d2, 1e-12))
-    g = np.maximum(d - np.asarray(d_g, dtype=float), min_gap)
-    return epsilon_m / g ** 2
+    d2 = np.ascontiguousarray(planar_distance_squared(x)[0], dtype=float)
+    rows = d2.reshape(-1)
+    d_g = np.broadcast_to(np.asarray(d_g, dtype=float), d2.shape).reshape(-1)
+    out = np.empty(rows.shape[0])
+    _safety_by_guard_rows(rows, np.ascontiguousarray(d_g), float(epsilon_m), float(min_gap),
+                          out)
+    return out.reshape(d2.shape)
+
 
 # --------------------------------------------------------------------------
 # Visibility: the trunk in the camera frame, (19), (22c).

@@ -288,11 +288,12 @@ def request_token(request: bytes) -> float:
     return float(int.from_bytes(hashlib.blake2b(request, digest_size=6).digest(), "little"))
 
 
-def prepared_layout(N: int, n: int, nx: int) -> list[tuple[str, tuple[int, ...]]]:
+def prepared_layout(N: int, n: int, nx: int, lead: int
+                    ) -> list[tuple[str, tuple[int, ...]]]:
     """The fields of a `rti.RtiQp` from `RtiSolver.prepare` in a slot, and
-    their shapes, for N nodes, n inputs, nx states (each starts on a
-    64-byte boundary)."""
-    K, nz, lead = N + 1, N * n, nx + 4
+    their shapes, for N nodes, n inputs, nx states and `lead` parameters θ
+    (`OcpEvaluator.n_theta`); each starts on a 64-byte boundary."""
+    K, nz = N + 1, N * n
     R, rows = K * NY, N * (NC + 2 * n)
     return [("token", (1,)), ("x0", (nx,)), ("u_h", (4,)), ("reference", (K, YM_SIZE)),
             ("inflation", (K,)), ("phase", (1,)), ("right_arm", (1,)), ("su", (1,)),
@@ -304,7 +305,7 @@ def prepared_layout(N: int, n: int, nx: int) -> list[tuple[str, tuple[int, ...]]
             ("safety_by_guard", (K,)), ("Q_factor", (nz, nz))]
 
 
-def _slot_fields(slots: SharedSlots, index: int, dims: tuple[int, int, int]
+def _slot_fields(slots: SharedSlots, index: int, dims: tuple[int, int, int, int]
                  ) -> dict[str, np.ndarray]:
     """Views of slot `index` by `prepared_layout(*dims)`, made once (kept in
     `slots.views`: a slot is read at every update)."""
@@ -322,13 +323,18 @@ def _slot_fields(slots: SharedSlots, index: int, dims: tuple[int, int, int]
 def prepared_values(ev: OcpEvaluator) -> int:
     """The floats a slot needs for the preparations of the OCP `ev`."""
     return sum(-(-int(np.prod(shape)) // 8) * 8
-               for _, shape in prepared_layout(ev.N, ev.nu, ev.nx))
+               for _, shape in prepared_layout(*_dims(ev)))
+
+
+def _dims(ev: OcpEvaluator) -> tuple[int, int, int, int]:
+    """`prepared_layout`'s dimensions for the OCP `ev`."""
+    return ev.N, ev.nu, ev.nx, ev.n_theta
 
 
 def write_prepared(slots: SharedSlots, index: int, qp: RtiQp, token: float) -> None:
     """Writes a prepared `RtiQp` into slot `index`, its token last (a reader
     that finds another token finds another request's preparation)."""
-    fields = _slot_fields(slots, index, (*qp.U_bar.shape, qp.X_bar.shape[1]))
+    fields = _slot_fields(slots, index, (*qp.U_bar.shape, *qp.Theta.shape[1:]))
     fields["token"][0] = np.nan
     p = qp.p
     fields["x0"][:], fields["u_h"][:], fields["reference"][:] = p.x0, p.u_h, p.reference
@@ -349,7 +355,7 @@ def read_prepared(slots: SharedSlots, index: int, token: float, ev: OcpEvaluator
                   ) -> RtiQp | None:
     """The `RtiQp` slot `index` holds, as views of it; None if its token is
     not `token` (the slot was written again since)."""
-    fields = _slot_fields(slots, index, (ev.N, ev.nu, ev.nx))
+    fields = _slot_fields(slots, index, _dims(ev))
     if fields["token"][0] != token:
         return None
     p = OcpParameters(fields["x0"], fields["u_h"], fields["reference"],

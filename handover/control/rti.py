@@ -15,6 +15,7 @@ from handover import frames
 from handover.control import ocp_terms as ot
 from handover.control.ocp import (C_DHO, C_ENV, C_FOV, C_HO, C_MFOV, NC, NY, Y_S,
                                   OcpEvaluator, OcpParameters, SolveResult, task_costs)
+from handover.human import arm as human_arm
 from handover.jit import all_finite, all_within, cholesky_solve_into, kernel
 from handover.phases import Phase
 
@@ -52,7 +53,7 @@ class RtiQp:
     """
 
     p: OcpParameters
-    receiving: object
+    receiving: human_arm.ReceivingArm
     X_bar: np.ndarray
     U_bar: np.ndarray
     u_bar: np.ndarray
@@ -271,7 +272,7 @@ class RtiSolver:
         # np.clip's own arithmetic, without its ~10 µs of dispatch.
         U_bar = np.minimum(np.maximum(U_guess, ev.params.gamma_dot_min),
                            ev.params.gamma_dot_max)
-        lead = ev.nx + 4 if sensitivities else 0
+        lead = ev.n_theta if sensitivities else 0
         # A linearization point far off the dynamics (a diverged guess) can
         # overflow; that is checked below, before anything reaches Drake.
         with np.errstate(over="ignore", invalid="ignore"):
