@@ -375,15 +375,33 @@ def rgba_to_gray(image: ImageRgba8U) -> np.ndarray:
     return cv2.cvtColor(np.asarray(image.data), cv2.COLOR_RGBA2GRAY)
 
 
-def region_to_gray(image: ImageRgba8U, region, width: int, height: int,
-                   background_rgba: np.ndarray) -> np.ndarray:
+def region_to_gray(image: ImageRgba8U | None, region, width: int, height: int,
+                   background_rgba: np.ndarray, within=None) -> np.ndarray:
     """The 8-bit gray frame (height, width) whose `region` (x0, y0, w, h) is
     the RGBA `image` (w x h) and whose rest is `background_rgba`: what
     `rgba_to_gray` gives of the full frame with that background, converting
-    only the region's pixels (the conversion is per pixel)."""
-    x0, y0, w, h = region
+    only the region's pixels (the conversion is per pixel). With `within`
+    (x0, y0, w, h), only the image's pixels inside it are kept; `image`
+    None: the background alone."""
     background = cv2.cvtColor(np.asarray(background_rgba, np.uint8).reshape(1, 1, 4),
                               cv2.COLOR_RGBA2GRAY)[0, 0]
     gray = np.full((height, width), background, np.uint8)
-    gray[y0:y0 + h, x0:x0 + w] = rgba_to_gray(image)
+    if image is not None:
+        frame_part, image_part = region_overlap(region, within)
+        gray[frame_part] = cv2.cvtColor(np.ascontiguousarray(np.asarray(image.data)[image_part]),
+                                        cv2.COLOR_RGBA2GRAY)
     return gray
+
+
+def region_overlap(region, within=None) -> tuple[tuple[slice, slice], tuple[slice, slice]]:
+    """(rows, columns) slices of a frame and of the image of `region`
+    (x0, y0, w, h) that cover their overlap with `within` (x0, y0, w, h;
+    None: the whole region); empty slices if they do not overlap."""
+    x0, y0, w, h = (int(v) for v in region)
+    a0, b0, a1, b1 = x0, y0, x0 + w, y0 + h
+    if within is not None:
+        u0, v0, uw, vh = (int(v) for v in within)
+        a0, b0, a1, b1 = max(a0, u0), max(b0, v0), min(a1, u0 + uw), min(b1, v0 + vh)
+    a1, b1 = max(a1, a0), max(b1, b0)
+    return ((slice(b0, b1), slice(a0, a1)),
+            (slice(b0 - y0, b1 - y0), slice(a0 - x0, a1 - x0)))

@@ -23,9 +23,19 @@ one picklable description (`SceneSpec`) of the SceneGraph's perception
 geometry, with the same function as `RoiCamera` (`render_region_image`; the
 gray frame made of the region alone, `region_to_gray`), and
 measure with the same function as `ArucoHumanEstimator` (`measure_frame`):
-for a seed, a run's log is the same whichever runs it, and the same as
-`camera.pipeline: none` (`RoiCamera` + `ArucoHumanEstimator`, each frame
-measured at its tick; tests/perception/test_pipeline.py checks both).
+for a seed, a run's log is the same whichever runs it (tested), and its
+measurements are those of `camera.pipeline: none` (`RoiCamera` +
+`ArucoHumanEstimator`, each frame measured at its tick) to the estimator's
+rounding (tested; the replica draws in its own order).
+
+The replica renders only the part of the region that the scene's geometry
+can cover (`SceneReplica.render_visible`: `render_geometry.scene_box` of
+the frames' true poses, `roi_camera.rendered_region`), and nothing when no
+geometry is in view: the rest is the renderer's clear colour anyway. A
+camera simulation's own culling, not an estimate: the frame is the region's
+render but for a few pixels on edges (tested), and the estimator still sees
+only pixels. It saves the frames the robot spends looking away from the
+person (SEARCH) and the empty part of a full frame.
 The measurer's log messages travel with the result and are logged when it
 is read, in frame order, so the log is the same too.
 """
@@ -48,14 +58,16 @@ from handover.faults import STREAM_FRAME_LOSS, STREAM_MARKER_LOSS, BurstSchedule
 from handover.human.body import HumanModelConfig
 from handover.perception.aruco import _RateLimitedLog, measure_frame
 from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, CameraConfig,
-                                        EnsureRenderer, camera_mount, renderer_type,
-                                        with_region_quantum)
+                                        EnsureRenderer, camera_mount, intrinsics,
+                                        renderer_type, with_region_quantum)
 from handover.perception.human_filter import (MEASUREMENT_SIZE, HumanFilterStatus,
                                               HumanMeasurement)
 from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
                                             region_to_gray)
+from handover.perception.render_geometry import scene_box, scene_hulls
 from handover.perception.roi_camera import (BACKGROUND_RGBA, frame_region, marker_faces_Ht,
-                                            region_frame_rgb, render_region_image)
+                                            region_frame_rgb, render_region_image,
+                                            rendered_region)
 from handover.robot.model import GtmrParams, state_size
 
 logger = logging.getLogger(__name__)
@@ -175,6 +187,9 @@ class SceneReplica:
         self._sg_context = scene_graph.GetMyContextFromRoot(self._context)
         self._pose_port = scene_graph.get_source_pose_port(source)
         self._poses = FramePoseVector()
+        self._camera_index = spec.camera_frame
+        self._region_camera = with_region_quantum(camera, self.engine)
+        self._hulls = scene_hulls((g.frame, g.shape, g.X_FG) for g in spec.geometries)
 
     def render(self, poses: np.ndarray, X_PS: RigidTransform, region) -> ImageRgba8U:
         """The image of `region` (x0, y0, w, h) of the camera at X_PS on the
@@ -187,6 +202,24 @@ class SceneReplica:
         query = self._scene_graph.get_query_output_port().Eval(self._sg_context)
         return render_region_image(query, self._camera, RENDERER_NAME, self._offset,
                                    self._camera_frame, X_PS, region)
+
+    def render_visible(self, poses: np.ndarray, X_PS: RigidTransform, region):
+        """(rendered, image): the part of `region` that the scene's geometry
+        can cover (`roi_camera.rendered_region` of `render_geometry.scene_box`)
+        and its image (`render`); (None, None) when no geometry can be in
+        the region: its pixels are the clear colour. Pasted into `region`
+        (`region_to_gray`, `region_frame_rgb`), the frame is `render`'s of
+        `region` (tests/perception/test_pipeline.py)."""
+        rendered = tuple(int(v) for v in region)
+        if self._hulls is not None:
+            camera = self._region_camera
+            X_WS = pose_from_row(poses[self._camera_index]) @ X_PS
+            box = scene_box(self._hulls, poses, X_WS, intrinsics(camera), camera.width,
+                            camera.height, camera.clip_near)
+            rendered = rendered_region(camera, region, box)
+            if rendered is None:
+                return None, None
+        return rendered, self.render(poses, X_PS, rendered)
 
 
 def pose_to_row(X: RigidTransform) -> np.ndarray:
@@ -284,12 +317,14 @@ class FrameMeasurer:
         X_PS, camera = self.setup.X_BS, self.setup.camera
 
         def frame():
-            # Only the region is converted: the rest is the background's gray.
-            image = self.replica.render(poses, X_PS, region)
-            self._images[t] = (region, image)
+            # Only what can hold geometry is rendered and converted: the rest
+            # is the background's gray.
+            rendered, image = self.replica.render_visible(poses, X_PS, region)
+            self._images[t] = (region, rendered, image)
             while len(self._images) > self.KEPT_IMAGES:
                 self._images.popitem(last=False)
-            return region_to_gray(image, region, camera.width, camera.height, BACKGROUND_RGBA)
+            return region_to_gray(image, rendered, camera.width, camera.height, BACKGROUND_RGBA,
+                                  within=region)
 
         records = _Records()
         m, _, _ = measure_frame(self.estimator, self._frame_loss, self._marker_loss, records,
@@ -301,7 +336,8 @@ class FrameMeasurer:
         kept = self._images.get(t)
         if kept is None:
             return None
-        return region_frame_rgb(self.setup.camera, *kept)
+        region, rendered, image = kept
+        return region_frame_rgb(self.setup.camera, rendered, image, within=region)
 
 
 class InProcessMeasurer:

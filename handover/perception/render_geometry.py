@@ -39,6 +39,8 @@ markers (tried) took VTK's to 12 % and GL's to 2 %: not kept.
 Only the perception role changes: Meshcat draws the shapes.
 """
 
+import dataclasses
+import math
 import os
 
 import numpy as np
@@ -48,6 +50,7 @@ from pydrake.geometry import (Box, Capsule, Convex, Cylinder, Ellipsoid, FrameId
                               RenderLabel, Rgba, Role, SceneGraph, Sphere)
 from pydrake.math import RigidTransform
 
+from handover.jit import kernel
 from handover.perception.low_poly import obj_text, perception_geometries
 
 #: How far outside the image (pixels) a shape must lie, wholly, to be
@@ -279,3 +282,121 @@ def RemoveUnseenPerception(scene_graph: SceneGraph, camera_frame_id: FrameId,
             scene_graph.RemoveRole(source, geometry_id, Role.kPerception)
             removed += 1
     return removed
+
+
+# -- what a frame can show: the image box of the geometry in view ----------
+#: `scene_box`'s answers besides a box.
+NOTHING_IN_VIEW, UNBOUNDED = 0, 2
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneHulls:
+    """The perception geometry as hull points for `scene_box`: geometry g's
+    points (`hull_points`, in its frame's coordinates) are
+    points_F[starts[g]:starts[g + 1]], its frame is frames[g] (an index into
+    the poses `scene_box` gets)."""
+
+    points_F: np.ndarray  # (P, 3) [m]
+    starts: np.ndarray  # (G + 1,)
+    frames: np.ndarray  # (G,)
+
+
+def scene_hulls(geometries) -> SceneHulls | None:
+    """The `SceneHulls` of `geometries`, each (frame index, shape, X_FG);
+    None if the extent of one of them cannot be told (`hull_points`): then
+    no box can be bounded."""
+    points, starts, frames = [], [0], []
+    for frame, shape, X_FG in geometries:
+        p_G = hull_points(shape)
+        if p_G is None:
+            return None
+        points.append(p_G @ X_FG.rotation().matrix().T + X_FG.translation())
+        starts.append(starts[-1] + len(p_G))
+        frames.append(frame)
+    return SceneHulls(np.concatenate(points) if points else np.zeros((0, 3)),
+                      np.asarray(starts, dtype=np.int64), np.asarray(frames, dtype=np.int64))
+
+
+@kernel
+def _scene_box_into(points_F, starts, frames, poses, R_WS, p_WS, fx, fy, cx, cy, width,
+                    height, clip_near, margin_px, box) -> int:
+    """`scene_box`'s test and box (u_lo, u_hi, v_lo, v_hi) into box."""
+    u_lo, u_hi = -0.5 - margin_px, width - 0.5 + margin_px
+    v_lo, v_hi = -0.5 - margin_px, height - 0.5 + margin_px
+    box[0], box[2] = np.inf, np.inf
+    box[1], box[3] = -np.inf, -np.inf
+    p_S = np.empty((points_F.shape[0], 3))
+    any_in_view = False
+    for g in range(frames.shape[0]):
+        pose = poses[frames[g]]
+        a, b = starts[g], starts[g + 1]
+        # The five half-spaces of `outside_view`: all points outside one of
+        # them, the geometry is out of view.
+        out0 = out1 = out2 = out3 = out4 = True
+        behind = False
+        for k in range(a, b):
+            p = points_F[k]
+            w0 = pose[0] * p[0] + pose[1] * p[1] + pose[2] * p[2] + pose[9] - p_WS[0]
+            w1 = pose[3] * p[0] + pose[4] * p[1] + pose[5] * p[2] + pose[10] - p_WS[1]
+            w2 = pose[6] * p[0] + pose[7] * p[1] + pose[8] * p[2] + pose[11] - p_WS[2]
+            x = R_WS[0, 0] * w0 + R_WS[1, 0] * w1 + R_WS[2, 0] * w2
+            y = R_WS[0, 1] * w0 + R_WS[1, 1] * w1 + R_WS[2, 1] * w2
+            z = R_WS[0, 2] * w0 + R_WS[1, 2] * w1 + R_WS[2, 2] * w2
+            if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+                return UNBOUNDED
+            p_S[k, 0], p_S[k, 1], p_S[k, 2] = x, y, z
+            out0 &= z - clip_near < 0.0
+            out1 &= fx * x + (cx - u_lo) * z < 0.0
+            out2 &= (u_hi - cx) * z - fx * x < 0.0
+            out3 &= fy * y + (cy - v_lo) * z < 0.0
+            out4 &= (v_hi - cy) * z - fy * y < 0.0
+            behind |= z <= clip_near
+        if out0 or out1 or out2 or out3 or out4:
+            continue
+        if behind:  # in view and across the near plane: its image is not bounded
+            return UNBOUNDED
+        any_in_view = True
+        for k in range(a, b):
+            u = fx * p_S[k, 0] / p_S[k, 2] + cx
+            v = fy * p_S[k, 1] / p_S[k, 2] + cy
+            box[0], box[1] = min(box[0], u), max(box[1], u)
+            box[2], box[3] = min(box[2], v), max(box[3], v)
+    if not any_in_view:
+        return NOTHING_IN_VIEW
+    box[0] -= margin_px
+    box[1] += margin_px
+    box[2] -= margin_px
+    box[3] += margin_px
+    return 1
+
+
+def scene_box(hulls: SceneHulls, poses: np.ndarray, X_WS: RigidTransform,
+              intrinsics: tuple[float, float, float, float], width: int, height: int,
+              clip_near: float, margin_px: float = UNSEEN_MARGIN_PX):
+    """Where in the image the perception geometry can be: the box
+    (u_lo, u_hi, v_lo, v_hi) (pixels, pixel i spanning [i - 0.5, i + 0.5])
+    that holds the projection of every geometry in view, widened by
+    `margin_px`; `NOTHING_IN_VIEW` when every geometry lies wholly outside
+    the view (`outside_view`'s test, on its hull points); `UNBOUNDED` when a
+    geometry in view reaches behind the near plane (or a pose is not finite).
+
+    A pixel outside the box is the renderer's clear colour: no surface can
+    cover it (the render engines here cast no shadows and draw no
+    background but the clear colour), so a camera need not render it.
+
+    Args:
+        hulls: the scene's `scene_hulls`.
+        poses (F, 12): each frame's X_WF as R row-major, then p
+            (`pipeline.pose_to_row`).
+        X_WS: the camera's pose.
+        intrinsics: (fx, fy, cx, cy) [pixels].
+    """
+    box = np.empty(4)
+    fx, fy, cx, cy = intrinsics
+    answer = _scene_box_into(hulls.points_F, hulls.starts, hulls.frames,
+                             np.ascontiguousarray(poses, dtype=float),
+                             np.ascontiguousarray(X_WS.rotation().matrix()),
+                             np.ascontiguousarray(X_WS.translation()), float(fx), float(fy),
+                             float(cx), float(cy), float(width), float(height),
+                             float(clip_near), float(margin_px), box)
+    return tuple(box.tolist()) if answer == 1 else answer

@@ -38,6 +38,8 @@ from handover.perception.camera import (RENDER_PIXEL_OFFSET, RENDERER_NAME, Came
                                         camera_in_world, camera_mount, intrinsics,
                                         region_quantum, with_region_quantum)
 from handover.perception.human_filter import HumanFilterStatus
+from handover.perception.marker_fit import region_overlap
+from handover.perception.render_geometry import NOTHING_IN_VIEW, UNBOUNDED
 from handover.robot.model import Q_WB, GtmrParams, state_size
 
 #: The background where nothing is rendered: the VTK engine's clear colour.
@@ -140,7 +142,6 @@ def marker_region(camera: CameraConfig, X_WS: RigidTransform, x_h: np.ndarray,
     compiled: `_image_box_into`.)
     """
     crop = camera.crop
-    quantum = region_quantum(crop)
     if len(points_Ht) == 0:
         return None
     fx, fy, cx, cy = intrinsics(camera)
@@ -152,21 +153,69 @@ def marker_region(camera: CameraConfig, X_WS: RigidTransform, x_h: np.ndarray,
     u_min, u_max, v_min, v_max, z_min = box.tolist()
     pad_u = crop.margin_px + fx * spread_m / z_min
     pad_v = crop.margin_px + fy * spread_m / z_min
-    # Pixel edges: pixel i spans [i - 0.5, i + 0.5].
-    lo_u, hi_u = min(u_min - pad_u, cx - 1.0), max(u_max + pad_u, cx + 1.0)
-    lo_v, hi_v = min(v_min - pad_v, cy - 1.0), max(v_max + pad_v, cy + 1.0)
+    region = region_from_edges(camera, u_min - pad_u, u_max + pad_u, v_min - pad_v,
+                               v_max + pad_v)
+    if region is None or region[2] * region[3] >= (
+            crop.full_fraction * camera.width * camera.height):
+        return None
+    return region
+
+
+def region_from_edges(camera: CameraConfig, lo_u: float, hi_u: float, lo_v: float,
+                      hi_v: float, cover: bool = False) -> tuple[int, int, int, int] | None:
+    """The region (x0, y0, w, h) about the image box [lo_u, hi_u] x
+    [lo_v, hi_v] (pixels; pixel i spans [i - 0.5, i + 0.5]) that holds the
+    principal point's two pixels on each axis (a camera's principal point
+    must lie inside its image), its size a multiple of the crop's quantum
+    (`region_quantum`), inside the image; None if the box misses the image.
+
+    The region is centred on the box, to the nearest pixel; it may then miss
+    half a pixel at one end of the box, unless `cover`: every pixel the box
+    touches is in the region (it grows by a quantum where needed)."""
+    quantum = region_quantum(camera.crop)
+    _, _, cx, cy = intrinsics(camera)
+    lo_u, hi_u = min(lo_u, cx - 1.0), max(hi_u, cx + 1.0)
+    lo_v, hi_v = min(lo_v, cy - 1.0), max(hi_v, cy + 1.0)
     region = []
-    for lo, hi, size in ((lo_u, hi_u, camera.width), (lo_v, hi_v, camera.height)):
+    for lo, hi, size, c in ((lo_u, hi_u, camera.width, cx), (lo_v, hi_v, camera.height, cy)):
         lo, hi = max(lo, -0.5), min(hi, size - 0.5)
         if hi <= lo:
             return None
+        must = ([math.floor(lo + 0.5), math.ceil(hi - 0.5)] if cover else [])
+        must += [math.floor(c - 0.5), math.ceil(c + 0.5)]
+        first, last = max(min(must), 0), min(max(must), size - 1)
         extent = min(quantum * math.ceil((hi - lo) / quantum), size)
-        start = int(round(0.5 * (lo + hi) - 0.5 * extent))
-        region += [min(max(start, 0), size - extent), extent]
+        while True:
+            start = min(max(int(round(0.5 * (lo + hi) - 0.5 * extent)), 0), size - extent)
+            if (start <= first and last < start + extent) or extent == size:
+                break
+            extent = min(extent + quantum, size)
+        region += [start, extent]
     x0, w, y0, h = region
-    if w * h >= crop.full_fraction * camera.width * camera.height:
-        return None
     return x0, y0, w, h
+
+
+def rendered_region(camera: CameraConfig, region, box) -> tuple[int, int, int, int] | None:
+    """What a camera must render of `region` (x0, y0, w, h) for the frame to
+    be the renderer's there: its part that the scene's geometry can cover
+    (`render_geometry.scene_box`'s `box`), with the principal point and the
+    crop's quantum (`region_from_edges`); `region` itself when the box is
+    `UNBOUNDED`; None when nothing is in view or the box misses the region
+    (the region is the clear colour)."""
+    if box == NOTHING_IN_VIEW:
+        return None
+    x0, y0, w, h = (int(v) for v in region)
+    if box == UNBOUNDED:
+        return x0, y0, w, h
+    u_lo, u_hi, v_lo, v_hi = box
+    lo_u, hi_u = max(u_lo, x0 - 0.5), min(u_hi, x0 + w - 0.5)
+    lo_v, hi_v = max(v_lo, y0 - 0.5), min(v_hi, y0 + h - 0.5)
+    if hi_u <= lo_u or hi_v <= lo_v:
+        return None
+    culled = region_from_edges(camera, lo_u, hi_u, lo_v, hi_v, cover=True)
+    if culled is None or culled[2] * culled[3] >= w * h:
+        return x0, y0, w, h
+    return culled
 
 
 class RoiCamera(LeafSystem):
@@ -322,11 +371,15 @@ def render_region(query: QueryObject, camera: CameraConfig, renderer: str, offse
     data[y0:y0 + h, x0:x0 + w] = np.asarray(image.data)
 
 
-def region_frame_rgb(camera: CameraConfig, region, image: ImageRgba8U) -> np.ndarray:
+def region_frame_rgb(camera: CameraConfig, region, image: ImageRgba8U | None,
+                     within=None) -> np.ndarray:
     """The full frame (H, W, 3) of a region's image (`render_region_image`):
-    the background colour outside it (what `render_region` makes)."""
-    x0, y0, w, h = region
+    the background colour outside it (what `render_region` makes). With
+    `within` (x0, y0, w, h), only the image's pixels inside it are kept;
+    `image` None: the background alone."""
     frame = np.empty((camera.height, camera.width, 3), np.uint8)
     frame[:] = BACKGROUND_RGBA[:3]
-    frame[y0:y0 + h, x0:x0 + w] = np.asarray(image.data)[:, :, :3]
+    if image is not None:
+        frame_part, image_part = region_overlap(region, within)
+        frame[frame_part] = np.asarray(image.data)[image_part][:, :, :3]
     return frame

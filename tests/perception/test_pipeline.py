@@ -12,15 +12,19 @@ import unittest
 
 import numpy as np
 import pytest
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import EventStatus
 from pydrake.systems.sensors import ImageRgba8U
 
 from handover.config import ConfigError
-from handover.perception.camera import CameraConfig, find_body_frame_id
+from handover.perception.camera import CameraConfig, find_body_frame_id, intrinsics
 from handover.perception.human_filter import HumanMeasurement
 from handover.perception.pipeline import (FrameMeasurer, PerceptionPipeline, SceneReplica,
                                           perception_scene_spec, pose_from_row, pose_to_row)
-from handover.perception.marker_fit import ArucoEstimatorConfig, region_to_gray, rgba_to_gray
+from handover.perception.marker_fit import (ArucoEstimatorConfig, MarkerTrunkEstimator,
+                                            region_to_gray, rgba_to_gray)
+from handover.perception.render_geometry import (NOTHING_IN_VIEW, UNBOUNDED, scene_box,
+                                                 scene_hulls)
 from handover.perception import worker as perception_worker
 from handover.perception.roi_camera import BACKGROUND_RGBA, region_frame_rgb
 from handover.control.nmpc import SOLVE_STATS
@@ -143,6 +147,80 @@ class TestReplicaAndPipeline(unittest.TestCase):
                 region_to_gray(crop, region, camera.width, camera.height, BACKGROUND_RGBA),
                 rgba_to_gray(full))
             self.assertLess(w * h, camera.width * camera.height)  # a crop, not the frame
+
+    def test_the_scene_box_holds_every_drawn_pixel(self):
+        # The replica renders the full frame from cameras turned at random
+        # about the robot's: every pixel the renderer draws lies in
+        # `scene_box`, and a frame with nothing in view is the clear colour.
+        camera = self.scenario.camera
+        replica = SceneReplica(self.spec, camera, "vtk")
+        hulls = scene_hulls((g.frame, g.shape, g.X_FG) for g in self.spec.geometries)
+        self.assertIsNotNone(hulls)
+        _, _, poses, _ = self.scene_at(1.0)
+        X_WP = pose_from_row(poses[self.spec.camera_frame])
+        rng = np.random.default_rng(3)
+        seen = {"box": 0, "nothing": 0}
+        for k in range(24):
+            turn = RotationMatrix(RollPitchYaw(rng.uniform(-0.3, 0.3), rng.uniform(-1.2, 1.2),
+                                               rng.uniform(-0.3, 0.3)))
+            X_PS = RigidTransform(turn @ self.camera.X_BS.rotation(),
+                                  self.camera.X_BS.translation())
+            box = scene_box(hulls, poses, X_WP @ X_PS, intrinsics(camera), camera.width,
+                            camera.height, camera.clip_near)
+            image = replica.render(poses, X_PS, (0, 0, camera.width, camera.height))
+            drawn = np.any(np.asarray(image.data)[:, :, :3] != BACKGROUND_RGBA[:3], axis=2)
+            if box == NOTHING_IN_VIEW:
+                seen["nothing"] += 1
+                self.assertFalse(drawn.any(), k)
+                continue
+            self.assertNotEqual(box, UNBOUNDED)
+            seen["box"] += 1
+            v, u = np.nonzero(drawn)
+            self.assertTrue(len(u) > 0, k)
+            self.assertTrue(u.min() - 0.5 >= box[0] and u.max() + 0.5 <= box[1]
+                            and v.min() - 0.5 >= box[2] and v.max() + 0.5 <= box[3],
+                            (k, box, (u.min(), u.max(), v.min(), v.max())))
+        self.assertGreater(seen["box"], 3)
+        self.assertGreater(seen["nothing"], 3)
+
+    def test_what_the_replica_leaves_out_is_the_clear_colour(self):
+        # `render_visible` renders only what the geometry can cover: pasted
+        # into the region, the frame is the region's own render but for a few
+        # pixels on edges (VTK's crop rounds its projection and anti-aliases
+        # its border differently), and the marker detections are the same.
+        camera = self.scenario.camera
+        replica = SceneReplica(self.spec, camera, "vtk")
+        estimator = MarkerTrunkEstimator(self.scenario.human, camera, ArucoEstimatorConfig())
+        for t in (0.4, 1.0, 1.6):
+            _, region, poses, _ = self.scene_at(t)
+            full_region = (0, 0, camera.width, camera.height)
+            for which in (region, full_region):
+                rendered, image = replica.render_visible(poses, self.camera.X_BS, which)
+                self.assertIsNotNone(rendered)
+                self.assertLessEqual(rendered[2] * rendered[3], which[2] * which[3], (t, which))
+                if which == full_region:  # the person fills a part of the frame
+                    self.assertLess(rendered[2] * rendered[3], 0.6 * which[2] * which[3], t)
+                ours = region_to_gray(image, rendered, camera.width, camera.height,
+                                      BACKGROUND_RGBA, within=which)
+                reference = region_to_gray(replica.render(poses, self.camera.X_BS, which),
+                                           which, camera.width, camera.height,
+                                           BACKGROUND_RGBA)
+                # (The markers' crop of today's regions differs from the full
+                # frame by 20-60 pixels on these frames.)
+                self.assertLess(np.count_nonzero(ours != reference), 80, (t, which))
+                a, b = estimator.detect(ours, which), estimator.detect(reference, which)
+                self.assertEqual(sorted(a), sorted(b), (t, which))
+                self.assertGreaterEqual(len(a), 1, t)
+                for i in a:
+                    np.testing.assert_allclose(a[i], b[i], atol=0.05)
+        # Turned away from the person: nothing rendered, nothing to draw.
+        X_PS = RigidTransform(self.camera.X_BS.rotation() @ RotationMatrix.MakeXRotation(np.pi),
+                              self.camera.X_BS.translation())
+        rendered, image = replica.render_visible(poses, X_PS, full_region)
+        self.assertIsNone(rendered)
+        self.assertIsNone(image)
+        drawn = np.asarray(replica.render(poses, X_PS, full_region).data)[:, :, :3]
+        self.assertTrue(np.all(drawn == BACKGROUND_RGBA[:3]))
 
     def test_the_pipeline_measures_what_the_estimator_measures(self):
         measurer = FrameMeasurer(PerceptionPipeline(

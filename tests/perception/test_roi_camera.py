@@ -18,8 +18,11 @@ from handover.perception.camera import (REGION_QUANTUM_PX, AddRobotCamera, Camer
                                         region_quantum, with_region_quantum)
 from handover.perception.human_filter import HumanFilterStatus
 from handover.perception.marker_fit import MarkerTrunkEstimator, rgba_to_gray
+from handover.perception.render_geometry import NOTHING_IN_VIEW, UNBOUNDED
 from handover.perception.roi_camera import (BACKGROUND_RGBA, RoiCamera, facing_marker_points,
-                                            marker_faces_Ht, marker_points_Ht, marker_region)
+                                            marker_faces_Ht, marker_points_Ht, marker_region,
+                                            region_from_edges, region_render_camera,
+                                            rendered_region)
 from handover.robot.config import AddGtmrVisual, load_robot
 from handover.robot.model import hover_state
 from handover.rotations import wrap_angle
@@ -64,6 +67,55 @@ class TestRegionQuantum(unittest.TestCase):
             self.assertLessEqual(b[2] * b[3], a[2] * a[3])
             self.assertLessEqual(b[2], a[2])
             self.assertLessEqual(b[3], a[3])
+
+
+class TestRenderedRegion(unittest.TestCase):
+    """`region_from_edges` and `rendered_region`: what a frame renders of a
+    region, given where its scene's geometry can be."""
+
+    def test_the_region_covers_the_box_and_the_principal_point(self):
+        fx, fy, cx, cy = intrinsics(CROP)
+        rng = np.random.default_rng(7)
+        for k in range(3000):
+            camera = with_region_quantum(CROP, ("RenderEngineVtk", "RenderEngineGl")[k % 2])
+            quantum = camera.crop.quantum_px
+            # Half-pixel edges (a region's own) and any others.
+            u = np.sort(rng.uniform(-60, 700, 2))
+            v = np.sort(rng.uniform(-60, 540, 2))
+            if k % 3 == 0:
+                u, v = np.round(u) + 0.5, np.round(v) + 0.5
+            region = region_from_edges(camera, u[0], u[1], v[0], v[1], cover=True)
+            if u[1] < -0.5 or u[0] > CROP.width - 0.5 or v[1] < -0.5 or v[0] > CROP.height - 0.5:
+                continue  # misses the image, but for the principal point
+            x0, y0, w, h = region
+            self.assertTrue(0 <= x0 and x0 + w <= CROP.width and 0 <= y0
+                            and y0 + h <= CROP.height, region)
+            for extent, full in ((w, CROP.width), (h, CROP.height)):
+                self.assertTrue(extent % quantum == 0 or extent == full, region)
+            # Every pixel the box touches (in the image) is in the region.
+            for lo, hi, start, extent, size in ((u[0], u[1], x0, w, CROP.width),
+                                                (v[0], v[1], y0, h, CROP.height)):
+                first = max(int(np.floor(lo + 0.5)), 0)
+                last = min(int(np.ceil(hi - 0.5)), size - 1)
+                self.assertLessEqual(start, first, (lo, hi, region))
+                self.assertGreaterEqual(start + extent - 1, last, (lo, hi, region))
+            # Drake accepts its render camera (the principal point inside).
+            region_render_camera(camera, "r", 0.5, region)
+
+    def test_what_a_region_renders(self):
+        camera = with_region_quantum(CROP, "RenderEngineVtk")
+        region = (200, 100, 320, 240)
+        self.assertIsNone(rendered_region(camera, region, NOTHING_IN_VIEW))
+        self.assertEqual(rendered_region(camera, region, UNBOUNDED), region)
+        # A box beside the region: nothing of it can be drawn there.
+        self.assertIsNone(rendered_region(camera, region, (540.0, 600.0, 120.0, 200.0)))
+        # A box inside: its part of the region, with the principal point.
+        x0, y0, w, h = rendered_region(camera, region, (400.0, 480.0, 150.0, 200.0))
+        self.assertTrue(x0 <= 319 and x0 + w >= 481 and y0 <= 150 and y0 + h >= 240)
+        self.assertLess(w * h, region[2] * region[3])
+        # A box holding the region: the region.
+        self.assertEqual(rendered_region(camera, region, (-100.0, 900.0, -50.0, 600.0)),
+                         region)
 
 
 class TestMarkerRegion(unittest.TestCase):
