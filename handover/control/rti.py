@@ -145,6 +145,15 @@ class RtiSolver:
     MAX_ROW_ROUNDS = 6
     #: DAQP's active-set changes before it gives up (each adds or removes one row).
     DAQP_ITER_LIMIT = 2000
+    #: A row this close to a bound [its units] at the unconstrained minimizer
+    #: or the warm start goes into DAQP's first QP (`_solve_daqp`). On 300
+    #: constrained QPs of `paper` with the RTI split: ~16 of ~420 rows, one
+    #: round, and DAQP's solution bit for bit the same as with every row, for
+    #: any margin in [0, 0.1] (0 needed up to 4 rounds).
+    DAQP_SCREEN_MARGIN = 1e-3
+    #: DAQP's own primal feasibility tolerance (its default `primal_tol`):
+    #: a dropped row violated by more goes into the next round.
+    DAQP_PRIMAL_TOL = 1e-6
 
     def __init__(self, evaluator: OcpEvaluator):
         self.ev = evaluator
@@ -345,18 +354,28 @@ class RtiSolver:
         # bounds): their solution is the unconstrained minimizer, found in one
         # linear solve, and no QP solver is set up (DAQP's setup alone grows
         # with the ~450 rows).
-        result = self._unconstrained(Q, b, A_all, rows_lo, rows_hi, qp.Q_factor)
+        u_free = self._minimizer(Q, b, qp.Q_factor)
+        rows_free = None if u_free is None else A_all @ u_free
+        result = None if u_free is None else self._feasible(u_free, rows_free, rows_lo,
+                                                             rows_hi)
+        finite = np.isfinite(lb) | np.isfinite(ub)
+        kept = int(np.count_nonzero(finite))
+        near = ()
+        if result is None and u_free is not None:
+            near = (rows_free, A_all @ u_bar)
         if result is not None:
-            keep = np.isfinite(lb) | np.isfinite(ub)
+            pass
         elif self._daqp:
-            # An active-set method: its cost grows with the active rows, not
-            # with all of them, so every row goes in. A QP it proves
-            # infeasible goes straight to the relaxation; one it fails on
-            # otherwise goes to Clarabel.
-            keep = np.isfinite(lb) | np.isfinite(ub)
-            result, flag = self._solve_daqp(Q, b, A_all, rows_lo, rows_hi, u_bar)
-            if result is None and flag != DAQP_INFEASIBLE:
-                result = self._solve_qp(A_all[keep], rows_lo[keep], rows_hi[keep], u_bar,
+            # The rows near a bound at the unconstrained minimizer or the
+            # shifted plan first, then those violated (`_solve_daqp`). A QP
+            # DAQP proves infeasible goes straight to the relaxation; one it
+            # fails on otherwise goes to Clarabel.
+            result, flag, daqp_rows = self._solve_daqp(Q, b, A_all, rows_lo, rows_hi, u_bar,
+                                                       near)
+            if result is not None:
+                kept = daqp_rows
+            elif flag != DAQP_INFEASIBLE:
+                result = self._solve_qp(A_all[finite], rows_lo[finite], rows_hi[finite], u_bar,
                                         fallback=True)
         else:
             keep = self._necessary_rows(Q, b, u_bar, A_all, v0, lb, ub)
@@ -373,6 +392,7 @@ class RtiSolver:
                 # the interior-point Clarabel solves the same QP.
                 result, keep = self._solve_rows(A_all, rows_lo, rows_hi, keep, u_bar,
                                                 fallback=True)
+            kept = int(np.count_nonzero(keep))
         relaxed = result is None
         relaxation = 0
         if relaxed:
@@ -389,8 +409,8 @@ class RtiSolver:
                 lo[drop], hi[drop] = -np.inf, np.inf
                 result, flag = None, None
                 if self._daqp:
-                    result, flag = self._solve_daqp(Q, b, A_all, lo - offset, hi - offset,
-                                                    u_bar)
+                    result, flag, _ = self._solve_daqp(Q, b, A_all, lo - offset, hi - offset,
+                                                       u_bar, near)
                 if result is None and flag != DAQP_INFEASIBLE:
                     rows = np.isfinite(lo) | np.isfinite(hi)
                     result = self._solve_qp(A_all[rows], (lo - offset)[rows],
@@ -400,7 +420,7 @@ class RtiSolver:
         if result is None:
             return SolveResult(False, "qp_failed", 0, X_bar, U_bar, np.nan, {},
                                time.perf_counter() - t0, relaxed, osqp_holdoff=holdoff,
-                               rows_kept=int(np.count_nonzero(keep)))
+                               rows_kept=kept)
         u_new, status, iters = result
         du = u_new - u_bar
         X = qp.x_affine + G @ du
@@ -412,7 +432,7 @@ class RtiSolver:
         return SolveResult(ok, status if ok else "non_finite", iters, X, U,
                            sum(per.values()), per, time.perf_counter() - t0, relaxed,
                            margin, relaxation, holdoff,
-                           int(np.count_nonzero(keep)) if not relaxed else self.n_rows)
+                           kept if not relaxed else self.n_rows)
 
     def _solve_rows(self, A, lo, hi, keep, u_guess, fallback=False):
         """The QP over the rows `keep` of lo ≤ A U ≤ hi, with the dropped rows
@@ -491,47 +511,92 @@ class RtiSolver:
             keep[np.argmax(finite) if np.any(finite) else 0] = True
         return keep
 
+    def _minimizer(self, Q, b, factor=None):
+        """The minimizer −Q⁻¹ b of ½ uᵀ Q u + bᵀ u, or None if Q is singular.
+        `factor`: Q's lower Cholesky factor, if known (the preparation makes
+        it), else Q is solved by LU."""
+        if factor is not None:
+            u = np.empty(len(b))
+            cholesky_solve_into(factor, -b, u)
+            return u
+        try:
+            return np.linalg.solve(Q, -b)
+        except np.linalg.LinAlgError:  # Q singular (no input weight): a QP solver
+            return None
+
+    def _feasible(self, u, rows_u, lo, hi):
+        """(u, "unconstrained", 0) if u meets the γ̇ box and lo ≤ rows_u ≤ hi
+        (rows_u = A u) exactly, else None."""
+        if u is None or not all_within(u, self.u_lb, self.u_ub):  # NaN fails too
+            return None
+        if all_within(rows_u, lo, hi):
+            return u, "unconstrained", 0
+        return None
+
     def _unconstrained(self, Q, b, A, lo, hi, factor=None):
         """The QP's solution when no row is active: the minimizer of
         ½ uᵀ Q u + bᵀ u, if it meets the γ̇ box and lo ≤ A U ≤ hi exactly (a
         convex QP's unconstrained minimizer that is feasible is its
-        solution); else None. `factor`: Q's lower Cholesky factor, if known
-        (the preparation makes it), else Q is solved by LU.
+        solution); else None. `factor`: as `_minimizer`'s.
 
         Returns:
             (u, "unconstrained", 0 iterations) or None.
         """
-        if factor is not None:
-            u = np.empty(len(b))
-            cholesky_solve_into(factor, -b, u)
-        else:
-            try:
-                u = np.linalg.solve(Q, -b)
-            except np.linalg.LinAlgError:  # Q singular (no input weight): a QP solver
-                return None
-        if not all_within(u, self.u_lb, self.u_ub):  # NaN fails too
-            return None
-        if all_within(A @ u, lo, hi):
-            return u, "unconstrained", 0
-        return None
+        u = self._minimizer(Q, b, factor)
+        return None if u is None else self._feasible(u, A @ u, lo, hi)
 
-    def _solve_daqp(self, Q, b, A, lo, hi, u_guess):
+    def _solve_daqp(self, Q, b, A, lo, hi, u_guess, near=()):
         """The QP min ½ uᵀ Q u + bᵀ u over the γ̇ box and lo ≤ A U ≤ hi, by
         DAQP (a dual active-set method for dense QPs), started from the
         active set of `u_guess`. Rows with both bounds infinite are left out.
 
+        `near`: the rows A u at points near the solution (e.g. the
+        unconstrained minimizer and `u_guess`). DAQP's setup (the QP made a
+        least-distance problem) grows with the rows it is given, ~0.74 ms
+        for ~420 rows against ~0.19 ms for ~16, while its iterations grow
+        with the active rows; so it first takes only the rows within
+        `DAQP_SCREEN_MARGIN` of a bound at one of those points, then the
+        rows its solution violates (started from its solution's active set),
+        until it violates none: constraint
+        generation (a QP over fewer rows is a relaxation of the full one, so
+        its solution meeting every row is the full QP's; one it proves
+        infeasible proves the full one so). After `MAX_ROW_ROUNDS` rounds,
+        every finite row.
+
         Returns:
-            ((u, status, iterations) or None, DAQP's exit flag).
+            ((u, status, iterations summed over the rounds) or None, DAQP's
+            exit flag, the rows of its last QP).
         """
-        rows = np.isfinite(lo) | np.isfinite(hi)
-        x, _, flag, info = daqp.solve(
-            Q, b, np.ascontiguousarray(A[rows]), np.concatenate([self.u_ub, hi[rows]]),
-            np.concatenate([self.u_lb, lo[rows]]), primal_start=u_guess,
-            iter_limit=self.DAQP_ITER_LIMIT)
-        if flag not in (1, 2) or not all_finite(x):
-            logger.debug("RTI QP failed: daqp:%d", flag)
-            return None, flag
-        return (np.asarray(x), f"daqp:{flag}", int(info["iterations"])), flag
+        finite = np.isfinite(lo) | np.isfinite(hi)
+        keep = finite
+        if len(near):
+            close = np.zeros(len(lo), dtype=bool)
+            for rows in near:
+                close |= ((rows - lo < self.DAQP_SCREEN_MARGIN)
+                          | (hi - rows < self.DAQP_SCREEN_MARGIN))
+            keep = finite & close
+        iterations, start = 0, u_guess
+        for round_ in range(self.MAX_ROW_ROUNDS + 1):
+            if round_ == self.MAX_ROW_ROUNDS:
+                keep = finite
+            x, _, flag, info = daqp.solve(
+                Q, b, np.ascontiguousarray(A[keep]), np.concatenate([self.u_ub, hi[keep]]),
+                np.concatenate([self.u_lb, lo[keep]]), primal_start=start,
+                iter_limit=self.DAQP_ITER_LIMIT)
+            if flag not in (1, 2) or not all_finite(x):
+                logger.debug("RTI QP failed: daqp:%d", flag)
+                return None, flag, int(np.count_nonzero(keep))
+            iterations += int(info["iterations"])
+            if keep is finite:
+                break
+            rows = A @ x
+            violated = finite & ~keep & ((rows < lo - self.DAQP_PRIMAL_TOL)
+                                         | (rows > hi + self.DAQP_PRIMAL_TOL))
+            if not violated.any():
+                break
+            keep = keep | violated
+            start = x  # the next round from this one's active set
+        return (np.asarray(x), f"daqp:{flag}", iterations), flag, int(np.count_nonzero(keep))
 
     def _solve_qp(self, A, lb, ub, u_guess, fallback=False):
         """Solves the QP with the given constraint rows; (u, status, iters) or None."""

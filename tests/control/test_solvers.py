@@ -234,15 +234,63 @@ class TestSolversAgree(unittest.TestCase):
         reach = np.abs(A) @ np.maximum(np.abs(solver.u_lb), np.abs(solver.u_ub))
         lo = np.full(30, -np.inf)
         lo[0] = reach[0] + 1.0  # beyond what the box can give
-        result, flag = solver._solve_daqp(Q, b, A, lo, np.full(30, np.inf), np.zeros(nz))
+        result, flag, _ = solver._solve_daqp(Q, b, A, lo, np.full(30, np.inf), np.zeros(nz))
         self.assertIsNone(result)
         self.assertEqual(flag, rti.DAQP_INFEASIBLE)
         lo[0] = 0.5 * reach[0]
-        result, flag = solver._solve_daqp(Q, b, A, lo, np.full(30, np.inf), np.zeros(nz))
+        result, flag, _ = solver._solve_daqp(Q, b, A, lo, np.full(30, np.inf), np.zeros(nz))
         self.assertIn(flag, (1, 2))
         u = result[0]
         self.assertGreaterEqual(A[0] @ u, lo[0] - 1e-6)
         self.assertTrue(np.all(u >= solver.u_lb - 1e-9) and np.all(u <= solver.u_ub + 1e-9))
+
+    def test_daqp_on_the_rows_near_a_bound_is_daqp_on_every_row(self):
+        """`_solve_daqp` with `near` points: it starts from the rows near a
+        bound there and adds those its solution violates; the solution is
+        the QP's over every row, also when the first rows miss active ones,
+        and an infeasible QP is still proved so."""
+        params = load_robot("quadrotor").params()
+        ev = ocp.OcpEvaluator(params, weights.NmpcConfig(), ALPHA_H, ALPHA_V, side="right")
+        solver = rti.RtiSolver(ev)
+        nz = solver.nz
+        rng = np.random.default_rng(8)
+        for k in range(20):
+            # A point inside the γ̇ box meets every row; the unconstrained
+            # minimizer, off it, cuts six rows.
+            inside = solver.u_lb + (solver.u_ub - solver.u_lb) * rng.uniform(0.3, 0.7, nz)
+            target = inside + 0.1 * (solver.u_ub - solver.u_lb) * rng.uniform(-1, 1, nz)
+            L = rng.normal(size=(nz, nz)) / np.sqrt(nz)
+            Q = L @ L.T + np.eye(nz)
+            b = -Q @ target
+            A = rng.normal(size=(300, nz))
+            rows, at_inside = A @ target, A @ inside
+            lo = np.minimum(rows, at_inside) - rng.uniform(0.5, 50.0, 300)
+            hi = np.maximum(rows, at_inside) + rng.uniform(0.5, 50.0, 300)
+            cut = rng.choice(300, 6, replace=False)
+            for i in cut:
+                if rows[i] > at_inside[i]:
+                    hi[i] = 0.5 * (rows[i] + at_inside[i])
+                else:
+                    lo[i] = 0.5 * (rows[i] + at_inside[i])
+            hi[rng.choice(300, 40, replace=False)] = np.inf
+            guess = np.clip(target, solver.u_lb, solver.u_ub)
+            every, flag, n_every = solver._solve_daqp(Q, b, A, lo, hi, guess)
+            self.assertIn(flag, (1, 2))
+            self.assertEqual(n_every, 300)
+            # Near the minimizer, or (k odd) near a point that sees none of
+            # the cut rows: constraint generation finds them.
+            near = (rows,) if k % 2 == 0 else (A @ (target + 100.0),)
+            ours, flag, n_ours = solver._solve_daqp(Q, b, A, lo, hi, guess, near)
+            self.assertIn(flag, (1, 2))
+            self.assertLess(n_ours, 300)
+            np.testing.assert_allclose(ours[0], every[0], atol=1e-7)
+            value = A @ ours[0]
+            self.assertTrue(np.all(value >= lo - 1e-6) and np.all(value <= hi + 1e-6))
+        lo[cut[0]] = (np.abs(A[cut[0]]) @ np.maximum(np.abs(solver.u_lb), np.abs(solver.u_ub))
+                      + 1.0)
+        result, flag, _ = solver._solve_daqp(Q, b, A, lo, hi, guess, (rows,))
+        self.assertIsNone(result)
+        self.assertEqual(flag, rti.DAQP_INFEASIBLE)
 
     def test_unconstrained_minimizer_only_when_it_meets_every_row(self):
         """`_unconstrained`: the minimizer of ½ uᵀQu + bᵀu when it meets the
@@ -276,7 +324,7 @@ class TestSolversAgree(unittest.TestCase):
                               Phase.APPROACH)
         X, U = ev.hover_guess(x0, u_h)
         daqp_only = rti.RtiSolver(ev)
-        daqp_only._unconstrained = lambda *args: None
+        daqp_only._feasible = lambda *args: None
         statuses = set()
         for _ in range(8):
             r1, r2 = solver.solve(p, X, U), daqp_only.solve(p, X, U)
