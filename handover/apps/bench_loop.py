@@ -112,8 +112,9 @@ class PartTimer:
 class PixelCounter:
     """The pixels the cropping cameras render, against the full frames':
     `RoiCamera`'s (through `roi_camera.region_render_camera`, once per frame)
-    and the `PerceptionPipeline`'s (the region of each frame's request,
-    wherever it is measured)."""
+    and the `PerceptionPipeline`'s (what its replica renders of each frame's
+    request, `pipeline.visible_region`, wherever it is measured; a frame with
+    nothing in view counts with none)."""
 
     #: The bins of the robot's estimated planar distance to the person (m) in
     #: which `by_distance` sums the rendered pixels: the close frames of the
@@ -136,7 +137,7 @@ class PixelCounter:
             self._by_bin[bisect.bisect_left(self.DISTANCE_EDGES_M, distance_m)] += pixels
 
     def install(self) -> None:
-        from handover.perception import pipeline, roi_camera
+        from handover.perception import pipeline, render_geometry, roi_camera
 
         original = roi_camera.region_render_camera
 
@@ -147,12 +148,22 @@ class PixelCounter:
 
         make_request = pipeline.PerceptionPipeline._make_request
 
+        hulls = {}  # the scene's hull points, per pipeline
+
         @functools.wraps(make_request)
         def counted_request(system, context):
             request = make_request(system, context)
-            x_r = request[system.layout.x_r]
+            layout, spec = system.layout, system.setup.spec
+            if system not in hulls:
+                hulls[system] = render_geometry.scene_hulls(
+                    (g.frame, g.shape, g.X_FG) for g in spec.geometries)
+            rendered = pipeline.visible_region(
+                hulls[system], spec.camera_frame, system._region_camera(),
+                request[layout.poses].reshape(-1, 12), system.setup.X_BS,
+                request[layout.region])
+            x_r = request[layout.x_r]
             x_h = system.GetInputPort("x_h").Eval(context)
-            self._count(system._camera, request[system.layout.region],
+            self._count(system._camera, (0, 0, 0, 0) if rendered is None else rendered,
                         math.hypot(x_r[0] - x_h[0], x_r[1] - x_h[1]))
             return request
 

@@ -210,16 +210,26 @@ class SceneReplica:
         the region: its pixels are the clear colour. Pasted into `region`
         (`region_to_gray`, `region_frame_rgb`), the frame is `render`'s of
         `region` (tests/perception/test_pipeline.py)."""
-        rendered = tuple(int(v) for v in region)
-        if self._hulls is not None:
-            camera = self._region_camera
-            X_WS = pose_from_row(poses[self._camera_index]) @ X_PS
-            box = scene_box(self._hulls, poses, X_WS, intrinsics(camera), camera.width,
-                            camera.height, camera.clip_near)
-            rendered = rendered_region(camera, region, box)
-            if rendered is None:
-                return None, None
+        rendered = visible_region(self._hulls, self._camera_index, self._region_camera, poses,
+                                  X_PS, region)
+        if rendered is None:
+            return None, None
         return rendered, self.render(poses, X_PS, rendered)
+
+
+def visible_region(hulls, camera_index: int, camera: CameraConfig, poses: np.ndarray,
+                   X_PS: RigidTransform, region) -> tuple[int, int, int, int] | None:
+    """What `SceneReplica.render_visible` renders of `region` (x0, y0, w, h)
+    for the frames at `poses` (F, 12) and the camera at X_PS on frame
+    `camera_index`: `roi_camera.rendered_region` of `render_geometry.
+    scene_box`; None: nothing. `hulls`: the scene's `scene_hulls` (None: the
+    whole region); `camera`: with its crop's quantum resolved."""
+    if hulls is None:
+        return tuple(int(v) for v in region)
+    X_WS = pose_from_row(poses[camera_index]) @ X_PS
+    box = scene_box(hulls, poses, X_WS, intrinsics(camera), camera.width, camera.height,
+                    camera.clip_near)
+    return rendered_region(camera, region, box)
 
 
 def pose_to_row(X: RigidTransform) -> np.ndarray:
