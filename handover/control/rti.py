@@ -347,7 +347,8 @@ class RtiSolver:
         # DAQP reads Q and b directly, and most steps need nothing else.
         self._cost_coefficients = (Q, b, float(c0 @ c0))
         lb, ub = (bound.reshape(-1) for bound in ev.node_bounds(p))
-        offset = v0 - A_all @ u_bar  # row value = offset + A_all U
+        rows_bar = A_all @ u_bar
+        offset = v0 - rows_bar  # row value = offset + A_all U
         rows_lo, rows_hi = lb - offset, ub - offset  # the bounds on A_all U
         holdoff = max(int(osqp_holdoff) - 1, 0)
         # Most steps' QPs have no active row (a tracking step inside its
@@ -360,9 +361,7 @@ class RtiSolver:
                                                              rows_hi)
         finite = np.isfinite(lb) | np.isfinite(ub)
         kept = int(np.count_nonzero(finite))
-        near = ()
-        if result is None and u_free is not None:
-            near = (rows_free, A_all @ u_bar)
+        near = () if u_free is None else (rows_free, rows_bar)
         if result is not None:
             pass
         elif self._daqp:

@@ -245,15 +245,28 @@ def outside_view(p_S: np.ndarray, fx: float, fy: float, cx: float, cy: float, wi
     (z forward, x right, y down) lies wholly outside the camera's view:
     behind its near plane, or beyond one edge of the image widened by
     `margin_px` (each a half-space of the view's frustum; all points outside
-    one of them: the hull is). Pixel i spans [i - 0.5, i + 0.5]."""
-    x, y, z = p_S[:, 0], p_S[:, 1], p_S[:, 2]
+    one of them: the hull is). Pixel i spans [i - 0.5, i + 0.5]. (Compiled:
+    `_outside_view_of`, which `scene_box` uses too.)"""
+    return bool(_outside_view_of(np.ascontiguousarray(p_S, dtype=float), float(fx), float(fy),
+                                 float(cx), float(cy), float(width), float(height),
+                                 float(clip_near), float(margin_px)))
+
+
+@kernel
+def _outside_view_of(p_S, fx, fy, cx, cy, width, height, clip_near, margin_px) -> bool:
+    """`outside_view` of the points p_S (K, 3)."""
     u_lo, u_hi = -0.5 - margin_px, width - 0.5 + margin_px
     v_lo, v_hi = -0.5 - margin_px, height - 0.5 + margin_px
-    # u = fx x / z + cx >= u_lo  <=>  fx x + (cx - u_lo) z >= 0, for z > 0.
-    half_spaces = (z - clip_near,
-                   fx * x + (cx - u_lo) * z, (u_hi - cx) * z - fx * x,
-                   fy * y + (cy - v_lo) * z, (v_hi - cy) * z - fy * y)
-    return any(bool(np.all(h < 0.0)) for h in half_spaces)
+    out0 = out1 = out2 = out3 = out4 = True
+    for k in range(p_S.shape[0]):
+        x, y, z = p_S[k, 0], p_S[k, 1], p_S[k, 2]
+        # u = fx x / z + cx >= u_lo  <=>  fx x + (cx - u_lo) z >= 0, for z > 0.
+        out0 &= z - clip_near < 0.0
+        out1 &= fx * x + (cx - u_lo) * z < 0.0
+        out2 &= (u_hi - cx) * z - fx * x < 0.0
+        out3 &= fy * y + (cy - v_lo) * z < 0.0
+        out4 &= (v_hi - cy) * z - fy * y < 0.0
+    return out0 or out1 or out2 or out3 or out4
 
 
 def RemoveUnseenPerception(scene_graph: SceneGraph, camera_frame_id: FrameId,
@@ -321,8 +334,6 @@ def scene_hulls(geometries) -> SceneHulls | None:
 def _scene_box_into(points_F, starts, frames, poses, R_WS, p_WS, fx, fy, cx, cy, width,
                     height, clip_near, margin_px, box) -> int:
     """`scene_box`'s test and box (u_lo, u_hi, v_lo, v_hi) into box."""
-    u_lo, u_hi = -0.5 - margin_px, width - 0.5 + margin_px
-    v_lo, v_hi = -0.5 - margin_px, height - 0.5 + margin_px
     box[0], box[2] = np.inf, np.inf
     box[1], box[3] = -np.inf, -np.inf
     p_S = np.empty((points_F.shape[0], 3))
@@ -330,9 +341,6 @@ def _scene_box_into(points_F, starts, frames, poses, R_WS, p_WS, fx, fy, cx, cy,
     for g in range(frames.shape[0]):
         pose = poses[frames[g]]
         a, b = starts[g], starts[g + 1]
-        # The five half-spaces of `outside_view`: all points outside one of
-        # them, the geometry is out of view.
-        out0 = out1 = out2 = out3 = out4 = True
         behind = False
         for k in range(a, b):
             p = points_F[k]
@@ -345,13 +353,8 @@ def _scene_box_into(points_F, starts, frames, poses, R_WS, p_WS, fx, fy, cx, cy,
             if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
                 return UNBOUNDED
             p_S[k, 0], p_S[k, 1], p_S[k, 2] = x, y, z
-            out0 &= z - clip_near < 0.0
-            out1 &= fx * x + (cx - u_lo) * z < 0.0
-            out2 &= (u_hi - cx) * z - fx * x < 0.0
-            out3 &= fy * y + (cy - v_lo) * z < 0.0
-            out4 &= (v_hi - cy) * z - fy * y < 0.0
             behind |= z <= clip_near
-        if out0 or out1 or out2 or out3 or out4:
+        if _outside_view_of(p_S[a:b], fx, fy, cx, cy, width, height, clip_near, margin_px):
             continue
         if behind:  # in view and across the near plane: its image is not bounded
             return UNBOUNDED
