@@ -33,14 +33,14 @@ paper_no_prediction:
   <<: *paper
   predict_human_motion: false
 
-# The paper's run with the true person in place of the camera's estimate, as
-# fast as the controller allows: the RTI split as MATMPC and acados run it,
-# its preparation in a worker process during each control period, its
-# feedback at the sample (nmpc.rti_preparation, nmpc.solver_process).
+# The paper's run with the true person in place of the camera's estimate.
+# No perception worker takes the second core, so the NMPC's "auto" placement
+# runs the RTI split as MATMPC and acados run it: its preparation in a worker
+# process during each control period, its feedback at the sample
+# (nmpc.rti_preparation, nmpc.solver_process).
 paper_true_person:
   <<: *paper
   estimation: {human: ground_truth}
-  nmpc: {rti_preparation: ahead, solver_process: worker}
 
 # The same task with the tilted (fully actuated) hexarotor.
 hexarotor:

@@ -294,7 +294,7 @@ def write_outputs(session: Session, out_dir: str | Path, timing: Timing, *,
     metrics["cpu_s_per_sim_s"] = timing.cpu_s / sim_time if sim_time > 0 else None
     metrics["render_engine"] = handover.render_engine
     metrics["nmpc_solver_process"] = handover.system("nmpc").solver_process
-    metrics["nmpc_rti_preparation"] = scenario.nmpc.rti_preparation
+    metrics["nmpc_rti_preparation"] = handover.system("nmpc").rti_preparation
     metrics["scenario_seed"] = scenario.random_seed
     metrics["interrupted"] = bool(interrupted)
     atomic_write_text(out_dir / "metrics.json", json.dumps(metrics, indent=2) + "\n")

@@ -152,6 +152,9 @@ class Nmpc(LeafSystem):
                  marker_view: human_model.MarkerView | None = None,
                  worker_spin_s: float | None = None):
         super().__init__()
+        # "auto" placements not decided by the scenario (`Scenario.nmpc_config`)
+        # are this process's whole step.
+        config = config.placed(free_core=False)
         self.setup = PlanSetup(params, config, alpha_h, alpha_v, side, marker_view)
         self._solver = PlanSolver(self.setup)
         # Keyed by whether the robot carries the object (`object_grasped`).
@@ -461,6 +464,12 @@ class Nmpc(LeafSystem):
         return result, time.thread_time() - cpu0
 
     # -- the worker -------------------------------------------------------------
+    @property
+    def rti_preparation(self) -> str:
+        """"ahead" (the RTI split) or "at_update" (`NmpcConfig.rti_preparation`,
+        "auto" decided)."""
+        return self.config.rti_preparation
+
     @property
     def solver_process(self) -> str:
         """Where the solves run: "worker" (`NmpcConfig.solver_process`, while

@@ -218,25 +218,29 @@ class NmpcConfig:
             run beside the simulated period. Off: each update applies its own
             solve at once, as the paper's.
         rti_preparation: when the RTI linearizes and condenses: "at_update"
-            (each update's whole step at its own sample, `RtiSolver.solve`) or
+            (each update's whole step at its own sample, `RtiSolver.solve`),
             "ahead" (the split of MATMPC, the paper's toolbox, and acados:
             the preparation during the period before the sample, around the
             state predicted for it as `compute_ahead` predicts it, and at the
             update the feedback, which embeds the measured x0, u_h and
-            reference and solves the QP: `RtiSolver.prepare`, `feedback`).
-            The command is the sample's, as "at_update"'s, from Jacobians
-            one period older; an update whose phase, guard inflation,
-            receiving arm or object state changed takes the whole step.
+            reference and solves the QP: `RtiSolver.prepare`, `feedback`) or
+            "auto" (the default: "ahead" where the solver process is a worker,
+            else "at_update"; `placed`). With "ahead" the command is the
+            sample's, as "at_update"'s, from Jacobians one period older; an
+            update whose phase, guard inflation, receiving arm or object
+            state changed takes the whole step.
         solver_process: where the work ahead of an update runs (not in the
-            paper): "main" (the Diagram's process) or "worker" (a worker
+            paper): "main" (the Diagram's process), "worker" (a worker
             process, during the period before that update:
             `workers.ServiceWorker`): `compute_ahead`'s solves, or with
             rti_preparation "ahead" the preparation (its QP back through
             shared memory, `workers.SharedSlots`; the feedback stays in the
-            Diagram's process, at the update). The same results either
-            way; "worker" needs one of the two, and
-            falls back to "main" on one usable core or when the worker
-            fails (logged).
+            Diagram's process, at the update), or "auto" (the default: a
+            worker where a core is free of the camera, i.e. with the true
+            person, whose run has no perception worker; else "main";
+            `placed`). The same results either way; "worker" needs one of
+            the two, and falls back to "main" on one usable core or when
+            the worker fails (logged).
     """
 
     horizon_steps: int = 20
@@ -277,24 +281,26 @@ class NmpcConfig:
     cold_start_iterations: int = 5
     inject_failures: FaultBursts = dataclasses.field(default_factory=FaultBursts)
     compute_ahead: bool = False
-    rti_preparation: str = "at_update"
-    solver_process: str = "main"
+    rti_preparation: str = "auto"
+    solver_process: str = "auto"
 
     def validate(self):
         require(isinstance(self.compute_ahead, bool), "compute_ahead", self.compute_ahead,
                 "true or false")
-        require(self.rti_preparation in ("at_update", "ahead"), "rti_preparation",
-                self.rti_preparation, "'at_update' or 'ahead'")
-        require(self.rti_preparation == "at_update" or (
+        require(self.rti_preparation in ("at_update", "ahead", "auto"), "rti_preparation",
+                self.rti_preparation, "'at_update', 'ahead' or 'auto'")
+        require(self.rti_preparation != "ahead" or (
             self.solver == "rti" and not self.compute_ahead), "rti_preparation",
-                self.rti_preparation, "'at_update' unless the solver is 'rti' and "
+                self.rti_preparation, "'at_update' or 'auto' unless the solver is 'rti' and "
                 "compute_ahead is false (the split prepares the RTI's own step)")
-        require(self.solver_process in ("main", "worker"), "solver_process",
-                self.solver_process, "'main' or 'worker'")
-        require(self.solver_process == "main" or self.compute_ahead
-                or self.rti_preparation == "ahead", "solver_process",
-                self.solver_process, "'main' unless compute_ahead is true or "
-                "rti_preparation is 'ahead' (a worker works during the period ahead)")
+        require(self.solver_process in ("main", "worker", "auto"), "solver_process",
+                self.solver_process, "'main', 'worker' or 'auto'")
+        require(self.solver_process != "worker" or self.compute_ahead
+                or (self.rti_preparation != "at_update" and self.solver == "rti"),
+                "solver_process",
+                self.solver_process, "'main' or 'auto' unless compute_ahead is true or "
+                "rti_preparation is 'ahead' or 'auto' (a worker works during the period "
+                "ahead)")
         require(isinstance(self.horizon_steps, int) and 2 <= self.horizon_steps <= 200,
                 "horizon_steps", self.horizon_steps, "an integer in [2, 200]")
         require(np.isfinite(self.horizon_time) and self.horizon_time > 0,
@@ -346,6 +352,26 @@ class NmpcConfig:
                     f"one of {list(Phase.__members__)}")
         human_ergonomics.validate_handover_distances(self.guard_distance,
                                                      self.ergonomics.d_ref, self.body.arm())
+
+    def placed(self, free_core: bool) -> "NmpcConfig":
+        """This configuration with its "auto" `solver_process` and
+        `rti_preparation` decided (the others kept): a worker where
+        `free_core` (no perception worker takes the second core: the true
+        person) and the worker has work ahead of the update (the split, or
+        `compute_ahead`); the split where the worker prepares it.
+
+        In the Diagram's process the split costs more CPU than the whole
+        step (its sensitivities, ~0.5 ms a step) and gains nothing; in a
+        worker it takes the linearization off the Diagram's process."""
+        splittable = self.solver == "rti" and not self.compute_ahead
+        process = self.solver_process
+        if process == "auto":
+            ahead = self.compute_ahead or (splittable and self.rti_preparation != "at_update")
+            process = "worker" if free_core and ahead else "main"
+        preparation = self.rti_preparation
+        if preparation == "auto":
+            preparation = "ahead" if process == "worker" and splittable else "at_update"
+        return dataclasses.replace(self, solver_process=process, rti_preparation=preparation)
 
     @property
     def step(self) -> float:

@@ -174,6 +174,10 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     receiving = constants.receiving
     side = receiving.side
     nmpc_config = scenario.nmpc_config()
+    if scenario.nmpc.solver_process == "auto":
+        logger.info("NMPC: %s (nmpc.solver_process: auto)",
+                    "the true person leaves a core free: the RTI's preparation in a worker"
+                    if nmpc_config.solver_process == "worker" else "solving in this process")
     alpha_h, alpha_v = constants.alpha_h, constants.alpha_v
 
     # The robot and its geometry.

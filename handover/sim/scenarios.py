@@ -244,8 +244,12 @@ class Scenario:
                 "body there)")
 
     def nmpc_config(self) -> NmpcConfig:
-        """The NMPC's configuration with the scenario's one body of the person."""
-        return dataclasses.replace(self.nmpc, body=self.human.body)
+        """The NMPC's configuration with the scenario's one body of the person,
+        its "auto" placement decided (`NmpcConfig.placed`): with the true
+        person no perception worker takes the second core, so the RTI's
+        preparation runs there."""
+        return dataclasses.replace(self.nmpc, body=self.human.body).placed(
+            free_core=self.estimation.human == "ground_truth")
 
     def receiving_side(self) -> str:
         """The arm that receives: configured, or for "auto" the side the robot

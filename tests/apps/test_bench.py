@@ -87,14 +87,20 @@ class TestBench(unittest.TestCase):
         self.assertGreater(plain["real_time_factor"], 0.0)
 
     def test_loop_without_the_timers_only(self):
-        result = run_bench("loop", "--duration", "0.1", "--uninstrumented_only", "--repeat", "2",
-                           "--scenario_text", "{estimation: {human: ground_truth}}")
-        self.assertNotIn("parts_cpu_s_per_sim_s", result)
-        plain = result["uninstrumented"]
-        self.assertEqual(set(plain["process_cpu_s_per_sim_s"]), {"main"})
-        self.assertAlmostEqual(plain["process_cpu_s_per_sim_s"]["main"],
-                               plain["cpu_s_per_sim_s"], delta=1e-3)
-        self.assertEqual(len(result["runs"]), 2)
+        # The true person: the NMPC's preparation in its worker (`auto`),
+        # or, as asked here for one of the runs, all in this process.
+        for text, processes in (("{estimation: {human: ground_truth}}", {"main", "nmpc_worker"}),
+                                ("{estimation: {human: ground_truth}, "
+                                 "nmpc: {solver_process: main}}", {"main"})):
+            with self.subTest(text=text):
+                result = run_bench("loop", "--duration", "0.1", "--uninstrumented_only",
+                                   "--repeat", "2", "--scenario_text", text)
+                self.assertNotIn("parts_cpu_s_per_sim_s", result)
+                plain = result["uninstrumented"]
+                self.assertEqual(set(plain["process_cpu_s_per_sim_s"]), processes)
+                self.assertAlmostEqual(sum(plain["process_cpu_s_per_sim_s"].values()),
+                                       plain["cpu_s_per_sim_s"], delta=1e-3)
+                self.assertEqual(len(result["runs"]), 2)
 
     def test_loop_repeated_gives_the_medians_of_its_runs(self):
         import statistics

@@ -120,6 +120,12 @@ class TestEpisodeScenario(unittest.TestCase):
         s = episode_scenario(base, self.config, 4)
         self.assertEqual((s.camera.pipeline, s.nmpc.solver_process), ("main", "main"))
         self.assertTrue(s.nmpc.compute_ahead)
+        # "auto" too, with the true person (the perception ablation's arm).
+        base = dataclasses.replace(self.base, estimation=dataclasses.replace(
+            self.base.estimation, human="ground_truth"))
+        s = episode_scenario(base, self.config, 4)
+        self.assertEqual((s.nmpc_config().solver_process, s.nmpc_config().rti_preparation),
+                         ("main", "at_update"))
 
     def test_variants_share_the_draws_and_switch_one_thing(self):
         base = episode_scenario(self.base, self.config, 5)

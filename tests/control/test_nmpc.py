@@ -734,16 +734,20 @@ class TestComputeAhead(unittest.TestCase):
 
     def test_off_by_default_and_validated(self):
         self.assertFalse(weights.NmpcConfig().compute_ahead)
-        self.assertEqual(weights.NmpcConfig().solver_process, "main")
+        self.assertEqual(weights.NmpcConfig().solver_process, "auto")
+        # "auto" undecided by a scenario: the whole step in this process.
         dut = nmpc.Nmpc(load_robot("quadrotor").params(), weights.NmpcConfig(),
                         alpha_h=ALPHA_H, alpha_v=ALPHA_V, side="right")
         self.assertIsNone(dut._request_index)
+        self.assertEqual((dut.solver_process, dut.rti_preparation), ("main", "at_update"))
         with self.assertRaisesRegex(Exception, "compute_ahead"):
             weights.NmpcConfig(compute_ahead="yes").validate()
         with self.assertRaisesRegex(Exception, "solver_process.*'gpu'"):
             weights.NmpcConfig(compute_ahead=True, solver_process="gpu").validate()
         with self.assertRaisesRegex(Exception, "solver_process.*compute_ahead"):
-            weights.NmpcConfig(solver_process="worker").validate()
+            weights.NmpcConfig(solver_process="worker", rti_preparation="at_update").validate()
+        with self.assertRaisesRegex(Exception, "solver_process.*compute_ahead"):
+            weights.NmpcConfig(solver_process="worker", solver="ipopt").validate()
 
 
 
@@ -800,7 +804,7 @@ class TestRtiSplit(unittest.TestCase):
         same_run_in_the_worker(self, rti_preparation="ahead")
 
     def test_validated(self):
-        self.assertEqual(weights.NmpcConfig().rti_preparation, "at_update")
+        self.assertEqual(weights.NmpcConfig().rti_preparation, "auto")
         weights.NmpcConfig(rti_preparation="ahead", solver_process="worker").validate()
         for bad, said in (({"rti_preparation": "soon"}, "rti_preparation.*'soon'"),
                           ({"rti_preparation": "ahead", "compute_ahead": True},
@@ -809,6 +813,31 @@ class TestRtiSplit(unittest.TestCase):
                            "rti_preparation.*'rti'")):
             with self.assertRaisesRegex(Exception, said):
                 weights.NmpcConfig(**bad).validate()
+
+    def test_auto_places_the_split_in_a_worker_only_where_a_core_is_free(self):
+        for given, free_core, expected in (
+                ({}, True, ("worker", "ahead")),
+                ({}, False, ("main", "at_update")),
+                ({"compute_ahead": True}, True, ("worker", "at_update")),
+                ({"compute_ahead": True}, False, ("main", "at_update")),
+                ({"solver": "ipopt"}, True, ("main", "at_update")),
+                ({"solver_process": "main"}, True, ("main", "at_update")),
+                ({"rti_preparation": "at_update"}, True, ("main", "at_update")),
+                ({"rti_preparation": "ahead"}, False, ("main", "ahead")),
+                ({"solver_process": "worker"}, False, ("worker", "ahead")),
+                ({"solver_process": "worker", "rti_preparation": "ahead"}, True,
+                 ("worker", "ahead"))):
+            with self.subTest(given=given, free_core=free_core):
+                cfg = weights.NmpcConfig(**given)
+                cfg.validate()
+                placed = cfg.placed(free_core)
+                placed.validate()
+                self.assertEqual((placed.solver_process, placed.rti_preparation), expected)
+                self.assertEqual(dataclasses.replace(placed, solver_process="x",
+                                                     rti_preparation="y"),
+                                 dataclasses.replace(cfg, solver_process="x",
+                                                     rti_preparation="y"))
+                self.assertEqual(placed.placed(not free_core), placed)  # decided once
 
 
 if __name__ == "__main__":

@@ -35,9 +35,13 @@ class TestScenarios(unittest.TestCase):
         self.assertEqual(LoadScenario(filename=PAPER, scenario_name="hexarotor").robot.name,
                          "hexarotor")
         true_person = LoadScenario(filename=PAPER, scenario_name="paper_true_person")
-        self.assertEqual((true_person.estimation.human, true_person.nmpc.rti_preparation,
-                          true_person.nmpc.solver_process),
-                         ("ground_truth", "ahead", "worker"))
+        placed = true_person.nmpc_config()
+        self.assertEqual((true_person.estimation.human, placed.rti_preparation,
+                          placed.solver_process), ("ground_truth", "ahead", "worker"))
+        # With the camera its perception worker takes the second core.
+        placed = LoadScenario(filename=PAPER, scenario_name="paper").nmpc_config()
+        self.assertEqual((placed.rti_preparation, placed.solver_process),
+                         ("at_update", "main"))
 
     def test_start_is_behind_the_person_and_repeatable(self):
         scenario = LoadScenario(filename=PAPER, scenario_name="paper")

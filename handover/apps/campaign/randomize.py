@@ -422,7 +422,7 @@ def episode_scenario(base: Scenario, config: CampaignConfig, seed: int, *,
     if scenario.camera.pipeline == "worker":
         scenario = dataclasses.replace(scenario, camera=dataclasses.replace(
             scenario.camera, pipeline="main"))
-    if scenario.nmpc.solver_process == "worker":
+    if scenario.nmpc.solver_process != "main":
         scenario = dataclasses.replace(scenario, nmpc=dataclasses.replace(
             scenario.nmpc, solver_process="main"))
     return scenario
