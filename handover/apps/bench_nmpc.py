@@ -182,7 +182,9 @@ def main(args) -> int:
         cfg.rti_preparation = args.rti_preparation
         cfg.validate()
     print(__doc__.split("\n\n")[1], flush=True)
-    rti = summarize("RTI" if cfg.rti_preparation == "at_update" else "RTI split",
+    # The Nmpc here solves in this process ("auto" places it so).
+    split = cfg.placed(free_core=False).rti_preparation == "ahead"
+    rti = summarize("RTI split" if split else "RTI",
                     run_closed_loop("rti", args.steps, cfg))
     ipopt = None
     if args.ipopt_steps > 0:

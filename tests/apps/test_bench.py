@@ -26,6 +26,19 @@ class TestBench(unittest.TestCase):
         self.assertGreater(result["rti_ms_median"], 0.0)
         self.assertIsNone(result["ipopt_ms_median"])
 
+    def test_nmpc_names_the_step_it_timed(self):
+        # The default ("auto") solves the whole step in this process.
+        for flags, name in (((), "RTI: "), (("--rti_preparation", "ahead"), "RTI split: ")):
+            with self.subTest(flags=flags):
+                out = io.StringIO()
+                with contextlib.redirect_stdout(out):
+                    rc = handover_main(["bench", "nmpc", "--steps", "2", "--ipopt_steps", "0",
+                                        *flags])
+                self.assertEqual(rc, 0)
+                lines = [line for line in out.getvalue().splitlines() if line.startswith("RTI")]
+                self.assertEqual(len(lines), 1, lines)
+                self.assertTrue(lines[0].startswith(name), lines[0])
+
     def test_perception(self):
         result = run_bench("perception", "--frames", "2")
         self.assertEqual((result["frames"], result["resolution"]), (2, [640, 480]))
