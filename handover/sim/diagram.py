@@ -175,8 +175,10 @@ def MakeHandoverDiagram(scenario: Scenario, meshcat: Meshcat | None = None
     side = receiving.side
     nmpc_config = scenario.nmpc_config()
     if scenario.nmpc.solver_process == "auto":
+        work = ("the solves one period ahead" if nmpc_config.compute_ahead
+                else "the RTI's preparation")
         logger.info("NMPC: %s (nmpc.solver_process: auto)",
-                    "the true person leaves a core free: the RTI's preparation in a worker"
+                    f"the true person leaves a core free: {work} in a worker"
                     if nmpc_config.solver_process == "worker" else "solving in this process")
     alpha_h, alpha_v = constants.alpha_h, constants.alpha_v
 

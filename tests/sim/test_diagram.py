@@ -1,5 +1,6 @@
 """The whole handover: scenarios, the Diagram, and a short run's outputs."""
 
+import copy
 import json
 import tempfile
 import unittest
@@ -109,7 +110,17 @@ class TestDiagram(unittest.TestCase):
         # periodic event), so nothing is rendered for nothing, and no worker starts.
         scenario = LoadScenario(filename=PAPER, scenario_name="paper")
         scenario.estimation.human = "ground_truth"
-        handover = MakeHandoverDiagram(scenario)
+        with self.assertLogs("handover.sim.diagram", level="INFO") as logs:
+            handover = MakeHandoverDiagram(scenario)
+        # The free core takes the NMPC's work ahead ("auto"), and the log says so.
+        self.assertTrue(any("the RTI's preparation in a worker" in line
+                            for line in logs.output), logs.output)
+        ahead = copy.deepcopy(scenario)
+        ahead.nmpc.compute_ahead = True
+        with self.assertLogs("handover.sim.diagram", level="INFO") as logs:
+            MakeHandoverDiagram(ahead)
+        self.assertTrue(any("the solves one period ahead in a worker" in line
+                            for line in logs.output), logs.output)
         pipeline = handover.perception()
         self.assertFalse(pipeline.enabled)
         self.assertIsNone(pipeline._measurer)
