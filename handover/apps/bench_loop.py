@@ -137,7 +137,7 @@ class PixelCounter:
             self._by_bin[bisect.bisect_left(self.DISTANCE_EDGES_M, distance_m)] += pixels
 
     def install(self) -> None:
-        from handover.perception import pipeline, render_geometry, roi_camera
+        from handover.perception import pipeline, roi_camera
 
         original = roi_camera.region_render_camera
 
@@ -155,8 +155,7 @@ class PixelCounter:
             request = make_request(system, context)
             layout, spec = system.layout, system.setup.spec
             if system not in hulls:
-                hulls[system] = render_geometry.scene_hulls(
-                    (g.frame, g.shape, g.X_FG) for g in spec.geometries)
+                hulls[system] = spec.hulls()
             rendered = pipeline.visible_region(
                 hulls[system], spec.camera_frame, system._region_camera(),
                 request[layout.poses].reshape(-1, 12), system.setup.X_BS,

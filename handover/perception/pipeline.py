@@ -97,6 +97,10 @@ class SceneSpec:
     geometries: tuple[GeometrySpec, ...]
     camera_frame: int
 
+    def hulls(self):
+        """The geometries' `render_geometry.scene_hulls` (None: unbounded)."""
+        return scene_hulls((g.frame, g.shape, g.X_FG) for g in self.geometries)
+
 
 def _plain_property(group: str, name: str, value):
     if isinstance(value, Rgba):
@@ -189,7 +193,7 @@ class SceneReplica:
         self._poses = FramePoseVector()
         self._camera_index = spec.camera_frame
         self._region_camera = with_region_quantum(camera, self.engine)
-        self._hulls = scene_hulls((g.frame, g.shape, g.X_FG) for g in spec.geometries)
+        self._hulls = spec.hulls()
 
     def render(self, poses: np.ndarray, X_PS: RigidTransform, region) -> ImageRgba8U:
         """The image of `region` (x0, y0, w, h) of the camera at X_PS on the
