@@ -35,6 +35,15 @@ loop without them (`measure_plain`), whose CPU time, per-process split and
 real-time factor are what `handover run` would take: the table's last line
 and the JSON's "uninstrumented" (and `--uninstrumented_only` runs only
 that). The numbers depend on the machine and its load; this is not a test.
+
+Before each run, the host is probed as `handover bench machine` does
+(`host_probe`, ~2 s): how fast it runs Python alone, and how much more CPU
+time the same work takes beside a busy second process. On this project's
+virtual machines both drift from one minute to the next (alone 8-14 M
+iterations per CPU-second, beside busy 0.9-1.65x in one day), and the
+loop's core-seconds drift with them: the probe says which runs had a quiet
+host. It is printed with each run and is the JSON's "host" (each run's in
+"runs"); `--no_host_probe` leaves it out.
 """
 
 import argparse
@@ -263,6 +272,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--uninstrumented_only", action="store_true",
                         help="run only the loop without the timers (its CPU time, "
                              "processes and real-time factor; no table of parts)")
+    parser.add_argument("--no_host_probe", action="store_true",
+                        help="do not probe the host's speed before each run (~2 s each; "
+                             "`handover bench machine`)")
 
 
 def measure(scenario) -> dict:
@@ -419,13 +431,44 @@ def print_plain(plain: dict, instrumented: float | None = None) -> None:
           f"({split}), real-time factor {plain['real_time_factor']:.2f}{added}")
 
 
+#: CPU-seconds of each of `host_probe`'s two Python measurements.
+HOST_PROBE_S = 0.5
+
+
+def host_probe(seconds: float = HOST_PROBE_S) -> dict:
+    """The host's state now, as `handover bench machine` measures it: its
+    Python speed alone [M iterations per CPU-second] and the factor on CPU
+    time per unit of work beside a busy second process (1.0: independent
+    cores)."""
+    from handover.apps.bench_machine import contention_factor
+    alone, beside = contention_factor(seconds)
+    return {"python_mit_per_cpu_s": round(alone, 3),
+            "cpu_time_factor_beside_busy": round(alone / beside, 3)}
+
+
+def describe_host(host: dict) -> str:
+    """One line of a `host_probe` result."""
+    return (f"host: Python {host['python_mit_per_cpu_s']:.2f} M iterations per CPU-second "
+            f"alone, {host['cpu_time_factor_beside_busy']:.2f}x the CPU time beside a "
+            f"busy process")
+
+
 def main(args) -> int:
     scenario, name = cli.load_scenario_from_args(args)
     if args.duration is None:
         scenario.duration = 5.0
     plain_keys = ("cpu_s_per_sim_s", "real_time_factor", "process_cpu_s_per_sim_s")
+    probe = not args.no_host_probe
+    if probe:
+        plain_keys += ("host",)
     if args.uninstrumented_only:
-        plains = [measure_plain(copy.deepcopy(scenario)) for _ in range(args.repeat)]
+        plains = []
+        for _ in range(args.repeat):
+            host = host_probe() if probe else None
+            plains.append(measure_plain(copy.deepcopy(scenario)))
+            if probe:
+                plains[-1]["host"] = host
+                print(describe_host(host), flush=True)
         plain = median_of(plains)
         print(f"{name}: {plain['sim_time_s']:.2f} s simulated in {plain['wall_time_s']:.1f} "
               f"s wall" + ("" if len(plains) == 1 else f" (medians of {len(plains)} runs)"))
@@ -439,20 +482,27 @@ def main(args) -> int:
         return 0
     runs = []
     for i in range(args.repeat):
+        host = host_probe() if probe else None
         runs.append(measure(copy.deepcopy(scenario)))
         # The same loop without the timers, right after (the machine's speed drifts).
         runs[-1]["uninstrumented"] = measure_plain(copy.deepcopy(scenario))
+        if probe:
+            runs[-1]["host"] = runs[-1]["uninstrumented"]["host"] = host
         if args.repeat > 1:
             r = runs[-1]
             print(f"run {i + 1} of {args.repeat}: {r['cpu_s_per_sim_s']:.3f} core-s per "
                   f"simulated s, real-time factor {r['real_time_factor']:.3f}; without the "
                   f"timers {r['uninstrumented']['cpu_s_per_sim_s']:.3f}, "
-                  f"{r['uninstrumented']['real_time_factor']:.3f}", flush=True)
+                  f"{r['uninstrumented']['real_time_factor']:.3f}"
+                  + (f"; {describe_host(host)}" if probe else ""), flush=True)
     m = median_of(runs)
     print_table(name, m, len(runs))
+    if probe:
+        print(describe_host(m["host"]) + ("" if len(runs) == 1 else " (medians)"))
     keys = ("sim_time_s", "wall_time_s", "cpu_s_per_sim_s", "real_time_factor",
             "process_cpu_s_per_sim_s", "render_engine", "rendered_pixel_fraction",
-            "rendered_pixels_by_distance", "worker_wait_s_per_sim_s")
+            "rendered_pixels_by_distance", "worker_wait_s_per_sim_s") + (
+                ("host",) if probe else ())
     result = {"scenario": name, **{key: m[key] for key in keys},
               "parts_cpu_s_per_sim_s": {k: round(v, 4)
                                         for k, v in m["parts_cpu_s_per_sim_s"].items()},

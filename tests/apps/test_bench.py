@@ -64,14 +64,22 @@ class TestBench(unittest.TestCase):
         self.assertAlmostEqual(sum(parts.values()), result["cpu_s_per_sim_s"], delta=1e-3)
         self.assertEqual(result["process_cpu_s_per_sim_s"], {  # one process
             "main": round(result["cpu_s_per_sim_s"], 4)})
+        # The host probed before the run: its speed alone, and the factor on
+        # CPU time beside a busy process (about 1 or more).
+        host = result["host"]
+        self.assertEqual(set(host), {"python_mit_per_cpu_s", "cpu_time_factor_beside_busy"})
+        self.assertGreater(host["python_mit_per_cpu_s"], 0.0)
+        self.assertGreater(host["cpu_time_factor_beside_busy"], 0.5)
+        self.assertEqual(result["uninstrumented"]["host"], host)
 
     def test_loop_with_the_perception_worker(self):
         # The worker times its render, detect and estimate for the bench; the
         # rest of its CPU time is a part of its own; all of it in the whole.
         import os
         from handover.perception.worker import PROFILE_ENV
-        result = run_bench("loop", "--duration", "0.2", "--scenario_text",
+        result = run_bench("loop", "--duration", "0.2", "--no_host_probe", "--scenario_text",
                            "{camera: {pipeline: worker}}")
+        self.assertNotIn("host", result)
         self.assertNotIn(PROFILE_ENV, os.environ)  # only the bench's worker times
         parts = result["parts_cpu_s_per_sim_s"]
         self.assertGreater(parts["perception worker"], 0.0)
@@ -100,6 +108,7 @@ class TestBench(unittest.TestCase):
         self.assertGreater(plain["real_time_factor"], 0.0)
 
     def test_loop_without_the_timers_only(self):
+        import statistics
         # The true person: the NMPC's preparation in its worker (`auto`),
         # or, as asked here for one of the runs, all in this process.
         for text, processes in (("{estimation: {human: ground_truth}}", {"main", "nmpc_worker"}),
@@ -108,6 +117,10 @@ class TestBench(unittest.TestCase):
             with self.subTest(text=text):
                 result = run_bench("loop", "--duration", "0.1", "--uninstrumented_only",
                                    "--repeat", "2", "--scenario_text", text)
+                # Each run's host probe, and their medians.
+                hosts = [r["host"]["python_mit_per_cpu_s"] for r in result["runs"]]
+                self.assertEqual(result["uninstrumented"]["host"]["python_mit_per_cpu_s"],
+                                 statistics.median(hosts))
                 self.assertNotIn("parts_cpu_s_per_sim_s", result)
                 plain = result["uninstrumented"]
                 self.assertEqual(set(plain["process_cpu_s_per_sim_s"]), processes)
@@ -117,8 +130,8 @@ class TestBench(unittest.TestCase):
 
     def test_loop_repeated_gives_the_medians_of_its_runs(self):
         import statistics
-        result = run_bench("loop", "--duration", "0.1", "--repeat", "3", "--scenario_text",
-                           "{estimation: {human: ground_truth}}")
+        result = run_bench("loop", "--duration", "0.1", "--repeat", "3", "--no_host_probe",
+                           "--scenario_text", "{estimation: {human: ground_truth}}")
         runs = result["runs"]
         self.assertEqual(len(runs), 3)
         for key in ("cpu_s_per_sim_s", "real_time_factor"):
