@@ -39,11 +39,12 @@ that). The numbers depend on the machine and its load; this is not a test.
 Before each run, the host is probed as `handover bench machine` does
 (`host_probe`, ~2 s): how fast it runs Python alone, and how much more CPU
 time the same work takes beside a busy second process. On this project's
-virtual machines both drift from one minute to the next (alone 8-14 M
-iterations per CPU-second, beside busy 0.9-1.65x in one day), and the
-loop's core-seconds drift with them: the probe says which runs had a quiet
-host. It is printed with each run and is the JSON's "host" (each run's in
-"runs"); `--no_host_probe` leaves it out.
+virtual machines both drift from one minute to the next (alone 7.5-16 M
+iterations per CPU-second, beside busy 0.9-1.9x in one day), and the
+loop's core-seconds drift with them. The probe is the host at the run's
+start, which a minute's run may outlast: it dates a figure, it does not
+correct it. It is printed with each run and is the JSON's "host" (each
+run's in "runs"); `--no_host_probe` leaves it out.
 """
 
 import argparse
