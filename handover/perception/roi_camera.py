@@ -7,7 +7,7 @@ a small part of the frame. From the robot's and the person's estimates at
 the frame's time, `facing_marker_points` keeps the markers that face the
 camera (a marker seen edge-on or from behind cannot be decoded), and
 `marker_region` projects their corners into the image, widens the box by the person's position
-uncertainty and a margin, and adds the principal point (a camera's
+uncertainty (`region_uncertainty`) and a margin, and adds the principal point (a camera's
 principal point must lie inside its image); the box is rendered through a
 `ColorRenderCamera` whose intrinsics are the full camera's shifted by the
 box's corner, so its pixels are the full frame's pixels there. The frame
@@ -300,6 +300,17 @@ class RoiCamera(LeafSystem):
         output.SetFromVector(np.asarray(self.region(context), dtype=float))
 
 
+def region_uncertainty(crop, unseen_s: float) -> tuple[float, float]:
+    """(spread_m, widen_rad): how far the person's markers may be from
+    where the filter's estimate puts them (m), and how far the person may
+    have turned (rad), when the newest measurement is `unseen_s` old: the
+    tracking uncertainty (`crop.position_sigma_m`), grown at
+    `crop.unseen_speed` and `crop.unseen_turn_rate` for the time beyond the
+    pipeline's latency (`crop.tracking_latency_s`)."""
+    beyond = max(float(unseen_s) - crop.tracking_latency_s, 0.0)
+    return crop.position_sigma_m + crop.unseen_speed * beyond, crop.unseen_turn_rate * beyond
+
+
 def frame_region(camera: CameraConfig, X_BS: RigidTransform, corners_Ht: np.ndarray,
                  normals_Ht: np.ndarray, x_r: np.ndarray, x_h: np.ndarray,
                  status: np.ndarray) -> tuple[int, int, int, int]:
@@ -326,9 +337,9 @@ def frame_region(camera: CameraConfig, X_BS: RigidTransform, corners_Ht: np.ndar
     if not (all_finite(np.asarray(x_r, dtype=float)) and np.linalg.norm(q) > 0.5):
         return full
     X_WS = camera_in_world(x_r, X_BS)
-    spread = crop.position_sigma_m + crop.unseen_speed * unseen
+    spread, widen = region_uncertainty(crop, unseen)
     points = facing_marker_points(x_h, X_WS.translation(), corners_Ht, normals_Ht,
-                                  crop.facing_min_cos, crop.unseen_turn_rate * unseen)
+                                  crop.facing_min_cos, widen)
     found = marker_region(camera, X_WS, x_h, points, spread)
     return full if found is None else found
 

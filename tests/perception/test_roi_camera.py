@@ -22,7 +22,7 @@ from handover.perception.render_geometry import NOTHING_IN_VIEW, UNBOUNDED
 from handover.perception.roi_camera import (BACKGROUND_RGBA, RoiCamera, facing_marker_points,
                                             marker_faces_Ht, marker_points_Ht, marker_region,
                                             region_from_edges, region_render_camera,
-                                            rendered_region)
+                                            region_uncertainty, rendered_region)
 from handover.robot.config import AddGtmrVisual, load_robot
 from handover.robot.model import hover_state
 from handover.rotations import wrap_angle
@@ -151,6 +151,22 @@ class TestMarkerRegion(unittest.TestCase):
                 v <= CROP.height - 0.5)
             self.assertTrue(np.all((inside_u & inside_v) | ~in_image))
             self.assertTrue(x0 < cx < x0 + w - 1 and y0 < cy < y0 + h - 1)
+
+    def test_the_uncertainty_grows_beyond_the_pipelines_latency(self):
+        crop = CropConfig(position_sigma_m=0.03, unseen_speed=1.5, unseen_turn_rate=2.0,
+                          tracking_latency_s=0.034)
+        # Tracking at the camera's rate (the newest measurement 1-2 frames
+        # old): the tracking uncertainty alone.
+        for unseen in (0.0, 1 / 60, 2 / 60):
+            self.assertEqual(region_uncertainty(crop, unseen), (0.03, 0.0))
+        spread, widen = region_uncertainty(crop, 0.234)
+        self.assertAlmostEqual(spread, 0.03 + 1.5 * 0.2)
+        self.assertAlmostEqual(widen, 2.0 * 0.2)
+        # No latency configured: growth from the measurement's time.
+        spread, _ = region_uncertainty(dataclasses.replace(crop, tracking_latency_s=0.0), 0.02)
+        self.assertAlmostEqual(spread, 0.03 + 1.5 * 0.02)
+        with self.assertRaisesRegex(ConfigError, "tracking_latency_s"):
+            CropConfig(tracking_latency_s=-0.01).validate()
 
     def test_full_frame_when_near_or_behind(self):
         near = person_ahead(self.X_WS, 0.6, 0.0, 0.0)  # fills most of the frame
