@@ -98,7 +98,11 @@ class CropConfig:
             differs from the full frame, off the markers.
         position_sigma_m: the person's position uncertainty assumed while
             tracking (m); projected, it widens the region. The filter tracks
-            to ~1 cm within 3 m and ~5 cm at 5 m (Fig. 5).
+            to ~1 cm within 3 m (Fig. 5). With `margin_px` it covers how far
+            the markers' image boxes, placed by the robot's and the person's
+            estimates, lie from where the true poses put them: at most 16 px
+            in the paper's run while tracking (8 px beyond 2.5 m, where the
+            pad is mostly the margin).
         unseen_speed: how fast that uncertainty grows while the person goes
             unmeasured beyond `tracking_latency_s` (m/s).
         tracking_latency_s: the age of the newest measurement while tracking
@@ -133,7 +137,7 @@ class CropConfig:
 
     enabled: bool = True
     margin_px: float = 12.0
-    position_sigma_m: float = 0.03
+    position_sigma_m: float = 0.01
     unseen_speed: float = 1.5
     tracking_latency_s: float = 0.034
     max_unseen_s: float = 0.5
