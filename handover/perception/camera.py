@@ -104,15 +104,13 @@ class CropConfig:
             in the paper's run while tracking (8 px beyond 2.5 m, where the
             pad is mostly the margin).
         unseen_speed: how fast that uncertainty grows while the person goes
-            unmeasured beyond `tracking_latency_s` (m/s).
-        tracking_latency_s: the age of the newest measurement while tracking
-            (s): the pipeline measures a frame while the next is taken, so at
-            a frame's time the newest measurement is one to two frames old
-            (17-27 ms at 60 Hz, measured). The filter predicts the person to
-            the frame's time; up to this age its error is tracking's
-            (`position_sigma_m`: in the paper's run the estimate's error,
-            projected, stayed a few pixels inside the region's pad), so the
-            uncertainty and the turn grow only beyond it.
+            unmeasured beyond `tracking_latency_frames` (m/s).
+        tracking_latency_frames: how old the newest measurement is while
+            tracking (camera frames): the pipeline measures a frame while the
+            next is taken, so at a frame's time the newest measurement is
+            one or two frames old. The filter predicts the person to the
+            frame's time, so up to this age the uncertainty is tracking's
+            (`position_sigma_m`), and it and the turn grow only beyond.
         max_unseen_s: unmeasured for longer than this, the full frame (s).
         facing_min_cos: a marker whose normal makes an angle with the line
             of sight whose cosine is below this (about 84° for 0.1) is left
@@ -139,7 +137,7 @@ class CropConfig:
     margin_px: float = 12.0
     position_sigma_m: float = 0.01
     unseen_speed: float = 1.5
-    tracking_latency_s: float = 0.034
+    tracking_latency_frames: float = 2.0
     max_unseen_s: float = 0.5
     facing_min_cos: float = 0.1
     unseen_turn_rate: float = 2.0
@@ -148,8 +146,8 @@ class CropConfig:
 
     def validate(self):
         require(isinstance(self.enabled, bool), "enabled", self.enabled, "true or false")
-        for name in ("margin_px", "position_sigma_m", "unseen_speed", "tracking_latency_s",
-                     "max_unseen_s", "unseen_turn_rate"):
+        for name in ("margin_px", "position_sigma_m", "unseen_speed",
+                     "tracking_latency_frames", "max_unseen_s", "unseen_turn_rate"):
             value = getattr(self, name)
             require(math.isfinite(value) and value >= 0, name, value, "a finite value >= 0")
         require(math.isfinite(self.facing_min_cos) and -1 <= self.facing_min_cos < 1,

@@ -300,14 +300,16 @@ class RoiCamera(LeafSystem):
         output.SetFromVector(np.asarray(self.region(context), dtype=float))
 
 
-def region_uncertainty(crop, unseen_s: float) -> tuple[float, float]:
+def region_uncertainty(camera: CameraConfig, unseen_s: float) -> tuple[float, float]:
     """(spread_m, widen_rad): how far the person's markers may be from
     where the filter's estimate puts them (m), and how far the person may
     have turned (rad), when the newest measurement is `unseen_s` old: the
     tracking uncertainty (`crop.position_sigma_m`), grown at
     `crop.unseen_speed` and `crop.unseen_turn_rate` for the time beyond the
-    pipeline's latency (`crop.tracking_latency_s`)."""
-    beyond = max(float(unseen_s) - crop.tracking_latency_s, 0.0)
+    pipeline's latency (`crop.tracking_latency_frames` of the camera's
+    frames)."""
+    crop = camera.crop
+    beyond = max(float(unseen_s) - crop.tracking_latency_frames / camera.rate_hz, 0.0)
     return crop.position_sigma_m + crop.unseen_speed * beyond, crop.unseen_turn_rate * beyond
 
 
@@ -337,7 +339,7 @@ def frame_region(camera: CameraConfig, X_BS: RigidTransform, corners_Ht: np.ndar
     if not (all_finite(np.asarray(x_r, dtype=float)) and np.linalg.norm(q) > 0.5):
         return full
     X_WS = camera_in_world(x_r, X_BS)
-    spread, widen = region_uncertainty(crop, unseen)
+    spread, widen = region_uncertainty(camera, unseen)
     points = facing_marker_points(x_h, X_WS.translation(), corners_Ht, normals_Ht,
                                   crop.facing_min_cos, widen)
     found = marker_region(camera, X_WS, x_h, points, spread)

@@ -154,19 +154,25 @@ class TestMarkerRegion(unittest.TestCase):
 
     def test_the_uncertainty_grows_beyond_the_pipelines_latency(self):
         crop = CropConfig(position_sigma_m=0.03, unseen_speed=1.5, unseen_turn_rate=2.0,
-                          tracking_latency_s=0.034)
-        # Tracking at the camera's rate (the newest measurement 1-2 frames
-        # old): the tracking uncertainty alone.
-        for unseen in (0.0, 1 / 60, 2 / 60):
-            self.assertEqual(region_uncertainty(crop, unseen), (0.03, 0.0))
-        spread, widen = region_uncertainty(crop, 0.234)
+                          tracking_latency_frames=2.0)
+        camera = CameraConfig(rate_hz=60.0, crop=crop)
+        # Tracking at the camera's rate (the newest measurement one or two
+        # frames old): the tracking uncertainty alone.
+        for frames in (0, 1, 2):
+            self.assertEqual(region_uncertainty(camera, frames / 60.0), (0.03, 0.0))
+        spread, widen = region_uncertainty(camera, 2 / 60 + 0.2)
         self.assertAlmostEqual(spread, 0.03 + 1.5 * 0.2)
         self.assertAlmostEqual(widen, 2.0 * 0.2)
+        # The latency is in frames: at 30 Hz two frames are 67 ms.
+        slow = dataclasses.replace(camera, rate_hz=30.0)
+        self.assertEqual(region_uncertainty(slow, 2 / 30), (0.03, 0.0))
+        self.assertAlmostEqual(region_uncertainty(slow, 0.1)[0], 0.03 + 1.5 * (0.1 - 2 / 30))
         # No latency configured: growth from the measurement's time.
-        spread, _ = region_uncertainty(dataclasses.replace(crop, tracking_latency_s=0.0), 0.02)
-        self.assertAlmostEqual(spread, 0.03 + 1.5 * 0.02)
-        with self.assertRaisesRegex(ConfigError, "tracking_latency_s"):
-            CropConfig(tracking_latency_s=-0.01).validate()
+        none = dataclasses.replace(camera, crop=dataclasses.replace(
+            crop, tracking_latency_frames=0.0))
+        self.assertAlmostEqual(region_uncertainty(none, 0.02)[0], 0.03 + 1.5 * 0.02)
+        with self.assertRaisesRegex(ConfigError, "tracking_latency_frames"):
+            CropConfig(tracking_latency_frames=-1.0).validate()
 
     def test_full_frame_when_near_or_behind(self):
         near = person_ahead(self.X_WS, 0.6, 0.0, 0.0)  # fills most of the frame
