@@ -415,16 +415,17 @@ class TestCroppedCamera(unittest.TestCase):
         self.assertGreater(np.mean(valid), 0.5)
         self.assertLess(np.median(areas), 0.5 * 640 * 480)
 
-
     def test_the_regions_hold_the_markers_where_the_true_poses_put_them(self):
         # The crop is placed from the robot's and the person's estimates; at
         # close range (`reach_only`: the approach from 1.3 m in front of the
-        # person, then the reach to ~0.9 m), the markers the true poses put in the image must lie inside
-        # it, or the pad (`crop.position_sigma_m`, `margin_px`) is too tight.
+        # person, then the reach to ~0.9 m), the markers the true poses put
+        # in the image must lie inside it, or the pad
+        # (`crop.position_sigma_m`, `margin_px`) is too tight.
         from handover.apps.run import run
-        from handover.perception.camera import camera_in_world, camera_mount, intrinsics
-        from handover.perception.roi_camera import (_image_box_into, facing_marker_points,
-                                                    frame_region, marker_faces_Ht)
+        from handover.perception.camera import camera_in_world, camera_matrix, camera_mount
+        from handover.perception.roi_camera import (facing_marker_points, frame_region,
+                                                    marker_faces_Ht)
+        from handover.perception.trunk_fit import trunk_reprojection
         from handover.robot.config import load_robot
 
         scenario = LoadScenario(data="{duration: 8.5}", defaults=LoadScenario(
@@ -433,34 +434,29 @@ class TestCroppedCamera(unittest.TestCase):
             run(scenario=scenario, out_dir=Path(tmp), meshcat=False, progress=False)
             log = dict(np.load(Path(tmp) / "log.npz"))
         camera = scenario.camera
-        fx, fy, cx, cy = intrinsics(camera)
+        K = camera_matrix(camera)
         X_BS = camera_mount(load_robot(scenario.robot.name).params())
         corners, normals = marker_faces_Ht(scenario.human)
         checked, closest = 0, np.inf
         for k in range(len(log["t"])):
-            status = log["human_filter_status"][k]
             region = frame_region(camera, X_BS, corners, normals, log["x_r_est"][k],
-                                  log["x_h_est"][k], status)
+                                  log["x_h_est"][k], log["human_filter_status"][k])
             if tuple(region) == (0, 0, camera.width, camera.height):
                 continue  # not tracked: the full frame
+            x_h = log["x_h_true"][k]
             X_WS = camera_in_world(log["x_r_true"][k], X_BS)
             # The markers ArUco decodes (facing the camera well), truly placed.
-            points = facing_marker_points(log["x_h_true"][k], X_WS.translation(), corners,
-                                          normals, 0.3)
-            for corner in points:
-                box = np.empty(5)
-                self.assertTrue(_image_box_into(
-                    log["x_h_true"][k], X_WS.rotation().matrix(), X_WS.translation(),
-                    corner[None, :], fx, fy, cx, cy, camera.clip_near, box))
-                if not (-0.5 <= box[0] <= camera.width - 0.5
-                        and -0.5 <= box[2] <= camera.height - 0.5):
-                    continue  # out of the image
-                x0, y0, w, h = region
-                inside = (x0 - 0.5 <= box[0] <= x0 + w - 0.5
-                          and y0 - 0.5 <= box[2] <= y0 + h - 0.5)
-                self.assertTrue(inside, (log["t"][k], region, box[:4:2]))
+            points = facing_marker_points(x_h, X_WS.translation(), corners, normals, 0.3)
+            uv, _ = trunk_reprojection(x_h, K, X_WS.inverse(), points, np.zeros((len(points), 2)))
+            self.assertIsNotNone(uv)  # in front of the camera
+            u, v = uv.reshape(-1, 2).T
+            in_image = ((-0.5 <= u) & (u <= camera.width - 0.5)
+                        & (-0.5 <= v) & (v <= camera.height - 0.5))
+            x0, y0, w, h = region
+            inside = (x0 - 0.5 <= u) & (u <= x0 + w - 0.5) & (y0 - 0.5 <= v) & (v <= y0 + h - 0.5)
+            self.assertTrue(np.all(inside | ~in_image), (log["t"][k], region))
             checked += 1
-            closest = min(closest, np.linalg.norm(log["x_r_true"][k, :2] - log["x_h_true"][k, :2]))
+            closest = min(closest, np.linalg.norm(log["x_r_true"][k, :2] - x_h[:2]))
         self.assertGreater(checked, 600)  # most of the 850 samples were tracked
         self.assertLess(closest, 1.0)
 
